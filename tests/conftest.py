@@ -1,0 +1,40 @@
+"""Shared fixtures. Integration tests use real components (MAVSDK core over UDP, dynamixel-sdk
+over a pty) against the project's simulators; see tests/integration."""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import pytest
+
+
+def free_udp_port() -> int:
+    """A UDP port on loopback that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def udp_port() -> int:
+    return free_udp_port()
+
+
+@pytest.fixture(autouse=True)
+def _no_real_hardware_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Tests never pick up a user's hardware settings by accident.
+    for var in ("TILTX_VEHICLE_URL", "TILTX_SERVO_PORT_FOR_RUN"):
+        monkeypatch.delenv(var, raising=False)
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    px4 = os.environ.get("PX4_SITL_DIR")
+    hil = os.environ.get("TILTX_SERVO_PORT")
+    return f"PX4_SITL_DIR={px4 or '(unset: SITL tests skip)'}  TILTX_SERVO_PORT={hil or '(unset: hil on emulator)'}"

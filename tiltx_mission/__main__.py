@@ -1,0 +1,3 @@
+from tiltx_mission.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""One module per CLI command; each defines ``register(subparsers)``. See :mod:`tiltx_mission.cli`."""

@@ -1,0 +1,272 @@
+"""Messages between the parts: supervisor → dashboard, and the flight log's channels.
+
+These pydantic models are the one source of truth for what is published live (WebSocket link)
+and what is written to the MCAP flight log (one JSON-schema channel per model). All values are
+SI with the unit in the field name; positions in PX4 local NED (``*_ned_m``) relative to home,
+or in the vehicle's body frame {U} = PX4 body FRD (``*_u_m``).
+
+Times: ``t_s`` is the supervisor's clock in seconds (monotonic, from the start of the run; with
+``--time-scale`` it is simulated time). ``wall_time_s`` is Unix time where it matters.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+"""Quaternion (w, x, y, z), Hamilton convention, rotating the child frame into the parent."""
+
+
+class Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class FlightMode(StrEnum):
+    """PX4 flight modes as MAVSDK names them (``telemetry.FlightMode``)."""
+
+    unknown = "UNKNOWN"
+    ready = "READY"
+    takeoff = "TAKEOFF"
+    hold = "HOLD"
+    mission = "MISSION"
+    return_to_launch = "RETURN_TO_LAUNCH"
+    land = "LAND"
+    offboard = "OFFBOARD"
+    follow_me = "FOLLOW_ME"
+    manual = "MANUAL"
+    altctl = "ALTCTL"
+    posctl = "POSCTL"
+    acro = "ACRO"
+    stabilized = "STABILIZED"
+    rattitude = "RATTITUDE"
+
+
+class VehicleState(Msg):
+    t_s: float
+    connected: bool = False
+    heartbeat_age_s: float | None = None
+    armed: bool = False
+    in_air: bool = False
+    landed_state: str = "UNKNOWN"
+    flight_mode: FlightMode = FlightMode.unknown
+    position_ned_m: Vec3 | None = None
+    velocity_ned_m_s: Vec3 | None = None
+    attitude_q: Quat | None = None
+    yaw_rad: float | None = None
+    latitude_deg: float | None = None
+    longitude_deg: float | None = None
+    absolute_altitude_m: float | None = None
+    relative_altitude_m: float | None = None
+    home_set: bool = False
+    battery_remaining: float | None = Field(None, description="0..1")
+    battery_voltage_v: float | None = None
+    gps_fix_type: str | None = None
+    gps_satellites: int | None = None
+    health_global_position_ok: bool = False
+    health_local_position_ok: bool = False
+    health_home_position_ok: bool = False
+    health_armable: bool = False
+    last_status_text: str | None = None
+
+
+class ServoState(Msg):
+    role: str
+    id: int
+    online: bool = True
+    position_rad: float | None = None
+    velocity_rad_s: float | None = None
+    current_a: float | None = None
+    temperature_c: float | None = None
+    voltage_v: float | None = None
+    hardware_error: int = Field(0, description="Hardware Error Status (70) bits")
+    alert: bool = False
+    moving: bool = False
+    torque_enabled: bool | None = None
+    goal_position_rad: float | None = None
+
+
+class ArmConfig(Msg):
+    """A configuration of the arm (the paper's configuration space, ℓ = L fixed)."""
+
+    tilt_rad: float
+    extension_m: float
+    kappa_per_m: float
+    phi_rad: float
+
+
+class MoveStatus(StrEnum):
+    idle = "idle"
+    moving = "moving"
+    paused = "paused"
+    holding = "holding"
+    fault = "fault"
+    disabled = "disabled"
+
+
+class ManipulatorState(Msg):
+    t_s: float
+    status: MoveStatus = MoveStatus.disabled
+    move: str | None = Field(None, description="name of the current move, e.g. 'tilt', 'insert'")
+    move_progress: float | None = Field(None, description="0..1")
+    commanded: ArmConfig | None = None
+    measured: ArmConfig | None = None
+    tip_position_u_m: Vec3 | None = Field(None, description="tip {E} in {U} from FK of measured angles")
+    tip_q_u: Quat | None = None
+    tip_position_ned_m: Vec3 | None = None
+    tracking_error_rad: float | None = Field(
+        None, description="largest motor-angle error, commanded - measured"
+    )
+    fault: str | None = None
+    servos: list[ServoState] = Field(default_factory=list)
+    stowed: bool = False
+
+
+class StepStatus(StrEnum):
+    pending = "pending"
+    running = "running"
+    waiting = "waiting"  # for operator confirmation
+    done = "done"
+    failed = "failed"
+    skipped = "skipped"
+    aborted = "aborted"
+
+
+class StepInfo(Msg):
+    index: int
+    kind: str
+    label: str
+    status: StepStatus = StepStatus.pending
+    started_s: float | None = None
+    ended_s: float | None = None
+    estimate_s: float | None = None
+
+
+class RunState(StrEnum):
+    starting = "starting"
+    running = "running"
+    paused = "paused"
+    waiting_confirm = "waiting_confirm"
+    failsafe = "failsafe"
+    completed = "completed"
+    aborted = "aborted"
+    failed = "failed"
+
+
+class MissionProgress(Msg):
+    t_s: float
+    mission: str
+    state: RunState
+    steps: list[StepInfo] = Field(default_factory=list)
+    current: int | None = None
+    elapsed_s: float = 0.0
+    estimate_total_s: float | None = None
+    prompt: str | None = Field(None, description="operator prompt while a step waits for confirmation")
+    hold_target_ned_m: Vec3 | None = None
+    hold_distance_m: float | None = None
+    wall: dict[str, Any] | None = Field(None, description="wall/target geometry for the dashboard drawing")
+
+
+class EventLevel(StrEnum):
+    debug = "debug"
+    info = "info"
+    warning = "warning"
+    error = "error"
+    critical = "critical"
+
+
+class Event(Msg):
+    t_s: float
+    level: EventLevel = EventLevel.info
+    source: str = Field(
+        description="vehicle, manipulator, servo, mission, safety, operator, link, supervisor"
+    )
+    kind: str = Field(description="short machine-readable name, e.g. 'mode_changed_externally'")
+    message: str
+    data: dict[str, Any] = Field(default_factory=dict)
+
+
+class SafetyAction(StrEnum):
+    none = "none"
+    pause_mission = "pause_mission"
+    retract_arm = "retract_arm"
+    hold = "hold"
+    return_to_launch = "return_to_launch"
+    land = "land"
+    stop_arm = "stop_arm"  # hold the last safe goal, no further motion
+
+
+class SafetyDecision(Msg):
+    t_s: float
+    rule: str
+    reason: str
+    actions: list[SafetyAction]
+    severity: EventLevel = EventLevel.critical
+
+
+class CommandKind(StrEnum):
+    pause = "pause"
+    resume = "resume"
+    abort = "abort"
+    confirm = "confirm"
+
+
+class OperatorCommand(Msg):
+    t_s: float | None = None
+    command: CommandKind
+    operator: str = "local"
+    step: int | None = Field(None, description="for confirm: the step being confirmed")
+
+
+class CommandReply(Msg):
+    command: CommandKind
+    accepted: bool
+    reason: str = ""
+
+
+# --- The envelope used on the live link (and nothing else): one JSON object per message. ---
+
+
+class StateMsg(Msg):
+    type: Literal["state"] = "state"
+    vehicle: VehicleState | None = None
+    manipulator: ManipulatorState | None = None
+    mission: MissionProgress | None = None
+
+
+class EventMsg(Msg):
+    type: Literal["event"] = "event"
+    event: Event
+
+
+class SafetyMsg(Msg):
+    type: Literal["safety"] = "safety"
+    decision: SafetyDecision
+
+
+class CommandMsg(Msg):
+    type: Literal["command"] = "command"
+    command: OperatorCommand
+
+
+class ReplyMsg(Msg):
+    type: Literal["reply"] = "reply"
+    reply: CommandReply
+
+
+class HelloMsg(Msg):
+    """First message of the server to a client: who it is and what the client may do."""
+
+    type: Literal["hello"] = "hello"
+    server: str = "tiltx-mission"
+    version: str
+    role: Literal["operator", "observer"]
+    mission: str | None = None
+
+
+LinkMessage = Annotated[
+    StateMsg | EventMsg | SafetyMsg | CommandMsg | ReplyMsg | HelloMsg, Field(discriminator="type")
+]

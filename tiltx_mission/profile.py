@@ -1,0 +1,287 @@
+"""The Tilt-X hardware profile: one pydantic model, one YAML file per build.
+
+The file is an edge of the program, so its fields carry human units in their names
+(``extension_max_mm``, ``tilt_max_deg``); the ``*_m`` / ``*_rad`` properties give the SI values
+that everything inside the code uses. Values that the paper does not give are placeholders: the
+shipped default profile (``profiles/tiltx_paper.yaml``) marks each of them ``# PLACEHOLDER``; measure
+them on your build and make a profile of your own (``--profile FILE``).
+
+Servo roles (the paper's actuators): ``tendon1..3`` = q1..q3 (tendon spools), ``tilt`` = q4 (worm
+gear to the hinge), ``telescope`` = q5 (spur pair to the leadscrew). Bus order everywhere is
+``SERVO_ROLES``.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from tiltx_mission.yamlio import load_model
+
+SERVO_ROLES: tuple[str, ...] = ("tendon1", "tendon2", "tendon3", "tilt", "telescope")
+"""Bus order of the five servos: q1, q2, q3 (tendons), q4 (tilt), q5 (telescope)."""
+
+DEFAULT_PROFILE_NAME = "tiltx_paper.yaml"
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class TiltPulley(_Model):
+    """Cable-1 path through pulley 2 (eq TiltPulley_CableLength), in the hinge's x–z plane.
+
+    Pulley 1 centre c1 = (x1, y1) is fixed on the hub; pulley 2 centre c2(α) = (r sin α, -r cos α)
+    turns with the tilt. C_tilt(α) = ‖c2(α) − c1‖."""
+
+    pulley1_x_mm: float
+    pulley1_y_mm: float
+    pulley2_radius_mm: float = Field(gt=0)
+
+    @property
+    def c1_m(self) -> tuple[float, float]:
+        return (self.pulley1_x_mm / 1000.0, self.pulley1_y_mm / 1000.0)
+
+    @property
+    def r_m(self) -> float:
+        return self.pulley2_radius_mm / 1000.0
+
+
+class HingeOffset(_Model):
+    """{U}→{H}: T_UH = T_x(H_x) · T_y(H_y) · T_z(−H_z) (eq UAVtoHinge), no rotation."""
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+
+    @property
+    def m(self) -> tuple[float, float, float]:
+        return (self.x_mm / 1000.0, self.y_mm / 1000.0, self.z_mm / 1000.0)
+
+
+class Geometry(_Model):
+    telescope_fixed_length_mm: float = Field(gt=0, description="s: fixed {B}→{T} offset")
+    extension_min_mm: float = Field(ge=0)
+    extension_max_mm: float = Field(gt=0)
+    tilt_min_deg: float = Field(ge=-10, le=100)
+    tilt_max_deg: float = Field(ge=-10, le=100)
+    section_length_mm: float = Field(gt=0, description="L: arc length of the continuum section")
+    section_diameter_mm: float = Field(gt=0)
+    cable_offset_mm: float = Field(gt=0, description="d: cable distance from the backbone")
+    cable_angles_deg: tuple[float, float, float] = Field(
+        description="angle of each cable about the section's z axis, from the section-base x axis"
+    )
+    tilt_pulley: TiltPulley
+    hinge_offset: HingeOffset
+
+    @model_validator(mode="after")
+    def _check(self) -> Geometry:
+        if self.extension_min_mm > self.extension_max_mm:
+            raise ValueError(
+                f"extension_min_mm ({self.extension_min_mm}) is above extension_max_mm ({self.extension_max_mm})"
+            )
+        if self.tilt_min_deg > self.tilt_max_deg:
+            raise ValueError(
+                f"tilt_min_deg ({self.tilt_min_deg}) is above tilt_max_deg ({self.tilt_max_deg})"
+            )
+        if 2 * self.cable_offset_mm > self.section_diameter_mm:
+            raise ValueError(
+                f"cable_offset_mm ({self.cable_offset_mm}) puts the cables outside the section "
+                f"(diameter {self.section_diameter_mm} mm)"
+            )
+        return self
+
+    @property
+    def s_m(self) -> float:
+        return self.telescope_fixed_length_mm / 1000.0
+
+    @property
+    def extension_range_m(self) -> tuple[float, float]:
+        return (self.extension_min_mm / 1000.0, self.extension_max_mm / 1000.0)
+
+    @property
+    def tilt_range_rad(self) -> tuple[float, float]:
+        return (math.radians(self.tilt_min_deg), math.radians(self.tilt_max_deg))
+
+    @property
+    def section_length_m(self) -> float:
+        return self.section_length_mm / 1000.0
+
+    @property
+    def cable_offset_m(self) -> float:
+        return self.cable_offset_mm / 1000.0
+
+    @property
+    def cable_angles_rad(self) -> tuple[float, float, float]:
+        a = self.cable_angles_deg
+        return (math.radians(a[0]), math.radians(a[1]), math.radians(a[2]))
+
+
+class Drives(_Model):
+    worm_ratio: float = Field(gt=0, description="N_w: motor turns per hinge turn (single-start worm)")
+    spur_ratio: float = Field(gt=0, description="N_t: leadscrew turns per motor turn")
+    leadscrew_pitch_mm: float = Field(gt=0, description="P: travel per leadscrew turn")
+    spool_radius_mm: tuple[float, float, float] = Field(description="r_c-motor_i of tendon spools 1..3")
+    tilt_sign: Literal[1, -1] = Field(1, description="+1 if a positive q4 raises the tilt angle")
+    telescope_sign: Literal[1, -1] = Field(1, description="+1 if a positive q5 extends the telescope")
+
+    @model_validator(mode="after")
+    def _check(self) -> Drives:
+        for i, r in enumerate(self.spool_radius_mm):
+            if r <= 0:
+                raise ValueError(f"spool_radius_mm[{i}] must be positive (got {r})")
+        return self
+
+    @property
+    def leadscrew_pitch_m(self) -> float:
+        return self.leadscrew_pitch_mm / 1000.0
+
+    @property
+    def spool_radius_m(self) -> tuple[float, float, float]:
+        r = self.spool_radius_mm
+        return (r[0] / 1000.0, r[1] / 1000.0, r[2] / 1000.0)
+
+
+class OperatingMode(StrEnum):
+    """Dynamixel Operating Mode (address 11) by name."""
+
+    position = "position"  # 3
+    extended_position = "extended_position"  # 4
+    current_based_position = "current_based_position"  # 5
+
+    @property
+    def register_value(self) -> int:
+        return {"position": 3, "extended_position": 4, "current_based_position": 5}[self.value]
+
+
+class ServoAxis(_Model):
+    id: int = Field(ge=0, le=252)
+    mode: OperatingMode
+    zero_offset_ticks: int = Field(0, description="Present Position (ticks) at the axis zero")
+    direction: Literal[1, -1] = 1
+    current_limit_ma: float = Field(gt=0, le=1750)
+    profile_velocity_rev_min: float = Field(gt=0, le=1000)
+    profile_acceleration_rev_min2: float = Field(ge=0)
+
+
+class Servos(_Model):
+    model_number: int = 1200
+    baud: int = Field(1_000_000)
+    return_delay_us: int = Field(0, ge=0, le=508)
+    bus_watchdog_ms: int = Field(100, ge=0, le=2540, description="0 disables; units of 20 ms on the wire")
+    tendon1: ServoAxis
+    tendon2: ServoAxis
+    tendon3: ServoAxis
+    tilt: ServoAxis
+    telescope: ServoAxis
+
+    @model_validator(mode="after")
+    def _check(self) -> Servos:
+        ids = [self.axis(r).id for r in SERVO_ROLES]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"servo ids must be distinct (repeated: {dup})")
+        if self.baud not in (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000):
+            raise ValueError(f"baud {self.baud} is not a Dynamixel XL330 baud rate")
+        if self.return_delay_us % 2:
+            raise ValueError("return_delay_us must be a multiple of 2 µs")
+        if self.bus_watchdog_ms % 20:
+            raise ValueError("bus_watchdog_ms must be a multiple of 20 ms")
+        return self
+
+    def axis(self, role: str) -> ServoAxis:
+        if role not in SERVO_ROLES:
+            raise KeyError(role)
+        axis: ServoAxis = getattr(self, role)
+        return axis
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(self.axis(r).id for r in SERVO_ROLES)
+
+
+class Limits(_Model):
+    max_curvature_per_m: float = Field(gt=0)
+    max_tendon_travel_mm: float = Field(gt=0, description="largest |Δl_i| a spool may take from zero")
+    tilt_speed_deg_s: float = Field(gt=0)
+    tilt_accel_deg_s2: float = Field(gt=0)
+    extension_speed_mm_s: float = Field(gt=0)
+    extension_accel_mm_s2: float = Field(gt=0)
+    curvature_rate_per_m_s: float = Field(gt=0)
+    curvature_accel_per_m_s2: float = Field(gt=0)
+    phi_rate_deg_s: float = Field(gt=0)
+    phi_accel_deg_s2: float = Field(gt=0)
+    tracking_error_deg: float = Field(gt=0, description="motor-angle tracking error that stops a move")
+    retract_speed_factor: float = Field(2.0, ge=1.0, le=5.0, description="speed-up of the failsafe retract")
+
+    @property
+    def max_curvature(self) -> float:
+        return self.max_curvature_per_m
+
+    @property
+    def max_tendon_travel_m(self) -> float:
+        return self.max_tendon_travel_mm / 1000.0
+
+
+class Airframe(_Model):
+    """The quadrotor around the arm, for clearance checks (X500 V2 with 1045 propellers)."""
+
+    name: str = "Holybro X500 V2"
+    wheelbase_radius_mm: float = Field(gt=0)
+    propeller_radius_mm: float = Field(gt=0)
+    motor_arm_angle_deg: float = Field(45.0, ge=0, lt=90, description="motor arms from body x (X frame: 45)")
+    min_wall_clearance_mm: float = Field(gt=0, description="propeller tips to a wall, at the least")
+
+    @property
+    def propeller_tip_radius_m(self) -> float:
+        """Hub centre to the farthest propeller tip (the paper's 250 + 127 = 377 mm)."""
+        return (self.wheelbase_radius_mm + self.propeller_radius_mm) / 1000.0
+
+    @property
+    def propeller_forward_extent_m(self) -> float:
+        """How far ahead of the hub (body +x) the propeller discs reach: r_wb·cos(arm) + r_prop."""
+        return (
+            self.wheelbase_radius_mm * math.cos(math.radians(self.motor_arm_angle_deg))
+            + self.propeller_radius_mm
+        ) / 1000.0
+
+    @property
+    def min_wall_clearance_m(self) -> float:
+        return self.min_wall_clearance_mm / 1000.0
+
+
+class HardwareProfile(_Model):
+    name: str
+    description: str = ""
+    geometry: Geometry
+    drives: Drives
+    servos: Servos
+    limits: Limits
+    airframe: Airframe
+
+
+def default_profile_path() -> Path:
+    return Path(str(resources.files("tiltx_mission") / "profiles" / DEFAULT_PROFILE_NAME))
+
+
+def load_profile(path: str | Path | None = None) -> HardwareProfile:
+    """Load a hardware profile (the shipped default when ``path`` is None).
+
+    Raises :class:`tiltx_mission.errors.ConfigError` naming file, line, column and key."""
+    return load_model(HardwareProfile, path if path is not None else default_profile_path())
+
+
+_DEFAULT: HardwareProfile | None = None
+
+
+def default_profile() -> HardwareProfile:
+    """The shipped default profile, loaded once."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = load_profile(None)
+    return _DEFAULT

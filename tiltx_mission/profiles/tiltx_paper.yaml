@@ -1,0 +1,76 @@
+# Tilt-X hardware profile: the build described in Uthayasooriyan et al., "Tilt-X: Enabling
+# Compliant Aerial Manipulation through a Tiltable-Extensible Continuum Manipulator".
+#
+# Every value marked PLACEHOLDER is NOT given by the paper: it is a plausible value for the build
+# so that the software runs. Measure it on your arm and keep your own copy of this file
+# (`tiltx-mission ... --profile my_arm.yaml`). Units are in the key names.
+name: tiltx-paper
+description: Tilt-X on a Holybro X500 V2, five XL330-M288-T on a U2D2 (paper build)
+
+geometry:
+  telescope_fixed_length_mm: 131        # s (paper)
+  extension_min_mm: 0                   # beta range (paper: 0-75 mm)
+  extension_max_mm: 75
+  tilt_min_deg: 0                       # alpha range (paper: 0 = down, 90 = forward)
+  tilt_max_deg: 90
+  section_length_mm: 200                # L  PLACEHOLDER (with hinge_offset.x_mm = 60 it matches the
+                                        #    paper's ~16 cm wall clearance at tilt 90, beta 75)
+  section_diameter_mm: 20               # paper
+  cable_offset_mm: 7                    # d  PLACEHOLDER (inside the 20 mm section)
+  cable_angles_deg: [0, 120, 240]       # three cables at 120 deg, cable 1 on section-base x (paper)
+  tilt_pulley:                          # cable-1 path through pulley 2 (eq TiltPulley_CableLength)
+    pulley1_x_mm: -12                   # c1 = (x1, y1)  PLACEHOLDER
+    pulley1_y_mm: 18                    #                PLACEHOLDER
+    pulley2_radius_mm: 10               # r              PLACEHOLDER
+  hinge_offset:                         # {U} -> {H}: T_x(Hx) T_y(Hy) T_z(-Hz)
+    x_mm: 60                            # PLACEHOLDER
+    y_mm: 0                             # PLACEHOLDER
+    z_mm: 40                            # PLACEHOLDER (hinge below the hub)
+
+drives:
+  worm_ratio: 35                        # N_w, single-start worm 35:1 (paper)
+  spur_ratio: 1.0                       # N_t leadscrew turns per motor turn  PLACEHOLDER
+  leadscrew_pitch_mm: 8                 # P  PLACEHOLDER (T8 lead 8 mm)
+  spool_radius_mm: [6, 6, 6]            # r_c-motor_i  PLACEHOLDER
+  tilt_sign: 1                          # PLACEHOLDER (check on the bench: +q4 raises the arm)
+  telescope_sign: 1                     # PLACEHOLDER (check on the bench: +q5 extends)
+
+servos:                                 # XL330-M288-T, Protocol 2.0
+  model_number: 1200
+  baud: 1000000
+  return_delay_us: 0
+  bus_watchdog_ms: 100                  # servos stop if the host is silent this long
+  tendon1:   {id: 1, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 900,
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 2000}
+  tendon2:   {id: 2, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 900,
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 2000}
+  tendon3:   {id: 3, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 900,
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 2000}
+  # Tilt worm: 90 deg of tilt is 8.75 motor turns, so a single-turn mode cannot cover it;
+  # current-based position keeps multi-turn range and caps the motor current, so a jam at an end
+  # stop cannot strip the 3D-printed worm. The worm is self-locking: holding needs no current.
+  tilt:      {id: 4, mode: current_based_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 600,
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 1500}
+  telescope: {id: 5, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 700,
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 1500}
+
+limits:
+  max_curvature_per_m: 7.5              # bend angle kappa*L up to ~86 deg  PLACEHOLDER
+  max_tendon_travel_mm: 110             # PLACEHOLDER
+  tilt_speed_deg_s: 10                  # XL330 ~103 rev/min no-load through 35:1 is ~17 deg/s
+  tilt_accel_deg_s2: 20
+  extension_speed_mm_s: 10              # ~103 rev/min x 8 mm lead is ~13 mm/s
+  extension_accel_mm_s2: 20
+  curvature_rate_per_m_s: 4
+  curvature_accel_per_m_s2: 10
+  phi_rate_deg_s: 60
+  phi_accel_deg_s2: 120
+  tracking_error_deg: 25                # motor-shaft angle, commanded vs measured
+  retract_speed_factor: 1.5             # failsafe retract runs this much faster than normal moves
+
+airframe:
+  name: Holybro X500 V2
+  wheelbase_radius_mm: 250              # paper
+  propeller_radius_mm: 127              # 1045 propeller (paper)
+  motor_arm_angle_deg: 45               # X frame
+  min_wall_clearance_mm: 100            # propeller tips to a wall, at the least

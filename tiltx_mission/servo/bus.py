@@ -1,0 +1,108 @@
+"""The servo-bus interface: the one boundary between the arm's logic and its five servos.
+
+Like python-can's ``BusABC``: one small abstract class, and backends behind it. The real backend
+(:mod:`tiltx_mission.servo.dynamixel`) talks Protocol 2.0 through dynamixel-sdk to a U2D2 — or,
+for simulation, to the emulator on a pseudo-terminal (same code, other port). Above this
+interface nothing knows which one it has.
+
+Units: positions are motor-shaft angles in radians (Present Position ticks × 2π/4096, signed,
+multi-turn), velocities rad/s, currents A, temperatures °C, voltages V. Ids are Dynamixel ids.
+Zero offsets and directions of the axes (profile ``servos.*.zero_offset_ticks``, ``direction``)
+are applied above this layer, by the manipulator controller.
+
+All methods are coroutines; a backend does its port I/O on one owner thread, so the event loop
+never blocks on the bus and nothing else touches the port.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from tiltx_mission.errors import HardwareError
+
+
+@dataclass(frozen=True)
+class ServoInfo:
+    id: int
+    model_number: int
+    firmware: int
+
+
+@dataclass(frozen=True)
+class ServoReading:
+    """One servo's state from one read transaction."""
+
+    id: int
+    position_rad: float
+    velocity_rad_s: float
+    current_a: float
+    temperature_c: float
+    voltage_v: float
+    hardware_error: int  # Hardware Error Status (70) bits
+    alert: bool  # the alert bit (0x80) of the status packet's error byte
+    moving: bool
+    t_s: float  # monotonic time of the read
+
+
+class BusError(HardwareError):
+    """Base class of servo-bus failures."""
+
+
+class BusTimeout(BusError):
+    """No status packet in time (COMM_RX_TIMEOUT): unplugged, unpowered or wrong baud."""
+
+
+class BusCorrupt(BusError):
+    """A status packet with a bad CRC or cut short (COMM_RX_CORRUPT)."""
+
+
+class ServoMissing(BusError):
+    """A servo that should be on the bus does not answer."""
+
+    def __init__(self, ids: Iterable[int], message: str | None = None) -> None:
+        self.ids = tuple(ids)
+        super().__init__(message or f"servo(s) {list(self.ids)} not answering")
+
+
+class ServoHardwareError(BusError):
+    """A servo reports a hardware error (register 70: overload, overheating, voltage, ...)."""
+
+    def __init__(self, id: int, bits: int, message: str | None = None) -> None:
+        self.id = id
+        self.bits = bits
+        super().__init__(message or f"servo {id} hardware error 0x{bits:02x}")
+
+
+class ServoBus(abc.ABC):
+    """Five servos on one bus. Lifecycle: open → configure → torque on → (write/read)* → close."""
+
+    @abc.abstractmethod
+    async def open(self) -> None: ...
+
+    @abc.abstractmethod
+    async def close(self) -> None: ...
+
+    @abc.abstractmethod
+    async def scan(self, ids: Iterable[int] | None = None) -> list[ServoInfo]:
+        """Ping ``ids`` (all when None) and return those that answer."""
+
+    @abc.abstractmethod
+    async def configure(self) -> None:
+        """Check model numbers and write modes, limits, profiles, return delay, watchdog."""
+
+    @abc.abstractmethod
+    async def set_torque(self, enabled: bool, ids: Iterable[int] | None = None) -> None: ...
+
+    @abc.abstractmethod
+    async def write_goals(self, goals_rad: Mapping[int, float]) -> None:
+        """Goal positions of all servos in one transaction (sync write)."""
+
+    @abc.abstractmethod
+    async def read_states(self) -> dict[int, ServoReading]:
+        """State of all servos in one transaction (sync or fast sync read)."""
+
+    @abc.abstractmethod
+    async def reboot(self, id: int, restore_multiturn: bool = True) -> None:
+        """Reboot one servo (clears a hardware error); restore its multi-turn position."""
