@@ -117,9 +117,7 @@ class ManipulatorState(Msg):
     tip_position_u_m: Vec3 | None = Field(None, description="tip {E} in {U} from FK of measured angles")
     tip_q_u: Quat | None = None
     tip_position_ned_m: Vec3 | None = None
-    tracking_error_rad: float | None = Field(
-        None, description="largest motor-angle error, commanded - measured"
-    )
+    tracking_error_rad: float | None = Field(None, description="largest motor-angle error, commanded - measured")
     fault: str | None = None
     servos: list[ServoState] = Field(default_factory=list)
     stowed: bool = False
@@ -181,9 +179,7 @@ class EventLevel(StrEnum):
 class Event(Msg):
     t_s: float
     level: EventLevel = EventLevel.info
-    source: str = Field(
-        description="vehicle, manipulator, servo, mission, safety, operator, link, supervisor"
-    )
+    source: str = Field(description="vehicle, manipulator, servo, mission, safety, operator, link, supervisor")
     kind: str = Field(description="short machine-readable name, e.g. 'mode_changed_externally'")
     message: str
     data: dict[str, Any] = Field(default_factory=dict)
@@ -267,6 +263,4 @@ class HelloMsg(Msg):
     mission: str | None = None
 
 
-LinkMessage = Annotated[
-    StateMsg | EventMsg | SafetyMsg | CommandMsg | ReplyMsg | HelloMsg, Field(discriminator="type")
-]
+LinkMessage = Annotated[StateMsg | EventMsg | SafetyMsg | CommandMsg | ReplyMsg | HelloMsg, Field(discriminator="type")]

@@ -86,9 +86,7 @@ class Geometry(_Model):
                 f"extension_min_mm ({self.extension_min_mm}) is above extension_max_mm ({self.extension_max_mm})"
             )
         if self.tilt_min_deg > self.tilt_max_deg:
-            raise ValueError(
-                f"tilt_min_deg ({self.tilt_min_deg}) is above tilt_max_deg ({self.tilt_max_deg})"
-            )
+            raise ValueError(f"tilt_min_deg ({self.tilt_min_deg}) is above tilt_max_deg ({self.tilt_max_deg})")
         if 2 * self.cable_offset_mm > self.section_diameter_mm:
             raise ValueError(
                 f"cable_offset_mm ({self.cable_offset_mm}) puts the cables outside the section "
@@ -246,8 +244,7 @@ class Airframe(_Model):
     def propeller_forward_extent_m(self) -> float:
         """How far ahead of the hub (body +x) the propeller discs reach: r_wb·cos(arm) + r_prop."""
         return (
-            self.wheelbase_radius_mm * math.cos(math.radians(self.motor_arm_angle_deg))
-            + self.propeller_radius_mm
+            self.wheelbase_radius_mm * math.cos(math.radians(self.motor_arm_angle_deg)) + self.propeller_radius_mm
         ) / 1000.0
 
     @property

@@ -53,8 +53,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Print the JSON schema of a file format or message (mission, profile, VehicleState, ...), "
         "for editor validation (e.g. yaml-language-server) and other tools.",
     )
-    p.add_argument(
-        "which", nargs="?", default="mission", help="mission (default), profile, or a message name"
-    )
+    p.add_argument("which", nargs="?", default="mission", help="mission (default), profile, or a message name")
     p.add_argument("--out", metavar="FILE", help="write to FILE instead of standard output")
     p.set_defaults(func=run)
