@@ -264,3 +264,58 @@ class HelloMsg(Msg):
 
 
 LinkMessage = Annotated[StateMsg | EventMsg | SafetyMsg | CommandMsg | ReplyMsg | HelloMsg, Field(discriminator="type")]
+
+
+class ServoStates(Msg):
+    """All five servos from one read transaction (flight-log channel ``/servo/states``)."""
+
+    t_s: float
+    servos: list[ServoState]
+
+
+class BenchSample(Msg):
+    """One held sample point of a bench or flight experiment, with the labels the analysis groups
+    by (flight-log channel ``/bench/samples``). Written when the hold of the point ends."""
+
+    t_start_s: float
+    t_end_s: float
+    experiment: str = Field(description="e.g. 'exp1', 'exp2', 'flight1'")
+    condition: str = Field("propellers_off", description="propellers_off, free, wall, ground")
+    slice: int
+    point_id: str = Field(description="P1, P2, ... as in the paper's figures")
+    repeat: int
+    tilt_deg: float
+    extension_mm: float
+    throttle: float = Field(0.0, description="0..1")
+    commanded: ArmConfig
+    model_tip_position_u_m: Vec3
+    model_tip_q_u: Quat
+    tendon_deltas_m: tuple[float, float, float] | None = None
+
+
+class MocapPose(Msg):
+    """A ground-truth pose of one of the paper's frames from motion capture (``/mocap/poses``).
+
+    ``frame`` is U, H, B, T or E; the pose is in the mocap world frame (Motive: y up unless the
+    source says otherwise, see :mod:`tiltx_mission.mocap`)."""
+
+    t_s: float
+    frame: Literal["U", "H", "B", "T", "E"]
+    position_m: Vec3
+    q: Quat
+    tracking_valid: bool = True
+    source: str = "natnet"
+
+
+TOPICS: dict[str, type[Msg]] = {
+    "/vehicle/state": VehicleState,
+    "/manipulator/state": ManipulatorState,
+    "/servo/states": ServoStates,
+    "/mission/progress": MissionProgress,
+    "/mission/events": Event,
+    "/safety/decisions": SafetyDecision,
+    "/operator/commands": OperatorCommand,
+    "/bench/samples": BenchSample,
+    "/mocap/poses": MocapPose,
+}
+"""Flight-log channels (MCAP, message encoding ``json``, schema encoding ``jsonschema``)."""
