@@ -63,6 +63,8 @@ def position_of(data: Any, loc: Sequence[int | str]) -> tuple[int, int] | None:
     if isinstance(node, CommentedMap | CommentedSeq):
         best = (node.lc.line + 1, node.lc.col + 1)
     for key in loc:
+        if isinstance(node, CommentedMap) and key not in node and any(node.get(t) == key for t in TAG_KEYS):
+            continue
         if isinstance(node, CommentedMap) and key in node:
             try:
                 line, col = node.lc.key(key)
@@ -92,27 +94,113 @@ def format_loc(loc: Sequence[int | str]) -> str:
     return out or "(top level)"
 
 
-def _clean_loc(loc: Sequence[int | str]) -> list[int | str]:
-    # Drop pydantic's discriminator tags (e.g. 'tilt' in steps.3.tilt.angle_deg) that are not keys
-    # of the file. They are recognisable because they are strings following an int index whose
-    # node has no such key; position_of copes either way, format keeps them readable.
-    return list(loc)
+TAG_KEYS = ("do",)
+"""Keys whose value selects the model of a mapping (pydantic discriminators): pydantic puts the
+value into error locations (``steps.3.tilt.tilt_deg``); it is not a key of the file."""
+
+UNITS = {
+    "m": "metres",
+    "mm": "millimetres",
+    "deg": "degrees",
+    "rad": "radians",
+    "s": "seconds",
+    "ms": "milliseconds",
+    "per_m": "1/metre",
+    "m_s": "metres per second",
+    "percent": "percent",
+    "ned_m": "metres, local NED",
+    "u_mm": "millimetres, vehicle frame {U}",
+}
 
 
-def explain_validation_error(exc: ValidationError, data: Any, source: str) -> list[str]:
+def clean_loc(data: Any, loc: Sequence[int | str]) -> list[int | str]:
+    """Drop discriminator tags from a pydantic error location, so it names keys of the file."""
+    out: list[int | str] = []
+    node = data
+    for part in loc:
+        if isinstance(node, dict) and isinstance(part, str) and part not in node:
+            if any(node.get(t) == part for t in TAG_KEYS):
+                continue
+            out.append(part)
+            node = None
+            continue
+        out.append(part)
+        if isinstance(node, dict):
+            node = node.get(part)
+        elif isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
+            node = node[part]
+        else:
+            node = None
+    return out
+
+
+def _split_unit(key: str) -> tuple[str, str | None]:
+    for unit in sorted(UNITS, key=len, reverse=True):
+        if key.endswith("_" + unit):
+            return key[: -len(unit) - 1], unit
+    return key, None
+
+
+def model_keys(model: Any, seen: set[int] | None = None) -> set[str]:
+    """All field names reachable from a pydantic model (through unions, lists, dicts)."""
+    import typing
+
+    seen = seen if seen is not None else set()
+    keys: set[str] = set()
+
+    def visit(tp: Any) -> None:
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            if id(tp) in seen:
+                return
+            seen.add(id(tp))
+            for name, f in tp.model_fields.items():
+                keys.add(name)
+                visit(f.annotation)
+            return
+        for arg in typing.get_args(tp):
+            visit(arg)
+
+    visit(model)
+    return keys
+
+
+def unit_hint(key: str, known: set[str]) -> str | None:
+    """For an unknown key like ``extension_m``: the known key with the same name in another unit."""
+    stem, unit = _split_unit(key)
+    for k in sorted(known):
+        s2, u2 = _split_unit(k)
+        if s2 == stem and u2 != unit and u2 is not None:
+            return f"wrong unit: the key is {k} ({UNITS[u2]})"
+    return None
+
+
+def explain_validation_error(
+    exc: ValidationError, data: Any, source: str, known_keys: set[str] | None = None
+) -> list[str]:
     lines: list[str] = []
     for err in exc.errors(include_url=False):
-        loc = _clean_loc(err.get("loc", ()))
+        loc = clean_loc(data, err.get("loc", ()))
         pos = position_of(data, loc)
         where = f"{source}:{pos[0]}:{pos[1]}" if pos else source
         msg = err.get("msg", "invalid value")
-        if err.get("type") == "extra_forbidden":
-            msg = "unknown key (not part of the schema; check spelling and units)"
-        elif err.get("type") == "missing":
+        etype = err.get("type")
+        if etype == "extra_forbidden":
+            hint = unit_hint(str(loc[-1]), known_keys) if (known_keys and loc) else None
+            msg = hint or "unknown key (not part of the schema; check the spelling)"
+        elif etype == "missing":
             msg = "required key is missing"
+        elif etype == "union_tag_invalid":
+            ctx = err.get("ctx") or {}
+            msg = f"unknown step kind {ctx.get('tag')!r}; expected one of {ctx.get('expected_tags')}"
+        elif etype == "union_tag_not_found":
+            msg = "each step needs a 'do:' key naming its kind"
+        elif msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
         inp = err.get("input")
         shown = ""
-        if err.get("type") not in ("missing", "extra_forbidden") and not isinstance(inp, dict | list):
+        if etype not in ("missing", "extra_forbidden", "union_tag_invalid", "union_tag_not_found") and not isinstance(
+            inp, dict | list
+        ):
             shown = f" (got {inp!r})"
         lines.append(f"{where}: {format_loc(loc)}: {msg}{shown}")
     return lines
@@ -131,7 +219,7 @@ def validate_data(model: type[M], data: Any, source: str, context: dict[str, Any
     try:
         return model.model_validate(to_plain(data), context=context)
     except ValidationError as exc:
-        problems = explain_validation_error(exc, data, source)
+        problems = explain_validation_error(exc, data, source, model_keys(model))
         raise ConfigError(problems[0], problems) from None
 
 
