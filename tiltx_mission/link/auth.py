@@ -1,0 +1,125 @@
+"""Who may connect to the supervisor link, and with which rights.
+
+Rules (tested in tests/link):
+
+* The server binds to loopback (127.0.0.1) by default. Binding to any other address (a LAN
+  interface, ``0.0.0.0``, ``::``) needs an operator token file; without one the server refuses to
+  start (:class:`~tiltx_mission.errors.UserError`).
+* A token file holds one secret on its first non-empty line (whitespace around it is ignored).
+  An empty file is an error. A file that others than its owner can read is accepted with a
+  warning (``chmod 600`` it).
+* With no token file at all (only possible on loopback) every client is an operator.
+  As soon as a token file is configured, every client must present a valid token: the operator
+  token gives the ``operator`` role (may command), the observer token the ``observer`` role
+  (state only; its commands are refused with a reply).
+* The client sends the token in the opening handshake, as ``Authorization: Bearer <token>``.
+  A missing or wrong token is answered with HTTP 401 and the connection closes before any link
+  message is sent; the attempt is reported (server ``on_event``) and logged.
+* Requests that carry an ``Origin`` header (i.e. from a web browser) are refused, so a web page
+  open on the ground station cannot drive a token-less loopback link.
+
+Tokens are compared in constant time (:func:`hmac.compare_digest`).
+"""
+
+from __future__ import annotations
+
+import hmac
+import ipaddress
+import logging
+import os
+import secrets
+import stat
+from pathlib import Path
+
+from tiltx_mission.errors import UserError
+from tiltx_mission.link.source import Role
+
+log = logging.getLogger(__name__)
+
+AUTH_HEADER = "Authorization"
+BEARER = "Bearer "
+
+
+def is_loopback(host: str) -> bool:
+    """True if binding ``host`` only accepts connections from this machine."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def read_token_file(path: str | Path, *, what: str = "token file") -> str:
+    """The secret in ``path``; :class:`UserError` naming the file if it is missing or empty."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{what} {p}: no such file") from None
+    except OSError as exc:
+        raise UserError(f"{what} {p}: cannot read it ({exc.strerror or exc})") from None
+    token = next((line.strip() for line in text.splitlines() if line.strip()), "")
+    if not token:
+        raise UserError(f"{what} {p}: the file is empty; put the secret on its first line")
+    try:
+        mode = p.stat().st_mode
+    except OSError:  # pragma: no cover - raced with a delete
+        mode = 0
+    if mode & (stat.S_IRGRP | stat.S_IROTH):
+        log.warning("%s %s is readable by other users; run chmod 600 %s", what, p, p)
+    return token
+
+
+def write_token_file(path: str | Path, token: str | None = None) -> str:
+    """Create ``path`` (mode 600) holding a new random token (or ``token``); return the token."""
+    token = token or secrets.token_urlsafe(32)
+    p = Path(path)
+    fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(token + "\n")
+    os.chmod(p, 0o600)
+    return token
+
+
+class Authenticator:
+    """Decides the role of a client from the ``Authorization`` header value (or None)."""
+
+    def __init__(self, operator_token: str | None, observer_token: str | None) -> None:
+        if operator_token is not None and observer_token is not None and operator_token == observer_token:
+            raise UserError("the operator and observer token files hold the same secret; use two different secrets")
+        self._operator = operator_token
+        self._observer = observer_token
+
+    @property
+    def open(self) -> bool:
+        """No token configured: every client is an operator (loopback only)."""
+        return self._operator is None and self._observer is None
+
+    def role_for(self, authorization: str | None) -> tuple[Role | None, str]:
+        """(role, reason): role None means refused, and reason says why."""
+        if self.open:
+            return "operator", "no token required on loopback"
+        if authorization is None:
+            return None, "missing token"
+        if not authorization.startswith(BEARER):
+            return None, "malformed Authorization header (expected 'Bearer <token>')"
+        given = authorization[len(BEARER) :].strip().encode("utf-8", "surrogateescape")
+        # Compare against both secrets every time so timing says nothing about which matched.
+        op = self._operator is not None and hmac.compare_digest(given, self._operator.encode())
+        ob = self._observer is not None and hmac.compare_digest(given, self._observer.encode())
+        if op:
+            return "operator", "operator token"
+        if ob:
+            return "observer", "observer token"
+        return None, "wrong token"
+
+
+def check_bind(host: str, operator_token_file: Path | None) -> None:
+    """Refuse a non-loopback bind without an operator token file (clear error)."""
+    if not is_loopback(host) and operator_token_file is None:
+        raise UserError(
+            f"refusing to listen on {host!r} without a token: only loopback (127.0.0.1) may be used "
+            "without one; pass a token file (e.g. --link-token-file FILE, create it with "
+            "`python -c 'import secrets; print(secrets.token_urlsafe(32))' > FILE; chmod 600 FILE`)"
+        )

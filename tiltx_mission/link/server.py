@@ -1,0 +1,475 @@
+"""The supervisor's side of the link: a WebSocket server that fans the supervisor's state out to
+dashboards and hands their commands to the supervisor.
+
+Protocol: one JSON object per WebSocket text frame, each a :data:`tiltx_mission.messages.LinkMessage`
+(discriminated by ``type``). Server → client: ``hello`` first (the client's role), then the latest
+full ``state`` (if any), the recent ``event``/``safety`` backlog, then everything published, and
+a ``reply`` to each command. Client → server: only ``command`` messages. Authentication and roles:
+:mod:`tiltx_mission.link.auth`.
+
+Guarantees towards the supervisor: :meth:`LinkServer.publish` is synchronous and never waits (it
+must be called from the event loop's thread); a slow client gets coalesced state (see
+:class:`~tiltx_mission.link.source.Outbox`); a client whose sends stall longer than
+``send_timeout_s`` is disconnected; a client that disconnects, misbehaves or is refused never
+stops or delays anything else. Each command runs in its own task, so a slow command handler
+cannot hold up an abort from the same or another operator.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import http
+import itertools
+import logging
+import time
+import weakref
+from collections import deque
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import TypeAdapter, ValidationError
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from tiltx_mission import __version__
+from tiltx_mission.link.auth import AUTH_HEADER, Authenticator, check_bind, read_token_file
+from tiltx_mission.link.source import LocalSource, Outbox, Role, merge_state
+from tiltx_mission.messages import (
+    CommandMsg,
+    CommandReply,
+    Event,
+    EventLevel,
+    EventMsg,
+    HelloMsg,
+    LinkMessage,
+    ManipulatorState,
+    MissionProgress,
+    OperatorCommand,
+    ReplyMsg,
+    SafetyDecision,
+    SafetyMsg,
+    StateMsg,
+    VehicleState,
+)
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+"""The port ``tiltx-mission monitor`` connects to when no URL is given."""
+
+CommandHandler = Callable[[OperatorCommand, str], Awaitable[CommandReply]]
+"""``on_command(command, client)``: ``client`` names the sender, e.g. ``operator@127.0.0.1:50312``."""
+
+_LINK_ADAPTER: TypeAdapter[Any] = TypeAdapter(LinkMessage)
+MAX_COMMANDS_IN_FLIGHT = 8
+
+
+def parse_link_message(text: str | bytes) -> Any:
+    """One link message from its JSON text (raises pydantic ValidationError)."""
+    return _LINK_ADAPTER.validate_json(text)
+
+
+@dataclass
+class ClientInfo:
+    """A connected subscriber, as :attr:`LinkServer.clients` reports it."""
+
+    name: str
+    role: Role
+    peer: str
+    connected_at: float
+    outbox: Outbox = field(repr=False)
+    commands_in_flight: int = 0
+
+    @property
+    def dropped(self) -> int:
+        return self.outbox.dropped
+
+
+class LinkServer:
+    """WebSocket link server embedded in the supervisor.
+
+    ``token_file`` holds the operator secret, ``observer_token_file`` the observer secret (see
+    :mod:`tiltx_mission.link.auth`). ``on_command`` is awaited for every command of an operator
+    and must return the reply (it should decide quickly; long work belongs in the supervisor's
+    own tasks). ``on_event`` receives the link's own events (clients connecting and leaving,
+    refused attempts, refused commands, bad messages) as :class:`~tiltx_mission.messages.Event`
+    with ``source="link"``, timed by ``clock`` (the supervisor's clock; default: seconds since
+    the server was made) — write them to the flight log and publish them if wanted; they are
+    also logged with :mod:`logging`.
+    """
+
+    def __init__(
+        self,
+        host: str = DEFAULT_HOST,
+        port: int = 0,
+        token_file: Path | str | None = None,
+        observer_token_file: Path | str | None = None,
+        on_command: CommandHandler | None = None,
+        *,
+        on_event: Callable[[Event], None] | None = None,
+        clock: Callable[[], float] | None = None,
+        mission_name: str | None = None,
+        backlog: int = 200,
+        max_queue: int = 1000,
+        send_timeout_s: float = 10.0,
+        ping_interval_s: float | None = 5.0,
+        ping_timeout_s: float | None = 10.0,
+    ) -> None:
+        self.host = host
+        self.requested_port = port
+        tf = Path(token_file) if token_file is not None else None
+        check_bind(host, tf)
+        operator_token = read_token_file(tf, what="operator token file") if tf is not None else None
+        observer_token = (
+            read_token_file(observer_token_file, what="observer token file")
+            if observer_token_file is not None
+            else None
+        )
+        self._auth = Authenticator(operator_token, observer_token)
+        self.on_command = on_command
+        self.on_event = on_event
+        t0 = time.monotonic()
+        self._clock = clock or (lambda: time.monotonic() - t0)
+        self.mission_name = mission_name
+        self.max_queue = max_queue
+        self.send_timeout_s = send_timeout_s
+        self.ping_interval_s = ping_interval_s
+        self.ping_timeout_s = ping_timeout_s
+        self.latest_state: StateMsg | None = None
+        self._backlog: deque[EventMsg | SafetyMsg] = deque(maxlen=backlog)
+        self._server: Server | None = None
+        self._port: int | None = None
+        self._roles: weakref.WeakKeyDictionary[ServerConnection, Role] = weakref.WeakKeyDictionary()
+        self._subscribers: dict[object, ClientInfo] = {}
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._names = itertools.count(1)
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> int:
+        """Start listening; returns the bound port (useful with ``port=0``)."""
+        if self._server is not None:
+            raise RuntimeError("LinkServer already started")
+        self._server = await serve(
+            self._handle_connection,
+            self.host,
+            self.requested_port,
+            process_request=self._process_request,
+            ping_interval=self.ping_interval_s,
+            ping_timeout=self.ping_timeout_s,
+            close_timeout=2.0,
+            max_size=2**16,  # clients only send small commands
+            compression=None,
+        )
+        self._port = int(self._server.sockets[0].getsockname()[1])
+        log.info("link listening on ws://%s:%d", self.host, self._port)
+        return self._port
+
+    @property
+    def port(self) -> int:
+        if self._port is None:
+            raise RuntimeError("LinkServer not started")
+        return self._port
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"ws://{host}:{self.port}"
+
+    async def stop(self) -> None:
+        """Close every connection (code 1001 going away) and stop listening. Local sources end."""
+        for sub, info in list(self._subscribers.items()):
+            if isinstance(sub, LocalSource):
+                await sub.close()
+            else:
+                info.outbox.close()
+        if self._server is not None:
+            self._server.close(close_connections=True)
+            await self._server.wait_closed()
+            self._server = None
+        for task in list(self._tasks):
+            task.cancel()
+        for task in list(self._tasks):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+    async def __aenter__(self) -> LinkServer:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    @property
+    def clients(self) -> list[ClientInfo]:
+        """Everything subscribed right now (WebSocket clients and local sources)."""
+        return list(self._subscribers.values())
+
+    # ------------------------------------------------------------------ publishing
+    def publish(
+        self,
+        msg: StateMsg
+        | EventMsg
+        | SafetyMsg
+        | VehicleState
+        | ManipulatorState
+        | MissionProgress
+        | Event
+        | SafetyDecision,
+    ) -> None:
+        """Send ``msg`` to every subscriber. Never blocks; call it from the event loop's thread.
+
+        Takes the link envelopes (``StateMsg``, ``EventMsg``, ``SafetyMsg``) or the bare models
+        (``VehicleState``, ``ManipulatorState``, ``MissionProgress`` → a partial ``StateMsg``;
+        ``Event``; ``SafetyDecision``). A partial state updates only the parts it carries; the
+        merged latest state is what a newly connected client gets first."""
+        env = _envelope(msg)
+        if isinstance(env, StateMsg):
+            self.latest_state = env if self.latest_state is None else merge_state(self.latest_state, env)
+            if env.mission is not None:
+                self.mission_name = env.mission.mission
+        else:
+            self._backlog.append(env)
+        for info in list(self._subscribers.values()):
+            before = info.outbox.dropped
+            info.outbox.put(env)
+            if info.outbox.dropped != before and info.outbox.dropped in (1, 10, 100, 1000, 10000):
+                self._emit(
+                    EventLevel.warning,
+                    "client_slow",
+                    f"link client {info.name} is too slow: {info.outbox.dropped} events dropped for it",
+                    client=info.name,
+                    dropped=info.outbox.dropped,
+                )
+
+    def publish_state(
+        self,
+        vehicle: VehicleState | None = None,
+        manipulator: ManipulatorState | None = None,
+        mission: MissionProgress | None = None,
+    ) -> None:
+        self.publish(StateMsg(vehicle=vehicle, manipulator=manipulator, mission=mission))
+
+    def publish_event(self, event: Event) -> None:
+        self.publish(EventMsg(event=event))
+
+    def publish_safety(self, decision: SafetyDecision) -> None:
+        self.publish(SafetyMsg(decision=decision))
+
+    def local_source(self, role: Role = "operator", name: str = "local") -> LocalSource:
+        """An in-process subscriber (``run --tui``) that sees exactly what a remote client sees."""
+        holder: dict[str, ClientInfo] = {}
+
+        async def handle(cmd: OperatorCommand) -> CommandReply:
+            return await self._run_command(holder["info"], cmd)
+
+        src = LocalSource(role, handle, self._remove_local, max_items=self.max_queue)
+        info = ClientInfo(name=f"{role}@{name}", role=role, peer=name, connected_at=self._clock(), outbox=src.outbox)
+        holder["info"] = info
+        self._subscribe(src, info)
+        return src
+
+    # ------------------------------------------------------------------ internals
+    def _emit(self, level: EventLevel, kind: str, message: str, **data: Any) -> None:
+        log.log(_LOG_LEVELS[level], "%s", message)
+        if self.on_event is not None:
+            try:
+                self.on_event(
+                    Event(t_s=self._clock(), level=level, source="link", kind=kind, message=message, data=data)
+                )
+            except Exception:  # the link must not die of its observer
+                log.exception("link on_event callback failed")
+
+    def _subscribe(self, key: object, info: ClientInfo) -> None:
+        # One synchronous block: nothing published can slip between the greeting and the fan-out.
+        info.outbox.put(HelloMsg(version=__version__, role=info.role, mission=self.mission_name))
+        if self.latest_state is not None:
+            info.outbox.put(self.latest_state)
+        for item in self._backlog:
+            info.outbox.put(item)
+        self._subscribers[key] = info
+
+    def _remove_local(self, src: LocalSource) -> None:
+        self._subscribers.pop(src, None)
+
+    def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
+        peer = _peer(conn)
+        headers: Headers = request.headers
+        if "Origin" in headers:
+            self._emit(
+                EventLevel.warning,
+                "auth_refused",
+                f"refused a link connection from {peer}: browser request (Origin {headers['Origin']!r})",
+                peer=peer,
+                reason="browser origin",
+            )
+            return conn.respond(http.HTTPStatus.FORBIDDEN, "browser connections are not allowed\n")
+        role, reason = self._auth.role_for(headers.get(AUTH_HEADER))
+        if role is None:
+            self._emit(
+                EventLevel.warning,
+                "auth_refused",
+                f"refused a link connection from {peer}: {reason}",
+                peer=peer,
+                reason=reason,
+            )
+            return conn.respond(http.HTTPStatus.UNAUTHORIZED, "unauthorized\n")
+        self._roles[conn] = role
+        return None
+
+    async def _handle_connection(self, ws: ServerConnection) -> None:
+        role = self._roles.pop(ws, None)
+        if role is None:  # pragma: no cover - process_request always runs first
+            await ws.close(1008, "not authenticated")
+            return
+        peer = _peer(ws)
+        info = ClientInfo(
+            name=f"{role}@{peer}#{next(self._names)}",
+            role=role,
+            peer=peer,
+            connected_at=self._clock(),
+            outbox=Outbox(self.max_queue),
+        )
+        self._subscribe(ws, info)
+        self._emit(
+            EventLevel.info, "client_connected", f"link client {info.name} connected", client=info.name, role=role
+        )
+        sender = asyncio.create_task(self._send_loop(ws, info), name=f"link-send-{info.name}")
+        reason = "closed"
+        try:
+            async for raw in ws:
+                self._on_client_message(info, raw)
+        except ConnectionClosed as exc:
+            reason = f"connection lost ({exc.rcvd.code if exc.rcvd else 'no close frame'})"
+        finally:
+            self._subscribers.pop(ws, None)
+            info.outbox.close()
+            sender.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await sender
+            self._emit(
+                EventLevel.info,
+                "client_disconnected",
+                f"link client {info.name} disconnected ({reason})",
+                client=info.name,
+                reason=reason,
+            )
+
+    async def _send_loop(self, ws: ServerConnection, info: ClientInfo) -> None:
+        while True:
+            item = await info.outbox.get()
+            if item is None:
+                return
+            assert hasattr(item, "model_dump_json")
+            text = item.model_dump_json()
+            try:
+                async with asyncio.timeout(self.send_timeout_s):
+                    await ws.send(text)
+            except TimeoutError:
+                self._emit(
+                    EventLevel.warning,
+                    "client_stalled",
+                    f"link client {info.name} stalled for {self.send_timeout_s:g} s; disconnecting it",
+                    client=info.name,
+                )
+                ws.transport.abort()
+                return
+            except ConnectionClosed:
+                return
+
+    def _on_client_message(self, info: ClientInfo, raw: str | bytes) -> None:
+        try:
+            msg = parse_link_message(raw)
+        except ValidationError as exc:
+            self._emit(
+                EventLevel.warning,
+                "bad_message",
+                f"link client {info.name} sent an invalid message ({exc.error_count()} errors); ignored",
+                client=info.name,
+            )
+            return
+        if not isinstance(msg, CommandMsg):
+            self._emit(
+                EventLevel.warning,
+                "bad_message",
+                f"link client {info.name} sent a {msg.type!r} message; clients may only send commands",
+                client=info.name,
+            )
+            return
+        if info.commands_in_flight >= MAX_COMMANDS_IN_FLIGHT:
+            info.outbox.put(
+                ReplyMsg(
+                    reply=CommandReply(
+                        command=msg.command.command, accepted=False, reason="too many commands waiting for a reply"
+                    )
+                )
+            )
+            return
+        info.commands_in_flight += 1
+        task = asyncio.create_task(self._command_task(info, msg.command))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _command_task(self, info: ClientInfo, cmd: OperatorCommand) -> None:
+        try:
+            reply = await self._run_command(info, cmd)
+        finally:
+            info.commands_in_flight -= 1
+        info.outbox.put(ReplyMsg(reply=reply))
+
+    async def _run_command(self, info: ClientInfo, cmd: OperatorCommand) -> CommandReply:
+        if info.role != "operator":
+            reason = "observers cannot command (connect with the operator token)"
+            self._emit(
+                EventLevel.warning,
+                "command_refused",
+                f"refused {cmd.command.value} from {info.name}: {reason}",
+                client=info.name,
+                command=cmd.command.value,
+            )
+            return CommandReply(command=cmd.command, accepted=False, reason=reason)
+        if self.on_command is None:
+            return CommandReply(command=cmd.command, accepted=False, reason="this link takes no commands")
+        try:
+            return await self.on_command(cmd, info.name)
+        except Exception as exc:
+            log.exception("link command handler failed for %s", cmd.command.value)
+            return CommandReply(command=cmd.command, accepted=False, reason=f"supervisor error: {exc}")
+
+
+_LOG_LEVELS = {
+    EventLevel.debug: logging.DEBUG,
+    EventLevel.info: logging.INFO,
+    EventLevel.warning: logging.WARNING,
+    EventLevel.error: logging.ERROR,
+    EventLevel.critical: logging.CRITICAL,
+}
+
+
+def _peer(conn: ServerConnection) -> str:
+    addr = conn.remote_address
+    if isinstance(addr, tuple) and len(addr) >= 2:
+        host = str(addr[0])
+        return f"[{host}]:{addr[1]}" if ":" in host else f"{host}:{addr[1]}"
+    return str(addr)
+
+
+def _envelope(msg: object) -> StateMsg | EventMsg | SafetyMsg:
+    if isinstance(msg, StateMsg | EventMsg | SafetyMsg):
+        return msg
+    if isinstance(msg, VehicleState):
+        return StateMsg(vehicle=msg)
+    if isinstance(msg, ManipulatorState):
+        return StateMsg(manipulator=msg)
+    if isinstance(msg, MissionProgress):
+        return StateMsg(mission=msg)
+    if isinstance(msg, Event):
+        return EventMsg(event=msg)
+    if isinstance(msg, SafetyDecision):
+        return SafetyMsg(decision=msg)
+    raise TypeError(f"LinkServer.publish takes state, events and safety decisions, not {type(msg).__name__}")
