@@ -1,0 +1,94 @@
+"""`tiltx-mission log info|export|recover`: look into, convert and repair MCAP flight logs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _info(args: argparse.Namespace) -> int:
+    from tiltx_mission.flightlog.summary import format_summary, summarize
+
+    s = summarize(args.file)
+    print(json.dumps(s, indent=2) if args.json else format_summary(s))
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from tiltx_mission.errors import UserError
+    from tiltx_mission.flightlog.export import export_csv
+    from tiltx_mission.messages import TOPICS
+
+    if args.csv is None:
+        raise UserError("log export: give --csv DIR (the folder for one CSV file per topic)")
+    topics = args.topic or None
+    for t in topics or []:
+        if t not in TOPICS:
+            raise UserError(f"--topic {t}: unknown topic; topics: {', '.join(TOPICS)}")
+    out = Path(args.csv)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--csv {out}: exists and is not a folder")
+    try:
+        files = export_csv(args.file, out, topics)
+    except OSError as exc:
+        raise UserError(f"--csv {out}: cannot write: {exc.strerror or exc}") from exc
+    if not files:
+        print(f"{args.file}: no messages to export")
+    for topic, path in files.items():
+        print(f"{topic:<22} -> {path}")
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from tiltx_mission.errors import UserError
+    from tiltx_mission.flightlog import recover
+
+    src = Path(args.file)
+    out = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
+    try:
+        r = recover(src, out)
+    except OSError as exc:
+        raise UserError(f"{out}: cannot write: {exc.strerror or exc}") from exc
+    state = f"torn, {r.bytes_dropped} bytes after the last complete record dropped" if r.was_torn else "was complete"
+    print(f"{r.path_out}: {r.messages} messages recovered from {r.path_in} ({state})")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "log",
+        help="summarise, export or repair MCAP flight logs",
+        description="Work with the MCAP flight logs every run writes (they also open in Foxglove and PlotJuggler).",
+    )
+    logsub = p.add_subparsers(dest="log_command", metavar="SUBCOMMAND", required=True)
+
+    info = logsub.add_parser(
+        "info",
+        help="summary: duration, messages per topic, how the run ended, warnings, safety decisions, faults",
+        description="Print a summary of a flight log. Works on logs of killed runs (reads up to the torn end).",
+    )
+    info.add_argument("file", metavar="FILE", help="an MCAP flight log")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.set_defaults(func=_info)
+
+    export = logsub.add_parser(
+        "export",
+        help="export each topic to a CSV file",
+        description="Write one CSV file per topic with flat columns; units stay in the column names "
+        "(e.g. position_ned_n_m, velocity_ned_d_m_s, tendon1_position_rad).",
+    )
+    export.add_argument("file", metavar="FILE", help="an MCAP flight log")
+    export.add_argument("--csv", metavar="DIR", help="folder for the CSV files (created if missing)")
+    export.add_argument("--topic", action="append", metavar="TOPIC", help="only this topic (repeatable)")
+    export.set_defaults(func=_export)
+
+    rec = logsub.add_parser(
+        "recover",
+        help="turn a torn log (killed run) into a complete, indexed MCAP",
+        description="Rewrite a flight log without summary/footer (the run was killed) as a complete, "
+        "chunked and indexed MCAP that seeking tools open. The input is not changed.",
+    )
+    rec.add_argument("file", metavar="FILE", help="the torn MCAP flight log")
+    rec.add_argument("--out", metavar="FILE", help="output file (default: FILE's name with .recovered.mcap)")
+    rec.set_defaults(func=_recover)

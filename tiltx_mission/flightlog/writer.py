@@ -1,0 +1,193 @@
+"""Writing the flight log (see :mod:`tiltx_mission.flightlog` for the conventions)."""
+
+from __future__ import annotations
+
+import getpass
+import json
+import os
+import platform
+import socket
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+from pydantic import BaseModel
+
+from tiltx_mission import __version__
+from tiltx_mission.messages import TOPICS
+
+SCHEMA_PREFIX = "tiltx_mission."
+"""Schema names in the log are ``tiltx_mission.<ModelName>``."""
+
+MCAP_PROFILE = ""  # no MCAP profile: plain JSON channels (the ``ros1``/``ros2`` profiles do not apply)
+LIBRARY = f"tiltx-mission/{__version__}"
+
+
+def inline_refs(schema: dict[str, Any]) -> dict[str, Any]:
+    """The JSON schema with every local ``$ref`` replaced by its definition (no ``$defs`` left).
+
+    The project's messages are not recursive, so this terminates; a recursive reference raises
+    ValueError rather than looping."""
+    defs: dict[str, Any] = dict(schema.get("$defs", {}))
+
+    def resolve(node: Any, stack: tuple[str, ...]) -> Any:
+        if isinstance(node, dict):
+            ref = node.get("$ref")
+            if isinstance(ref, str) and ref.startswith("#/$defs/"):
+                name = ref.removeprefix("#/$defs/")
+                if name in stack:
+                    raise ValueError(f"recursive schema reference {ref}")
+                target = resolve(defs[name], (*stack, name))
+                siblings = {k: resolve(v, stack) for k, v in node.items() if k != "$ref"}
+                return {**target, **siblings}
+            return {k: resolve(v, stack) for k, v in node.items() if k != "$defs"}
+        if isinstance(node, list):
+            return [resolve(v, stack) for v in node]
+        return node
+
+    out = resolve(schema, ())
+    assert isinstance(out, dict)
+    return out
+
+
+def run_info(
+    *,
+    mission: str | None = None,
+    profile: str | None = None,
+    argv: list[str] | None = None,
+    **extra: Any,
+) -> dict[str, str]:
+    """The ``run`` metadata record: what ran, where, with which versions. Every value is a string
+    (MCAP metadata is string → string); non-string extras are JSON-encoded."""
+    import mcap
+
+    try:
+        from importlib.metadata import version
+
+        mavsdk_version = version("mavsdk")
+    except Exception:  # pragma: no cover - metadata of an installed package
+        mavsdk_version = "unknown"
+    info: dict[str, str] = {
+        "mission": mission or "",
+        "profile": profile or "",
+        "command_line": json.dumps(list(sys.argv if argv is None else argv)),
+        "tiltx_mission_version": __version__,
+        "python_version": platform.python_version(),
+        "mcap_version": getattr(mcap, "__version__", "unknown"),
+        "mavsdk_version": mavsdk_version,
+        "host": socket.gethostname(),
+        "user": _user(),
+        "pid": str(os.getpid()),
+        "started_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
+    }
+    for key, value in extra.items():
+        info[key] = value if isinstance(value, str) else json.dumps(value)
+    return info
+
+
+def _user() -> str:
+    try:
+        return getpass.getuser()
+    except Exception:  # pragma: no cover - no user name in some containers
+        return ""
+
+
+class FlightLogWriter:
+    """Writes one run's MCAP flight log.
+
+    ``FlightLogWriter(path, info=run_info(mission=..., profile=...))`` creates the file (and its
+    folder), writes the header, one schema and channel per topic of ``TOPICS`` and the ``run``
+    metadata. :meth:`write` appends one record and flushes it to the OS; :meth:`close` writes
+    ``run_end``, the summary and the footer. Usable as a context manager. Thread-safe.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], info: Mapping[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        # Buffered file, flushed after every record: ~1 µs per record here (see flightlog.bench).
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(
+            self._file,
+            use_chunking=False,
+            compression=CompressionType.NONE,
+        )
+        self._writer.start(profile=MCAP_PROFILE, library=LIBRARY)
+        self._channels: dict[str, int] = {}
+        self._models: dict[str, type[BaseModel]] = {}
+        for topic, model in TOPICS.items():
+            schema = json.dumps(inline_refs(model.model_json_schema()), separators=(",", ":")).encode()
+            schema_id = self._writer.register_schema(
+                name=SCHEMA_PREFIX + model.__name__, encoding="jsonschema", data=schema
+            )
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=schema_id
+            )
+            self._models[topic] = model
+        self._writer.add_metadata("run", dict(info) if info is not None else run_info())
+        self._file.flush()
+        self._closed = False
+        self.records_written = 0
+        self.last_log_time_ns: int | None = None
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def write(self, topic: str, msg: BaseModel, t_s: float | None = None) -> int:
+        """Append ``msg`` on ``topic`` and flush; returns the record's log time (Unix ns).
+
+        ``t_s`` (supervisor time), when given, is stored in the message's ``t_s`` field (for
+        models that have one, e.g. an OperatorCommand received without a time). Raises KeyError
+        for a topic not in TOPICS, TypeError for a message of the wrong model, RuntimeError after
+        :meth:`close`, OSError when the disk refuses."""
+        model = self._models.get(topic)
+        if model is None:
+            raise KeyError(f"unknown flight-log topic {topic!r}; topics: {', '.join(self._models)}")
+        if type(msg) is not model:
+            raise TypeError(f"topic {topic} takes {model.__name__}, got {type(msg).__name__}")
+        if t_s is not None and "t_s" in type(msg).model_fields:
+            msg = msg.model_copy(update={"t_s": float(t_s)})
+        data = msg.model_dump_json().encode()
+        channel = self._channels[topic]
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"flight log {self.path} is closed")
+            now_ns = time.time_ns()
+            self._writer.add_message(channel_id=channel, log_time=now_ns, data=data, publish_time=now_ns)
+            self._file.flush()
+            self.records_written += 1
+            self.last_log_time_ns = now_ns
+        return now_ns
+
+    def close(self, outcome: str | None = None, exit_code: int | None = None, **extra: Any) -> None:
+        """Write ``run_end`` (outcome such as completed/aborted/failsafe/setup_error, exit code,
+        end time, record count), the summary and the footer; close the file. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            end: dict[str, str] = {
+                "outcome": outcome or "",
+                "exit_code": "" if exit_code is None else str(exit_code),
+                "ended_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
+                "records": str(self.records_written),
+            }
+            for key, value in extra.items():
+                end[key] = value if isinstance(value, str) else json.dumps(value)
+            try:
+                self._writer.add_metadata("run_end", end)
+                self._writer.finish()
+            finally:
+                self._closed = True
+                self._file.close()
+
+    def __enter__(self) -> FlightLogWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        self.close(outcome=None if exc_type is None else "error")
