@@ -1,0 +1,181 @@
+"""The controller streaming to servos: continuous tendon compensation, limits, pause/resume/
+cancel, faults, tracking error, emergency retract."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from tiltx_mission.errors import LimitError
+from tiltx_mission.manipulator import ManipulatorFault, MoveCancelled
+from tiltx_mission.manipulator.controller import RAD_PER_TICK
+from tiltx_mission.messages import MoveStatus
+from tiltx_mission.profile import SERVO_ROLES
+
+TIMEOUT = 30.0
+
+
+async def wait_for(cond, timeout: float = TIMEOUT) -> None:
+    async def poll() -> None:
+        while not cond():
+            await asyncio.sleep(0.005)
+
+    await asyncio.wait_for(poll(), timeout)
+
+
+def _expected_bus_goals(rig, cfg) -> np.ndarray:
+    servos = rig.profile.servos
+    m = np.asarray(rig.model.config_to_motors(*cfg), dtype=float)
+    d = np.array([servos.axis(r).direction for r in SERVO_ROLES], dtype=float)
+    off = np.array([servos.axis(r).zero_offset_ticks for r in SERVO_ROLES], dtype=float) * RAD_PER_TICK
+    return d * m + off
+
+
+async def test_activate_adopts_present_state(rig) -> None:
+    st = rig.ctl.state()
+    assert st.status == MoveStatus.idle
+    assert st.commanded is not None and abs(st.commanded.tilt_rad) < 1e-6
+    assert [s.role for s in st.servos] == list(SERVO_ROLES)
+    await rig.ctl.wait_ticks(3)
+    assert rig.ctl.is_stowed
+
+
+async def test_tilt_move_compensates_tendons_every_tick(rig) -> None:
+    await rig.ctl.extend(0.03)
+    start = len(rig.rec.records)
+    final = await rig.ctl.tilt(math.radians(40))
+    assert math.isclose(final.tilt_rad, math.radians(40))
+    recs = rig.rec.records[start:]
+    moving = [r for r in recs if r.move == "tilt"]
+    assert len(moving) > 20
+    tilts = np.array([r.commanded[0] for r in moving])
+    # the tilt changes during the move (not one jump), tendon 1 follows the pulley path every tick
+    assert np.all(np.diff(tilts) >= -1e-12) and len(np.unique(np.round(tilts, 9))) > 10
+    for r in moving:
+        assert r.commanded[1] == pytest.approx(0.03)
+        np.testing.assert_allclose(r.goals_rad, _expected_bus_goals(rig, r.commanded), rtol=0, atol=1e-9)
+    # the compensation is not trivial: tendon 1 moved with the tilt
+    g = np.array([r.goals_rad for r in moving])
+    assert np.ptp(g[:, 0]) > 0.05
+    assert np.ptp(g[:, 3]) > 1.0
+
+
+async def test_extension_move_pays_out_all_tendons_every_tick(rig) -> None:
+    start = len(rig.rec.records)
+    await rig.ctl.extend(0.02)
+    recs = [r for r in rig.rec.records[start:] if r.move == "extend"]
+    assert len(recs) > 10
+    for r in recs:
+        np.testing.assert_allclose(r.goals_rad, _expected_bus_goals(rig, r.commanded), rtol=0, atol=1e-9)
+    g = np.array([r.goals_rad for r in recs])
+    # all three spools pay out together with the telescope
+    for i in range(3):
+        assert np.all(np.diff(g[:, i]) >= -1e-12) and np.ptp(g[:, i]) > 0.5
+
+
+async def test_move_outside_limits_is_rejected_and_nothing_moves(rig) -> None:
+    await rig.ctl.wait_ticks(2)
+    before = rig.ctl.commanded
+    n = len(rig.rec.records)
+    with pytest.raises(LimitError, match="tilt"):
+        await rig.ctl.tilt(math.radians(120))
+    with pytest.raises(LimitError, match="extension"):
+        await rig.ctl.extend(0.2)
+    with pytest.raises(LimitError, match="curvature"):
+        await rig.ctl.bend(50.0, 0.0)
+    await rig.ctl.wait_ticks(3)
+    # still holding the same goal, no move started
+    assert rig.ctl.commanded == before
+    assert rig.ctl.status == MoveStatus.idle
+    held = rig.rec.records[n:]
+    assert held and all(np.allclose(r.goals_rad, held[0].goals_rad) for r in held)
+
+
+async def test_pause_resume_cancel(rig) -> None:
+    ctl = rig.ctl
+    task = asyncio.create_task(ctl.tilt(math.radians(60)))
+    await wait_for(lambda: ctl.commanded.tilt_rad > math.radians(10))
+    assert ctl.pause()
+    await wait_for(lambda: ctl.status == MoveStatus.paused)
+    held = ctl.commanded.tilt_rad
+    await ctl.wait_ticks(5)
+    assert ctl.commanded.tilt_rad == held and not task.done()
+    assert ctl.state().move == "tilt"
+    assert ctl.resume()
+    await wait_for(lambda: ctl.commanded.tilt_rad > held + math.radians(5))
+    assert ctl.cancel()
+    with pytest.raises(MoveCancelled):
+        await asyncio.wait_for(task, TIMEOUT)
+    stop = ctl.commanded.tilt_rad
+    assert held < stop < math.radians(60)
+    await ctl.wait_ticks(3)
+    assert ctl.commanded.tilt_rad == stop and ctl.status == MoveStatus.idle
+    # a new move starts from where the cancel stopped
+    await ctl.tilt(math.radians(20))
+    assert ctl.commanded.tilt_rad == pytest.approx(math.radians(20))
+
+
+async def test_emergency_retract_preempts_and_reaches_stow(rig) -> None:
+    ctl = rig.ctl
+    await ctl.extend(0.04)
+    await ctl.bend(3.0, math.radians(30))
+    task = asyncio.create_task(ctl.tilt(math.radians(70)))
+    await wait_for(lambda: ctl.commanded.tilt_rad > math.radians(15))
+    start = len(rig.rec.records)
+    final = await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    with pytest.raises(MoveCancelled):
+        await task
+    assert final.tilt_rad == pytest.approx(0.0, abs=1e-12)
+    assert final.extension_m == pytest.approx(0.0, abs=1e-12)
+    assert final.kappa_per_m == pytest.approx(0.0, abs=1e-12)
+    recs = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
+    for r in recs:
+        np.testing.assert_allclose(r.goals_rad, _expected_bus_goals(rig, r.commanded), rtol=0, atol=1e-9)
+    await wait_for(lambda: ctl.is_stowed)
+    assert ctl.state().stowed
+
+
+async def test_servo_overload_stops_the_move_and_holds(rig) -> None:
+    ctl = rig.ctl
+    task = asyncio.create_task(ctl.tilt(math.radians(60)))
+    await wait_for(lambda: ctl.commanded.tilt_rad > math.radians(10))
+    rig.bus.hw[4] = 0x20
+    with pytest.raises(ManipulatorFault, match="overload"):
+        await asyncio.wait_for(task, TIMEOUT)
+    assert ctl.status == MoveStatus.fault
+    assert "tilt (id 4)" in ctl.fault
+    n = len(rig.rec.records)
+    await ctl.wait_ticks(5)
+    held = rig.rec.records[n:]
+    assert all(np.array_equal(r.goals_rad, held[0].goals_rad) for r in held)
+    with pytest.raises(ManipulatorFault):
+        await ctl.tilt(0.1)
+    with pytest.raises(ManipulatorFault):
+        await ctl.emergency_retract()
+
+
+async def test_missing_servo_stops_the_move(rig) -> None:
+    ctl = rig.ctl
+    task = asyncio.create_task(ctl.extend(0.05))
+    await wait_for(lambda: ctl.commanded.extension_m > 0.005)
+    rig.bus.missing.add(2)
+    with pytest.raises(ManipulatorFault, match="tendon2"):
+        await asyncio.wait_for(task, TIMEOUT)
+    st = ctl.state()
+    assert st.status == MoveStatus.fault and st.fault
+    assert not next(s for s in st.servos if s.id == 2).online
+
+
+async def test_stalled_servo_trips_tracking_error(rig) -> None:
+    ctl = rig.ctl
+    rig.bus.stalled.add(5)
+    with pytest.raises(ManipulatorFault, match="tracking error of servo telescope"):
+        await asyncio.wait_for(ctl.extend(0.05), TIMEOUT)
+    assert ctl.commanded.extension_m < 0.05
+    # a tracking fault allows the failsafe once the servo moves again
+    rig.bus.stalled.clear()
+    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    await wait_for(lambda: ctl.is_stowed)

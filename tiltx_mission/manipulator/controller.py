@@ -1,0 +1,1011 @@
+"""The manipulator controller: moves in configuration space, streamed to the five servos.
+
+Lifecycle (as in ros2_control): ``await configure()`` (open and configure the bus),
+``await activate()`` (torque on, read the present state and adopt it as the commanded state,
+start streaming), ``await deactivate()`` (stop streaming, torque off), ``await close()``.
+
+**The streaming loop.** While active, one task ticks at ``rate_hz`` *of the controller's clock*
+(so under ``--time-scale`` the number of ticks per move does not change; on hardware the clock is
+wall time). Each tick, in this order:
+
+1. sample the active move's trajectory at ``clock.now()`` → the commanded configuration
+   ``(tilt, extension, κ, φ)``;
+2. check it against the profile limits (``ArmModel.limit_violations``); a configuration outside
+   them is never sent — the move faults and the last safe goal is held;
+3. map it to all five motor angles through the actuator map (``ArmModel.config_to_motors``), so a
+   tilt or extension move compensates the three tendons **on every tick**; apply each axis' zero
+   offset and direction (profile ``servos.<role>``): ``bus_rad = direction·q + zero_offset_ticks·2π/4096``;
+4. ONE ``write_goals`` of all five servos (the goal recorder / listeners see exactly this);
+5. ONE ``read_states``; compute the measured configuration (``motors_to_config``), the tip pose
+   (FK of the measured angles) and the tracking error (commanded − measured, per motor);
+6. faults: a servo hardware error or alert bit, a missing servo, a bus error that persists for
+   ``bus_error_ticks`` ticks in a row, or a tracking error above ``limits.tracking_error_deg``
+   stops the move, holds the last safe goal (it keeps being written, which also keeps the servos'
+   bus watchdog fed) and records the reason. The move's awaitable raises :class:`ManipulatorFault`.
+
+**Moves** are coroutines that return when the move ends (the final commanded
+:class:`~tiltx_mission.messages.ArmConfig`). A move is planned and checked as a whole before it
+starts: every configuration it would stream (the path at tick resolution) is checked against the
+limits, and a violation raises :class:`~tiltx_mission.errors.LimitError` naming the limit —
+nothing is written. Speeds: the profile's axis limits × ``speed_factor`` (≤ 1), and no motor
+faster than ``motor_speed_margin`` × its profile velocity. Only one move runs at a time
+(:class:`ManipulatorBusy` otherwise), except :meth:`emergency_retract`, which preempts.
+
+``pause()`` brakes to a stop on the path and holds; ``resume()`` continues; ``cancel()`` brakes
+and ends the move with :class:`MoveCancelled`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tiltx_mission.clock import Clock, ScaledClock
+from tiltx_mission.errors import HardwareError, LimitError, TiltxError, UserError
+from tiltx_mission.manipulator.trajectory import (
+    EXT,
+    KAPPA,
+    PHI,
+    TILT,
+    AxisLimits,
+    LinePath,
+    Path,
+    SampledPath,
+    Trajectory,
+    shortest_phi,
+)
+from tiltx_mission.messages import ArmConfig, ManipulatorState, MoveStatus, ServoState
+from tiltx_mission.profile import SERVO_ROLES, HardwareProfile
+from tiltx_mission.servo.bus import (
+    BusError,
+    ServoBus,
+    ServoHardwareError,
+    ServoMissing,
+    ServoReading,
+)
+
+TICKS_PER_REV = 4096
+RAD_PER_TICK = 2 * math.pi / TICKS_PER_REV
+
+HARDWARE_ERROR_BITS = {
+    0: "input voltage",
+    2: "overheating",
+    3: "motor encoder",
+    4: "electrical shock",
+    5: "overload",
+}
+
+
+def describe_hardware_error(bits: int) -> str:
+    names = [name for bit, name in HARDWARE_ERROR_BITS.items() if bits & (1 << bit)]
+    return ", ".join(names) if names else "unknown"
+
+
+class ManipulatorFault(HardwareError):
+    """The controller stopped a move because of a fault; ``reason`` says which."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(reason)
+
+
+class MoveCancelled(TiltxError):
+    """The move was cancelled (by ``cancel()`` or preempted by ``emergency_retract()``)."""
+
+
+class ManipulatorBusy(UserError):
+    """A move was requested while another one runs (or the controller is not active)."""
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """What one tick did. ``goals_rad`` are the five bus goals (motor radians with zero offsets,
+    bus order ``SERVO_ROLES``) exactly as written; ``t_s`` is the clock time of the write."""
+
+    index: int
+    t_s: float
+    goals_rad: tuple[float, ...]
+    commanded: tuple[float, float, float, float]
+    motors_commanded: tuple[float, ...]  # axis frame (before offsets/directions)
+    motors_measured: tuple[float, ...] | None
+    tracking_error_rad: float | None
+    status: MoveStatus
+    move: str | None
+    fault: str | None
+
+
+class GoalRecorder:
+    """A listener that keeps every tick's written goals: ``records`` is a list of TickRecord.
+    Attach with ``controller.add_listener(recorder)``."""
+
+    def __init__(self) -> None:
+        self.records: list[TickRecord] = []
+
+    def __call__(self, tick: TickRecord) -> None:
+        self.records.append(tick)
+
+    def times(self) -> np.ndarray:
+        return np.array([r.t_s for r in self.records])
+
+    def goals(self) -> np.ndarray:
+        return np.array([r.goals_rad for r in self.records])
+
+
+@dataclass
+class _Segment:
+    path: Path
+    limits: AxisLimits
+    finish_on_stop: bool = False  # a braking segment ends when it comes to rest
+    traj: Trajectory | None = None
+    duration_est: float = 0.0
+
+
+@dataclass
+class _Insertion:
+    start_point_u: np.ndarray
+    end_point_u: np.ndarray
+    tilt_rad: float
+    start_config: np.ndarray
+
+
+@dataclass
+class _Move:
+    name: str
+    segments: list[_Segment]
+    future: asyncio.Future[ArmConfig]
+    index: int = 0
+    paused: bool = False
+    cancelling: bool = False
+    cancel_reason: str = "cancelled"
+    on_complete: Callable[[], None] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def current(self) -> _Segment:
+        return self.segments[self.index]
+
+
+def _quat_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of a rotation matrix (Hamilton, rotating child into parent), w ≥ 0."""
+    m = r
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
+def _cfg(c: ArmConfig | Sequence[float] | np.ndarray) -> np.ndarray:
+    if isinstance(c, ArmConfig):
+        return np.array([c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad], dtype=float)
+    if hasattr(c, "tilt_rad"):  # any object with the four fields (e.g. a kinematics config)
+        return np.array([c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad], dtype=float)  # type: ignore[union-attr]
+    a = np.asarray(c, dtype=float)
+    if a.shape != (4,):
+        raise ValueError("a configuration is (tilt_rad, extension_m, kappa_per_m, phi_rad)")
+    return a.copy()
+
+
+def _arm_config(q: np.ndarray) -> ArmConfig:
+    return ArmConfig(
+        tilt_rad=float(q[TILT]), extension_m=float(q[EXT]), kappa_per_m=float(q[KAPPA]), phi_rad=float(q[PHI])
+    )
+
+
+class ManipulatorController:
+    """Streams configuration-space moves to the servos; see the module docstring."""
+
+    def __init__(
+        self,
+        bus: ServoBus,
+        model: Any,
+        profile: HardwareProfile,
+        clock: Clock | None = None,
+        rate_hz: float = 100.0,
+        *,
+        bus_error_ticks: int = 3,
+        motor_speed_margin: float = 0.9,
+        ik_tolerance_m: float = 1e-3,
+        stow_tolerance: tuple[float, float, float] = (math.radians(1.0), 1e-3, 0.05),
+    ) -> None:
+        if not rate_hz > 0:
+            raise ValueError("rate_hz must be positive")
+        self.bus = bus
+        self.model = model
+        self.profile = profile
+        self.clock: Clock = clock if clock is not None else ScaledClock(1.0)
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.bus_error_ticks = int(bus_error_ticks)
+        self.motor_speed_margin = float(motor_speed_margin)
+        self.ik_tolerance_m = float(ik_tolerance_m)
+        self.stow_tolerance = stow_tolerance
+
+        servos = profile.servos
+        self.ids: tuple[int, ...] = servos.ids
+        self._direction = np.array([servos.axis(r).direction for r in SERVO_ROLES], dtype=float)
+        self._offset = np.array([servos.axis(r).zero_offset_ticks for r in SERVO_ROLES], dtype=float) * RAD_PER_TICK
+        # motor speed caps (rad/s) from the profile velocity written to each servo
+        self._motor_vmax = np.array(
+            [servos.axis(r).profile_velocity_rev_min * 2 * math.pi / 60.0 for r in SERVO_ROLES], dtype=float
+        )
+        self.tracking_limit_rad = math.radians(profile.limits.tracking_error_deg)
+
+        self._configured = False
+        self._active = False
+        self._task: asyncio.Task[None] | None = None
+        self._stop = False
+        self._status = MoveStatus.disabled
+        self._fault: str | None = None
+        self._fault_kind: str | None = None
+        self._cmd: np.ndarray | None = None
+        self._cmd_motors: np.ndarray | None = None
+        self._goals: np.ndarray | None = None
+        self._meas_motors: np.ndarray | None = None
+        self._readings: dict[int, ServoReading] = {}
+        self._online: dict[int, bool] = {i: False for i in self.ids}
+        self._tracking: np.ndarray | None = None
+        self._move: _Move | None = None
+        self._move_progress: float | None = None
+        self._bus_errors = 0
+        self._insertions: list[_Insertion] = []
+        self._listeners: list[Callable[[TickRecord], None]] = []
+        self._tick_index = 0
+        self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
+        self.last_goal_time: float | None = None
+        self.last_tick_time: float | None = None
+        self.overruns = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def configure(self) -> None:
+        await self.bus.open()
+        await self.bus.configure()
+        self._configured = True
+
+    async def activate(self) -> None:
+        """Torque on, adopt the present state as the commanded state, start streaming."""
+        if not self._configured:
+            await self.configure()
+        if self._active:
+            return
+        readings = await self.bus.read_states()
+        self._check_readings(readings, raise_now=True)
+        meas = self._axis_motors(readings)
+        cmd = self._motors_to_config(meas)
+        self._cmd = cmd
+        self._cmd_motors = self._config_to_motors(cmd)
+        self._goals = self._to_bus(self._cmd_motors)
+        # write the adopted goal before torque goes on, so the servos do not jump to a stale goal
+        await self.bus.write_goals(dict(zip(self.ids, self._goals.tolist(), strict=True)))
+        await self.bus.set_torque(True)
+        self._meas_motors = meas
+        self._readings = readings
+        self._fault = None
+        self._fault_kind = None
+        self._status = MoveStatus.idle
+        self._active = True
+        self._stop = False
+        self._task = asyncio.create_task(self._run(), name="manipulator-stream")
+
+    async def deactivate(self, torque_off: bool = True) -> None:
+        """Stop streaming (a running move is cancelled) and, by default, turn torque off."""
+        if self._move is not None:
+            self._end_move(self._move, MoveCancelled("controller deactivated"))
+        self._stop = True
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        if self._active and torque_off:
+            with contextlib.suppress(BusError):
+                await self.bus.set_torque(False)
+        self._active = False
+        self._status = MoveStatus.disabled
+        for _, fut in self._tick_waiters:
+            if not fut.done():
+                fut.set_exception(ManipulatorBusy("controller deactivated"))
+        self._tick_waiters.clear()
+
+    async def close(self) -> None:
+        if self._active:
+            await self.deactivate()
+        await self.bus.close()
+        self._configured = False
+
+    async def __aenter__(self) -> ManipulatorController:
+        await self.activate()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ------------------------------------------------------------------ maps
+
+    def _to_bus(self, motors: np.ndarray) -> np.ndarray:
+        return self._direction * motors + self._offset
+
+    def _from_bus(self, bus_rad: np.ndarray) -> np.ndarray:
+        return self._direction * (bus_rad - self._offset)
+
+    def _axis_motors(self, readings: dict[int, ServoReading]) -> np.ndarray:
+        return self._from_bus(np.array([readings[i].position_rad for i in self.ids], dtype=float))
+
+    def _config_to_motors(self, q: np.ndarray) -> np.ndarray:
+        return np.asarray(self.model.config_to_motors(q[TILT], q[EXT], q[KAPPA], q[PHI]), dtype=float)
+
+    def _motors_to_config(self, motors: np.ndarray) -> np.ndarray:
+        return _cfg(self.model.motors_to_config(motors))
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def status(self) -> MoveStatus:
+        return self._status
+
+    @property
+    def fault(self) -> str | None:
+        return self._fault
+
+    @property
+    def commanded(self) -> ArmConfig | None:
+        return None if self._cmd is None else _arm_config(self._cmd)
+
+    @property
+    def measured(self) -> ArmConfig | None:
+        if self._meas_motors is None:
+            return None
+        return _arm_config(self._motors_to_config(self._meas_motors))
+
+    @property
+    def tick_count(self) -> int:
+        return self._tick_index
+
+    @property
+    def is_stowed(self) -> bool:
+        """At rest at ``model.stowed`` (commanded within ``stow_tolerance`` of tilt, extension,
+        curvature; the measured motors within the tracking limit of the commanded ones)."""
+        if self._cmd is None or self._move is not None or self._status not in (MoveStatus.idle, MoveStatus.holding):
+            return False
+        st = _cfg(self.model.stowed)
+        d = np.abs(self._cmd - st)
+        tol = self.stow_tolerance
+        if d[TILT] > tol[0] or d[EXT] > tol[1] or d[KAPPA] > tol[2]:
+            return False
+        return not (self._tracking is None or float(np.max(np.abs(self._tracking))) > self.tracking_limit_rad)
+
+    def add_listener(self, callback: Callable[[TickRecord], None]) -> Callable[[], None]:
+        """Call ``callback(tick)`` after every tick (in the streaming task: keep it short).
+        Returns a function that removes the listener."""
+        self._listeners.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._listeners.remove(callback)
+
+        return remove
+
+    async def wait_ticks(self, n: int = 1) -> None:
+        """Wait until ``n`` more ticks have run."""
+        if not self._active:
+            raise ManipulatorBusy("controller is not active")
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._tick_waiters.append((self._tick_index + n, fut))
+        await fut
+
+    def state(self) -> ManipulatorState:
+        """A snapshot for the supervisor and the dashboard."""
+        t = self.clock.now()
+        meas_cfg = None
+        tip_p = None
+        tip_q = None
+        if self._meas_motors is not None:
+            mq = self._motors_to_config(self._meas_motors)
+            meas_cfg = _arm_config(mq)
+            T = np.asarray(self.model.fk(mq[TILT], mq[EXT], mq[KAPPA], mq[PHI]), dtype=float)
+            tip_p = (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]))
+            tip_q = _quat_from_matrix(T[:3, :3])
+        servos = []
+        for k, (role, sid) in enumerate(zip(SERVO_ROLES, self.ids, strict=True)):
+            r = self._readings.get(sid)
+            goal = None if self._goals is None else float(self._goals[k])
+            if r is None or not self._online.get(sid, False):
+                servos.append(ServoState(role=role, id=sid, online=False, goal_position_rad=goal))
+            else:
+                servos.append(
+                    ServoState(
+                        role=role,
+                        id=sid,
+                        online=True,
+                        position_rad=r.position_rad,
+                        velocity_rad_s=r.velocity_rad_s,
+                        current_a=r.current_a,
+                        temperature_c=r.temperature_c,
+                        voltage_v=r.voltage_v,
+                        hardware_error=r.hardware_error,
+                        alert=r.alert,
+                        moving=r.moving,
+                        torque_enabled=self._active if not r.hardware_error else False,
+                        goal_position_rad=goal,
+                    )
+                )
+        return ManipulatorState(
+            t_s=t,
+            status=self._status,
+            move=self._move.name if self._move is not None else None,
+            move_progress=self._move_progress if self._move is not None else None,
+            commanded=self.commanded,
+            measured=meas_cfg,
+            tip_position_u_m=tip_p,
+            tip_q_u=tip_q,
+            tracking_error_rad=None if self._tracking is None else float(np.max(np.abs(self._tracking))),
+            fault=self._fault,
+            servos=servos,
+            stowed=self.is_stowed,
+        )
+
+    # ------------------------------------------------------------------ streaming
+
+    async def _run(self) -> None:
+        next_t = self.clock.now()
+        while not self._stop:
+            await self._tick()
+            next_t += self.period_s
+            now = self.clock.now()
+            if next_t < now:
+                self.overruns += 1
+                next_t = now
+            await self.clock.sleep(next_t - now)
+
+    async def _tick(self) -> None:
+        assert self._cmd is not None
+        t = self.clock.now()
+        self.last_tick_time = t
+        move = self._move
+        finished: BaseException | None = None
+        finished_ok = False
+        if move is not None and self._status != MoveStatus.fault:
+            q, move_done, stopped_for_end = self._sample_move(move, t)
+            violations = list(self.model.limit_violations(q[TILT], q[EXT], q[KAPPA], q[PHI]))
+            if violations:
+                self._set_fault("limit", f"move '{move.name}' would leave the limits: {violations[0]}")
+            else:
+                self._cmd = q
+                self._cmd_motors = self._config_to_motors(q)
+                self._goals = self._to_bus(self._cmd_motors)
+            if self._status != MoveStatus.fault:
+                if move_done:
+                    finished_ok = True
+                elif stopped_for_end:
+                    finished = MoveCancelled(move.cancel_reason)
+        assert self._goals is not None and self._cmd_motors is not None
+        goals = self._goals
+        write_ok = True
+        try:
+            await self.bus.write_goals(dict(zip(self.ids, goals.tolist(), strict=True)))
+            self.last_goal_time = t
+        except BusError as e:
+            write_ok = False
+            self._bus_error(e)
+        if write_ok:
+            try:
+                readings = await self.bus.read_states()
+            except ServoMissing as e:
+                for i in e.ids:
+                    self._online[i] = False
+                self._set_fault("missing", f"servo(s) {self._roles(e.ids)} not answering")
+            except ServoHardwareError as e:
+                self._set_fault("hardware", self._hw_reason(e.id, e.bits))
+            except BusError as e:
+                self._bus_error(e)
+            else:
+                self._bus_errors = 0
+                self._readings = readings
+                for i in self.ids:
+                    self._online[i] = i in readings
+                if self._check_readings(readings):
+                    self._meas_motors = self._axis_motors(readings)
+                    self._tracking = self._cmd_motors - self._meas_motors
+                    worst = int(np.argmax(np.abs(self._tracking)))
+                    err = float(abs(self._tracking[worst]))
+                    if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
+                        self._set_fault(
+                            "tracking",
+                            f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
+                            f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
+                        )
+        # end of move bookkeeping
+        move = self._move
+        if move is not None:
+            if self._status == MoveStatus.fault:
+                self._end_move(move, ManipulatorFault(self._fault or "fault"))
+            elif finished_ok:
+                self._end_move(move, None)
+            elif finished is not None:
+                self._end_move(move, finished)
+        self._tick_index += 1
+        rec = TickRecord(
+            index=self._tick_index,
+            t_s=t,
+            goals_rad=tuple(float(g) for g in goals),
+            commanded=(float(self._cmd[0]), float(self._cmd[1]), float(self._cmd[2]), float(self._cmd[3])),
+            motors_commanded=tuple(float(m) for m in self._cmd_motors),
+            motors_measured=None if self._meas_motors is None else tuple(float(m) for m in self._meas_motors),
+            tracking_error_rad=None if self._tracking is None else float(np.max(np.abs(self._tracking))),
+            status=self._status,
+            move=self._move.name if self._move is not None else None,
+            fault=self._fault,
+        )
+        for cb in list(self._listeners):
+            cb(rec)
+        if self._tick_waiters:
+            keep = []
+            for target, fut in self._tick_waiters:
+                if self._tick_index >= target:
+                    if not fut.done():
+                        fut.set_result(None)
+                else:
+                    keep.append((target, fut))
+            self._tick_waiters = keep
+
+    def _roles(self, ids: Iterable[int]) -> str:
+        names = []
+        for i in ids:
+            names.append(f"{SERVO_ROLES[self.ids.index(i)]} (id {i})" if i in self.ids else f"id {i}")
+        return ", ".join(names)
+
+    def _hw_reason(self, sid: int, bits: int) -> str:
+        return f"servo {self._roles([sid])} hardware error 0x{bits:02x} ({describe_hardware_error(bits)})"
+
+    def _check_readings(self, readings: dict[int, ServoReading], raise_now: bool = False) -> bool:
+        """True when every servo answered without a hardware error or alert; else fault."""
+        missing = [i for i in self.ids if i not in readings]
+        reason = None
+        kind = None
+        if missing:
+            kind, reason = "missing", f"servo(s) {self._roles(missing)} not answering"
+        else:
+            for i in self.ids:
+                r = readings[i]
+                if r.hardware_error:
+                    kind, reason = "hardware", self._hw_reason(i, r.hardware_error)
+                    break
+                if r.alert:
+                    kind, reason = "hardware", f"servo {self._roles([i])} raised its alert bit"
+                    break
+        if reason is None:
+            return True
+        if raise_now:
+            raise ManipulatorFault(reason)
+        assert kind is not None
+        self._set_fault(kind, reason)
+        return False
+
+    def _bus_error(self, e: BusError) -> None:
+        self._bus_errors += 1
+        if self._bus_errors >= self.bus_error_ticks and self._status != MoveStatus.fault:
+            self._set_fault("bus", f"bus error for {self._bus_errors} ticks in a row: {type(e).__name__}: {e}")
+
+    def _set_fault(self, kind: str, reason: str) -> None:
+        if self._status == MoveStatus.fault:
+            return
+        self._status = MoveStatus.fault
+        self._fault = reason
+        self._fault_kind = kind
+
+    def clear_fault(self) -> None:
+        """Leave the fault state (after the cause is gone): the last safe goal stays commanded.
+        Refused while the last read still shows a hardware error or a missing servo."""
+        if self._status != MoveStatus.fault:
+            return
+        if not self._readings_ok():
+            raise ManipulatorFault(f"cannot clear the fault: {self._current_servo_problem()}")
+        self._status = MoveStatus.idle
+        self._fault = None
+        self._fault_kind = None
+
+    def _readings_ok(self) -> bool:
+        return self._current_servo_problem() is None
+
+    def _current_servo_problem(self) -> str | None:
+        for i in self.ids:
+            if not self._online.get(i, False) or i not in self._readings:
+                return f"servo {self._roles([i])} not answering"
+            r = self._readings[i]
+            if r.hardware_error:
+                return self._hw_reason(i, r.hardware_error)
+        return None
+
+    # ------------------------------------------------------------------ moves: sampling
+
+    def _start_segment(self, seg: _Segment, t: float) -> Trajectory:
+        if seg.traj is None:
+            seg.traj = self._make_traj(seg.path, seg.limits, t)
+        return seg.traj
+
+    def _sample_move(self, move: _Move, t: float) -> tuple[np.ndarray, bool, bool]:
+        """Commanded configuration at t; (q, move finished, stopped because of a cancel)."""
+        while True:
+            seg = move.current
+            traj = self._start_segment(seg, t)
+            if move.paused and not traj.paused:
+                traj.pause(t)
+            smp = traj.sample(t)
+            seg_done = smp.done or (seg.finish_on_stop and smp.stopped)
+            total = sum(s.duration_est for s in move.segments) or 1.0
+            before = sum(s.duration_est for s in move.segments[: move.index])
+            self._move_progress = min(1.0, (before + smp.s * seg.duration_est) / total)
+            if move.cancelling and smp.stopped:
+                return smp.q, False, True
+            if not seg_done or move.paused:
+                if move.paused and smp.stopped:
+                    self._status = MoveStatus.paused
+                return smp.q, False, False
+            if move.index + 1 >= len(move.segments):
+                self._move_progress = 1.0
+                return smp.q, True, False
+            # next segment starts from here, now
+            move.index += 1
+            nxt = move.segments[move.index]
+            nxt.traj = self._make_traj(nxt.path, nxt.limits, t)
+            if move.paused:
+                nxt.traj.pause(t)
+
+    def _end_move(self, move: _Move, exc: BaseException | None) -> None:
+        if self._move is move:
+            self._move = None
+            self._move_progress = None
+        if self._status in (MoveStatus.moving, MoveStatus.paused):
+            self._status = MoveStatus.idle
+        if exc is None and move.on_complete is not None:
+            move.on_complete()
+        if not move.future.done():
+            if exc is None:
+                assert self._cmd is not None
+                move.future.set_result(_arm_config(self._cmd))
+            else:
+                move.future.set_exception(exc)
+
+    # ------------------------------------------------------------------ moves: planning
+
+    def _limits(self, speed_factor: float, allow_faster: bool = False) -> AxisLimits:
+        if not speed_factor > 0:
+            raise UserError(f"speed_factor must be positive (got {speed_factor})")
+        if speed_factor > 1.0 and not allow_faster:
+            raise UserError(f"speed_factor must be at most 1 (got {speed_factor})")
+        return AxisLimits.from_profile(self.profile, speed_factor)
+
+    def _motor_bounds(self, path: Path, n: int = 100) -> np.ndarray:
+        """max |d motors / ds| along a path (bus order), from samples."""
+        if isinstance(path, LinePath):
+            ss = np.linspace(0.0, 1.0, n + 1)
+            qs = path.start[None, :] + ss[:, None] * path.delta[None, :]
+        else:
+            assert isinstance(path, SampledPath)
+            qs = path.grid_q
+            n = len(qs) - 1
+        m = np.asarray(self.model.config_to_motors(qs[:, 0], qs[:, 1], qs[:, 2], qs[:, 3]), dtype=float)
+        dm = np.abs(np.diff(m, axis=0)) * n
+        out: np.ndarray = dm.max(axis=0) * 1.05
+        return out
+
+    def _make_traj(self, path: Path, limits: AxisLimits, t0: float) -> Trajectory:
+        traj = Trajectory(path, limits, t0)
+        # no motor faster than margin × its profile velocity: slow the whole timing law if needed
+        dm = self._motor_bounds(path)
+        caps = [self.motor_speed_margin * self._motor_vmax[j] / dm[j] for j in range(5) if dm[j] > 1e-12]
+        if caps and min(caps) < traj.vs:
+            factor = min(caps) / traj.vs
+            slower = AxisLimits(
+                velocity=tuple(v * factor for v in limits.velocity),
+                acceleration=limits.acceleration,
+            )
+            traj = Trajectory(path, slower, t0)
+        return traj
+
+    def _validate(self, name: str, segments: list[_Segment]) -> None:
+        """Check every configuration the move would stream (tick resolution) before starting."""
+        for k, seg in enumerate(segments):
+            traj = self._make_traj(seg.path, seg.limits, 0.0)
+            seg.duration_est = traj.duration
+            n = max(20, math.ceil(traj.duration / self.period_s))
+            ss = np.linspace(0.0, 1.0, n + 1)
+            if isinstance(seg.path, SampledPath):
+                grid = seg.path.grid_q
+                qs = np.vstack([grid, np.array([seg.path.at(float(s)) for s in ss[1 : -1 : max(1, n // 50)]])])
+            else:
+                qs = np.array([seg.path.at(float(s)) for s in ss])
+            for q in qs:
+                v = list(self.model.limit_violations(q[TILT], q[EXT], q[KAPPA], q[PHI]))
+                if v:
+                    where = f" (segment {k + 1} of {len(segments)})" if len(segments) > 1 else ""
+                    raise LimitError(f"move '{name}' rejected{where}: {v[0]}")
+
+    async def _run_move(
+        self,
+        name: str,
+        segments: list[_Segment],
+        *,
+        preempt: bool = False,
+        on_complete: Callable[[], None] | None = None,
+        extra: dict[str, Any] | None = None,
+    ) -> ArmConfig:
+        if not self._active:
+            raise ManipulatorBusy(f"cannot start '{name}': the controller is not active")
+        if self._status == MoveStatus.fault:
+            raise ManipulatorFault(f"cannot start '{name}': {self._fault}")
+        if self._move is not None and not preempt:
+            raise ManipulatorBusy(f"cannot start '{name}': move '{self._move.name}' is running")
+        self._validate(name, segments)
+        fut: asyncio.Future[ArmConfig] = asyncio.get_running_loop().create_future()
+        move = _Move(name=name, segments=segments, future=fut, on_complete=on_complete, extra=extra or {})
+        if self._move is not None:
+            self._end_move(self._move, MoveCancelled(f"preempted by '{name}'"))
+        self._move = move
+        self._move_progress = 0.0
+        self._status = MoveStatus.moving
+        return await fut
+
+    def _current(self) -> np.ndarray:
+        if self._cmd is None:
+            raise ManipulatorBusy("the controller is not active")
+        return self._cmd.copy()
+
+    def _line(self, start: np.ndarray, goal: np.ndarray, limits: AxisLimits) -> _Segment:
+        goal = goal.copy()
+        goal[PHI] = shortest_phi(start[PHI], goal[PHI])
+        if abs(goal[KAPPA]) < 1e-9 and abs(start[KAPPA]) < 1e-9:
+            goal[PHI] = start[PHI]  # φ is undefined when straight: do not spin it
+        return _Segment(LinePath(start, goal), limits)
+
+    # ------------------------------------------------------------------ moves: API
+
+    async def move_to(self, config: ArmConfig | Sequence[float], speed_factor: float = 1.0) -> ArmConfig:
+        """Straight line in configuration space to ``config``."""
+        start = self._current()
+        self._forget_insertions()
+        return await self._run_move("move_to", [self._line(start, _cfg(config), self._limits(speed_factor))])
+
+    async def tilt(self, tilt_rad: float, speed_factor: float = 1.0) -> ArmConfig:
+        start = self._current()
+        goal = start.copy()
+        goal[TILT] = tilt_rad
+        self._forget_insertions()
+        return await self._run_move("tilt", [self._line(start, goal, self._limits(speed_factor))])
+
+    async def extend(self, extension_m: float, speed_factor: float = 1.0) -> ArmConfig:
+        start = self._current()
+        goal = start.copy()
+        goal[EXT] = extension_m
+        self._forget_insertions()
+        return await self._run_move("extend", [self._line(start, goal, self._limits(speed_factor))])
+
+    async def bend(self, kappa_per_m: float, phi_rad: float, speed_factor: float = 1.0) -> ArmConfig:
+        start = self._current()
+        goal = start.copy()
+        goal[KAPPA] = kappa_per_m
+        goal[PHI] = phi_rad
+        if abs(start[KAPPA]) < 1e-9:
+            start[PHI] = shortest_phi(phi_rad, start[PHI])  # same equivalence class, no motor change
+        self._forget_insertions()
+        return await self._run_move("bend", [self._line(start, goal, self._limits(speed_factor))])
+
+    def _solve(self, point_u: Sequence[float], tilt_rad: float | None, extension_m: float | None) -> np.ndarray:
+        sol = self.model.ik(np.asarray(point_u, dtype=float), frame="U", tilt_rad=tilt_rad, extension_m=extension_m)
+        q = np.array([sol.tilt_rad, sol.extension_m, sol.kappa_per_m, sol.phi_rad], dtype=float)
+        if not (sol.error_m <= self.ik_tolerance_m):
+            p = ", ".join(f"{x * 1000:.1f}" for x in point_u)
+            raise LimitError(
+                f"tip target ({p}) mm in {{U}} is not reachable: the best configuration misses it by "
+                f"{sol.error_m * 1000:.1f} mm (tolerance {self.ik_tolerance_m * 1000:.1f} mm)"
+            )
+        return q
+
+    async def tip_target(
+        self,
+        point_u: Sequence[float],
+        tilt_rad: float | None = None,
+        extension_m: float | None = None,
+        speed_factor: float = 1.0,
+    ) -> ArmConfig:
+        """Move (a straight line in configuration space) to the IK solution for a tip point in {U}."""
+        start = self._current()
+        goal = self._solve(point_u, tilt_rad, extension_m)
+        self._forget_insertions()
+        return await self._run_move("tip_target", [self._line(start, goal, self._limits(speed_factor))])
+
+    def tip_frame(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(tip position, tip tangent) in {U} of a configuration (the commanded one by default)."""
+        q = self._current() if q is None else q
+        T = np.asarray(self.model.fk(q[TILT], q[EXT], q[KAPPA], q[PHI]), dtype=float)
+        return T[:3, 3].copy(), T[:3, 2].copy()
+
+    def _cartesian_line(self, start: np.ndarray, p0: np.ndarray, p1: np.ndarray, tilt_rad: float) -> SampledPath:
+        """Tip along the straight line p0 → p1 (in {U}) at fixed tilt, each sample an IK solution."""
+        phi_ref = float(start[PHI])
+
+        def f(s: float) -> np.ndarray:
+            if s <= 0.0:
+                return start.copy()
+            q = self._solve(p0 + s * (p1 - p0), tilt_rad, None)
+            if q[KAPPA] < 0:  # (−κ, φ) is (κ, φ + π)
+                q[KAPPA] = -q[KAPPA]
+                q[PHI] += math.pi
+            q[PHI] = phi_ref if abs(q[KAPPA]) < 1e-6 else shortest_phi(phi_ref, q[PHI])
+            q[TILT] = tilt_rad
+            return q
+
+        return SampledPath(f, n=100)
+
+    async def insert(
+        self, distance_m: float, direction_u: Sequence[float] | None = None, speed_factor: float = 1.0
+    ) -> ArmConfig:
+        """Move the tip ``distance_m`` along a straight line (the current tip tangent by default,
+        or ``direction_u`` in {U}) at constant tilt, the configuration following by IK each tick.
+        ``retract()`` undoes it along the same line."""
+        start = self._current()
+        p0, tangent = self.tip_frame(start)
+        d = np.asarray(direction_u if direction_u is not None else tangent, dtype=float)
+        nd = float(np.linalg.norm(d))
+        if not nd > 0:
+            raise UserError("insert: direction_u must be a non-zero vector")
+        d = d / nd
+        p1 = p0 + distance_m * d
+        path = self._cartesian_line(start, p0, p1, float(start[TILT]))
+        seg = _Segment(path, self._limits(speed_factor))
+        ins = _Insertion(start_point_u=p0, end_point_u=p1, tilt_rad=float(start[TILT]), start_config=start)
+        return await self._run_move("insert", [seg], on_complete=lambda: self._insertions.append(ins))
+
+    def _forget_insertions(self) -> None:
+        self._insertions.clear()
+
+    def _retract_segments(self, start: np.ndarray, limits: AxisLimits) -> tuple[list[_Segment], np.ndarray]:
+        """Back along every recorded insertion line (last first); returns (segments, end config)."""
+        segs: list[_Segment] = []
+        q = start
+        for ins in reversed(self._insertions):
+            p_now, _ = self.tip_frame(q)
+            path = self._cartesian_line(q, p_now, ins.start_point_u, ins.tilt_rad)
+            # the line ends on the recorded start configuration exactly
+            segs.append(_Segment(path, limits))
+            q = path.goal
+        return segs, q
+
+    async def retract(self, speed_factor: float = 1.0) -> ArmConfig:
+        """Undo the insertion(s): back along the line(s), then bending to 0 (tilt, extension kept)."""
+        start = self._current()
+        limits = self._limits(speed_factor)
+        segs, q = self._retract_segments(start, limits)
+        straight = q.copy()
+        straight[KAPPA] = 0.0
+        segs.append(self._line(q, straight, limits))
+        return await self._run_move("retract", segs, on_complete=self._forget_insertions)
+
+    def _stow_segments(self, start: np.ndarray, limits: AxisLimits) -> list[_Segment]:
+        """Straighten and pull the telescope in first, then tilt to the stowed configuration."""
+        stowed = _cfg(self.model.stowed)
+        mid = start.copy()
+        mid[KAPPA] = stowed[KAPPA]
+        mid[EXT] = stowed[EXT]
+        mid[PHI] = stowed[PHI] if abs(start[KAPPA]) < 1e-9 else start[PHI]
+        segs = []
+        if np.any(np.abs(mid - start) > 1e-12):
+            segs.append(self._line(start, mid, limits))
+        segs.append(self._line(mid, stowed, limits))
+        return segs
+
+    async def stow(self, speed_factor: float = 1.0) -> ArmConfig:
+        """To ``model.stowed``: straighten and retract the telescope, then tilt."""
+        start = self._current()
+        limits = self._limits(speed_factor)
+        segs, q = self._retract_segments(start, limits)
+        segs += self._stow_segments(q, limits)
+        return await self._run_move("stow", segs, on_complete=self._forget_insertions)
+
+    async def emergency_retract(self) -> ArmConfig:
+        """The failsafe: cancel the current move (braking on its path), back out of any insertion,
+        and stow — all at ``limits.retract_speed_factor`` × the normal limits, with the tendons
+        compensated every tick as always. Refused (ManipulatorFault) while a servo is missing or
+        in hardware error; allowed after a tracking-error or limit fault, which it clears."""
+        if not self._active:
+            raise ManipulatorBusy("emergency retract: the controller is not active")
+        if self._status == MoveStatus.fault:
+            problem = self._current_servo_problem()
+            if problem is not None or self._fault_kind in ("missing", "hardware", "bus"):
+                raise ManipulatorFault(f"emergency retract refused: {problem or self._fault}")
+            self._status = MoveStatus.idle
+            self._fault = None
+            self._fault_kind = None
+        factor = self.profile.limits.retract_speed_factor
+        limits = self._limits(factor, allow_faster=True)
+        t = self.clock.now()
+        segs: list[_Segment] = []
+        start = self._current()
+        old = self._move
+        if old is not None and old.current.traj is not None:
+            traj = old.current.traj
+            traj.pause(t, decel_factor=factor)
+            brake_seg = _Segment(traj.path, traj.limits, finish_on_stop=True, traj=traj)
+            segs.append(brake_seg)
+            start = traj.sample(traj.t_end).q
+            if old.name == "insert":
+                # braking inside an insertion: it counts as one to back out of
+                p0, _ = self.tip_frame(traj.path.start)
+                self._insertions.append(_Insertion(p0, p0, float(traj.path.start[TILT]), traj.path.start.copy()))
+        back, q = self._retract_segments(start, limits)
+        segs += back
+        segs += self._stow_segments(q, limits)
+        # validate the new part only (the braking segment stays on the already validated path)
+        self._validate("emergency_retract", segs[1:] if old is not None and segs and segs[0].finish_on_stop else segs)
+        if segs and segs[0].finish_on_stop:
+            segs[0].duration_est = max(0.0, segs[0].traj.t_end - t) if segs[0].traj is not None else 0.0
+        fut: asyncio.Future[ArmConfig] = asyncio.get_running_loop().create_future()
+        move = _Move(name="emergency_retract", segments=segs, future=fut, on_complete=self._forget_insertions)
+        if old is not None:
+            self._end_move(old, MoveCancelled("preempted by emergency_retract"))
+        self._move = move
+        self._move_progress = 0.0
+        self._status = MoveStatus.moving
+        return await fut
+
+    # ------------------------------------------------------------------ pause / resume / cancel
+
+    def pause(self) -> bool:
+        """Brake the current move to a stop and hold it there. False when nothing is moving."""
+        move = self._move
+        if move is None or move.paused:
+            return False
+        move.paused = True
+        seg = move.current
+        if seg.traj is not None:
+            seg.traj.pause(self.clock.now())
+        return True
+
+    def resume(self) -> bool:
+        """Continue a paused move. False when nothing is paused."""
+        move = self._move
+        if move is None or not move.paused or move.cancelling:
+            return False
+        move.paused = False
+        seg = move.current
+        if seg.traj is not None:
+            seg.traj.resume(self.clock.now())
+        if self._status == MoveStatus.paused:
+            self._status = MoveStatus.moving
+        return True
+
+    def cancel(self, reason: str = "cancelled") -> bool:
+        """Brake to a stop and end the move with MoveCancelled. False when nothing is moving."""
+        move = self._move
+        if move is None:
+            return False
+        move.cancel_reason = reason
+        move.cancelling = True
+        seg = move.current
+        if seg.traj is not None and not seg.traj.paused:
+            seg.traj.pause(self.clock.now())
+        move.paused = True
+        return True
