@@ -1,0 +1,658 @@
+"""The real servo backend: Dynamixel Protocol 2.0 through dynamixel-sdk (classic API).
+
+Same code for the U2D2 on ``/dev/ttyUSB0`` and for the emulator on a pty.
+
+Threading
+    One owner thread per bus does all port I/O (a queue of jobs; each coroutine awaits a future),
+    so the asyncio loop never blocks on the serial port and nothing else touches it. The SDK's
+    ``PortHandler`` busy-spins in Python while it waits for a reply; :class:`SelectPortHandler`
+    replaces that wait by ``select()`` on the port's fd up to the packet deadline (the benchmark
+    measures the CPU difference).
+
+Reads
+    One transaction per cycle: a sync read (or, with ``read_mode="fast"``, a fast sync read) of
+    the 25-byte block Moving (122) … Present Temperature (146). The stock ``GroupSyncRead`` drops
+    each status packet's error byte; we issue the sync read with the SDK's ``syncReadTx`` and take
+    each status packet with ``readRx`` (or parse the fast reply ourselves), which keeps the error
+    byte. When its alert bit (0x80) is set, we read Hardware Error Status (70) of that servo in a
+    second, single-servo transaction — only while a servo is in alert, so the healthy cycle stays
+    one transaction. Signed items (current, velocity, position) are converted from two's
+    complement.
+
+Multi-turn restore
+    A REBOOT folds Present Position into one turn (the turn count is RAM on the servo). We read
+    Present Position before the reboot and after it, compute ``turns = round((before − after) /
+    4096)`` and keep the result as a per-servo *software* offset (``offset_ticks``), added to every
+    position read and subtracted from every goal written. Not Homing Offset (20): that is EEPROM
+    (wear, written only with torque off, ±255 turns) and would survive a power cycle that the
+    restore logic does not know about.
+
+Errors and retries
+    A failed read is retried ``retries`` times (after draining late bytes). Then: a servo that
+    does not answer a ping → :class:`ServoMissing` naming its id and role; otherwise
+    :class:`BusTimeout` / :class:`BusCorrupt`. Status errors during configure/writes raise
+    :class:`BusError` with the servo's error text; a servo in alert refusing torque raises
+    :class:`ServoHardwareError`. ``read_states`` never raises for a hardware error: the bits are in
+    each :class:`ServoReading` so the caller sees all five servos.
+
+Bus watchdog
+    ``configure`` writes Bus Watchdog (98) from the profile. If the host was quiet for longer than
+    that (the servo stops and refuses goal writes), the next ``write_goals`` notices the gap,
+    reads 98 and re-arms tripped servos (write 0, then the value) before writing the goals.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import contextlib
+import logging
+import os
+import queue
+import select
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import dynamixel_sdk as sdk
+from dynamixel_sdk import port_handler as sdk_port_handler
+
+from tiltx_mission.profile import SERVO_ROLES, Servos
+from tiltx_mission.servo import control_table as ct
+from tiltx_mission.servo import protocol as proto
+from tiltx_mission.servo.bus import (
+    BusCorrupt,
+    BusError,
+    BusTimeout,
+    ServoBus,
+    ServoHardwareError,
+    ServoInfo,
+    ServoMissing,
+    ServoReading,
+)
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+EXTENDED_RANGE_TICKS = 1_048_575
+
+
+def read_latency_timer_ms(port: str) -> int | None:
+    """The FTDI latency timer of a USB serial port (Linux sysfs), or None (pty, other OS)."""
+    try:
+        tty = Path(os.path.realpath(port)).name
+    except OSError:
+        return None
+    path = Path("/sys/bus/usb-serial/devices") / tty / "latency_timer"
+    try:
+        return int(path.read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
+class SelectPortHandler(sdk.PortHandler):
+    """``PortHandler`` that sleeps in ``select()`` until bytes arrive or the packet deadline
+    passes, instead of spinning. Packet timeouts use ``latency_timer_ms`` (the SDK hard-codes
+    16 ms) plus ``extra_timeout_ms`` (return delays of a group read)."""
+
+    def __init__(self, port_name: str, latency_timer_ms: float = sdk_port_handler.LATENCY_TIMER) -> None:
+        super().__init__(port_name)
+        self.latency_timer_ms = float(latency_timer_ms)
+        self.extra_timeout_ms = 0.0
+        self.low_latency = False
+        self.waits = 0
+
+    def setupPort(self, cflag_baud: int) -> bool:
+        ok = bool(super().setupPort(cflag_baud))
+        # FTDI low-latency flag: a real ttyUSB accepts it, a pty raises (ENOTTY). Guarded.
+        try:
+            self.ser.set_low_latency_mode(True)
+            self.low_latency = True
+        except (ValueError, OSError, AttributeError, NotImplementedError):
+            self.low_latency = False
+        return ok
+
+    def setPacketTimeout(self, packet_length: int) -> None:
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = (
+            self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0 + self.extra_timeout_ms
+        )
+
+    def readPort(self, length: int) -> bytes:
+        fd = self.ser.fd
+        try:
+            data = os.read(fd, length)
+        except BlockingIOError:
+            data = b""
+        if data:
+            return data
+        remaining_ms = self.packet_timeout - (self.getCurrentTime() - self.packet_start_time)
+        if remaining_ms > 0:
+            self.waits += 1
+            select.select([fd], [], [], remaining_ms / 1000.0 + 0.0002)
+            try:
+                return os.read(fd, length)
+            except BlockingIOError:
+                return b""
+        return b""
+
+
+class _Owner:
+    """The one thread that owns the port: runs submitted callables in order."""
+
+    def __init__(self, name: str) -> None:
+        self._q: queue.SimpleQueue[tuple[concurrent.futures.Future[Any], Callable[..., Any], tuple[Any, ...]] | None]
+        self._q = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            fut, fn, args = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(*args))
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+    def submit(self, fn: Callable[..., T], *args: Any) -> concurrent.futures.Future[T]:
+        fut: concurrent.futures.Future[T] = concurrent.futures.Future()
+        self._q.put((fut, fn, args))
+        return fut
+
+    def stop(self) -> None:
+        self._q.put(None)
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5.0)
+
+
+class DynamixelBus(ServoBus):
+    """Five XL330-M288-T on one Protocol 2.0 port (see the module docstring)."""
+
+    def __init__(
+        self,
+        port: str,
+        servos: Servos,
+        baud: int | None = None,
+        *,
+        latency_timer_ms: float | None = None,
+        read_mode: Literal["sync", "fast"] = "sync",
+        retries: int = 2,
+        scan_timeout_ms: float | None = None,
+    ) -> None:
+        self.port_name = port
+        self.servos = servos
+        self.baud = int(baud if baud is not None else servos.baud)
+        self.ids: tuple[int, ...] = servos.ids
+        self.roles: dict[int, str] = {servos.axis(r).id: r for r in SERVO_ROLES}
+        self.read_mode = read_mode
+        self.retries = max(0, int(retries))
+        self._latency_arg = latency_timer_ms
+        self.latency_timer_ms: float = 16.0
+        self._scan_timeout_ms = scan_timeout_ms
+        self.offset_ticks: dict[int, int] = {i: 0 for i in self.ids}
+        self.stats: dict[str, int] = {"transactions": 0, "retries": 0, "timeouts": 0, "corrupt": 0, "watchdog_rearm": 0}
+        self._owner: _Owner | None = None
+        self._port: SelectPortHandler | None = None
+        self._ph = sdk.PacketHandler(2.0)
+        self._goal_writer: sdk.GroupSyncWrite | None = None
+        self._last_tx = 0.0
+        self._last_raw: dict[int, int] = {}
+
+    # ---- plumbing -------------------------------------------------------------------------
+    async def _call(self, fn: Callable[..., T], *args: Any) -> T:
+        if self._owner is None:
+            raise BusError(f"bus on {self.port_name} is not open")
+        return await asyncio.wrap_future(self._owner.submit(fn, *args))
+
+    def call_sync(self, fn: Callable[..., T], *args: Any, timeout: float = 10.0) -> T:
+        """Run ``fn`` on the owner thread from non-async code and wait for it."""
+        if self._owner is None:
+            raise BusError(f"bus on {self.port_name} is not open")
+        return self._owner.submit(fn, *args).result(timeout)
+
+    def role(self, dxl_id: int) -> str:
+        return self.roles.get(dxl_id, f"id {dxl_id}")
+
+    def _name(self, dxl_id: int) -> str:
+        r = self.roles.get(dxl_id)
+        return f"servo {dxl_id} ({r})" if r else f"servo {dxl_id}"
+
+    @property
+    def port_handler(self) -> SelectPortHandler:
+        if self._port is None:
+            raise BusError(f"bus on {self.port_name} is not open")
+        return self._port
+
+    # ---- lifecycle ------------------------------------------------------------------------
+    async def open(self) -> None:
+        if self._owner is not None:
+            return
+        self._owner = _Owner(f"dxl-bus:{self.port_name}")
+        try:
+            await self._call(self._open)
+        except BaseException:
+            self._owner.stop()
+            self._owner = None
+            raise
+
+    def _open(self) -> None:
+        lat = self._latency_arg
+        if lat is None:
+            lat = read_latency_timer_ms(self.port_name)
+        self.latency_timer_ms = float(lat if lat is not None else sdk_port_handler.LATENCY_TIMER)
+        port = SelectPortHandler(self.port_name, self.latency_timer_ms)
+        port.extra_timeout_ms = len(self.ids) * 0.5  # up to 500 µs return delay per status packet
+        port.baudrate = self.baud
+        try:
+            ok = port.openPort()
+        except Exception as exc:
+            raise BusError(f"cannot open servo port {self.port_name}: {exc}") from exc
+        if not ok:
+            raise BusError(f"cannot open servo port {self.port_name} at {self.baud} baud")
+        self._port = port
+        self._goal_writer = sdk.GroupSyncWrite(port, self._ph, ct.ADDR_GOAL_POSITION, 4)
+        self._last_tx = time.monotonic()
+
+    async def close(self) -> None:
+        if self._owner is None:
+            return
+        try:
+            await self._call(self._close)
+        finally:
+            self._owner.stop()
+            self._owner = None
+
+    def _close(self) -> None:
+        if self._port is not None:
+            with contextlib.suppress(Exception):
+                self._port.closePort()
+        self._port = None
+
+    async def __aenter__(self) -> DynamixelBus:
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def set_baud(self, baud: int) -> None:
+        """Reopen the port at another baud (after writing the servos' Baud Rate)."""
+        await self._call(self._set_baud, int(baud))
+
+    def _set_baud(self, baud: int) -> None:
+        if not self.port_handler.setBaudRate(baud):
+            raise BusError(f"{self.port_name}: cannot set {baud} baud")
+        self.baud = baud
+
+    # ---- low-level helpers (owner thread) ---------------------------------------------------
+    def _check(self, dxl_id: int, result: int, error: int, what: str) -> None:
+        self.stats["transactions"] += 1
+        self._last_tx = time.monotonic()
+        if result == sdk.COMM_RX_TIMEOUT:
+            self.stats["timeouts"] += 1
+            raise BusTimeout(f"{self._name(dxl_id)}: no reply to {what}")
+        if result == sdk.COMM_RX_CORRUPT:
+            self.stats["corrupt"] += 1
+            raise BusCorrupt(f"{self._name(dxl_id)}: corrupt reply to {what}")
+        if result != sdk.COMM_SUCCESS:
+            raise BusError(f"{self._name(dxl_id)}: {what}: {self._ph.getTxRxResult(result)}")
+        num = error & 0x7F
+        if num:
+            raise BusError(f"{self._name(dxl_id)}: {what} refused: {proto.ERROR_NAMES.get(num, f'error {num}')}")
+
+    def _retrying(self, fn: Callable[[], T]) -> T:
+        last: BusError | None = None
+        for attempt in range(1 + self.retries):
+            self.port_handler.is_using = False  # the SDK flag can stay set after a failure
+            try:
+                return fn()
+            except (BusTimeout, BusCorrupt) as exc:
+                last = exc
+                if attempt < self.retries:
+                    self.stats["retries"] += 1
+                self._drain()
+        assert last is not None
+        raise last
+
+    def _drain(self) -> None:
+        """Discard late bytes until the line has been quiet for a latency period or two."""
+        port = self.port_handler
+        fd = port.ser.fd
+        quiet = (2.0 * self.latency_timer_ms + 3.0) / 1000.0
+        deadline = time.monotonic() + 0.2
+        while time.monotonic() < deadline:
+            r, _, _ = select.select([fd], [], [], quiet)
+            if not r:
+                break
+            with contextlib.suppress(BlockingIOError):
+                os.read(fd, 4096)
+
+    def _read(self, dxl_id: int, address: int, size: int) -> int:
+        data, result, error = self._ph.readTxRx(self.port_handler, dxl_id, address, size)
+        self._check(dxl_id, result, error, f"read {address}/{size}")
+        return int.from_bytes(bytes(data[:size]), "little")
+
+    def _write(self, dxl_id: int, address: int, size: int, value: int) -> int:
+        """Write and return the status error byte (alert bit included)."""
+        data = list(ct.to_unsigned(value, size).to_bytes(size, "little"))
+        result, error = self._ph.writeTxRx(self.port_handler, dxl_id, address, size, data)
+        self._check(dxl_id, result, error, f"write {address}={value}")
+        return int(error)
+
+    def _read_item(self, dxl_id: int, name: str) -> int:
+        it = ct.BY_NAME[name]
+        raw = self._retrying(lambda: self._read(dxl_id, it.address, it.size))
+        return ct.to_signed(raw, it.size) if it.signed else raw
+
+    def _write_item(self, dxl_id: int, name: str, value: int) -> int:
+        it = ct.BY_NAME[name]
+        return self._retrying(lambda: self._write(dxl_id, it.address, it.size, value))
+
+    def _ping(self, dxl_id: int, timeout_ms: float | None = None) -> ServoInfo | None:
+        port = self.port_handler
+        port.is_using = False
+        tx = [0] * 10
+        tx[sdk.protocol2_packet_handler.PKT_ID] = dxl_id
+        tx[5], tx[6], tx[7] = 3, 0, sdk.INST_PING
+        result = self._ph.txPacket(port, tx)
+        if result != sdk.COMM_SUCCESS:
+            port.is_using = False
+            return None
+        if timeout_ms is None:
+            port.setPacketTimeout(14)
+        else:
+            port.setPacketTimeoutMillis(timeout_ms)
+        while True:
+            rx, result = self._ph.rxPacket(port, False)
+            if result != sdk.COMM_SUCCESS or rx[4] == dxl_id:
+                break
+        self._last_tx = time.monotonic()
+        if result != sdk.COMM_SUCCESS:
+            if result == sdk.COMM_RX_CORRUPT:
+                self._drain()
+            return None
+        model = rx[9] | rx[10] << 8
+        return ServoInfo(id=dxl_id, model_number=model, firmware=rx[11])
+
+    # ---- scan / configure ---------------------------------------------------------------------
+    def scan_timeout_ms(self) -> float:
+        if self._scan_timeout_ms is not None:
+            return self._scan_timeout_ms
+        return 2.0 * self.latency_timer_ms + 3.0
+
+    async def scan(self, ids: Iterable[int] | None = None) -> list[ServoInfo]:
+        targets = list(range(0, 253) if ids is None else ids)
+        return await self._call(self._scan, targets)
+
+    def _scan(self, ids: list[int]) -> list[ServoInfo]:
+        found = []
+        t = self.scan_timeout_ms()
+        for i in ids:
+            info = self._ping(i, t) or self._ping(i, t)  # one retry: a corrupt reply is not absence
+            if info is not None:
+                found.append(info)
+        return found
+
+    async def configure(self) -> None:
+        await self._call(self._configure)
+
+    def desired_settings(self) -> dict[int, list[tuple[str, int]]]:
+        """What ``configure`` writes to each servo: (item name, raw value), EEPROM first."""
+        s = self.servos
+        out: dict[int, list[tuple[str, int]]] = {}
+        for role in SERVO_ROLES:
+            ax = s.axis(role)
+            limit_ma = round(ax.current_limit_ma)
+            items = [
+                ("return_delay_time", s.return_delay_us // 2),
+                ("operating_mode", ax.mode.register_value),
+                ("current_limit", limit_ma),
+                ("status_return_level", 2),
+                ("profile_acceleration", ct.rev_min2_to_accel_units(ax.profile_acceleration_rev_min2)),
+                ("profile_velocity", ct.rev_min_to_velocity_units(ax.profile_velocity_rev_min)),
+                ("goal_current", limit_ma),
+                ("bus_watchdog", s.bus_watchdog_ms // 20),
+            ]
+            out[ax.id] = items
+        return out
+
+    def _configure(self) -> None:
+        missing = [i for i in self.ids if self._ping(i, self.scan_timeout_ms() * 3) is None]
+        if missing:
+            raise ServoMissing(missing, self._missing_text(missing))
+        for dxl_id, items in self.desired_settings().items():
+            model = self._read_item(dxl_id, "model_number")
+            if model != self.servos.model_number:
+                raise BusError(
+                    f"{self._name(dxl_id)} is model {model}, the profile expects {self.servos.model_number} "
+                    "(XL330-M288-T)"
+                )
+            self._write_item(dxl_id, "torque_enable", 0)
+            self._write_item(dxl_id, "bus_watchdog", 0)  # clears a tripped watchdog as well
+            for name, value in items:
+                it = ct.BY_NAME[name]
+                if it.eeprom and self._read_item(dxl_id, name) == value:
+                    continue  # spare the EEPROM
+                if name == "bus_watchdog" and value == 0:
+                    continue
+                self._write_item(dxl_id, name, value)
+        self._last_tx = time.monotonic()
+
+    def _missing_text(self, ids: list[int]) -> str:
+        names = ", ".join(self._name(i) for i in ids)
+        return f"{names} not answering on {self.port_name} at {self.baud} baud"
+
+    # ---- torque / goals / states ----------------------------------------------------------------
+    async def set_torque(self, enabled: bool, ids: Iterable[int] | None = None) -> None:
+        await self._call(self._set_torque, bool(enabled), list(self.ids if ids is None else ids))
+
+    def _set_torque(self, enabled: bool, ids: list[int]) -> None:
+        for i in ids:
+            if enabled:
+                # hold where the shaft is: a stale Goal Position would make the servo jump
+                raw = self._read_item(i, "present_position")
+                self._write_item(i, "goal_position", raw)
+            err = self._write_item(i, "torque_enable", 1 if enabled else 0)
+            if enabled and err & proto.ERR_ALERT:
+                bits = self._read_item(i, "hardware_error_status")
+                if bits and self._read_item(i, "torque_enable") == 0:
+                    raise ServoHardwareError(
+                        i, bits, f"{self._name(i)} refuses torque: hardware error {ct.hw_error_text(bits)} (reboot it)"
+                    )
+
+    def _goal_ticks(self, dxl_id: int, rad: float) -> int:
+        raw = ct.rad_to_ticks(rad) - self.offset_ticks.get(dxl_id, 0)
+        if not -EXTENDED_RANGE_TICKS <= raw <= EXTENDED_RANGE_TICKS:
+            raise ValueError(f"goal {rad:.3f} rad for {self._name(dxl_id)} is outside the servo's ±256 turns")
+        return raw
+
+    async def write_goals(self, goals_rad: Mapping[int, float]) -> None:
+        ticks = {i: self._goal_ticks(i, r) for i, r in goals_rad.items()}
+        await self._call(self._write_goals, ticks)
+
+    def _write_goals(self, ticks: dict[int, int]) -> None:
+        self._maybe_rearm_watchdog()
+        w = self._goal_writer
+        assert w is not None
+        w.clearParam()
+        for i, raw in ticks.items():
+            w.addParam(i, list(ct.to_unsigned(raw, 4).to_bytes(4, "little")))
+        self.port_handler.is_using = False
+        result = w.txPacket()
+        self.stats["transactions"] += 1
+        self._last_tx = time.monotonic()
+        if result != sdk.COMM_SUCCESS:
+            raise BusError(f"{self.port_name}: goal sync write failed: {self._ph.getTxRxResult(result)}")
+
+    def _maybe_rearm_watchdog(self) -> None:
+        wd_s = self.servos.bus_watchdog_ms / 1000.0
+        if wd_s <= 0 or time.monotonic() - self._last_tx < 0.5 * wd_s:
+            return
+        self._rearm_watchdog(list(self.ids))
+
+    def _rearm_watchdog(self, ids: list[int]) -> list[int]:
+        rearmed = []
+        value = self.servos.bus_watchdog_ms // 20
+        for i in ids:
+            try:
+                if ct.to_signed(self._read_item(i, "bus_watchdog"), 1) < 0:
+                    self._write_item(i, "bus_watchdog", 0)
+                    self._write_item(i, "bus_watchdog", value)
+                    rearmed.append(i)
+            except BusError:
+                continue  # a missing servo shows up in the next read
+        if rearmed:
+            self.stats["watchdog_rearm"] += len(rearmed)
+            log.warning("bus watchdog had tripped on %s; re-armed", rearmed)
+        return rearmed
+
+    async def clear_watchdog(self, ids: Iterable[int] | None = None) -> list[int]:
+        """Re-arm servos whose bus watchdog tripped; returns their ids."""
+        return await self._call(self._rearm_watchdog, list(self.ids if ids is None else ids))
+
+    async def read_states(self) -> dict[int, ServoReading]:
+        return await self._call(self._read_states)
+
+    async def write_and_read(self, goals_rad: Mapping[int, float]) -> dict[int, ServoReading]:
+        """One cycle in one owner-thread job: sync write of goals, then the state read."""
+        ticks = {i: self._goal_ticks(i, r) for i, r in goals_rad.items()}
+        return await self._call(self._write_and_read, ticks)
+
+    def _write_and_read(self, ticks: dict[int, int]) -> dict[int, ServoReading]:
+        self._write_goals(ticks)
+        return self._read_states()
+
+    def _read_states(self) -> dict[int, ServoReading]:
+        ids = list(self.ids)
+        try:
+            blocks = self._retrying(lambda: self._group_read(ids))
+        except (BusTimeout, BusCorrupt) as exc:
+            missing = [i for i in ids if self._ping(i, self.scan_timeout_ms()) is None]
+            if missing:
+                raise ServoMissing(missing, self._missing_text(missing)) from exc
+            raise
+        t = time.monotonic()
+        out: dict[int, ServoReading] = {}
+        for i in ids:
+            data, err = blocks[i]
+            alert = bool(err & proto.ERR_ALERT)
+            hw = self._read_item(i, "hardware_error_status") if alert else 0
+            out[i] = self._decode(i, data, hw, alert, t)
+        return out
+
+    def _group_read(self, ids: list[int]) -> dict[int, tuple[bytes, int]]:
+        port = self.port_handler
+        addr, n = ct.STATE_BLOCK_ADDRESS, ct.STATE_BLOCK_SIZE
+        fast = self.read_mode == "fast"
+        result = self._ph.syncReadTx(port, addr, n, ids, len(ids), fast)
+        self.stats["transactions"] += 1
+        self._last_tx = time.monotonic()
+        if result != sdk.COMM_SUCCESS:
+            port.is_using = False
+            raise BusError(f"{self.port_name}: sync read request failed: {self._ph.getTxRxResult(result)}")
+        out: dict[int, tuple[bytes, int]] = {}
+        if fast:
+            rx, result = self._ph.rxPacket(port, True)
+            self._raise_comm(ids[0], result, "fast sync read")
+            idx = 8
+            for i in ids:
+                if idx + n + 4 > len(rx) or rx[idx + 1] != i:
+                    self.stats["corrupt"] += 1
+                    raise BusCorrupt(f"fast sync read: segment of {self._name(i)} missing or out of order")
+                out[i] = (bytes(rx[idx + 2 : idx + 2 + n]), rx[idx])
+                idx += n + 4
+            return out
+        for i in ids:
+            data, result, error = self._ph.readRx(port, i, n)
+            self._raise_comm(i, result, "sync read")
+            out[i] = (bytes(data), int(error))
+        return out
+
+    def _raise_comm(self, dxl_id: int, result: int, what: str) -> None:
+        if result == sdk.COMM_SUCCESS:
+            return
+        if result == sdk.COMM_RX_TIMEOUT:
+            self.stats["timeouts"] += 1
+            raise BusTimeout(f"{self._name(dxl_id)}: no status packet in {what}")
+        if result == sdk.COMM_RX_CORRUPT:
+            self.stats["corrupt"] += 1
+            raise BusCorrupt(f"{self._name(dxl_id)}: corrupt status packet in {what}")
+        raise BusError(f"{self._name(dxl_id)}: {what}: {self._ph.getTxRxResult(result)}")
+
+    def _decode(self, dxl_id: int, d: bytes, hw: int, alert: bool, t: float) -> ServoReading:
+        base = ct.STATE_BLOCK_ADDRESS
+
+        def item(addr: int, size: int, signed: bool) -> int:
+            raw = int.from_bytes(d[addr - base : addr - base + size], "little")
+            return ct.to_signed(raw, size) if signed else raw
+
+        raw_pos = item(ct.ADDR_PRESENT_POSITION, 4, True)
+        self._last_raw[dxl_id] = raw_pos
+        return ServoReading(
+            id=dxl_id,
+            position_rad=ct.ticks_to_rad(raw_pos + self.offset_ticks.get(dxl_id, 0)),
+            velocity_rad_s=item(ct.ADDR_PRESENT_VELOCITY, 4, True) * ct.RAD_S_PER_VELOCITY_UNIT,
+            current_a=item(ct.ADDR_PRESENT_CURRENT, 2, True) * ct.CURRENT_UNIT_A,
+            temperature_c=float(item(ct.ADDR_PRESENT_TEMPERATURE, 1, False)),
+            voltage_v=item(ct.ADDR_PRESENT_VOLTAGE, 2, False) * ct.VOLTAGE_UNIT_V,
+            hardware_error=hw,
+            alert=alert,
+            moving=bool(item(ct.ADDR_MOVING, 1, False)),
+            t_s=t,
+        )
+
+    # ---- reboot ---------------------------------------------------------------------------
+    async def reboot(self, id: int, restore_multiturn: bool = True) -> None:
+        await self._call(self._reboot, int(id), bool(restore_multiturn))
+
+    def _reboot(self, dxl_id: int, restore: bool) -> None:
+        try:
+            before = self._read_item(dxl_id, "present_position")
+        except BusError:
+            if dxl_id not in self._last_raw:
+                raise
+            before = self._last_raw[dxl_id]  # the last reading is the best we have
+        self.port_handler.is_using = False
+        result, _error = self._ph.reboot(self.port_handler, dxl_id)
+        self._last_tx = time.monotonic()
+        if result not in (sdk.COMM_SUCCESS, sdk.COMM_RX_TIMEOUT):
+            self._drain()
+        deadline = time.monotonic() + 3.0
+        while self._ping(dxl_id, self.scan_timeout_ms()) is None:
+            if time.monotonic() > deadline:
+                raise ServoMissing([dxl_id], f"{self._name(dxl_id)} did not come back after REBOOT")
+        after = self._read_item(dxl_id, "present_position")
+        if restore:
+            turns = round((before - after) / ct.TICKS_PER_REV)
+            self.offset_ticks[dxl_id] = self.offset_ticks.get(dxl_id, 0) + turns * ct.TICKS_PER_REV
+        else:
+            self.offset_ticks[dxl_id] = 0
+        self._last_raw[dxl_id] = after
+        # RAM is back to defaults: restore our RAM settings and hold in place (torque stays off)
+        for name, value in self.desired_settings().get(dxl_id, []):
+            if not ct.BY_NAME[name].eeprom and value != 0:
+                self._write_item(dxl_id, name, value)
+        self._write_item(dxl_id, "goal_position", after)
+        log.info(
+            "rebooted %s: position %d before, %d after, offset %d ticks",
+            self._name(dxl_id),
+            before,
+            after,
+            self.offset_ticks[dxl_id],
+        )
+
+    # ---- register access for bring-up tools -------------------------------------------------------
+    async def read_item(self, dxl_id: int, name: str) -> int:
+        """One control-table item by name (signed where the item is)."""
+        return await self._call(self._read_item, dxl_id, name)
+
+    async def write_item(self, dxl_id: int, name: str, value: int) -> int:
+        """Write one item; returns the status error byte (alert bit included)."""
+        return await self._call(self._write_item, dxl_id, name, value)
