@@ -36,10 +36,11 @@ BOUND_NS = 200_000_000
 def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
     try:
         ready, _, _ = select.select([proc.stdout], [], [], 60.0)
         assert ready, "the writer did not start within 60 s"
-        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        assert proc.stdout.readline().strip() == "ready"
         kill_ns = time.time_ns()
         os.kill(proc.pid, signal.SIGKILL)
         assert proc.wait(timeout=60) == -signal.SIGKILL
@@ -54,8 +55,9 @@ def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
     assert len(recs) >= 50
     # no holes: every record up to the last one that reached the file is there
     typed = [r.msg for r in read_typed(path)]
-    assert all(isinstance(m, VehicleState) for m in typed)
-    assert [m.position_ned_m[0] for m in typed] == [float(i) for i in range(len(typed))]  # type: ignore[attr-defined, index]
+    assert all(isinstance(m, VehicleState) and m.position_ned_m is not None for m in typed)
+    xs = [m.position_ned_m[0] for m in typed if isinstance(m, VehicleState) and m.position_ned_m is not None]
+    assert xs == [float(i) for i in range(len(typed))]
     last_ns = recs[-1].log_time_ns
     assert last_ns <= kill_ns
     assert kill_ns - last_ns <= BOUND_NS, f"lost {(kill_ns - last_ns) / 1e6:.1f} ms before the kill"
