@@ -142,7 +142,7 @@ async def test_servo_overload_stops_the_move_and_holds(rig) -> None:
     ctl = rig.ctl
     task = asyncio.create_task(ctl.tilt(math.radians(60)))
     await wait_for(lambda: ctl.commanded.tilt_rad > math.radians(10))
-    rig.bus.hw[4] = 0x20
+    rig.emulator.inject(4, "overload")
     with pytest.raises(ManipulatorFault, match="overload"):
         await asyncio.wait_for(task, TIMEOUT)
     assert ctl.status == MoveStatus.fault
@@ -161,7 +161,7 @@ async def test_missing_servo_stops_the_move(rig) -> None:
     ctl = rig.ctl
     task = asyncio.create_task(ctl.extend(0.05))
     await wait_for(lambda: ctl.commanded.extension_m > 0.005)
-    rig.bus.missing.add(2)
+    rig.emulator.inject(2, "unplug")
     with pytest.raises(ManipulatorFault, match="tendon2"):
         await asyncio.wait_for(task, TIMEOUT)
     st = ctl.state()
@@ -171,11 +171,67 @@ async def test_missing_servo_stops_the_move(rig) -> None:
 
 async def test_stalled_servo_trips_tracking_error(rig) -> None:
     ctl = rig.ctl
-    rig.bus.stalled.add(5)
+    rig.emulator.inject(5, "stall")
     with pytest.raises(ManipulatorFault, match="tracking error of servo telescope"):
         await asyncio.wait_for(ctl.extend(0.05), TIMEOUT)
     assert ctl.commanded.extension_m < 0.05
     # a tracking fault allows the failsafe once the servo moves again
-    rig.bus.stalled.clear()
+    rig.emulator.inject(5, "clear")
     await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
     await wait_for(lambda: ctl.is_stowed)
+
+
+def _tip(rig, cfg) -> np.ndarray:
+    return np.asarray(rig.model.fk(*cfg), dtype=float)[:3, 3]
+
+
+def _dist_to_line(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    d = (b - a) / np.linalg.norm(b - a)
+    v = p - a
+    return float(np.linalg.norm(v - np.dot(v, d) * d))
+
+
+@pytest.mark.parametrize("kappa", [0.0, 2.5])
+async def test_insert_keeps_the_tip_on_the_line_and_retract_undoes_it(rig, kappa) -> None:
+    ctl = rig.ctl
+    await ctl.move_to((math.radians(90), 0.01, kappa, math.radians(20)))
+    p0, tangent = ctl.tip_frame()
+    start = len(rig.rec.records)
+    final = await ctl.insert(0.03)
+    p1 = p0 + 0.03 * tangent
+    recs = [r for r in rig.rec.records[start:] if r.move == "insert"]
+    assert len(recs) > 10
+    for r in recs:
+        tip = _tip(rig, r.commanded)
+        assert _dist_to_line(tip, p0, p1) < 1e-4  # 0.1 mm off the line at most
+        np.testing.assert_allclose(r.goals_rad, _expected_bus_goals(rig, r.commanded), rtol=0, atol=1e-9)
+    # progress along the line never goes back
+    along = [float(np.dot(_tip(rig, r.commanded) - p0, tangent)) for r in recs]
+    assert np.all(np.diff(along) >= -1e-9)
+    np.testing.assert_allclose(
+        _tip(rig, (final.tilt_rad, final.extension_m, final.kappa_per_m, final.phi_rad)), p1, atol=1e-6
+    )
+    assert final.tilt_rad == pytest.approx(math.radians(90))
+    # retract: back along the same line to p0, then straighten
+    start = len(rig.rec.records)
+    done = await ctl.retract()
+    recs = [r for r in rig.rec.records[start:] if r.move == "retract"]
+    back = [r for r in recs if _dist_to_line(_tip(rig, r.commanded), p0, p1) < 1e-4]
+    assert len(back) > 10
+    assert done.kappa_per_m == pytest.approx(0.0, abs=1e-12)
+    assert done.extension_m == pytest.approx(0.01, abs=1e-6)
+
+
+async def test_tip_target_reaches_the_point(rig) -> None:
+    target = _tip(rig, (math.radians(60), 0.03, 2.0, math.radians(-40)))
+    final = await rig.ctl.tip_target(target, tilt_rad=math.radians(60))
+    got = _tip(rig, (final.tilt_rad, final.extension_m, final.kappa_per_m, final.phi_rad))
+    np.testing.assert_allclose(got, target, atol=1e-6)
+
+
+async def test_unreachable_tip_target_is_rejected(rig) -> None:
+    n = len(rig.rec.records)
+    with pytest.raises(LimitError, match="unreachable"):
+        await rig.ctl.tip_target((2.0, 0.0, 0.0))
+    await rig.ctl.wait_ticks(2)
+    assert all(np.allclose(r.goals_rad, rig.rec.records[n].goals_rad) for r in rig.rec.records[n:])

@@ -8,8 +8,10 @@ start streaming), ``await deactivate()`` (stop streaming, torque off), ``await c
 (so under ``--time-scale`` the number of ticks per move does not change; on hardware the clock is
 wall time). Each tick, in this order:
 
-1. sample the active move's trajectory at ``clock.now()`` → the commanded configuration
-   ``(tilt, extension, κ, φ)``;
+1. sample the active move's trajectory at the trajectory time → the commanded configuration
+   ``(tilt, extension, κ, φ)``. The trajectory time is the clock's time, except that one tick
+   never advances it by more than ``max_step_periods`` (2) periods: a late tick (a loaded
+   machine, a slow bus transaction) slows the move down instead of making the goal jump;
 2. check it against the profile limits (``ArmModel.limit_violations``); a configuration outside
    them is never sent — the move faults and the last safe goal is held;
 3. map it to all five motor angles through the actuator map (``ArmModel.config_to_motors``), so a
@@ -54,6 +56,7 @@ from tiltx_mission.manipulator.trajectory import (
     PHI,
     TILT,
     AxisLimits,
+    ExtraBounds,
     LinePath,
     Path,
     SampledPath,
@@ -110,6 +113,7 @@ class TickRecord:
 
     index: int
     t_s: float
+    move_t_s: float  # the trajectory time the commanded configuration was sampled at
     goals_rad: tuple[float, ...]
     commanded: tuple[float, float, float, float]
     motors_commanded: tuple[float, ...]  # axis frame (before offsets/directions)
@@ -247,7 +251,23 @@ class ManipulatorController:
         self._motor_vmax = np.array(
             [servos.axis(r).profile_velocity_rev_min * 2 * math.pi / 60.0 for r in SERVO_ROLES], dtype=float
         )
+        # profile acceleration 0 means "unlimited" on a Dynamixel
+        self._motor_amax = np.array(
+            [
+                (a.profile_acceleration_rev_min2 / 3600.0 * 2 * math.pi)
+                if a.profile_acceleration_rev_min2 > 0
+                else math.inf
+                for a in (servos.axis(r) for r in SERVO_ROLES)
+            ],
+            dtype=float,
+        )
         self.tracking_limit_rad = math.radians(profile.limits.tracking_error_deg)
+        # A servo with a Profile Acceleration A re-plans a trapezoid to every new goal, so it follows
+        # a goal moving at speed v with a steady lag of v²/2A. Keep that lag within half the tracking
+        # limit: v ≤ √(A · limit). (Streaming wants A = 0, "unlimited": the host shapes the motion.)
+        lag_cap = np.sqrt(self._motor_amax * self.tracking_limit_rad)
+        self.motor_speed_cap_rad_s = np.minimum(self.motor_speed_margin * self._motor_vmax, lag_cap)
+        self.motor_accel_cap_rad_s2 = self.motor_speed_margin * self._motor_amax
 
         self._configured = False
         self._active = False
@@ -270,6 +290,9 @@ class ManipulatorController:
         self._listeners: list[Callable[[TickRecord], None]] = []
         self._tick_index = 0
         self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
+        self.max_step_periods = 2.0
+        self._last_now: float | None = None
+        self._move_t = 0.0
         self.last_goal_time: float | None = None
         self.last_tick_time: float | None = None
         self.overruns = 0
@@ -480,10 +503,26 @@ class ManipulatorController:
                 next_t = now
             await self.clock.sleep(next_t - now)
 
+    def _advance_move_time(self, now: float) -> float:
+        """The trajectory time base: clock time, except that one tick never advances it by more
+        than ``max_step_periods`` periods (a late tick must not make the goal jump)."""
+        if self._last_now is None:
+            self._last_now = now
+            self._move_t = now
+        step = now - self._last_now
+        self._last_now = now
+        self._move_t += min(max(step, 0.0), self.max_step_periods * self.period_s)
+        return self._move_t
+
+    def move_time(self) -> float:
+        """Current time on the trajectory time base (see :meth:`_advance_move_time`)."""
+        return self._move_t if self._last_now is not None else self.clock.now()
+
     async def _tick(self) -> None:
         assert self._cmd is not None
-        t = self.clock.now()
-        self.last_tick_time = t
+        now = self.clock.now()
+        t = self._advance_move_time(now)
+        self.last_tick_time = now
         move = self._move
         finished: BaseException | None = None
         finished_ok = False
@@ -506,7 +545,7 @@ class ManipulatorController:
         write_ok = True
         try:
             await self.bus.write_goals(dict(zip(self.ids, goals.tolist(), strict=True)))
-            self.last_goal_time = t
+            self.last_goal_time = now
         except BusError as e:
             write_ok = False
             self._bus_error(e)
@@ -549,7 +588,8 @@ class ManipulatorController:
         self._tick_index += 1
         rec = TickRecord(
             index=self._tick_index,
-            t_s=t,
+            t_s=now,
+            move_t_s=t,
             goals_rad=tuple(float(g) for g in goals),
             commanded=(float(self._cmd[0]), float(self._cmd[1]), float(self._cmd[2]), float(self._cmd[3])),
             motors_commanded=tuple(float(m) for m in self._cmd_motors),
@@ -698,33 +738,22 @@ class ManipulatorController:
             raise UserError(f"speed_factor must be at most 1 (got {speed_factor})")
         return AxisLimits.from_profile(self.profile, speed_factor)
 
-    def _motor_bounds(self, path: Path, n: int = 100) -> np.ndarray:
-        """max |d motors / ds| along a path (bus order), from samples."""
-        if isinstance(path, LinePath):
-            ss = np.linspace(0.0, 1.0, n + 1)
-            qs = path.start[None, :] + ss[:, None] * path.delta[None, :]
-        else:
-            assert isinstance(path, SampledPath)
+    def _motor_bounds(self, path: Path, n: int = 100) -> ExtraBounds:
+        """Motor-angle derivative bounds along a path (from samples, 5 % margin) and the motor
+        caps: ``motor_speed_margin`` × each servo's profile velocity and profile acceleration."""
+        if isinstance(path, SampledPath):
             qs = path.grid_q
             n = len(qs) - 1
+        else:
+            ss = np.linspace(0.0, 1.0, n + 1)
+            qs = np.array([path.at(float(s)) for s in ss])
         m = np.asarray(self.model.config_to_motors(qs[:, 0], qs[:, 1], qs[:, 2], qs[:, 3]), dtype=float)
-        dm = np.abs(np.diff(m, axis=0)) * n
-        out: np.ndarray = dm.max(axis=0) * 1.05
-        return out
+        d1 = np.abs(np.diff(m, axis=0)).max(axis=0) * n * 1.05
+        d2 = (np.abs(np.diff(m, 2, axis=0)).max(axis=0) * n * n * 1.05) if n >= 2 else np.zeros(5)
+        return ExtraBounds(d1=d1, d2=d2, v=self.motor_speed_cap_rad_s, a=self.motor_accel_cap_rad_s2)
 
     def _make_traj(self, path: Path, limits: AxisLimits, t0: float) -> Trajectory:
-        traj = Trajectory(path, limits, t0)
-        # no motor faster than margin × its profile velocity: slow the whole timing law if needed
-        dm = self._motor_bounds(path)
-        caps = [self.motor_speed_margin * self._motor_vmax[j] / dm[j] for j in range(5) if dm[j] > 1e-12]
-        if caps and min(caps) < traj.vs:
-            factor = min(caps) / traj.vs
-            slower = AxisLimits(
-                velocity=tuple(v * factor for v in limits.velocity),
-                acceleration=limits.acceleration,
-            )
-            traj = Trajectory(path, slower, t0)
-        return traj
+        return Trajectory(path, limits, t0, extra=self._motor_bounds(path))
 
     def _validate(self, name: str, segments: list[_Segment]) -> None:
         """Check every configuration the move would stream (tick resolution) before starting."""
@@ -738,11 +767,19 @@ class ManipulatorController:
                 qs = np.vstack([grid, np.array([seg.path.at(float(s)) for s in ss[1 : -1 : max(1, n // 50)]])])
             else:
                 qs = np.array([seg.path.at(float(s)) for s in ss])
-            for q in qs:
-                v = list(self.model.limit_violations(q[TILT], q[EXT], q[KAPPA], q[PHI]))
-                if v:
-                    where = f" (segment {k + 1} of {len(segments)})" if len(segments) > 1 else ""
-                    raise LimitError(f"move '{name}' rejected{where}: {v[0]}")
+            v = self._first_violation(qs)
+            if v is not None:
+                where = f" (segment {k + 1} of {len(segments)})" if len(segments) > 1 else ""
+                raise LimitError(f"move '{name}' rejected{where}: {v}")
+
+    def _first_violation(self, qs: np.ndarray) -> str | None:
+        """The first limit violated along a sequence of configurations (None when all pass)."""
+        ok = np.asarray(self.model.within_limits(qs[:, 0], qs[:, 1], qs[:, 2], qs[:, 3]), dtype=bool)
+        if ok.all():
+            return None
+        q = qs[int(np.argmin(ok))]
+        msgs = list(self.model.limit_violations(q[TILT], q[EXT], q[KAPPA], q[PHI]))
+        return msgs[0] if msgs else "outside the limits"
 
     async def _run_move(
         self,
@@ -941,7 +978,7 @@ class ManipulatorController:
             self._fault_kind = None
         factor = self.profile.limits.retract_speed_factor
         limits = self._limits(factor, allow_faster=True)
-        t = self.clock.now()
+        t = self.move_time()
         segs: list[_Segment] = []
         start = self._current()
         old = self._move
@@ -981,7 +1018,7 @@ class ManipulatorController:
         move.paused = True
         seg = move.current
         if seg.traj is not None:
-            seg.traj.pause(self.clock.now())
+            seg.traj.pause(self.move_time())
         return True
 
     def resume(self) -> bool:
@@ -992,7 +1029,7 @@ class ManipulatorController:
         move.paused = False
         seg = move.current
         if seg.traj is not None:
-            seg.traj.resume(self.clock.now())
+            seg.traj.resume(self.move_time())
         if self._status == MoveStatus.paused:
             self._status = MoveStatus.moving
         return True
@@ -1006,6 +1043,6 @@ class ManipulatorController:
         move.cancelling = True
         seg = move.current
         if seg.traj is not None and not seg.traj.paused:
-            seg.traj.pause(self.clock.now())
+            seg.traj.pause(self.move_time())
         move.paused = True
         return True

@@ -284,26 +284,44 @@ class SampledPath(Path):
         return (np.asarray(self.f(hi)) - np.asarray(self.f(lo))) / (hi - lo)
 
 
-def time_limits(path: Path, limits: AxisLimits) -> tuple[float, float]:
+@dataclass(frozen=True)
+class ExtraBounds:
+    """More coordinates that follow the path and have speed/acceleration caps of their own (the
+    five motor angles, in the controller): derivative bounds ``d1``, ``d2`` along s and the caps
+    ``v``, ``a`` (``inf`` = none), all arrays of one length."""
+
+    d1: np.ndarray
+    d2: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+def time_limits(path: Path, limits: AxisLimits, extra: ExtraBounds | None = None) -> tuple[float, float]:
     """The largest (v_s, a_s) for which ``D1_i v_s ≤ v_i`` and ``D1_i a_s + D2_i v_s² ≤ a_i`` on
-    every axis (see the module docstring). A path that does not move gives (inf, inf)."""
-    v, a = limits.v, limits.a
+    every axis, and on every ``extra`` coordinate (see the module docstring). The curvature term
+    ``D2_i v_s²`` may take at most half of an axis' acceleration budget. A path that does not
+    move gives (inf, inf)."""
     d1 = np.where(path.d1 > _EPS_MOVE, path.d1, 0.0)
     d2 = np.where(path.d2 > _EPS_MOVE, path.d2, 0.0)
-    moving = (d1 > 0) | (d2 > 0)
-    if not moving.any():
+    v, a = limits.v, limits.a
+    if extra is not None:
+        d1 = np.concatenate([d1, np.where(extra.d1 > _EPS_MOVE, extra.d1, 0.0)])
+        d2 = np.concatenate([d2, np.where(extra.d2 > _EPS_MOVE, extra.d2, 0.0)])
+        v = np.concatenate([v, extra.v])
+        a = np.concatenate([a, extra.a])
+    if not ((d1[:4] > 0) | (d2[:4] > 0)).any():
         return math.inf, math.inf
-    vs = min((v[i] / d1[i] for i in range(4) if d1[i] > 0), default=math.inf)
-    # the curvature term d2 v_s² may not use more than half the acceleration budget
-    for i in range(4):
-        if d2[i] > 0:
+    n = len(d1)
+    vs = min((v[i] / d1[i] for i in range(n) if d1[i] > 0), default=math.inf)
+    for i in range(n):
+        if d2[i] > 0 and math.isfinite(a[i]):
             vs = min(vs, math.sqrt(0.5 * a[i] / d2[i]))
-    as_ = min(((a[i] - d2[i] * vs * vs) / d1[i] for i in range(4) if d1[i] > 0), default=math.inf)
     if not math.isfinite(vs):  # only second derivatives (cannot happen for a real path)
         vs = 1.0
+    as_ = min(((a[i] - d2[i] * vs * vs) / d1[i] for i in range(n) if d1[i] > 0), default=math.inf)
     if not math.isfinite(as_) or as_ <= 0:
-        as_ = min(a[i] / max(d2[i], 1e-12) for i in range(4))
-    return vs, as_
+        as_ = min(a[i] / max(d2[i], 1e-12) for i in range(n))
+    return float(vs), float(as_)
 
 
 # --------------------------------------------------------------------------------------------
@@ -327,13 +345,14 @@ class Trajectory:
     path: Path
     limits: AxisLimits
     t0: float
+    extra: ExtraBounds | None = None
     vs: float = field(init=False)
     as_: float = field(init=False)
     law: TimingLaw = field(init=False)
     paused: bool = field(default=False, init=False)
 
     def __post_init__(self) -> None:
-        self.vs, self.as_ = time_limits(self.path, self.limits)
+        self.vs, self.as_ = time_limits(self.path, self.limits, self.extra)
         if math.isinf(self.vs):
             self.law = TimingLaw([_Piece(self.t0, 1.0, 0.0, 0.0, 0.0)])
         else:
