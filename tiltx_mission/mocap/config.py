@@ -1,0 +1,105 @@
+"""Which Motive rigid body is which paper frame, and how to reach Motive (YAML, pydantic).
+
+Example (``mocap.yaml``)::
+
+    up_axis: y            # Motive's up axis (streaming pane / CSV export): y (default) or z
+    forward_axis: +x      # the vehicle's nose direction in Motive's world when the bodies were made
+    u_axes: flu           # vehicle frame axes: flu (x fwd, y left, z up) or frd (PX4 body)
+    server_address: 192.168.1.10
+    local_address: 192.168.1.20
+    use_multicast: true
+    bodies:
+      - {frame: U, name: TiltX_UAV, id: 1}
+      - {frame: E, name: TiltX_EE, id: 5}
+      - {frame: T, id: 4, offset_m: [0.0, 0.0, -0.012]}
+
+A body is matched by ``id`` (NatNet streams ids; the CSV has both) or by ``name`` (needs the
+NatNet data descriptions, which the client requests; always in the CSV).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+FrameName = Literal["U", "H", "B", "T", "E"]
+AxisName = Literal["+x", "-x", "+y", "-y", "+z", "-z"]
+
+
+class BodyMap(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    frame: FrameName
+    id: int | None = Field(None, description="Motive rigid body (streaming) id")
+    name: str | None = Field(None, description="Motive rigid body name")
+    offset_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="origin of the paper frame in the rigid body's axes (pivot offset)"
+    )
+    q_body_frame: tuple[float, float, float, float] | None = Field(
+        None,
+        description="orientation (w,x,y,z) of the paper frame in the rigid body's axes; "
+        "default: the axes change given by up_axis/forward_axis/u_axes",
+    )
+
+    @model_validator(mode="after")
+    def _id_or_name(self) -> BodyMap:
+        if self.id is None and self.name is None:
+            raise ValueError("give the rigid body's id or name (or both)")
+        return self
+
+
+class MocapConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    up_axis: Literal["y", "z"] = "y"
+    forward_axis: AxisName = "+x"
+    u_axes: Literal["flu", "frd"] = "flu"
+    server_address: str = "127.0.0.1"
+    local_address: str = "127.0.0.1"
+    multicast_address: str = "239.255.42.99"
+    command_port: int = Field(1510, ge=1, le=65535)
+    data_port: int = Field(1511, ge=1, le=65535)
+    use_multicast: bool = True
+    bodies: list[BodyMap] = Field(
+        default_factory=lambda: [
+            BodyMap(frame="U", name="U"),
+            BodyMap(frame="H", name="H"),
+            BodyMap(frame="B", name="B"),
+            BodyMap(frame="T", name="T"),
+            BodyMap(frame="E", name="E"),
+        ]
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> MocapConfig:
+        up = self.up_axis
+        if self.forward_axis[1] == up:
+            raise ValueError(f"forward_axis {self.forward_axis} cannot be the up axis ({up})")
+        frames = [b.frame for b in self.bodies]
+        dup = sorted({f for f in frames if frames.count(f) > 1})
+        if dup:
+            raise ValueError(f"frame(s) {', '.join(dup)} mapped to more than one rigid body")
+        return self
+
+    def body_for(self, *, body_id: int | None = None, name: str | None = None) -> BodyMap | None:
+        """The mapping of a rigid body, by id first, then by name."""
+        if body_id is not None:
+            for b in self.bodies:
+                if b.id is not None and b.id == body_id:
+                    return b
+        if name is not None:
+            for b in self.bodies:
+                if b.name is not None and b.name == name:
+                    return b
+        return None
+
+
+def load_mocap_config(path: str | Path | None) -> MocapConfig:
+    """The config from a YAML file (errors name file:line:col), or the defaults for ``None``."""
+    if path is None:
+        return MocapConfig()
+    from tiltx_mission.yamlio import load_model
+
+    return load_model(MocapConfig, path)
