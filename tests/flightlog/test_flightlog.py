@@ -61,10 +61,17 @@ def test_complete_file_is_standard_mcap_with_schemas(tmp_path: Path, samples: di
             assert schema.name == SCHEMA_PREFIX + TOPICS[topic].__name__
             text = schema.data.decode()
             assert "$ref" not in text and "$defs" not in text, topic
-            assert set(json.loads(text)["properties"]) == set(TOPICS[topic].model_fields)
+            props = json.loads(text)["properties"]
+            assert set(props) == set(TOPICS[topic].model_fields)
+        vec = json.loads(summary.schemas[topics["/vehicle/state"].schema_id].data)["properties"]["position_ned_m"]
+        tuple_schema = next(v for v in vec["anyOf"] if v.get("type") == "array")
+        assert tuple_schema["items"] == {"type": "number"} and tuple_schema["minItems"] == tuple_schema["maxItems"] == 3
         assert summary.statistics is not None
         assert summary.statistics.message_count == len(samples)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        # the summary CRC checks out
+        f.seek(0)
+        assert make_reader(f, validate_crcs=True).get_summary() is not None
         # log_time and publish_time are the wall clock, in ns
         times = [(m.log_time, m.publish_time) for _, _, m in reader.iter_messages()]
     assert all(lt == pt for lt, pt in times)

@@ -6,7 +6,7 @@ Column names (the field names of :mod:`tiltx_mission.messages`, flattened):
 * Nested models join with ``_``: ``commanded.tilt_rad`` → ``commanded_tilt_rad``.
 * Vectors get one column per axis, the axis placed before the unit so the unit stays last:
   NED vectors ``position_ned_m`` → ``position_ned_n_m``, ``position_ned_e_m``, ``position_ned_d_m``;
-  body-frame {U} (FRD) vectors ``tip_position_u_m`` → ``tip_position_u_x_m`` … ``_z_m``;
+  vehicle-frame {U} vectors ``tip_position_u_m`` → ``tip_position_u_x_m`` … ``_z_m``;
   quaternions (w, x, y, z) ``attitude_q`` → ``attitude_q_w`` … ``attitude_q_z``;
   mocap ``position_m`` → ``position_x_m`` …; tendons ``tendon_deltas_m`` → ``tendon_deltas_1_m`` …;
   any other list of numbers: ``<name>_<index>`` (from 0).

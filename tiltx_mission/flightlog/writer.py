@@ -29,7 +29,8 @@ LIBRARY = f"tiltx-mission/{__version__}"
 
 
 def inline_refs(schema: dict[str, Any]) -> dict[str, Any]:
-    """The JSON schema with every local ``$ref`` replaced by its definition (no ``$defs`` left).
+    """The JSON schema with every local ``$ref`` replaced by its definition (no ``$defs`` left),
+    and homogeneous tuples (``prefixItems``) also described by ``items``.
 
     The project's messages are not recursive, so this terminates; a recursive reference raises
     ValueError rather than looping."""
@@ -45,7 +46,12 @@ def inline_refs(schema: dict[str, Any]) -> dict[str, Any]:
                 target = resolve(defs[name], (*stack, name))
                 siblings = {k: resolve(v, stack) for k, v in node.items() if k != "$ref"}
                 return {**target, **siblings}
-            return {k: resolve(v, stack) for k, v in node.items() if k != "$defs"}
+            out = {k: resolve(v, stack) for k, v in node.items() if k != "$defs"}
+            prefix = out.get("prefixItems")
+            if isinstance(prefix, list) and prefix and "items" not in out and all(p == prefix[0] for p in prefix):
+                # tuples (draft 2020-12 prefixItems) also get a draft-07 style "items" for older tools
+                out["items"] = prefix[0]
+            return out
         if isinstance(node, list):
             return [resolve(v, stack) for v in node]
         return node
