@@ -36,6 +36,9 @@ def parse_yaml(text: str, source: str) -> Any:
         mark = exc.problem_mark or exc.context_mark
         where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark is not None else source
         problem = exc.problem or exc.context or "invalid YAML"
+        ctx = exc.context_mark
+        if exc.problem and exc.context and ctx is not None and ctx is not mark:
+            problem += f" ({exc.context} that started at line {ctx.line + 1}, column {ctx.column + 1})"
         raise ConfigError(f"{where}: YAML syntax error: {problem}") from None
     except YAMLError as exc:
         raise ConfigError(f"{source}: YAML error: {exc}") from None
@@ -101,6 +104,16 @@ value into error locations (``steps.3.tilt.tilt_deg``); it is not a key of the f
 UNITS = {
     "m": "metres",
     "mm": "millimetres",
+    "cm": "centimetres",
+    "km": "kilometres",
+    "ft": "feet",
+    "in": "inches",
+    "min": "minutes",
+    "h": "hours",
+    "us": "microseconds",
+    "mm_s": "millimetres per second",
+    "deg_s": "degrees per second",
+    "rad_s": "radians per second",
     "deg": "degrees",
     "rad": "radians",
     "s": "seconds",

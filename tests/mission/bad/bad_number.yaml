@@ -1,0 +1,6 @@
+# expect: valid number
+mission: t
+flies: false
+steps:
+  - do: dwell
+    duration_s: five  # <-- error

@@ -1,0 +1,6 @@
+# expect: needs a flying mission
+mission: t
+bench: {}
+flies: false
+steps:
+  - do: arm  # <-- error

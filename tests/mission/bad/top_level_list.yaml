@@ -1,0 +1,2 @@
+# expect: a mission file is a mapping
+- do: preflight  # <-- error

@@ -1,0 +1,70 @@
+"""`tiltx-mission validate FILE...`: check mission files without running them."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+
+def _duration(seconds: float) -> str:
+    m, s = divmod(round(seconds), 60)
+    return f"{m} min {s:02d} s" if m else f"{s} s"
+
+
+def run(args: argparse.Namespace) -> int:
+    from tiltx_mission.errors import ConfigError
+    from tiltx_mission.mission.plan import load_mission
+
+    bad = 0
+    for path in args.files:
+        try:
+            plan = load_mission(path, profile=args.profile)
+        except ConfigError as exc:
+            bad += 1
+            problems = exc.problems
+            print(f"{path}: INVALID ({len(problems)} problem{'s' if len(problems) != 1 else ''})", file=sys.stderr)
+            for line in problems:
+                print(f"  {line}", file=sys.stderr)
+            continue
+        m = plan.mission
+        kinds: dict[str, int] = {}
+        for s in plan.steps:
+            kinds[s.kind] = kinds.get(s.kind, 0) + 1
+        print(
+            f"{path}: OK  mission '{m.mission}', profile '{plan.profile.name}', {'flies' if m.flies else 'ground/bench'}"
+        )
+        print(f"  {len(plan.steps)} steps, estimated {_duration(plan.estimate_s)} (operator confirmations not counted)")
+        if not args.quiet:
+            for s in plan.steps:
+                extra = ""
+                if s.hover is not None:
+                    h = s.hover
+                    n, e, d = h.position_ned_m
+                    extra = (
+                        f"  hover N {n:.2f} E {e:.2f} D {d:.2f} m, yaw {math.degrees(h.yaw_rad):.0f} deg, "
+                        f"propeller-to-wall {h.clearance_m * 1000:.0f} mm, extension spare {h.extension_spare_m * 1000:.0f} mm"
+                    )
+                elif s.goal is not None:
+                    g = s.goal
+                    extra = (
+                        f"  tilt {math.degrees(g.tilt_rad):.1f} deg, extension {g.extension_m * 1000:.1f} mm, "
+                        f"kappa {g.kappa_per_m:.2f} 1/m, phi {math.degrees(g.phi_rad):.0f} deg"
+                    )
+                if s.samples:
+                    extra += f", {len(s.samples)} sample points"
+                print(f"  {s.index + 1:3d}. {s.label:<40s} ~{_duration(s.estimate_s):>9s}{extra}")
+    return 1 if bad else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "validate",
+        help="check mission files (schema, profile limits, reachability, step order)",
+        description="Check mission files without running anything. Every problem is reported with "
+        "file:line:column and what was expected; a valid file prints a summary of its steps and an estimated duration.",
+    )
+    p.add_argument("files", nargs="+", metavar="FILE", help="mission YAML files")
+    p.add_argument("--profile", metavar="FILE", help="hardware profile to check against (default: the mission's)")
+    p.add_argument("-q", "--quiet", action="store_true", help="only the one-line verdict per file")
+    p.set_defaults(func=run)

@@ -1,0 +1,512 @@
+"""Mission → plan: the flat list of steps the executor runs, resolved to SI, checked, estimated.
+
+``load_mission(path)`` reads a mission file, validates it against the schema (file:line:col
+messages), loads its hardware profile, and compiles it: repeat blocks are expanded, each
+manipulator step is resolved to a target configuration (tilt, extension, κ, φ) by following the
+arm's state through the plan, approach targets get their hover point, and every problem —
+values outside the profile, unreachable targets, step orders that cannot work — is reported with
+the place in the file. ``MissionError`` carries all problems at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tiltx_mission.errors import ConfigError, LimitError
+from tiltx_mission.kinematics import ArmModel, quaternion_from_matrix, sample_grid
+from tiltx_mission.messages import ArmConfig
+from tiltx_mission.mission import schema as S
+from tiltx_mission.mission.approach import HoverPlan, plan_hover
+from tiltx_mission.profile import HardwareProfile, load_profile
+from tiltx_mission.yamlio import format_loc, position_of, read_yaml, validate_data
+
+
+class MissionError(ConfigError):
+    """A mission file that cannot be flown; ``problems`` lists every problem, one line each."""
+
+
+@dataclass(frozen=True)
+class ArmGoal:
+    tilt_rad: float
+    extension_m: float
+    kappa_per_m: float
+    phi_rad: float
+
+    def msg(self) -> ArmConfig:
+        return ArmConfig(
+            tilt_rad=self.tilt_rad, extension_m=self.extension_m, kappa_per_m=self.kappa_per_m, phi_rad=self.phi_rad
+        )
+
+    def distance_time_s(self, other: ArmGoal, profile: HardwareProfile) -> float:
+        lim = profile.limits
+        axes = [
+            (
+                abs(self.tilt_rad - other.tilt_rad),
+                math.radians(lim.tilt_speed_deg_s),
+                math.radians(lim.tilt_accel_deg_s2),
+            ),
+            (
+                abs(self.extension_m - other.extension_m),
+                lim.extension_speed_mm_s / 1e3,
+                lim.extension_accel_mm_s2 / 1e3,
+            ),
+            (abs(self.kappa_per_m - other.kappa_per_m), lim.curvature_rate_per_m_s, lim.curvature_accel_per_m_s2),
+            (
+                abs(_wrap(self.phi_rad - other.phi_rad)),
+                math.radians(lim.phi_rate_deg_s),
+                math.radians(lim.phi_accel_deg_s2),
+            ),
+        ]
+        return max(trapezoid_time(d, v, a) for d, v, a in axes)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def trapezoid_time(distance: float, v_max: float, a_max: float) -> float:
+    """Duration of a rest-to-rest trapezoidal (or triangular) profile."""
+    if distance <= 0:
+        return 0.0
+    if distance >= v_max * v_max / a_max:
+        return distance / v_max + v_max / a_max
+    return 2.0 * math.sqrt(distance / a_max)
+
+
+@dataclass(frozen=True)
+class SamplePoint:
+    slice: int
+    point_id: str
+    goal: ArmGoal
+    tip_position_u_m: tuple[float, float, float]
+    tip_q_u: tuple[float, float, float, float]
+    tendon_deltas_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PlanStep:
+    index: int
+    kind: str
+    label: str
+    step: Any  # the schema model
+    loc: tuple[int | str, ...]  # where in the file
+    timeout_s: float
+    estimate_s: float
+    goal: ArmGoal | None = None  # arm configuration at the end of a manipulator step
+    hover: HoverPlan | None = None
+    target_ned_m: tuple[float, float, float] | None = None  # goto/approach/hold target
+    yaw_rad: float | None = None
+    insert_distance_m: float | None = None
+    insert_direction_u: tuple[float, float, float] | None = None
+    samples: tuple[SamplePoint, ...] = ()
+    repeat_index: tuple[int, ...] = ()
+
+
+@dataclass
+class Plan:
+    mission: S.Mission
+    profile: HardwareProfile
+    source: str
+    steps: list[PlanStep] = field(default_factory=list)
+
+    @property
+    def estimate_s(self) -> float:
+        return sum(s.estimate_s for s in self.steps)
+
+    @property
+    def manipulates(self) -> bool:
+        return any(s.kind in S.MANIPULATOR_STEPS for s in self.steps)
+
+
+DEFAULT_TIMEOUT_S = {
+    "preflight": 60.0,
+    "arm": 15.0,
+    "takeoff": 60.0,
+    "hold": 60.0,
+    "land": 120.0,
+    "return_to_launch": 300.0,
+    "confirm": 3600.0,
+    "throttle": 30.0,
+}
+
+HORIZONTAL_SPEED_M_S = 2.0  # for estimates; the vehicle's own limit applies in flight
+VERTICAL_SPEED_M_S = 1.0
+
+
+class _Compiler:
+    def __init__(self, mission: S.Mission, raw: Any, source: str, profile: HardwareProfile) -> None:
+        self.m = mission
+        self.raw = raw
+        self.source = source
+        self.profile = profile
+        self.model = ArmModel(profile)
+        self.problems: list[str] = []
+        self.steps: list[PlanStep] = []
+        st = self.model.stowed
+        self.arm = ArmGoal(float(st.tilt_rad), float(st.extension_m), float(st.kappa_per_m), float(st.phi_rad))
+        self.before_insert: list[ArmGoal] = []
+        self.in_air = False
+        self.armed = False
+        self.holding = False  # a hold step since the last position change
+        self.position = np.zeros(3)
+        self.last_hover: HoverPlan | None = None
+
+    # -- reporting
+    def where(self, loc: tuple[int | str, ...]) -> str:
+        pos = position_of(self.raw, list(loc))
+        return f"{self.source}:{pos[0]}:{pos[1]}" if pos else self.source
+
+    def problem(self, loc: tuple[int | str, ...], msg: str) -> None:
+        self.problems.append(f"{self.where(loc)}: {format_loc(loc)}: {msg}")
+
+    # -- checks
+    def check_goal(self, loc: tuple[int | str, ...], goal: ArmGoal, what: str) -> bool:
+        v = self.model.limit_violations(goal.tilt_rad, goal.extension_m, goal.kappa_per_m, goal.phi_rad)
+        for text in v:
+            self.problem(loc, f"{what}: {text}")
+        return not v
+
+    def gate_manipulation(self, loc: tuple[int | str, ...], kind: str) -> None:
+        if not self.m.flies:
+            return
+        if self.in_air:
+            if not self.holding:
+                self.problem(
+                    loc,
+                    f"'{kind}' in flight must follow a 'hold' step after the last goto/approach/takeoff "
+                    "(the arm only moves while the vehicle holds stable)",
+                )
+        elif not self.m.manipulate_on_ground and kind not in ("stow", "retract"):
+            self.problem(
+                loc,
+                f"'{kind}' moves the arm while the vehicle is on the ground, but this mission flies "
+                "(move it after takeoff and a hold, or set manipulate_on_ground: true)",
+            )
+
+    # -- compile
+    def run(self) -> list[PlanStep]:
+        if self.m.bench is not None and self.m.flies:
+            self.problem(("flies",), "a bench mission must set flies: false (the vehicle is locked on the bench)")
+        for name, tgt in self.m.targets.items():
+            hp = plan_hover(tgt, self.profile, self.model)
+            for p in hp.problems(self.profile):
+                self.problem(("targets", name), f"target '{name}' cannot be reached from a safe distance: {p}")
+        self.walk(self.m.steps, ("steps",), ())
+        if self.m.flies and (self.in_air or self.armed):
+            last = ("steps", len(self.m.steps) - 1)
+            self.problem(last, "the mission ends with the vehicle in the air: finish with 'land' or 'return_to_launch'")
+        if self.m.flies and not self.arm_is_stowed() and self.steps:
+            pass  # landing with the arm out is caught at the land step
+        self.check_throttle_confirmations()
+        return self.steps
+
+    def arm_is_stowed(self) -> bool:
+        st = self.model.stowed
+        return (
+            abs(self.arm.tilt_rad - float(st.tilt_rad)) < 1e-9
+            and abs(self.arm.extension_m - float(st.extension_m)) < 1e-9
+            and abs(self.arm.kappa_per_m) < 1e-9
+        )
+
+    def walk(self, steps: list[Any], loc: tuple[int | str, ...], rep: tuple[int, ...]) -> None:
+        for i, step in enumerate(steps):
+            here = (*loc, i)
+            if isinstance(step, S.Repeat):
+                for k in range(step.times):
+                    self.walk(step.steps, (*here, "steps"), (*rep, k + 1))
+                continue
+            self.add(step, here, rep)
+
+    def add(self, step: Any, loc: tuple[int | str, ...], rep: tuple[int, ...]) -> None:
+        kind = step.do
+        p = self.profile
+        v = self.m.vehicle
+        est = 0.0
+        extra: dict[str, Any] = {}
+        label = step.label or kind.replace("_", " ")
+        if rep:
+            label += " (" + ", ".join(f"#{r}" for r in rep) + ")"
+
+        if kind in S.VEHICLE_FLIGHT_STEPS and not self.m.flies:
+            self.problem(loc, f"'{kind}' needs a flying mission, but this mission has flies: false")
+        if kind == "preflight":
+            est = 3.0
+        elif kind == "arm":
+            if self.in_air:
+                self.problem(loc, "'arm' while already in the air")
+            self.armed = True
+            est = 2.0
+        elif kind == "takeoff":
+            if self.m.flies and not self.armed:
+                self.problem(loc, "'takeoff' before 'arm'")
+            if self.m.flies and not self.arm_is_stowed():
+                self.problem(loc, "'takeoff' with the arm out: stow it first (the arm hangs below the landing gear)")
+            alt = step.altitude_m or v.takeoff_altitude_m
+            self.position = np.array([0.0, 0.0, -alt])
+            self.in_air, self.holding = True, False
+            est = alt / VERTICAL_SPEED_M_S + 4.0
+            extra["target_ned_m"] = (0.0, 0.0, -alt)
+        elif kind in ("goto", "approach"):
+            if self.m.flies and not self.in_air:
+                self.problem(loc, f"'{kind}' before 'takeoff'")
+            if kind == "goto":
+                target = np.array([step.north_m, step.east_m, step.down_m])
+                yaw = math.radians(step.yaw_deg)
+                if -step.down_m < v.min_altitude_m:
+                    self.problem(
+                        (*loc, "down_m"),
+                        f"{-step.down_m:.2f} m above home is below vehicle.min_altitude_m ({v.min_altitude_m} m)",
+                    )
+            else:
+                tgt = self.m.targets.get(step.target)
+                if tgt is None:
+                    self.problem(
+                        (*loc, "target"),
+                        f"unknown target '{step.target}' (defined: {sorted(self.m.targets) or 'none'})",
+                    )
+                    return
+                hp = plan_hover(tgt, p, self.model)
+                self.last_hover = hp
+                extra["hover"] = hp
+                target = np.array(hp.position_ned_m)
+                yaw = hp.yaw_rad
+                if -target[2] < v.min_altitude_m:
+                    self.problem(
+                        (*loc, "target"),
+                        f"the hover point is {-target[2]:.2f} m above home, below vehicle.min_altitude_m ({v.min_altitude_m} m)",
+                    )
+            if self.m.flies and not self.arm_is_stowed() and float(np.linalg.norm(target - self.position)) > 0.5:
+                self.problem(
+                    loc,
+                    f"'{kind}' flies {np.linalg.norm(target - self.position):.1f} m with the arm out: stow or retract it first",
+                )
+            est = float(np.linalg.norm(target[:2] - self.position[:2])) / HORIZONTAL_SPEED_M_S
+            est += abs(target[2] - self.position[2]) / VERTICAL_SPEED_M_S + 3.0
+            self.position = target
+            self.holding = False
+            extra["target_ned_m"] = tuple(float(x) for x in target)
+            extra["yaw_rad"] = yaw
+        elif kind == "hold":
+            if self.m.flies and not self.in_air:
+                self.problem(loc, "'hold' before 'takeoff'")
+            self.holding = True
+            est = (step.stable_s if step.stable_s is not None else v.hold_stable_s) + 1.0
+            extra["target_ned_m"] = tuple(float(x) for x in self.position)
+        elif kind in ("tilt", "extend", "bend", "tip_target", "stow", "retract", "insert"):
+            self.gate_manipulation(loc, kind)
+            new = self.arm
+            if kind == "tilt":
+                new = replace(self.arm, tilt_rad=math.radians(step.tilt_deg))
+                where = (*loc, "tilt_deg")
+            elif kind == "extend":
+                new = replace(self.arm, extension_m=step.extension_mm / 1000.0)
+                where = (*loc, "extension_mm")
+            elif kind == "bend":
+                new = replace(self.arm, kappa_per_m=step.kappa_per_m, phi_rad=math.radians(step.phi_deg))
+                where = (*loc, "kappa_per_m")
+            elif kind == "tip_target":
+                where = (*loc, "point_u_mm" if step.point_u_mm is not None else "target")
+                goal = self.resolve_tip_target(step, where)
+                if goal is None:
+                    return
+                new = goal
+            elif kind == "stow":
+                st = self.model.stowed
+                new = ArmGoal(float(st.tilt_rad), float(st.extension_m), float(st.kappa_per_m), float(st.phi_rad))
+                self.before_insert.clear()
+                where = loc
+            elif kind == "retract":
+                where = loc
+                if self.before_insert:
+                    new = self.before_insert.pop()
+                else:
+                    new = replace(self.arm, kappa_per_m=0.0, extension_m=p.geometry.extension_range_m[0])
+            else:  # insert
+                where = (*loc, "distance_mm")
+                dist = step.distance_mm / 1000.0 if step.distance_mm is not None else None
+                if step.target is not None:
+                    tgt = self.m.targets.get(step.target)
+                    if tgt is None:
+                        self.problem((*loc, "target"), f"unknown target '{step.target}'")
+                        return
+                    if dist is None:
+                        dist = (tgt.standoff_mm + tgt.depth_mm) / 1000.0
+                if dist is None:
+                    if self.last_hover is None:
+                        self.problem(loc, "'insert' needs distance_mm (or a target, or an earlier approach)")
+                        return
+                    dist = self.last_hover.insert_distance_m
+                if abs(self.arm.kappa_per_m) > 1e-9:
+                    self.problem(
+                        loc,
+                        "'insert' needs a straight arm (kappa 0): the insertion extends the telescope along the tip axis",
+                    )
+                new = replace(self.arm, extension_m=self.arm.extension_m + dist)
+                extra["insert_distance_m"] = dist
+                self.before_insert.append(self.arm)
+            if not self.check_goal(where, new, f"'{kind}'"):
+                return
+            est = self.arm.distance_time_s(new, p) + 0.5
+            self.arm = new
+            extra["goal"] = new
+        elif kind == "sample_grid":
+            self.gate_manipulation(loc, kind)
+            tilt = math.radians(step.tilt_deg)
+            ext = step.extension_mm / 1000.0
+            base = ArmGoal(tilt, ext, 0.0, 0.0)
+            if not self.check_goal(loc, base, "'sample_grid'"):
+                return
+            grid = sample_grid(self.model, tilt, ext)
+            pts: list[SamplePoint] = []
+            for s in grid:
+                if int(s.slice) not in step.slices:
+                    continue
+                g = ArmGoal(tilt, ext, float(s.kappa_per_m), float(s.phi_rad))
+                if not self.check_goal(loc, g, f"'sample_grid' point {s.point_id}"):
+                    return
+                tip = np.asarray(s.tip_position_u, dtype=float).reshape(3)
+                q = np.asarray(quaternion_from_matrix(s.pose_u[:3, :3]), dtype=float).reshape(4)
+                dl = np.asarray(s.tendon_deltas_m, dtype=float).reshape(3)
+                pts.append(
+                    SamplePoint(
+                        slice=int(s.slice),
+                        point_id=str(s.point_id),
+                        goal=g,
+                        tip_position_u_m=(float(tip[0]), float(tip[1]), float(tip[2])),
+                        tip_q_u=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                        tendon_deltas_m=(float(dl[0]), float(dl[1]), float(dl[2])),
+                    )
+                )
+            if not pts:
+                self.problem((*loc, "slices"), "no sample points selected")
+                return
+            prev = replace(self.arm, tilt_rad=tilt, extension_m=ext)
+            est = self.arm.distance_time_s(prev, p)
+            for pt in pts:
+                est += prev.distance_time_s(pt.goal, p) + step.hold_point_s
+                prev = pt.goal
+            self.arm = ArmGoal(tilt, ext, 0.0, 0.0)
+            est += prev.distance_time_s(self.arm, p)
+            extra["samples"] = tuple(pts)
+            extra["goal"] = self.arm
+        elif kind == "dwell":
+            est = step.duration_s
+        elif kind == "confirm":
+            est = 0.0
+        elif kind == "land":
+            if self.m.flies and not self.in_air:
+                self.problem(loc, "'land' while not in the air")
+            if self.m.flies and not self.arm_is_stowed():
+                self.problem(loc, "'land' with the arm out: stow or retract it first")
+            est = -self.position[2] / 0.7 + 5.0
+            self.in_air = self.armed = self.holding = False
+            self.position = np.array([self.position[0], self.position[1], 0.0])
+        elif kind == "return_to_launch":
+            if self.m.flies and not self.in_air:
+                self.problem(loc, "'return_to_launch' while not in the air")
+            if self.m.flies and not self.arm_is_stowed():
+                self.problem(loc, "'return_to_launch' with the arm out: stow or retract it first")
+            est = float(np.linalg.norm(self.position[:2])) / HORIZONTAL_SPEED_M_S + 10.0 - self.position[2] / 0.7
+            self.in_air = self.armed = self.holding = False
+            self.position = np.zeros(3)
+        elif kind == "throttle":
+            if self.m.bench is None:
+                self.problem(
+                    loc,
+                    "'throttle' spins the propellers: it is refused unless the mission has a bench: section (vehicle locked on a bench)",
+                )
+            est = 2.0
+        index = len(self.steps)
+        timeout = step.timeout_s or DEFAULT_TIMEOUT_S.get(kind) or max(30.0, 3.0 * est + 10.0)
+        self.steps.append(
+            PlanStep(index, kind, label, step, loc, float(timeout), float(est), repeat_index=rep, **extra)
+        )
+
+    def resolve_tip_target(self, step: S.TipTarget, where: tuple[int | str, ...]) -> ArmGoal | None:
+        if step.point_u_mm is not None:
+            point_u = np.asarray(step.point_u_mm, dtype=float) / 1000.0
+        else:
+            tgt = self.m.targets.get(step.target or "")
+            if tgt is None:
+                self.problem(where, f"unknown target '{step.target}'")
+                return None
+            if self.last_hover is None:
+                self.problem(where, "a tip_target with a named target needs an earlier 'approach' to that target")
+                return None
+            hp = self.last_hover
+            ext = hp.extension_at_hover_m
+            point_u = np.asarray(self.model.tip_position_u(hp.tilt_rad, ext, 0.0, 0.0), dtype=float).reshape(3)
+        tilt = math.radians(step.tilt_deg) if step.tilt_deg is not None else None
+        try:
+            sol = self.model.ik(point_u, frame="U", tilt_rad=tilt)
+        except LimitError as exc:
+            self.problem(where, f"tip target unreachable: {exc}")
+            return None
+        return ArmGoal(float(sol.tilt_rad), float(sol.extension_m), float(sol.kappa_per_m), float(sol.phi_rad))
+
+    def check_throttle_confirmations(self) -> None:
+        kinds = [s.kind for s in self.steps]
+        for i, s in enumerate(self.steps):
+            if s.kind != "throttle":
+                continue
+            if s.step.throttle > 0 and (i == 0 or kinds[i - 1] != "confirm"):
+                self.problem(
+                    s.loc,
+                    "a 'throttle' step that spins the propellers must follow a 'confirm' step (operator confirmation before)",
+                )
+            if s.step.throttle == 0 and (i + 1 >= len(kinds) or kinds[i + 1] != "confirm"):
+                self.problem(
+                    s.loc,
+                    "the 'throttle' step that stops the propellers must be followed by a 'confirm' step (operator confirmation after)",
+                )
+
+
+def resolve_profile(
+    mission: S.Mission, mission_path: Path, raw: Any, source: str, override: str | Path | None
+) -> HardwareProfile:
+    if override is not None:
+        return load_profile(override)
+    if mission.profile in ("default", ""):
+        return load_profile(None)
+    path = Path(mission.profile)
+    if not path.is_absolute():
+        path = mission_path.parent / path
+    try:
+        return load_profile(path)
+    except ConfigError as exc:
+        pos = position_of(raw, ["profile"])
+        where = f"{source}:{pos[0]}:{pos[1]}" if pos else source
+        raise MissionError(f"{where}: profile: cannot load hardware profile: {exc}") from None
+
+
+def compile_mission(mission: S.Mission, raw: Any, source: str, profile: HardwareProfile) -> Plan:
+    c = _Compiler(mission, raw, source, profile)
+    steps = c.run()
+    if c.problems:
+        raise MissionError(c.problems[0], c.problems)
+    return Plan(mission=mission, profile=profile, source=source, steps=steps)
+
+
+def load_mission(path: str | Path, profile: str | Path | None = None) -> Plan:
+    """Read, validate and compile a mission file. Raises :class:`MissionError` (all problems)."""
+    p = Path(path)
+    raw = read_yaml(p)
+    if raw is None:
+        raise MissionError(f"{p}: the file is empty")
+    if not isinstance(raw, dict):
+        pos = position_of(raw, [0] if isinstance(raw, list) and raw else []) or (1, 1)
+        kind = "a list" if isinstance(raw, list) else f"a {type(raw).__name__}"
+        raise MissionError(
+            f"{p}:{pos[0]}:{pos[1]}: a mission file is a mapping with keys mission, steps, ... (got {kind})"
+        )
+    try:
+        mission = validate_data(S.Mission, raw, str(p))
+    except ConfigError as exc:
+        raise MissionError(str(exc), exc.problems) from None
+    prof = resolve_profile(mission, p, raw, str(p), profile)
+    return compile_mission(mission, raw, str(p), prof)
