@@ -198,10 +198,16 @@ def test_rule_lifecycle(
         assert cleared_at is None and s.monitor.active == [rule], "a takeover never clears within a run"
         return
     assert cleared_at is not None and s.monitor.active == []
-    # fires again, with the same actions (the arm and vehicle are commanded afresh)
+    # fires again: the arm is retracted again, the vehicle action (already under way) is not repeated
     above(s)
     again = s.run(debounce + 1.0)
-    assert [(d.rule, d.actions) for _, d in again] == [(rule, actions)]
+    assert [(d.rule, d.actions) for _, d in again] == [(rule, [R])]
+    s.monitor.reset()
+    nominal(s)
+    s.run(1.0)
+    above(s)
+    fresh = s.run(debounce + 1.0)
+    assert [(d.rule, d.actions) for _, d in fresh] == [(rule, actions)], "after reset(): a new run"
 
 
 DEBOUNCED = [r for r in RULES if r[4] >= 2 * DT]
@@ -285,6 +291,21 @@ def test_milder_rule_never_downgrades_and_severer_rule_upgrades() -> None:
     s2.vehicle_kw["position_ned_m"] = (3.0, 1.0, -2.0)
     got = s2.run(1.0)
     assert [(d.rule, d.actions) for _, d in got] == [("drift", [LAND])], "no second retract, only the upgrade"
+
+
+def test_no_downgrade_after_the_first_rule_cleared() -> None:
+    s = Sim()
+    s.vehicle_kw = {"battery_remaining": 0.1}
+    assert [d.actions for _, d in s.run(2.5)] == [[R, RTL]]
+    s.vehicle_kw = {"flight_mode": FlightMode.return_to_launch}  # battery recovers under less load
+    s.inputs_kw = {"expected_modes": MODES_AFTER[VehicleAction.return_to_launch]}
+    s.manip_kw = {"stowed": True}
+    s.run(2.0)
+    assert s.monitor.active == []
+    s.manip_kw = {"stowed": True, "fault": "tilt overload"}
+    got = s.run(0.5)
+    assert [(d.rule, d.actions) for _, d in got] == [("servo_fault", [])], "the RTL goes on; no hold"
+    assert "return_to_launch already commanded" in got[0][1].reason
 
 
 def test_simultaneous_rules_are_ordered() -> None:

@@ -47,8 +47,10 @@ Decisions and latching:
 * A decision lists only what must be done **now**: ``retract_arm`` (or ``stop_arm`` when the
   policy says not to retract) unless the arm was already told to retract or is stowed, then the
   rule's vehicle action (``hold`` < ``return_to_launch`` < ``land``, in increasing severity) only
-  if it is more severe than what was already commanded. So a later, milder rule never
-  downgrades RTL to hold, and a decision can have no actions (it is still logged).
+  if it is more severe than what was already commanded in this run. So a later, milder rule
+  never downgrades RTL to hold — even after the first rule cleared — and a decision can have no
+  actions (it is still logged). When every rule has cleared, the arm is retracted again by the
+  next rule; the vehicle action is kept until :meth:`SafetyMonitor.reset`.
 * With ``retract_arm_first`` (the default) ``retract_arm`` comes before the vehicle action and the
   supervisor completes the retract (or gives up on its timeout) before commanding the vehicle;
   without it the vehicle action comes first and the arm retracts meanwhile.
@@ -296,7 +298,7 @@ class SafetyMonitor:
         self.arm_commanded = False
         """retract_arm (or stop_arm) was issued."""
         self.vehicle_commanded: VehicleAction | None = None
-        """The most severe vehicle action issued so far."""
+        """The most severe vehicle action issued in this run (kept until :meth:`reset`)."""
         self.pilot_has_control = False
         self.cleared: list[str] = []
         """Rules that cleared in the last evaluation."""
@@ -446,9 +448,10 @@ class SafetyMonitor:
         if deferred is not None:
             decisions.append(deferred)
         if not any(self._rules[r].latched for r in Rule):
-            # everything cleared: the next fault commands the arm and the vehicle afresh
+            # everything cleared: the next fault retracts the arm again. The vehicle action stays:
+            # the vehicle is still doing it (a battery reading that recovers under less load must
+            # not let a later, milder rule turn an RTL into a hold).
             self.arm_commanded = False
-            self.vehicle_commanded = None
         return decisions
 
     def _can_command_vehicle(self, i: SafetyInputs) -> bool:
