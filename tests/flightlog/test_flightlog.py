@@ -86,6 +86,17 @@ def test_complete_file_is_standard_mcap_with_schemas(tmp_path: Path, samples: di
     assert stream.metadata["run_end"]["records"] == str(len(samples))
 
 
+def test_run_info_extras_become_text(tmp_path: Path) -> None:
+    info = run_info(mission="m", mission_file=tmp_path / "m.yaml", time_scale=10.0, faults=["servo:tilt@5s"])
+    assert info["mission_file"] == str(tmp_path / "m.yaml")
+    assert info["time_scale"] == "10.0" and json.loads(info["faults"]) == ["servo:tilt@5s"]
+    path = tmp_path / "run.mcap"
+    FlightLogWriter(path, info).close(outcome="completed", exit_code=0, reason=None, log_path=path)
+    meta = read_log(path).drain().metadata
+    assert meta["run"]["mission_file"] == str(tmp_path / "m.yaml")
+    assert meta["run_end"]["log_path"] == str(path) and meta["run_end"]["reason"] == "null"
+
+
 def test_t_s_argument_fills_the_message_time(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     with FlightLogWriter(path) as w:

@@ -435,6 +435,8 @@ def test_note_loop_stall_from_the_watchdog_latches_the_rule() -> None:
     assert not s.monitor.is_active("loop_stall")
     ground = SafetyMonitor().note_loop_stall(now_s=0.0, stalled_for_s=1.0, flying=False)
     assert ground is not None and ground.actions == [R]
+    stowed = SafetyMonitor().note_loop_stall(now_s=0.0, stalled_for_s=1.0, flying=True, arm_stowed=True)
+    assert stowed is not None and stowed.actions == [HOLD]
 
 
 # ---------------------------------------------------------------- properties over random sequences

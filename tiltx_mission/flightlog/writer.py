@@ -69,7 +69,7 @@ def run_info(
     **extra: Any,
 ) -> dict[str, str]:
     """The ``run`` metadata record: what ran, where, with which versions. Every value is a string
-    (MCAP metadata is string → string); non-string extras are JSON-encoded."""
+    (MCAP metadata is string → string); paths become text, other non-strings JSON."""
     import mcap
 
     try:
@@ -92,8 +92,17 @@ def run_info(
         "started_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
     }
     for key, value in extra.items():
-        info[key] = value if isinstance(value, str) else json.dumps(value)
+        info[key] = _text(value)
     return info
+
+
+def _text(value: Any) -> str:
+    """A metadata value: strings as they are, paths as text, anything else as JSON."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, os.PathLike):
+        return str(os.fspath(value))
+    return json.dumps(value, default=str)
 
 
 def _user() -> str:
@@ -184,7 +193,7 @@ class FlightLogWriter:
                 "records": str(self.records_written),
             }
             for key, value in extra.items():
-                end[key] = value if isinstance(value, str) else json.dumps(value)
+                end[key] = _text(value)
             try:
                 self._writer.add_metadata("run_end", end)
                 self._writer.finish()

@@ -534,7 +534,9 @@ class SafetyMonitor:
         )
 
     # ------------------------------------------------------------------ from the watchdog thread
-    def note_loop_stall(self, now_s: float, stalled_for_s: float, flying: bool) -> SafetyDecision | None:
+    def note_loop_stall(
+        self, now_s: float, stalled_for_s: float, flying: bool, *, arm_stowed: bool = False
+    ) -> SafetyDecision | None:
         """Called from the watchdog thread while the loop is blocked: latch ``loop_stall`` and
         return its decision (None if already latched). The supervisor's stall callback executes it
         without the loop (a direct retract on the servo bus) and logs it."""
@@ -548,6 +550,7 @@ class SafetyMonitor:
             snapshot = SafetyInputs(
                 now_s=now_s,
                 vehicle=VehicleState(t_s=now_s, armed=flying, in_air=flying),
+                manipulator=ManipulatorState(t_s=now_s, stowed=arm_stowed) if arm_stowed else None,
                 on_bench=not flying,
             )
             return self._fire(Rule.loop_stall, snapshot)
