@@ -166,7 +166,7 @@ def test_analyze_uses_mocap_poses_in_the_log(tmp_path: Path, synth) -> None:  # 
 def test_user_errors_are_one_line(tmp_path: Path, synth, capsys) -> None:  # type: ignore[no-untyped-def]
     assert main(["analyze", str(tmp_path / "nope.mcap"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "no such flight log" in err
+    assert err.count("\n") == 0 and "no such file" in err
     log = tmp_path / "empty.mcap"
     write_log(log, build(repeats=1).__class__())  # a log with no messages at all
     assert main(["analyze", str(log), "--out", str(tmp_path / "o")]) == 2
@@ -175,3 +175,39 @@ def test_user_errors_are_one_line(tmp_path: Path, synth, capsys) -> None:  # typ
     junk.write_bytes(b"this is not mcap")
     assert main(["analyze", str(junk), "--out", str(tmp_path / "o")]) == 2
     assert "not an MCAP" in capsys.readouterr().err
+
+
+def _flightlog(path: Path, synth, *, close: bool = True) -> None:  # type: ignore[no-untyped-def]
+    from tiltx_mission.flightlog import FlightLogWriter
+
+    w = FlightLogWriter(path)
+    items = [("/manipulator/state", m, m.t_s) for m in synth.states] + [
+        ("/bench/samples", m, m.t_end_s) for m in synth.samples
+    ]
+    for topic, m, _ in sorted(items, key=lambda x: x[2]):
+        w.write(topic, m)
+    if close:
+        w.close(outcome="completed")
+
+
+def test_analyze_a_log_of_the_project_flight_log_writer(tmp_path: Path, synth) -> None:  # type: ignore[no-untyped-def]
+    log = tmp_path / "run.mcap"
+    _flightlog(log, synth)
+    out = tmp_path / "out"
+    assert main(["analyze", str(log), "--out", str(out), "--no-figures"]) == 0
+    slices = _rows(out / "slice_errors.csv")
+    assert {(r["pos_err_mean_mm"], r["pos_err_std_mm"]) for r in slices} == {("3.000", "1.000"), ("3.000", "2.000")}
+    assert not list(out.glob("*.png"))
+
+
+def test_analyze_a_torn_log(tmp_path: Path, synth) -> None:  # type: ignore[no-untyped-def]
+    # a writer killed mid-run: no summary, no footer, the last record cut in half
+    log = tmp_path / "run.mcap"
+    _flightlog(log, synth, close=False)
+    data = log.read_bytes()
+    log.write_bytes(data[: len(data) - 37])
+    out = tmp_path / "out"
+    assert main(["analyze", str(log), "--out", str(out), "--no-figures"]) == 0
+    slices = _rows(out / "slice_errors.csv")
+    exp1 = [r for r in slices if r["condition"] == "propellers_off"]
+    assert len(exp1) == 4 and all(r["pos_err_mean_mm"] == "3.000" for r in exp1)

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from tiltx_mission.analysis import quaternion as qt
-from tiltx_mission.analysis.logio import LogWriter, iter_records
+from tiltx_mission.analysis.logio import iter_records
 from tiltx_mission.errors import UserError
+from tiltx_mission.flightlog import FlightLogWriter
 from tiltx_mission.messages import MocapPose
 from tiltx_mission.mocap.config import BodyMap, MocapConfig
 from tiltx_mission.mocap.natnet import NatNetSource, asyncio_sink
@@ -82,13 +83,11 @@ def test_frames_become_frame_poses(version: tuple[int, int]) -> None:
 
 def test_drop_untracked_and_record_to_mcap(tmp_path) -> None:  # type: ignore[no-untyped-def]
     path = tmp_path / "mocap.mcap"
-    with FakeMotiveServer(BODIES, version=(4, 1)) as srv, LogWriter(path) as w:
-        lock = threading.Lock()
+    with FakeMotiveServer(BODIES, version=(4, 1)) as srv, FlightLogWriter(path) as w:
         got = Collector(3)
 
         def sink(p: MocapPose) -> None:
-            with lock:
-                w.write("/mocap/poses", p, p.t_s)
+            w.write("/mocap/poses", p, p.t_s)  # FlightLogWriter is thread-safe
             got(p)
 
         src = NatNetSource(_config(srv.command_port, up="z"), sink, lambda: 3.0, drop_untracked=True)
@@ -129,3 +128,42 @@ def test_no_motive_is_a_clear_error() -> None:
         src = NatNetSource(_config(silent.getsockname()[1]), lambda p: None, lambda: 0.0)
         with pytest.raises(UserError, match="no answer from Motive"):
             src.start(timeout_s=0.3)
+
+
+def test_mocap_record_cli(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tiltx_mission.cli import main
+
+    out = tmp_path / "rec.mcap"
+    with FakeMotiveServer(BODIES, version=(4, 1)) as srv:
+        cfg = tmp_path / "mocap.yaml"
+        cfg.write_text(
+            f"server_address: 127.0.0.1\nlocal_address: 127.0.0.1\nuse_multicast: false\ncommand_port: {srv.command_port}\n"
+            "bodies:\n  - {frame: U, id: 1}\n  - {frame: E, name: TiltX_EE}\n"
+        )
+        rc: list[int] = []
+        t = threading.Thread(
+            target=lambda: rc.append(
+                main(["mocap", "record", "--config", str(cfg), "--out", str(out), "--duration-s", "1.0"])
+            )
+        )
+        t.start()
+        assert srv.modeldef_requested.wait(10.0)
+        while t.is_alive():
+            srv.send_frame()
+            t.join(timeout=0.01)  # wait on the recorder, not a sleep
+    assert rc == [0]
+    poses = [MocapPose.model_validate(r.data) for r in iter_records(out, {"/mocap/poses"})]
+    assert poses and {p.frame for p in poses} <= {"U", "E"} and any(p.frame == "U" for p in poses)
+
+
+def test_mocap_config_errors_name_the_line(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tiltx_mission.errors import ConfigError
+    from tiltx_mission.mocap.config import load_mocap_config
+
+    bad = tmp_path / "m.yaml"
+    bad.write_text("up_axis: y\nbodies:\n  - {frame: U}\n  - {frame: Q, id: 2}\n")
+    with pytest.raises(ConfigError) as ei:
+        load_mocap_config(bad)
+    text = str(ei.value)
+    assert f"{bad}:3" in text and "id or name" in text
+    assert f"{bad}:4" in text and "frame" in text

@@ -60,8 +60,8 @@ def xyz_vs_model(results: Results, out: Path) -> list[Path]:
             ax.errorbar(x, meas, yerr=sd, fmt="o", ms=4, color="tab:blue", capsize=2, label="measured (mean ± σ)")
             ax.set_ylabel(f"{name} in {{U}} [mm]")
             ax.grid(True, alpha=0.3)
-            _slice_bands(ax, groups)
-        axes[0].legend(loc="best", fontsize=8)
+            _slice_bands(ax, groups, label=k == 0)
+        axes[0].legend(loc="upper left", bbox_to_anchor=(0.0, 1.25), ncol=2, fontsize=8, frameon=False)
         axes[-1].set_xticks(x)
         axes[-1].set_xticklabels(labels, rotation=90, fontsize=7)
         axes[-1].set_xlabel("sample point (shaded bands: slices)")
@@ -74,12 +74,17 @@ def xyz_vs_model(results: Results, out: Path) -> list[Path]:
     return written
 
 
-def _slice_bands(ax: Any, groups: Sequence[GroupResult]) -> None:
+def _slice_bands(ax: Any, groups: Sequence[GroupResult], *, label: bool = False) -> None:
     start = 0
     for i in range(1, len(groups) + 1):
         if i == len(groups) or groups[i].slice != groups[start].slice:
             if groups[start].slice % 2 == 0:
                 ax.axvspan(start - 0.5, i - 0.5, color="0.92", zorder=0)
+            if label:
+                ax.text(
+                    (start + i - 1) / 2, 1.01, f"slice {groups[start].slice}", transform=ax.get_xaxis_transform(),
+                    ha="center", va="bottom", fontsize=8,
+                )  # fmt: skip
             start = i
 
 

@@ -9,9 +9,9 @@ def _record(args: argparse.Namespace) -> int:
     import queue
     import time
 
-    from tiltx_mission.analysis.logio import LogWriter
     from tiltx_mission.clock import ScaledClock
     from tiltx_mission.errors import UserError
+    from tiltx_mission.flightlog import FlightLogWriter, run_info
     from tiltx_mission.messages import MocapPose
     from tiltx_mission.mocap.config import load_mocap_config
     from tiltx_mission.mocap.natnet import NatNetSource
@@ -27,7 +27,7 @@ def _record(args: argparse.Namespace) -> int:
     n = 0
     deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
     try:
-        with LogWriter(args.out) as w:
+        with FlightLogWriter(args.out, info=run_info(kind="mocap record")) as w:
             while deadline is None or time.monotonic() < deadline:
                 try:
                     pose = poses.get(timeout=0.2)
@@ -44,13 +44,13 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from tiltx_mission.analysis.logio import LogWriter
+    from tiltx_mission.flightlog import FlightLogWriter, run_info
     from tiltx_mission.mocap.config import load_mocap_config
     from tiltx_mission.mocap.motive_csv import read_motive_csv
 
     config = load_mocap_config(args.config)
     take = read_motive_csv(args.csv, config, offset_s=args.offset_s)
-    with LogWriter(args.out) as w:
+    with FlightLogWriter(args.out, info=run_info(kind="mocap import", source=str(args.csv))) as w:
         for pose in take.poses:
             w.write("/mocap/poses", pose, pose.t_s)
     bodies = ", ".join(f"{f} ← {b}" for f, b in sorted(take.bodies_found.items()))
