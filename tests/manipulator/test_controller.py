@@ -235,3 +235,108 @@ async def test_unreachable_tip_target_is_rejected(rig) -> None:
         await rig.ctl.tip_target((2.0, 0.0, 0.0))
     await rig.ctl.wait_ticks(2)
     assert all(np.allclose(r.goals_rad, rig.rec.records[n].goals_rad) for r in rig.rec.records[n:])
+
+
+async def test_reset_faults_reboots_the_servo_and_moves_again(rig) -> None:
+    ctl = rig.ctl
+    await ctl.tilt(math.radians(30))
+    rig.emulator.inject(4, "overload")
+    await wait_for(lambda: ctl.status == MoveStatus.fault)
+    assert "overload" in ctl.fault
+    held = ctl.commanded
+    rebooted = await ctl.reset_faults()
+    assert rebooted == [4]
+    assert ctl.status == MoveStatus.idle and ctl.fault is None
+    assert ctl.commanded == held
+    # the multi-turn position survived the reboot: the tilt motor (8.75 turns per 90°) reads back
+    # where it was, so the measured tilt still matches
+    await ctl.wait_ticks(5)
+    assert ctl.measured.tilt_rad == pytest.approx(math.radians(30), abs=math.radians(0.5))
+    await ctl.tilt(math.radians(10))
+    assert ctl.commanded.tilt_rad == pytest.approx(math.radians(10))
+
+
+async def test_corrupt_packets_that_persist_fault_the_move(rig) -> None:
+    ctl = rig.ctl
+    task = asyncio.create_task(ctl.extend(0.05))
+    await wait_for(lambda: ctl.commanded.extension_m > 0.003)
+    rig.emulator.inject(3, "corrupt", 1.0)
+    with pytest.raises(ManipulatorFault) as exc:
+        await asyncio.wait_for(task, TIMEOUT)
+    assert "bus error" in exc.value.reason or "tendon3" in exc.value.reason
+
+
+async def test_emergency_retract_backs_out_of_an_insertion_first(rig) -> None:
+    ctl = rig.ctl
+    await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
+    p0, tangent = ctl.tip_frame()
+    await ctl.insert(0.03)
+    p1 = p0 + 0.03 * tangent
+    start = len(rig.rec.records)
+    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    recs = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
+    # first it goes back along the insertion line (tilt unchanged) until the tip is at p0
+    dists = [_dist_to_line(_tip(rig, r.commanded), p0, p1) for r in recs]
+    along = [float(np.dot(_tip(rig, r.commanded) - p0, tangent)) for r in recs]
+    k0 = next(i for i, d in enumerate(dists) if d > 1e-4)  # where the tip leaves the line
+    assert k0 > 5
+    assert along[0] == pytest.approx(0.03, abs=1e-4)
+    assert along[k0 - 1] == pytest.approx(0.0, abs=1e-4)  # ... it is back at the entry point
+    assert np.all(np.diff(along[:k0]) <= 1e-9)
+    assert all(r.commanded[0] == pytest.approx(math.radians(90)) for r in recs[:k0])
+    await wait_for(lambda: ctl.is_stowed)
+
+
+async def test_emergency_retract_is_idempotent(rig) -> None:
+    ctl = rig.ctl
+    await ctl.extend(0.02)
+    a = asyncio.create_task(ctl.emergency_retract())
+    await ctl.wait_ticks(3)
+    b = asyncio.create_task(ctl.emergency_retract())
+    ra, rb = await asyncio.wait_for(asyncio.gather(a, b), TIMEOUT)
+    assert ra == rb
+    assert ra.extension_m == pytest.approx(0.0, abs=1e-12)
+
+
+async def test_state_reports_fk_of_the_measured_angles(rig) -> None:
+    ctl = rig.ctl
+    await ctl.move_to((math.radians(45), 0.02, 2.0, math.radians(60)))
+    await wait_for(lambda: ctl.state().tracking_error_rad < math.radians(0.5))
+    st = ctl.state()
+    assert st.status == MoveStatus.idle and not st.stowed
+    m = st.measured
+    tip = _tip(rig, (m.tilt_rad, m.extension_m, m.kappa_per_m, m.phi_rad))
+    np.testing.assert_allclose(st.tip_position_u_m, tip, atol=1e-12)
+    # and the measured configuration is the commanded one, read back through the servos
+    assert m.tilt_rad == pytest.approx(math.radians(45), abs=math.radians(0.2))
+    assert m.kappa_per_m == pytest.approx(2.0, abs=0.05)
+    w, x, y, z = st.tip_q_u
+    assert w * w + x * x + y * y + z * z == pytest.approx(1.0)
+    assert [s.online for s in st.servos] == [True] * 5
+    assert all(s.goal_position_rad is not None for s in st.servos)
+
+
+async def test_speed_factor_above_one_and_busy_are_refused(rig) -> None:
+    from tiltx_mission.errors import UserError
+    from tiltx_mission.manipulator import ManipulatorBusy
+
+    with pytest.raises(UserError, match="speed_factor"):
+        await rig.ctl.tilt(0.2, speed_factor=1.5)
+    task = asyncio.create_task(rig.ctl.tilt(math.radians(30)))
+    await rig.ctl.wait_ticks(2)
+    with pytest.raises(ManipulatorBusy, match="is running"):
+        await rig.ctl.extend(0.01)
+    await task
+
+
+async def test_half_speed_takes_longer(rig) -> None:
+    ctl = rig.ctl
+    start = len(rig.rec.records)
+    await ctl.extend(0.02, speed_factor=0.5)
+    slow = [r for r in rig.rec.records[start:] if r.move == "extend"]
+    start = len(rig.rec.records)
+    await ctl.extend(0.0)
+    fast = [r for r in rig.rec.records[start:] if r.move == "extend"]
+    dur_slow = slow[-1].move_t_s - slow[0].move_t_s
+    dur_fast = fast[-1].move_t_s - fast[0].move_t_s
+    assert dur_slow > 1.5 * dur_fast

@@ -19,7 +19,9 @@ wall time). Each tick, in this order:
    offset and direction (profile ``servos.<role>``): ``bus_rad = direction·q + zero_offset_ticks·2π/4096``;
 4. ONE ``write_goals`` of all five servos (the goal recorder / listeners see exactly this);
 5. ONE ``read_states``; compute the measured configuration (``motors_to_config``), the tip pose
-   (FK of the measured angles) and the tracking error (commanded − measured, per motor);
+   (FK of the measured angles) and the tracking error per motor: the goal of the *previous* tick
+   minus the angle read back (the goal written a moment ago cannot have been reached within the
+   same transaction; the previous one had a whole period);
 6. faults: a servo hardware error or alert bit, a missing servo, a bus error that persists for
    ``bus_error_ticks`` ticks in a row, or a tracking error above ``limits.tracking_error_deg``
    stops the move, holds the last safe goal (it keeps being written, which also keeps the servos'
@@ -41,6 +43,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -72,6 +75,8 @@ from tiltx_mission.servo.bus import (
     ServoMissing,
     ServoReading,
 )
+
+log = logging.getLogger(__name__)
 
 TICKS_PER_REV = 4096
 RAD_PER_TICK = 2 * math.pi / TICKS_PER_REV
@@ -495,7 +500,13 @@ class ManipulatorController:
     async def _run(self) -> None:
         next_t = self.clock.now()
         while not self._stop:
-            await self._tick()
+            try:
+                await self._tick()
+            except Exception as e:  # never let the streaming task die silently
+                log.exception("manipulator tick failed")
+                self._set_fault("internal", f"controller tick failed: {type(e).__name__}: {e}")
+                if self._move is not None:
+                    self._end_move(self._move, ManipulatorFault(self._fault or "internal error"))
             next_t += self.period_s
             now = self.clock.now()
             if next_t < now:
@@ -526,9 +537,15 @@ class ManipulatorController:
         move = self._move
         finished: BaseException | None = None
         finished_ok = False
+        prev_motors = self._cmd_motors  # the goal the servos have had one period to reach
         if move is not None and self._status != MoveStatus.fault:
-            q, move_done, stopped_for_end = self._sample_move(move, t)
-            violations = list(self.model.limit_violations(q[TILT], q[EXT], q[KAPPA], q[PHI]))
+            try:
+                q, move_done, stopped_for_end = self._sample_move(move, t)
+                violations = list(self.model.limit_violations(q[TILT], q[EXT], q[KAPPA], q[PHI]))
+            except Exception as e:  # an IK sample that fails mid-path, a bad configuration...
+                log.exception("move %s: sampling failed", move.name)
+                q, move_done, stopped_for_end = self._cmd, False, False
+                violations = [f"could not compute the next configuration ({type(e).__name__}: {e})"]
             if violations:
                 self._set_fault("limit", f"move '{move.name}' would leave the limits: {violations[0]}")
             else:
@@ -567,7 +584,8 @@ class ManipulatorController:
                     self._online[i] = i in readings
                 if self._check_readings(readings):
                     self._meas_motors = self._axis_motors(readings)
-                    self._tracking = self._cmd_motors - self._meas_motors
+                    ref = prev_motors if prev_motors is not None else self._cmd_motors
+                    self._tracking = ref - self._meas_motors
                     worst = int(np.argmax(np.abs(self._tracking)))
                     err = float(abs(self._tracking[worst]))
                     if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
@@ -600,7 +618,10 @@ class ManipulatorController:
             fault=self._fault,
         )
         for cb in list(self._listeners):
-            cb(rec)
+            try:
+                cb(rec)
+            except Exception:
+                log.exception("manipulator tick listener %r failed", cb)
         if self._tick_waiters:
             keep = []
             for target, fut in self._tick_waiters:
@@ -666,6 +687,26 @@ class ManipulatorController:
         self._status = MoveStatus.idle
         self._fault = None
         self._fault_kind = None
+
+    async def reset_faults(self, reboot: bool = True) -> list[int]:
+        """Recover from a servo fault: reboot every servo that reports a hardware error (the bus
+        restores its multi-turn position), turn its torque back on, and leave the fault state
+        holding the last safe goal. Returns the rebooted ids. Raises ManipulatorFault if a servo
+        is still missing or still in error afterwards."""
+        rebooted: list[int] = []
+        if reboot:
+            for i in self.ids:
+                r = self._readings.get(i)
+                if r is not None and (r.hardware_error or r.alert):
+                    await self.bus.reboot(i, restore_multiturn=True)
+                    rebooted.append(i)
+            if rebooted:
+                await self.bus.set_torque(True, rebooted)
+        if self._active:
+            await self.wait_ticks(2)  # fresh readings after the reboot
+        if self._status == MoveStatus.fault:
+            self.clear_fault()
+        return rebooted
 
     def _readings_ok(self) -> bool:
         return self._current_servo_problem() is None
@@ -765,6 +806,9 @@ class ManipulatorController:
             if isinstance(seg.path, SampledPath):
                 grid = seg.path.grid_q
                 qs = np.vstack([grid, np.array([seg.path.at(float(s)) for s in ss[1 : -1 : max(1, n // 50)]])])
+            elif isinstance(seg.path, LinePath):
+                qs = seg.path.start[None, :] + ss[:, None] * seg.path.delta[None, :]
+                qs[-1] = seg.path.goal
             else:
                 qs = np.array([seg.path.at(float(s)) for s in ss])
             v = self._first_violation(qs)
@@ -881,21 +925,50 @@ class ManipulatorController:
         return T[:3, 3].copy(), T[:3, 2].copy()
 
     def _cartesian_line(self, start: np.ndarray, p0: np.ndarray, p1: np.ndarray, tilt_rad: float) -> SampledPath:
-        """Tip along the straight line p0 → p1 (in {U}) at fixed tilt, each sample an IK solution."""
+        """Tip along the straight line p0 → p1 (in {U}) at fixed tilt, each sample an IK solution
+        (tilt fixed, extension free: closed form). φ is kept continuous with the start's φ and
+        left unchanged where the section is straight (it is undefined there)."""
         phi_ref = float(start[PHI])
+        tol = self.ik_tolerance_m
+
+        def solve(points: np.ndarray) -> np.ndarray:
+            sol = self.model.ik(points, frame="U", tilt_rad=tilt_rad, raise_unreachable=False)
+            err = np.atleast_1d(np.asarray(sol.error_m, dtype=float))
+            if np.any(err > tol):
+                i = int(np.argmax(err > tol))
+                bad = np.atleast_2d(points)[i]
+                p = ", ".join(f"{x * 1000:.1f}" for x in bad)
+                raise LimitError(
+                    f"the straight line leaves the reachable workspace at ({p}) mm in {{U}}: the nearest "
+                    f"configuration at this tilt misses it by {err[i] * 1000:.1f} mm"
+                )
+            q = np.stack(
+                [
+                    np.full(err.shape, tilt_rad),
+                    np.atleast_1d(sol.extension_m),
+                    np.atleast_1d(sol.kappa_per_m),
+                    np.atleast_1d(sol.phi_rad),
+                ],
+                axis=-1,
+            ).astype(float)
+            neg = q[:, KAPPA] < 0  # (−κ, φ) is (κ, φ + π)
+            q[neg, KAPPA] *= -1
+            q[neg, PHI] += math.pi
+            q[:, PHI] = phi_ref + (q[:, PHI] - phi_ref + math.pi) % (2 * math.pi) - math.pi
+            q[np.abs(q[:, KAPPA]) < 1e-6, PHI] = phi_ref
+            return q
 
         def f(s: float) -> np.ndarray:
             if s <= 0.0:
                 return start.copy()
-            q = self._solve(p0 + s * (p1 - p0), tilt_rad, None)
-            if q[KAPPA] < 0:  # (−κ, φ) is (κ, φ + π)
-                q[KAPPA] = -q[KAPPA]
-                q[PHI] += math.pi
-            q[PHI] = phi_ref if abs(q[KAPPA]) < 1e-6 else shortest_phi(phi_ref, q[PHI])
-            q[TILT] = tilt_rad
+            return solve((p0 + s * (p1 - p0))[None, :])[0]
+
+        def f_batch(ss: np.ndarray) -> np.ndarray:
+            q = solve(p0[None, :] + ss[:, None] * (p1 - p0)[None, :])
+            q[ss <= 0.0] = start
             return q
 
-        return SampledPath(f, n=100)
+        return SampledPath(f, n=200, f_batch=f_batch)
 
     async def insert(
         self, distance_m: float, direction_u: Sequence[float] | None = None, speed_factor: float = 1.0
@@ -969,10 +1042,15 @@ class ManipulatorController:
         in hardware error; allowed after a tracking-error or limit fault, which it clears."""
         if not self._active:
             raise ManipulatorBusy("emergency retract: the controller is not active")
+        current = self._move
+        if current is not None and current.name == "emergency_retract":
+            return await asyncio.shield(current.future)  # already retracting: join it
         if self._status == MoveStatus.fault:
             problem = self._current_servo_problem()
-            if problem is not None or self._fault_kind in ("missing", "hardware", "bus"):
-                raise ManipulatorFault(f"emergency retract refused: {problem or self._fault}")
+            if problem is None and self._bus_errors:
+                problem = "the last bus transaction failed"
+            if problem is not None:
+                raise ManipulatorFault(f"emergency retract refused: {problem} (fault: {self._fault})")
             self._status = MoveStatus.idle
             self._fault = None
             self._fault_kind = None

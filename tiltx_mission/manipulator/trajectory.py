@@ -255,12 +255,23 @@ class SampledPath(Path):
     The derivative bounds come from central differences on ``n`` intervals, times ``margin``
     (the path is assumed smooth at that scale; the controller checks every streamed
     configuration against the limits anyway). ``f`` is evaluated at every sample, so the
-    streamed configurations are exact solutions, not interpolations; ``f(1)`` is the goal."""
+    streamed configurations are exact solutions, not interpolations; ``f(1)`` is the goal.
+    ``f_batch(ss) -> (len(ss), 4)``, when given, computes the grid in one call (it must agree
+    with ``f``)."""
 
-    def __init__(self, f: Callable[[float], np.ndarray], n: int = 200, margin: float = 1.25) -> None:
+    def __init__(
+        self,
+        f: Callable[[float], np.ndarray],
+        n: int = 200,
+        margin: float = 1.25,
+        f_batch: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         self.f = f
         grid = np.linspace(0.0, 1.0, n + 1)
-        qs = np.array([np.asarray(f(float(s)), dtype=float) for s in grid])
+        if f_batch is not None:
+            qs = np.asarray(f_batch(grid), dtype=float)
+        else:
+            qs = np.array([np.asarray(f(float(s)), dtype=float) for s in grid])
         if qs.shape != (n + 1, 4):
             raise ValueError("a path function returns 4-vectors (tilt, extension, kappa, phi)")
         self.grid_q = qs
