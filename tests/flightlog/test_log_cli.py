@@ -38,8 +38,26 @@ def test_info_text(tmp_path: Path, samples: dict, capsys: pytest.CaptureFixture[
     assert "battery_low: battery 0.18 < 0.25 -> retract_arm, return_to_launch" in out
     assert "manipulator: tilt overload" in out
     assert "servo tilt: hardware_error=0x04, alert" in out
+    assert "manipulator: cleared" in out
     assert "warning  vehicle/battery_low: battery 30 %" in out
     assert "takeoff" not in out.split("events (warning and above)")[1], "info events are not listed"
+
+
+def test_info_groups_servo_faults_seen_together(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tiltx_mission.messages import ServoState, ServoStates
+
+    path = tmp_path / "run.mcap"
+    with FlightLogWriter(path) as w:
+        roles = ("tendon1", "tendon2", "tilt")
+        w.write(
+            "/servo/states",
+            ServoStates(t_s=1.0, servos=[ServoState(role=r, id=i, online=False) for i, r in enumerate(roles)]),
+        )
+        w.write("/servo/states", ServoStates(t_s=2.0, servos=[ServoState(role=r, id=i) for i, r in enumerate(roles)]))
+    assert main(["log", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "servos tendon1, tendon2, tilt: offline" in out
+    assert "servos tendon1, tendon2, tilt: cleared" in out
 
 
 def test_info_json(tmp_path: Path, samples: dict, capsys: pytest.CaptureFixture[str]) -> None:

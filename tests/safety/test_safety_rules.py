@@ -330,6 +330,10 @@ def test_retract_not_first_and_stowed_arm() -> None:
     s.manip_kw = {"stowed": True}
     s.inputs_kw = {"operator_abort": True}
     assert [d.actions for _, d in s.run(0.1)] == [[HOLD]], "a stowed arm needs no retract"
+    # the arm leaves its stow afterwards (it must not): the next rule retracts it
+    s.manip_kw = {"stowed": False, "tracking_error_rad": 1.0}
+    got = s.run(1.5)
+    assert [(d.rule, d.actions) for _, d in got] == [("tracking_error", [R])]
 
 
 def test_modes_after_own_failsafe_are_not_a_takeover() -> None:

@@ -140,6 +140,24 @@ def _limited(rows: list[str]) -> list[str]:
     return [*rows[:TEXT_LIST_LIMIT], f"    ... {len(rows) - TEXT_LIST_LIMIT} more (see --json)"]
 
 
+def _grouped_faults(faults: list[dict[str, Any]]) -> list[tuple[Any, str, str]]:
+    """Servo faults seen at the same time with the same text on one line ("servos a, b: offline")."""
+    groups: list[tuple[Any, list[str], str, bool]] = []  # (t_s, names, fault, is_servo)
+    for f in faults:
+        src = str(f["source"])
+        is_servo = src.startswith("servo ")
+        name = src.removeprefix("servo ")
+        last = groups[-1] if groups else None
+        if last is not None and is_servo and last[3] and last[0] == f["t_s"] and last[2] == f["fault"]:
+            last[1].append(name)
+        else:
+            groups.append((f["t_s"], [name], str(f["fault"]), is_servo))
+    return [
+        (t, (("servos " if len(names) > 1 else "servo ") if servo else "") + ", ".join(names), fault)
+        for t, names, fault, servo in groups
+    ]
+
+
 def format_summary(s: dict[str, Any]) -> str:
     lines = [f"{s['file']}  ({s['size_bytes']} bytes, {'complete' if s['complete'] else 'NOT CLOSED (torn)'})"]
     lines.append(f"  mission:   {s['mission'] or '?'}" + (f"   profile: {s['profile']}" if s["profile"] else ""))
@@ -166,7 +184,7 @@ def format_summary(s: dict[str, Any]) -> str:
         ]
     )
     lines.append(f"  faults: {len(s['faults'])}")
-    lines += _limited([f"    {_t(f['t_s'])}  {f['source']}: {f['fault']}" for f in s["faults"]])
+    lines += _limited([f"    {_t(t)}  {src}: {fault}" for t, src, fault in _grouped_faults(s["faults"])])
     lines.append(f"  events (warning and above): {len(s['events'])}")
     lines += _limited(
         [f"    {_t(e['t_s'])}  {e['level']:<8} {e['source']}/{e['kind']}: {e['message']}" for e in s["events"]]

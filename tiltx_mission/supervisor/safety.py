@@ -465,9 +465,9 @@ class SafetyMonitor:
     def _arm_action(self, i: SafetyInputs) -> list[SafetyAction]:
         if self.arm_commanded:
             return []
-        self.arm_commanded = True
         if i.manipulator is not None and i.manipulator.stowed:
-            return []
+            return []  # nothing to do now; a later rule retracts if the arm leaves its stow
+        self.arm_commanded = True
         return [SafetyAction.retract_arm if self.policy.retract_arm_first else SafetyAction.stop_arm]
 
     def _vehicle_action(self, action: VehicleAction | None, i: SafetyInputs) -> list[SafetyAction]:
