@@ -43,12 +43,28 @@ class Sdk:
 
 
 @pytest.fixture
-def dxl(emulator: Emulator) -> Iterator[Sdk]:
+def open_sdk(monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    """``open_sdk(port, baud)`` → :class:`Sdk` (close it yourself)."""
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 50)
+    return Sdk
+
+
+@pytest.fixture
+def dxl(emulator: Emulator, monkeypatch: pytest.MonkeyPatch) -> Iterator[Sdk]:
+    """The unmodified SDK. It busy-waits for replies holding the GIL, and the emulator runs in
+    this process: a longer packet timeout and a short GIL switch interval keep a loaded test
+    machine from turning a slow reply into a timeout."""
+    import sys
+
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 50)
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
     s = Sdk(emulator.port)
     try:
         yield s
     finally:
         s.close()
+        sys.setswitchinterval(old)
 
 
 @pytest.fixture

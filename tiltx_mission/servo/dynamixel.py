@@ -204,6 +204,7 @@ class DynamixelBus(ServoBus):
         self._goal_writer: sdk.GroupSyncWrite | None = None
         self._last_tx = 0.0
         self._last_raw: dict[int, int] = {}
+        self._ping_corrupt = False
 
     # ---- plumbing -------------------------------------------------------------------------
     async def _call(self, fn: Callable[..., T], *args: Any) -> T:
@@ -355,6 +356,11 @@ class DynamixelBus(ServoBus):
         it = ct.BY_NAME[name]
         return self._retrying(lambda: self._write(dxl_id, it.address, it.size, value))
 
+    def _answers(self, dxl_id: int, timeout_ms: float | None = None) -> bool:
+        """Whether anything (even a corrupt packet) answers a ping: absent vs. a bad line."""
+        self._ping_corrupt = False
+        return self._ping(dxl_id, timeout_ms) is not None or self._ping_corrupt
+
     def _ping(self, dxl_id: int, timeout_ms: float | None = None) -> ServoInfo | None:
         port = self.port_handler
         port.is_using = False
@@ -376,6 +382,7 @@ class DynamixelBus(ServoBus):
         self._last_tx = time.monotonic()
         if result != sdk.COMM_SUCCESS:
             if result == sdk.COMM_RX_CORRUPT:
+                self._ping_corrupt = True
                 self._drain()
             return None
         model = rx[9] | rx[10] << 8
@@ -534,7 +541,7 @@ class DynamixelBus(ServoBus):
         try:
             blocks = self._retrying(lambda: self._group_read(ids))
         except (BusTimeout, BusCorrupt) as exc:
-            missing = [i for i in ids if self._ping(i, self.scan_timeout_ms()) is None]
+            missing = [i for i in ids if not self._answers(i, self.scan_timeout_ms())]
             if missing:
                 raise ServoMissing(missing, self._missing_text(missing)) from exc
             raise

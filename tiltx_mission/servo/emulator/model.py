@@ -321,11 +321,16 @@ class VirtualServo:
             self.vel = math.copysign(step / h, err) if err else 0.0
             return
         a = pa * ct.ACCEL_UNIT_REV_MIN2 / 3600.0 * ct.TICKS_PER_REV
-        v_des = math.copysign(min(vmax, math.sqrt(2.0 * a * abs(err))), err) if err else 0.0
+        # discrete braking curve: the speed from which steps of a·h stop exactly at the target
+        ah2 = 0.5 * a * h
+        v_brake = -ah2 + math.sqrt(ah2 * ah2 + 2.0 * a * abs(err))
+        v_des = math.copysign(min(vmax, v_brake), err) if err else 0.0
         self.vel += max(-a * h, min(a * h, v_des - self.vel))
         new = self.pos + self.vel * h
-        if (err and (target - new) * err <= 0) or (abs(target - new) < 0.5 and abs(self.vel) <= a * h):
-            new = target  # arrived: no overshoot
+        if err and (target - new) * err <= 0:
+            # arrived (a goal moved in front of a fast shaft is reached without the overshoot a
+            # real servo would make)
+            new = target
             self.vel = 0.0
         self.pos = new
 

@@ -348,8 +348,10 @@ class Emulator:
         bcast = pkt.id == p.BROADCAST_ID
         out: list[tuple[VirtualServo | None, bytes | None]] = []
 
+        levels = {s.id: s.get("status_return_level") for s in here.values()}  # as before this packet
+
         def status(s: VirtualServo, err: int, data: bytes = b"", *, is_read: bool = False) -> None:
-            level = s.get("status_return_level")
+            level = levels.get(s.id, s.get("status_return_level"))
             if inst != p.INST_PING and (level == 0 or (level == 1 and not is_read)):
                 return
             if s.mute:

@@ -1,0 +1,263 @@
+"""DynamixelBus (the real backend) against the emulator: configure, sync write/read, signed
+values, the alert bit, each injected fault and the driver's answer."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+
+import pytest
+
+from tiltx_mission.profile import HardwareProfile
+from tiltx_mission.servo import control_table as ct
+from tiltx_mission.servo.bus import BusCorrupt, BusError, ServoHardwareError, ServoMissing
+from tiltx_mission.servo.dynamixel import DynamixelBus
+from tiltx_mission.servo.emulator import Emulator
+from tiltx_mission.servo.sim import EmulatedBus, start_emulated_bus
+
+TURN = 2 * math.pi
+
+
+async def test_configure_rejects_a_wrong_model(profile: HardwareProfile) -> None:
+    b = start_emulated_bus(profile, wire_model=False, configure=False)
+    async with b:
+        b.emulator.servo(4).set("model_number", 1060)
+        with pytest.raises(BusError, match=r"servo 4 \(tilt\) is model 1060, the profile expects 1200"):
+            await b.configure()
+
+
+async def test_configure_names_a_missing_servo(profile: HardwareProfile) -> None:
+    b = start_emulated_bus(profile, wire_model=False, configure=False)
+    async with b:
+        b.emulator.inject(3, "unplug")
+        with pytest.raises(ServoMissing, match=r"servo 3 \(tendon3\) not answering") as info:
+            await b.configure()
+        assert info.value.ids == (3,)
+
+
+async def test_configure_spares_eeprom_when_already_set(profile: HardwareProfile) -> None:
+    b = start_emulated_bus(profile, wire_model=False)
+    async with b:
+        emu = b.emulator
+        before = emu.stats["packets"]
+        await b.configure()
+        writes = emu.stats["packets"] - before
+        # the second run reads EEPROM items and writes only RAM ones
+        assert writes < 5 * 16
+
+
+async def test_sync_write_read_and_signed_values(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
+    await bus.set_torque(True)
+    bus.emulator.set_load(2, -0.25)
+    goals = {1: -2.5 * TURN, 2: 0.75, 3: 3.2 * TURN, 4: -0.3, 5: 1.5 * TURN}
+    await bus.write_goals(goals)
+    seen_negative_velocity = False
+    states = await bus.read_states()
+
+    def arrived(st):  # type: ignore[no-untyped-def]
+        nonlocal seen_negative_velocity
+        seen_negative_velocity |= st[1].velocity_rad_s < 0
+        return all(abs(st[i].position_rad - g) < 2 * ct.RAD_PER_TICK for i, g in goals.items())
+
+    states = await poll_states(bus, arrived)
+    assert seen_negative_velocity  # servo 1 ran backwards: signed velocity
+    assert states[1].position_rad < -2 * TURN  # signed, multi-turn
+    assert states[2].current_a == pytest.approx(-0.25, abs=0.002)  # signed current
+    assert states[3].voltage_v == pytest.approx(5.0, abs=0.1)
+    assert states[3].temperature_c >= 25.0
+    assert all(not s.alert and s.hardware_error == 0 for s in states.values())
+
+
+async def test_fast_sync_read_gives_the_same_states(profile: HardwareProfile) -> None:
+    b = start_emulated_bus(profile, wire_model=False, read_mode="fast")
+    async with b:
+        for i in profile.servos.ids:
+            b.emulator.servo(i).pos = -1000.0 * i
+            b.emulator.servo(i).sync_output()
+        states = await b.read_states()
+        assert [round(states[i].position_rad / ct.RAD_PER_TICK) for i in profile.servos.ids] == [
+            -1000 * i for i in profile.servos.ids
+        ]
+        b.emulator.inject(5, "overload")
+        states = await b.read_states()
+        assert states[5].alert and states[5].hardware_error == ct.HW_OVERLOAD
+
+
+async def test_goal_outside_the_servo_range_is_refused(bus: EmulatedBus) -> None:
+    with pytest.raises(ValueError, match="outside the servo's"):
+        await bus.write_goals({1: 300 * TURN})
+
+
+async def test_overload_is_visible_and_torque_refused_until_reboot(bus: EmulatedBus) -> None:
+    await bus.set_torque(True)
+    bus.emulator.inject(1, "overload")
+    states = await bus.read_states()
+    assert states[1].alert and states[1].hardware_error == ct.HW_OVERLOAD
+    assert not states[2].alert
+    assert not bus.emulator.servo(1).torque
+    with pytest.raises(ServoHardwareError, match="servo 1 .tendon1. refuses torque: hardware error overload") as e:
+        await bus.set_torque(True, [1])
+    assert e.value.id == 1 and e.value.bits == ct.HW_OVERLOAD
+    await bus.reboot(1)
+    states = await bus.read_states()
+    assert not states[1].alert and states[1].hardware_error == 0
+    await bus.set_torque(True, [1])
+
+
+@pytest.mark.parametrize("turns", [3.7, -5.2, 0.4])
+async def test_reboot_restores_the_multiturn_position(bus: EmulatedBus, poll_states, turns: float) -> None:  # type: ignore[no-untyped-def]
+    await bus.set_torque(True)
+    goal = turns * TURN
+    await bus.write_goals({1: goal})
+    before = (await poll_states(bus, lambda st: abs(st[1].position_rad - goal) < 0.01))[1].position_rad
+    bus.emulator.inject(1, "overload")
+    await bus.reboot(1)
+    assert bus.emulator.servo(1).get("present_position") == round(goal / ct.RAD_PER_TICK) % 4096  # folded
+    after = (await bus.read_states())[1].position_rad
+    assert after == pytest.approx(before, abs=1e-9)  # continuous for the caller
+    # and goals keep their meaning: move on by a quarter turn
+    await bus.set_torque(True, [1])
+    await bus.write_goals({1: goal + TURN / 4})
+    st = await poll_states(bus, lambda st: abs(st[1].position_rad - (goal + TURN / 4)) < 0.01)
+    assert st[1].position_rad == pytest.approx(goal + TURN / 4, abs=2 * ct.RAD_PER_TICK)
+
+
+async def test_reboot_without_restore_reports_the_folded_position(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
+    await bus.set_torque(True)
+    await bus.write_goals({5: 2.25 * TURN})
+    await poll_states(bus, lambda st: abs(st[5].position_rad - 2.25 * TURN) < 0.01)
+    await bus.reboot(5, restore_multiturn=False)
+    assert (await bus.read_states())[5].position_rad == pytest.approx(0.25 * TURN, abs=2 * ct.RAD_PER_TICK)
+
+
+async def test_reboot_reapplies_ram_settings(bus: EmulatedBus, profile: HardwareProfile) -> None:
+    bus.emulator.inject(4, "overheat")
+    bus.emulator.inject(4, "clear")  # cooled down; register 70 still needs the reboot
+    await bus.reboot(4)
+    s = bus.emulator.servo(4)
+    assert s.hw_error == 0
+    assert s.get("profile_velocity") == ct.rev_min_to_velocity_units(profile.servos.tilt.profile_velocity_rev_min)
+    assert s.get("bus_watchdog") == profile.servos.bus_watchdog_ms // 20
+    assert s.get("goal_current") == round(profile.servos.tilt.current_limit_ma)
+
+
+async def test_unplugged_servo_is_named_and_comes_back(bus: EmulatedBus) -> None:
+    bus.emulator.inject(2, "unplug")
+    with pytest.raises(ServoMissing, match=r"servo 2 \(tendon2\) not answering") as info:
+        await bus.read_states()
+    assert info.value.ids == (2,)
+    bus.emulator.inject(2, "replug")
+    states = await bus.read_states()
+    assert set(states) == {1, 2, 3, 4, 5}
+
+
+async def test_no_reply_servo_is_missing(bus: EmulatedBus) -> None:
+    bus.emulator.inject(4, "noreply")
+    with pytest.raises(ServoMissing) as info:
+        await bus.read_states()
+    assert info.value.ids == (4,)
+
+
+async def test_corrupt_packets_are_retried(bus: EmulatedBus) -> None:
+    bus.emulator.inject(3, "corrupt", 0.2)
+    for _ in range(30):
+        states = await bus.read_states()
+        assert set(states) == {1, 2, 3, 4, 5}
+    assert bus.emulator.stats["corrupted"] > 0
+    assert bus.stats["retries"] >= 1
+
+
+async def test_always_corrupt_raises_bus_corrupt(bus: EmulatedBus) -> None:
+    bus.emulator.inject(3, "corrupt", 1.0)
+    with pytest.raises(BusCorrupt, match="servo 3"):
+        await bus.read_states()
+    assert bus.stats["retries"] == bus.retries
+
+
+async def test_low_voltage_sets_bit_0(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
+    bus.emulator.inject(None, "low_voltage")
+    st = await poll_states(bus, lambda st: all(s.alert for s in st.values()))
+    assert all(s.hardware_error & ct.HW_INPUT_VOLTAGE and s.voltage_v < 3.5 for s in st.values())
+
+
+async def test_overheat_sets_bit_2(bus: EmulatedBus) -> None:
+    bus.emulator.inject(4, "overheat")
+    st = (await bus.read_states())[4]
+    assert st.alert and st.hardware_error & ct.HW_OVERHEATING and st.temperature_c > 70
+
+
+async def test_stall_ends_in_overload(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
+    await bus.set_torque(True)
+    bus.emulator.inject(5, "stall")
+    await bus.write_goals({5: 2 * TURN})
+    st = await poll_states(bus, lambda st: st[5].alert)
+    assert st[5].hardware_error & ct.HW_OVERLOAD
+    assert st[5].position_rad == pytest.approx(0.0)
+
+
+async def test_watchdog_trip_is_cleared_before_the_next_goal(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
+    await bus.set_torque(True)
+    emu = bus.emulator
+    assert emu.wait_for(lambda: emu.servo(1).watchdog_tripped, 10.0)  # the host is silent: it trips
+    await bus.write_goals({1: 1.0})
+    assert bus.stats["watchdog_rearm"] >= 1
+    assert emu.servo(1).get("bus_watchdog") == 5
+    st = await poll_states(bus, lambda st: abs(st[1].position_rad - 1.0) < 0.01)
+    assert st[1].position_rad == pytest.approx(1.0, abs=2 * ct.RAD_PER_TICK)
+
+
+async def test_scan_finds_the_servos_quickly(bus: EmulatedBus) -> None:
+    found = await bus.scan(range(0, 12))
+    assert [(f.id, f.model_number, f.firmware) for f in found] == [(i, 1200, 46) for i in (1, 2, 3, 4, 5)]
+
+
+async def test_one_owner_thread_and_the_loop_keeps_running(bus: EmulatedBus) -> None:
+    threads: set[str] = set()
+    port = bus.port_handler
+    original = port.readPort
+
+    def spy(length: int) -> bytes:
+        threads.add(threading.current_thread().name)
+        return original(length)
+
+    port.readPort = spy  # type: ignore[method-assign]
+    bus.emulator.inject(2, "unplug")  # reads now wait for timeouts
+    ticks = 0
+    stop = asyncio.Event()
+
+    async def ticker() -> None:
+        nonlocal ticks
+        while not stop.is_set():
+            ticks += 1
+            await asyncio.sleep(0.001)
+
+    task = asyncio.create_task(ticker())
+    with pytest.raises(ServoMissing):
+        await bus.read_states()
+    stop.set()
+    await task
+    assert threads == {f"dxl-bus:{bus.port_name}"}
+    assert threading.current_thread().name not in threads
+    assert ticks >= 5  # the event loop ran while the bus waited
+
+
+async def test_waits_in_select_not_a_spin(profile: HardwareProfile) -> None:
+    b = start_emulated_bus(profile, wire_model=True, latency_ms=1.0)
+    async with b:
+        for _ in range(20):
+            await b.read_states()
+        assert b.port_handler.waits >= 20  # each reply came while the owner slept in select()
+        assert b.port_handler.low_latency is False  # a pty refuses the FTDI low-latency flag
+
+
+async def test_plain_dynamixel_bus_on_an_emulator_port(profile: HardwareProfile) -> None:
+    emu = Emulator(profile.servos.ids, wire_model=False).start()
+    try:
+        b = DynamixelBus(emu.port, profile.servos, latency_timer_ms=16)
+        async with b:
+            await b.configure()
+            assert len(await b.read_states()) == 5
+            assert await b.read_item(1, "operating_mode") == ct.MODE_EXTENDED_POSITION
+    finally:
+        emu.stop()
