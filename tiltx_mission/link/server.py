@@ -38,7 +38,7 @@ from websockets.http11 import Request, Response
 
 from tiltx_mission import __version__
 from tiltx_mission.link.auth import AUTH_HEADER, Authenticator, check_bind, read_token_file
-from tiltx_mission.link.source import LocalSource, Outbox, Role, merge_state
+from tiltx_mission.link.source import LinkStatus, LocalSource, Outbox, Role, merge_state
 from tiltx_mission.messages import (
     CommandMsg,
     CommandReply,
@@ -185,6 +185,7 @@ class LinkServer:
         """Close every connection (code 1001 going away) and stop listening. Local sources end."""
         for sub, info in list(self._subscribers.items()):
             if isinstance(sub, LocalSource):
+                sub.deliver(LinkStatus(connected=False, reason="the supervisor stopped its link", attempt=1))
                 await sub.close()
             else:
                 info.outbox.close()

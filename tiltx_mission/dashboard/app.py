@@ -1,0 +1,292 @@
+"""The Textual dashboard: ``DashboardApp(source)``.
+
+``source`` is anything with the :class:`~tiltx_mission.link.source.DashboardSource` interface: a
+:class:`~tiltx_mission.link.LinkClient` (``tiltx-mission monitor``) or the supervisor's
+``LinkServer.local_source()`` (``tiltx-mission run ... --tui``). The app reads the source in a
+worker, keeps a :class:`~tiltx_mission.dashboard.model.DashboardModel` and redraws the panels
+after every item and on a ``tick_s`` timer (ages, staleness).
+
+Keys (in the footer): ``p`` pause, ``r`` resume, ``c`` confirm the waiting step, ``a`` abort
+(asks once more: ``y`` aborts, ``n``/``esc`` keeps going), ``q`` quits the dashboard only —
+closing the dashboard never stops the mission. Commands are sent in workers, so a slow reply
+never freezes the screen; every reply (or failure to deliver) goes to the log.
+
+Layout: three rows (vehicle · manipulator · mission; drawing · servos; log). At 80×24 the rows
+have fixed heights; from 32 rows (``-tall``) and 120 columns (``-wide``) the panels grow and
+show more detail.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+from rich.text import Text
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.events import Resize
+from textual.screen import ModalScreen
+from textual.widget import Widget
+from textual.widgets import Footer, Static
+
+from tiltx_mission.dashboard.model import DashboardModel
+from tiltx_mission.dashboard.widgets import (
+    RUN_STYLE,
+    ArmPanel,
+    DrawingPanel,
+    EventLog,
+    MissionPanel,
+    Panel,
+    ServoPanel,
+    VehiclePanel,
+    fmt_age,
+)
+from tiltx_mission.link.source import DashboardSource, LinkStatus, LinkUnavailable
+from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunState
+from tiltx_mission.profile import HardwareProfile, default_profile
+
+TALL_ROWS = 32
+WIDE_COLS = 120
+
+
+class ConfirmAbort(ModalScreen[bool]):
+    """Asks once more before an abort is sent."""
+
+    BINDINGS: ClassVar[list[Binding | tuple[str, str] | tuple[str, str, str]]] = [
+        Binding("y", "answer(True)", "abort the mission"),
+        Binding("n", "answer(False)", "keep going"),
+        Binding("escape", "answer(False)", "keep going", show=False),
+    ]
+    DEFAULT_CSS = """
+    ConfirmAbort { align: center middle; background: $background 60%; }
+    #ask { width: 52; height: auto; border: thick $error; background: $surface; padding: 1 2; }
+    """
+
+    def compose(self) -> ComposeResult:
+        yield Static(
+            Text.assemble(
+                ("ABORT THE MISSION?\n\n", "bold red"),
+                "The supervisor stops the mission and runs its abort\n(retract the arm, hold or land).\n\n",
+                ("y", "bold"),
+                " abort      ",
+                ("n", "bold"),
+                " / ",
+                ("esc", "bold"),
+                " keep going",
+            ),
+            id="ask",
+        )
+        yield Footer()
+
+    def action_answer(self, yes: bool) -> None:
+        self.dismiss(yes)
+
+
+class DashboardApp(App[None]):
+    TITLE = "tiltx-mission"
+    ENABLE_COMMAND_PALETTE = False
+    CSS_PATH = "dashboard.tcss"
+    BINDINGS: ClassVar[list[Binding | tuple[str, str] | tuple[str, str, str]]] = [
+        Binding("p", "command('pause')", "pause"),
+        Binding("r", "command('resume')", "resume"),
+        Binding("c", "command('confirm')", "confirm"),
+        Binding("a", "abort", "ABORT"),
+        Binding("q", "quit", "quit"),
+    ]
+
+    def __init__(
+        self,
+        source: DashboardSource,
+        *,
+        profile: HardwareProfile | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        stale_after_s: float = 2.0,
+        tick_s: float = 0.5,
+        url: str = "",
+        operator: str = "dashboard",
+        close_source_on_exit: bool = True,
+    ) -> None:
+        super().__init__()
+        self.source = source
+        self.profile = profile or default_profile()
+        self.model = DashboardModel(clock, stale_after_s)
+        self.tick_s = tick_s
+        self.url = url
+        self.operator = operator
+        self.close_source_on_exit = close_source_on_exit
+        self.items_seen = 0  # tests wait on this
+        self.commands_sent: list[OperatorCommand] = []
+        self._consumer_done = asyncio.Event()
+        self._widgets: dict[str, Widget] = {}
+
+    # ------------------------------------------------------------------ layout
+    def compose(self) -> ComposeResult:
+        w: dict[str, Widget] = {
+            "topbar": Static(id="topbar"),
+            "banner": Static(id="banner"),
+            "vehicle": VehiclePanel(id="vehicle"),
+            "arm": ArmPanel(id="arm"),
+            "mission": MissionPanel(id="mission"),
+            "drawing": DrawingPanel(self.profile, id="drawing"),
+            "servos": ServoPanel(self.profile, id="servos"),
+            "log": EventLog(id="log"),
+        }
+        yield w["topbar"]
+        yield w["banner"]
+        with Vertical(id="body"):
+            with Horizontal(id="row1"):
+                yield w["vehicle"]
+                yield w["arm"]
+                yield w["mission"]
+            with Horizontal(id="row2"):
+                yield w["drawing"]
+                yield w["servos"]
+            yield w["log"]
+        yield Footer()
+        self._widgets = w
+
+    def on_mount(self) -> None:
+        self._apply_size(self.size.width, self.size.height)
+        self.render_all()
+        self.run_worker(self._consume(), name="link-reader", exclusive=True, group="link")
+        if self.tick_s > 0:
+            self.set_interval(self.tick_s, self.render_all, name="tick")
+
+    def on_resize(self, event: Resize) -> None:
+        self._apply_size(event.size.width, event.size.height)
+        self.call_after_refresh(self.render_all)
+
+    def _apply_size(self, width: int, height: int) -> None:
+        screen = self.screen_stack[0] if self.screen_stack else self.screen
+        screen.set_class(height >= TALL_ROWS, "-tall")
+        screen.set_class(width >= WIDE_COLS, "-wide")
+
+    # ------------------------------------------------------------------ data
+    async def _consume(self) -> None:
+        try:
+            async for item in self.source:
+                self.model.apply(item)
+                self.items_seen += 1
+                self.render_all()
+            # The source ended (the supervisor stopped its link, or the client was closed).
+            if self.model.connected:
+                self.model.apply(LinkStatus(connected=False, reason="the link source ended"))
+                self.render_all()
+        finally:
+            self._consumer_done.set()
+
+    def render_all(self) -> None:
+        """Redraw every panel from the model (cheap; called per item and on the tick)."""
+        w = self._widgets
+        if not w or not self.is_running:
+            return
+        m = self.model
+        topbar, banner = w["topbar"], w["banner"]
+        if not topbar.is_attached:
+            return
+        assert isinstance(topbar, Static) and isinstance(banner, Static)
+        topbar.update(self._topbar())
+        lost = not m.connected
+        banner.set_class(lost, "-shown")
+        if lost:
+            banner.update(self._banner())
+        for name in ("vehicle", "arm", "mission", "drawing", "servos"):
+            panel = w[name]
+            assert isinstance(panel, Panel)
+            panel.show(m)
+        log = w["log"]
+        assert isinstance(log, EventLog)
+        log.show(m)
+
+    def _topbar(self) -> Text:
+        m = self.model
+        t = Text(no_wrap=True, overflow="ellipsis")
+        t.append(" tiltx-mission ", "bold reverse")
+        mission = m.mission
+        name = mission.mission if mission else (m.hello.mission if m.hello and m.hello.mission else None)
+        if name:
+            t.append(f" {name} ")
+        if mission is not None:
+            t.append(f" {mission.state.value.upper().replace('_', ' ')} ", RUN_STYLE.get(mission.state, "bold"))
+        prompt = m.waiting_prompt
+        if prompt:
+            t.append(" CONFIRM: ", "bold black on yellow")
+            t.append(f"{prompt} — press c ", "black on yellow")
+            return t
+        if m.role:
+            t.append(f" {m.role}", "bold" if m.role == "operator" else "yellow")
+        if self.url:
+            t.append(f"  {self.url}", "dim")
+        return t
+
+    def _banner(self) -> Text:
+        m = self.model
+        if not m.ever_connected:
+            head = f" NO LINK — connecting to {self.url or 'the supervisor'}"
+        else:
+            head = f" LINK LOST {fmt_age(m.down_for())} ago — reconnecting"
+        tail = f" (attempt {m.link_attempts}): {m.link_reason}" if m.link_reason else ""
+        return Text(head + tail, "bold white on red", no_wrap=True, overflow="ellipsis")
+
+    # ------------------------------------------------------------------ commands
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if action in ("command", "abort") and self.model.role == "observer":
+            return None  # shown disabled: observers cannot command
+        return True
+
+    def action_command(self, kind: str) -> None:
+        self._send(CommandKind(kind))
+
+    def action_abort(self) -> None:
+        def answered(yes: bool | None) -> None:
+            if yes:
+                self._send(CommandKind.abort)
+            else:
+                self.model.note("abort cancelled at the dashboard", EventLevel.info)
+                self.render_all()
+
+        self.push_screen(ConfirmAbort(), answered)
+
+    def _send(self, kind: CommandKind) -> None:
+        step = None
+        mission = self.model.mission
+        if kind == CommandKind.confirm and mission is not None:
+            if mission.current is not None:
+                step = mission.current
+            if mission.state != RunState.waiting_confirm and not mission.prompt:
+                self.model.note("confirm sent, but no step is waiting for confirmation", EventLevel.warning)
+        cmd = OperatorCommand(command=kind, operator=self.operator, step=step)
+        self.commands_sent.append(cmd)
+        self.run_worker(self._deliver(cmd), group="commands")
+
+    async def _deliver(self, cmd: OperatorCommand) -> None:
+        try:
+            reply = await self.source.send_command(cmd)
+        except LinkUnavailable as exc:
+            self.model.note_reply(cmd.command.value, None, str(exc))
+        else:
+            self.model.note_reply(cmd.command.value, reply)
+        self.render_all()
+
+    async def action_quit(self) -> None:
+        await self._close_source()
+        self.exit()
+
+    async def _close_source(self) -> None:
+        if self.close_source_on_exit:
+            await self.source.close()
+
+    async def on_unmount(self) -> None:
+        await self._close_source()
+
+    @property
+    def consumer_done(self) -> asyncio.Event:
+        return self._consumer_done
+
+
+def run_dashboard(source: DashboardSource, **kw: Any) -> None:
+    """Run the dashboard in the terminal until the operator quits."""
+    DashboardApp(source, **kw).run()

@@ -1,0 +1,375 @@
+"""The arm drawn in the dashboard: side view (x–z) and top view (x–y) of the vehicle's frame {U}.
+
+{U} is the kinematics' body frame: x forward, y left, z up (see :mod:`tiltx_mission.kinematics`).
+Side view: forward to the right, up is up. Top view (looking down): forward to the right, the
+vehicle's left (+y) is up. Both views share one fixed scale, set from the hardware profile (the
+arm's full reach and the propeller discs), so the picture does not jump while the arm moves.
+
+The backbone comes from the forward kinematics of the *measured* configuration
+(:func:`backbone_points_u`), drawn on a braille canvas (2×4 dots per character cell).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from rich.style import Style
+from rich.text import Text
+
+from tiltx_mission.messages import ArmConfig, MissionProgress, VehicleState
+from tiltx_mission.profile import HardwareProfile
+
+Point3 = tuple[float, float, float]
+
+log = logging.getLogger(__name__)
+
+_BRAILLE_BASE = 0x2800
+# dot bit for (column 0..1, row 0..3) inside a cell
+_DOT_BITS = ((0x01, 0x02, 0x04, 0x40), (0x08, 0x10, 0x20, 0x80))
+
+
+class BrailleCanvas:
+    """A cols×rows character canvas with 2×4 dots per cell; later drawing wins a cell's colour.
+    Pixel (0, 0) is the top-left dot."""
+
+    def __init__(self, cols: int, rows: int) -> None:
+        self.cols = max(1, cols)
+        self.rows = max(1, rows)
+        self.width = self.cols * 2
+        self.height = self.rows * 4
+        self._bits = [[0] * self.cols for _ in range(self.rows)]
+        self._style: list[list[str]] = [[""] * self.cols for _ in range(self.rows)]
+        self._chars: dict[tuple[int, int], tuple[str, str]] = {}
+
+    def dot(self, x: float, y: float, style: str = "") -> None:
+        ix, iy = math.floor(x), math.floor(y)
+        if 0 <= ix < self.width and 0 <= iy < self.height:
+            c, r = ix // 2, iy // 4
+            self._bits[r][c] |= _DOT_BITS[ix % 2][iy % 4]
+            if style:
+                self._style[r][c] = style
+
+    def line(self, x0: float, y0: float, x1: float, y1: float, style: str = "") -> None:
+        n = max(1, int(max(abs(x1 - x0), abs(y1 - y0)) * 1.5))
+        for i in range(n + 1):
+            t = i / n
+            self.dot(x0 + (x1 - x0) * t, y0 + (y1 - y0) * t, style)
+
+    def polyline(self, pts: Sequence[tuple[float, float]], style: str = "") -> None:
+        for (xa, ya), (xb, yb) in itertools.pairwise(pts):
+            self.line(xa, ya, xb, yb, style)
+
+    def circle(self, cx: float, cy: float, r: float, style: str = "") -> None:
+        n = max(12, int(2 * math.pi * r * 1.5))
+        for i in range(n):
+            a = 2 * math.pi * i / n
+            self.dot(cx + r * math.cos(a), cy + r * math.sin(a), style)
+
+    def char(self, x: float, y: float, ch: str, style: str = "") -> None:
+        """Put a character over the cell holding pixel (x, y) (markers, labels)."""
+        c, r = math.floor(x) // 2, math.floor(y) // 4
+        if 0 <= c < self.cols and 0 <= r < self.rows:
+            self._chars[(r, c)] = (ch, style)
+
+    def text(self, col: int, row: int, s: str, style: str = "") -> None:
+        for i, ch in enumerate(s):
+            if 0 <= col + i < self.cols and 0 <= row < self.rows:
+                self._chars[(row, col + i)] = (ch, style)
+
+    def lines(self) -> list[str]:
+        out = []
+        for r in range(self.rows):
+            row = []
+            for c in range(self.cols):
+                if (r, c) in self._chars:
+                    row.append(self._chars[(r, c)][0])
+                else:
+                    b = self._bits[r][c]
+                    row.append(chr(_BRAILLE_BASE + b) if b else " ")
+            out.append("".join(row))
+        return out
+
+    def to_text(self) -> Text:
+        text = Text()
+        for r in range(self.rows):
+            for c in range(self.cols):
+                if (r, c) in self._chars:
+                    ch, style = self._chars[(r, c)]
+                else:
+                    b = self._bits[r][c]
+                    ch, style = (chr(_BRAILLE_BASE + b), self._style[r][c]) if b else (" ", "")
+                text.append(ch, Style.parse(style) if style else None)
+            if r < self.rows - 1:
+                text.append("\n")
+        return text
+
+
+# ---------------------------------------------------------------------------- kinematics
+def _fallback_backbone(profile: HardwareProfile, cfg: ArmConfig, n: int) -> list[Point3]:
+    """Hinge, telescope end, then ``n`` points along the constant-curvature section, in {U}.
+
+    The chain of the paper as the kinematics package implements it: T_UH = T(H_x, H_y, −H_z),
+    T_HB = R_y(−α) (tilt 90° points forward), T_BT = T_z(−(s+β)), T_TE the arc with curvature κ
+    in the plane at angle φ (tangent along −z of {T} when straight)."""
+    g = profile.geometry
+    hx, hy, hz = g.hinge_offset.m
+    ca, sa = math.cos(cfg.tilt_rad), math.sin(cfg.tilt_rad)
+
+    def to_u(px: float, py: float, pz: float) -> Point3:
+        # R_y(−α) = [[cα, 0, −sα], [0, 1, 0], [sα, 0, cα]]
+        return (ca * px - sa * pz + hx, py + hy, sa * px + ca * pz - hz)
+
+    tz = -(g.s_m + cfg.extension_m)
+    pts = [to_u(0.0, 0.0, 0.0), to_u(0.0, 0.0, tz)]
+    length = g.section_length_m
+    k = cfg.kappa_per_m
+    for i in range(1, n + 1):
+        s = length * i / n
+        h = 0.5 * k * s
+        sinc = math.sin(h) / h if h != 0.0 else 1.0
+        u = s * math.sin(h) * sinc  # (1 − cos κs)/κ
+        w = s * sinc * math.cos(h)  # sin(κs)/κ
+        pts.append(to_u(u * math.cos(cfg.phi_rad), u * math.sin(cfg.phi_rad), tz - w))
+    return pts
+
+
+_MODELS: dict[int, tuple[HardwareProfile, object | None]] = {}
+
+
+def _arm_model(profile: HardwareProfile) -> object | None:
+    hit = _MODELS.get(id(profile))
+    if hit is not None and hit[0] is profile:
+        return hit[1]  # None after a failure: the fallback from then on
+    try:
+        from tiltx_mission.kinematics import ArmModel
+    except ImportError:
+        return None
+    model = ArmModel(profile)
+    if not hasattr(model, "backbone_points_u"):
+        return None
+    _MODELS[id(profile)] = (profile, model)
+    return model
+
+
+def backbone_points_u(profile: HardwareProfile, cfg: ArmConfig, n: int = 12, *, use_model: bool = True) -> list[Point3]:
+    """The arm's backbone in {U}: the hinge, the telescope end {T}, then ``n`` points along the
+    section to the tip {E} (``n + 2`` points).
+
+    Uses :meth:`tiltx_mission.kinematics.ArmModel.backbone_points_u` when the kinematics package
+    provides it (and ``use_model``), and the same chain written out here otherwise."""
+    model = _arm_model(profile) if use_model else None
+    if model is None:
+        return _fallback_backbone(profile, cfg, n)
+    try:
+        pts = model.backbone_points_u(  # type: ignore[attr-defined]
+            cfg.tilt_rad, cfg.extension_m, cfg.kappa_per_m, cfg.phi_rad, n + 2
+        )
+        return [(float(p[0]), float(p[1]), float(p[2])) for p in pts]
+    except Exception:  # a drawing must never take the dashboard down
+        log.exception("ArmModel.backbone_points_u failed; drawing from the dashboard's own chain")
+        _MODELS[id(profile)] = (profile, None)
+        return _fallback_backbone(profile, cfg, n)
+
+
+# ---------------------------------------------------------------------------- the scene
+@dataclass(frozen=True)
+class WallInBody:
+    """The mission's target in {U}: the point and the unit direction into the wall."""
+
+    point_u: Point3
+    direction_u: Point3
+    is_wall: bool = True
+
+
+def wall_in_body(mission: MissionProgress | None, vehicle: VehicleState | None) -> WallInBody | None:
+    """Where ``mission.wall`` (NED: ``target_ned_m``, ``direction_ned``, ``hover_ned_m``,
+    ``yaw_rad``) lies in {U}, from the vehicle's position and yaw (the planned hover point and
+    yaw when they are not known). None without a wall or with an unreadable one."""
+    if mission is None or not mission.wall:
+        return None
+    w = mission.wall
+    try:
+        target = [float(v) for v in w["target_ned_m"]]
+        direction = [float(v) for v in w.get("direction_ned", (1.0, 0.0, 0.0))]
+        if vehicle is not None and vehicle.position_ned_m is not None and vehicle.yaw_rad is not None:
+            pos, yaw = list(vehicle.position_ned_m), vehicle.yaw_rad
+        else:
+            pos, yaw = [float(v) for v in w["hover_ned_m"]], float(w["yaw_rad"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if len(target) != 3 or len(direction) != 3 or len(pos) != 3:
+        return None
+    cy, sy = math.cos(yaw), math.sin(yaw)
+
+    def ned_to_u(v: Sequence[float]) -> Point3:
+        fwd = cy * v[0] + sy * v[1]
+        right = -sy * v[0] + cy * v[1]
+        return (fwd, -right, -v[2])  # FRD → {U}: y left, z up
+
+    d = ned_to_u(direction)
+    n = math.sqrt(sum(c * c for c in d)) or 1.0
+    rel = ned_to_u([target[i] - pos[i] for i in range(3)])
+    return WallInBody(rel, (d[0] / n, d[1] / n, d[2] / n), bool(w.get("wall", True)))
+
+
+STYLE_ARM = "bold cyan"
+STYLE_TELESCOPE = "cyan"
+STYLE_TIP = "bold bright_red"
+STYLE_BODY = "white"
+STYLE_PROP = "bright_black"
+STYLE_WALL = "yellow"
+STYLE_COMMANDED = "magenta"
+
+
+@dataclass(frozen=True)
+class ViewBox:
+    """World rectangle shown by a view: horizontal a ∈ [a0, a1], vertical b ∈ [b0, b1] (b up)."""
+
+    a0: float
+    a1: float
+    b0: float
+    b1: float
+
+
+def view_boxes(profile: HardwareProfile) -> tuple[ViewBox, ViewBox]:
+    """The fixed (side, top) world boxes for ``profile``: full reach plus the propellers."""
+    g, air = profile.geometry, profile.airframe
+    hx, hy, hz = g.hinge_offset.m
+    reach = g.s_m + g.extension_range_m[1] + g.section_length_m
+    wb = air.wheelbase_radius_mm / 1000.0
+    rp = air.propeller_radius_mm / 1000.0
+    arm = math.radians(air.motor_arm_angle_deg)
+    fx = wb * math.cos(arm) + rp
+    fy = wb * math.sin(arm) + rp
+    m = 0.03
+    side = ViewBox(-fx - m, max(fx, hx + reach) + m, -(hz + reach) - m, 0.06 + m)
+    top = ViewBox(
+        -fx - m,
+        max(fx, hx + reach) + m,
+        -max(fy, abs(hy) + g.section_length_m) - m,
+        max(fy, abs(hy) + g.section_length_m) + m,
+    )
+    return side, top
+
+
+class _Projector:
+    def __init__(self, box: ViewBox, canvas: BrailleCanvas, scale: float) -> None:
+        self.box = box
+        self.scale = scale
+        # centre the box in the canvas
+        self.ox = (canvas.width - (box.a1 - box.a0) * scale) / 2
+        self.oy = (canvas.height - (box.b1 - box.b0) * scale) / 2
+
+    def __call__(self, a: float, b: float) -> tuple[float, float]:
+        return (self.ox + (a - self.box.a0) * self.scale, self.oy + (self.box.b1 - b) * self.scale)
+
+
+def _fit(box: ViewBox, canvas: BrailleCanvas) -> float:
+    return min(canvas.width / (box.a1 - box.a0), canvas.height / (box.b1 - box.b0))
+
+
+WALL_VIEW_MAX_M = 0.6
+"""A wall target up to this far beyond the arm's reach widens the views to show it."""
+
+
+def _rotor_centres(profile: HardwareProfile) -> list[tuple[float, float]]:
+    air = profile.airframe
+    wb = air.wheelbase_radius_mm / 1000.0
+    arm = math.radians(air.motor_arm_angle_deg)
+    return [(sx * wb * math.cos(arm), sy * wb * math.sin(arm)) for sx in (1, -1) for sy in (1, -1)]
+
+
+def draw_views(
+    profile: HardwareProfile,
+    cols: int,
+    rows: int,
+    measured: ArmConfig | None,
+    *,
+    commanded: ArmConfig | None = None,
+    tip_u: Point3 | None = None,
+    wall: WallInBody | None = None,
+) -> Text:
+    """Side and top view next to each other in ``cols``×``rows`` cells (labels on the first row)."""
+    gap = 1
+    wv = max(4, (cols - gap) // 2)
+    side = BrailleCanvas(wv, rows)
+    top = BrailleCanvas(max(4, cols - gap - wv), rows)
+    side_box, top_box = view_boxes(profile)
+    if wall is not None and side_box.a1 < wall.point_u[0] + 0.05 <= side_box.a1 + WALL_VIEW_MAX_M:
+        a1 = wall.point_u[0] + 0.05
+        side_box = ViewBox(side_box.a0, a1, side_box.b0, side_box.b1)
+        top_box = ViewBox(top_box.a0, a1, top_box.b0, top_box.b1)
+    scale = min(_fit(side_box, side), _fit(top_box, top))
+    ps, pt = _Projector(side_box, side, scale), _Projector(top_box, top, scale)
+    rp = profile.airframe.propeller_radius_mm / 1000.0
+    rotors = _rotor_centres(profile)
+    # body and propellers
+    for x, y in rotors:
+        side.line(*ps(x - rp, 0.03), *ps(x + rp, 0.03), STYLE_PROP)
+        top.circle(*pt(x, y), rp * pt.scale, STYLE_PROP)
+        top.line(*pt(0.0, 0.0), *pt(x, y), STYLE_BODY)
+    xs = [x for x, _ in rotors]
+    side.line(*ps(min(xs), 0.0), *ps(max(xs), 0.0), STYLE_BODY)
+    # wall / target
+    if wall is not None:
+        _draw_wall(side, ps, top, pt, wall)
+    # arm
+    # the commanded arm (only where it differs), then the measured one on top of it
+    if commanded is not None and commanded != measured:
+        pts = backbone_points_u(profile, commanded)
+        _draw_arm(side, [ps(p[0], p[2]) for p in pts], STYLE_COMMANDED, STYLE_COMMANDED)
+        _draw_arm(top, [pt(p[0], p[1]) for p in pts], STYLE_COMMANDED, STYLE_COMMANDED)
+    if measured is not None:
+        pts = backbone_points_u(profile, measured)
+        _draw_arm(side, [ps(p[0], p[2]) for p in pts], STYLE_TELESCOPE, STYLE_ARM)
+        _draw_arm(top, [pt(p[0], p[1]) for p in pts], STYLE_TELESCOPE, STYLE_ARM)
+        tip = tip_u if tip_u is not None else pts[-1]
+        side.char(*ps(tip[0], tip[2]), "●", STYLE_TIP)
+        top.char(*pt(tip[0], tip[1]), "●", STYLE_TIP)
+    side.text(0, 0, "side", "dim")
+    top.text(0, 0, "top", "dim")
+    if measured is None:
+        side.text(0, rows - 1, "no arm data", "dim italic")
+    text = Text()
+    for r, (a, b) in enumerate(zip(_rows(side), _rows(top), strict=True)):
+        text.append_text(a)
+        text.append(" " * gap)
+        text.append_text(b)
+        if r < rows - 1:
+            text.append("\n")
+    return text
+
+
+def _rows(canvas: BrailleCanvas) -> list[Text]:
+    return list(canvas.to_text().split("\n", allow_blank=True))
+
+
+def _draw_arm(canvas: BrailleCanvas, pts: list[tuple[float, float]], style_tel: str, style_arm: str) -> None:
+    canvas.line(*pts[0], *pts[1], style_tel)
+    canvas.polyline(pts[1:], style_arm)
+
+
+def _draw_wall(side: BrailleCanvas, ps: _Projector, top: BrailleCanvas, pt: _Projector, wall: WallInBody) -> None:
+    (tx, ty, tz), (dx, dy, _dz) = wall.point_u, wall.direction_u
+    if wall.is_wall:
+        # Top view: the wall is the line through the target, perpendicular to the direction.
+        hn = math.hypot(dx, dy)
+        if hn > 1e-6:
+            ux, uy = -dy / hn, dx / hn
+            span = 2.0
+            top.line(*pt(tx - ux * span, ty - uy * span), *pt(tx + ux * span, ty + uy * span), STYLE_WALL)
+        # Side view: where the wall plane crosses the body's x–z plane (if it faces us).
+        if abs(dx) > 0.3:
+            xw = tx + dy * ty / dx
+            side.line(*ps(xw, ps.box.b0), *ps(xw, ps.box.b1), STYLE_WALL)
+    side.char(*ps(tx, tz), "×", STYLE_WALL)
+    top.char(*pt(tx, ty), "×", STYLE_WALL)
+
+
+def describe(points: Iterable[Point3]) -> str:
+    """A one-line description of backbone points (for logs and debugging)."""
+    return " ".join(f"({x:+.3f},{y:+.3f},{z:+.3f})" for x, y, z in points)

@@ -1,0 +1,351 @@
+"""The dashboard's panels. Each renders from a :class:`~tiltx_mission.dashboard.model.DashboardModel`
+in :meth:`show`; content lines are ordered by importance, so a small terminal clips the least
+important ones. Human units at this edge: degrees, millimetres, percent."""
+
+from __future__ import annotations
+
+import math
+
+from rich.table import Table
+from rich.text import Text
+from textual.widgets import RichLog, Static
+
+from tiltx_mission.dashboard.drawing import draw_views, wall_in_body
+from tiltx_mission.dashboard.model import (
+    BATTERY_BAD,
+    BATTERY_WARN,
+    DashboardModel,
+    LogLine,
+    hardware_error_names,
+    servo_problems,
+)
+from tiltx_mission.messages import EventLevel, FlightMode, MoveStatus, RunState, StepStatus
+from tiltx_mission.profile import SERVO_ROLES, HardwareProfile
+
+
+def fmt_age(seconds: float | None) -> str:
+    if seconds is None:
+        return "—"
+    if seconds < 10:
+        return f"{seconds:.1f} s"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.0f} min"
+
+
+def fmt_clock(seconds: float | None) -> str:
+    if seconds is None:
+        return "--:--"
+    s = int(max(0.0, seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60:02d}:{s % 60:02d}"
+
+
+def _num(v: float | None, fmt: str, unit: str = "") -> str:
+    return "—" if v is None else f"{v:{fmt}}{unit}"
+
+
+LEVEL_STYLE = {
+    EventLevel.debug: "dim",
+    EventLevel.info: "",
+    EventLevel.warning: "yellow",
+    EventLevel.error: "bold red",
+    EventLevel.critical: "bold white on red",
+}
+RUN_STYLE = {
+    RunState.starting: "cyan",
+    RunState.running: "bold green",
+    RunState.paused: "bold yellow",
+    RunState.waiting_confirm: "bold black on yellow",
+    RunState.failsafe: "bold white on red",
+    RunState.completed: "bold green",
+    RunState.aborted: "bold red",
+    RunState.failed: "bold red",
+}
+STEP_MARK = {
+    StepStatus.pending: ("·", "dim"),
+    StepStatus.running: ("▶", "bold green"),
+    StepStatus.waiting: ("?", "bold black on yellow"),
+    StepStatus.done: ("✓", "green"),
+    StepStatus.failed: ("✗", "bold red"),
+    StepStatus.skipped: ("-", "dim"),
+    StepStatus.aborted: ("✗", "red"),
+}
+
+
+class Panel(Static):
+    """A bordered panel whose title carries the staleness ("stale 3.2 s")."""
+
+    PART: str | None = None
+    TITLE = ""
+
+    def __init__(self, **kw: object) -> None:
+        super().__init__("", classes="panel", **kw)  # type: ignore[arg-type]
+        self.border_title = self.TITLE
+
+    def show(self, model: DashboardModel) -> None:
+        if self.PART is not None:
+            stale = model.stale(self.PART)
+            self.set_class(stale, "-stale")
+            age = model.age(self.PART)
+            if age is None:
+                self.border_title = f"{self.TITLE} · no data"
+            elif stale:
+                self.border_title = f"{self.TITLE} stale {fmt_age(age).replace(' ', '')}"
+            else:
+                self.border_title = self.TITLE
+        self.update(self.build(model))
+
+    def build(self, model: DashboardModel) -> Text | Table:
+        return Text("")
+
+
+class VehiclePanel(Panel):
+    PART = "vehicle"
+    TITLE = "vehicle"
+
+    def build(self, model: DashboardModel) -> Text:
+        v = model.vehicle
+        t = Text(no_wrap=True, overflow="ellipsis")
+        if v is None:
+            t.append("waiting for vehicle state", "dim")
+            return t
+        mode_style = "bold" if v.flight_mode != FlightMode.unknown else "dim"
+        t.append(v.flight_mode.value, mode_style)
+        t.append(" ")
+        t.append("ARMED" if v.armed else "disarmed", "bold red" if v.armed else "dim")
+        t.append(" ")
+        t.append("in air" if v.in_air else "on ground", "bold" if v.in_air else "dim")
+        if not v.connected:
+            t.append("  PX4 LOST", "bold white on red")
+        p = v.position_ned_m
+        t.append("\nNED ")
+        t.append("—" if p is None else f"{p[0]:+.1f} {p[1]:+.1f} {p[2]:+.1f} m")
+        d = model.hold_distance_m()
+        t.append("\nto hold ")
+        t.append(_num(d, ".2f", " m"), "" if d is None or d < 0.5 else "yellow")
+        t.append("\nbatt ")
+        b = v.battery_remaining
+        b_style = "" if b is None else ("bold red" if b < BATTERY_BAD else "yellow" if b < BATTERY_WARN else "green")
+        t.append(_num(None if b is None else b * 100, ".0f", "%"), b_style)
+        t.append(" " + _num(v.battery_voltage_v, ".1f", " V"))
+        t.append("\nGPS ")
+        fix = v.gps_fix_type or "—"
+        t.append(fix, "" if fix.upper().startswith(("FIX_3D", "3D", "RTK")) else "yellow")
+        t.append(f" {v.gps_satellites} sats" if v.gps_satellites is not None else "")
+        t.append("\nhb ")
+        hb = v.heartbeat_age_s
+        t.append(fmt_age(hb), "" if hb is None or hb < 1.0 else "bold red")
+        t.append(" · link ")
+        la = model.link_age()
+        t.append(fmt_age(la), "" if model.connected and (la or 0) <= model.stale_after_s else "bold red")
+        # more room, more detail
+        vel = v.velocity_ned_m_s
+        if vel is not None:
+            t.append(f"\nvel {vel[0]:+.2f} {vel[1]:+.2f} {vel[2]:+.2f} m/s")
+        if v.yaw_rad is not None:
+            t.append(f"\nyaw {math.degrees(v.yaw_rad):.0f}°")
+        if v.relative_altitude_m is not None:
+            t.append(f"  alt {v.relative_altitude_m:.1f} m")
+        t.append("\nhealth ")
+        for name, ok in (
+            ("gpos", v.health_global_position_ok),
+            ("lpos", v.health_local_position_ok),
+            ("home", v.health_home_position_ok),
+            ("arm", v.health_armable),
+        ):
+            t.append(name + ("✓ " if ok else "✗ "), "green" if ok else "yellow")
+        if v.last_status_text:
+            t.append(f"\n{v.last_status_text}", "italic")
+        return t
+
+
+class ArmPanel(Panel):
+    PART = "manipulator"
+    TITLE = "manipulator"
+
+    def build(self, model: DashboardModel) -> Text:
+        m = model.manipulator
+        t = Text(no_wrap=True, overflow="ellipsis")
+        if m is None:
+            t.append("waiting for arm state", "dim")
+            return t
+        st_style = {MoveStatus.fault: "bold white on red", MoveStatus.paused: "yellow", MoveStatus.moving: "green"}
+        t.append(m.status.value, st_style.get(m.status, "bold"))
+        if m.move:
+            t.append(f" {m.move}")
+        if m.move_progress is not None:
+            t.append(f" {m.move_progress * 100:.0f}%")
+        if m.stowed:
+            t.append(" stowed", "dim")
+        c = m.measured
+        if c is None:
+            t.append("\nno measured configuration", "dim")
+        else:
+            t.append(f"\ntilt {math.degrees(c.tilt_rad):.1f}° ext {c.extension_m * 1000:.1f}mm")
+            t.append(f"\nκ {c.kappa_per_m:5.2f}/m  φ {math.degrees(c.phi_rad):6.1f}°")
+        tip = m.tip_position_u_m
+        t.append("\ntip ")
+        t.append("—" if tip is None else f"{tip[0]:+.2f} {tip[1]:+.2f} {tip[2]:+.2f} m")
+        t.append("\ntrack err ")
+        e = m.tracking_error_rad
+        t.append(_num(None if e is None else math.degrees(e), ".1f", "°"))
+        if m.fault:
+            t.append(f"\n{m.fault}", "bold red")
+        cmd = m.commanded
+        if cmd is not None and cmd != m.measured:
+            t.append("\ncmd ", "magenta")
+            t.append(
+                f"{math.degrees(cmd.tilt_rad):.1f}° {cmd.extension_m * 1000:.1f} mm "
+                f"κ {cmd.kappa_per_m:.2f} φ {math.degrees(cmd.phi_rad):.0f}°",
+                "magenta",
+            )
+        return t
+
+
+class MissionPanel(Panel):
+    PART = "mission"
+    TITLE = "mission"
+
+    def build(self, model: DashboardModel) -> Text:
+        m = model.mission
+        t = Text(no_wrap=True, overflow="ellipsis")
+        if m is None:
+            t.append("waiting for mission progress", "dim")
+            return t
+        t.append(m.state.value.upper().replace("_", " "), RUN_STYLE.get(m.state, "bold"))
+        t.append(f" {m.mission}")
+        n = len(m.steps)
+        cur = m.current
+        t.append(f"\nstep {'-' if cur is None else cur + 1}/{n}  ")
+        t.append(fmt_clock(m.elapsed_s))
+        t.append(" / ~" + fmt_clock(m.estimate_total_s) if m.estimate_total_s is not None else "")
+        prompt = model.waiting_prompt
+        rows = max(1, (self.content_size.height or 6) - 2 - (1 if prompt else 0))
+        if m.steps:
+            i0 = 0 if cur is None else max(0, min(cur - 1, n - rows))
+            for step in m.steps[i0 : i0 + rows]:
+                mark, style = STEP_MARK.get(step.status, ("·", ""))
+                t.append("\n")
+                t.append(mark, style)
+                t.append(f" {step.index + 1} ", "bold" if step.index == cur else "")
+                t.append(step.label, "bold" if step.index == cur else "dim" if step.status == StepStatus.done else "")
+                if step.index == cur and step.estimate_s is not None:
+                    t.append(f" ~{fmt_clock(step.estimate_s)}", "dim")
+        if prompt:
+            t.append("\n")
+            t.append(f"? {prompt} [c]", "bold black on yellow")
+        return t
+
+
+class ServoPanel(Panel):
+    PART = "manipulator"
+    TITLE = "servos"
+
+    def __init__(self, profile: HardwareProfile, **kw: object) -> None:
+        super().__init__(**kw)
+        self.profile = profile
+
+    def build(self, model: DashboardModel) -> Text | Table:
+        m = model.manipulator
+        if m is None or not m.servos:
+            return Text("no servo data", "dim")
+        wide = (self.content_size.width or 36) >= 60
+        table = Table(
+            box=None, pad_edge=False, padding=(0, 1, 0, 0), show_edge=False, expand=False, header_style="bold"
+        )
+        table.add_column("servo", no_wrap=True)
+        table.add_column("pos°", justify="right", no_wrap=True)
+        if wide:
+            table.add_column("goal°", justify="right", no_wrap=True)
+            table.add_column("vel°/s", justify="right", no_wrap=True)
+        table.add_column("mA", justify="right", no_wrap=True)
+        table.add_column("°C", justify="right", no_wrap=True)
+        table.add_column("V", justify="right", no_wrap=True)
+        table.add_column("err", no_wrap=True)
+        if wide:
+            table.add_column("torque", no_wrap=True)
+        order = {r: i for i, r in enumerate(SERVO_ROLES)}
+        for s in sorted(m.servos, key=lambda s: order.get(s.role, 99)):
+            limit = None
+            if s.role in SERVO_ROLES:
+                limit = self.profile.servos.axis(s.role).current_limit_ma / 1000.0
+            bad = servo_problems(s, limit)
+
+            def cell(text: str, key: str, bad: dict[str, str] = bad) -> Text:
+                sev = bad.get(key)
+                return Text(text, "bold white on red" if sev == "bad" else "black on yellow" if sev == "warn" else "")
+
+            name = s.role.replace("tendon", "tend").replace("telescope", "tele") + (f"#{s.id}" if wide else "")
+            row: list[Text] = [cell(name if s.online else f"{name} off", "online")]
+            row.append(Text(_num(None if s.position_rad is None else math.degrees(s.position_rad), ".1f")))
+            if wide:
+                g = s.goal_position_rad
+                row.append(Text(_num(None if g is None else math.degrees(g), ".1f")))
+                vv = s.velocity_rad_s
+                row.append(Text(_num(None if vv is None else math.degrees(vv), ".0f")))
+            row.append(cell(_num(None if s.current_a is None else s.current_a * 1000, ".0f"), "current"))
+            row.append(cell(_num(s.temperature_c, ".0f"), "temperature"))
+            row.append(cell(_num(s.voltage_v, ".1f"), "voltage"))
+            errs = hardware_error_names(s.hardware_error)
+            if s.alert and not errs:
+                errs = ["alert"]
+            row.append(cell(",".join(errs) if errs else "ok", "error"))
+            if wide:
+                row.append(Text({True: "on", False: "off", None: "—"}[s.torque_enabled]))
+            table.add_row(*row)
+        return table
+
+
+class DrawingPanel(Panel):
+    PART = "manipulator"
+    TITLE = "arm (side · top)"
+
+    def __init__(self, profile: HardwareProfile, **kw: object) -> None:
+        super().__init__(**kw)
+        self.profile = profile
+
+    def build(self, model: DashboardModel) -> Text:
+        size = self.content_size
+        cols, rows = max(8, size.width or 36), max(2, size.height or 6)
+        m = model.manipulator
+        wall = wall_in_body(model.mission, model.vehicle)
+        return draw_views(
+            self.profile,
+            cols,
+            rows,
+            None if m is None else m.measured,
+            commanded=None if m is None else m.commanded,
+            tip_u=None if m is None else m.tip_position_u_m,
+            wall=wall,
+        )
+
+
+class EventLog(RichLog):
+    """Events, safety decisions, link changes and command replies, newest at the bottom."""
+
+    def __init__(self, **kw: object) -> None:
+        super().__init__(wrap=False, markup=False, highlight=False, max_lines=2000, auto_scroll=True, **kw)  # type: ignore[arg-type]
+        self.border_title = "events"
+        self._shown = 0
+
+    def show(self, model: DashboardModel) -> None:
+        new = model.log_serial - self._shown
+        if new <= 0:
+            return
+        lines = list(model.log)[-min(new, len(model.log)) :]
+        for line in lines:
+            self.write(format_log_line(line))
+        self._shown = model.log_serial
+
+
+def format_log_line(line: LogLine) -> Text:
+    t = Text(no_wrap=True)
+    t.append("        " if line.t_s is None else f"{line.t_s:7.1f} ", "dim")
+    style = LEVEL_STYLE.get(line.level, "")
+    if line.kind == "safety":
+        t.append("SAFETY ", "bold white on red")
+        t.append(line.text, "bold red")
+        return t
+    t.append(f"{line.source}: ", "bold" if line.kind != "link" else "cyan")
+    t.append(line.text, style)
+    return t
