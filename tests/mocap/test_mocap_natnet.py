@@ -81,6 +81,21 @@ def test_frames_become_frame_poses(version: tuple[int, int]) -> None:
     assert src.callback_errors == 0
 
 
+def test_multicast_on_loopback(udp_port: int) -> None:
+    with FakeMotiveServer(BODIES, version=(4, 1), multicast=("239.255.42.99", udp_port)) as srv:
+        cfg = _config(srv.command_port).model_copy(update={"use_multicast": True, "data_port": udp_port})
+        got = Collector(2)
+        src = NatNetSource(cfg, got, lambda: 1.0)
+        src.start(timeout_s=5.0)
+        try:
+            assert src.descriptions_received.wait(5.0)
+            srv.send_frame()
+            assert got.done.wait(5.0)
+        finally:
+            src.stop()
+    assert [p.frame for p in got.poses] == ["U", "E"]
+
+
 def test_drop_untracked_and_record_to_mcap(tmp_path) -> None:  # type: ignore[no-untyped-def]
     path = tmp_path / "mocap.mcap"
     with FakeMotiveServer(BODIES, version=(4, 1)) as srv, FlightLogWriter(path) as w:

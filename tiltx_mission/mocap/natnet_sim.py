@@ -114,7 +114,8 @@ def frame_packet(
 
 class FakeMotiveServer:
     """Answers NAT_CONNECT and NAT_REQUEST_MODELDEF on ``command_port`` and sends frames of data
-    to the client that connected (unicast, as Motive does to a unicast client's command socket)."""
+    to the client that connected (unicast, as Motive does to a unicast client's command socket),
+    or to ``multicast = (group, data_port)`` from the interface ``host``."""
 
     def __init__(
         self,
@@ -123,11 +124,16 @@ class FakeMotiveServer:
         host: str = "127.0.0.1",
         command_port: int = 0,
         version: tuple[int, int] = (4, 1),
+        multicast: tuple[str, int] | None = None,
     ) -> None:
         self.bodies = list(bodies)
         self.version = version
+        self.multicast = multicast
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, command_port))
+        if multicast is not None:
+            self._sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(host))
+            self._sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
         self._sock.settimeout(0.05)
         self.command_port: int = self._sock.getsockname()[1]
         self.client: tuple[str, int] | None = None
@@ -161,7 +167,10 @@ class FakeMotiveServer:
             (mid,) = struct.unpack_from("<H", data)
             if mid == NAT_CONNECT:
                 self.client = addr
-                self._sock.sendto(server_info_packet(self.version), addr)
+                port = 1511 if self.multicast is None else self.multicast[1]
+                self._sock.sendto(
+                    server_info_packet(self.version, data_port=port, multicast=self.multicast is not None), addr
+                )
                 self.connected.set()
             elif mid == NAT_REQUEST_MODELDEF:
                 self._sock.sendto(modeldef_packet(self.bodies, self.version), addr)
@@ -173,5 +182,5 @@ class FakeMotiveServer:
         self._frame += 1
         self._sock.sendto(
             frame_packet(self._frame, self.bodies if bodies is None else bodies, self.version, timestamp_s=timestamp_s),
-            self.client,
+            self.client if self.multicast is None else self.multicast,
         )
