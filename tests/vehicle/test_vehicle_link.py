@@ -1,0 +1,235 @@
+"""The Vehicle interface through the real MAVSDK core over UDP.
+
+Written against ``rig`` (see conftest): they must not care which vehicle answers — the built-in
+simulator or PX4 SITL — so they only use the Vehicle API and the fault injector.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from conftest import Rig, free_port
+from vehicle_testlib import EventLog, land_and_disarm, take_off, wait_held
+
+from tiltx_mission.errors import UserError
+from tiltx_mission.messages import EventLevel, FlightMode
+from tiltx_mission.vehicle import NotReady, Vehicle, VehicleCommandDenied, VehicleTimeout
+
+
+async def test_connect_and_ready_state(rig: Rig) -> None:
+    v = rig.vehicle
+    st = await v.wait_ready(min_battery=0.3, timeout_s=20.0)
+    assert st.connected and st.home_set and st.health_armable
+    assert st.health_global_position_ok and st.health_local_position_ok
+    assert st.position_ned_m is not None and math.dist(st.position_ned_m, (0, 0, 0)) < 1.0
+    assert st.battery_remaining is not None and 0.3 <= st.battery_remaining <= 1.0
+    assert st.gps_fix_type is not None and "FIX" in st.gps_fix_type and st.gps_fix_type != "NO_FIX"
+    assert not st.armed and not st.in_air and st.landed_state == "ON_GROUND"
+    assert st.heartbeat_age_s is not None and st.heartbeat_age_s < 3.0
+    assert v.home is not None
+    assert v.system_id is not None and v.system_id >= 1
+    if rig.sim is not None:
+        assert v.system_id == rig.sim.system_id
+
+
+async def test_takeoff_goto_hold_land(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    st = await take_off(v, 3.0)
+    assert st.armed and st.position_ned_m is not None and abs(st.position_ned_m[2] + 3.0) < 0.5
+    # PX4 refuses to disarm in the air, and says why.
+    with pytest.raises(VehicleCommandDenied) as ei:
+        await v.disarm()
+    assert ei.value.result == "COMMAND_DENIED" and ei.value.command == "disarm"
+    assert v.state.armed
+
+    target = (4.0, -3.0, -4.0)
+    await v.goto_ned(*target, yaw_rad=math.pi / 2)
+    hm = await wait_held(v, target, tolerance_m=0.3, duration_s=2.0)
+    assert hm.distance_m is not None and hm.distance_m <= 0.3
+    st = v.state
+    assert st.flight_mode == FlightMode.hold
+    assert st.yaw_rad is not None and abs(math.remainder(st.yaw_rad - math.pi / 2, 2 * math.pi)) < 0.1
+    # The global position agrees with the local one through home.
+    lat, lon, _alt = v.ned_to_global(*st.position_ned_m)  # type: ignore[misc]
+    assert st.latitude_deg is not None and abs(st.latitude_deg - lat) < 1e-5 and abs(st.longitude_deg - lon) < 1e-5  # type: ignore[operator]
+
+    await v.hold()
+    st = await land_and_disarm(v)
+    assert st.landed_state == "ON_GROUND" and st.position_ned_m is not None
+    assert math.dist(st.position_ned_m[:2], target[:2]) < 1.0  # landed where it held
+    kinds = log.kinds()
+    for k in ("armed", "in_air", "landed", "disarmed"):
+        assert k in kinds, kinds
+    assert "mode_changed_externally" not in kinds, [e.message for e in log.events]
+    assert any(e.kind == "mode_changed" and e.data["to"] == "LAND" for e in log.events)
+
+
+async def test_return_to_launch_lands_at_home(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    await take_off(v, 3.0)
+    await v.goto_ned(5.0, 2.0, -3.0)
+    await wait_held(v, (5.0, 2.0, -3.0), tolerance_m=0.5, duration_s=0.5)
+    await v.return_to_launch()
+    st = await v.wait_for(lambda s: not s.armed and not s.in_air, 60.0, "RTL landed and disarmed")
+    assert st.position_ned_m is not None and math.dist(st.position_ned_m[:2], (0.0, 0.0)) < 1.0
+    assert any(e.kind == "mode_changed" and e.data["to"] == "RETURN_TO_LAUNCH" for e in log.events), log.kinds()
+    assert "mode_changed_externally" not in log.kinds(), [e.message for e in log.events]
+
+
+async def test_arm_and_disarm_on_the_ground(rig: Rig) -> None:
+    v = rig.vehicle
+    await v.wait_ready(timeout_s=20.0)
+    await v.arm()
+    await v.wait_for(lambda s: s.armed, 5.0, "armed")
+    await v.arm()  # idempotent: arming an armed vehicle is accepted
+    await v.disarm()
+    await v.wait_for(lambda s: not s.armed, 5.0, "disarmed")
+
+
+async def test_arm_denied_carries_px4_answer(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    await v.wait_ready(timeout_s=20.0)
+    rig.faults.deny_arm()
+    with pytest.raises(VehicleCommandDenied) as ei:
+        await v.arm()
+    assert ei.value.result == "COMMAND_DENIED"
+    assert "denied" in str(ei.value).lower()
+    await log.wait("status_text")
+    assert not v.state.armed
+    rig.faults.deny_arm(False)
+    await v.wait_for(lambda s: s.health_armable, 10.0, "armable again")
+    await v.arm()
+    await v.disarm()
+
+
+async def test_gps_loss_on_the_ground_is_not_ready(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    await v.wait_ready(timeout_s=20.0)
+    rig.faults.gps_loss()
+    await log.wait("position_lost")
+    with pytest.raises(NotReady) as ei:
+        await v.wait_ready(timeout_s=1.0)
+    assert "global position" in ei.value.missing
+    with pytest.raises(VehicleCommandDenied):
+        await v.arm()
+    rig.faults.gps_restore()
+    await log.wait("position_restored")
+    await v.wait_ready(timeout_s=10.0)
+
+
+async def test_gps_loss_in_the_air_px4_descends(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    await take_off(v, 3.0)
+    rig.faults.gps_loss()
+    await log.wait("position_lost")
+    ev = await log.wait("mode_changed_externally", to="LAND")
+    assert ev.level in (EventLevel.warning, EventLevel.critical)
+    await v.wait_for(lambda s: not s.in_air, 40.0, "descended")
+
+
+async def test_low_battery_is_not_ready(rig: Rig) -> None:
+    v = rig.vehicle
+    await v.wait_ready(timeout_s=20.0)
+    rig.faults.set_battery(0.2)
+    await v.wait_for(
+        lambda s: s.battery_remaining is not None and s.battery_remaining < 0.25, 10.0, "battery reading 20%"
+    )
+    with pytest.raises(NotReady) as ei:
+        await v.wait_ready(min_battery=0.3, timeout_s=10.0)
+    assert any(m.startswith("battery 20%") for m in ei.value.missing), ei.value.missing
+    assert "battery" in ei.value.reason
+
+
+async def test_critical_battery_in_the_air_returns_home(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    await take_off(v, 3.0)
+    rig.faults.set_battery(0.05)
+    ev = await log.wait("mode_changed_externally", to="RETURN_TO_LAUNCH")
+    assert ev.data["in_air"] is True
+    await log.wait("status_text", text="battery")
+
+
+async def test_pilot_takeover_is_an_external_mode_change(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    await take_off(v, 3.0)
+    n_before = len(log.events)
+    rig.faults.pilot_mode(FlightMode.posctl)
+    ev = await log.wait("mode_changed_externally", after=n_before, to="POSCTL")
+    assert ev.level == EventLevel.warning and ev.data["from"] == "HOLD"
+    # Our own command afterwards is ours again.
+    n_before = len(log.events)
+    await v.hold()
+    ev = await log.wait("mode_changed", after=n_before, to="HOLD")
+    assert ev.data["command"] == "hold"
+    assert "mode_changed_externally" not in [e.kind for e in log.events[n_before:]]
+
+
+async def test_link_drop_is_seen_and_recovered(rig: Rig) -> None:
+    v = rig.vehicle
+    log = EventLog(v)
+    await v.wait_ready(timeout_s=20.0)
+    rig.faults.drop_link(4.5)
+    ev = await log.wait("link_lost", timeout_s=10.0)
+    assert ev.level == EventLevel.critical
+    assert not v.state.connected
+    await log.wait("link_restored", timeout_s=15.0)
+    st = await v.wait_for(
+        lambda s: s.connected and s.heartbeat_age_s is not None and s.heartbeat_age_s < 2.0, 10.0, "heartbeats again"
+    )
+    assert st.connected
+
+
+async def test_missing_and_slow_acks(rig: Rig) -> None:
+    v = rig.vehicle
+    await v.wait_ready(timeout_s=20.0)
+    rig.faults.drop_acks()
+    with pytest.raises(VehicleTimeout) as ei:
+        await v.hold(timeout_s=10.0)
+    assert ei.value.result == "TIMEOUT" and ei.value.command == "hold"
+    rig.faults.restore_acks()
+    rig.faults.ack_delay(0.2)  # slow, but within MAVSDK's retry window: succeeds
+    await v.hold()
+    rig.faults.ack_delay(6.0)  # later than MAVSDK waits: a timeout, however long we would wait
+    with pytest.raises(VehicleTimeout):
+        await v.hold(timeout_s=10.0)
+    rig.faults.restore_acks()
+
+
+async def test_call_timeout_is_ours_when_shorter() -> None:
+    from conftest import make_sim_rig
+
+    sim, v = await make_sim_rig()
+    try:
+        await v.wait_ready(timeout_s=20.0)
+        sim.set_ack_delay(5.0)
+        with pytest.raises(VehicleTimeout) as ei:
+            await v.hold(timeout_s=0.3)
+        assert "0.3 s" in str(ei.value)
+    finally:
+        await v.close()
+        sim.stop()
+
+
+async def test_connect_timeout_when_nothing_is_there() -> None:
+    port = free_port()
+    with pytest.raises(VehicleTimeout) as ei:
+        await Vehicle.connect(f"udpin://127.0.0.1:{port}", timeout_s=1.0)
+    assert ei.value.command == "connect"
+    assert str(port) in str(ei.value)
+
+
+@pytest.mark.parametrize(
+    "url", ["udp://:14540", "127.0.0.1:14540", "udpin://127.0.0.1", "udpin://127.0.0.1:99999", "serial:///dev/ttyAMA0"]
+)
+async def test_bad_url_is_a_user_error(url: str) -> None:
+    with pytest.raises(UserError) as ei:
+        await Vehicle.connect(url, timeout_s=1.0)
+    assert url in str(ei.value) and "\n" not in str(ei.value)

@@ -1,0 +1,598 @@
+"""The vehicle link: PX4 through MAVSDK 4's in-process core.
+
+One small interface for the supervisor (:class:`Vehicle`): connect, wait until ready, arm,
+take off, go to a local NED position, hold, land, return to launch, disarm — every call with a
+timeout and a typed error (:mod:`.errors`) that carries PX4's answer — plus a telemetry state
+(:attr:`Vehicle.state`, a :class:`~tiltx_mission.messages.VehicleState`) and events.
+
+Conventions
+-----------
+* **Frames.** Positions are PX4 local NED in metres **relative to home**: MAVSDK's
+  ``position_velocity_ned`` is relative to PX4's EKF origin, so the home position's own local
+  coordinates (``HOME_POSITION.x/y/z``) are subtracted (on PX4 the origin and home usually
+  coincide on the ground). Yaw is radians, NED (0 = north, clockwise positive).
+* **Going to a local position.** :meth:`Vehicle.goto_ned` turns the NED offset into latitude,
+  longitude and AMSL altitude from the home position with PX4's own projection
+  (:mod:`.geo`) and sends MAVSDK ``goto_location`` — PX4's DO_REPOSITION, flown and then held
+  by PX4 in Hold mode (MAVSDK first switches to Hold if needed). MAVLink's 1e-7° integer
+  coordinates give about 1 cm resolution.
+* **Holding near a target: PX4 Hold / reposition, not offboard.** With Hold the position loop
+  runs on the flight controller: if our process stalls, crashes or loses the companion link the
+  vehicle keeps holding where it was told, the pilot can take over with the RC mode switch, and
+  PX4's speed and acceleration limits apply. Offboard would make our asyncio loop the position
+  controller, and its failsafe would not protect us: MAVSDK's core re-sends the last offboard
+  setpoint on its own thread even when our loop is blocked (seen: a 3 s stall kept setpoints
+  flowing), so PX4's offboard-loss failsafe never fires while the supervisor is frozen. Fine
+  approach moves are therefore successive repositions, and "are we there?" is answered by
+  :class:`~tiltx_mission.vehicle.hold.HoldMonitor` on the telemetry.
+* **Whose mode change?** Before each command that changes the flight mode we record the chain
+  of modes it leads to (takeoff → TAKEOFF, HOLD; RTL → RETURN_TO_LAUNCH, LAND; land → LAND; hold
+  and goto → HOLD) and the time. A new mode is ours if it is in that chain and either arrives
+  within ``mode_window_s`` of the command or follows the previous mode of the chain (TAKEOFF →
+  HOLD happens only when the climb is done). Anything else — the safety pilot's RC switch, QGC,
+  a PX4 failsafe — is reported as ``mode_changed_externally`` and clears the chain.
+* **Timeouts.** Each call waits at most ``timeout_s`` (wall clock) for PX4's acknowledgement
+  via MAVSDK's callback API, so no executor thread is held; MAVSDK itself gives up after its
+  retries (~2 s without an ack) with TIMEOUT. Both become :class:`VehicleTimeout`.
+* **Telemetry.** One asyncio task per MAVSDK stream keeps the state current. MAVSDK reports
+  the flight mode on every HEARTBEAT, so ``heartbeat_age_s`` is the wall-clock time since the
+  last flight-mode report. ``t_s`` of the state and of events is the ``clock`` given to
+  :meth:`Vehicle.connect` (the supervisor's; scaled in simulation).
+
+Events (``Event.source == "vehicle"``), on :attr:`Vehicle.events` (an ``asyncio.Queue``; the
+oldest is dropped when it is full) and to every :meth:`Vehicle.add_listener` callback:
+``connected``, ``link_lost``, ``link_restored``, ``armed``, ``disarmed``, ``in_air``,
+``landed``, ``mode_changed`` (ours), ``mode_changed_externally``, ``position_lost``,
+``position_restored``, ``status_text`` (PX4's STATUSTEXT; ``data.severity``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any
+
+from tiltx_mission.clock import Clock, ScaledClock
+from tiltx_mission.errors import UserError
+from tiltx_mission.messages import Event, EventLevel, FlightMode, VehicleState
+from tiltx_mission.vehicle.errors import (
+    NotReady,
+    VehicleCommandDenied,
+    VehicleError,
+    VehicleLinkError,
+    VehicleTimeout,
+)
+from tiltx_mission.vehicle.geo import ned_to_global
+
+log = logging.getLogger(__name__)
+
+URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+
+# Mode chains a command leads to (see the module docstring).
+CHAIN_TAKEOFF = (FlightMode.takeoff, FlightMode.hold)
+CHAIN_HOLD = (FlightMode.hold,)
+CHAIN_LAND = (FlightMode.land,)
+CHAIN_RTL = (FlightMode.return_to_launch, FlightMode.land)
+
+_STATUS_LEVEL = {
+    "DEBUG": EventLevel.debug,
+    "INFO": EventLevel.info,
+    "NOTICE": EventLevel.info,
+    "WARNING": EventLevel.warning,
+    "ERROR": EventLevel.error,
+    "CRITICAL": EventLevel.critical,
+    "ALERT": EventLevel.critical,
+    "EMERGENCY": EventLevel.critical,
+}
+
+Listener = Callable[[Event], Any]
+
+
+def check_url(url: str) -> str:
+    """Raise :class:`UserError` unless ``url`` looks like a MAVSDK connection URL."""
+    text = url.strip()
+    if not text.startswith(URL_SCHEMES):
+        raise UserError(
+            f"vehicle URL {url!r}: expected one of {', '.join(s + '...' for s in URL_SCHEMES)} (e.g. udpin://0.0.0.0:14540)"
+        )
+    rest = text.split("://", 1)[1]
+    if text.startswith("serial://"):
+        if ":" not in rest or not rest.rsplit(":", 1)[1].isdigit():
+            raise UserError(f"vehicle URL {url!r}: a serial URL needs the baud rate, e.g. serial:///dev/ttyAMA0:921600")
+    else:
+        _host, sep, port = rest.rpartition(":")
+        if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+            raise UserError(f"vehicle URL {url!r}: expected HOST:PORT with a port 1..65535")
+    return text
+
+
+@dataclass
+class _Expect:
+    chain: tuple[FlightMode, ...]
+    t_wall: float
+    command: str
+
+
+class Vehicle:
+    """A connected vehicle. Create with ``await Vehicle.connect(url)``; close with
+    ``await v.close()`` (or ``async with``)."""
+
+    def __init__(self, url: str, *, clock: Clock, mode_window_s: float, event_queue_size: int) -> None:
+        self.url = url
+        self.clock = clock
+        self.mode_window_s = mode_window_s
+        self.events: asyncio.Queue[Event] = asyncio.Queue(maxsize=event_queue_size)
+        self._listeners: list[Listener] = []
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._telemetry: Any = None
+        self._action: Any = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._closed = False
+        self._expect: _Expect | None = None
+        self._s: dict[str, Any] = {}
+        self._home: tuple[float, float, float] | None = None  # lat, lon, alt AMSL
+        self._home_local = (0.0, 0.0, 0.0)
+        self._last_mode_wall: float | None = None
+        self._last_status: tuple[float, str] | None = None
+        self.system_id: int | None = None
+
+    # ------------------------------------------------------------------ connect / close
+
+    @classmethod
+    async def connect(
+        cls,
+        url: str,
+        timeout_s: float = 10.0,
+        *,
+        clock: Clock | None = None,
+        mode_window_s: float = 5.0,
+        event_queue_size: int = 1000,
+    ) -> Vehicle:
+        """Listen/connect on ``url`` (MAVSDK syntax: ``udpin://0.0.0.0:14540``,
+        ``udpout://host:port``, ``tcpout://host:port``, ``serial:///dev/ttyAMA0:921600``) and
+        wait for the first autopilot. Raises :class:`UserError` for a malformed URL,
+        :class:`VehicleLinkError` if the link cannot be opened, :class:`VehicleTimeout` if no
+        autopilot is heard within ``timeout_s``."""
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+        from mavsdk.plugins.action import Action
+
+        url = check_url(url)
+        self = cls(url, clock=clock or ScaledClock(1.0), mode_window_s=mode_window_s, event_queue_size=event_queue_size)
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(config)
+        try:
+            try:
+                await asyncio.wait_for(self._mavsdk.add_any_connection(url), timeout=max(1.0, timeout_s))
+            except TimeoutError:
+                raise VehicleTimeout(
+                    f"opening {url} took longer than {timeout_s:g} s", command="connect", result="TIMEOUT"
+                ) from None
+            except Exception as exc:
+                text = str(exc)
+                if "URL_INVALID" in text:
+                    raise UserError(f"vehicle URL {url!r}: MAVSDK rejects it ({text})") from None
+                raise VehicleLinkError(f"cannot open {url}: {text}", command="connect", result=text) from None
+            try:
+                system = await asyncio.wait_for(self._mavsdk.first_autopilot(timeout_s), timeout=timeout_s + 2.0)
+            except TimeoutError:
+                system = None
+            if system is None:
+                raise VehicleTimeout(
+                    f"no autopilot heard on {url} within {timeout_s:g} s", command="connect", result="TIMEOUT"
+                )
+            self._system = system
+            # Plugins right after discovery (one created late was seen to report stale state).
+            self._telemetry = TelemetryAsync(system)
+            self._action = Action(system._system)
+            self.system_id = await system.get_system_id()
+        except BaseException:
+            await self._destroy()
+            raise
+        self._s["connected"] = True
+        self._start_streams()
+        self._emit("connected", f"vehicle (system {self.system_id}) connected on {url}")
+        return self
+
+    async def close(self) -> None:
+        """Stop the telemetry tasks and release MAVSDK (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        for t in self._tasks:
+            t.cancel()
+        if self._tasks:
+            await asyncio.gather(*self._tasks, return_exceptions=True)
+        self._tasks = []
+        await self._destroy()
+
+    async def _destroy(self) -> None:
+        m, self._mavsdk = self._mavsdk, None
+        if m is not None:
+            # destroy() joins MAVSDK's threads: keep the loop free meanwhile.
+            await asyncio.get_running_loop().run_in_executor(None, m.destroy)
+
+    async def __aenter__(self) -> Vehicle:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ------------------------------------------------------------------ events
+
+    def add_listener(self, callback: Listener) -> Callable[[], None]:
+        """Call ``callback(event)`` for every event (in the loop's thread). Returns a function
+        that removes it."""
+        self._listeners.append(callback)
+        return lambda: self._listeners.remove(callback) if callback in self._listeners else None
+
+    def _emit(self, kind: str, message: str, level: EventLevel = EventLevel.info, **data: Any) -> None:
+        ev = Event(t_s=self.clock.now(), level=level, source="vehicle", kind=kind, message=message, data=data)
+        log.log(
+            logging.WARNING if level in (EventLevel.warning, EventLevel.error, EventLevel.critical) else logging.INFO,
+            "%s: %s",
+            kind,
+            message,
+        )
+        if self.events.full():
+            with contextlib.suppress(asyncio.QueueEmpty):
+                self.events.get_nowait()
+        self.events.put_nowait(ev)
+        for cb in list(self._listeners):
+            try:
+                cb(ev)
+            except Exception:
+                log.exception("vehicle event listener failed")
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def state(self) -> VehicleState:
+        s = self._s
+        hb_age = None if self._last_mode_wall is None else time.monotonic() - self._last_mode_wall
+        return VehicleState(t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self._home is not None, **s)
+
+    @property
+    def home(self) -> tuple[float, float, float] | None:
+        """Home as (latitude_deg, longitude_deg, altitude_amsl_m), once PX4 has sent it."""
+        return self._home
+
+    async def wait_for(
+        self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
+    ) -> VehicleState:
+        """Wait until ``predicate(state)`` holds; :class:`VehicleTimeout` naming ``what`` if not
+        within ``timeout_s`` (wall clock)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = self.state
+            if predicate(st):
+                return st
+            if time.monotonic() >= deadline:
+                raise VehicleTimeout(
+                    f"timed out after {timeout_s:g} s waiting for {what}", command="wait_for", result="TIMEOUT"
+                )
+            await asyncio.sleep(poll_s)
+
+    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
+        """Wait until the vehicle can fly the mission: connected, global and local position,
+        home, PX4's pre-arm checks passing (armable), battery at least ``min_battery`` (0..1).
+        Raises :class:`NotReady` naming everything missing at the deadline, or at once when the
+        battery is known to be below the minimum (it will not charge)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = self.state
+            missing: list[str] = []
+            if not st.connected:
+                missing.append("link (no heartbeat)")
+            if not st.health_global_position_ok:
+                missing.append("global position")
+            if not st.health_local_position_ok or st.position_ned_m is None:
+                missing.append("local position")
+            if not st.home_set:
+                missing.append("home position")
+            if not st.health_armable:
+                missing.append("armable (PX4 pre-arm checks)")
+            low = st.battery_remaining is not None and st.battery_remaining < min_battery
+            if st.battery_remaining is None:
+                missing.append("battery reading")
+            elif low:
+                missing.append(f"battery {st.battery_remaining:.0%} < {min_battery:.0%}")
+            if not missing:
+                return st
+            if (low and st.connected) or time.monotonic() >= deadline:
+                raise NotReady(", ".join(missing), missing)
+            await asyncio.sleep(0.05)
+
+    # ------------------------------------------------------------------ streams
+
+    def _start_streams(self) -> None:
+        tel = self._telemetry
+        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
+            ("connection", self._system.is_connected_state, self._on_connected),
+            ("flight_mode", tel.subscribe_flight_mode, self._on_flight_mode),
+            ("armed", tel.subscribe_armed, self._on_armed),
+            ("in_air", tel.subscribe_in_air, self._on_in_air),
+            ("landed_state", tel.subscribe_landed_state, self._on_landed_state),
+            ("position", tel.subscribe_position, self._on_position),
+            ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_pos_vel_ned),
+            ("attitude_quaternion", tel.subscribe_attitude_quaternion, self._on_quaternion),
+            ("attitude_euler", tel.subscribe_attitude_euler, self._on_euler),
+            ("home", tel.subscribe_home, self._on_home),
+            ("battery", tel.subscribe_battery, self._on_battery),
+            ("gps_info", tel.subscribe_gps_info, self._on_gps),
+            ("health", tel.subscribe_health, self._on_health),
+            ("status_text", tel.subscribe_status_text, self._on_status_text),
+        ]
+        for name, subscribe, handler in streams:
+            self._tasks.append(asyncio.create_task(self._run_stream(name, subscribe, handler), name=f"vehicle-{name}"))
+
+    async def _run_stream(
+        self, name: str, subscribe: Callable[[], AsyncIterator[Any]], handler: Callable[[Any], None]
+    ) -> None:
+        while not self._closed:
+            try:
+                async for item in subscribe():
+                    try:
+                        handler(item)
+                    except Exception:
+                        log.exception("vehicle: handling %s update failed", name)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("vehicle: stream %s failed; resubscribing", name)
+                await asyncio.sleep(0.5)
+
+    def _on_connected(self, connected: bool) -> None:
+        was = self._s.get("connected", False)
+        self._s["connected"] = bool(connected)
+        if was and not connected:
+            self._emit("link_lost", "no heartbeat from the vehicle (MAVSDK: disconnected)", EventLevel.critical)
+        elif connected and not was:
+            self._emit("link_restored", "heartbeats from the vehicle again", EventLevel.warning)
+
+    def _on_flight_mode(self, mode: Any) -> None:
+        self._last_mode_wall = time.monotonic()
+        try:
+            new = FlightMode(mode.name)
+        except ValueError:
+            new = FlightMode.unknown
+        old = self._s.get("flight_mode")
+        self._s["flight_mode"] = new
+        if old is None or old == new:
+            return
+        e = self._expect
+        now = time.monotonic()
+        ours = e is not None and new in e.chain and (now - e.t_wall <= self.mode_window_s or old in e.chain)
+        data = {
+            "from": old.value,
+            "to": new.value,
+            "armed": self._s.get("armed", False),
+            "in_air": self._s.get("in_air", False),
+        }
+        if ours:
+            assert e is not None
+            self._emit(
+                "mode_changed",
+                f"flight mode {old.value} → {new.value} ({e.command})",
+                EventLevel.info,
+                command=e.command,
+                **data,
+            )
+        else:
+            self._expect = None
+            level = EventLevel.warning if self._s.get("in_air") or self._s.get("armed") else EventLevel.info
+            self._emit(
+                "mode_changed_externally",
+                f"flight mode {old.value} → {new.value} without our command (safety pilot RC, ground station or PX4 failsafe)",
+                level,
+                **data,
+            )
+
+    def _on_armed(self, armed: bool) -> None:
+        old = self._s.get("armed")
+        self._s["armed"] = bool(armed)
+        if old is not None and old != armed:
+            self._emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
+
+    def _on_in_air(self, in_air: bool) -> None:
+        old = self._s.get("in_air")
+        self._s["in_air"] = bool(in_air)
+        if old is not None and old != in_air:
+            self._emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
+
+    def _on_landed_state(self, ls: Any) -> None:
+        self._s["landed_state"] = ls.name
+
+    def _on_position(self, p: Any) -> None:
+        if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg):
+            self._s["latitude_deg"] = p.latitude_deg
+            self._s["longitude_deg"] = p.longitude_deg
+            self._s["absolute_altitude_m"] = _finite(p.absolute_altitude_m)
+            self._s["relative_altitude_m"] = _finite(p.relative_altitude_m)
+
+    def _on_pos_vel_ned(self, pv: Any) -> None:
+        p, v = pv.position, pv.velocity
+        if all(math.isfinite(x) for x in (p.north_m, p.east_m, p.down_m)):
+            h = self._home_local
+            self._s["position_ned_m"] = (p.north_m - h[0], p.east_m - h[1], p.down_m - h[2])
+            self._s["velocity_ned_m_s"] = (v.north_m_s, v.east_m_s, v.down_m_s)
+
+    def _on_quaternion(self, q: Any) -> None:
+        if all(math.isfinite(x) for x in (q.w, q.x, q.y, q.z)):
+            self._s["attitude_q"] = (q.w, q.x, q.y, q.z)
+
+    def _on_euler(self, e: Any) -> None:
+        if math.isfinite(e.yaw_deg):
+            self._s["yaw_rad"] = math.radians(e.yaw_deg)
+
+    def _on_home(self, h: Any) -> None:
+        if math.isfinite(h.latitude_deg) and math.isfinite(h.longitude_deg) and math.isfinite(h.absolute_altitude_m):
+            self._home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
+            local = (h.local_north_m, h.local_east_m, h.local_down_m)
+            self._home_local = local if all(math.isfinite(x) for x in local) else (0.0, 0.0, 0.0)
+
+    def _on_battery(self, b: Any) -> None:
+        if math.isfinite(b.remaining_percent):
+            # MAVSDK 4 reports percent (0..100); older versions 0..1.
+            self._s["battery_remaining"] = max(0.0, min(1.0, b.remaining_percent / 100.0))
+        if math.isfinite(b.voltage_v):
+            self._s["battery_voltage_v"] = b.voltage_v
+
+    def _on_gps(self, g: Any) -> None:
+        self._s["gps_fix_type"] = g.fix_type.name
+        self._s["gps_satellites"] = int(g.num_satellites)
+
+    def _on_health(self, h: Any) -> None:
+        old = self._s.get("health_global_position_ok")
+        self._s["health_global_position_ok"] = bool(h.is_global_position_ok)
+        self._s["health_local_position_ok"] = bool(h.is_local_position_ok)
+        self._s["health_home_position_ok"] = bool(h.is_home_position_ok)
+        self._s["health_armable"] = bool(h.is_armable)
+        if old is True and not h.is_global_position_ok:
+            self._emit("position_lost", "PX4 reports no global position (GPS)", EventLevel.critical)
+        elif old is False and h.is_global_position_ok:
+            self._emit("position_restored", "PX4 reports a global position again", EventLevel.warning)
+
+    def _on_status_text(self, st: Any) -> None:
+        text = st.text
+        self._s["last_status_text"] = text
+        self._last_status = (time.monotonic(), text)
+        self._emit("status_text", text, _STATUS_LEVEL.get(st.type.name, EventLevel.info), severity=st.type.name)
+
+    # ------------------------------------------------------------------ commands
+
+    async def _call(self, name: str, start: Callable[[Callable[..., None]], None], timeout_s: float) -> None:
+        if self._closed or self._action is None:
+            raise VehicleLinkError(f"{name}: the vehicle link is closed", command=name, result="CLOSED")
+        from mavsdk.plugins.action import ActionResult
+
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[Any] = loop.create_future()
+
+        def deliver(result: Any) -> None:
+            if not fut.done():
+                fut.set_result(result)
+
+        def callback(result: Any, _user_data: Any = None) -> None:  # MAVSDK's callback thread
+            with contextlib.suppress(RuntimeError):  # the loop may be gone after a timeout
+                loop.call_soon_threadsafe(deliver, result)
+
+        t_sent = time.monotonic()
+        start(callback)
+        try:
+            result = await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise VehicleTimeout(
+                f"{name}: no answer from the vehicle within {timeout_s:g} s", command=name, result="TIMEOUT"
+            ) from None
+        if result == ActionResult.SUCCESS:
+            return
+        rname = result.name
+        if rname == "TIMEOUT":
+            raise VehicleTimeout(
+                f"{name}: the vehicle did not acknowledge (MAVSDK: TIMEOUT after its retries)",
+                command=name,
+                result=rname,
+            )
+        if rname in ("NO_SYSTEM", "CONNECTION_ERROR"):
+            raise VehicleLinkError(f"{name}: no vehicle on the link (MAVSDK: {rname})", command=name, result=rname)
+        # PX4 explains a refusal in a STATUSTEXT sent with the ack; give it a moment to arrive.
+        text = await self._status_since(t_sent - 0.05, wait_s=0.3)
+        why = f": {text}" if text else ""
+        raise VehicleCommandDenied(f"{name} refused by the vehicle ({rname}){why}", command=name, result=rname)
+
+    async def _status_since(self, t: float, wait_s: float) -> str | None:
+        deadline = time.monotonic() + wait_s
+        while True:
+            last = self._last_status
+            if last is not None and last[0] >= t:
+                return last[1]
+            if time.monotonic() >= deadline:
+                return None
+            await asyncio.sleep(0.02)
+
+    async def _mode_call(
+        self, name: str, chain: tuple[FlightMode, ...], start: Callable[[Callable[..., None]], None], timeout_s: float
+    ) -> None:
+        previous = self._expect
+        self._expect = _Expect(chain, time.monotonic(), name)
+        try:
+            await self._call(name, start, timeout_s)
+        except VehicleError:
+            self._expect = previous if previous is not None and previous.command != name else None
+            raise
+
+    async def set_takeoff_altitude(self, alt_m: float, timeout_s: float = 10.0) -> None:
+        """Set PX4's MIS_TAKEOFF_ALT (m above home) — the altitude ``takeoff`` climbs to."""
+        if not (math.isfinite(alt_m) and alt_m > 0):
+            raise ValueError(f"takeoff altitude must be a positive number of metres, got {alt_m!r}")
+        await self._call(
+            "set_takeoff_altitude", lambda cb: self._action.set_takeoff_altitude_async(float(alt_m), cb), timeout_s
+        )
+        self._takeoff_alt_m = float(alt_m)
+
+    async def arm(self, timeout_s: float = 10.0) -> None:
+        await self._call("arm", self._action.arm_async, timeout_s)
+
+    async def disarm(self, timeout_s: float = 10.0) -> None:
+        """Disarm; PX4 refuses in the air (:class:`VehicleCommandDenied`)."""
+        await self._call("disarm", self._action.disarm_async, timeout_s)
+
+    async def takeoff(self, alt_m: float | None = None, timeout_s: float = 10.0) -> None:
+        """Take off to ``alt_m`` above home (sets MIS_TAKEOFF_ALT first unless it is the value
+        last set), then PX4 holds there. Returns when PX4 accepted; wait for the altitude with
+        :meth:`wait_for` if needed."""
+        if alt_m is not None and getattr(self, "_takeoff_alt_m", None) != float(alt_m):
+            await self.set_takeoff_altitude(alt_m, timeout_s)
+        await self._mode_call("takeoff", CHAIN_TAKEOFF, self._action.takeoff_async, timeout_s)
+
+    async def hold(self, timeout_s: float = 10.0) -> None:
+        """PX4 Hold: brake and hold the current position."""
+        await self._mode_call("hold", CHAIN_HOLD, self._action.hold_async, timeout_s)
+
+    async def land(self, timeout_s: float = 10.0) -> None:
+        await self._mode_call("land", CHAIN_LAND, self._action.land_async, timeout_s)
+
+    async def return_to_launch(self, timeout_s: float = 10.0) -> None:
+        await self._mode_call("return_to_launch", CHAIN_RTL, self._action.return_to_launch_async, timeout_s)
+
+    def ned_to_global(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        """Local NED relative to home → (latitude_deg, longitude_deg, altitude_amsl_m)."""
+        if self._home is None:
+            raise NotReady("home position not known yet", ["home position"])
+        return ned_to_global(*self._home, north_m, east_m, down_m)
+
+    async def goto_ned(
+        self, north_m: float, east_m: float, down_m: float, yaw_rad: float | None = None, timeout_s: float = 10.0
+    ) -> None:
+        """Fly to a local NED position relative to home (``down_m`` negative above home) and
+        hold there, facing ``yaw_rad`` (None: keep the current yaw). PX4 DO_REPOSITION via
+        global coordinates computed from home; returns when PX4 accepted, not on arrival."""
+        for name, x in (("north_m", north_m), ("east_m", east_m), ("down_m", down_m)):
+            if not math.isfinite(x):
+                raise ValueError(f"goto_ned: {name} must be finite, got {x!r}")
+        lat, lon, alt = self.ned_to_global(north_m, east_m, down_m)
+        if yaw_rad is None:
+            yaw_rad = self._s.get("yaw_rad", 0.0)
+        yaw_deg = math.degrees(float(yaw_rad if yaw_rad is not None else 0.0))
+        await self._mode_call(
+            "goto_ned", CHAIN_HOLD, lambda cb: self._action.goto_location_async(lat, lon, alt, yaw_deg, cb), timeout_s
+        )
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+async def with_timeout(aw: Awaitable[Any], timeout_s: float, what: str) -> Any:
+    """Await ``aw`` at most ``timeout_s``; :class:`VehicleTimeout` naming ``what`` otherwise."""
+    try:
+        return await asyncio.wait_for(aw, timeout_s)
+    except TimeoutError:
+        raise VehicleTimeout(f"timed out after {timeout_s:g} s: {what}", command=what, result="TIMEOUT") from None

@@ -1,0 +1,990 @@
+"""A PX4-like multirotor on MAVLink/UDP that the real MAVSDK core flies as it would PX4 SITL.
+
+What it does, as PX4 does (see ``shared/notes/mavsdk.md``):
+
+* HEARTBEAT at 1 Hz from ``system_id`` / component 1, MAV_AUTOPILOT_PX4, MAV_TYPE_QUADROTOR,
+  ``base_mode`` with CUSTOM_MODE_ENABLED (+ SAFETY_ARMED when armed), PX4 custom modes;
+* streams SYS_STATUS (sensor health bits incl. GPS and PREARM_CHECK), GLOBAL_POSITION_INT,
+  LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, EXTENDED_SYS_STATE, BATTERY_STATUS,
+  GPS_RAW_INT; HOME_POSITION and AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE;
+  MAV_CMD_SET_MESSAGE_INTERVAL is honoured;
+* every COMMAND_LONG / COMMAND_INT gets one COMMAND_ACK; handlers are idempotent (MAVSDK retries
+  with the same command: arming an armed vehicle is ACCEPTED);
+* parameters (PARAM_SET echoed with PARAM_VALUE, PARAM_REQUEST_READ / _LIST), e.g.
+  MIS_TAKEOFF_ALT for takeoff, COM_DISARM_LAND, RTL_RETURN_ALT — see :data:`DEFAULT_PARAMS`;
+* modes: TAKEOFF climbs to MIS_TAKEOFF_ALT then switches to HOLD; HOLD brakes and holds;
+  DO_REPOSITION flies to a global position and holds there (mode stays HOLD); OFFBOARD needs a
+  fresh SET_POSITION_TARGET_LOCAL_NED and falls back to HOLD when they stop for COM_OF_LOSS_T;
+  LAND descends, detects the touchdown and auto-disarms after COM_DISARM_LAND; RTL returns
+  (climbing to RTL_RETURN_ALT unless within RTL_MIN_DIST of home) and lands there, reporting
+  RETURN_TO_LAUNCH until landed as PX4 ≥ 1.14 does; disarm is refused in the air; an armed vehicle that does not take off disarms after
+  COM_DISARM_PRFLT; low battery warns, critical battery returns home, position loss in the air
+  descends (reported as LAND, as PX4's Descend is);
+* point-mass dynamics with a position controller (:mod:`.dynamics`), with disturbances.
+
+Time: dynamics, battery and the PX4 timers above run on simulated time, ``time_scale`` times
+faster than the wall clock. Heartbeats and telemetry keep their wall-clock rates and the
+link-related timeouts (offboard loss, link drops, ack delays) are wall-clock seconds, so MAVSDK
+stays connected whatever the scale.
+
+Threading: :meth:`SimVehicle.start` runs everything in one daemon thread (the caller's asyncio
+loop is never blocked); every public method is thread-safe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import select
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mav
+
+from tiltx_mission.messages import FlightMode
+from tiltx_mission.vehicle.geo import global_to_ned, ned_to_global
+from tiltx_mission.vehicle.px4_modes import MAIN_AUTO, decode_set_mode, encode_custom_mode
+from tiltx_mission.vehicle.sim.dynamics import PointMass, Setpoint, euler_to_quaternion
+from tiltx_mission.vehicle.sim.faults import VehicleFault
+from tiltx_mission.vehicle.sim.links import UdpLink, parse_link_url
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (Zurich), latitude/longitude deg, altitude AMSL m."""
+
+# name → (value, MAV_PARAM_TYPE)
+DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
+    "MIS_TAKEOFF_ALT": (2.5, mav.MAV_PARAM_TYPE_REAL32),
+    "MPC_TKO_SPEED": (1.5, mav.MAV_PARAM_TYPE_REAL32),
+    "MPC_XY_CRUISE": (5.0, mav.MAV_PARAM_TYPE_REAL32),
+    "MPC_Z_VEL_MAX_UP": (3.0, mav.MAV_PARAM_TYPE_REAL32),
+    "MPC_Z_VEL_MAX_DN": (1.5, mav.MAV_PARAM_TYPE_REAL32),
+    "MPC_LAND_SPEED": (0.7, mav.MAV_PARAM_TYPE_REAL32),
+    "MPC_LAND_ALT1": (10.0, mav.MAV_PARAM_TYPE_REAL32),
+    "RTL_RETURN_ALT": (30.0, mav.MAV_PARAM_TYPE_REAL32),
+    "RTL_MIN_DIST": (10.0, mav.MAV_PARAM_TYPE_REAL32),
+    "COM_DISARM_LAND": (2.0, mav.MAV_PARAM_TYPE_REAL32),
+    "COM_DISARM_PRFLT": (10.0, mav.MAV_PARAM_TYPE_REAL32),
+    "COM_OF_LOSS_T": (1.0, mav.MAV_PARAM_TYPE_REAL32),
+    "BAT_LOW_THR": (0.15, mav.MAV_PARAM_TYPE_REAL32),
+    "BAT_CRIT_THR": (0.07, mav.MAV_PARAM_TYPE_REAL32),
+    "NAV_ACC_RAD": (2.0, mav.MAV_PARAM_TYPE_REAL32),
+    "COM_LOW_BAT_ACT": (3, mav.MAV_PARAM_TYPE_INT32),
+    "SYS_AUTOSTART": (10040, mav.MAV_PARAM_TYPE_INT32),
+}
+
+# Default stream rates, Hz of wall-clock time (PX4's "onboard" link is of this order).
+DEFAULT_RATES_HZ: dict[int, float] = {
+    mav.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 15.0,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 15.0,
+    mav.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 15.0,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+}
+_ON_REQUEST = (mav.MAVLINK_MSG_ID_HOME_POSITION, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+
+_SENSORS = (
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mav.MAV_SYS_STATUS_SENSOR_GPS
+    | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mav.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mav.MAV_SYS_STATUS_AHRS
+    | mav.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+TICK_S = 0.02  # wall-clock period of the simulation loop
+MAX_STEP_S = 0.01  # largest integration step, simulated seconds
+
+
+@dataclass
+class ReceivedCommand:
+    """A command the vehicle received (for tests and the log): MAV_CMD number and params."""
+
+    wall_time: float
+    command: int
+    params: tuple[float, ...]
+    result: int | None
+
+
+def _int(x: float) -> int:
+    """A MAVLink float parameter as an integer (NaN, MAVSDK's "unset", → 0)."""
+    return int(x) if math.isfinite(x) else 0
+
+
+class SimVehicle:
+    """The simulated vehicle. ``outputs``: MAVLink URLs (see :mod:`.links`), e.g.
+    ``["udpout://127.0.0.1:14540", "udpout://127.0.0.1:14550"]`` for MAVSDK and QGC.
+
+    ``home``: (latitude_deg, longitude_deg, altitude_amsl_m); the local NED origin is home.
+    ``gust_accel_m_s2``: standard deviation of the default turbulence (0 for a perfect hold).
+    ``faults``: specs or :class:`VehicleFault` objects to apply at their ``at_s``.
+    """
+
+    def __init__(
+        self,
+        outputs: Sequence[str] = ("udpout://127.0.0.1:14540",),
+        *,
+        system_id: int = 1,
+        time_scale: float = 1.0,
+        home: tuple[float, float, float] = DEFAULT_HOME,
+        gust_accel_m_s2: float = 0.05,
+        seed: int = 0,
+        faults: Iterable[VehicleFault | str] = (),
+        params: dict[str, float] | None = None,
+    ) -> None:
+        if not 1 <= system_id <= 254:
+            raise ValueError("system_id must be 1..254")
+        if not time_scale > 0:
+            raise ValueError("time_scale must be positive")
+        if not outputs:
+            raise ValueError("at least one MAVLink output is needed")
+        self.urls = [parse_link_url(u) for u in outputs]
+        self.system_id = system_id
+        self.time_scale = float(time_scale)
+        self.home = (float(home[0]), float(home[1]), float(home[2]))
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._links: list[UdpLink] = []
+        self.params: dict[str, tuple[float, int]] = dict(DEFAULT_PARAMS)
+        for k, v in (params or {}).items():
+            self.params[k] = (float(v), self.params.get(k, (0.0, mav.MAV_PARAM_TYPE_REAL32))[1])
+        self.body = PointMass(gust_accel_m_s2=gust_accel_m_s2, seed=seed)
+        # Vehicle state (all under _lock).
+        self.sim_time_s = 0.0
+        self._mode = FlightMode.hold
+        self._armed = False
+        self._in_air = False
+        self._landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+        self._target: list[float | None] = [0.0, 0.0, 0.0]
+        self._target_yaw: float | None = None
+        self._rtl_phase = ""
+        self._rtl_alt = 0.0
+        self._armed_at = 0.0
+        self._touchdown_at: float | None = None
+        self._battery = 1.0
+        self._battery_drain_per_s = 1.0 / 900.0  # a 15 min flight
+        self._battery_warned = ""
+        self._gps_ok = True
+        self._gps_restore_at: float | None = None
+        self._position_lost_at: float | None = None
+        self._deny_arm = False
+        self._link_down_until = 0.0
+        self._ack_delay_s = 0.0
+        self._drop_acks: set[int] | None = set()  # None = drop all
+        self._delayed: list[tuple[float, mav.MAVLink_message]] = []
+        self._offboard_sp: tuple[float, float, float, float | None] | None = None
+        self._offboard_sp_wall = -math.inf
+        self._intervals: dict[int, float] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
+        self._next_send: dict[int, float] = {}
+        self._next_heartbeat = 0.0
+        self._hb_key: tuple[FlightMode, bool] | None = None
+        self._pending_requests: set[int] = set()
+        self._status_texts: list[tuple[int, str]] = []
+        self._scheduled: list[VehicleFault] = []
+        self.received_commands: list[ReceivedCommand] = []
+        self._t_boot_wall = time.monotonic()
+        for f in faults:
+            self.inject(f)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> SimVehicle:
+        if self._thread is not None:
+            raise RuntimeError("SimVehicle already started")
+        self._links = []
+        try:
+            for url in self.urls:
+                self._links.append(UdpLink(url, self.system_id))
+        except BaseException:
+            for link in self._links:
+                link.close()
+            raise
+        self._t_boot_wall = time.monotonic()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"sim-vehicle-{self.system_id}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        for link in self._links:
+            link.close()
+        self._links = []
+
+    def __enter__(self) -> SimVehicle:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # ------------------------------------------------------------------ observers (thread-safe)
+
+    @property
+    def mode(self) -> FlightMode:
+        with self._lock:
+            return self._mode
+
+    @property
+    def armed(self) -> bool:
+        with self._lock:
+            return self._armed
+
+    @property
+    def in_air(self) -> bool:
+        with self._lock:
+            return self._in_air
+
+    @property
+    def position_ned_m(self) -> tuple[float, float, float]:
+        with self._lock:
+            p = self.body.position
+            return (p[0], p[1], p[2])
+
+    @property
+    def velocity_ned_m_s(self) -> tuple[float, float, float]:
+        with self._lock:
+            v = self.body.velocity
+            return (v[0], v[1], v[2])
+
+    @property
+    def battery_remaining(self) -> float:
+        with self._lock:
+            return self._battery
+
+    def param(self, name: str) -> float:
+        with self._lock:
+            return self.params[name][0]
+
+    def commands_received(self, command: int | None = None) -> list[ReceivedCommand]:
+        with self._lock:
+            return [c for c in self.received_commands if command is None or c.command == command]
+
+    # ------------------------------------------------------------------ faults and disturbances
+
+    def inject(self, fault: VehicleFault | str) -> None:
+        """Apply a fault now, or at its ``at_s`` (simulated seconds since start)."""
+        f = VehicleFault.parse(fault) if isinstance(fault, str) else fault
+        with self._lock:
+            if f.at_s is not None and f.at_s > self.sim_time_s:
+                self._scheduled.append(f)
+                self._scheduled.sort(key=lambda x: x.at_s or 0.0)
+            else:
+                self._apply_fault(f)
+
+    def deny_arm(self, deny: bool = True) -> None:
+        with self._lock:
+            self._deny_arm = deny
+
+    def set_gps(self, ok: bool, for_s: float | None = None) -> None:
+        """GPS fix and position estimate on/off; ``for_s``: restore after this many sim seconds."""
+        with self._lock:
+            self._gps_ok = ok
+            self._gps_restore_at = None if ok or for_s is None else self.sim_time_s + for_s
+            if ok:
+                self._position_lost_at = None
+            else:
+                self._position_lost_at = self.sim_time_s
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "GPS lost: no global position")
+
+    def set_battery(self, remaining: float) -> None:
+        with self._lock:
+            self._battery = max(0.0, min(1.0, remaining))
+            self._battery_warned = ""
+
+    def set_battery_drain(self, fraction_per_s: float) -> None:
+        with self._lock:
+            self._battery_drain_per_s = max(0.0, fraction_per_s)
+
+    def drop_link(self, wall_s: float) -> None:
+        """Send and receive nothing for ``wall_s`` seconds of wall-clock time."""
+        with self._lock:
+            self._link_down_until = time.monotonic() + wall_s
+
+    def pilot_set_mode(self, mode: FlightMode | str) -> None:
+        """The safety pilot (RC switch) or another ground station changes the mode."""
+        m = FlightMode(mode)
+        with self._lock:
+            self._set_mode(m)
+            self._statustext(mav.MAV_SEVERITY_INFO, f"RC: mode {m.value}")
+
+    def set_ack_delay(self, wall_s: float) -> None:
+        with self._lock:
+            self._ack_delay_s = max(0.0, wall_s)
+
+    def drop_acks(self, command: int | None = None) -> None:
+        """Stop acknowledging ``command`` (a MAV_CMD number), or every command if None."""
+        with self._lock:
+            if command is None:
+                self._drop_acks = None
+            elif self._drop_acks is not None:
+                self._drop_acks.add(command)
+
+    def restore_acks(self) -> None:
+        with self._lock:
+            self._drop_acks = set()
+            self._ack_delay_s = 0.0
+
+    def set_disturbance(
+        self,
+        force_ned_n: Sequence[float] | None = None,
+        wind_ned_m_s: Sequence[float] | None = None,
+        gust_accel_m_s2: float | None = None,
+    ) -> None:
+        """External force (N, local NED; e.g. the arm's reaction), wind (m/s) and turbulence.
+        Arguments left None keep their current value."""
+        with self._lock:
+            if force_ned_n is not None:
+                self.body.force_ned_n = (float(force_ned_n[0]), float(force_ned_n[1]), float(force_ned_n[2]))
+            if wind_ned_m_s is not None:
+                self.body.wind_ned_m_s = (float(wind_ned_m_s[0]), float(wind_ned_m_s[1]), float(wind_ned_m_s[2]))
+            if gust_accel_m_s2 is not None:
+                self.body.gust_accel_m_s2 = max(0.0, float(gust_accel_m_s2))
+
+    def _apply_fault(self, f: VehicleFault) -> None:
+        log.info("sim vehicle %d: fault %s at t=%.2f s", self.system_id, f, self.sim_time_s)
+        k, v = f.kind, f.value
+        if k == "deny-arm":
+            self.deny_arm(True)
+        elif k == "allow-arm":
+            self.deny_arm(False)
+        elif k == "gps-loss":
+            self.set_gps(False, v)
+        elif k == "gps-restore":
+            self.set_gps(True)
+        elif k == "battery":
+            self.set_battery(v)
+        elif k == "battery-drain":
+            self.set_battery_drain(v)
+        elif k == "link-drop":
+            self.drop_link(v)
+        elif k == "pilot-mode":
+            self.pilot_set_mode(v)
+        elif k == "slow-acks":
+            self.set_ack_delay(v)
+        elif k == "no-acks":
+            self.drop_acks(v)
+        elif k == "acks":
+            self.restore_acks()
+        elif k == "force":
+            self.set_disturbance(force_ned_n=v)
+        elif k == "wind":
+            self.set_disturbance(wind_ned_m_s=v)
+        elif k == "gusts":
+            self.set_disturbance(gust_accel_m_s2=v)
+        else:  # pragma: no cover - VehicleFault.parse guards the kinds
+            raise ValueError(f"unknown fault {k}")
+
+    # ------------------------------------------------------------------ the loop
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        next_tick = last
+        while not self._stop.is_set():
+            now = time.monotonic()
+            timeout = max(0.0, next_tick - now)
+            try:
+                readable, _, _ = select.select(self._links, [], [], timeout)
+            except (OSError, ValueError):
+                break
+            for link in readable:
+                msgs = link.receive()
+                if time.monotonic() < self._link_down_until:
+                    continue
+                for m in msgs:
+                    try:
+                        self._handle(link, m)
+                    except Exception:  # a bad message must not kill the vehicle
+                        log.exception("sim vehicle: error handling %s", m.get_type())
+            now = time.monotonic()
+            if now >= next_tick:
+                with self._lock:
+                    dt_sim = min((now - last) * self.time_scale, 1.0)
+                    last = now
+                    self._step(dt_sim)
+                    self._send_due(now)
+                next_tick += TICK_S
+                if next_tick < now:
+                    next_tick = now + TICK_S
+
+    def _step(self, dt: float) -> None:
+        t_end = self.sim_time_s + dt
+        while self._scheduled and (self._scheduled[0].at_s or 0.0) <= t_end:
+            self._apply_fault(self._scheduled.pop(0))
+        n = max(1, math.ceil(dt / MAX_STEP_S))
+        h = dt / n
+        for _ in range(n):
+            self.sim_time_s += h
+            self._logic()
+            self.body.step(h, self._setpoint())
+        if self._armed:
+            self._battery = max(0.0, self._battery - self._battery_drain_per_s * dt)
+
+    # ------------------------------------------------------------------ PX4 behaviour
+
+    def _p(self, name: str) -> float:
+        return self.params[name][0]
+
+    def _set_mode(self, mode: FlightMode) -> None:
+        if mode == self._mode and mode != FlightMode.hold:
+            return
+        pos = self.body.position
+        if mode in (FlightMode.hold, FlightMode.posctl):
+            # Brake and hold where the vehicle stops (PX4 plans a braking distance).
+            v = self.body.velocity
+            self._target = [pos[0] + v[0] * 0.6, pos[1] + v[1] * 0.6, min(0.0, pos[2] + v[2] * 0.3)]
+            if not self._in_air:
+                self._target[2] = 0.0
+            self._target_yaw = self.body.yaw
+        elif mode == FlightMode.altctl:
+            self._target = [None, None, pos[2]]
+        elif mode in (FlightMode.manual, FlightMode.stabilized, FlightMode.acro):
+            self._target = [None, None, None]
+        elif mode == FlightMode.land:
+            self._target = [pos[0], pos[1], None]
+        elif mode == FlightMode.return_to_launch:
+            self._rtl_phase = "climb"
+        self._mode = mode
+
+    def _logic(self) -> None:
+        t = self.sim_time_s
+        pos, vel = self.body.position, self.body.velocity
+        if self._gps_restore_at is not None and t >= self._gps_restore_at:
+            self.set_gps(True)
+            self._statustext(mav.MAV_SEVERITY_INFO, "GPS fix regained")
+        # Landing detection and auto-disarm.
+        speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
+        if self._armed:
+            if self._in_air:
+                if pos[2] >= -0.02 and speed < 0.3 and self._mode in (FlightMode.land, FlightMode.return_to_launch):
+                    self._in_air = False
+                    self._touchdown_at = t
+                    self._landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+                    self._statustext(mav.MAV_SEVERITY_INFO, "Landing detected")
+                elif self._mode == FlightMode.land or (
+                    self._mode == FlightMode.return_to_launch and self._rtl_phase == "descend"
+                ):
+                    self._landed_state = mav.MAV_LANDED_STATE_LANDING
+                elif self._mode == FlightMode.takeoff:
+                    self._landed_state = mav.MAV_LANDED_STATE_TAKEOFF
+                else:
+                    self._landed_state = mav.MAV_LANDED_STATE_IN_AIR
+            elif pos[2] < -0.1:
+                self._in_air = True
+                self._landed_state = mav.MAV_LANDED_STATE_TAKEOFF
+            if not self._in_air:
+                since = self._touchdown_at if self._touchdown_at is not None else self._armed_at
+                limit = self._p("COM_DISARM_LAND") if self._touchdown_at is not None else self._p("COM_DISARM_PRFLT")
+                if self._mode != FlightMode.takeoff and limit > 0 and t - since >= limit:
+                    self._disarm(
+                        "Disarmed by auto-disarm on land" if self._touchdown_at is not None else "Disarmed: no takeoff"
+                    )
+        # Mode progressions.
+        if self._mode == FlightMode.takeoff and self._armed:
+            tz = self._target[2]
+            if tz is not None and abs(pos[2] - tz) < 0.15 and abs(vel[2]) < 0.3:
+                self._set_mode(FlightMode.hold)
+                self._target = [pos[0], pos[1], tz]
+                self._statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete, holding")
+        elif self._mode == FlightMode.return_to_launch and self._armed and self._in_air:
+            self._rtl_logic()
+        elif self._mode == FlightMode.offboard and time.monotonic() - self._offboard_sp_wall > self._p("COM_OF_LOSS_T"):
+            self._set_mode(FlightMode.hold)
+            self._statustext(mav.MAV_SEVERITY_WARNING, "Failsafe: offboard signal lost, holding")
+        # Failsafes.
+        if self._armed and self._in_air:
+            lost = not self._gps_ok and self._position_lost_at is not None and t - self._position_lost_at > 1.0
+            if lost and self._mode not in (
+                FlightMode.land,
+                FlightMode.manual,
+                FlightMode.altctl,
+                FlightMode.stabilized,
+            ):
+                self._set_mode(FlightMode.land)
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe: no position, descending")
+            if self._battery < self._p("BAT_CRIT_THR") and self._battery_warned != "critical":
+                self._battery_warned = "critical"
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Critical battery level! Executing RTL")
+                if self._mode not in (FlightMode.return_to_launch, FlightMode.land):
+                    self._set_mode(FlightMode.return_to_launch if self._gps_ok else FlightMode.land)
+            elif self._battery < self._p("BAT_LOW_THR") and not self._battery_warned:
+                self._battery_warned = "low"
+                self._statustext(mav.MAV_SEVERITY_WARNING, "Low battery level! Return advised")
+
+    def _rtl_logic(self) -> None:
+        pos = self.body.position
+        dist = math.hypot(pos[0], pos[1])
+        if self._rtl_phase == "climb":
+            ret_alt = self._p("RTL_RETURN_ALT") if dist > self._p("RTL_MIN_DIST") else -pos[2]
+            self._rtl_alt = max(-pos[2], ret_alt)
+            self._target = [pos[0], pos[1], -self._rtl_alt]
+            self._target_yaw = self.body.yaw
+            self._rtl_phase = "climbing"
+        if self._rtl_phase == "climbing":
+            if abs(pos[2] + self._rtl_alt) < 0.3:
+                self._rtl_phase = "return"
+                self._target = [0.0, 0.0, -self._rtl_alt]
+        elif (
+            self._rtl_phase == "return"
+            and dist < 0.3
+            and math.hypot(self.body.velocity[0], self.body.velocity[1]) < 0.3
+        ):
+            self._rtl_phase = "descend"  # PX4 ≥ 1.14 reports RETURN_TO_LAUNCH until landed
+            self._target = [0.0, 0.0, None]
+
+    def _setpoint(self) -> Setpoint | None:
+        if not self._armed:
+            return None
+        pos = self.body.position
+        if not self._in_air and self._mode not in (FlightMode.takeoff, FlightMode.offboard):
+            return Setpoint((pos[0], pos[1], 0.0), v_down_max=0.5)
+        if self._mode == FlightMode.takeoff:
+            tko = self._p("MPC_TKO_SPEED")
+            return Setpoint(tuple(self._target), yaw=self._target_yaw, v_up_max=tko)  # type: ignore[arg-type]
+        if self._mode == FlightMode.land or (
+            self._mode == FlightMode.return_to_launch and self._rtl_phase == "descend"
+        ):
+            alt = -pos[2]
+            v_down = self._p("MPC_LAND_SPEED") if alt < self._p("MPC_LAND_ALT1") else self._p("MPC_Z_VEL_MAX_DN")
+            return Setpoint((self._target[0], self._target[1], None), velocity=(0.0, 0.0, v_down), yaw=self._target_yaw)
+        if self._mode == FlightMode.offboard and self._offboard_sp is not None:
+            n, e, d, yaw = self._offboard_sp
+            return Setpoint((n, e, d), yaw=yaw)
+        cruise = self._p("MPC_XY_CRUISE")
+        return Setpoint(tuple(self._target), yaw=self._target_yaw, v_xy_max=cruise)  # type: ignore[arg-type]
+
+    def _arm(self) -> tuple[int, str | None]:
+        if self._armed:
+            return mav.MAV_RESULT_ACCEPTED, None
+        reason = None
+        if self._deny_arm:
+            reason = "Arming denied: preflight check failed (injected)"
+        elif not self._gps_ok:
+            reason = "Arming denied: no global position"
+        elif self._battery < self._p("BAT_LOW_THR"):
+            reason = "Arming denied: low battery"
+        if reason:
+            self._statustext(mav.MAV_SEVERITY_CRITICAL, reason)
+            return mav.MAV_RESULT_DENIED, reason
+        self._armed = True
+        self._armed_at = self.sim_time_s
+        self._touchdown_at = None
+        self.body.reset_controller()
+        self._statustext(mav.MAV_SEVERITY_INFO, "Armed by external command")
+        return mav.MAV_RESULT_ACCEPTED, None
+
+    def _disarm(self, text: str = "Disarmed by external command") -> None:
+        self._armed = False
+        self._in_air = False
+        self._touchdown_at = None
+        self._landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+        self._statustext(mav.MAV_SEVERITY_INFO, text)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self._status_texts.append((severity, text[:50]))
+
+    # ------------------------------------------------------------------ MAVLink in
+
+    def _handle(self, link: UdpLink, m: mav.MAVLink_message) -> None:
+        t = m.get_type()
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            if m.target_system not in (0, self.system_id) or m.target_component not in (0, 1):
+                return
+            with self._lock:
+                self._handle_command(link, m, t == "COMMAND_INT")
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            if m.target_system not in (0, self.system_id):
+                return
+            with self._lock:
+                self._offboard_setpoint(m)
+        elif t in ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST"):
+            if m.target_system not in (0, self.system_id):
+                return
+            with self._lock:
+                self._handle_param(link, m)
+
+    def _handle_command(self, link: UdpLink, m: Any, is_int: bool) -> None:
+        cmd = m.command
+        if is_int:
+            params = (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z)
+        else:
+            params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+        result = self._execute(cmd, params, m.get_srcSystem(), link)
+        self.received_commands.append(ReceivedCommand(time.monotonic(), cmd, params, result))
+        if result is None:
+            return
+        if self._drop_acks is None or cmd in self._drop_acks:
+            return
+        ack = mav.MAVLink_command_ack_message(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        if self._ack_delay_s > 0:
+            self._delayed.append((time.monotonic() + self._ack_delay_s, ack))
+        else:
+            self._send_all(ack)
+
+    def _execute(self, cmd: int, p: tuple[float, ...], src: int, link: UdpLink) -> int | None:
+        A, D = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
+        if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] >= 0.5:
+                return self._arm()[0]
+            if not self._armed:
+                return A
+            if self._in_air and _int(p[1]) != 21196:
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+                return D
+            self._disarm()
+            return A
+        if cmd == mav.MAV_CMD_NAV_TAKEOFF:
+            if not self._armed:
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Takeoff denied: disarm")
+                return D
+            if self._mode == FlightMode.takeoff or self._in_air:
+                return A  # a retry, or already flying (PX4 accepts and keeps flying)
+            if not self._gps_ok:
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Takeoff denied: no position")
+                return D
+            alt = p[6] if math.isfinite(p[6]) else math.nan
+            rel = alt - self.home[2] if math.isfinite(alt) else self._p("MIS_TAKEOFF_ALT")
+            pos = self.body.position
+            self._mode = FlightMode.takeoff
+            self._target = [pos[0], pos[1], -max(0.5, rel)]
+            self._target_yaw = self.body.yaw if not math.isfinite(p[3]) else p[3]
+            self._statustext(mav.MAV_SEVERITY_INFO, "Takeoff detected")
+            return A
+        if cmd == mav.MAV_CMD_NAV_LAND:
+            if not self._armed:
+                return D
+            if self._mode != FlightMode.land:
+                self._set_mode(FlightMode.land)
+            return A
+        if cmd == mav.MAV_CMD_DO_SET_MODE:
+            if not _int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return D
+            mode = decode_set_mode(_int(p[1]), _int(p[2]))
+            return self._request_mode(mode)
+        if cmd == mav.MAV_CMD_DO_REPOSITION:
+            if not (self._armed and self._in_air):
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Reposition denied: not flying")
+                return D
+            if not self._gps_ok:
+                return D
+            lat, lon, alt = p[4] * 1e-7, p[5] * 1e-7, p[6]
+            n, e, d = global_to_ned(*self.home, lat, lon, alt)
+            if self._mode != FlightMode.hold:
+                self._set_mode(FlightMode.hold)
+            self._target = [n, e, min(d, -0.5)]
+            if math.isfinite(p[3]):
+                self._target_yaw = p[3]
+            return A
+        if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
+            if math.isfinite(p[1]) and p[1] > 0:
+                self.params["MPC_XY_CRUISE"] = (float(p[1]), mav.MAV_PARAM_TYPE_REAL32)
+            return A
+        if cmd == mav.MAV_CMD_REQUEST_MESSAGE:
+            msg_id = _int(p[0])
+            if msg_id in _ON_REQUEST or msg_id in DEFAULT_RATES_HZ:
+                self._pending_requests.add(msg_id)
+                return A
+            return mav.MAV_RESULT_UNSUPPORTED
+        if cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._pending_requests.add(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            return A
+        if cmd == mav.MAV_CMD_GET_HOME_POSITION:
+            self._pending_requests.add(mav.MAVLINK_MSG_ID_HOME_POSITION)
+            return A
+        if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = _int(p[0]), (p[1] if math.isfinite(p[1]) else 0.0)
+            if msg_id not in DEFAULT_RATES_HZ:
+                return mav.MAV_RESULT_UNSUPPORTED
+            if interval_us < 0:
+                self._intervals[msg_id] = math.inf
+            elif interval_us == 0:
+                self._intervals[msg_id] = 1.0 / DEFAULT_RATES_HZ[msg_id]
+            else:
+                self._intervals[msg_id] = max(interval_us * 1e-6, 0.005)
+            self._next_send.pop(msg_id, None)
+            return A
+        return mav.MAV_RESULT_UNSUPPORTED
+
+    def _request_mode(self, mode: FlightMode) -> int:
+        A, D = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
+        if mode == FlightMode.unknown or mode in (FlightMode.mission, FlightMode.ready, FlightMode.follow_me):
+            return D
+        if mode == self._mode:
+            return A
+        if mode == FlightMode.offboard and time.monotonic() - self._offboard_sp_wall > self._p("COM_OF_LOSS_T"):
+            self._statustext(mav.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
+            return D
+        if (
+            mode in (FlightMode.hold, FlightMode.return_to_launch, FlightMode.posctl, FlightMode.takeoff)
+            and not self._gps_ok
+        ):
+            self._statustext(mav.MAV_SEVERITY_CRITICAL, "No valid position estimate")
+            return D
+        if mode == FlightMode.takeoff:
+            return D  # PX4 takes off with NAV_TAKEOFF, not by mode
+        if mode == FlightMode.return_to_launch and not self._in_air:
+            return D
+        self._set_mode(mode)
+        return A
+
+    def _offboard_setpoint(self, m: Any) -> None:
+        mask = m.type_mask
+        pos_ignored = mask & 0b111 == 0b111
+        if pos_ignored:
+            return  # only position setpoints are simulated
+        yaw = None if mask & mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE else float(m.yaw)
+        self._offboard_sp = (float(m.x), float(m.y), float(m.z), yaw)
+        self._offboard_sp_wall = time.monotonic()
+
+    def _handle_param(self, link: UdpLink, m: Any) -> None:
+        t = m.get_type()
+        names = list(self.params)
+        if t == "PARAM_REQUEST_LIST":
+            for i, name in enumerate(names):
+                self._send_param(link, name, i)
+            return
+        name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
+        if t == "PARAM_REQUEST_READ":
+            if m.param_index >= 0 and not name:
+                if m.param_index < len(names):
+                    self._send_param(link, names[m.param_index], m.param_index)
+                return
+            if name in self.params:
+                self._send_param(link, name, names.index(name))
+            return
+        # PARAM_SET: unknown names are ignored (PX4 sends nothing back, the client times out).
+        if name not in self.params:
+            self._statustext(mav.MAV_SEVERITY_WARNING, f"param {name} unknown")
+            return
+        ptype = self.params[name][1]
+        value = float(m.param_value)
+        if ptype != mav.MAV_PARAM_TYPE_REAL32:
+            value = float(round(value))
+        self.params[name] = (value, ptype)
+        self._send_param(None, name, names.index(name))
+
+    def _send_param(self, link: UdpLink | None, name: str, index: int) -> None:
+        value, ptype = self.params[name]
+        msg = mav.MAVLink_param_value_message(name.encode(), value, ptype, len(self.params), index)
+        if ptype != mav.MAV_PARAM_TYPE_REAL32:
+            # PX4 sends integers bytewise in the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+            import struct
+
+            msg.param_value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        if link is None:
+            self._send_all(msg)
+        else:
+            self._send_link(link, msg)
+
+    # ------------------------------------------------------------------ MAVLink out
+
+    def _send_all(self, msg: mav.MAVLink_message) -> None:
+        for link in self._links:
+            self._send_link(link, msg)
+
+    def _send_link(self, link: UdpLink, msg: mav.MAVLink_message) -> None:
+        if time.monotonic() < self._link_down_until:
+            return
+        with contextlib.suppress(Exception):
+            link.send(msg)
+
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self._t_boot_wall) * 1000) & 0xFFFFFFFF
+
+    def _send_due(self, now: float) -> None:
+        if self._delayed:
+            due = [a for a in self._delayed if a[0] <= now]
+            self._delayed = [a for a in self._delayed if a[0] > now]
+            for _, ack in due:
+                self._send_all(ack)
+        if now < self._link_down_until:
+            self._status_texts.clear()
+            return
+        # PX4 sends HEARTBEAT at 1 Hz; we also send one at once when the mode or the arming
+        # state changes, so that short modes (a takeoff at a high time scale) are seen.
+        key = (self._mode, self._armed)
+        if now >= self._next_heartbeat or key != self._hb_key:
+            self._next_heartbeat = now + 1.0
+            self._hb_key = key
+            self._send_all(self._heartbeat())
+        for sev, text in self._status_texts:
+            self._send_all(mav.MAVLink_statustext_message(sev, text.encode()))
+        self._status_texts.clear()
+        for msg_id in list(self._pending_requests):
+            msg = self._build(msg_id)
+            if msg is not None:
+                self._send_all(msg)
+        self._pending_requests.clear()
+        for msg_id, interval in self._intervals.items():
+            if not math.isfinite(interval):
+                continue
+            nxt = self._next_send.get(msg_id, 0.0)
+            if now >= nxt:
+                self._next_send[msg_id] = now + interval if now - nxt > interval else nxt + interval
+                msg = self._build(msg_id)
+                if msg is not None:
+                    self._send_all(msg)
+
+    def _heartbeat(self) -> mav.MAVLink_message:
+        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self._armed:
+            base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        if self._mode not in (FlightMode.manual, FlightMode.acro, FlightMode.stabilized):
+            base |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self._mode in (FlightMode.posctl, FlightMode.offboard) or self._mode.value in (
+            "HOLD",
+            "TAKEOFF",
+            "LAND",
+            "RETURN_TO_LAUNCH",
+        ):
+            base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        if (encode_custom_mode(self._mode) >> 16) & 0xFF == MAIN_AUTO:
+            base |= mav.MAV_MODE_FLAG_AUTO_ENABLED
+        state = mav.MAV_STATE_ACTIVE if self._armed else mav.MAV_STATE_STANDBY
+        return mav.MAVLink_heartbeat_message(
+            mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, encode_custom_mode(self._mode), state, 3
+        )
+
+    def _build(self, msg_id: int) -> mav.MAVLink_message | None:
+        p, v = self.body.position, self.body.velocity
+        if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
+            health = _SENSORS
+            if not self._gps_ok:
+                health &= ~(mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+            if self._deny_arm or not self._gps_ok or self._battery < self._p("BAT_LOW_THR"):
+                health &= ~mav.MAV_SYS_STATUS_PREARM_CHECK
+            if self._battery < self._p("BAT_LOW_THR"):
+                health &= ~mav.MAV_SYS_STATUS_SENSOR_BATTERY
+            mv = int(self._voltage() * 1000)
+            return mav.MAVLink_sys_status_message(
+                _SENSORS,
+                _SENSORS,
+                health,
+                300,
+                mv,
+                1200 if self._armed else 50,
+                round(self._battery * 100),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            if not self._gps_ok:
+                return None
+            lat, lon, alt = ned_to_global(*self.home, p[0], p[1], p[2])
+            hdg = int(math.degrees(self.body.yaw) % 360 * 100)
+            return mav.MAVLink_global_position_int_message(
+                self._boot_ms(),
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round(alt * 1000),
+                round(-p[2] * 1000),
+                round(v[0] * 100),
+                round(v[1] * 100),
+                round(v[2] * 100),
+                hdg,
+            )
+        if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if not self._gps_ok:
+                return None
+            return mav.MAVLink_local_position_ned_message(self._boot_ms(), p[0], p[1], p[2], v[0], v[1], v[2])
+        if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
+            r, pi, y = self.body.attitude()
+            return mav.MAVLink_attitude_message(self._boot_ms(), r, pi, y, 0.0, 0.0, 0.0)
+        if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            q = euler_to_quaternion(*self.body.attitude())
+            return mav.MAVLink_attitude_quaternion_message(self._boot_ms(), q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0)
+        if msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, self._landed_state)
+        if msg_id == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
+            mv = int(self._voltage() * 1000)
+            cells = [mv // 4] * 4 + [65535] * 6
+            return mav.MAVLink_battery_status_message(
+                0,
+                mav.MAV_BATTERY_FUNCTION_ALL,
+                mav.MAV_BATTERY_TYPE_LIPO,
+                2500,
+                cells,
+                1200 if self._armed else 50,
+                int((1.0 - self._battery) * 5000),
+                -1,
+                round(self._battery * 100),
+            )
+        if msg_id == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
+            lat, lon, alt = ned_to_global(*self.home, p[0], p[1], p[2])
+            fix = mav.GPS_FIX_TYPE_3D_FIX if self._gps_ok else mav.GPS_FIX_TYPE_NO_FIX
+            sats = 12 if self._gps_ok else 0
+            if not self._gps_ok:
+                lat = lon = 0.0
+            return mav.MAVLink_gps_raw_int_message(
+                int(time.monotonic() * 1e6), fix, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 70, 90, 0, 0, sats
+            )
+        if msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = self.home
+            return mav.MAVLink_home_position_message(
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round(alt * 1000),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+            )
+        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (
+                mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            )
+            version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 release
+            return mav.MAVLink_autopilot_version_message(
+                caps,
+                version,
+                0,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0x26AC,
+                0x0011,
+                0x5449_4C54_5853_494D + self.system_id,
+            )
+        return None
+
+    def _voltage(self) -> float:
+        return 4 * (3.5 + 0.7 * self._battery)  # 4S LiPo, 14.0 V empty .. 16.8 V full
