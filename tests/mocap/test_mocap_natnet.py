@@ -19,7 +19,7 @@ from tiltx_mission.errors import UserError
 from tiltx_mission.flightlog import FlightLogWriter
 from tiltx_mission.messages import MocapPose
 from tiltx_mission.mocap.config import BodyMap, MocapConfig
-from tiltx_mission.mocap.natnet import NatNetSource, asyncio_sink
+from tiltx_mission.mocap.natnet import NatNetSource, asyncio_sink, flight_log_sink
 from tiltx_mission.mocap.natnet_sim import FakeMotiveServer, RigidBodySample
 
 Q_E = tuple(qt.normalize([0.9, 0.3, -0.2, 0.1]))
@@ -100,9 +100,10 @@ def test_drop_untracked_and_record_to_mcap(tmp_path) -> None:  # type: ignore[no
     path = tmp_path / "mocap.mcap"
     with FakeMotiveServer(BODIES, version=(4, 1)) as srv, FlightLogWriter(path) as w:
         got = Collector(3)
+        to_log = flight_log_sink(w)
 
         def sink(p: MocapPose) -> None:
-            w.write("/mocap/poses", p, p.t_s)  # FlightLogWriter is thread-safe
+            to_log(p)  # on the library's thread: FlightLogWriter is thread-safe
             got(p)
 
         src = NatNetSource(_config(srv.command_port, up="z"), sink, lambda: 3.0, drop_untracked=True)

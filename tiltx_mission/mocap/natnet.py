@@ -9,7 +9,7 @@ pose to a ``sink`` callable, stamped with the caller's clock at arrival.
 
 The sink is called from the library's receive thread. For an asyncio program use
 :func:`asyncio_sink`, which moves each pose onto the loop's thread (``call_soon_threadsafe``);
-a flight-log writer can then write ``/mocap/poses`` from there.
+:func:`flight_log_sink` writes straight to a flight log's ``/mocap/poses``.
 
 Known limits of the library, checked in its source (0.3.0): it reads ``uint64`` stamps with the
 platform's native ``L`` (4 bytes on 32-bit ARM, where the frame suffix — not the rigid bodies —
@@ -42,6 +42,17 @@ def asyncio_sink(loop: asyncio.AbstractEventLoop, queue: asyncio.Queue[MocapPose
 
     def sink(pose: MocapPose) -> None:
         loop.call_soon_threadsafe(queue.put_nowait, pose)
+
+    return sink
+
+
+def flight_log_sink(writer: Any) -> PoseSink:
+    """A sink writing each pose to ``/mocap/poses`` of a flight log
+    (:class:`~tiltx_mission.flightlog.FlightLogWriter` is thread-safe, so this may run on the
+    library's thread)."""
+
+    def sink(pose: MocapPose) -> None:
+        writer.write("/mocap/poses", pose)
 
     return sink
 
