@@ -13,8 +13,8 @@ The sink is called from the library's receive thread. For an asyncio program use
 
 Known limits of the library, checked in its source (0.3.0): it reads ``uint64`` stamps with the
 platform's native ``L`` (4 bytes on 32-bit ARM, where the frame suffix — not the rigid bodies —
-would be misread); it does not read NatNet 4.1's precision timestamp, so the suffix flags are
-wrong on 4.1 streams (unused here); a malformed packet ends its receive thread. Rigid body ids,
+would be misread); it does not read NatNet 4.x's precision timestamp, so the suffix flags are
+wrong on 4.x streams (unused here); a malformed packet ends its receive thread. Rigid body ids,
 positions, quaternions and the tracking-valid flag are read correctly for NatNet 3.0–4.1 (tested
 against :mod:`tiltx_mission.mocap.natnet_sim`).
 """

@@ -17,8 +17,9 @@ Packets (little-endian; ``uint16 message id, uint16 payload size`` then the payl
   (2.11+) — each a ``uint32`` count, from 4.1 followed by a ``uint32`` byte size; a rigid body is
   ``uint32`` id, ``float[3]`` position, ``float[4]`` quaternion **x, y, z, w**, ``float`` mean
   marker error, ``int16`` params (bit 0: tracking valid). Suffix: ``uint32`` timecode and
-  sub-timecode, ``double`` timestamp, from 3.0 three ``uint64`` high-resolution stamps, from 4.1
-  ``uint32`` precision seconds and fraction, then ``int16`` params and ``int32`` end tag 0.
+  sub-timecode, ``double`` timestamp, from 3.0 three ``uint64`` high-resolution stamps, from 4.0
+  ``uint32`` precision seconds and fraction (the SDK's sample reads them for major version >= 4),
+  then ``int16`` params and ``int32`` end tag 0.
 
 Only rigid bodies are produced (that is all the project tracks).
 """
@@ -106,7 +107,7 @@ def frame_packet(
     if _ge(version, 3, 0):
         stamp = int(timestamp_s * 10_000_000)
         out += struct.pack("<QQQ", stamp, stamp, stamp)
-    if _ge(version, 4, 1):
+    if version[0] >= 4:  # precision timestamp: "4.1 and later" in the SDK's comments, read for major >= 4
         out += struct.pack("<II", int(timestamp_s), 0)
     out += struct.pack("<hi", 0, 0)
     return _packet(NAT_FRAMEOFDATA, out)
