@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tiltx_mission.analysis import quaternion as qt
 
@@ -86,3 +88,24 @@ def test_relative_pose_inverts_compose() -> None:
     p, q = qt.relative_pose(p_wa, q_wa, p_wb, q_wb)
     np.testing.assert_allclose(p, p_ab, atol=1e-14)
     assert qt.angle_between_rad(q, q_ab) < 1e-7
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12), spread_deg=st.floats(0.1, 40.0))
+def test_markley_mean_is_sign_blind_and_rotation_equivariant(seed: int, n: int, spread_deg: float) -> None:
+    rng = np.random.default_rng(seed)
+    centre = qt.normalize(rng.normal(size=4))
+    qs = np.array(
+        [
+            qt.multiply(centre, qt.from_axis_angle(rng.normal(size=3), math.radians(spread_deg) * rng.random()))
+            for _ in range(n)
+        ]
+    )
+    m = qt.markley_mean(qs)
+    signs = rng.choice([-1.0, 1.0], size=n)
+    assert qt.angle_between_rad(qt.markley_mean(qs * signs[:, None]), m) < 1e-6
+    # rotating every input by r rotates the mean by r
+    r = qt.normalize(rng.normal(size=4))
+    assert qt.angle_between_rad(qt.markley_mean(qt.multiply(r, qs)), qt.multiply(r, m)) < 1e-6
+    # and the mean is within the spread of the inputs
+    assert float(np.max(qt.angle_between_rad(m, qs))) <= 2 * math.radians(spread_deg) + 1e-9
