@@ -29,3 +29,8 @@ def test_bad_url_and_missing_token_file_are_user_errors(capsys, tmp_path):
     assert "no such file" in capsys.readouterr().err
     assert cli.main(["monitor", "--stale-after-s", "0"]) == 2
     assert "--stale-after-s" in capsys.readouterr().err
+
+
+def test_ca_file_needs_wss(capsys, tmp_path):
+    assert cli.main(["monitor", "ws://127.0.0.1:8765", "--ca-file", str(tmp_path / "ca.pem")]) == 2
+    assert "wss://" in capsys.readouterr().err

@@ -160,3 +160,62 @@ async def test_refused_attempt_does_not_disturb_a_connected_operator(secured):
         while (await next_of(it, StateMsg)).vehicle.t_s != 2.0:
             pass
         assert (await op.send_command(OperatorCommand(command=CommandKind.pause))).accepted
+
+
+@pytest.fixture(scope="module")
+def tls_pair(tmp_path_factory):
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is needed to make a test certificate")
+    d = tmp_path_factory.mktemp("tls")
+    cert, key = d / "cert.pem", d / "key.pem"
+    subprocess.run(
+        ["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+         "-keyout", str(key), "-out", str(cert), "-days", "2", "-subj", "/CN=127.0.0.1",
+         "-addext", "subjectAltName=IP:127.0.0.1"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    return cert, key
+
+
+async def test_tls_link_with_token_and_verified_certificate(tls_pair, tokens):
+    from tiltx_mission.link import client_tls_context, server_tls_context
+
+    cert, key = tls_pair
+    op_file, op_tok, _, _ = tokens
+    sup = FakeSupervisor()
+    async with LinkServer(
+        host="0.0.0.0", token_file=op_file, on_command=sup.on_command, ssl_context=server_tls_context(cert, key)
+    ) as server:
+        url = f"wss://127.0.0.1:{server.port}"
+        assert server.url.startswith("wss://")
+        async with LinkClient(url, token=op_tok, ssl_context=client_tls_context(cert)) as client:
+            assert (await next_of(aiter(client), HelloMsg)).role == "operator"
+            assert (await client.send_command(OperatorCommand(command=CommandKind.pause))).accepted
+        # a client that does not trust the certificate gets nothing
+        untrusting = LinkClient(url, token=op_tok, ssl_context=client_tls_context(None), reconnect=False)
+        status = await next_of(aiter(untrusting), LinkStatus)
+        await untrusting.close()
+        assert not status.connected and "TLS" in status.reason
+        # nor does a plain ws:// client
+        plain = LinkClient(f"ws://127.0.0.1:{server.port}", token=op_tok, reconnect=False, open_timeout_s=2)
+        status = await next_of(aiter(plain), LinkStatus)
+        await plain.close()
+        assert not status.connected
+    assert len(sup.commands) == 1
+
+
+def test_tls_file_errors_are_user_errors(tmp_path):
+    from tiltx_mission.link import client_tls_context, server_tls_context
+
+    with pytest.raises(UserError, match="no such file"):
+        server_tls_context(tmp_path / "c.pem", tmp_path / "k.pem")
+    (tmp_path / "junk.pem").write_text("not a certificate\n")
+    with pytest.raises(UserError, match="cannot load"):
+        server_tls_context(tmp_path / "junk.pem", tmp_path / "junk.pem")
+    with pytest.raises(UserError, match="no such file"):
+        client_tls_context(tmp_path / "nope.pem")
+    with pytest.raises(UserError, match="wss://"):
+        LinkClient("ws://127.0.0.1:1", ssl_context=client_tls_context(None))

@@ -228,3 +228,64 @@ async def test_publish_rejects_commands():
     server = LinkServer()
     with pytest.raises(TypeError):
         server.publish(OperatorCommand(command=CommandKind.abort))  # type: ignore[arg-type]
+
+
+async def test_events_beyond_the_queue_bound_are_dropped_and_reported():
+    sup = FakeSupervisor()
+    async with LinkServer(on_event=sup.on_event, max_queue=10, backlog=5) as server, client_for(server) as client:
+        await next_of(aiter(client), HelloMsg)
+        await wait_for(lambda: len(server.clients) == 1)
+        for i in range(100):  # no await in between: nothing can be sent meanwhile
+            server.publish(Event(t_s=float(i), source="mission", kind="k", message=f"e{i}"))
+        info = server.clients[0]
+        assert len(info.outbox) == 10 and info.dropped == 90
+        slow = [e for e in sup.events if e.kind == "client_slow"]
+        assert [e.data["dropped"] for e in slow] == [1, 10]
+        # the newest events still arrive, in order
+        got = [(await next_of(aiter(client), EventMsg)).event.message for _ in range(10)]
+        assert got == [f"e{i}" for i in range(90, 100)]
+
+
+async def test_a_client_that_stops_reading_is_disconnected_and_the_rest_goes_on():
+    from websockets.asyncio.client import connect
+
+    sup = FakeSupervisor()
+    server = LinkServer(on_event=sup.on_event, send_timeout_s=0.2, max_queue=100000)
+    await server.start()
+    try:
+        stuck = await connect(server.url, proxy=None, max_queue=1, max_size=None, close_timeout=0.1)  # never reads
+        async with client_for(server) as good:
+            it = aiter(good)
+            await next_of(it, HelloMsg)
+            await wait_for(lambda: len(server.clients) == 2)
+            big = "x" * 60_000
+            i = 0
+            async with asyncio.timeout(30):
+                while "client_stalled" not in sup.kinds():
+                    server.publish(Event(t_s=float(i), source="mission", kind="k", message=big))
+                    i += 1
+                    ev = await next_of(it, EventMsg)  # the good client keeps up
+                    assert ev.event.t_s == float(i - 1)
+            await wait_for(lambda: len(server.clients) == 1)
+            server.publish(vehicle(3.0))
+            assert (await next_of(it, StateMsg)).vehicle.t_s == 3.0
+        await stuck.close()
+    finally:
+        await server.stop()
+
+
+async def test_publish_from_another_thread_and_operator_count(sup_server):
+    import threading
+
+    _sup, server = sup_server
+    assert server.operators_connected == 0
+    async with client_for(server) as client:
+        it = aiter(client)
+        await next_of(it, HelloMsg)
+        await wait_for(lambda: server.operators_connected == 1)
+        t = threading.Thread(target=server.publish_threadsafe, args=(vehicle(42.0),))
+        t.start()
+        t.join()
+        while (await next_of(it, StateMsg)).vehicle.t_s != 42.0:
+            pass
+    await wait_for(lambda: server.operators_connected == 0)

@@ -12,7 +12,7 @@ DEFAULT_PORT = 8765  # the same as tiltx_mission.link.DEFAULT_PORT (checked by a
 def run(args: argparse.Namespace) -> int:
     from tiltx_mission.dashboard import DashboardApp
     from tiltx_mission.errors import UserError
-    from tiltx_mission.link import DEFAULT_URL, LinkClient
+    from tiltx_mission.link import DEFAULT_URL, LinkClient, client_tls_context
     from tiltx_mission.profile import load_profile
 
     url = args.url or DEFAULT_URL
@@ -20,7 +20,10 @@ def run(args: argparse.Namespace) -> int:
         url = f"ws://{url}" if ":" in url else f"ws://{url}:{DEFAULT_PORT}"
     if args.stale_after_s <= 0:
         raise UserError(f"--stale-after-s must be positive (got {args.stale_after_s})")
-    client = LinkClient(url, token_file=args.token_file)
+    tls = client_tls_context(args.ca_file) if url.startswith("wss://") else None
+    if args.ca_file and tls is None:
+        raise UserError("--ca-file needs a wss:// URL")
+    client = LinkClient(url, token_file=args.token_file, ssl_context=tls)
     profile = load_profile(args.profile)
     operator = args.operator or f"{getpass.getuser()}@{socket.gethostname()}"
     app = DashboardApp(client, profile=profile, url=url, operator=operator, stale_after_s=args.stale_after_s)
@@ -45,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("url", nargs="?", metavar="URL", help=f"link address (default ws://127.0.0.1:{DEFAULT_PORT})")
     p.add_argument("--token-file", metavar="FILE", help="file holding the link token (first line)")
+    p.add_argument(
+        "--ca-file", metavar="FILE", help="for wss://: the certificate (PEM) to trust, e.g. the supervisor's own"
+    )
     p.add_argument("--profile", metavar="FILE", help="hardware profile for the arm drawing (default: the shipped one)")
     p.add_argument("--operator", metavar="NAME", help="name sent with commands (default: user@host)")
     p.add_argument(

@@ -9,7 +9,13 @@ Messages are :data:`tiltx_mission.messages.LinkMessage`; rules of access: :mod:`
 flow control: :mod:`.source`.
 """
 
-from tiltx_mission.link.auth import is_loopback, read_token_file, write_token_file
+from tiltx_mission.link.auth import (
+    client_tls_context,
+    is_loopback,
+    read_token_file,
+    server_tls_context,
+    write_token_file,
+)
 from tiltx_mission.link.client import DEFAULT_URL, LinkClient
 from tiltx_mission.link.server import DEFAULT_HOST, DEFAULT_PORT, ClientInfo, LinkServer, parse_link_message
 from tiltx_mission.link.source import DashboardSource, LinkStatus, LinkUnavailable, LocalSource, Role, merge_state
@@ -26,9 +32,11 @@ __all__ = [
     "LinkUnavailable",
     "LocalSource",
     "Role",
+    "client_tls_context",
     "is_loopback",
     "merge_state",
     "parse_link_message",
     "read_token_file",
+    "server_tls_context",
     "write_token_file",
 ]

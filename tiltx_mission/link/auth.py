@@ -18,7 +18,9 @@ Rules (tested in tests/link):
 * Requests that carry an ``Origin`` header (i.e. from a web browser) are refused, so a web page
   open on the ground station cannot drive a token-less loopback link.
 
-Tokens are compared in constant time (:func:`hmac.compare_digest`).
+Tokens are compared in constant time (:func:`hmac.compare_digest`). On plain ``ws://`` the token
+crosses the network readable by anyone on it: off loopback, use TLS (``wss://``, see
+:func:`server_tls_context` and :func:`client_tls_context`) on any network you do not control.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import ipaddress
 import logging
 import os
 import secrets
+import ssl
 import stat
 from pathlib import Path
 
@@ -123,3 +126,30 @@ def check_bind(host: str, operator_token_file: Path | None) -> None:
             "without one; pass a token file (e.g. --link-token-file FILE, create it with "
             "`python -c 'import secrets; print(secrets.token_urlsafe(32))' > FILE; chmod 600 FILE`)"
         )
+
+
+def server_tls_context(cert_file: str | Path, key_file: str | Path) -> ssl.SSLContext:
+    """A TLS server context from a PEM certificate and key (``wss://``); UserError naming the file."""
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ctx.minimum_version = ssl.TLSVersion.TLSv1_2
+    try:
+        ctx.load_cert_chain(str(cert_file), str(key_file))
+    except FileNotFoundError as exc:
+        raise UserError(f"TLS certificate/key: {exc.filename}: no such file") from None
+    except ssl.SSLError as exc:
+        raise UserError(
+            f"TLS certificate {cert_file} / key {key_file}: cannot load them ({exc.reason or exc})"
+        ) from None
+    return ctx
+
+
+def client_tls_context(ca_file: str | Path | None = None) -> ssl.SSLContext:
+    """A TLS client context that verifies the server: against ``ca_file`` (e.g. the supervisor's
+    self-signed certificate) or the system's trust store."""
+    try:
+        ctx = ssl.create_default_context(cafile=str(ca_file) if ca_file is not None else None)
+    except FileNotFoundError:
+        raise UserError(f"TLS CA file {ca_file}: no such file") from None
+    except ssl.SSLError as exc:
+        raise UserError(f"TLS CA file {ca_file}: cannot load it ({exc.reason or exc})") from None
+    return ctx

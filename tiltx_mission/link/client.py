@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import ssl
 from collections import deque
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -55,6 +56,7 @@ class LinkClient:
         ping_interval_s: float | None = 5.0,
         ping_timeout_s: float | None = 10.0,
         max_queue: int = 1000,
+        ssl_context: ssl.SSLContext | None = None,
     ) -> None:
         if not url.startswith(("ws://", "wss://")):
             raise UserError(f"link URL {url!r}: must start with ws:// or wss:// (e.g. {DEFAULT_URL})")
@@ -62,7 +64,10 @@ class LinkClient:
             raise UserError("give a token or a token file, not both")
         if token_file is not None:
             token = read_token_file(token_file)
+        if ssl_context is not None and not url.startswith("wss://"):
+            raise UserError(f"link URL {url!r}: a TLS context needs a wss:// URL")
         self.url = url
+        self.ssl_context = ssl_context
         self._token = token
         self.reconnect = reconnect
         self.backoff_initial_s = backoff_initial_s
@@ -161,6 +166,10 @@ class LinkClient:
             if not fut.done():
                 fut.set_exception(LinkUnavailable(reason))
 
+    def _tls_kwargs(self) -> dict[str, Any]:
+        # websockets passes ``ssl`` to loop.create_connection; a ws:// URL must not get one.
+        return {"ssl": self.ssl_context} if self.ssl_context is not None else {}
+
     def _headers(self) -> dict[str, str]:
         return {AUTH_HEADER: BEARER + self._token} if self._token else {}
 
@@ -201,6 +210,7 @@ class LinkClient:
                 proxy=None,
                 compression=None,
                 max_size=2**22,
+                **self._tls_kwargs(),
             )
         except InvalidStatus as exc:
             code = exc.response.status_code
@@ -208,6 +218,8 @@ class LinkClient:
             return f"refused by {self.url} (HTTP {code}: {why})"
         except InvalidURI as exc:
             return f"bad link URL: {exc}"
+        except ssl.SSLError as exc:
+            return f"TLS with {self.url} failed: {exc.reason or exc}"
         except (OSError, TimeoutError, InvalidHandshake) as exc:
             return f"cannot reach {self.url}: {exc or type(exc).__name__}"
         try:

@@ -22,6 +22,7 @@ import contextlib
 import http
 import itertools
 import logging
+import ssl
 import time
 import weakref
 from collections import deque
@@ -97,7 +98,8 @@ class LinkServer:
     ``token_file`` holds the operator secret, ``observer_token_file`` the observer secret (see
     :mod:`tiltx_mission.link.auth`). ``on_command`` is awaited for every command of an operator
     and must return the reply (it should decide quickly; long work belongs in the supervisor's
-    own tasks). ``on_event`` receives the link's own events (clients connecting and leaving,
+    own tasks). ``ssl_context`` (:func:`tiltx_mission.link.auth.server_tls_context`) makes it
+    ``wss://``, so that the token and the traffic cannot be read on the network. ``on_event`` receives the link's own events (clients connecting and leaving,
     refused attempts, refused commands, bad messages) as :class:`~tiltx_mission.messages.Event`
     with ``source="link"``, timed by ``clock`` (the supervisor's clock; default: seconds since
     the server was made) — write them to the flight log and publish them if wanted; they are
@@ -120,8 +122,10 @@ class LinkServer:
         send_timeout_s: float = 10.0,
         ping_interval_s: float | None = 5.0,
         ping_timeout_s: float | None = 10.0,
+        ssl_context: ssl.SSLContext | None = None,
     ) -> None:
         self.host = host
+        self.ssl_context = ssl_context
         self.requested_port = port
         tf = Path(token_file) if token_file is not None else None
         check_bind(host, tf)
@@ -149,6 +153,7 @@ class LinkServer:
         self._subscribers: dict[object, ClientInfo] = {}
         self._tasks: set[asyncio.Task[Any]] = set()
         self._names = itertools.count(1)
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> int:
@@ -165,7 +170,9 @@ class LinkServer:
             close_timeout=2.0,
             max_size=2**16,  # clients only send small commands
             compression=None,
+            ssl=self.ssl_context,
         )
+        self._loop = asyncio.get_running_loop()
         self._port = int(self._server.sockets[0].getsockname()[1])
         log.info("link listening on ws://%s:%d", self.host, self._port)
         return self._port
@@ -179,7 +186,7 @@ class LinkServer:
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"ws://{host}:{self.port}"
+        return f"{'wss' if self.ssl_context else 'ws'}://{host}:{self.port}"
 
     async def stop(self) -> None:
         """Close every connection (code 1001 going away) and stop listening. Local sources end."""
@@ -210,6 +217,11 @@ class LinkServer:
     def clients(self) -> list[ClientInfo]:
         """Everything subscribed right now (WebSocket clients and local sources)."""
         return list(self._subscribers.values())
+
+    @property
+    def operators_connected(self) -> int:
+        """How many subscribers may command right now (WebSocket and local)."""
+        return sum(1 for c in self._subscribers.values() if c.role == "operator")
 
     # ------------------------------------------------------------------ publishing
     def publish(
@@ -247,6 +259,12 @@ class LinkServer:
                     client=info.name,
                     dropped=info.outbox.dropped,
                 )
+
+    def publish_threadsafe(self, msg: Any) -> None:
+        """:meth:`publish` from another thread (e.g. a driver callback): queued onto the loop."""
+        if self._loop is None:
+            raise RuntimeError("LinkServer not started")
+        self._loop.call_soon_threadsafe(self.publish, msg)
 
     def publish_state(
         self,
