@@ -96,7 +96,7 @@ async def test_overload_is_visible_and_torque_refused_until_reboot(bus: Emulated
     assert states[1].alert and states[1].hardware_error == ct.HW_OVERLOAD
     assert not states[2].alert
     assert not bus.emulator.servo(1).torque
-    with pytest.raises(ServoHardwareError, match="servo 1 .tendon1. refuses torque: hardware error overload") as e:
+    with pytest.raises(ServoHardwareError, match=r"servo 1 \(tendon1\) refuses torque: hardware error overload") as e:
         await bus.set_torque(True, [1])
     assert e.value.id == 1 and e.value.bits == ct.HW_OVERLOAD
     await bus.reboot(1)
@@ -113,7 +113,7 @@ async def test_reboot_restores_the_multiturn_position(bus: EmulatedBus, poll_sta
     before = (await poll_states(bus, lambda st: abs(st[1].position_rad - goal) < 0.01))[1].position_rad
     bus.emulator.inject(1, "overload")
     await bus.reboot(1)
-    assert bus.emulator.servo(1).get("present_position") == round(goal / ct.RAD_PER_TICK) % 4096  # folded
+    assert bus.emulator.servo(1).get("present_position") == round(before / ct.RAD_PER_TICK) % 4096  # folded
     after = (await bus.read_states())[1].position_rad
     assert after == pytest.approx(before, abs=1e-9)  # continuous for the caller
     # and goals keep their meaning: move on by a quarter turn

@@ -3,6 +3,7 @@ stepped by hand, and the wire model's schedule is computed for a packet at a giv
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -43,7 +44,7 @@ def test_motion_limited_by_profile_velocity_and_acceleration() -> None:
     vels = [v for _, v in trace]
     assert max(vels) <= vmax + 1e-6
     assert max(vels) > 0.99 * vmax  # it does reach cruise speed
-    accels = [abs(b - a) / DT for a, b in zip(vels, vels[1:], strict=False)]
+    accels = [abs(b - a) / DT for a, b in itertools.pairwise(vels)]
     arrival = next(k for k, (pos, _) in enumerate(trace) if pos == 4096 * 3)
     assert max(accels[: arrival - 1]) <= amax * 1.0001
     assert accels[arrival - 1] <= 2 * amax  # the last step lands on the goal from a crawl

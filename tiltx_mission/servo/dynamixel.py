@@ -392,7 +392,8 @@ class DynamixelBus(ServoBus):
     def scan_timeout_ms(self) -> float:
         if self._scan_timeout_ms is not None:
             return self._scan_timeout_ms
-        return 2.0 * self.latency_timer_ms + 3.0
+        wire_ms = (10 + 14) * 10_000.0 / self.baud  # ping + its status packet on the wire
+        return wire_ms + 0.5 + 2.0 * self.latency_timer_ms + 3.0
 
     async def scan(self, ids: Iterable[int] | None = None) -> list[ServoInfo]:
         targets = list(range(0, 253) if ids is None else ids)

@@ -146,6 +146,7 @@ class Emulator:
 
     # ---- inspection & fault injection (any thread) ------------------------------------------
     def servo(self, dxl_id: int) -> VirtualServo:
+        """The servo that started with id ``dxl_id`` (faults are addressed the same way)."""
         return self.servos[dxl_id]
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
@@ -164,9 +165,9 @@ class Emulator:
 
     def apply(self, fault: Fault) -> None:
         with self._changed:
-            targets = [self.servos[fault.id]] if fault.id is not None else list(self.servos.values())
             if fault.id is not None and fault.id not in self.servos:
                 raise KeyError(f"no servo {fault.id} on this emulator (ids {list(self.servos)})")
+            targets = [self.servos[fault.id]] if fault.id is not None else list(self.servos.values())
             for s in targets:
                 k = fault.kind
                 if k == "unplug":
@@ -348,16 +349,18 @@ class Emulator:
         bcast = pkt.id == p.BROADCAST_ID
         out: list[tuple[VirtualServo | None, bytes | None]] = []
 
-        levels = {s.id: s.get("status_return_level") for s in here.values()}  # as before this packet
+        # status level and id as they were before this packet (a write of ID 7 answers from the old id)
+        levels = {id(s): s.get("status_return_level") for s in here.values()}
+        old_ids = {id(s): s.id for s in here.values()}
 
         def status(s: VirtualServo, err: int, data: bytes = b"", *, is_read: bool = False) -> None:
-            level = levels.get(s.id, s.get("status_return_level"))
+            level = levels.get(id(s), s.get("status_return_level"))
             if inst != p.INST_PING and (level == 0 or (level == 1 and not is_read)):
                 return
             if s.mute:
                 out.append((s, None))
                 return
-            out.append((s, p.build_status(s.id, s.error_byte(err), data)))
+            out.append((s, p.build_status(old_ids.get(id(s), s.id), s.error_byte(err), data)))
 
         if inst in (
             p.INST_SYNC_READ,
