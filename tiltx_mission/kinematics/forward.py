@@ -140,18 +140,20 @@ def pose_batch(
         np.multiply(k_, half, out=h)
         np.sin(h, out=sh)
         np.cos(h, out=ch)
-        sinc.fill(1.0)
-        np.divide(sh, h, out=sinc, where=h != 0.0)
+        # ℓ·S = ℓ sin(h)/h, exactly ℓ where h = 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.divide(sh, h, out=sinc)
+        if not h.all():
+            sinc[h == 0.0] = 1.0
+        np.multiply(sinc, length, out=sinc)
         # cθ = 1 − 2 sh², sθ = 2 sh ch, u = ℓ sh S, w = ℓ S ch
         np.multiply(sh, sh, out=ckl)
         np.multiply(ckl, -2.0, out=ckl)
         np.add(ckl, 1.0, out=ckl)
         np.multiply(sh, ch, out=skl)
-        np.multiply(skl, 2.0, out=skl)
+        np.add(skl, skl, out=skl)
         np.multiply(sh, sinc, out=u)
-        np.multiply(u, length, out=u)
         np.multiply(sinc, ch, out=w)
-        np.multiply(w, length, out=w)
         np.multiply(ckl, cp, out=ta)  # cθ cφ
         np.multiply(skl, cp, out=tb)  # sθ cφ
         # rotation
