@@ -221,3 +221,25 @@ async def test_resize_uses_the_room(link):
         big = app.query_one("#drawing").content_size
         assert big.width > small_drawing.width and big.height > small_drawing.height
         await wait_for(lambda: "goal°" in screen_text(app))  # the wide servo table
+
+
+async def test_in_process_dashboard_on_a_local_source():
+    """The `run --tui` path: the same app on LinkServer.local_source(), no socket involved."""
+    sup = FakeSupervisor()
+    server = LinkServer(on_command=sup.on_command)  # not even listening
+    server.publish(full_state(10.0))
+    app = DashboardApp(server.local_source(), clock=MutableClock(), tick_s=0.1, operator="pi")
+    async with app.run_test() as pilot:
+        await connected(app)
+        await pilot.press("p")
+        await pilot.press("a")
+        await wait_for(lambda: isinstance(app.screen, ConfirmAbort))
+        await pilot.press("y")
+        await wait_for(lambda: len(sup.commands) == 2)
+        assert [c.command for c, _ in sup.commands] == [CommandKind.pause, CommandKind.abort]
+        assert all(who == "operator@local" for _, who in sup.commands)
+        await server.stop()
+        await wait_for(lambda: not app.model.connected)
+        assert "the supervisor stopped its link" in app.model.link_reason
+        await pilot.pause()
+        assert app.query_one("#banner").has_class("-shown")

@@ -219,3 +219,24 @@ def test_tls_file_errors_are_user_errors(tmp_path):
         client_tls_context(tmp_path / "nope.pem")
     with pytest.raises(UserError, match="wss://"):
         LinkClient("ws://127.0.0.1:1", ssl_context=client_tls_context(None))
+
+
+async def test_a_flood_of_refused_attempts_is_reported_without_flooding_the_log(tokens):
+    from tiltx_mission.link import server as server_mod
+
+    now = [1000.0]
+    sup = FakeSupervisor()
+    async with LinkServer(token_file=tokens[0], on_event=sup.on_event, rate_clock=lambda: now[0]) as server:
+        for _ in range(50):
+            with pytest.raises(InvalidStatus):
+                async with connect(server.url, proxy=None):
+                    pass
+        refused = [e for e in sup.events if e.kind == "auth_refused"]
+        assert len(refused) == server_mod.AUTH_EVENT_BURST
+        now[0] += server_mod.AUTH_EVENT_PERIOD_S  # later, the next one carries the count
+        with pytest.raises(InvalidStatus):
+            async with connect(server.url, proxy=None):
+                pass
+        last = [e for e in sup.events if e.kind == "auth_refused"][-1]
+        assert last.data["suppressed"] == 50 - server_mod.AUTH_EVENT_BURST
+        assert "30 more refused attempts" in last.message

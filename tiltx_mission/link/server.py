@@ -69,6 +69,8 @@ CommandHandler = Callable[[OperatorCommand, str], Awaitable[CommandReply]]
 
 _LINK_ADAPTER: TypeAdapter[Any] = TypeAdapter(LinkMessage)
 MAX_COMMANDS_IN_FLIGHT = 8
+AUTH_EVENT_BURST = 20
+AUTH_EVENT_PERIOD_S = 10.0
 
 
 def parse_link_message(text: str | bytes) -> Any:
@@ -103,7 +105,8 @@ class LinkServer:
     refused attempts, refused commands, bad messages) as :class:`~tiltx_mission.messages.Event`
     with ``source="link"``, timed by ``clock`` (the supervisor's clock; default: seconds since
     the server was made) — write them to the flight log and publish them if wanted; they are
-    also logged with :mod:`logging`.
+    also logged with :mod:`logging`. ``rate_clock`` times the limit on reports of refused
+    attempts (tests inject one).
     """
 
     def __init__(
@@ -123,8 +126,10 @@ class LinkServer:
         ping_interval_s: float | None = 5.0,
         ping_timeout_s: float | None = 10.0,
         ssl_context: ssl.SSLContext | None = None,
+        rate_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.host = host
+        self._rate_clock = rate_clock
         self.ssl_context = ssl_context
         self.requested_port = port
         tf = Path(token_file) if token_file is not None else None
@@ -154,6 +159,9 @@ class LinkServer:
         self._tasks: set[asyncio.Task[Any]] = set()
         self._names = itertools.count(1)
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._auth_tokens = float(AUTH_EVENT_BURST)
+        self._auth_t = rate_clock()
+        self._auth_suppressed = 0
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> int:
@@ -316,27 +324,37 @@ class LinkServer:
     def _remove_local(self, src: LocalSource) -> None:
         self._subscribers.pop(src, None)
 
+    def _refused(self, peer: str, reason: str, message: str) -> None:
+        """Report a refused attempt: each one while they are rare; under a flood at most
+        ``AUTH_EVENT_BURST`` and then one per ``AUTH_EVENT_PERIOD_S`` with the count suppressed
+        meanwhile (so an attacker cannot fill the flight log)."""
+        now = self._rate_clock()
+        self._auth_tokens = min(AUTH_EVENT_BURST, self._auth_tokens + (now - self._auth_t) / AUTH_EVENT_PERIOD_S)
+        self._auth_t = now
+        if self._auth_tokens < 1.0:
+            self._auth_suppressed += 1
+            return
+        self._auth_tokens -= 1.0
+        extra = {}
+        if self._auth_suppressed:
+            message += f" (and {self._auth_suppressed} more refused attempts not reported one by one)"
+            extra["suppressed"] = self._auth_suppressed
+            self._auth_suppressed = 0
+        self._emit(EventLevel.warning, "auth_refused", message, peer=peer, reason=reason, **extra)
+
     def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
         peer = _peer(conn)
         headers: Headers = request.headers
         if "Origin" in headers:
-            self._emit(
-                EventLevel.warning,
-                "auth_refused",
+            self._refused(
+                peer,
+                "browser origin",
                 f"refused a link connection from {peer}: browser request (Origin {headers['Origin']!r})",
-                peer=peer,
-                reason="browser origin",
             )
             return conn.respond(http.HTTPStatus.FORBIDDEN, "browser connections are not allowed\n")
         role, reason = self._auth.role_for(headers.get(AUTH_HEADER))
         if role is None:
-            self._emit(
-                EventLevel.warning,
-                "auth_refused",
-                f"refused a link connection from {peer}: {reason}",
-                peer=peer,
-                reason=reason,
-            )
+            self._refused(peer, reason, f"refused a link connection from {peer}: {reason}")
             return conn.respond(http.HTTPStatus.UNAUTHORIZED, "unauthorized\n")
         self._roles[conn] = role
         return None
