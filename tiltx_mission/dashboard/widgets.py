@@ -72,6 +72,9 @@ STEP_MARK = {
 }
 
 
+STALE_STYLE = "bright_black"
+
+
 class Panel(Static):
     """A bordered panel whose title carries the staleness ("stale 3.2 s")."""
 
@@ -93,7 +96,11 @@ class Panel(Static):
                 self.border_title = f"{self.TITLE} stale {fmt_age(age).replace(' ', '')}"
             else:
                 self.border_title = self.TITLE
-        self.update(self.build(model))
+        content = self.build(model)
+        if self.has_class("-stale") and isinstance(content, Text):
+            # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey.
+            content = Text(content.plain, style=STALE_STYLE, no_wrap=True, overflow="ellipsis")
+        self.update(content)
 
     def build(self, model: DashboardModel) -> Text | Table:
         return Text("")
@@ -250,8 +257,15 @@ class ServoPanel(Panel):
         if m is None or not m.servos:
             return Text("no servo data", "dim")
         wide = (self.content_size.width or 36) >= 60
+        stale = self.has_class("-stale")
         table = Table(
-            box=None, pad_edge=False, padding=(0, 1, 0, 0), show_edge=False, expand=False, header_style="bold"
+            box=None,
+            pad_edge=False,
+            padding=(0, 1, 0, 0),
+            show_edge=False,
+            expand=False,
+            header_style=STALE_STYLE if stale else "bold",
+            style=STALE_STYLE if stale else "",
         )
         table.add_column("servo", no_wrap=True)
         table.add_column("pos°", justify="right", no_wrap=True)
@@ -272,7 +286,7 @@ class ServoPanel(Panel):
             bad = servo_problems(s, limit)
 
             def cell(text: str, key: str, bad: dict[str, str] = bad) -> Text:
-                sev = bad.get(key)
+                sev = None if stale else bad.get(key)
                 return Text(text, "bold white on red" if sev == "bad" else "black on yellow" if sev == "warn" else "")
 
             name = s.role.replace("tendon", "tend").replace("telescope", "tele") + (f"#{s.id}" if wide else "")
