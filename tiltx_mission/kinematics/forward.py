@@ -115,31 +115,42 @@ def pose_batch(
     n = alpha.shape[0]
     if out is None:
         out = np.empty((n, 4, 4))
+    elif out.shape != (n, 4, 4) or not out.flags.c_contiguous:
+        raise ValueError("out must be a C-contiguous (N, 4, 4) array")
     out[:, 3, :3] = 0.0
     out[:, 3, 3] = 1.0
+    flat_out = out.reshape(n, 16)
     hx, hy, hz = offset
     m = min(n, _CHUNK)
-    ca, sa, cp, sp = (np.empty(m) for _ in range(4))
-    h, sh, ch, sinc, ckl, skl, u, w, ta, tb, tmp = (np.empty(m) for _ in range(11))
+    # rows of the 3×4 top block in row-major order, computed contiguously, then copied
+    # transposed into the (N, 16) output in one pass (cheaper than 12 strided writes)
+    block = np.empty((12, m))
+    ca, sa, cp, sp, h, sh, ch, sinc, ckl, skl, u, w, ta, tb, tmp = (np.empty(m) for _ in range(15))
     half = 0.5 * length
     for i0 in range(0, n, _CHUNK):
         i1 = min(n, i0 + _CHUNK)
         k = i1 - i0
         if k != m:
-            ca, sa, cp, sp = (x[:k] for x in (ca, sa, cp, sp))
-            h, sh, ch, sinc, ckl, skl, u, w, ta, tb, tmp = (
-                x[:k] for x in (h, sh, ch, sinc, ckl, skl, u, w, ta, tb, tmp)
+            ca, sa, cp, sp, h, sh, ch, sinc, ckl, skl, u, w, ta, tb, tmp = (
+                x[:k] for x in (ca, sa, cp, sp, h, sh, ch, sinc, ckl, skl, u, w, ta, tb, tmp)
             )
+            block = block[:, :k]
             m = k
         a_, b_, k_, p_ = alpha[i0:i1], beta[i0:i1], kappa[i0:i1], phi[i0:i1]
-        o = out[i0:i1]
+        r00, r01, r02, tx, r10, r11, r12, ty, r20, r21, r22, tz = block
         np.cos(a_, out=ca)
         np.sin(a_, out=sa)
         np.cos(p_, out=cp)
         np.sin(p_, out=sp)
         np.multiply(k_, half, out=h)
         np.sin(h, out=sh)
-        np.cos(h, out=ch)
+        if np.abs(h).max() <= 1.0:
+            # cos h ≥ 0.54 here, so √(1 − sin²h) is accurate to a few ulp (one trig call less)
+            np.multiply(sh, sh, out=ch)
+            np.subtract(1.0, ch, out=ch)
+            np.sqrt(ch, out=ch)
+        else:
+            np.cos(h, out=ch)
         # ℓ·S = ℓ sin(h)/h, exactly ℓ where h = 0
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(sh, h, out=sinc)
@@ -157,41 +168,42 @@ def pose_batch(
         np.multiply(ckl, cp, out=ta)  # cθ cφ
         np.multiply(skl, cp, out=tb)  # sθ cφ
         # rotation
-        np.multiply(ca, ta, out=o[:, 0, 0])
+        np.multiply(ca, ta, out=r00)
         np.multiply(sa, skl, out=tmp)
-        np.subtract(o[:, 0, 0], tmp, out=o[:, 0, 0])
-        np.multiply(ca, sp, out=o[:, 0, 1])
-        np.multiply(ca, tb, out=o[:, 0, 2])
+        np.subtract(r00, tmp, out=r00)
+        np.multiply(ca, sp, out=r01)
+        np.multiply(ca, tb, out=r02)
         np.multiply(sa, ckl, out=tmp)
-        np.add(o[:, 0, 2], tmp, out=o[:, 0, 2])
-        np.multiply(ckl, sp, out=o[:, 1, 0])
-        np.negative(cp, out=o[:, 1, 1])
-        np.multiply(skl, sp, out=o[:, 1, 2])
-        np.multiply(sa, ta, out=o[:, 2, 0])
+        np.add(r02, tmp, out=r02)
+        np.multiply(ckl, sp, out=r10)
+        np.negative(cp, out=r11)
+        np.multiply(skl, sp, out=r12)
+        np.multiply(sa, ta, out=r20)
         np.multiply(ca, skl, out=tmp)
-        np.add(o[:, 2, 0], tmp, out=o[:, 2, 0])
-        np.multiply(sa, sp, out=o[:, 2, 1])
-        np.multiply(sa, tb, out=o[:, 2, 2])
+        np.add(r20, tmp, out=r20)
+        np.multiply(sa, sp, out=r21)
+        np.multiply(sa, tb, out=r22)
         np.multiply(ca, ckl, out=tmp)
-        np.subtract(o[:, 2, 2], tmp, out=o[:, 2, 2])
-        # translation: tx = u cφ (reuse ta), tz = −(w + s + β) (reuse tb)
+        np.subtract(r22, tmp, out=r22)
+        # translation: u cφ (reuse ta), −(w + s + β) (reuse tb)
         np.multiply(u, cp, out=ta)
         np.add(w, b_, out=tb)
         np.add(tb, s, out=tb)
         np.negative(tb, out=tb)
-        np.multiply(ca, ta, out=o[:, 0, 3])
+        np.multiply(ca, ta, out=tx)
         np.multiply(sa, tb, out=tmp)
-        np.subtract(o[:, 0, 3], tmp, out=o[:, 0, 3])
-        np.multiply(u, sp, out=o[:, 1, 3])
-        np.multiply(sa, ta, out=o[:, 2, 3])
+        np.subtract(tx, tmp, out=tx)
+        np.multiply(u, sp, out=ty)
+        np.multiply(sa, ta, out=tz)
         np.multiply(ca, tb, out=tmp)
-        np.add(o[:, 2, 3], tmp, out=o[:, 2, 3])
+        np.add(tz, tmp, out=tz)
         if hx:
-            o[:, 0, 3] += hx
+            np.add(tx, hx, out=tx)
         if hy:
-            o[:, 1, 3] += hy
+            np.add(ty, hy, out=ty)
         if hz:
-            o[:, 2, 3] -= hz
+            np.subtract(tz, hz, out=tz)
+        np.copyto(flat_out[i0:i1, :12], block.T)
     return out
 
 
