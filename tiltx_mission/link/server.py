@@ -101,12 +101,14 @@ class LinkServer:
     :mod:`tiltx_mission.link.auth`). ``on_command`` is awaited for every command of an operator
     and must return the reply (it should decide quickly; long work belongs in the supervisor's
     own tasks). ``ssl_context`` (:func:`tiltx_mission.link.auth.server_tls_context`) makes it
-    ``wss://``, so that the token and the traffic cannot be read on the network. ``on_event`` receives the link's own events (clients connecting and leaving,
-    refused attempts, refused commands, bad messages) as :class:`~tiltx_mission.messages.Event`
-    with ``source="link"``, timed by ``clock`` (the supervisor's clock; default: seconds since
-    the server was made) — write them to the flight log and publish them if wanted; they are
-    also logged with :mod:`logging`. ``rate_clock`` times the limit on reports of refused
-    attempts (tests inject one).
+    ``wss://``, so that the token and the traffic cannot be read on the network.
+
+    ``on_event`` receives the link's own events (clients connecting and leaving, refused
+    attempts, refused commands, bad messages, slow or stalled clients) as
+    :class:`~tiltx_mission.messages.Event` with ``source="link"``, timed by ``clock`` (the
+    supervisor's clock; default: seconds since the server was made) — write them to the flight
+    log and publish them if wanted; they are also logged with :mod:`logging`. ``rate_clock``
+    times the limit on reports of refused attempts (tests inject one).
     """
 
     def __init__(
