@@ -340,3 +340,57 @@ async def test_half_speed_takes_longer(rig) -> None:
     dur_slow = slow[-1].move_t_s - slow[0].move_t_s
     dur_fast = fast[-1].move_t_s - fast[0].move_t_s
     assert dur_slow > 1.5 * dur_fast
+
+
+async def test_every_streamed_goal_is_checked_against_the_limits(rig, monkeypatch) -> None:
+    # The plan is checked before the move; this checks the second gate, on every tick: tighten the
+    # tilt limit while a move runs and no goal beyond it may reach the bus.
+    ctl = rig.ctl
+    model = rig.model
+    real = model.limit_violations
+    cap = math.radians(20)
+
+    def tighter(tilt, ext, kappa, phi):
+        out = list(real(tilt, ext, kappa, phi))
+        if float(np.max(tilt)) > cap:
+            out.append(f"tilt above the test cap {math.degrees(cap):.0f} deg")
+        return out
+
+    task = asyncio.create_task(ctl.tilt(math.radians(40)))
+    await rig.ctl.wait_ticks(2)
+    monkeypatch.setattr(model, "limit_violations", tighter)
+    with pytest.raises(ManipulatorFault, match="test cap"):
+        await asyncio.wait_for(task, TIMEOUT)
+    tilt_goal = np.array([r.goals_rad[3] for r in rig.rec.records])
+    assert np.max(tilt_goal) <= _expected_bus_goals(rig, (cap, 0, 0, 0))[3] + 1e-9
+    assert ctl.status == MoveStatus.fault and "would leave the limits" in ctl.fault
+
+
+async def test_pause_before_the_first_tick_holds(rig) -> None:
+    ctl = rig.ctl
+    task = asyncio.create_task(ctl.extend(0.02))
+    await asyncio.sleep(0)
+    assert ctl.pause()
+    await ctl.wait_ticks(5)
+    assert ctl.commanded.extension_m == 0.0 and ctl.status == MoveStatus.paused
+    ctl.resume()
+    await asyncio.wait_for(task, TIMEOUT)
+    assert ctl.commanded.extension_m == pytest.approx(0.02)
+
+
+async def test_deactivate_cancels_the_move_and_stops_streaming(rig) -> None:
+    ctl = rig.ctl
+    task = asyncio.create_task(ctl.tilt(math.radians(40)))
+    await ctl.wait_ticks(3)
+    await ctl.deactivate()
+    with pytest.raises(MoveCancelled):
+        await task
+    n = len(rig.rec.records)
+    assert ctl.status == MoveStatus.disabled
+    # no more traffic after deactivation: let ten tick periods of emulator time pass
+    packets = rig.emulator.stats["packets"]
+    t_end = rig.emulator.clock.now() + 10 * ctl.period_s
+    await wait_for(lambda: rig.emulator.clock.now() > t_end)
+    assert len(rig.rec.records) == n
+    assert rig.emulator.stats["packets"] == packets
+    assert not any(rig.emulator.servo(i).torque for i in rig.profile.servos.ids)

@@ -804,8 +804,7 @@ class ManipulatorController:
             n = max(20, math.ceil(traj.duration / self.period_s))
             ss = np.linspace(0.0, 1.0, n + 1)
             if isinstance(seg.path, SampledPath):
-                grid = seg.path.grid_q
-                qs = np.vstack([grid, np.array([seg.path.at(float(s)) for s in ss[1 : -1 : max(1, n // 50)]])])
+                qs = seg.path.grid_q  # exact path points (IK solutions); each tick is checked again
             elif isinstance(seg.path, LinePath):
                 qs = seg.path.start[None, :] + ss[:, None] * seg.path.delta[None, :]
                 qs[-1] = seg.path.goal
