@@ -233,3 +233,17 @@ async def test_bad_url_is_a_user_error(url: str) -> None:
     with pytest.raises(UserError) as ei:
         await Vehicle.connect(url, timeout_s=1.0)
     assert url in str(ei.value) and "\n" not in str(ei.value)
+
+
+async def test_motor_test_on_the_bench(rig: Rig) -> None:
+    v = rig.vehicle
+    await v.wait_ready(timeout_s=20.0)
+    await v.motor_test(0.3, 5.0)
+    if rig.sim is not None:
+        assert rig.sim.motor_test_throttle == dict.fromkeys((1, 2, 3, 4), pytest.approx(0.3))
+    await v.motor_test(0.0, 1.0)  # stop
+    await v.arm()
+    with pytest.raises(VehicleCommandDenied) as ei:
+        await v.motor_test(0.3, 5.0)  # PX4 refuses a motor test when armed
+    assert ei.value.result == "DENIED" and ei.value.command == "motor_test"
+    await v.disarm()

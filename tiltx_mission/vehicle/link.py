@@ -1,8 +1,9 @@
 """The vehicle link: PX4 through MAVSDK 4's in-process core.
 
 One small interface for the supervisor (:class:`Vehicle`): connect, wait until ready, arm,
-take off, go to a local NED position, hold, land, return to launch, disarm — every call with a
-timeout and a typed error (:mod:`.errors`) that carries PX4's answer — plus a telemetry state
+take off, go to a local NED position, hold, land, return to launch, disarm, and on the bench a PX4
+motor test — every call with a timeout and a typed error (:mod:`.errors`) that carries PX4's
+answer — plus a telemetry state
 (:attr:`Vehicle.state`, a :class:`~tiltx_mission.messages.VehicleState`) and events.
 
 Conventions
@@ -50,10 +51,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -132,6 +134,7 @@ class Vehicle:
         self._system: Any = None
         self._telemetry: Any = None
         self._action: Any = None
+        self._direct: Any = None
         self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
         self._expect: _Expect | None = None
@@ -162,6 +165,7 @@ class Vehicle:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
         from mavsdk.plugins.action import Action
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
 
         url = check_url(url)
         self = cls(url, clock=clock or ScaledClock(1.0), mode_window_s=mode_window_s, event_queue_size=event_queue_size)
@@ -191,6 +195,7 @@ class Vehicle:
             # Plugins right after discovery (one created late was seen to report stale state).
             self._telemetry = TelemetryAsync(system)
             self._action = Action(system._system)
+            self._direct = MavlinkDirect(system._system)
             self.system_id = await system.get_system_id()
         except BaseException:
             await self._destroy()
@@ -584,6 +589,92 @@ class Vehicle:
         await self._mode_call(
             "goto_ned", CHAIN_HOLD, lambda cb: self._action.goto_location_async(lat, lon, alt, yaw_deg, cb), timeout_s
         )
+
+    async def command_long(self, name: str, command: int, params: Sequence[float], timeout_s: float = 10.0) -> None:
+        """Send a MAVLink COMMAND_LONG that MAVSDK has no plugin call for (MAVSDK retries it and
+        waits for the final COMMAND_ACK); a refusal raises :class:`VehicleCommandDenied` with
+        PX4's MAV_RESULT name."""
+        if self._closed or self._direct is None:
+            raise VehicleLinkError(f"{name}: the vehicle link is closed", command=name, result="CLOSED")
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectResult, MavlinkMessage
+
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        fields: dict[str, Any] = {
+            "target_system": self.system_id,
+            "target_component": 1,
+            "command": int(command),
+            "confirmation": 0,
+        }
+        fields.update({f"param{i + 1}": p[i] for i in range(7)})
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, self.system_id, 1, json.dumps(fields))
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[Any] = loop.create_future()
+
+        def deliver(value: Any) -> None:
+            if not fut.done():
+                fut.set_result(value)
+
+        def callback(result: Any, ack: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(deliver, (result, ack.fields_json))
+
+        t_sent = time.monotonic()
+        self._direct.send_command_async(msg, callback)
+        try:
+            result, ack_json = await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise VehicleTimeout(
+                f"{name}: no answer from the vehicle within {timeout_s:g} s", command=name, result="TIMEOUT"
+            ) from None
+        if result == MavlinkDirectResult.TIMEOUT:
+            raise VehicleTimeout(
+                f"{name}: the vehicle did not acknowledge (MAVSDK: TIMEOUT after its retries)",
+                command=name,
+                result="TIMEOUT",
+            )
+        if result != MavlinkDirectResult.SUCCESS:
+            raise VehicleLinkError(
+                f"{name}: MAVSDK could not send it ({result.name})", command=name, result=result.name
+            )
+        try:
+            mav_result = int(json.loads(ack_json).get("result", -1))
+        except (ValueError, TypeError, AttributeError):
+            mav_result = -1
+        if mav_result == 0:
+            return
+        rname = MAV_RESULT_NAMES.get(mav_result, f"MAV_RESULT {mav_result}")
+        text = await self._status_since(t_sent - 0.05, wait_s=0.3)
+        raise VehicleCommandDenied(
+            f"{name} refused by the vehicle ({rname})" + (f": {text}" if text else ""), command=name, result=rname
+        )
+
+    async def motor_test(
+        self, throttle: float, duration_s: float, motor_count: int = 4, timeout_s: float = 10.0
+    ) -> None:
+        """Bench only: spin every motor at ``throttle`` (0..1; 0 stops) for ``duration_s`` with
+        PX4's MAV_CMD_DO_MOTOR_TEST (one command per motor, throttle in percent). PX4 accepts it
+        only disarmed and with COM_MOT_TEST_EN = 1, and stops the motors after the duration
+        (some PX4 versions cap it; repeat the call to keep spinning)."""
+        if not (math.isfinite(throttle) and 0.0 <= throttle <= 1.0):
+            raise ValueError(f"motor_test: throttle must be 0..1, got {throttle!r}")
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise ValueError(f"motor_test: duration_s must be positive, got {duration_s!r}")
+        for motor in range(1, motor_count + 1):
+            await self.command_long(
+                "motor_test", MAV_CMD_DO_MOTOR_TEST, (motor, 0, throttle * 100.0, duration_s, 0, 0, 0), timeout_s
+            )
+
+
+MAV_CMD_DO_MOTOR_TEST = 209
+MAV_RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
 
 
 def _finite(x: float) -> float | None:

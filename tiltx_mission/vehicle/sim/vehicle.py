@@ -76,6 +76,7 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "NAV_ACC_RAD": (2.0, mav.MAV_PARAM_TYPE_REAL32),
     "COM_LOW_BAT_ACT": (3, mav.MAV_PARAM_TYPE_INT32),
     "SYS_AUTOSTART": (10040, mav.MAV_PARAM_TYPE_INT32),
+    "COM_MOT_TEST_EN": (1, mav.MAV_PARAM_TYPE_INT32),
 }
 
 # Default stream rates, Hz of wall-clock time (PX4's "onboard" link is of this order).
@@ -200,6 +201,7 @@ class SimVehicle:
         self._status_texts: list[tuple[int, str]] = []
         self._scheduled: list[VehicleFault] = []
         self.received_commands: list[ReceivedCommand] = []
+        self._motor_test: dict[int, tuple[float, float]] = {}  # motor → (throttle, until sim time)
         self._t_boot_wall = time.monotonic()
         for f in faults:
             self.inject(f)
@@ -275,6 +277,13 @@ class SimVehicle:
     def battery_remaining(self) -> float:
         with self._lock:
             return self._battery
+
+    @property
+    def motor_test_throttle(self) -> dict[int, float]:
+        """Motors spinning in a PX4 motor test now: motor number (1-based) → throttle 0..1."""
+        with self._lock:
+            t = self.sim_time_s
+            return {m: thr for m, (thr, until) in self._motor_test.items() if t < until and thr > 0}
 
     def param(self, name: str) -> float:
         with self._lock:
@@ -698,6 +707,20 @@ class SimVehicle:
             self._target = [n, e, min(d, -0.5)]
             if math.isfinite(p[3]):
                 self._target_yaw = p[3]
+            return A
+        if cmd == mav.MAV_CMD_DO_MOTOR_TEST:
+            if self._armed:
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Motor test denied: vehicle armed")
+                return D
+            if self._p("COM_MOT_TEST_EN") != 1:
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Motor test denied: COM_MOT_TEST_EN disabled")
+                return D
+            if _int(p[1]) != mav.MOTOR_TEST_THROTTLE_PERCENT:
+                return mav.MAV_RESULT_UNSUPPORTED
+            motor = _int(p[0])
+            throttle = max(0.0, min(1.0, (p[2] if math.isfinite(p[2]) else 0.0) / 100.0))
+            duration = p[3] if math.isfinite(p[3]) and p[3] > 0 else 0.0
+            self._motor_test[motor] = (throttle, self.sim_time_s + duration)
             return A
         if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
             if math.isfinite(p[1]) and p[1] > 0:

@@ -1,0 +1,260 @@
+"""The simulated vehicle on the wire, seen by a raw pymavlink client (what MAVSDK relies on)."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+from conftest import free_port, next_system_id
+from pymavlink.dialects.v20 import common as mav
+
+from tiltx_mission.messages import FlightMode
+from tiltx_mission.vehicle.px4_modes import MODE_TO_PX4, decode_custom_mode
+from tiltx_mission.vehicle.sim import SimVehicle
+
+
+class Client:
+    """A ground station on a UDP port the vehicle sends to (what QGC / MAVSDK do)."""
+
+    def __init__(self, port: int | None = None, sysid: int = 245) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port or 0))
+        self.port = self.sock.getsockname()[1]
+        self.peer: tuple[str, int] | None = None
+        self.mav = mav.MAVLink(self, srcSystem=sysid, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.target = 1
+
+    def write(self, buf: bytes) -> None:
+        assert self.peer is not None, "nothing heard from the vehicle yet"
+        self.sock.sendto(buf, self.peer)
+
+    def messages(self, timeout_s: float) -> Iterator[Any]:
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            self.sock.settimeout(left)
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                return
+            self.peer = addr
+            yield from self.mav.parse_buffer(data) or []
+
+    def wait(self, kind: str, timeout_s: float = 5.0, where: Callable[[Any], bool] = lambda m: True) -> Any:
+        for m in self.messages(timeout_s):
+            if m.get_type() == kind and where(m):
+                return m
+        raise AssertionError(f"no {kind} within {timeout_s} s")
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.mav.send(mav.MAVLink_command_long_message(self.target, 1, cmd, 0, *p))
+        return int(self.wait("COMMAND_ACK", timeout_s, lambda m: m.command == cmd).result)
+
+    def mode(self, timeout_s: float = 5.0) -> FlightMode:
+        return decode_custom_mode(self.wait("HEARTBEAT", timeout_s).custom_mode)
+
+    def wait_mode(self, mode: FlightMode, timeout_s: float = 10.0) -> None:
+        self.wait("HEARTBEAT", timeout_s, lambda m: decode_custom_mode(m.custom_mode) == mode)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def pair() -> Iterator[tuple[SimVehicle, Client]]:
+    client = Client()
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{client.port}"],
+        system_id=next_system_id(),
+        time_scale=8.0,
+        params={"COM_DISARM_PRFLT": 60.0},
+    )
+    client.target = sim.system_id
+    sim.start()
+    try:
+        client.wait("HEARTBEAT")
+        yield sim, client
+    finally:
+        sim.stop()
+        client.close()
+
+
+def set_mode(c: Client, mode: FlightMode) -> int:
+    main, sub = MODE_TO_PX4[mode]
+    return c.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+
+def test_heartbeat_is_px4_like(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    hb = c.wait("HEARTBEAT")
+    assert hb.get_srcSystem() == sim.system_id and hb.get_srcComponent() == 1
+    assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.type == mav.MAV_TYPE_QUADROTOR
+    assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert decode_custom_mode(hb.custom_mode) == FlightMode.hold
+    seen = {m.get_type() for m in c.messages(1.5)}
+    for kind in (
+        "SYS_STATUS",
+        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "ATTITUDE_QUATERNION",
+        "EXTENDED_SYS_STATE",
+        "BATTERY_STATUS",
+        "GPS_RAW_INT",
+    ):
+        assert kind in seen, seen
+    st = c.wait("SYS_STATUS")
+    assert st.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_GPS
+    assert st.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+
+
+def test_acks_are_idempotent_and_unknown_commands_unsupported(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED  # a retry
+    assert sim.armed
+    c.wait("HEARTBEAT", where=lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
+    assert not sim.armed
+    assert c.command(mav.MAV_CMD_DO_SET_CAM_TRIGG_DIST, 1) == mav.MAV_RESULT_UNSUPPORTED
+
+
+def test_params_are_echoed_and_readable(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    c.mav.send(mav.MAVLink_param_set_message(sim.system_id, 1, b"MIS_TAKEOFF_ALT", 4.5, mav.MAV_PARAM_TYPE_REAL32))
+    pv = c.wait("PARAM_VALUE", where=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+    assert pv.param_value == pytest.approx(4.5) and sim.param("MIS_TAKEOFF_ALT") == pytest.approx(4.5)
+    c.mav.send(mav.MAVLink_param_request_read_message(sim.system_id, 1, b"RTL_RETURN_ALT", -1))
+    pv = c.wait("PARAM_VALUE", where=lambda m: m.param_id == "RTL_RETURN_ALT")
+    assert pv.param_value == pytest.approx(30.0) and pv.param_count == len(sim.params)
+
+
+def test_requested_messages_and_message_intervals(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    assert c.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mav.MAV_RESULT_ACCEPTED
+    av = c.wait("AUTOPILOT_VERSION")
+    assert (
+        av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        and av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    )
+    assert c.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION) == mav.MAV_RESULT_ACCEPTED
+    home = c.wait("HOME_POSITION")
+    assert home.latitude == round(sim.home[0] * 1e7) and home.altitude == round(sim.home[2] * 1000)
+    # Switch GLOBAL_POSITION_INT off: none within a second after the ack.
+    assert (
+        c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1)
+        == mav.MAV_RESULT_ACCEPTED
+    )
+    kinds = [m.get_type() for m in c.messages(1.0)]
+    assert "GLOBAL_POSITION_INT" not in kinds and "LOCAL_POSITION_NED" in kinds
+    # And fast again: 50 ms.
+    assert (
+        c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 50_000)
+        == mav.MAV_RESULT_ACCEPTED
+    )
+    kinds = [m.get_type() for m in c.messages(1.0)]
+    assert kinds.count("GLOBAL_POSITION_INT") >= 10
+    assert c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == mav.MAV_RESULT_UNSUPPORTED
+
+
+def _take_off(sim: SimVehicle, c: Client, alt_m: float = 2.5) -> None:
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    nan = math.nan
+    assert c.command(mav.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan) == mav.MAV_RESULT_ACCEPTED
+    c.wait_mode(FlightMode.hold)
+    assert sim.in_air and abs(sim.position_ned_m[2] + alt_m) < 0.3
+
+
+def test_offboard_needs_setpoints_and_falls_back_to_hold(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    _take_off(sim, c)
+    assert set_mode(c, FlightMode.offboard) == mav.MAV_RESULT_DENIED  # no setpoint yet
+    mask = 0b0000_1001_1111_1000  # position + yaw (velocity, acceleration, yaw rate ignored)
+
+    def setpoint() -> None:
+        c.mav.send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, sim.system_id, 1, mav.MAV_FRAME_LOCAL_NED, mask, 2.0, 1.0, -3.0, 0, 0, 0, 0, 0, 0, 0.5, 0
+            )
+        )
+
+    setpoint()
+    assert set_mode(c, FlightMode.offboard) == mav.MAV_RESULT_ACCEPTED
+    deadline = time.monotonic() + 10.0
+    while math.dist(sim.position_ned_m, (2.0, 1.0, -3.0)) > 0.2:  # stream setpoints at ~20 Hz
+        assert time.monotonic() < deadline, sim.position_ned_m
+        setpoint()
+        for _ in c.messages(0.05):
+            pass
+    assert sim.mode == FlightMode.offboard
+    # The setpoints stop: PX4 falls back to Hold after COM_OF_LOSS_T.
+    c.wait_mode(FlightMode.hold, timeout_s=5.0)
+    assert c.wait("STATUSTEXT", where=lambda m: "offboard" in m.text.lower())
+
+
+def test_disarm_refused_in_the_air_and_land_auto_disarms(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    _take_off(sim, c)
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_DENIED
+    assert sim.armed
+    assert c.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan) == mav.MAV_RESULT_ACCEPTED
+    c.wait_mode(FlightMode.land)
+    c.wait("HEARTBEAT", 20.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert not sim.in_air and sim.position_ned_m[2] == 0.0
+
+
+def test_armed_without_takeoff_auto_disarms() -> None:
+    client = Client()
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{client.port}"],
+        system_id=next_system_id(),
+        time_scale=8.0,
+        params={"COM_DISARM_PRFLT": 4.0},
+    )
+    client.target = sim.system_id
+    with sim:
+        client.wait("HEARTBEAT")
+        assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        client.wait("HEARTBEAT", 10.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert client.wait("STATUSTEXT", where=lambda m: "no takeoff" in m.text.lower())
+    client.close()
+
+
+def test_udpin_link_and_two_outputs() -> None:
+    """A vehicle listening (udpin, like PX4's GCS port) and sending to a second GCS at once."""
+    listen_port = free_port()
+    gcs2 = Client()
+    sim = SimVehicle(
+        [f"udpin://127.0.0.1:{listen_port}", f"udpout://127.0.0.1:{gcs2.port}"],
+        system_id=next_system_id(),
+        time_scale=8.0,
+    )
+    with sim:
+        gcs2.wait("HEARTBEAT")
+        gcs1 = Client()
+        gcs1.peer = ("127.0.0.1", listen_port)
+        gcs1.target = sim.system_id
+        gcs1.mav.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        assert gcs1.wait("HEARTBEAT").get_srcSystem() == sim.system_id  # answers whoever spoke
+        assert gcs1.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        # Both ground stations see it armed.
+        gcs2.wait("HEARTBEAT", where=lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        gcs1.close()
+    gcs2.close()
+
+
+def test_scheduled_faults_and_motor_test(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    sim.inject(f"battery:0.5@{sim.sim_time_s + 2.0}")
+    c.wait("BATTERY_STATUS", 5.0, lambda m: m.battery_remaining == 50)
+    assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 1, mav.MOTOR_TEST_THROTTLE_PERCENT, 30, 5) == mav.MAV_RESULT_ACCEPTED
+    assert sim.motor_test_throttle == {1: pytest.approx(0.3)}
+    assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 2, mav.MOTOR_TEST_THROTTLE_PWM, 1500, 5) == mav.MAV_RESULT_UNSUPPORTED
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 1, mav.MOTOR_TEST_THROTTLE_PERCENT, 30, 5) == mav.MAV_RESULT_DENIED
