@@ -100,6 +100,22 @@ class ArmModel:
         """T_HE, (..., 4, 4): pose of {E} in the hinge frame {H}."""
         return self._poses((0.0, 0.0, 0.0), tilt_rad, extension_m, kappa_per_m, phi_rad)
 
+    def disc_pose_u(self, tilt: ArrayLike, ext: ArrayLike, kappa: ArrayLike, phi: ArrayLike) -> F64:
+        """Pose of the tip *disc* in {U}, (..., 4, 4): T_UE · R_z(φ).
+
+        The paper's {E} turns about the backbone with φ even when the section is straight
+        (R_TE(κ = 0) = diag(1, −1, −1) · R_z(−φ)); the disc at the tip does not. Its frame is
+        R_TE · R_z(φ) = R_z(φ) R_y(−κℓ) R_z(−φ) · diag(1, −1, −1) (the twist-free constant-curvature
+        frame): the same position, z the same tangent, x and y independent of φ at κ = 0. Use it
+        to compare with a measured tip orientation (motion capture)."""
+        a, b, k, p = _f64(tilt, ext, kappa, phi)
+        t = self.fk(a, b, k, p)
+        c, s = np.cos(p)[..., None], np.sin(p)[..., None]
+        x, y = t[..., :3, 0].copy(), t[..., :3, 1].copy()
+        t[..., :3, 0] = c * x + s * y
+        t[..., :3, 1] = -s * x + c * y
+        return t
+
     def tip_position_u(self, tilt: ArrayLike, ext: ArrayLike, kappa: ArrayLike, phi: ArrayLike) -> F64:
         """Tip position in {U}, (..., 3)."""
         a, b, k, p = _f64(tilt, ext, kappa, phi)

@@ -159,3 +159,19 @@ def test_quaternion_round_trip() -> None:
     q = quaternion_from_matrix(t[:, :3, :3])
     assert np.all(q[:, 0] >= 0)
     np.testing.assert_allclose(matrix_from_quaternion(q), t[:, :3, :3], atol=1e-12)
+
+
+def test_disc_pose_does_not_twist_with_phi() -> None:
+    from tiltx_mission.kinematics.frames import rot_z
+
+    straight = [M.disc_pose_u(0.4, 0.02, 0.0, p) for p in (0.0, 1.0, 2.5, -2.0)]
+    for t in straight[1:]:
+        np.testing.assert_allclose(t, straight[0], atol=1e-15)
+    a, b, k, p = 0.4, 0.02, 5.0, 0.8
+    d, e = M.disc_pose_u(a, b, k, p), M.fk(a, b, k, p)
+    np.testing.assert_allclose(d[:3, 2:], e[:3, 2:], atol=1e-15)  # same tangent and position
+    r_te = rot_y(-a).T @ d[:3, :3]  # back to {T} (aligned with {B})
+    f = np.diag([1.0, -1.0, -1.0])
+    np.testing.assert_allclose(r_te, rot_z(p) @ rot_y(-k * L) @ rot_z(-p) @ f, atol=1e-14)
+    # continuous across κ = 0 whatever φ (the paper's {E} is not)
+    np.testing.assert_allclose(M.disc_pose_u(a, b, 1e-9, 2.0), M.disc_pose_u(a, b, -1e-9, 0.3), atol=1e-9)
