@@ -292,8 +292,11 @@ class InverseSolver:
         n_start = 4
         best_cfg = np.zeros((p.shape[0], 4))
         best_d = np.full(p.shape[0], np.inf)
-        d2 = ((p[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
-        order = np.argsort(d2, axis=1)[:, :n_start]
+        order = np.empty((p.shape[0], n_start), dtype=np.intp)
+        for i0 in range(0, p.shape[0], 512):  # bounded memory: 512 × seeds distances at a time
+            d2 = ((p[i0 : i0 + 512, None, :] - pts[None, :, :]) ** 2).sum(-1)
+            part = np.argpartition(d2, n_start, axis=1)[:, :n_start]
+            order[i0 : i0 + 512] = np.take_along_axis(part, np.argsort(np.take_along_axis(d2, part, 1), 1), 1)
         for j in range(order.shape[1]):
             cfg = self._lm(p, seeds[order[:, j]].copy(), tilt is None, extension is None)
             d = np.linalg.norm(self.tip_h(*cfg.T) - p, axis=-1)
@@ -344,6 +347,8 @@ class InverseSolver:
             rn = self._tip_v(vn) - p
             cn = (rn * rn).sum(-1)
             ok = cn < cost
+            if not np.any(ok) and np.all(lam > 1e8):
+                break
             v = np.where(ok[:, None], vn, v)
             res = np.where(ok[:, None], rn, res)
             cost = np.where(ok, cn, cost)
