@@ -185,6 +185,7 @@ class DynamixelBus(ServoBus):
         read_mode: Literal["sync", "fast"] = "sync",
         retries: int = 2,
         scan_timeout_ms: float | None = None,
+        port_class: type[sdk.PortHandler] | None = None,
     ) -> None:
         self.port_name = port
         self.servos = servos
@@ -196,10 +197,11 @@ class DynamixelBus(ServoBus):
         self._latency_arg = latency_timer_ms
         self.latency_timer_ms: float = 16.0
         self._scan_timeout_ms = scan_timeout_ms
+        self._port_class = port_class  # None: SelectPortHandler; the benchmark compares the stock one
         self.offset_ticks: dict[int, int] = {i: 0 for i in self.ids}
         self.stats: dict[str, int] = {"transactions": 0, "retries": 0, "timeouts": 0, "corrupt": 0, "watchdog_rearm": 0}
         self._owner: _Owner | None = None
-        self._port: SelectPortHandler | None = None
+        self._port: Any = None  # SelectPortHandler (or the stock PortHandler for comparison)
         self._ph = sdk.PacketHandler(2.0)
         self._goal_writer: sdk.GroupSyncWrite | None = None
         self._last_tx = 0.0
@@ -226,7 +228,7 @@ class DynamixelBus(ServoBus):
         return f"servo {dxl_id} ({r})" if r else f"servo {dxl_id}"
 
     @property
-    def port_handler(self) -> SelectPortHandler:
+    def port_handler(self) -> Any:
         if self._port is None:
             raise BusError(f"bus on {self.port_name} is not open")
         return self._port
@@ -248,7 +250,10 @@ class DynamixelBus(ServoBus):
         if lat is None:
             lat = read_latency_timer_ms(self.port_name)
         self.latency_timer_ms = float(lat if lat is not None else sdk_port_handler.LATENCY_TIMER)
-        port = SelectPortHandler(self.port_name, self.latency_timer_ms)
+        if self._port_class is None or self._port_class is SelectPortHandler:
+            port = SelectPortHandler(self.port_name, self.latency_timer_ms)
+        else:
+            port = self._port_class(self.port_name)
         port.extra_timeout_ms = len(self.ids) * 0.5  # up to 500 µs return delay per status packet
         port.baudrate = self.baud
         try:

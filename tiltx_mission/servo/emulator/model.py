@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 
 from tiltx_mission.servo import control_table as ct
 from tiltx_mission.servo import protocol as p
@@ -42,6 +43,15 @@ LOW_VOLTAGE_V = 3.2
 VOLTAGE_DROOP_V_PER_A = 0.15
 STALL_CURRENT_RISE_A_S = 1.5
 OVERLOAD_AFTER_S = 1.0  # at the current cap this long → overload
+
+
+_UFMT = {1: "<B", 2: "<H", 4: "<I"}
+_SFMT = {1: "<b", 2: "<h", 4: "<i"}
+# name -> (address, unsigned format, read format, mask)
+_FMT = {
+    it.name: (it.address, _UFMT[it.size], (_SFMT if it.signed else _UFMT)[it.size], (1 << (8 * it.size)) - 1)
+    for it in ct.ITEMS
+}
 
 
 class VirtualServo:
@@ -71,19 +81,22 @@ class VirtualServo:
         self.booting_until = 0.0
         self.watchdog_tripped = False
         self.registered: tuple[int, bytes] | None = None
+        self.dirty = False
         self.sync_output()
 
     # ---- control table access -------------------------------------------------------------
     def _put(self, it: ct.Item, value: int) -> None:
-        self.table[it.address : it.address + it.size] = ct.to_unsigned(value, it.size).to_bytes(it.size, "little")
+        addr, ufmt, _, mask = _FMT[it.name]
+        struct.pack_into(ufmt, self.table, addr, value & mask)
 
     def get(self, name: str) -> int:
-        it = ct.BY_NAME[name]
-        raw = int.from_bytes(self.table[it.address : it.address + it.size], "little")
-        return ct.to_signed(raw, it.size) if it.signed else raw
+        addr, _, fmt, _ = _FMT[name]
+        value: int = struct.unpack_from(fmt, self.table, addr)[0]
+        return value
 
     def set(self, name: str, value: int) -> None:
-        self._put(ct.BY_NAME[name], value)
+        addr, ufmt, _, mask = _FMT[name]
+        struct.pack_into(ufmt, self.table, addr, value & mask)
 
     @property
     def id(self) -> int:
@@ -107,7 +120,8 @@ class VirtualServo:
     def read(self, address: int, length: int) -> tuple[int, bytes]:
         if length < 1 or address < 0 or address + length > ct.TABLE_SIZE:
             return p.ERR_ACCESS, b""
-        self.sync_output()
+        if self.dirty:
+            self.sync_output()
         return p.ERR_NONE, bytes(self.table[address : address + length])
 
     def check_write(self, address: int, data: bytes) -> int:
@@ -165,6 +179,7 @@ class VirtualServo:
             value = ct.to_signed(raw, it.size) if it.signed else raw
             self._apply(it, value)
             a += it.size
+        self.dirty = True  # outputs (moving status, present position with a new offset) follow lazily
         return p.ERR_NONE
 
     def _apply(self, it: ct.Item, value: int) -> None:
@@ -336,6 +351,7 @@ class VirtualServo:
 
     def sync_output(self) -> None:
         """Write the physics state into the read-only registers."""
+        self.dirty = False
         offset = self.get("homing_offset")
         self.set("present_position", round(self.pos) + offset)
         self.set("position_trajectory", round(self.pos) + offset)

@@ -41,6 +41,7 @@ from tiltx_mission.servo.emulator.model import AMBIENT_C, VirtualServo
 
 log = logging.getLogger(__name__)
 
+_READS = frozenset((p.INST_READ, p.INST_SYNC_READ, p.INST_FAST_SYNC_READ, p.INST_BULK_READ, p.INST_FAST_BULK_READ))
 REBOOT_TIME_S = 0.02  # wall time a rebooting servo stays off the bus
 TICK_S = 0.005  # physics / watchdog integration when the bus is idle
 
@@ -92,6 +93,7 @@ class Emulator:
         self._wire_free = 0.0
         self._t_epoch = time.monotonic()
         self._t_sim = 0.0
+        self._t_integrated_wall = 0.0
         self.port = ""
         self.stats: collections.Counter[str] = collections.Counter()
         self.watchdog_trips: collections.Counter[int] = collections.Counter()
@@ -226,6 +228,7 @@ class Emulator:
 
     # ---- the I/O thread ---------------------------------------------------------------------
     def _run(self) -> None:
+        _tight_timer_slack()
         try:
             while self._running:
                 now = time.monotonic()
@@ -245,9 +248,10 @@ class Emulator:
                         data = b""
                 now = time.monotonic()
                 with self._changed:
-                    self._integrate(now)
                     if data:
                         self._receive(data, now)
+                    if now - self._t_integrated_wall >= TICK_S:
+                        self._integrate(now)
                     self._changed.notify_all()
                 self._flush(time.monotonic())
         except Exception:  # pragma: no cover - a bug; keep it visible
@@ -255,6 +259,7 @@ class Emulator:
             raise
 
     def _integrate(self, now_wall: float) -> None:
+        self._t_integrated_wall = now_wall
         t = self.clock.now()
         dt = t - self._t_sim
         self._t_sim = t
@@ -289,6 +294,8 @@ class Emulator:
         tb = timing.byte_time_s(line or self.baud)
         for pkt in packets:
             self.stats["packets"] += 1
+            if pkt.instruction in _READS and now - self._t_integrated_wall > 0.0005:
+                self._integrate(now)  # fresh state for the reply; writes wait for the next tick
             start = max(now, self._wire_free) if self.wire_model else now
             t = start + len(pkt.raw) * tb
             replies = self._handle(pkt, line, now)
@@ -568,3 +575,15 @@ def _termios_speed(baud: int) -> int:
         if b == baud:
             return code
     raise ValueError(f"no termios constant for {baud} baud")
+
+
+def _tight_timer_slack() -> None:
+    """Linux rounds a thread's timer wake-ups up by its timer slack (50 µs by default); the wire
+    model wants replies on time, so ask for 1 µs for this thread (best effort)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, ns
+    except (OSError, AttributeError):
+        pass
