@@ -394,3 +394,41 @@ async def test_deactivate_cancels_the_move_and_stops_streaming(rig) -> None:
     assert len(rig.rec.records) == n
     assert rig.emulator.stats["packets"] == packets
     assert not any(rig.emulator.servo(i).torque for i in rig.profile.servos.ids)
+
+
+async def test_tendon_load_follows_the_bend(rig) -> None:
+    from tiltx_mission.manipulator.sim import TendonLoad
+
+    load = TendonLoad(rig.emulator, rig.profile)
+    load.attach(rig.ctl)
+    await rig.ctl.bend(4.0, 0.0)  # bend towards cable 1: it carries the load
+    await rig.ctl.wait_ticks(5)
+    st = rig.ctl.state()
+    cur = [abs(s.current_a) for s in st.servos[:3]]
+    assert rig.emulator.servo(1).load_a > 0.2
+    assert rig.emulator.servo(2).load_a == pytest.approx(0.02)
+    assert cur[0] > cur[1] + 0.1 and cur[0] > cur[2] + 0.1
+
+
+async def test_activate_refuses_motor_angles_that_are_not_a_configuration() -> None:
+    from conftest import streaming_profile
+
+    from tiltx_mission.clock import ScaledClock
+    from tiltx_mission.kinematics import ArmModel
+    from tiltx_mission.manipulator import ManipulatorController
+    from tiltx_mission.servo.sim import start_emulated_bus
+
+    profile = streaming_profile()
+    bus = start_emulated_bus(profile, time_scale=4.0, wire_model=False, configure=False)
+    ctl = ManipulatorController(bus, ArmModel(profile), profile, clock=ScaledClock(4.0), rate_hz=50.0)
+    try:
+        await ctl.configure()
+        s = bus.emulator.servo(2)
+        s.pos += 1000  # tendon 2 a quarter turn off: 9 mm of cable that no configuration explains
+        s.sync_output()
+        with pytest.raises(ManipulatorFault, match="not a configuration of the arm"):
+            await ctl.activate()
+        assert not ctl.active
+        assert not any(bus.emulator.servo(i).torque for i in profile.servos.ids)
+    finally:
+        await ctl.close()

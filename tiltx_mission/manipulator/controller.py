@@ -322,6 +322,16 @@ class ManipulatorController:
         self._cmd = cmd
         self._cmd_motors = self._config_to_motors(cmd)
         self._goals = self._to_bus(self._cmd_motors)
+        # five motors, four configuration variables: the present angles must be (close to) a
+        # configuration, or the first goal would pull the tendons — the zero offsets are wrong
+        mismatch = np.abs(self._cmd_motors - meas)
+        worst = int(np.argmax(mismatch))
+        if mismatch[worst] > self.tracking_limit_rad:
+            raise ManipulatorFault(
+                f"the present motor angles are not a configuration of the arm: servo {SERVO_ROLES[worst]} "
+                f"(id {self.ids[worst]}) is {math.degrees(mismatch[worst]):.1f}° off the actuator map of the "
+                "configuration read back (check the zero offsets, re-zero the tendons)"
+            )
         # write the adopted goal before torque goes on, so the servos do not jump to a stale goal
         await self.bus.write_goals(dict(zip(self.ids, self._goals.tolist(), strict=True)))
         await self.bus.set_torque(True)
