@@ -27,6 +27,7 @@ Curvature is searched in [0, min(κ_max, 2.3/ℓ)]: r(κℓ) rises monotonically
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -76,6 +77,8 @@ class IKSolution:
     error_m: F64
     reachable: NDArray[np.bool_]
     tip_u: F64
+    approach_error_rad: F64 | None = None
+    """Angle between the tip tangent and the requested approach direction (when one was given)."""
 
     def config(self) -> tuple[F64, F64, F64, F64]:
         return self.tilt_rad, self.extension_m, self.kappa_per_m, self.phi_rad
@@ -235,8 +238,90 @@ class InverseSolver:
             gamma = np.where(aim, 0.0, gamma)
         return self._pick_tilt(psi, gamma)
 
-    def solve_h(self, p: F64, tilt: float | None, extension: float | None) -> tuple[F64, F64, F64, F64]:
-        """Flat targets (N, 3) in {H} → flat (α, β, κ, φ), not yet checked."""
+    def _family(self, p: F64, theta: F64, sign: float) -> tuple[F64, F64, F64, NDArray[np.bool_]]:
+        """Both-free solutions at bend angles θ (N, K) for targets p (N, 3): (α, β, tangent in {H}
+        (N, K, 3), valid). ``sign`` +1 takes the tilt ψ − |γ|, −1 the tilt ψ + |γ|."""
+        b, L = self.b, self.b.length
+        x, y, z = (p[:, i : i + 1] for i in range(3))
+        big_r = np.sqrt(x * x + y * y + z * z)
+        psi = np.arctan2(x, -z)
+        f, sf = _f_s(theta)
+        r = L * f
+        c = np.sqrt(np.maximum(big_r * big_r - r * r, 0.0))
+        beta = c - b.s - L * sf
+        gamma = np.arctan2(np.sqrt(np.maximum(r * r - y * y, 0.0)), c)
+        alpha = psi - sign * gamma
+        tol = 1e-9
+        valid = (alpha >= b.tilt[0] - tol) & (alpha <= b.tilt[1] + tol)
+        valid &= (beta >= b.extension[0] - tol) & (beta <= b.extension[1] + tol) & (r * r >= y * y - 1e-18)
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        xb = ca * x + sa * z
+        phi = np.arctan2(y, xb)
+        st, ct = np.sin(theta), np.cos(theta)
+        tb = np.stack([st * np.cos(phi), st * np.sin(phi), -ct], axis=-1)
+        tan_h = np.stack([ca * tb[..., 0] - sa * tb[..., 2], tb[..., 1], sa * tb[..., 0] + ca * tb[..., 2]], axis=-1)
+        return alpha, beta, tan_h, valid
+
+    def _best_approach(self, p: F64, theta_lo: F64, approach: F64, samples: int = 33) -> tuple[F64, F64]:
+        """Among the both-free solutions (θ ≥ θ_lo) the one whose tip tangent is nearest the
+        approach direction (N, 3, unit): (θ, α). Grid over θ, then golden-section refinement."""
+        b, L = self.b, self.b.length
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        big_r = np.sqrt(x * x + y * y + z * z)
+        th_hi = _theta_for_distance(big_r, b.s + b.extension[1], L, self.theta_max)
+        th_hi = np.maximum(th_hi, theta_lo)
+        frac = np.linspace(0.0, 1.0, samples)
+        grid = theta_lo[:, None] + (th_hi - theta_lo)[:, None] * frac[None, :]
+        best_cost = np.full(p.shape[0], np.inf)
+        best_theta, best_sign = theta_lo.copy(), np.ones(p.shape[0])
+        step = (th_hi - theta_lo) / (samples - 1)
+        for sign in (1.0, -1.0):
+            _, _, tan_h, valid = self._family(p, grid, sign)
+            cost = np.where(valid, -(tan_h * approach[:, None, :]).sum(-1), np.inf)
+            j = np.argmin(cost, axis=1)
+            c = cost[np.arange(p.shape[0]), j]
+            better = c < best_cost
+            best_cost = np.where(better, c, best_cost)
+            best_theta = np.where(better, grid[np.arange(p.shape[0]), j], best_theta)
+            best_sign = np.where(better, sign, best_sign)
+        # golden-section search on [θ_j − step, θ_j + step] ∩ [θ_lo, θ_hi], same tilt branch
+        lo = np.maximum(best_theta - step, theta_lo)
+        hi = np.minimum(best_theta + step, th_hi)
+        g = (math.sqrt(5.0) - 1.0) / 2.0
+
+        def cost_at(t: F64) -> F64:
+            out = np.full(t.shape, np.inf)
+            for sign in (1.0, -1.0):
+                sel = best_sign == sign
+                if np.any(sel):
+                    _, _, tan_h, valid = self._family(p[sel], t[sel, None], sign)
+                    cc = -(tan_h[:, 0, :] * approach[sel]).sum(-1)
+                    out[sel] = np.where(valid[:, 0], cc, np.inf)
+            return out
+
+        for _ in range(30):
+            t1, t2 = hi - g * (hi - lo), lo + g * (hi - lo)
+            c1, c2 = cost_at(t1), cost_at(t2)
+            left = c1 <= c2
+            hi = np.where(left, t2, hi)
+            lo = np.where(left, lo, t1)
+        t_ref = 0.5 * (lo + hi)
+        c_ref = cost_at(t_ref)
+        theta = np.where(c_ref <= best_cost, t_ref, best_theta)
+        alpha = np.empty_like(theta)
+        for sign in (1.0, -1.0):
+            sel = best_sign == sign
+            if np.any(sel):
+                a, _, _, _ = self._family(p[sel], theta[sel, None], sign)
+                alpha[sel] = a[:, 0]
+        return theta, alpha
+
+    def solve_h(
+        self, p: F64, tilt: float | None, extension: float | None, approach: F64 | None = None
+    ) -> tuple[F64, F64, F64, F64]:
+        """Flat targets (N, 3) in {H} → flat (α, β, κ, φ), not yet checked. ``approach`` (N, 3)
+        unit vectors in {H} select, when tilt and extension are both free, the solution whose
+        tip tangent is nearest that direction instead of the least-bending one."""
         b, L = self.b, self.b.length
         n = p.shape[0]
         if tilt is not None:
@@ -260,9 +345,14 @@ class InverseSolver:
                 theta = _theta_for_distance(big_r, b.s + beta, L, self.theta_max)
             else:
                 theta, big_r, psi, aim = self._both_free(p)
+                if approach is not None:
+                    theta, alpha_a = self._best_approach(p, theta, approach)
                 f, s = _f_s(theta)
                 beta = np.sqrt(np.maximum(big_r * big_r - (L * f) ** 2, 0.0)) - b.s - L * s
-            alpha = self._tilt_from_theta(p, theta, big_r, psi, aim if extension is None else None)
+            if extension is None and approach is not None:
+                alpha = alpha_a
+            else:
+                alpha = self._tilt_from_theta(p, theta, big_r, psi, aim if extension is None else None)
             pb = self._rotate_to_b(p, alpha)
             xt, yt = pb[:, 0], pb[:, 1]
         phi = np.where(theta > 0, np.arctan2(yt, xt), 0.0)

@@ -195,6 +195,7 @@ class ArmModel:
         tilt_rad: float | None = None,
         extension_m: float | None = None,
         *,
+        approach: ArrayLike | None = None,
         raise_unreachable: bool = True,
     ) -> IKSolution:
         """Configuration(s) putting the tip at ``target`` ((..., 3) m, in {U} or {H}).
@@ -202,7 +203,13 @@ class ArmModel:
         ``tilt_rad`` / ``extension_m`` fix that variable; otherwise the least-bending policy
         (package docs) chooses it. Unreachable targets raise :class:`Unreachable` (nearest
         point and distance) unless ``raise_unreachable=False``, which returns the nearest
-        configurations with ``reachable`` False and ``error_m`` the distance."""
+        configurations with ``reachable`` False and ``error_m`` the distance.
+
+        ``approach`` ((3,) or (..., 3), in ``frame``): a preferred direction of the tip tangent.
+        With tilt and extension both free, of the one-parameter family of solutions the one whose
+        tangent is nearest this direction is taken (position stays exact; the direction is met
+        only as well as 4 DOF allow, see ``approach_error_rad``). With tilt or extension given
+        the solution is unique and the direction is only reported."""
         if frame not in ("U", "H"):
             raise UserError(f"frame must be 'U' or 'H', not {frame!r}")
         t = np.asarray(target, dtype=np.float64)
@@ -222,7 +229,14 @@ class ArmModel:
         flat = t.reshape(-1, 3)
         off = np.array([self.hinge_offset[0], self.hinge_offset[1], -self.hinge_offset[2]])
         p_h = flat - off if frame == "U" else flat
-        a, b, k, ph = self._ik.solve_h(p_h, tilt_rad, extension_m)
+        app = None
+        if approach is not None:
+            app = np.broadcast_to(np.asarray(approach, dtype=np.float64), t.shape).reshape(-1, 3)
+            norm = np.linalg.norm(app, axis=-1, keepdims=True)
+            if not np.all(np.isfinite(app)) or np.any(norm == 0):
+                raise UserError("approach must be a finite, non-zero direction")
+            app = app / norm
+        a, b, k, ph = self._ik.solve_h(p_h, tilt_rad, extension_m, app if tilt_rad is None else None)
         tip = self._tip_h(a, b, k, ph)
         err = np.linalg.norm(tip - p_h, axis=-1)
         ok = (err <= IK_TOLERANCE_M) & self.within_limits(a, b, k, ph)
@@ -235,6 +249,10 @@ class ArmModel:
             err = np.linalg.norm(tip - p_h, axis=-1)
             # the search also rescues targets the closed forms missed at a bound edge
             ok[bad] = (err[bad] <= IK_TOLERANCE_M) & self.within_limits(na, nb, nk, nph)
+        app_err = None
+        if app is not None:
+            tangent = self.fk_hinge(a, b, k, ph)[..., :3, 2]
+            app_err = np.arccos(np.clip((tangent * app).sum(-1), -1.0, 1.0)).reshape(shape)
         sol = IKSolution(
             tilt_rad=a.reshape(shape),
             extension_m=b.reshape(shape),
@@ -243,6 +261,7 @@ class ArmModel:
             error_m=err.reshape(shape),
             reachable=ok.reshape(shape),
             tip_u=(tip + off).reshape((*shape, 3)),
+            approach_error_rad=app_err,
         )
         if raise_unreachable and not np.all(ok):
             nearest = (tip + off if frame == "U" else tip).reshape((*shape, 3))

@@ -195,3 +195,37 @@ def test_extension_rises_with_bending_at_fixed_distance() -> None:
         ok = big_r > r
         beta = np.sqrt(big_r**2 - r[ok] ** 2) - M.s - M.length * s[ok]
         assert np.all(np.diff(beta) > 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(tilts, exts, st.floats(0.0, 7.5), phis, st.lists(st.floats(-1, 1), min_size=3, max_size=3))
+def test_approach_direction_picks_the_best_member_of_the_family(
+    a: float, b: float, k: float, p: float, app: list[float]
+) -> None:
+    if np.linalg.norm(app) < 0.1:
+        return
+    d = np.array(app) / np.linalg.norm(app)
+    target = M.tip_position_u(a, b, k, p)
+    sol = M.ik(target, approach=d)
+    assert sol.error_m < TOL and M.limit_violations(*sol.config()) == []
+    tangent = M.fk(*sol.config())[:3, 2]
+    assert float(sol.approach_error_rad) == pytest.approx(math.acos(np.clip(tangent @ d, -1, 1)), abs=1e-9)
+    # every other solution for this target (extension swept, tilt following; the generating
+    # configuration too) points no closer to the approach direction
+    others = [M.fk(a, b, k, p)[:3, 2]]
+    p_h = M.fk_hinge(a, b, k, p)[:3, 3][None, :]
+    for beta in np.linspace(0.0, 0.075, 40):
+        cfg = M._ik.solve_h(p_h, None, float(beta))  # the extension-given closed form, no fallback
+        if np.linalg.norm(M.fk_hinge(*cfg)[0, :3, 3] - p_h[0]) < TOL and M.within_limits(*cfg)[0]:
+            others.append(M.fk(*cfg)[0, :3, 2])
+    best_other = max(float(t @ d) for t in others)
+    assert float(tangent @ d) >= best_other - 1e-6
+
+
+def test_approach_is_reported_but_does_not_change_a_unique_solution() -> None:
+    target = M.tip_position_u(0.5, 0.02, 3.0, 1.0)
+    s = M.ik(target, tilt_rad=0.5, extension_m=0.02, approach=[1.0, 0.0, 0.0])
+    assert s.kappa_per_m == pytest.approx(3.0) and s.approach_error_rad is not None
+    assert M.ik(target).approach_error_rad is None
+    with pytest.raises(UserError, match="approach"):
+        M.ik(target, approach=[0.0, 0.0, 0.0])
