@@ -193,3 +193,34 @@ def test_emulator_process_helper() -> None:
         assert port.openPort()
         assert sdk.PacketHandler(2.0).ping(port, 7)[:2] == (1200, sdk.COMM_SUCCESS)
         port.closePort()
+
+
+def test_check_reads_the_usb_latency_timer(
+    emu: Emulator, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tiltx_mission.servo import dynamixel
+
+    # a sysfs tree as Linux has it for a U2D2 on this port name (the emulator's pty stands in)
+    tty = Path(os.path.realpath(emu.port)).name
+    (tmp_path / tty).mkdir()
+    (tmp_path / tty / "latency_timer").write_text("16\n")
+    monkeypatch.setattr(dynamixel, "SYSFS_USB_SERIAL", tmp_path)
+    assert main(["servo", "setup", "--port", emu.port]) == 0
+    capsys.readouterr()
+    assert main(["servo", "check", "--port", emu.port, "--measure-cycles", "0"]) == 0
+    out = capsys.readouterr().out
+    assert f"latency timer: 16 ms (read from {tmp_path / tty / 'latency_timer'})" in out
+    assert "caps the loop at 62.5 Hz" in out
+    assert f"echo 1 | sudo tee {tmp_path / tty / 'latency_timer'}" in out
+    (tmp_path / tty / "latency_timer").write_text("1\n")
+    assert main(["servo", "check", "--port", emu.port, "--measure-cycles", "0"]) == 0
+    out = capsys.readouterr().out
+    # RDT 0 after setup, 1 ms timer: the notes' 500 Hz for goal + position
+    assert "goal + position only (133 bytes, 5x0 us return delay): 500 Hz with the latency timer" in out
+    assert "caps the loop" not in out
+
+
+def test_emulate_flag_runs_in_process(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["servo", "scan", "--emulate", "--ids", "1,2,3,4,5,6"]) == 0
+    out = capsys.readouterr().out
+    assert "(emulator: 5 XL330-M288-T on /dev/pts/" in out and "5 servo(s)" in out

@@ -261,3 +261,35 @@ async def test_plain_dynamixel_bus_on_an_emulator_port(profile: HardwareProfile)
             assert await b.read_item(1, "operating_mode") == ct.MODE_EXTENDED_POSITION
     finally:
         emu.stop()
+
+
+async def test_write_and_read_is_one_cycle(bus: EmulatedBus) -> None:
+    await bus.set_torque(True)
+    before = bus.emulator.stats["packets"]
+    states = await bus.write_and_read({i: 0.1 for i in bus.ids})
+    assert set(states) == set(bus.ids)
+    assert bus.emulator.stats["packets"] - before == 2  # one sync write, one sync read
+    assert all(bus.emulator.servo(i).get("goal_position") == round(0.1 / ct.RAD_PER_TICK) for i in bus.ids)
+
+
+async def test_torque_on_holds_where_the_shaft_is(bus: EmulatedBus) -> None:
+    s = bus.emulator.servo(3)
+    with bus.emulator._lock:
+        s.set("goal_position", 9000)  # a stale goal from before
+        s.pos = 1234.0
+        s.sync_output()
+    await bus.set_torque(True, [3])
+    assert s.get("goal_position") == 1234 and s.torque
+
+
+async def test_configure_keeps_torque_when_eeprom_matches(bus: EmulatedBus) -> None:
+    await bus.set_torque(True)
+    await bus.configure()
+    assert all(bus.emulator.servo(i).torque for i in bus.ids)
+
+
+async def test_clear_watchdog_rearms_only_tripped_servos(bus: EmulatedBus) -> None:
+    await bus.set_torque(True, [2])
+    assert bus.emulator.wait_for(lambda: bus.emulator.servo(2).watchdog_tripped, 10.0)
+    assert await bus.clear_watchdog() == [2]
+    assert not bus.emulator.servo(2).watchdog_tripped

@@ -221,3 +221,29 @@ def test_fault_spec_parser(spec: str, kind: str, id: int | None, value: float | 
 def test_fault_spec_errors(spec: str, message: str) -> None:
     with pytest.raises(UserError, match=message):
         parse_fault(spec)
+
+
+def test_motion_follows_the_emulator_clock_not_the_wall_clock() -> None:
+    from tiltx_mission.clock import FakeClock
+
+    clock = FakeClock()
+    emu = Emulator((1,), wire_model=False, clock=clock).start()
+    try:
+        s = emu.servo(1)
+        ref = VirtualServo(1)
+        for servo in (s, ref):
+            with emu._lock:
+                servo.set("operating_mode", ct.MODE_EXTENDED_POSITION)
+                servo.set("profile_velocity", 200)
+                servo.set("profile_acceleration", 20)
+                servo.set("goal_position", 40_000)
+                servo.set("torque_enable", 1)
+        assert not emu.wait_for(lambda: s.pos != 0.0, 0.05)  # wall time passes, simulated time does not
+        with emu._lock:
+            clock.advance(0.5)
+        assert emu.wait_for(lambda: s.pos != 0.0, 10.0)
+        ref.step(0.5)
+        assert s.pos == pytest.approx(ref.pos)
+        assert 0 < s.pos < 40_000
+    finally:
+        emu.stop()

@@ -145,7 +145,7 @@ async def check(args: argparse.Namespace) -> int:
     from tiltx_mission.servo import control_table as ct
     from tiltx_mission.servo import timing
     from tiltx_mission.servo.bus import BusError
-    from tiltx_mission.servo.dynamixel import read_latency_timer_ms
+    from tiltx_mission.servo.dynamixel import latency_timer_path, read_latency_timer_ms
 
     profile = _profile(args)
     problems: list[str] = []
@@ -231,7 +231,7 @@ async def check(args: argparse.Namespace) -> int:
                 lat_used = 16.0
         else:
             lat_used = float(lat_ms)
-            lat_note = f"{lat_ms} ms (read from /sys/bus/usb-serial/devices/.../latency_timer)"
+            lat_note = f"{lat_ms} ms (read from {latency_timer_path(bus.port_name)})"
         print(f"latency timer: {lat_note}")
         n = len(SERVO_ROLES)
         for label, nbytes in (("goal + position only", 4), ("goal + full state block", ct.STATE_BLOCK_SIZE)):
@@ -242,10 +242,14 @@ async def check(args: argparse.Namespace) -> int:
                 f"{c.rate_hz:.0f} Hz with the latency timer ({bare.rate_hz:.0f} Hz on the wire alone)"
             )
         if lat_used > 1.0:
-            tty = bus.port_name.rsplit("/", 1)[-1]
+            path = (
+                latency_timer_path(bus.port_name)
+                if lat_ms is not None
+                else "/sys/bus/usb-serial/devices/ttyUSB0/latency_timer"
+            )
             warnings.append(
                 f"latency timer {lat_used:g} ms caps the loop at {1000 / lat_used:.1f} Hz; set it to 1 ms: "
-                f"`echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/latency_timer`, and to keep it, a udev rule "
+                f"`echo 1 | sudo tee {path}`, and to keep it, a udev rule "
                 f"in /etc/udev/rules.d/99-dynamixel-latency.rules: {UDEV_RULE}"
             )
         if args.measure_cycles > 0 and not problems:

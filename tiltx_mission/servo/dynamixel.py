@@ -79,13 +79,20 @@ T = TypeVar("T")
 EXTENDED_RANGE_TICKS = 1_048_575
 
 
+SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
+
+
+def latency_timer_path(port: str) -> Path:
+    """Where Linux keeps the FTDI latency timer of ``port`` (symlinks resolved)."""
+    return SYSFS_USB_SERIAL / Path(os.path.realpath(port)).name / "latency_timer"
+
+
 def read_latency_timer_ms(port: str) -> int | None:
     """The FTDI latency timer of a USB serial port (Linux sysfs), or None (pty, other OS)."""
     try:
-        tty = Path(os.path.realpath(port)).name
+        path = latency_timer_path(port)
     except OSError:
         return None
-    path = Path("/sys/bus/usb-serial/devices") / tty / "latency_timer"
     try:
         return int(path.read_text().strip())
     except (OSError, ValueError):
@@ -447,13 +454,14 @@ class DynamixelBus(ServoBus):
                     f"{self._name(dxl_id)} is model {model}, the profile expects {self.servos.model_number} "
                     "(XL330-M288-T)"
                 )
-            self._write_item(dxl_id, "torque_enable", 0)
+            eeprom = [(n, v) for n, v in items if ct.BY_NAME[n].eeprom and self._read_item(dxl_id, n) != v]
+            if eeprom:  # EEPROM is writable only with torque off; otherwise torque is left as it is
+                self._write_item(dxl_id, "torque_enable", 0)
+                for name, value in eeprom:
+                    self._write_item(dxl_id, name, value)
             self._write_item(dxl_id, "bus_watchdog", 0)  # clears a tripped watchdog as well
             for name, value in items:
-                it = ct.BY_NAME[name]
-                if it.eeprom and self._read_item(dxl_id, name) == value:
-                    continue  # spare the EEPROM
-                if name == "bus_watchdog" and value == 0:
+                if ct.BY_NAME[name].eeprom or (name == "bus_watchdog" and value == 0):
                     continue
                 self._write_item(dxl_id, name, value)
         self._last_tx = time.monotonic()

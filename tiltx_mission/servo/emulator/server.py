@@ -11,8 +11,8 @@ Wire model (``wire_model=True``; wall-clock time):
   With ``wire_model=False`` replies are written at once.
 Baud: with ``strict_baud`` a servo only hears packets when the baud the host set through termios
   (visible on the master side) equals its Baud Rate register (8), like a real bus.
-Time scale: motion and temperature integrate on ``ScaledClock(time_scale)``; bus watchdog and
-  reboot time are wall-clock.
+Time scale: motion and temperature integrate on ``ScaledClock(time_scale)`` (or the ``clock``
+  given, e.g. a ``FakeClock`` in tests); bus watchdog, reboot time and the wire model are wall-clock.
 Fault injection: :meth:`Emulator.inject` (``emulator.inject(2, "unplug")``) or a spec string
   (:func:`~tiltx_mission.servo.emulator.faults.parse_fault`), from any thread while running.
 """
@@ -32,7 +32,7 @@ import tty
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from tiltx_mission.clock import ScaledClock
+from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.servo import control_table as ct
 from tiltx_mission.servo import protocol as p
 from tiltx_mission.servo import timing
@@ -60,6 +60,7 @@ class Emulator:
         wire_model: bool = True,
         latency_ms: float = 1.0,
         time_scale: float = 1.0,
+        clock: Clock | None = None,
         strict_baud: bool = True,
         link: str | Path | None = None,
         return_delay_us: int | None = None,
@@ -71,7 +72,7 @@ class Emulator:
         self.baud = baud
         self.wire_model = wire_model
         self.latency_s = max(0.0, latency_ms) / 1000.0
-        self.clock = ScaledClock(time_scale)
+        self.clock: Clock = clock if clock is not None else ScaledClock(time_scale)
         self.strict_baud = strict_baud
         self.link = Path(link) if link else None
         self.servos: dict[int, VirtualServo] = {}
