@@ -432,3 +432,44 @@ async def test_activate_refuses_motor_angles_that_are_not_a_configuration() -> N
         assert not any(bus.emulator.servo(i).torque for i in profile.servos.ids)
     finally:
         await ctl.close()
+
+
+async def test_servo_profile_acceleration_slows_moves_to_keep_the_lag_in_bounds() -> None:
+    # With a finite Profile Acceleration A (here 1500 rev/min²) a servo lags a moving goal by
+    # v²/2A. The controller caps motor speeds at √(A·limit) so the lag stays near half the
+    # tracking limit and the move completes.
+    from conftest import make_rig
+
+    from tiltx_mission.profile import SERVO_ROLES, default_profile
+
+    base = default_profile()
+    servos = base.servos.model_copy(
+        update={
+            r: base.servos.axis(r).model_copy(update={"profile_acceleration_rev_min2": 1500.0}) for r in SERVO_ROLES
+        }
+    )
+    rig = await make_rig(base.model_copy(update={"servos": servos}))
+    try:
+        ctl = rig.ctl
+        assert ctl.motor_speed_cap_rad_s[4] < 0.2 * ctl._motor_vmax[4]
+        start = len(rig.rec.records)
+        await asyncio.wait_for(ctl.extend(0.004), TIMEOUT)
+        errs = [r.tracking_error_rad for r in rig.rec.records[start:] if r.tracking_error_rad is not None]
+        assert max(errs) < ctl.tracking_limit_rad
+        assert max(errs) > 0.2 * ctl.tracking_limit_rad  # the lag is real, not zero
+    finally:
+        await rig.ctl.close()
+
+
+async def test_stow_straightens_and_pulls_in_before_tilting(rig) -> None:
+    ctl = rig.ctl
+    await ctl.move_to((math.radians(50), 0.03, 3.0, math.radians(-90)))
+    start = len(rig.rec.records)
+    final = await ctl.stow()
+    recs = [r for r in rig.rec.records[start:] if r.move == "stow"]
+    tilting = [r for r in recs if r.commanded[0] < math.radians(50) - 1e-9]
+    assert tilting and len(tilting) < len(recs)
+    # once the tilt starts to change, the section is straight and the telescope is in
+    assert all(abs(r.commanded[2]) < 1e-12 and abs(r.commanded[1]) < 1e-12 for r in tilting)
+    assert (final.tilt_rad, final.extension_m, final.kappa_per_m) == (0.0, 0.0, 0.0)
+    await wait_for(lambda: ctl.is_stowed)
