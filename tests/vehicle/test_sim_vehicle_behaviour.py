@@ -9,10 +9,10 @@ import sys
 
 import pytest
 from conftest import Rig, free_port, next_system_id
-from vehicle_testlib import take_off, wait_held
+from vehicle_testlib import EventLog, take_off, wait_held
 
 from tiltx_mission.cli import main
-from tiltx_mission.vehicle import HoldMonitor, Vehicle
+from tiltx_mission.vehicle import HoldMonitor, NotReady, Vehicle
 
 
 async def test_a_push_from_the_arm_breaks_the_hold_then_px4_recovers(sim_rig: Rig) -> None:
@@ -85,3 +85,20 @@ async def test_standalone_sim_vehicle_serves_mavsdk() -> None:
         out, _ = await asyncio.to_thread(proc.communicate, timeout=10)
     assert proc.returncode == 0, out
     assert f"system {sysid}" in out and "battery:0.5" in out
+
+
+async def test_battery_drain_is_seen_and_px4_warns(sim_rig: Rig) -> None:
+    v, sim = sim_rig.vehicle, sim_rig.sim
+    assert sim is not None
+    log = EventLog(v)
+    await v.wait_ready(timeout_s=20.0)
+    await v.arm()
+    sim.inject("battery-drain:0.1")  # 10 % of a full battery per simulated second while armed
+    await log.wait("status_text", text="low battery", timeout_s=20.0)
+    st = await v.wait_for(
+        lambda s: s.battery_remaining is not None and s.battery_remaining < 0.15, 10.0, "battery below 15 %"
+    )
+    assert st.battery_voltage_v is not None and st.battery_voltage_v < 15.0
+    await v.disarm()
+    with pytest.raises(NotReady):
+        await v.wait_ready(min_battery=0.3, timeout_s=5.0)

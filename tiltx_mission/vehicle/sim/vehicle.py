@@ -33,6 +33,7 @@ loop is never blocked); every public method is thread-safe.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import math
@@ -200,7 +201,7 @@ class SimVehicle:
         self._pending_requests: set[int] = set()
         self._status_texts: list[tuple[int, str]] = []
         self._scheduled: list[VehicleFault] = []
-        self.received_commands: list[ReceivedCommand] = []
+        self.received_commands: collections.deque[ReceivedCommand] = collections.deque(maxlen=10_000)
         self._motor_test: dict[int, tuple[float, float]] = {}  # motor → (throttle, until sim time)
         self._t_boot_wall = time.monotonic()
         for f in faults:
@@ -540,9 +541,9 @@ class SimVehicle:
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "Critical battery level! Executing RTL")
                 if self._mode not in (FlightMode.return_to_launch, FlightMode.land):
                     self._set_mode(FlightMode.return_to_launch if self._gps_ok else FlightMode.land)
-            elif self._battery < self._p("BAT_LOW_THR") and not self._battery_warned:
-                self._battery_warned = "low"
-                self._statustext(mav.MAV_SEVERITY_WARNING, "Low battery level! Return advised")
+        if self._battery < self._p("BAT_LOW_THR") and not self._battery_warned:
+            self._battery_warned = "low"
+            self._statustext(mav.MAV_SEVERITY_WARNING, "Low battery level! Return advised")
 
     def _rtl_logic(self) -> None:
         pos = self.body.position
