@@ -293,3 +293,22 @@ async def test_clear_watchdog_rearms_only_tripped_servos(bus: EmulatedBus) -> No
     assert bus.emulator.wait_for(lambda: bus.emulator.servo(2).watchdog_tripped, 10.0)
     assert await bus.clear_watchdog() == [2]
     assert not bus.emulator.servo(2).watchdog_tripped
+
+
+async def test_a_cancelled_call_leaves_the_bus_usable(bus: EmulatedBus) -> None:
+    bus.emulator.inject(2, "unplug")  # the read will sit in timeouts
+    task = asyncio.create_task(bus.read_states())
+    await asyncio.sleep(0)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    bus.emulator.inject(2, "replug")
+    assert set(await bus.read_states()) == set(bus.ids)
+
+
+async def test_calls_on_a_closed_bus_fail_clearly(profile: HardwareProfile) -> None:
+    b = DynamixelBus("/dev/null-not-a-port", profile.servos)
+    with pytest.raises(BusError, match="is not open"):
+        await b.read_states()
+    with pytest.raises(BusError, match="cannot open servo port /dev/null-not-a-port"):
+        await b.open()
