@@ -59,10 +59,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     debug = bool(getattr(args, "debug", False))
-    if debug:
-        import logging
+    import logging
 
-        logging.basicConfig(level=logging.DEBUG, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # Library log lines stay quiet unless --debug: commands print their own progress, and events
+    # that matter to the operator are in the output and the flight log.
+    logging.basicConfig(
+        level=logging.DEBUG if debug else logging.ERROR,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s" if debug else "%(name)s: %(message)s",
+    )
     try:
         code = args.func(args)
     except UserError as exc:

@@ -3,7 +3,8 @@
 These pydantic models are the one source of truth for what is published live (WebSocket link)
 and what is written to the MCAP flight log (one JSON-schema channel per model). All values are
 SI with the unit in the field name; positions in PX4 local NED (``*_ned_m``) relative to home,
-or in the vehicle's body frame {U} = PX4 body FRD (``*_u_m``).
+or in the vehicle frame {U} (``*_u_m``): x forward, y left, z up, the paper's frame; PX4's body
+FRD is diag(1, -1, -1) of it (see :mod:`tiltx_mission.kinematics`).
 
 Times: ``t_s`` is the supervisor's clock in seconds (monotonic, from the start of the run; with
 ``--time-scale`` it is simulated time). ``wall_time_s`` is Unix time where it matters.
@@ -165,7 +166,11 @@ class MissionProgress(Msg):
     prompt: str | None = Field(None, description="operator prompt while a step waits for confirmation")
     hold_target_ned_m: Vec3 | None = None
     hold_distance_m: float | None = None
-    wall: dict[str, Any] | None = Field(None, description="wall/target geometry for the dashboard drawing")
+    wall: dict[str, Any] | None = Field(
+        None,
+        description="wall/target geometry for the dashboard drawing, written by the approach step: "
+        "target_ned_m, direction_ned, hover_ned_m, yaw_rad, clearance_m",
+    )
 
 
 class EventLevel(StrEnum):
@@ -193,6 +198,7 @@ class SafetyAction(StrEnum):
     return_to_launch = "return_to_launch"
     land = "land"
     stop_arm = "stop_arm"  # hold the last safe goal, no further motion
+    arm_power_off = "arm_power_off"  # servo torque off (on the ground, or in the air only if the policy allows)
 
 
 class SafetyDecision(Msg):

@@ -154,7 +154,7 @@ RULES: list[tuple[str, str, Setter, Setter, float, list[SafetyAction]]] = [
     ("link-down", "link_loss", _inp(link_ok=True), _inp(link_ok=False), 0.0, [R]),
     ("takeover-mode", "pilot_takeover", _veh(), _veh(flight_mode=FlightMode.posctl), 0.5, [R]),
     ("takeover-flag", "pilot_takeover", _inp(), _inp(mode_changed_externally=True), 0.0, [R]),
-    ("loop-beat", "loop_stall", _attr("beat_age_s", 0.45), _attr("beat_age_s", 0.6), 0.0, [R, HOLD]),
+    ("loop-beat", "loop_stall", _attr("beat_age_s", 0.9), _attr("beat_age_s", 1.2), 0.0, [R, HOLD]),
     ("loop-watchdog", "loop_stall", _inp(), _inp(loop_stalled=True), 0.0, [R, HOLD]),
     ("abort", "operator_abort", _inp(), _inp(operator_abort=True), 0.0, [R, HOLD]),
 ]

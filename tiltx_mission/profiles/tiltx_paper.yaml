@@ -35,24 +35,27 @@ drives:
   tilt_sign: 1                          # PLACEHOLDER (check on the bench: +q4 raises the arm)
   telescope_sign: 1                     # PLACEHOLDER (check on the bench: +q5 extends)
 
+# Profile acceleration 0 = unlimited on a Dynamixel: the host streams shaped trajectories
+# (velocity- and acceleration-limited, 100 Hz) and each servo follows its goal within its profile
+# velocity; a servo-side acceleration profile would add a lag of v^2/2A to every streamed goal.
 servos:                                 # XL330-M288-T, Protocol 2.0
   model_number: 1200
   baud: 1000000
   return_delay_us: 0
   bus_watchdog_ms: 100                  # servos stop if the host is silent this long
   tendon1:   {id: 1, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 900,
-              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 2000}
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 0}
   tendon2:   {id: 2, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 900,
-              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 2000}
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 0}
   tendon3:   {id: 3, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 900,
-              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 2000}
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 0}
   # Tilt worm: 90 deg of tilt is 8.75 motor turns, so a single-turn mode cannot cover it;
   # current-based position keeps multi-turn range and caps the motor current, so a jam at an end
   # stop cannot strip the 3D-printed worm. The worm is self-locking: holding needs no current.
   tilt:      {id: 4, mode: current_based_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 600,
-              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 1500}
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 0}
   telescope: {id: 5, mode: extended_position, zero_offset_ticks: 0, direction: 1, current_limit_ma: 700,
-              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 1500}
+              profile_velocity_rev_min: 80, profile_acceleration_rev_min2: 0}
 
 limits:
   max_curvature_per_m: 7.5              # bend angle kappa*L up to ~86 deg  PLACEHOLDER

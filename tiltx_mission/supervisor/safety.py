@@ -186,7 +186,7 @@ class FailsafePolicy(BaseModel):
     tracking_error_debounce_s: float = Field(1.0, ge=0, le=10)
     tracking_error_action: VehicleAction = VehicleAction.hold
     loop_stall_timeout_s: float = Field(
-        0.5, gt=0, le=10, description="supervisor event loop blocked this long (wall-clock seconds, not scaled)"
+        1.0, gt=0, le=10, description="supervisor event loop blocked this long (wall-clock seconds, not scaled)"
     )
     loop_stall_action: VehicleAction = VehicleAction.hold
     operator_abort_action: VehicleAction = VehicleAction.hold

@@ -1,0 +1,177 @@
+"""Supervisor benchmarks (issue 5). Prints three figures, each against its target:
+
+1. Failsafe reaction time: from the safety monitor's decision (detection) to the first goal of
+   the retract trajectory written on the servo bus, in servo ticks (target ≤ 1 tick). Measured on
+   the built-in simulators for several rules.
+2. Supervisor CPU per second of mission, excluding the simulators (target ≤ 5 % of a core):
+   the simulated vehicle and the servo emulator run as separate processes (`tiltx-mission
+   sim-vehicle`, `tiltx-mission servo emulate`) and the supervisor connects to them as to real
+   hardware; the figure is this process's CPU time (MAVSDK's core threads and the servo bus
+   thread included) over the mission time.
+3. wall_inspection with --time-scale 10: mission seconds per wall second (target ≥ 10).
+
+    .venv/bin/python benchmarks/bench_supervisor.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import os
+import resource
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = ROOT / "tests" / "supervisor" / "missions" / "short_flight.yaml"
+WALL = ROOT / "missions" / "wall_inspection.yaml"
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def _reaction_once(fault: str, tmp: Path) -> tuple[float, float]:
+    """One run; returns (reaction seconds, tick period seconds)."""
+    from tiltx_mission.mission.plan import load_mission
+    from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
+
+    plan = load_mission(SHORT)
+    opts = RunOptions(time_scale=4.0, faults=[fault], log_path=tmp / f"react-{time.monotonic_ns()}.mcap", link=False,
+                      auto_confirm=True, progress=False)  # fmt: skip
+    sup = Supervisor(plan, opts)
+    detected: list[float] = []
+    first_goal: list[float] = []
+    orig = sup._handle_decision
+
+    async def handle(d: Any, logged: bool = False, outcome: Any = None) -> None:
+        if not detected:
+            detected.append(time.monotonic())
+        await orig(d, logged=logged, outcome=outcome)
+
+    sup._handle_decision = handle  # type: ignore[method-assign]
+
+    async def attach() -> None:
+        while sup.controller is None:
+            await asyncio.sleep(0.01)
+
+        def on_tick(tick: Any) -> None:
+            if detected and not first_goal and tick.move == "emergency_retract":
+                # the write's own clock time, back on the wall clock
+                first_goal.append(sup.clock._t0 + tick.t_s / sup.clock.scale)
+
+        sup.controller.add_listener(on_tick)
+
+    attach_task = asyncio.create_task(attach())
+    await sup.run()
+    attach_task.cancel()
+    if not detected or not first_goal:
+        raise RuntimeError(f"{fault}: no decision or no retract tick (events: {[e.kind for e in sup.events][-8:]})")
+    return first_goal[0] - detected[0], sup.controller.period_s / sup.clock.scale
+
+
+def bench_reaction(quick: bool) -> None:
+    faults = ["operator-abort@step=dwell", "force:8,0,0@step=dwell", "pilot-mode:POSCTL@step=dwell"]
+    if quick:
+        faults = faults[:1]
+    print("1. failsafe reaction: detection -> first retract goal on the bus (target <= 1 servo tick)")
+    with tempfile.TemporaryDirectory() as d:
+        for f in faults:
+            reaction, tick = asyncio.run(_reaction_once(f, Path(d)))
+            print(
+                f"   {f.split('@')[0]:<22} {reaction * 1000:6.2f} ms = {reaction / tick:4.2f} ticks of {tick * 1000:.0f} ms"
+            )
+
+
+def bench_cpu(quick: bool) -> None:
+    """Simulators in their own processes; the supervisor in this one, as on hardware."""
+    from tiltx_mission.mission.plan import load_mission
+    from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
+
+    print("2. supervisor CPU per second of mission, simulators in other processes (target <= 5 % of a core)")
+    exe = shutil.which("tiltx-mission") or str(Path(sys.executable).with_name("tiltx-mission"))
+    port = _free_udp_port()
+    tmp = Path(tempfile.mkdtemp())
+    link = tmp / "ttyDXL"
+    procs = [
+        subprocess.Popen([exe, "sim-vehicle", "--mavlink", f"udpout://127.0.0.1:{port}", "--system-id", "7"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+        subprocess.Popen([exe, "servo", "emulate", "--link", str(link), "--return-delay-us", "0"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+    ]  # fmt: skip
+    try:
+        for _ in range(100):
+            if link.exists():
+                break
+            time.sleep(0.05)
+        plan = load_mission(SHORT)
+        opts = RunOptions(vehicle_url=f"udpin://127.0.0.1:{port}", servo_port=str(link), confirm_real_hardware=True,
+                          log_path=tmp / "cpu.mcap", link=True, link_port=0, auto_confirm=True, progress=False)  # fmt: skip
+        sup = Supervisor(plan, opts)
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
+        w0 = time.monotonic()
+        code = asyncio.run(sup.run())
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        wall = time.monotonic() - w0
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+        mission_s = sup.clock.now()
+        print(f"   short_flight ({code.name.lower()}): {cpu:.2f} s CPU over {mission_s:.1f} s of mission "
+              f"({wall:.1f} s wall) = {100 * cpu / mission_s:.1f} % of a core")  # fmt: skip
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=5)
+            p.kill()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str]:
+    from tiltx_mission.mission.plan import load_mission
+    from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
+
+    plan = load_mission(WALL)
+    opts = RunOptions(
+        time_scale=scale, log_path=tmp / f"ts{scale:g}.mcap", link=False, auto_confirm=True, progress=False
+    )
+    sup = Supervisor(plan, opts)
+    w0 = time.monotonic()
+    code = asyncio.run(sup.run())
+    return time.monotonic() - w0, sup.clock.now(), code.name.lower()
+
+
+def bench_time_scale() -> None:
+    print("3. wall_inspection: wall time at --time-scale 1 over wall time at --time-scale 10 (target >= 10)")
+    with tempfile.TemporaryDirectory() as d:
+        w1, m1, c1 = _wall_run(1.0, Path(d))
+        w10, m10, c10 = _wall_run(10.0, Path(d))
+    print(
+        f"   scale 1: {w1:.1f} s wall ({m1:.1f} s mission, {c1}); scale 10: {w10:.1f} s wall ({m10:.1f} s mission, {c10})"
+    )
+    print(f"   speed-up {w1 / w10:.1f}x = {w1 / w10 / 10:.2f} of the target (setup and connection included)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="one reaction run only")
+    args = ap.parse_args()
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    print(f"cores: {os.cpu_count()}  python {sys.version.split()[0]}")
+    bench_reaction(args.quick)
+    bench_cpu(args.quick)
+    bench_time_scale()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+"""Supervisor tests run the real `tiltx-mission run` (subprocess) on the built-in simulators:
+the real MAVSDK core over UDP to the simulated vehicle, the real dynamixel-sdk over a pty to the
+servo emulator. Assertions read the MCAP flight log."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tiltx_mission.flightlog import read_typed
+
+HERE = Path(__file__).parent
+SHORT = HERE / "missions" / "short_flight.yaml"
+ROOT = HERE.parents[1]
+
+
+@dataclass
+class RunResult:
+    code: int
+    stdout: str
+    stderr: str
+    log: Path
+
+    def records(self, topic: str | None = None) -> list[Any]:
+        return [r for r in read_typed(self.log) if topic is None or r.topic == topic]
+
+    def events(self) -> list[Any]:
+        return [r.msg for r in self.records("/mission/events")]
+
+    def kinds(self) -> list[str]:
+        return [e.kind for e in self.events()]
+
+
+def run_mission(tmp_path: Path, mission: Path, *extra: str, timeout: float = 240.0) -> RunResult:
+    log = tmp_path / "run.mcap"
+    cmd = [
+        sys.executable,
+        "-m",
+        "tiltx_mission",
+        "run",
+        str(mission),
+        "--log",
+        str(log),
+        "--no-link",
+        "--auto-confirm",
+        *extra,
+    ]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, stdin=subprocess.DEVNULL)
+    return RunResult(r.returncode, r.stdout, r.stderr, log)

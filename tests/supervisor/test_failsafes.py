@@ -1,0 +1,50 @@
+"""One test per failsafe rule: inject the fault into the simulators during a real run, then check
+from the flight log that the arm retracted before the vehicle action and that nothing else was
+commanded after it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import pytest
+from supervisor_helpers import SHORT, RunResult
+
+# rule, fault spec, expected exit code, vehicle action expected (None: the vehicle is not commanded)
+CASES = [
+    ("operator_abort", "operator-abort@step=dwell", 3, "hold"),
+    ("pilot_takeover", "pilot-mode:POSCTL@step=dwell", 4, None),
+    ("link_loss", "link-drop:6@step=dwell", 4, None),
+    ("drift", "force:8,0,0@step=dwell", 4, "hold"),
+    ("battery_low", "battery:0.2@step=dwell", 4, "return_to_launch"),
+    ("servo_fault", "overload:tendon1@step=dwell", 4, "hold"),
+    ("servo_fault", "unplug:telescope@step=dwell", 4, "hold"),
+    ("tracking_error", "stall:tilt@step=tilt+1", 4, "hold"),
+    ("loop_stall", "loop-stall:1.5@step=dwell", 4, "hold"),
+]
+
+
+@pytest.mark.parametrize(("rule", "fault", "code", "action"), CASES, ids=[c[1].split("@")[0] for c in CASES])
+def test_failsafe_rule(run: Callable[..., RunResult], rule: str, fault: str, code: int, action: str | None) -> None:
+    r = run(SHORT, "--time-scale", "5", "--fault", fault)
+    assert r.code == code, r.stdout + r.stderr
+    decisions = [x.msg for x in r.records("/safety/decisions")]
+    assert decisions, "no safety decision logged"
+    first = decisions[0]
+    assert first.rule == rule, decisions
+    events = r.events()
+    kinds = [e.kind for e in events]
+    t_decision = first.t_s
+    # the arm retracted (or, where it could not, said why) before any vehicle command
+    assert "failsafe_retract_started" in kinds
+    i_retract = kinds.index("failsafe_retract_started")
+    retract_end = next(
+        i for i, k in enumerate(kinds) if k in ("failsafe_retract_done", "failsafe_retract_failed") and i > i_retract
+    )
+    vehicle_cmds_after = [(i, e) for i, e in enumerate(events) if e.kind == "vehicle_command" and e.t_s >= t_decision]
+    if action is None:
+        assert not vehicle_cmds_after, [e.message for _, e in vehicle_cmds_after]
+    else:
+        assert [e.data["command"] for _, e in vehicle_cmds_after] == [action]
+        assert vehicle_cmds_after[0][0] > retract_end
+    # nothing else was commanded: no arm move started after the decision
+    assert not [e for e in events if e.kind == "manipulator_move_started" and e.t_s >= t_decision]

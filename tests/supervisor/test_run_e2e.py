@@ -1,0 +1,176 @@
+"""End to end on the simulators: `tiltx-mission run` with the real MAVSDK core (UDP) and the real
+dynamixel-sdk (pty) against the built-in vehicle and servo emulator; assertions read the log."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from supervisor_helpers import ROOT, SHORT, RunResult, run_mission
+
+from tiltx_mission.flightlog import read_log, read_typed
+
+WALL = ROOT / "missions" / "wall_inspection.yaml"
+
+
+@pytest.fixture(scope="module")
+def wall_run(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    return run_mission(tmp_path_factory.mktemp("wall"), WALL, "--time-scale", "6")
+
+
+def test_wall_inspection_completes(wall_run: RunResult) -> None:
+    r = wall_run
+    assert r.code == 0, r.stdout + r.stderr
+    assert "run ended: completed (exit 0)" in r.stdout
+    assert str(r.log) in r.stdout  # the log path is printed
+    kinds = r.kinds()
+    assert kinds[0] == "connected" or "mission_started" in kinds
+    ended = [e for e in r.events() if e.kind == "mission_ended"]
+    assert ended and ended[-1].data["outcome"] == "completed"
+    done = [e.data["kind"] for e in r.events() if e.kind == "step_done"]
+    assert done == [
+        "preflight", "arm", "takeoff", "hold", "approach", "hold", "confirm", "tilt", "extend", "insert",
+        "dwell", "retract", "stow", "goto", "land",
+    ]  # fmt: skip
+    assert not [r_ for r_ in r.records("/safety/decisions")]
+
+
+def test_no_arm_move_started_outside_the_hold_tolerance(wall_run: RunResult) -> None:
+    starts = [e for e in wall_run.events() if e.kind == "manipulator_move_started"]
+    assert [e.data["kind"] for e in starts] == ["tilt", "extend", "insert", "retract", "stow"]
+    for e in starts:
+        assert e.data["in_air"] is True
+        assert e.data["stable"] is True
+        assert e.data["hold_distance_m"] is not None
+        assert e.data["hold_distance_m"] <= e.data["hold_tolerance_m"], e.data
+
+
+def test_the_tip_went_through_the_conduit(wall_run: RunResult) -> None:
+    """During the dwell the tip (FK of the measured servo angles, in local NED) is inside the
+    conduit: past its mouth by about the insertion depth, on its axis within the hold accuracy."""
+    events = wall_run.events()
+    t0 = next(e.t_s for e in events if e.kind == "step_started" and e.data["kind"] == "dwell")
+    t1 = next(e.t_s for e in events if e.kind == "step_done" and e.data["kind"] == "dwell")
+    tips = [
+        r.msg.tip_position_ned_m
+        for r in wall_run.records("/manipulator/state")
+        if t0 <= r.msg.t_s <= t1 and r.msg.tip_position_ned_m is not None
+    ]
+    assert len(tips) > 5
+    tip = np.mean(np.asarray(tips), axis=0)
+    # the conduit: mouth at N 4.0 E 0.0 D -2.0, running north; depth 45 mm
+    assert tip[0] == pytest.approx(4.045, abs=0.15)
+    assert math.hypot(tip[1], tip[2] + 2.0) < 0.2
+
+
+def test_log_has_every_channel_and_closes(wall_run: RunResult) -> None:
+    topics = {r.topic for r in read_log(wall_run.log)}
+    for t in ("/vehicle/state", "/manipulator/state", "/servo/states", "/mission/progress", "/mission/events"):
+        assert t in topics
+    info = subprocess.run(
+        [sys.executable, "-m", "tiltx_mission", "log", "info", str(wall_run.log)], capture_output=True, text=True
+    )
+    assert info.returncode == 0
+    assert "completed" in info.stdout
+
+
+def test_time_scale_runs_faster_than_real_time(wall_run: RunResult) -> None:
+    """The mission's own clock (t_s) against the wall clock (log_time) over the whole run."""
+    recs = list(read_log(wall_run.log))
+    timed = [r for r in recs if r.t_s is not None]
+    mission_s = timed[-1].t_s - timed[0].t_s
+    wall_s = (timed[-1].log_time_ns - timed[0].log_time_ns) / 1e9
+    assert mission_s / wall_s > 3.0  # asked for 6; the mission is not faster than asked
+    assert mission_s / wall_s < 6.5
+
+
+def _wait_for_event(log: Path, kind: str, step_kind: str | None, proc: subprocess.Popen[str], timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        assert proc.poll() is None, proc.communicate()
+        if log.exists():
+            try:
+                for rec in read_typed(log):
+                    if (
+                        rec.topic == "/mission/events"
+                        and rec.msg.kind == kind
+                        and (step_kind is None or rec.msg.data.get("kind") == step_kind)
+                    ):
+                        return
+            except Exception:
+                pass
+        time.sleep(0.1)
+    raise AssertionError(f"no {kind} {step_kind} within {timeout} s")
+
+
+def _start(log: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tiltx_mission", "run", str(SHORT), "--log", str(log), "--no-link", "--auto-confirm",
+         "--time-scale", "4"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )  # fmt: skip
+
+
+def test_sigint_is_an_operator_abort(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    proc = _start(log)
+    try:
+        _wait_for_event(log, "step_started", "dwell", proc, 120)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 3, out + err
+    decisions = [r.msg for r in read_typed(log) if r.topic == "/safety/decisions"]
+    assert decisions[0].rule == "operator_abort"
+    kinds = [r.msg.kind for r in read_typed(log) if r.topic == "/mission/events"]
+    assert kinds.index("failsafe_retract_started") < kinds.index("failsafe_retract_done")
+
+
+def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    proc = _start(log)
+    try:
+        _wait_for_event(log, "step_started", "dwell", proc, 120)
+        kill_ns = time.time_ns()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    recs = list(read_log(log))  # the torn file reads up to its last complete record
+    assert recs
+    last = max(r.log_time_ns for r in recs)
+    assert 0 <= (kill_ns - last) / 1e6 <= 200.0
+    topics = {r.topic for r in recs}
+    assert "/vehicle/state" in topics and "/manipulator/state" in topics
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--vehicle", "udp://:14540"], "vehicle URL"),
+        (["--servos", "/dev/ttyUSB9", "--time-scale", "3"], "--time-scale works only with the simulators"),
+        (["--fault", "explode:3"], "unknown fault"),
+        (["--fault", "overload:tendon9"], "fault"),
+        (["--fault", "overload:tilt@step=conduit"], "no 'conduit' step"),
+        (["--vehicle", "udpin://127.0.0.1:9"], "--confirm-real-hardware"),
+    ],
+)
+def test_setup_errors_are_one_line_and_nothing_moves(tmp_path: Path, args: list[str], message: str) -> None:
+    log = tmp_path / "run.mcap"
+    r = subprocess.run(
+        [sys.executable, "-m", "tiltx_mission", "run", str(SHORT), "--log", str(log), "--no-link", *args],
+        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not log.exists()

@@ -1,0 +1,131 @@
+"""`tiltx-mission run MISSION.yaml`: fly a mission (on the built-in simulators by default)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EPILOG = """\
+Without --vehicle and --servos everything runs on the built-in simulators: a PX4-like vehicle
+that the real MAVSDK core talks to over MAVLink/UDP, and an XL330 servo emulator that the real
+dynamixel-sdk talks to over a pseudo-terminal. Real hardware needs explicit options:
+  --vehicle URL   e.g. serial:///dev/ttyAMA0:921600 (Pixhawk TELEM2), udpin://0.0.0.0:14540 (PX4 SITL)
+  --servos PORT   e.g. /dev/ttyUSB0 (U2D2)
+and arming a real vehicle also needs --confirm-real-hardware.
+
+Exit codes: 0 completed, 2 setup error, 3 aborted by the operator, 4 failsafe, 5 a step failed,
+6 internal error. Ctrl-C (SIGINT) or SIGTERM = operator abort (retract the arm, then the policy's
+vehicle action).
+"""
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from tiltx_mission.errors import UserError
+    from tiltx_mission.mission.plan import load_mission
+    from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
+
+    if args.time_scale <= 0 or args.time_scale > 50:
+        raise UserError(f"--time-scale {args.time_scale}: must be within (0, 50]")
+    if args.time_scale != 1.0 and (args.vehicle or args.servos):
+        raise UserError("--time-scale works only with the simulators (drop --vehicle/--servos)")
+    if args.fault and (args.vehicle or args.servos):
+        raise UserError("--fault injects faults into the simulators; it cannot be used with --vehicle/--servos")
+    if args.vehicle:
+        from tiltx_mission.vehicle import check_url
+
+        check_url(args.vehicle)
+    plan = load_mission(args.mission, profile=args.profile)
+    opts = RunOptions(
+        vehicle_url=args.vehicle,
+        servo_port=args.servos,
+        confirm_real_hardware=args.confirm_real_hardware,
+        time_scale=args.time_scale,
+        faults=list(args.fault or []),
+        log_path=Path(args.log) if args.log else None,
+        logs_dir=Path(args.logs_dir),
+        link=not args.no_link,
+        link_host=args.link_host,
+        link_port=args.link_port,
+        token_file=Path(args.token_file) if args.token_file else None,
+        observer_token_file=Path(args.observer_token_file) if args.observer_token_file else None,
+        auto_confirm=args.auto_confirm,
+        progress=not args.quiet,
+        rate_hz=args.rate_hz,
+    )
+    sup = Supervisor(plan, opts)
+    if args.tui:
+        from tiltx_mission.dashboard.inprocess import run_with_tui
+
+        code = run_with_tui(sup)
+    else:
+        code = asyncio.run(sup.run())
+    print(
+        f"run ended: {code.name.lower().replace('_', ' ')} (exit {int(code)})"
+        + (f": {sup.outcome_reason}" if sup.outcome_reason and code != 0 else ""),
+        file=sys.stderr if code else sys.stdout,
+    )
+    return int(code)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from tiltx_mission.supervisor.faults import fault_help
+
+    p = sub.add_parser(
+        "run",
+        help="run a mission (built-in simulators unless --vehicle/--servos)",
+        description="Run a mission file: preflight, flight steps through PX4 (MAVSDK), arm moves through the "
+        "servo bus, failsafes, an MCAP flight log and a dashboard link.",
+        epilog=EPILOG + "\n" + fault_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("mission", metavar="MISSION.yaml", help="mission file (see missions/)")
+    p.add_argument("--profile", metavar="FILE", help="hardware profile (default: the one the mission names)")
+    hw = p.add_argument_group("real hardware (default: the built-in simulators)")
+    hw.add_argument("--vehicle", metavar="URL", help="MAVLink URL of PX4 (serial://..., udpin://...)")
+    hw.add_argument("--servos", metavar="PORT", help="serial port of the U2D2 (e.g. /dev/ttyUSB0)")
+    hw.add_argument(
+        "--confirm-real-hardware",
+        action="store_true",
+        help="required to arm a real vehicle (run your checklist first)",
+    )
+    sim = p.add_argument_group("simulation")
+    sim.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="run the simulators and the mission's waits X times faster (simulators only; default 1)",
+    )
+    sim.add_argument(
+        "--fault", action="append", metavar="SPEC", help="inject a simulator fault (repeatable; see below)"
+    )
+    log = p.add_argument_group("flight log")
+    log.add_argument("--log", metavar="PATH", help="MCAP file to write (default: LOGS_DIR/MISSION-TIMESTAMP.mcap)")
+    log.add_argument(
+        "--logs-dir", default="logs", metavar="DIR", help="folder for the default log file (default: logs)"
+    )
+    link = p.add_argument_group("operator")
+    link.add_argument("--tui", action="store_true", help="show the dashboard in this terminal")
+    link.add_argument("--no-link", action="store_true", help="do not serve the dashboard link")
+    link.add_argument(
+        "--link-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address of the dashboard link (default 127.0.0.1; others need --token-file)",
+    )
+    link.add_argument(
+        "--link-port", type=int, metavar="PORT", help="port of the dashboard link (default 8765, or a free one)"
+    )
+    link.add_argument("--token-file", metavar="FILE", help="secret file: operator token for the link")
+    link.add_argument("--observer-token-file", metavar="FILE", help="secret file: observer (read-only) token")
+    link.add_argument(
+        "--auto-confirm",
+        action="store_true",
+        help="answer every operator confirmation at once (simulator drills, tests)",
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no step progress on stdout")
+    p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ", help="servo streaming rate (default 100)")
+    p.set_defaults(func=run)

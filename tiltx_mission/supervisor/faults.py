@@ -1,0 +1,194 @@
+"""`run --fault SPEC`: inject a simulator fault at a time or at a step, for drills and tests.
+
+``SPEC = KIND[:ARGS][@WHEN]``
+
+* ``KIND[:ARGS]`` is a fault of the simulated vehicle (``tiltx-mission sim-vehicle --help``
+  lists them: deny-arm, gps-loss, battery, battery-drain, link-drop, pilot-mode, slow-acks,
+  no-acks, wind, force, gusts, ...), of the servo emulator (unplug, noreply, corrupt, overload,
+  overheat, low_voltage, stall, load, clear; a servo is named by its id or its role, e.g.
+  ``overload:tendon1``), or of the supervisor itself: ``loop-stall:SECONDS`` (blocks the event
+  loop, to drill the watchdog) and ``operator-abort``.
+* ``WHEN`` is ``SECONDS`` of mission time after the start (default 0), ``step=N`` (when step N
+  starts, 1-based), or ``step=KIND[+SECONDS]`` (SECONDS after the first step of that kind starts,
+  e.g. ``@step=insert+1``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from tiltx_mission.errors import UserError
+from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand
+from tiltx_mission.profile import SERVO_ROLES
+
+if TYPE_CHECKING:
+    from tiltx_mission.supervisor.supervisor import Supervisor
+
+SUPERVISOR_KINDS = {
+    "loop-stall": "SECONDS: block the supervisor's event loop (drills the loop-stall watchdog)",
+    "operator-abort": "an operator abort, as from the dashboard",
+}
+
+
+def fault_help() -> str:
+    from tiltx_mission.servo.emulator.faults import KINDS as SERVO_KINDS
+    from tiltx_mission.vehicle.sim.faults import FAULT_KINDS
+
+    lines = [
+        "--fault SPEC = KIND[:ARGS][@WHEN], WHEN = SECONDS | step=N | step=KIND[+SECONDS]",
+        "  vehicle: " + ", ".join(FAULT_KINDS),
+        "  servos:  " + ", ".join(SERVO_KINDS) + " (KIND:ID_OR_ROLE[:VALUE], e.g. overload:tendon1)",
+        "  supervisor: " + ", ".join(f"{k} ({v})" for k, v in SUPERVISOR_KINDS.items()),
+        "  e.g. --fault link-drop:5@step=insert+1  --fault overload:tilt@40  --fault pilot-mode:POSCTL@step=tilt",
+    ]
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class ScheduledFault:
+    spec: str
+    target: str  # vehicle, servo, supervisor
+    fault: Any  # the target's parsed fault
+    at_s: float | None = None
+    at_step: int | None = None  # 0-based plan index
+    at_kind: str | None = None
+    after_s: float = 0.0
+
+
+def _parse_when(spec: str, when: str, sup: Supervisor) -> tuple[float | None, int | None, str | None, float]:
+    when = when.strip()
+    if not when.startswith("step="):
+        try:
+            t = float(when)
+        except ValueError:
+            raise UserError(
+                f"--fault {spec!r}: WHEN must be SECONDS, step=N or step=KIND[+SECONDS] (got {when!r})"
+            ) from None
+        if t < 0:
+            raise UserError(f"--fault {spec!r}: time must not be negative")
+        return t, None, None, 0.0
+    what = when[5:]
+    after = 0.0
+    if "+" in what:
+        what, _, plus = what.partition("+")
+        try:
+            after = float(plus)
+        except ValueError:
+            raise UserError(f"--fault {spec!r}: expected seconds after '+', got {plus!r}") from None
+    if what.isdigit():
+        n = int(what)
+        if not 1 <= n <= len(sup.plan.steps):
+            raise UserError(f"--fault {spec!r}: step {n} does not exist (the plan has {len(sup.plan.steps)} steps)")
+        return None, n - 1, None, after
+    kinds = [s.kind for s in sup.plan.steps]
+    if what not in kinds:
+        raise UserError(
+            f"--fault {spec!r}: the mission has no '{what}' step (steps: {', '.join(dict.fromkeys(kinds))})"
+        )
+    return None, None, what, after
+
+
+def _role_to_id(args: str, sup: Supervisor) -> str:
+    parts = args.split(":")
+    if parts and parts[0] in SERVO_ROLES:
+        parts[0] = str(sup.plan.profile.servos.axis(parts[0]).id)
+    return ":".join(parts)
+
+
+def parse_one(spec: str, sup: Supervisor) -> ScheduledFault:
+    from tiltx_mission.servo.emulator.faults import KINDS as SERVO_KINDS
+    from tiltx_mission.servo.emulator.faults import parse_fault
+    from tiltx_mission.vehicle.sim.faults import FAULT_KINDS, VehicleFault
+
+    body, _, when = spec.partition("@")
+    at_s, at_step, at_kind, after = _parse_when(spec, when, sup) if when else (0.0, None, None, 0.0)
+    kind, _, args = body.partition(":")
+    kind = kind.strip().lower()
+    fault: Any
+    if kind in FAULT_KINDS:
+        target, fault = "vehicle", VehicleFault.parse(body)
+    elif kind.replace("-", "_") in SERVO_KINDS:
+        target = "servo"
+        sfault = parse_fault(kind + (":" + _role_to_id(args, sup) if args else ""))
+        ids = set(sup.plan.profile.servos.ids)
+        fault = sfault
+        if sfault.id is not None and sfault.id not in ids:
+            raise UserError(
+                f"--fault {spec!r}: no servo {fault.id} in the profile (ids {sorted(ids)}, or a role: {', '.join(SERVO_ROLES)})"
+            )
+    elif kind in SUPERVISOR_KINDS:
+        target = "supervisor"
+        value = None
+        if kind == "loop-stall":
+            try:
+                value = float(args)
+            except ValueError:
+                raise UserError(f"--fault {spec!r}: loop-stall needs SECONDS (loop-stall:2)") from None
+            if not 0 < value <= 60:
+                raise UserError(f"--fault {spec!r}: loop-stall seconds must be within 0..60")
+        fault = (kind, value)
+    else:
+        raise UserError(f"--fault {spec!r}: unknown fault {kind!r}\n{fault_help()}")
+    return ScheduledFault(spec, target, fault, at_s, at_step, at_kind, after)
+
+
+class FaultInjector:
+    def __init__(self, sup: Supervisor, faults: list[ScheduledFault]) -> None:
+        self.sup = sup
+        self.faults = faults
+        self.fired: list[ScheduledFault] = []
+
+    @classmethod
+    def parse(cls, specs: list[str], sup: Supervisor) -> FaultInjector:
+        return cls(sup, [parse_one(s, sup) for s in specs])
+
+    @property
+    def needs_sim(self) -> bool:
+        return any(f.target in ("vehicle", "servo") for f in self.faults)
+
+    def _due(self, f: ScheduledFault) -> bool:
+        sup = self.sup
+        now = sup.clock.now() - sup.t_start
+        if f.at_s is not None:
+            return now >= f.at_s
+        started = None
+        for s in sup.steps:
+            if s.started_s is None:
+                continue
+            if (f.at_step is not None and s.index == f.at_step) or (f.at_kind is not None and s.kind == f.at_kind):
+                started = s.started_s
+                break
+        return started is not None and sup.clock.now() >= started + f.after_s
+
+    async def run(self) -> None:
+        pending = list(self.faults)
+        while pending and not self.sup._finished.is_set():
+            for f in list(pending):
+                if self._due(f):
+                    pending.remove(f)
+                    await self.fire(f)
+            await asyncio.sleep(0.01)
+
+    async def fire(self, f: ScheduledFault) -> None:
+        sup = self.sup
+        self.fired.append(f)
+        sup.event(
+            "supervisor",
+            "fault_injected",
+            f"injected fault {f.spec}",
+            level=EventLevel.warning,
+            data={"spec": f.spec, "target": f.target},
+        )
+        if f.target == "vehicle":
+            sup.sim_vehicle.inject(f.fault)
+        elif f.target == "servo":
+            sup.emulated_bus.emulator.apply(f.fault)
+        else:
+            kind, value = f.fault
+            if kind == "loop-stall":
+                time.sleep(value)  # the fault: block the event loop
+            else:
+                await sup.handle_command(OperatorCommand(command=CommandKind.abort, operator="fault-injection"))

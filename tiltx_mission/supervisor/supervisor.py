@@ -1,0 +1,1009 @@
+"""The supervisor: one asyncio task group that runs a mission.
+
+It owns the vehicle link (MAVSDK), the manipulator controller (servo bus), the mission executor,
+the safety monitor, the flight log and the state publisher for the dashboard link. Every task's
+failure is caught, logged and turned into an outcome; none is lost silently.
+
+Failsafe sequence (any rule of :class:`~tiltx_mission.supervisor.safety.SafetyMonitor`, operator
+abort included): cancel the executor → fast retract of the arm to stow (tendon compensation kept)
+→ the vehicle action the mission's policy names (hold, return to launch, land; never disarm in the
+air) → wait for its end → exit. Each stage is a mission event in the log.
+
+Time: ``clock`` is mission time (scaled by ``--time-scale`` on simulators); timeouts of steps and
+rules are in mission time, except the vehicle link's heartbeat age, which MAVSDK measures on the
+wall clock.
+
+Exit codes (:class:`ExitCode`): 0 completed, 2 setup error (bad input, hardware not found),
+3 aborted by the operator, 4 ended by a failsafe, 5 a step failed (then the failsafe ran too),
+6 internal error.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import datetime as _dt
+import enum
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tiltx_mission.clock import ScaledClock
+from tiltx_mission.errors import UserError
+from tiltx_mission.messages import (
+    CommandKind,
+    CommandReply,
+    Event,
+    EventLevel,
+    EventMsg,
+    ManipulatorState,
+    MissionProgress,
+    OperatorCommand,
+    RunState,
+    SafetyAction,
+    SafetyDecision,
+    SafetyMsg,
+    ServoStates,
+    StateMsg,
+    StepInfo,
+    StepStatus,
+    VehicleState,
+)
+from tiltx_mission.mission.plan import Plan, PlanStep
+
+
+class ExitCode(enum.IntEnum):
+    COMPLETED = 0
+    SETUP_ERROR = 2
+    ABORTED = 3
+    FAILSAFE = 4
+    STEP_FAILED = 5
+    INTERNAL_ERROR = 6
+
+
+@dataclass
+class RunOptions:
+    vehicle_url: str | None = None  # None: the built-in simulated vehicle
+    servo_port: str | None = None  # None: the built-in servo emulator
+    confirm_real_hardware: bool = False
+    time_scale: float = 1.0
+    faults: list[str] = field(default_factory=list)
+    log_path: Path | None = None
+    logs_dir: Path = Path("logs")
+    link: bool = True
+    link_host: str = "127.0.0.1"
+    link_port: int | None = None  # None: the default port, or a free one if it is taken
+    token_file: Path | None = None
+    observer_token_file: Path | None = None
+    auto_confirm: bool = False
+    progress: bool = True  # print step progress on stdout
+    stdin_commands: bool = True  # read Enter/p/r/a from a terminal (off under --tui: Textual owns it)
+    rate_hz: float = 100.0
+    sim_gust_accel_m_s2: float = 0.05  # turbulence of the simulated vehicle, so holds are not perfect
+    sim_extra_outputs: list[str] = field(default_factory=list)  # e.g. udpout://127.0.0.1:14550 for QGC
+    sim_system_id: int = 1
+
+    @property
+    def simulated_vehicle(self) -> bool:
+        return self.vehicle_url is None
+
+    @property
+    def simulated_servos(self) -> bool:
+        return self.servo_port is None
+
+
+PUBLISH_PERIOD_S = 0.05  # wall seconds between state records (log + link): 20 Hz
+SAFETY_PERIOD_S = 0.02  # wall seconds between safety evaluations (50 Hz; telemetry arrives at 10-50 Hz)
+
+
+class Supervisor:
+    def __init__(self, plan: Plan, options: RunOptions) -> None:
+        self.plan = plan
+        self.opts = options
+        if options.time_scale != 1.0 and not (options.simulated_vehicle and options.simulated_servos):
+            raise UserError("--time-scale works only with the simulators (no --vehicle/--servos)")
+        self.clock = ScaledClock(options.time_scale)
+        self.outcome: ExitCode | None = None
+        self.outcome_reason = ""
+        self.paused = False
+        self._resume = asyncio.Event()
+        self._resume.set()
+        self._confirm = asyncio.Event()
+        self._finished = asyncio.Event()
+        self.abort_requested = False
+        self.abort_operator = ""
+        self.failsafe_active = False
+        self.state = RunState.starting
+        self.prompt: str | None = None
+        self.wall: dict[str, Any] | None = None
+        self.throttle = 0.0
+        self.hold_target: tuple[float, float, float] | None = None
+        self.hold_tolerance_m = plan.mission.vehicle.hold_tolerance_m
+        self.steps = [
+            StepInfo(index=s.index, kind=s.kind, label=s.label, estimate_s=round(s.estimate_s, 1)) for s in plan.steps
+        ]
+        self.current_step: int | None = None
+        self.t_start = 0.0
+        self.decisions: list[SafetyDecision] = []
+        self.events: list[Event] = []
+        self._exec_task: asyncio.Task[None] | None = None
+        self._hold_monitor: Any = None
+        self._stable = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._listeners: list[Callable[[Any], None]] = []
+        self.log: Any = None
+        self.link: Any = None
+        self.vehicle: Any = None
+        self.controller: Any = None
+        self.sim_vehicle: Any = None
+        self.emulated_bus: Any = None
+        self.faults: Any = None
+        self.watchdog: Any = None
+        self.monitor: Any = None
+        self.log_path: Path | None = None
+        self._bg: set[asyncio.Future[Any]] = set()
+        self._thread_decisions: collections.deque[SafetyDecision] = collections.deque()
+        self._failsafe_started = asyncio.Event()
+        self.failsafe_outcome: ExitCode | None = None
+        self._fs_started: float | None = None
+        self._fs_vehicle_action: SafetyAction | None = None
+        self._fs_vehicle_t = 0.0
+
+    # ================================================================== public API
+    async def run(self) -> ExitCode:
+        """Run the mission to its end; returns how it ended."""
+        self._loop = asyncio.get_running_loop()
+        async with contextlib.AsyncExitStack() as stack:
+            try:
+                await self._setup(stack)
+            except UserError:
+                raise
+            except Exception as exc:  # hardware not found, simulator failed to start, ...
+                self._print(f"setup failed: {exc}", err=True)
+                if self.log is not None:
+                    self.event("supervisor", "setup_failed", f"setup failed: {exc}", level=EventLevel.critical)
+                self.outcome, self.outcome_reason = ExitCode.SETUP_ERROR, f"setup failed: {exc}"
+                return self.outcome
+            self._install_signal_handlers(stack)
+            self.state = RunState.running
+            self.t_start = self.clock.now()
+            self.event("supervisor", "mission_started", f"mission '{self.plan.mission.mission}' started")
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    self._exec_task = tg.create_task(self._run_executor(), name="executor")
+                    tg.create_task(self._guard(self._safety_loop), name="safety")
+                    tg.create_task(self._guard(self._publish_loop), name="publisher")
+                    tg.create_task(self._guard(self._vehicle_event_loop), name="vehicle-events")
+                    if self.faults is not None:
+                        tg.create_task(self._guard(self.faults.run), name="faults")
+                    if self.opts.stdin_commands and sys.stdin is not None and sys.stdin.isatty():
+                        tg.create_task(self._guard(self._stdin_loop), name="stdin")
+            except BaseExceptionGroup as eg:  # a task died of a bug: record it, end the run safely
+                for err in eg.exceptions:
+                    self.event("supervisor", "task_failed", f"internal error: {err!r}", level=EventLevel.critical)
+                if self.outcome is None:
+                    self.outcome, self.outcome_reason = ExitCode.INTERNAL_ERROR, f"internal error: {eg.exceptions[0]!r}"
+            if self.outcome is None and self.failsafe_outcome is not None:
+                self.outcome = self.failsafe_outcome
+            if self.outcome is None:
+                self.outcome, self.outcome_reason = ExitCode.INTERNAL_ERROR, "ended without an outcome"
+            self.state = {
+                ExitCode.COMPLETED: RunState.completed,
+                ExitCode.ABORTED: RunState.aborted,
+            }.get(self.outcome, RunState.failed)
+            self.event(
+                "supervisor",
+                "mission_ended",
+                f"mission ended: {self.outcome.name.lower()}"
+                + (f" ({self.outcome_reason})" if self.outcome_reason else ""),
+                data={
+                    "exit_code": int(self.outcome),
+                    "outcome": self.outcome.name.lower(),
+                    "reason": self.outcome_reason,
+                },
+                level=EventLevel.info if self.outcome == ExitCode.COMPLETED else EventLevel.warning,
+            )
+            self._publish_state()
+        return self.outcome
+
+    def add_listener(self, fn: Callable[[Any], None]) -> None:
+        """Called with every link message (StateMsg, EventMsg, SafetyMsg) — used by --tui."""
+        self._listeners.append(fn)
+
+    async def handle_command(self, cmd: OperatorCommand, client: str | None = None) -> CommandReply:
+        """Operator commands from the link (which has already refused observers), the TUI, stdin
+        or a signal. ``client`` names the sender for the log."""
+        update: dict[str, Any] = {"t_s": self.clock.now()}
+        if client is not None:
+            update["operator"] = client if cmd.operator in ("", "local") else f"{cmd.operator} ({client})"
+        cmd = cmd.model_copy(update=update)
+        if self.log is not None:
+            self.log.write("/operator/commands", cmd, t_s=cmd.t_s)
+        kind = cmd.command
+        ok, reason = True, ""
+        if kind == CommandKind.abort:
+            if self.outcome is not None or self.failsafe_active:
+                ok, reason = False, "already ending"
+            else:
+                self.abort_requested = True
+                self.abort_operator = cmd.operator
+        elif kind == CommandKind.pause:
+            if self.failsafe_active or self.outcome is not None:
+                ok, reason = False, "not running"
+            elif self.paused:
+                ok, reason = False, "already paused"
+            else:
+                self.paused = True
+                self._resume.clear()
+                self.state = RunState.paused
+                with contextlib.suppress(Exception):
+                    self.controller.pause()
+        elif kind == CommandKind.resume:
+            if not self.paused:
+                ok, reason = False, "not paused"
+            else:
+                self.paused = False
+                self._resume.set()
+                self.state = RunState.waiting_confirm if self.prompt else RunState.running
+                with contextlib.suppress(Exception):
+                    self.controller.resume()
+        elif kind == CommandKind.confirm:
+            if self.prompt is None:
+                ok, reason = False, "nothing waits for confirmation"
+            elif cmd.step is not None and cmd.step != self.current_step:
+                ok, reason = False, f"step {cmd.step} is not the step waiting (step {self.current_step})"
+            else:
+                self._confirm.set()
+        self.event(
+            "operator",
+            f"command_{kind.value}",
+            f"operator '{cmd.operator}': {kind.value}" + ("" if ok else f" refused ({reason})"),
+            level=EventLevel.warning if kind == CommandKind.abort else EventLevel.info,
+        )
+        return CommandReply(command=kind, accepted=ok, reason=reason)
+
+    # ================================================================== used by the executor
+    def vehicle_state(self) -> VehicleState:
+        st: VehicleState = self.vehicle.state
+        return st
+
+    def event(
+        self,
+        source: str,
+        kind: str,
+        message: str,
+        *,
+        level: EventLevel = EventLevel.info,
+        data: dict[str, Any] | None = None,
+    ) -> Event:
+        ev = Event(t_s=self.clock.now(), level=level, source=source, kind=kind, message=message, data=data or {})
+        self.events.append(ev)
+        if self.log is not None:
+            self.log.write("/mission/events", ev, t_s=ev.t_s)
+        self._emit(EventMsg(event=ev))
+        if self.opts.progress and (
+            level in (EventLevel.warning, EventLevel.error, EventLevel.critical) or source == "safety"
+        ):
+            self._print(f"[{self._t():7.1f} s] {level.value.upper()}: {message}")
+        return ev
+
+    def step_started(self, step: PlanStep) -> None:
+        self.current_step = step.index
+        info = self.steps[step.index]
+        self.steps[step.index] = info.model_copy(update={"status": StepStatus.running, "started_s": self.clock.now()})
+        self.event(
+            "mission",
+            "step_started",
+            f"step {step.index + 1}/{len(self.steps)}: {step.label}",
+            data={"step": step.index, "kind": step.kind},
+        )
+        if self.opts.progress:
+            self._print(f"[{self._t():7.1f} s] step {step.index + 1}/{len(self.steps)} {step.label} ...")
+
+    def step_ended(self, step: PlanStep, status: StepStatus) -> None:
+        info = self.steps[step.index]
+        started = info.started_s or self.clock.now()
+        self.steps[step.index] = info.model_copy(update={"status": status, "ended_s": self.clock.now()})
+        dur = self.clock.now() - started
+        self.event(
+            "mission",
+            f"step_{status.value}",
+            f"step {step.index + 1}/{len(self.steps)}: {step.label}: {status.value} ({dur:.1f} s)",
+            data={"step": step.index, "kind": step.kind, "duration_s": dur},
+            level=EventLevel.info if status == StepStatus.done else EventLevel.error,
+        )
+        if self.opts.progress:
+            self._print(
+                f"[{self._t():7.1f} s] step {step.index + 1}/{len(self.steps)} {step.label}: {status.value} ({dur:.1f} s)"
+            )
+
+    async def wait_not_paused(self) -> None:
+        await self._resume.wait()
+
+    async def wait_confirm(self, step: PlanStep, prompt: str) -> None:
+        self._confirm.clear()
+        self.prompt = prompt
+        self.state = RunState.waiting_confirm
+        self.steps[step.index] = self.steps[step.index].model_copy(update={"status": StepStatus.waiting})
+        self.event(
+            "mission",
+            "confirm_requested",
+            f"waiting for the operator: {prompt}",
+            data={"step": step.index, "prompt": prompt},
+        )
+        if self.opts.progress:
+            how = "auto-confirm" if self.opts.auto_confirm else "press Enter here, or confirm on the dashboard"
+            self._print(f"[{self._t():7.1f} s] CONFIRM: {prompt}  ({how})")
+        try:
+            if self.opts.auto_confirm:
+                await self.clock.sleep(0.5)
+                await self.handle_command(OperatorCommand(command=CommandKind.confirm, operator="auto-confirm"))
+            await self._confirm.wait()
+        finally:
+            self.prompt = None
+            if self.state == RunState.waiting_confirm:
+                self.state = RunState.running
+        self.steps[step.index] = self.steps[step.index].model_copy(update={"status": StepStatus.running})
+
+    def set_hold_target(
+        self,
+        target: tuple[float, float, float] | None,
+        *,
+        tolerance_m: float | None = None,
+        max_speed_m_s: float | None = None,
+        stable_s: float | None = None,
+    ) -> None:
+        from tiltx_mission.vehicle import HoldMonitor
+
+        v = self.plan.mission.vehicle
+        self.hold_target = target
+        self.hold_tolerance_m = tolerance_m or v.hold_tolerance_m
+        self._hold_monitor = HoldMonitor(
+            tolerance_m=self.hold_tolerance_m,
+            max_speed_m_s=max_speed_m_s or v.hold_max_speed_m_s,
+            duration_s=stable_s if stable_s is not None else v.hold_stable_s,
+        )
+        self._stable = False
+
+    def hold_stable(self) -> bool:
+        return self._stable
+
+    def expect_mode(self, *modes: str) -> None:
+        """Kept for clarity at the call sites: the Vehicle records the modes it commands itself."""
+
+    def require_arming_allowed(self) -> None:
+        if not self.opts.simulated_vehicle and not self.opts.confirm_real_hardware:
+            raise UserError("refusing to arm a real vehicle without --confirm-real-hardware")
+
+    def log_sample(self, sample: Any) -> None:
+        if self.log is not None:
+            self.log.write("/bench/samples", sample, t_s=sample.t_end_s)
+        self.event(
+            "mission",
+            "sample_held",
+            f"sample {sample.point_id} (slice {sample.slice}, repeat {sample.repeat}) held {sample.t_end_s - sample.t_start_s:.1f} s",
+            level=EventLevel.debug,
+        )
+
+    # ================================================================== setup
+    async def _setup(self, stack: contextlib.AsyncExitStack) -> None:
+        from tiltx_mission.flightlog import FlightLogWriter, run_info
+        from tiltx_mission.kinematics import ArmModel
+        from tiltx_mission.manipulator import ManipulatorController
+        from tiltx_mission.supervisor.faults import FaultInjector
+        from tiltx_mission.supervisor.safety import SafetyMonitor
+        from tiltx_mission.supervisor.watchdog import LoopWatchdog
+        from tiltx_mission.vehicle import Vehicle
+
+        o = self.opts
+        m = self.plan.mission
+        prof = self.plan.profile
+        # faults are parsed first: a bad --fault must stop the run before anything starts
+        self.faults = FaultInjector.parse(o.faults, self) if o.faults else None
+        if self.faults is not None and not (o.simulated_vehicle and o.simulated_servos) and self.faults.needs_sim:
+            raise UserError("--fault injects into the simulators; it cannot be used with --vehicle/--servos")
+        if self.plan.mission.flies and not o.simulated_vehicle and not o.confirm_real_hardware:
+            raise UserError("this mission arms a real vehicle: add --confirm-real-hardware (after your checklist)")
+
+        # flight log
+        self.log_path = o.log_path or (o.logs_dir / f"{m.mission}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}.mcap")
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        info = run_info(
+            mission=m.mission,
+            profile=prof.name,
+            vehicle=o.vehicle_url or "simulated",
+            servos=o.servo_port or "emulated",
+            time_scale=str(o.time_scale),
+            mission_file=self.plan.source,
+        )
+        self.log = FlightLogWriter(self.log_path, info=info)
+        stack.callback(self._close_log)
+        self._print(f"flight log: {self.log_path}")
+
+        _route_mavsdk_logs()
+        # vehicle
+        if o.simulated_vehicle:
+            from tiltx_mission.vehicle.sim import SimVehicle
+
+            port = _free_udp_port()
+            self.sim_vehicle = SimVehicle(
+                outputs=[f"udpout://127.0.0.1:{port}", *o.sim_extra_outputs],
+                system_id=o.sim_system_id,
+                time_scale=o.time_scale,
+                gust_accel_m_s2=o.sim_gust_accel_m_s2,
+            )
+            self.sim_vehicle.start()
+            stack.callback(self.sim_vehicle.stop)
+            url = f"udpin://127.0.0.1:{port}"
+        else:
+            assert o.vehicle_url is not None
+            url = o.vehicle_url
+        self._print(f"vehicle: {'built-in simulated PX4 vehicle' if o.simulated_vehicle else url}")
+        self.vehicle = _LoggedVehicle(await Vehicle.connect(url, timeout_s=15.0, clock=self.clock), self)
+        stack.push_async_callback(self.vehicle.close)
+
+        # servos
+        if o.simulated_servos:
+            from tiltx_mission.servo.sim import start_emulated_bus
+
+            self.emulated_bus = await stack.enter_async_context(
+                start_emulated_bus(prof, time_scale=o.time_scale, wire_model=True)
+            )
+            bus = self.emulated_bus
+            self._print(f"servos: built-in XL330 emulator on {self.emulated_bus.emulator.port}")
+        else:
+            from tiltx_mission.servo.dynamixel import DynamixelBus
+
+            assert o.servo_port is not None
+            bus = DynamixelBus(o.servo_port, prof.servos)
+            self._print(f"servos: {o.servo_port}")
+        self.controller = ManipulatorController(bus, ArmModel(prof), prof, clock=self.clock, rate_hz=o.rate_hz)
+        await self.controller.configure()
+        stack.push_async_callback(self._shutdown_controller)
+        await self.controller.activate()
+
+        # safety
+        self.monitor = SafetyMonitor(
+            m.failsafe, hold_tolerance_m=m.vehicle.hold_tolerance_m, min_battery_percent=m.vehicle.min_battery_percent
+        )
+        self.watchdog = LoopWatchdog(timeout_s=m.failsafe.loop_stall_timeout_s, on_stall=self._on_loop_stall)
+        self.watchdog.start()
+        stack.callback(self.watchdog.stop)
+
+        # link for the dashboard
+        if o.link:
+            await self._start_link(stack)
+
+    async def _start_link(self, stack: contextlib.AsyncExitStack) -> None:
+        from tiltx_mission.link import DEFAULT_PORT, LinkServer
+
+        o = self.opts
+        port = o.link_port if o.link_port is not None else DEFAULT_PORT
+
+        def make(p: int) -> Any:
+            return LinkServer(
+                host=o.link_host,
+                port=p,
+                token_file=o.token_file,
+                observer_token_file=o.observer_token_file,
+                on_command=self.handle_command,
+                on_event=self._on_link_event,
+                clock=self.clock.now,
+                mission_name=self.plan.mission.mission,
+            )
+
+        server = make(port)
+        try:
+            bound = await server.start()
+        except OSError:
+            if o.link_port is not None:
+                raise UserError(f"--link-port {port}: cannot listen on {o.link_host}:{port} (in use?)") from None
+            server = make(0)
+            bound = await server.start()
+        self.link = server
+        stack.push_async_callback(server.stop)
+        self._print(f"dashboard link: ws://{o.link_host}:{bound}  (tiltx-mission monitor ws://{o.link_host}:{bound})")
+
+    def _on_link_event(self, ev: Event) -> None:
+        self.events.append(ev)
+        if self.log is not None:
+            self.log.write("/mission/events", ev, t_s=ev.t_s)
+        if self.opts.progress and ev.level in (EventLevel.warning, EventLevel.error, EventLevel.critical):
+            self._print(f"[{self._t():7.1f} s] {ev.level.value.upper()}: {ev.message}")
+
+    async def _shutdown_controller(self) -> None:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self.controller.deactivate(), 5.0)
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self.controller.close(), 5.0)
+
+    def _close_log(self) -> None:
+        if self.log is not None:
+            self.log.close(
+                outcome=self.outcome.name.lower() if self.outcome is not None else "unknown",
+                exit_code=int(self.outcome) if self.outcome is not None else None,
+            )
+            self._print(f"flight log written: {self.log_path}")
+
+    def _install_signal_handlers(self, stack: contextlib.ExitStack | contextlib.AsyncExitStack) -> None:
+        loop = asyncio.get_running_loop()
+
+        def on_signal(name: str) -> None:
+            self._print(f"{name}: operator abort")
+            task = asyncio.ensure_future(self.handle_command(OperatorCommand(command=CommandKind.abort, operator=name)))
+            self._bg.add(task)
+            task.add_done_callback(self._bg.discard)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, on_signal, sig.name)
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
+                continue
+            stack.callback(loop.remove_signal_handler, sig)
+
+    # ================================================================== tasks
+    async def _guard(self, fn: Callable[[], Awaitable[None]]) -> None:
+        """Run a supervisor task until the run is finished; its failure ends the run safely."""
+        try:
+            await fn()
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            self.event("supervisor", "task_failed", f"{fn.__name__} failed: {exc!r}", level=EventLevel.critical)
+            if not self.failsafe_active and self.outcome is None:
+                await self._own_failsafe("internal_error", f"{fn.__name__} failed: {exc!r}", ExitCode.INTERNAL_ERROR)
+            self._finished.set()
+
+    async def _run_executor(self) -> None:
+        from tiltx_mission.supervisor.executor import Executor, StepFailed
+
+        try:
+            await Executor(self).run()
+        except StepFailed as exc:
+            self.event("mission", "step_failed", str(exc), level=EventLevel.error)
+            if not self.failsafe_active:
+                # a failed step in flight leaves the vehicle wherever it is: make it safe
+                await self._own_failsafe("step_failed", str(exc), ExitCode.STEP_FAILED)
+            return
+        except asyncio.CancelledError:
+            if self.failsafe_active:
+                return
+            raise
+        except UserError as exc:
+            self.event("mission", "step_refused", str(exc), level=EventLevel.error)
+            self.outcome, self.outcome_reason = ExitCode.SETUP_ERROR, str(exc)
+            self._finished.set()
+            return
+        except Exception as exc:
+            if self.failsafe_active:
+                return
+            error = exc
+        else:
+            error = None
+        if error is not None:
+            # A hardware fault (servo, tracking) is what the safety rules name and handle: give the
+            # monitor a moment to decide before the supervisor falls back on its own failsafe.
+            self.event("mission", "step_error", f"{type(error).__name__}: {error}", level=EventLevel.error)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._failsafe_started.wait(), 1.0)
+            if not self.failsafe_active:
+                await self._own_failsafe("step_error", f"{type(error).__name__}: {error}", ExitCode.STEP_FAILED)
+            return
+        if not self.failsafe_active:
+            self.outcome = ExitCode.COMPLETED
+            self._finished.set()
+
+    def _safety_inputs(self, now: float) -> Any:
+        from tiltx_mission.supervisor.safety import SafetyInputs
+
+        vs = self.vehicle_state()
+        ms: ManipulatorState = self.controller.state()
+        self._update_hold(now, vs)
+        m = self.plan.mission
+        # Liveness (the vehicle link's heartbeat age, the age of the manipulator state) is judged on
+        # the wall clock whatever the time scale: the wall-clock age is passed as if it were mission
+        # seconds, so link_loss_timeout_s and servo_missing_timeout_s are wall seconds. A loaded
+        # machine running a simulation 10x faster must not look like a dead link.
+        age = vs.heartbeat_age_s
+        ms_age_wall = max(0.0, now - ms.t_s) / self.clock.scale
+        return SafetyInputs(
+            now_s=now,
+            vehicle=vs,
+            vehicle_rx_s=None if age is None else now - age,
+            link_ok=bool(vs.connected),
+            manipulator=ms,
+            manipulator_rx_s=now - ms_age_wall,
+            expected_modes=None,  # the vehicle layer reports modes it did not command itself
+            mode_changed_externally=self.vehicle.takeover_flag,
+            manipulating=bool(vs.in_air and not ms.stowed),
+            hold_target_ned_m=self.hold_target,
+            loop_stalled=self.watchdog.stalled if self.watchdog is not None else False,
+            operator_abort=self.abort_requested,
+            on_bench=not m.flies,
+        )
+
+    async def _safety_loop(self) -> None:
+        while not self._finished.is_set():
+            while self._thread_decisions:
+                await self._handle_decision(self._thread_decisions.popleft(), logged=True)
+            for d in self.monitor.evaluate(self._safety_inputs(self.clock.now())):
+                await self._handle_decision(d)
+            if self.failsafe_active and self._failsafe_done():
+                self._finished.set()
+                return
+            await asyncio.sleep(SAFETY_PERIOD_S)
+
+    async def _own_failsafe(self, rule: str, reason: str, outcome: ExitCode) -> None:
+        """A failsafe the supervisor decides itself (a failed step, a dead task): retract, hold."""
+        d = SafetyDecision(
+            t_s=self.clock.now(),
+            rule=rule,
+            reason=reason,
+            actions=[SafetyAction.retract_arm, SafetyAction.hold],
+            severity=EventLevel.error,
+        )
+        await self._handle_decision(d, outcome=outcome)
+
+    async def _handle_decision(self, d: SafetyDecision, logged: bool = False, outcome: ExitCode | None = None) -> None:
+        self.decisions.append(d)
+        if not logged:
+            self.log.write("/safety/decisions", d, t_s=d.t_s)
+        self._emit(SafetyMsg(decision=d))
+        self.event(
+            "safety",
+            f"rule_{d.rule}",
+            f"failsafe '{d.rule}': {d.reason} -> {', '.join(a.value for a in d.actions) or 'no action'}",
+            level=d.severity,
+            data={"rule": d.rule, "actions": [a.value for a in d.actions]},
+        )
+        if outcome is None:
+            outcome = ExitCode.ABORTED if d.rule == "operator_abort" else ExitCode.FAILSAFE
+        await self._failsafe(d, outcome=outcome)
+
+    def _manipulating(self) -> bool:
+        ex = self._exec_task
+        return not self.controller.is_stowed or (
+            ex is not None
+            and self.current_step is not None
+            and self.plan.steps[self.current_step].kind
+            in ("tilt", "extend", "bend", "tip_target", "insert", "retract", "stow", "sample_grid")
+        )
+
+    def _update_hold(self, now: float, vs: VehicleState) -> None:
+        if self._hold_monitor is None or self.hold_target is None:
+            self._stable = False
+            return
+        self._stable = bool(self._hold_monitor.update(now, vs.position_ned_m, vs.velocity_ned_m_s, self.hold_target))
+
+    async def _publish_loop(self) -> None:
+        while not self._finished.is_set():
+            if self.watchdog is not None:
+                self.watchdog.beat()
+            self._publish_state()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._finished.wait(), PUBLISH_PERIOD_S)
+
+    async def _vehicle_event_loop(self) -> None:
+        queue = self.vehicle.events
+        while not self._finished.is_set():
+            try:
+                ev = await asyncio.wait_for(queue.get(), 0.2)
+            except TimeoutError:
+                continue
+            ev = ev.model_copy(update={"t_s": self.clock.now()})
+            self.events.append(ev)
+            self.log.write("/mission/events", ev, t_s=ev.t_s)
+            self._emit(EventMsg(event=ev))
+            if self.opts.progress and ev.level in (EventLevel.warning, EventLevel.error, EventLevel.critical):
+                self._print(f"[{self._t():7.1f} s] {ev.level.value.upper()}: {ev.message}")
+
+    async def _stdin_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        reader = asyncio.StreamReader()
+        transport, _ = await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+        try:
+            while not self._finished.is_set():
+                try:
+                    line = await asyncio.wait_for(reader.readline(), 0.5)
+                except TimeoutError:
+                    continue
+                if not line:
+                    return
+                text = line.decode(errors="replace").strip().lower()
+                cmd = {"": "confirm", "c": "confirm", "p": "pause", "r": "resume", "a": "abort", "abort": "abort"}.get(
+                    text
+                )
+                if cmd is None:
+                    self._print("keys: Enter/c = confirm, p = pause, r = resume, a = abort")
+                    continue
+                if cmd == "confirm" and self.prompt is None:
+                    continue
+                reply = await self.handle_command(OperatorCommand(command=CommandKind(cmd), operator="terminal"))
+                if not reply.accepted:
+                    self._print(f"{cmd}: {reply.reason}")
+        finally:
+            transport.close()
+
+    def _on_loop_stall(self, stalled_for_s: float) -> None:
+        """Called by the watchdog thread while the event loop is blocked. The rule is latched and
+        its decision logged from this thread at once (the log writer is thread-safe); the
+        decision is carried out as soon as the loop runs again, and meanwhile the servos' own bus
+        watchdog stops them when the streaming stops."""
+        vs = self.vehicle.state if self.vehicle is not None else None
+        flying = bool(vs is not None and vs.in_air and self.plan.mission.flies)
+        d = self.monitor.note_loop_stall(self.clock.now(), stalled_for_s, flying)
+        if d is None:
+            return
+        if self.log is not None:
+            self.log.write("/safety/decisions", d, t_s=d.t_s)
+        self._thread_decisions.append(d)
+
+    # ================================================================== failsafe
+    async def _failsafe(self, decision: SafetyDecision, outcome: ExitCode) -> None:
+        """Enter the failsafe (once: cancel the executor) and carry out ``decision.actions`` in
+        order — the retract is awaited before the vehicle action. Later decisions (a deferred
+        vehicle action, a more severe rule) are carried out as they come. The safety loop ends the
+        run when :meth:`_failsafe_done`."""
+        if not self.failsafe_active:
+            self.failsafe_active = True
+            self._failsafe_started.set()
+            self.failsafe_outcome = outcome
+            self.state = RunState.failsafe
+            self.outcome_reason = f"{decision.rule}: {decision.reason}"
+            self.paused = False
+            self._resume.set()
+            self._confirm.set()
+            self.prompt = None
+            ex = self._exec_task
+            if ex is not None and not ex.done() and ex is not asyncio.current_task():
+                ex.cancel()
+                with contextlib.suppress(BaseException):
+                    await asyncio.wait_for(asyncio.shield(ex), 2.0)
+            with contextlib.suppress(Exception):
+                self.controller.resume()
+        for action in decision.actions:
+            if action == SafetyAction.retract_arm:
+                await self._failsafe_retract()
+            elif action == SafetyAction.stop_arm:
+                self.event("safety", "failsafe_stop_arm", "failsafe: arm stopped where it is", level=EventLevel.warning)
+                with contextlib.suppress(Exception):
+                    self.controller.cancel()
+            elif action in (SafetyAction.hold, SafetyAction.return_to_launch, SafetyAction.land):
+                await self._failsafe_vehicle(action)
+
+    async def _failsafe_retract(self) -> None:
+        if self.controller.is_stowed:
+            return
+        self.event(
+            "safety", "failsafe_retract_started", "failsafe: retracting the arm to stow", level=EventLevel.warning
+        )
+        try:
+            await asyncio.wait_for(self.controller.emergency_retract(), self.clock.to_wall(120.0))
+        except Exception as exc:
+            self.event(
+                "safety", "failsafe_retract_failed", f"failsafe: retract failed: {exc!r}", level=EventLevel.critical
+            )
+        else:
+            self.event("safety", "failsafe_retract_done", "failsafe: arm stowed", level=EventLevel.warning)
+
+    async def _failsafe_vehicle(self, action: SafetyAction) -> None:
+        if not self.vehicle_state().in_air or not self.plan.mission.flies:
+            self.event("safety", "failsafe_on_ground", f"failsafe: no {action.value}, the vehicle is not flying")
+            return
+        self.event(
+            "safety",
+            "failsafe_vehicle_action",
+            f"failsafe: vehicle {action.value}",
+            level=EventLevel.warning,
+            data={"action": action.value},
+        )
+        self._fs_vehicle_action = action
+        self._fs_vehicle_t = self.clock.now()
+        try:
+            if action == SafetyAction.hold:
+                await self.vehicle.hold()
+            elif action == SafetyAction.return_to_launch:
+                await self.vehicle.return_to_launch()
+            else:
+                await self.vehicle.land()
+        except Exception as exc:
+            self.event(
+                "safety",
+                "failsafe_vehicle_action_failed",
+                f"failsafe: vehicle {action.value} failed: {exc!r}",
+                level=EventLevel.critical,
+            )
+
+    def _failsafe_done(self) -> bool:
+        """The failsafe has done what it can: the vehicle is down, or holding, or not ours."""
+        now = self.clock.now()
+        if self._fs_started is None:
+            self._fs_started = now
+        vs = self.vehicle_state()
+        since = now - self._fs_started
+        if not vs.in_air and not vs.armed:
+            return True  # landed (or never flew)
+        if self.monitor.is_active("pilot_takeover"):
+            return since > 1.0  # the pilot has the vehicle
+        act = self._fs_vehicle_action
+        if act == SafetyAction.hold:
+            return now - self._fs_vehicle_t > 3.0
+        if act in (SafetyAction.return_to_launch, SafetyAction.land):
+            if now - self._fs_vehicle_t > 300.0:
+                self.event(
+                    "safety",
+                    "failsafe_land_timeout",
+                    "failsafe: vehicle did not land in time",
+                    level=EventLevel.critical,
+                )
+                return True
+            return False
+        if self.monitor.is_active("link_loss"):
+            return since > 60.0  # PX4's own data-link-loss failsafe acts; wait for it or the link
+        return since > 3.0
+
+    # ================================================================== publishing
+    def progress(self) -> MissionProgress:
+        now = self.clock.now()
+        dist = None
+        vs = self.vehicle.state if self.vehicle is not None else None
+        if vs is not None and vs.position_ned_m is not None and self.hold_target is not None:
+            dist = float(np.linalg.norm(np.asarray(vs.position_ned_m) - np.asarray(self.hold_target)))
+        return MissionProgress(
+            t_s=now,
+            mission=self.plan.mission.mission,
+            state=self.state,
+            steps=list(self.steps),
+            current=self.current_step,
+            elapsed_s=now - self.t_start,
+            estimate_total_s=round(self.plan.estimate_s, 1),
+            prompt=self.prompt,
+            hold_target_ned_m=self.hold_target,
+            hold_distance_m=dist,
+            wall=self.wall,
+        )
+
+    def _publish_state(self) -> None:
+        if self.vehicle is None or self.controller is None:
+            return
+        now = self.clock.now()
+        vs = self.vehicle.state
+        ms: ManipulatorState = self.controller.state()
+        if ms.tip_position_u_m is not None and vs.position_ned_m is not None and vs.yaw_rad is not None:
+            from tiltx_mission.mission.approach import u_to_ned
+
+            tip = u_to_ned(np.asarray(ms.tip_position_u_m), np.asarray(vs.position_ned_m), vs.yaw_rad)
+            ms = ms.model_copy(update={"tip_position_ned_m": (float(tip[0]), float(tip[1]), float(tip[2]))})
+        prog = self.progress()
+        if self.log is not None:
+            self.log.write("/vehicle/state", vs, t_s=now)
+            self.log.write("/manipulator/state", ms, t_s=now)
+            self.log.write("/servo/states", ServoStates(t_s=now, servos=ms.servos), t_s=now)
+            self.log.write("/mission/progress", prog, t_s=now)
+        self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog))
+
+    def _emit(self, msg: Any) -> None:
+        if self.link is not None:
+            self.link.publish(msg)
+        for fn in self._listeners:
+            fn(msg)
+
+    # ================================================================== misc
+    def _t(self) -> float:
+        return self.clock.now() - self.t_start
+
+    def _print(self, text: str, err: bool = False) -> None:
+        if self.opts.progress or err:
+            print(text, file=sys.stderr if err else sys.stdout, flush=True)
+
+
+_MAVSDK_LOGS_ROUTED = False
+
+
+def _route_mavsdk_logs() -> None:
+    """Send the MAVSDK core's log lines to Python logging (logger ``mavsdk``) instead of the
+    terminal: the operator sees our progress lines; ``--debug`` shows MAVSDK's too."""
+    global _MAVSDK_LOGS_ROUTED
+    if _MAVSDK_LOGS_ROUTED:
+        return
+    import logging
+
+    import mavsdk
+
+    logger = logging.getLogger("mavsdk")
+    levels = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        logger.log(levels.get(int(level), logging.INFO), "%s", message)
+        return True  # suppress MAVSDK's own printing
+
+    mavsdk.log_subscribe(handler)
+    _MAVSDK_LOGS_ROUTED = True
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _LoggedVehicle:
+    """The vehicle link with every command logged as a mission event (so the log shows exactly what
+    was commanded, and when), and with the 'mode changed externally' flag latched for the rules."""
+
+    COMMANDS = (
+        "arm",
+        "disarm",
+        "set_takeoff_altitude",
+        "takeoff",
+        "goto_ned",
+        "hold",
+        "land",
+        "return_to_launch",
+        "motor_test",
+    )
+
+    def __init__(self, vehicle: Any, sup: Supervisor) -> None:
+        self._v = vehicle
+        self._sup = sup
+        self.takeover_flag = False
+        self.events: asyncio.Queue[Event] = asyncio.Queue()
+        self._v.add_listener(self._on_event)
+
+    def _on_event(self, ev: Event) -> None:
+        if ev.kind == "mode_changed_externally":
+            self.takeover_flag = True
+        self.events.put_nowait(ev)
+
+    @property
+    def state(self) -> VehicleState:
+        st: VehicleState = self._v.state
+        return st
+
+    async def close(self) -> None:
+        await self._v.close()
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._v, name)
+        if name not in self.COMMANDS:
+            return attr
+
+        async def call(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.monotonic()
+            self._sup.event(
+                "vehicle",
+                "vehicle_command",
+                f"vehicle command: {name}({', '.join(_fmt(a) for a in args)})",
+                data={"command": name, "args": [float(a) if isinstance(a, int | float) else str(a) for a in args]},
+            )
+            try:
+                return await attr(*args, **kwargs)
+            except Exception as exc:
+                self._sup.event(
+                    "vehicle",
+                    "vehicle_command_failed",
+                    f"vehicle command {name} failed after {time.monotonic() - t0:.1f} s: {exc}",
+                    level=EventLevel.error,
+                )
+                raise
+
+        return call
+
+
+def _fmt(a: Any) -> str:
+    return f"{a:.2f}" if isinstance(a, float) and math.isfinite(a) else str(a)
+
+
+def default_log_dir() -> Path:
+    return Path(os.environ.get("TILTX_LOG_DIR", "logs"))
