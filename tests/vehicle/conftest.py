@@ -31,6 +31,10 @@ from tiltx_mission.vehicle.sim import SimVehicle
 TIME_SCALE = 8.0
 """Simulated seconds per wall second in these tests (PX4 SITL runs at its own speed factor)."""
 
+HEARTBEAT_HZ = 4.0
+"""The simulator's heartbeat rate in these tests (PX4: 1 Hz): MAVSDK discovers the vehicle and
+reports health on heartbeats, so this saves about a second per connection."""
+
 _sysids = itertools.count(2 + os.getpid() % 100)
 
 
@@ -115,6 +119,7 @@ async def make_sim_rig(**sim_kwargs: Any) -> tuple[SimVehicle, Vehicle]:
             system_id=next_system_id(),
             time_scale=time_scale,
             params=params,
+            heartbeat_hz=HEARTBEAT_HZ,
             **sim_kwargs,
         )
         sim.start()

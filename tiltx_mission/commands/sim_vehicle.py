@@ -23,6 +23,8 @@ def run(args: argparse.Namespace) -> int:
         parse_link_url(u)
     if not 1 <= args.system_id <= 254:
         raise UserError(f"--system-id {args.system_id}: must be 1..254")
+    if not 0.2 <= args.heartbeat_hz <= 50:
+        raise UserError(f"--heartbeat-hz {args.heartbeat_hz:g}: must be 0.2..50")
     if not args.time_scale > 0:
         raise UserError(f"--time-scale {args.time_scale:g}: must be positive")
     if not -90 <= args.home_lat_deg <= 90 or not -180 <= args.home_lon_deg <= 180:
@@ -38,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         gust_accel_m_s2=args.gusts_m_s2,
         seed=args.seed,
         faults=faults,
+        heartbeat_hz=args.heartbeat_hz,
     )
     sim.start()
     stop = False
@@ -97,6 +100,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--gusts-m-s2", type=float, default=0.05, help="turbulence, std of a random acceleration (default 0.05)"
     )
+    p.add_argument("--heartbeat-hz", type=float, default=1.0, help="HEARTBEAT rate (default 1, as PX4; 0.2..50)")
     p.add_argument("--seed", type=int, default=0, help="seed of the turbulence")
     p.add_argument(
         "--fault", action="append", metavar="SPEC", help="inject a fault, KIND[:VALUE][@AT_S] (see below); repeatable"

@@ -143,6 +143,7 @@ class Vehicle:
         self._home_local = (0.0, 0.0, 0.0)
         self._last_mode_wall: float | None = None
         self._last_status: tuple[float, str] | None = None
+        self._position_lost = False
         self.system_id: int | None = None
 
     # ------------------------------------------------------------------ connect / close
@@ -459,9 +460,13 @@ class Vehicle:
         self._s["health_local_position_ok"] = bool(h.is_local_position_ok)
         self._s["health_home_position_ok"] = bool(h.is_home_position_ok)
         self._s["health_armable"] = bool(h.is_armable)
+        # MAVSDK's first reports can be all False before SYS_STATUS arrived: only a loss after
+        # a good position is an event, and only a return after such a loss.
         if old is True and not h.is_global_position_ok:
+            self._position_lost = True
             self._emit("position_lost", "PX4 reports no global position (GPS)", EventLevel.critical)
-        elif old is False and h.is_global_position_ok:
+        elif self._position_lost and h.is_global_position_ok:
+            self._position_lost = False
             self._emit("position_restored", "PX4 reports a global position again", EventLevel.warning)
 
     def _on_status_text(self, st: Any) -> None:

@@ -137,6 +137,9 @@ class SimVehicle:
     ``home``: (latitude_deg, longitude_deg, altitude_amsl_m); the local NED origin is home.
     ``gust_accel_m_s2``: standard deviation of the default turbulence (0 for a perfect hold).
     ``faults``: specs or :class:`VehicleFault` objects to apply at their ``at_s``.
+    ``params``: PX4 parameter overrides (see :data:`DEFAULT_PARAMS`).
+    ``heartbeat_hz``: PX4 sends 1 Hz; MAVSDK discovers a vehicle and reports health on
+    heartbeats, so tests use a few Hz to connect and get ready faster.
     """
 
     def __init__(
@@ -150,6 +153,7 @@ class SimVehicle:
         seed: int = 0,
         faults: Iterable[VehicleFault | str] = (),
         params: dict[str, float] | None = None,
+        heartbeat_hz: float = 1.0,
     ) -> None:
         if not 1 <= system_id <= 254:
             raise ValueError("system_id must be 1..254")
@@ -157,6 +161,9 @@ class SimVehicle:
             raise ValueError("time_scale must be positive")
         if not outputs:
             raise ValueError("at least one MAVLink output is needed")
+        if not 0.2 <= heartbeat_hz <= 50:
+            raise ValueError("heartbeat_hz must be 0.2..50")
+        self._heartbeat_period_s = 1.0 / heartbeat_hz
         self.urls = [parse_link_url(u) for u in outputs]
         self.system_id = system_id
         self.time_scale = float(time_scale)
@@ -852,7 +859,7 @@ class SimVehicle:
         # state changes, so that short modes (a takeoff at a high time scale) are seen.
         key = (self._mode, self._armed)
         if now >= self._next_heartbeat or key != self._hb_key:
-            self._next_heartbeat = now + 1.0
+            self._next_heartbeat = now + self._heartbeat_period_s
             self._hb_key = key
             self._send_all(self._heartbeat())
         for sev, text in self._status_texts:
