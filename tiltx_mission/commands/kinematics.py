@@ -92,16 +92,21 @@ def run_ik(args: argparse.Namespace) -> int:
     target = np.array([_finite("--target-mm", v) for v in args.target_mm]) / 1e3
     tilt = None if args.tilt_deg is None else math.radians(_finite("--tilt-deg", args.tilt_deg))
     ext = None if args.extension_mm is None else _finite("--extension-mm", args.extension_mm) / 1e3
-    sol = model.ik(target, frame=args.frame, tilt_rad=tilt, extension_m=ext)
+    approach = None if args.approach is None else [_finite("--approach", v) for v in args.approach]
+    sol = model.ik(target, frame=args.frame, tilt_rad=tilt, extension_m=ext, approach=approach)
     a, b, k, p = (float(v) for v in sol.config())
     d = _config_dict(model, a, b, k, p)
     d["target_mm"] = (target * 1e3).tolist()
     d["frame"] = args.frame
     d["error_mm"] = float(sol.error_m) * 1e3
+    if sol.approach_error_rad is not None:
+        d["approach_error_deg"] = math.degrees(float(sol.approach_error_rad))
     if args.json:
         print(json.dumps(d, indent=2))
     else:
         print(f"target {_vec(d['target_mm'])} mm in {{{args.frame}}}: reached, error {d['error_mm']:.2e} mm")
+        if "approach_error_deg" in d:
+            print(f"tip tangent {d['approach_error_deg']:.1f} deg from the requested approach direction")
         _print_config(d)
     return 0
 
@@ -178,6 +183,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     ik.add_argument("--tilt-deg", type=float, help="fix the tilt")
     ik.add_argument("--extension-mm", type=float, help="fix the extension")
+    ik.add_argument(
+        "--approach",
+        type=float,
+        nargs=3,
+        metavar=("DX", "DY", "DZ"),
+        help="preferred tip direction (in --frame); with tilt and extension free, picks the solution nearest it",
+    )
     common(ik)
     ik.set_defaults(func=run_ik)
 

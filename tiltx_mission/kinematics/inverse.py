@@ -262,59 +262,70 @@ class InverseSolver:
         tan_h = np.stack([ca * tb[..., 0] - sa * tb[..., 2], tb[..., 1], sa * tb[..., 0] + ca * tb[..., 2]], axis=-1)
         return alpha, beta, tan_h, valid
 
-    def _best_approach(self, p: F64, theta_lo: F64, approach: F64, samples: int = 33) -> tuple[F64, F64]:
-        """Among the both-free solutions (θ ≥ θ_lo) the one whose tip tangent is nearest the
-        approach direction (N, 3, unit): (θ, α). Grid over θ, then golden-section refinement."""
-        b, L = self.b, self.b.length
+    def _theta_for_gamma(self, p: F64, g: F64) -> F64:
+        """Bend angle at which the tilt offset |γ| of the both-free family reaches g (|γ| grows with θ)."""
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
         big_r = np.sqrt(x * x + y * y + z * z)
-        th_hi = _theta_for_distance(big_r, b.s + b.extension[1], L, self.theta_max)
-        th_hi = np.maximum(th_hi, theta_lo)
+        gc = np.clip(g, 0.0, 0.5 * math.pi)
+        r_req = np.sqrt((y * np.cos(gc)) ** 2 + (big_r * np.sin(gc)) ** 2)
+        return _finv(r_req / self.b.length, self.theta_max)
+
+    def _best_approach(self, p: F64, theta_lo: F64, approach: F64, samples: int = 33) -> tuple[F64, F64]:
+        """Among the both-free solutions (θ ≥ θ_lo) the one whose tip tangent is nearest the
+        approach direction (N, 3, unit): (θ, α). Each tilt branch has a θ interval (extension and
+        tilt bounds); grid over it, then golden-section refinement inside it."""
+        b, L = self.b, self.b.length
+        n = p.shape[0]
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        big_r = np.sqrt(x * x + y * y + z * z)
+        psi = np.arctan2(x, -z)
+        th_beta = _theta_for_distance(big_r, b.s + b.extension[1], L, self.theta_max)
+        lo_t, hi_t = b.tilt
+        g = (math.sqrt(5.0) - 1.0) / 2.0
+        best_cost = np.full(n, np.inf)
+        best_theta, best_alpha = theta_lo.copy(), np.zeros(n)
         frac = np.linspace(0.0, 1.0, samples)
-        grid = theta_lo[:, None] + (th_hi - theta_lo)[:, None] * frac[None, :]
-        best_cost = np.full(p.shape[0], np.inf)
-        best_theta, best_sign = theta_lo.copy(), np.ones(p.shape[0])
-        step = (th_hi - theta_lo) / (samples - 1)
+        rows = np.arange(n)
         for sign in (1.0, -1.0):
+            # α = ψ − sign·|γ| in [lo_t, hi_t]  ⇔  |γ| in [g_min, g_max]
+            g_max = psi - lo_t if sign > 0 else hi_t - psi
+            g_min = psi - hi_t if sign > 0 else lo_t - psi
+            t_lo = np.maximum(theta_lo, np.where(g_min > 0, self._theta_for_gamma(p, g_min), 0.0))
+            t_hi = np.minimum(th_beta, self._theta_for_gamma(p, g_max))
+            ok = (g_max >= -1e-12) & (t_hi >= t_lo - 1e-12)
+            t_hi = np.maximum(t_hi, t_lo)
+            grid = t_lo[:, None] + (t_hi - t_lo)[:, None] * frac[None, :]
             _, _, tan_h, valid = self._family(p, grid, sign)
             cost = np.where(valid, -(tan_h * approach[:, None, :]).sum(-1), np.inf)
-            j = np.argmin(cost, axis=1)
-            c = cost[np.arange(p.shape[0]), j]
-            better = c < best_cost
-            best_cost = np.where(better, c, best_cost)
-            best_theta = np.where(better, grid[np.arange(p.shape[0]), j], best_theta)
-            best_sign = np.where(better, sign, best_sign)
-        # golden-section search on [θ_j − step, θ_j + step] ∩ [θ_lo, θ_hi], same tilt branch
-        lo = np.maximum(best_theta - step, theta_lo)
-        hi = np.minimum(best_theta + step, th_hi)
-        g = (math.sqrt(5.0) - 1.0) / 2.0
+            jbest = np.argmin(cost, axis=1)
+            step = (t_hi - t_lo) / (samples - 1)
+            lo = np.maximum(grid[rows, jbest] - step, t_lo)
+            hi = np.minimum(grid[rows, jbest] + step, t_hi)
 
-        def cost_at(t: F64) -> F64:
-            out = np.full(t.shape, np.inf)
-            for sign in (1.0, -1.0):
-                sel = best_sign == sign
-                if np.any(sel):
-                    _, _, tan_h, valid = self._family(p[sel], t[sel, None], sign)
-                    cc = -(tan_h[:, 0, :] * approach[sel]).sum(-1)
-                    out[sel] = np.where(valid[:, 0], cc, np.inf)
-            return out
+            def cost_at(t: F64, sign: float = sign) -> F64:
+                _, _, th, val = self._family(p, t[:, None], sign)
+                c = -(th[:, 0, :] * approach).sum(-1)
+                return np.asarray(np.where(val[:, 0], c, np.inf))
 
-        for _ in range(30):
-            t1, t2 = hi - g * (hi - lo), lo + g * (hi - lo)
-            c1, c2 = cost_at(t1), cost_at(t2)
-            left = c1 <= c2
-            hi = np.where(left, t2, hi)
-            lo = np.where(left, lo, t1)
-        t_ref = 0.5 * (lo + hi)
-        c_ref = cost_at(t_ref)
-        theta = np.where(c_ref <= best_cost, t_ref, best_theta)
-        alpha = np.empty_like(theta)
-        for sign in (1.0, -1.0):
-            sel = best_sign == sign
-            if np.any(sel):
-                a, _, _, _ = self._family(p[sel], theta[sel, None], sign)
-                alpha[sel] = a[:, 0]
-        return theta, alpha
+            for _ in range(40):
+                t1, t2 = hi - g * (hi - lo), lo + g * (hi - lo)
+                left = cost_at(t1) <= cost_at(t2)
+                hi = np.where(left, t2, hi)
+                lo = np.where(left, lo, t1)
+            cands = [(grid[rows, jbest], cost[rows, jbest]), (0.5 * (lo + hi), cost_at(0.5 * (lo + hi)))]
+            for t_c, c_c in cands:
+                better = ok & (c_c < best_cost)
+                if np.any(better):
+                    a_c = self._family(p, t_c[:, None], sign)[0][:, 0]
+                    best_cost = np.where(better, c_c, best_cost)
+                    best_theta = np.where(better, t_c, best_theta)
+                    best_alpha = np.where(better, a_c, best_alpha)
+        none = ~np.isfinite(best_cost)
+        if np.any(none):  # no valid branch found: keep the least-bending solution
+            psi_n = psi[none]
+            best_theta[none] = theta_lo[none]
+            best_alpha[none] = self._tilt_from_theta(p[none], theta_lo[none], big_r[none], psi_n)
+        return best_theta, best_alpha
 
     def solve_h(
         self, p: F64, tilt: float | None, extension: float | None, approach: F64 | None = None

@@ -252,7 +252,8 @@ class ArmModel:
         app_err = None
         if app is not None:
             tangent = self.fk_hinge(a, b, k, ph)[..., :3, 2]
-            app_err = np.arccos(np.clip((tangent * app).sum(-1), -1.0, 1.0)).reshape(shape)
+            cross = np.linalg.norm(np.cross(tangent, app), axis=-1)
+            app_err = np.arctan2(cross, (tangent * app).sum(-1)).reshape(shape)  # accurate near 0 and π
         sol = IKSolution(
             tilt_rad=a.reshape(shape),
             extension_m=b.reshape(shape),

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tiltx_mission.errors import LimitError, UserError
@@ -199,6 +199,7 @@ def test_extension_rises_with_bending_at_fixed_distance() -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(tilts, exts, st.floats(0.0, 7.5), phis, st.lists(st.floats(-1, 1), min_size=3, max_size=3))
+@example(a=0.03738199173633628, b=0.04775648924531238, k=0.0, p=0.0, app=[1.0, 0.0, 0.0])  # tilt bound binds
 def test_approach_direction_picks_the_best_member_of_the_family(
     a: float, b: float, k: float, p: float, app: list[float]
 ) -> None:
@@ -209,7 +210,8 @@ def test_approach_direction_picks_the_best_member_of_the_family(
     sol = M.ik(target, approach=d)
     assert sol.error_m < TOL and M.limit_violations(*sol.config()) == []
     tangent = M.fk(*sol.config())[:3, 2]
-    assert float(sol.approach_error_rad) == pytest.approx(math.acos(np.clip(tangent @ d, -1, 1)), abs=1e-9)
+    angle = math.atan2(float(np.linalg.norm(np.cross(tangent, d))), float(tangent @ d))
+    assert float(sol.approach_error_rad) == pytest.approx(angle, abs=1e-12)
     # every other solution for this target (extension swept, tilt following; the generating
     # configuration too) points no closer to the approach direction
     others = [M.fk(a, b, k, p)[:3, 2]]

@@ -86,6 +86,10 @@ def test_cli_ik_round_trips(capsys: pytest.CaptureFixture[str]) -> None:
     np.testing.assert_allclose(d["tip_u_mm"], tip, atol=1e-5)
     code, out, _ = _run(capsys, "ik", "--target-mm", *(f"{v:.6f}" for v in tip), "--tilt-deg", f"{math.degrees(0.4)}")
     assert code == 0 and "reached" in out and "servo angles" in out
+    code, out, _ = _run(capsys, "ik", "--target-mm", *(f"{v:.6f}" for v in tip), "--approach", "1", "0", "0", "--json")
+    d = json.loads(out)
+    assert code == 0 and d["error_mm"] < 1e-5
+    assert d["approach_error_deg"] == pytest.approx(math.degrees(math.acos(d["tip_tangent_u"][0])), abs=1e-4)
     hinge_tip = M.fk_hinge(0.4, 0.03, 4.0, 1.0)[:3, 3] * 1e3
     code, out, _ = _run(capsys, "ik", "--target-mm", *(f"{v:.6f}" for v in hinge_tip), "--frame", "H", "--json")
     np.testing.assert_allclose(json.loads(out)["tip_u_mm"], tip, atol=1e-5)
