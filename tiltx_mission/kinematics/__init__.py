@@ -9,7 +9,8 @@ Frames (the paper's):
     {T} telescope tip = base of the continuum section: {B} translated by −(s + β) along z.
     {E} section tip (eq TelToEE_homogeneous): z = backbone tangent (along −z of {T} when
     straight), y normal to the bending plane; its x, y axes turn with φ even at κ = 0 (the
-    paper's convention, not the physical twist of the tip disc).
+    paper's convention, not the physical twist of the tip disc: ``ArmModel.disc_pose_u`` gives
+    the twist-free disc frame T_UE · R_z(φ) for comparison with measured orientations).
 
     T_UE = T_UH · T_HB(α) · T_BT(β) · T_TE(κ, φ, ℓ = L).
 
@@ -24,7 +25,9 @@ Bending: κ [1/m] and bend-plane angle φ [rad] (φ = 0 bends towards {T}'s +x, 
 is). κ → 0 is exact and continuous (see :mod:`.forward`). κ < 0 is accepted and is the same
 shape as (−κ, φ + π); the inverse maps return κ ≥ 0, and φ = 0 when straight.
 
-Actuators, tendon signs (Δl > 0 = cable paid out) and the motor-angle units: :mod:`.actuators`.
+Units of the motor angles: radians at the servo output shaft (q4 = N_w α, q5 = 2π β/(P N_t));
+tendon sign: Δl > 0 = cable paid out; zero of every Δl and q: straight, tilt 0, extension 0.
+Details and the paper's sign/unit slips: :mod:`.actuators`.
 Inverse kinematics and its policy: :mod:`.inverse`. Limits: :mod:`.limits`. The paper's sample
 grid: :mod:`.grid`. Workspace and reach: :mod:`.workspace`.
 """
