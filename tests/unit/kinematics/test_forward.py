@@ -175,3 +175,16 @@ def test_disc_pose_does_not_twist_with_phi() -> None:
     np.testing.assert_allclose(r_te, rot_z(p) @ rot_y(-k * L) @ rot_z(-p) @ f, atol=1e-14)
     # continuous across κ = 0 whatever φ (the paper's {E} is not)
     np.testing.assert_allclose(M.disc_pose_u(a, b, 1e-9, 2.0), M.disc_pose_u(a, b, -1e-9, 0.3), atol=1e-9)
+
+
+def test_kernel_beyond_the_profile_range_and_out_checks() -> None:
+    """Large bends (half-angle > 1 rad takes the cos branch of the kernel) and odd batch sizes."""
+    rng = np.random.default_rng(7)
+    n = 4096 + 17  # one full chunk and a remainder
+    a, b, k, p = rng.uniform(-3, 3, n), rng.uniform(0, 0.1, n), rng.uniform(-40, 40, n), rng.uniform(-4, 4, n)
+    ref = chain_product(a, b, k, p, s=S, length=L, offset=M.hinge_offset)
+    np.testing.assert_allclose(M.fk(a, b, k, p), ref, atol=1e-13, rtol=0)
+    from tiltx_mission.kinematics.forward import pose_batch
+
+    with pytest.raises(ValueError, match="C-contiguous"):
+        pose_batch(a, b, k, p, s=S, length=L, offset=(0, 0, 0), out=np.empty((n, 4, 4)).transpose(0, 2, 1))
