@@ -32,7 +32,7 @@ import numpy as np
 
 from tiltx_mission.clock import ScaledClock
 from tiltx_mission.kinematics import ArmModel
-from tiltx_mission.manipulator import GoalRecorder, ManipulatorController, MoveCancelled
+from tiltx_mission.manipulator import GoalRecorder, ManipulatorController, ManipulatorFault, MoveCancelled
 from tiltx_mission.profile import SERVO_ROLES, HardwareProfile, default_profile
 from tiltx_mission.servo.sim import start_emulated_bus
 
@@ -135,6 +135,7 @@ async def reaction_bench(profile: HardwareProfile, rate_hz: float, repeats: int)
     for case in ("tilt move", "insertion"):
         reactions: list[float] = []
         to_stow: list[float] = []
+        faults: list[str] = []
         for k in range(repeats):
             ctl, rec = await make(profile, rate_hz)
             if case == "tilt move":
@@ -153,7 +154,12 @@ async def reaction_bench(profile: HardwareProfile, rate_hz: float, repeats: int)
                 await ctl.wait_ticks(1)
             first = next(r for r in rec.records if r.move == "emergency_retract")
             reactions.append(first.t_s - t_call)
-            await retract
+            try:
+                await retract
+            except ManipulatorFault as e:
+                faults.append(str(e))
+                await ctl.close()
+                continue
             while not ctl.is_stowed:  # at rest at stow, servos within the tracking limit
                 await ctl.wait_ticks(1)
             to_stow.append(ctl.clock.now() - t_call)
@@ -165,8 +171,10 @@ async def reaction_bench(profile: HardwareProfile, rate_hz: float, repeats: int)
         print(
             f"   during {label}: call → first retract goal on the bus p50 {pct(r, 50) * 1e3:.2f} ms "
             f"({pct(r, 50) / period:.2f} periods), max {r.max() * 1e3:.2f} ms ({r.max() / period:.2f} periods); "
-            f"call → stowed p50 {statistics.median(to_stow):.2f} s"
+            f"call → stowed p50 {statistics.median(to_stow) if to_stow else math.nan:.2f} s"
         )
+        if faults:
+            print(f"   {len(faults)} of {repeats} retracts faulted: {faults[0]}")
 
 
 async def main() -> int:

@@ -114,10 +114,12 @@ class ManipulatorBusy(UserError):
 @dataclass(frozen=True)
 class TickRecord:
     """What one tick did. ``goals_rad`` are the five bus goals (motor radians with zero offsets,
-    bus order ``SERVO_ROLES``) exactly as written; ``t_s`` is the clock time of the write."""
+    bus order ``SERVO_ROLES``) exactly as written; ``t_s`` is the clock time right after the write;
+    ``move`` the move they were sampled from (None while holding)."""
 
     index: int
-    t_s: float
+    t_s: float  # clock time right after the goal write returned (tick start if the write failed)
+    tick_t_s: float  # clock time at the start of the tick
     move_t_s: float  # the trajectory time the commanded configuration was sampled at
     goals_rad: tuple[float, ...]
     commanded: tuple[float, float, float, float]
@@ -548,6 +550,7 @@ class ManipulatorController:
         finished: BaseException | None = None
         finished_ok = False
         prev_motors = self._cmd_motors  # the goal the servos have had one period to reach
+        sampled_move = move.name if move is not None else None  # the move these goals come from
         if move is not None and self._status != MoveStatus.fault:
             try:
                 q, move_done, stopped_for_end = self._sample_move(move, t)
@@ -569,10 +572,12 @@ class ManipulatorController:
                     finished = MoveCancelled(move.cancel_reason)
         assert self._goals is not None and self._cmd_motors is not None
         goals = self._goals
+        t_written = now
         write_ok = True
         try:
             await self.bus.write_goals(dict(zip(self.ids, goals.tolist(), strict=True)))
-            self.last_goal_time = now
+            self.last_goal_time = self.clock.now()
+            t_written = self.last_goal_time
         except BusError as e:
             write_ok = False
             self._bus_error(e)
@@ -616,7 +621,8 @@ class ManipulatorController:
         self._tick_index += 1
         rec = TickRecord(
             index=self._tick_index,
-            t_s=now,
+            t_s=t_written,
+            tick_t_s=now,
             move_t_s=t,
             goals_rad=tuple(float(g) for g in goals),
             commanded=(float(self._cmd[0]), float(self._cmd[1]), float(self._cmd[2]), float(self._cmd[3])),
@@ -624,7 +630,7 @@ class ManipulatorController:
             motors_measured=None if self._meas_motors is None else tuple(float(m) for m in self._meas_motors),
             tracking_error_rad=None if self._tracking is None else float(np.max(np.abs(self._tracking))),
             status=self._status,
-            move=self._move.name if self._move is not None else None,
+            move=sampled_move,
             fault=self._fault,
         )
         for cb in list(self._listeners):
