@@ -57,9 +57,12 @@ class Bench(_M):
     """A mission on a locked bench: the vehicle is never flown."""
 
     on_bench: Literal[True] = True
-    throttle_method: Literal["px4_motor_test", "operator_rc"] = Field(
-        "px4_motor_test",
-        description="how propellers are spun for downwash cases: PX4's MAV_CMD_DO_MOTOR_TEST, or the operator's RC",
+    throttle_method: Literal["operator_rc", "px4_motor_test"] = Field(
+        "operator_rc",
+        description="how propellers are spun for the downwash cases: 'operator_rc' asks the operator to set "
+        "the throttle on their RC and confirm at each throttle step; 'px4_motor_test' sends PX4's "
+        "MAV_CMD_DO_MOTOR_TEST (PX4 needs COM_MOT_TEST_EN = 1, runs it disarmed, and stops after "
+        "the step's duration_s)",
     )
 
 
