@@ -473,3 +473,16 @@ async def test_stow_straightens_and_pulls_in_before_tilting(rig) -> None:
     assert all(abs(r.commanded[2]) < 1e-12 and abs(r.commanded[1]) < 1e-12 for r in tilting)
     assert (final.tilt_rad, final.extension_m, final.kappa_per_m) == (0.0, 0.0, 0.0)
     await wait_for(lambda: ctl.is_stowed)
+
+
+async def test_emergency_retract_does_not_pause_but_can_be_cancelled(rig) -> None:
+    ctl = rig.ctl
+    await ctl.extend(0.03)
+    task = asyncio.create_task(ctl.emergency_retract())
+    await ctl.wait_ticks(3)
+    assert not ctl.pause()
+    assert ctl.status == MoveStatus.moving
+    assert ctl.cancel("operator stop")
+    with pytest.raises(MoveCancelled, match="operator stop"):
+        await asyncio.wait_for(task, TIMEOUT)
+    assert 0.0 < ctl.commanded.extension_m < 0.03

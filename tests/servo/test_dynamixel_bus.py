@@ -312,3 +312,31 @@ async def test_calls_on_a_closed_bus_fail_clearly(profile: HardwareProfile) -> N
         await b.read_states()
     with pytest.raises(BusError, match="cannot open servo port /dev/null-not-a-port"):
         await b.open()
+
+
+async def test_hardware_error_comes_in_the_same_transaction(bus: EmulatedBus) -> None:
+    await bus.set_torque(True)
+    bus.emulator.inject(4, "overload")
+    before = bus.emulator.stats["packets"]
+    states = await bus.read_states()
+    assert bus.emulator.stats["packets"] - before == 1  # one sync read, no extra read of register 70
+    assert states[4].hardware_error == ct.HW_OVERLOAD and states[4].alert
+    assert states[4].torque_enabled is False and states[3].torque_enabled is True
+
+
+async def test_a_power_cycle_behind_our_back_is_noticed_and_the_turns_kept(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
+    await bus.set_torque(True)
+    goal = 2.6 * TURN
+    await bus.write_goals({1: goal})
+    before = (await poll_states(bus, lambda st: abs(st[1].position_rad - goal) < 2 * ct.RAD_PER_TICK))[1]
+    bus.emulator.inject(1, "unplug")
+    bus.emulator.inject(1, "replug")  # powered again: RAM defaults, folded position, no indirect map
+    assert bus.emulator.servo(1).get("indirect_address_1") == 208
+    states = await bus.read_states()
+    assert bus.stats["ram_lost"] == 1
+    assert states[1].position_rad == pytest.approx(before.position_rad, abs=1e-9)
+    assert states[1].torque_enabled is False
+    assert bus.emulator.servo(1).get("indirect_address_1") == ct.ADDR_HARDWARE_ERROR
+    assert bus.emulator.servo(1).get("bus_watchdog") == 5  # RAM settings back
+    states = await bus.read_states()
+    assert bus.stats["ram_lost"] == 1  # once

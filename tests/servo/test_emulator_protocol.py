@@ -187,3 +187,16 @@ def test_strict_baud_and_baud_change(emulator: Emulator, open_sdk) -> None:  # t
         assert right.ph.ping(right.port, 1)[0:2] == (1200, sdk.COMM_SUCCESS)
     finally:
         right.close()
+
+
+def test_indirect_addresses_alias_bytes(emulator: Emulator, dxl) -> None:  # type: ignore[no-untyped-def]
+    ph, port = dxl.ph, dxl.port
+    assert ph.write2ByteTxRx(port, 1, ct.ADDR_INDIRECT_ADDRESS, ct.ADDR_LED) == (0, 0)
+    assert ph.write2ByteTxRx(port, 1, ct.ADDR_INDIRECT_ADDRESS + 2, ct.ADDR_HARDWARE_ERROR) == (0, 0)
+    assert ph.write1ByteTxRx(port, 1, ct.ADDR_INDIRECT_DATA, 1) == (0, 0)  # writes through to LED
+    assert emulator.servo(1).get("led") == 1
+    emulator.inject(1, "overload")
+    data, result, err = ph.readTxRx(port, 1, ct.ADDR_INDIRECT_DATA, 2)
+    assert result == sdk.COMM_SUCCESS and data == [1, ct.HW_OVERLOAD] and err & p.ERR_ALERT
+    assert ph.write1ByteTxRx(port, 1, ct.ADDR_INDIRECT_DATA + 1, 0) == (0, p.ERR_ACCESS)  # read-only target
+    assert ph.write2ByteTxRx(port, 1, ct.ADDR_INDIRECT_ADDRESS, 20) == (0, p.ERR_DATA_RANGE)  # EEPROM: 64..227 only

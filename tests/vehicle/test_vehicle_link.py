@@ -112,6 +112,8 @@ async def test_gps_loss_on_the_ground_is_not_ready(rig: Rig) -> None:
     await v.wait_ready(timeout_s=20.0)
     rig.faults.gps_loss()
     await log.wait("position_lost")
+    if rig.sim is not None:  # the simulator stops sending positions at once (PX4 may dead-reckon a while)
+        await v.wait_for(lambda s: s.position_ned_m is None and s.latitude_deg is None, 5.0, "stale position dropped")
     with pytest.raises(NotReady) as ei:
         await v.wait_ready(timeout_s=1.0)
     assert "global position" in ei.value.missing
@@ -179,7 +181,9 @@ async def test_link_drop_is_seen_and_recovered(rig: Rig) -> None:
     rig.faults.drop_link(4.5)
     ev = await log.wait("link_lost", timeout_s=10.0)
     assert ev.level == EventLevel.critical
-    assert not v.state.connected
+    st = v.state
+    assert not st.connected
+    assert st.position_ned_m is None and st.heartbeat_age_s is not None and st.heartbeat_age_s > 2.0  # stale
     await log.wait("link_restored", timeout_s=15.0)
     st = await v.wait_for(
         lambda s: s.connected and s.heartbeat_age_s is not None and s.heartbeat_age_s < 2.0, 10.0, "heartbeats again"

@@ -1077,7 +1077,8 @@ class ManipulatorController:
         old = self._move
         if old is not None and old.current.traj is not None:
             traj = old.current.traj
-            traj.pause(t, decel_factor=factor)
+            # brake harder only where the servos can follow (no finite Profile Acceleration)
+            traj.pause(t, decel_factor=factor if bool(np.all(np.isinf(self._motor_amax))) else 1.0)
             brake_seg = _Segment(traj.path, traj.limits, finish_on_stop=True, traj=traj)
             segs.append(brake_seg)
             start = traj.sample(traj.t_end).q
@@ -1104,10 +1105,11 @@ class ManipulatorController:
     # ------------------------------------------------------------------ pause / resume / cancel
 
     def pause(self) -> bool:
-        """Brake the current move to a stop and hold it there. False when nothing is moving."""
+        """Brake the current move to a stop and hold it there. False when nothing is moving (or
+        the move is the emergency retract, which does not pause)."""
         move = self._move
-        if move is None or move.paused:
-            return False
+        if move is None or move.paused or move.name == "emergency_retract":
+            return False  # the failsafe is not paused (cancel() stops it)
         move.paused = True
         seg = move.current
         if seg.traj is not None:
@@ -1121,7 +1123,7 @@ class ManipulatorController:
             return False
         move.paused = False
         seg = move.current
-        if seg.traj is not None:
+        if seg.traj is not None and not seg.finish_on_stop:
             seg.traj.resume(self.move_time())
         if self._status == MoveStatus.paused:
             self._status = MoveStatus.moving

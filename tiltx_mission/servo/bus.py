@@ -44,6 +44,7 @@ class ServoReading:
     alert: bool  # the alert bit (0x80) of the status packet's error byte
     moving: bool
     t_s: float  # monotonic time of the read
+    torque_enabled: bool | None = None  # Torque Enable (64), when the backend reads it each cycle
 
 
 class BusError(HardwareError):

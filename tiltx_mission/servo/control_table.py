@@ -2,7 +2,8 @@
 
 Addresses and sizes from ``shared/notes/dynamixel.md`` and the ROBOTIS e-manual. Items below
 address 64 are EEPROM: writable only while Torque Enable (64) is 0, and kept across REBOOT.
-RAM items return to their defaults on REBOOT.
+RAM items return to their defaults on REBOOT. Indirect Address k (168 + 2k, RAM) makes Indirect
+Data k (208 + k) an alias of any byte from 64 to 227.
 
 Units on the wire: position 4096 ticks/rev (signed, multi-turn in extended modes); velocity
 0.229 rev/min per unit (signed); current 1 mA per unit on the XL330 (signed); profile
@@ -131,11 +132,13 @@ ITEMS: tuple[Item, ...] = (
     Item("present_input_voltage", 144, 2, 50, writable=False),
     Item("present_temperature", 146, 1, 25, writable=False),
     Item("backup_ready", 147, 1, 0, writable=False),
+    *(Item(f"indirect_address_{k + 1}", 168 + 2 * k, 2, 208 + k, lo=64, hi=227) for k in range(20)),
+    *(Item(f"indirect_data_{k + 1}", 208 + k, 1, 0) for k in range(20)),
 )
 
 BY_NAME = {it.name: it for it in ITEMS}
 BY_ADDRESS = {it.address: it for it in ITEMS}
-TABLE_SIZE = 256  # bytes emulated (indirect addresses above 168 are not emulated)
+TABLE_SIZE = 228  # bytes emulated: up to Indirect Data 20 (227)
 
 # Convenience addresses
 ADDR_MODEL_NUMBER = 0
@@ -167,9 +170,39 @@ ADDR_PRESENT_POSITION = 132
 ADDR_PRESENT_VOLTAGE = 144
 ADDR_PRESENT_TEMPERATURE = 146
 
-# The block the driver reads every cycle: Moving (122) .. Present Temperature (146).
-STATE_BLOCK_ADDRESS = ADDR_MOVING
-STATE_BLOCK_SIZE = ADDR_PRESENT_TEMPERATURE + 1 - ADDR_MOVING  # 25 bytes
+ADDR_INDIRECT_ADDRESS = 168  # Indirect Address 1..20: 2 bytes each, RAM, values 64..227
+ADDR_INDIRECT_DATA = 208  # Indirect Data 1..20: byte k reads/writes the byte at Indirect Address k
+INDIRECT_SLOTS = 20
+
+# The state the driver reads every cycle, gathered by the indirect addresses into one 17-byte
+# block: Hardware Error Status, Torque Enable, Moving, Present Current, Velocity, Position, Input Voltage,
+# Temperature, and a canary — the low byte of Indirect Address 1 itself, which reads 70 while our
+# map is in place and 208 (the default) after the servo lost its RAM (reboot, power cycle).
+STATE_MAP: tuple[int, ...] = (
+    ADDR_HARDWARE_ERROR,
+    ADDR_TORQUE_ENABLE,
+    ADDR_MOVING,
+    *range(ADDR_PRESENT_CURRENT, ADDR_PRESENT_CURRENT + 2),
+    *range(ADDR_PRESENT_VELOCITY, ADDR_PRESENT_VELOCITY + 4),
+    *range(ADDR_PRESENT_POSITION, ADDR_PRESENT_POSITION + 4),
+    *range(ADDR_PRESENT_VOLTAGE, ADDR_PRESENT_VOLTAGE + 2),
+    ADDR_PRESENT_TEMPERATURE,
+    ADDR_INDIRECT_ADDRESS,
+)
+STATE_BLOCK_ADDRESS = ADDR_INDIRECT_DATA
+STATE_BLOCK_SIZE = len(STATE_MAP)  # 17 bytes
+STATE_CANARY = ADDR_HARDWARE_ERROR  # what the canary byte reads while the map is in place
+# offsets of the items inside the block
+OFS_HW_ERROR = 0
+OFS_TORQUE = 1
+OFS_MOVING = 2
+OFS_CURRENT = 3
+OFS_VELOCITY = 5
+OFS_POSITION = 9
+OFS_VOLTAGE = 13
+OFS_TEMPERATURE = 15
+OFS_CANARY = 16
+assert STATE_MAP[OFS_POSITION] == ADDR_PRESENT_POSITION and STATE_MAP[OFS_CANARY] == ADDR_INDIRECT_ADDRESS
 
 
 def to_signed(value: int, size: int) -> int:

@@ -10,14 +10,18 @@ Threading
     measures the CPU difference).
 
 Reads
-    One transaction per cycle: a sync read (or, with ``read_mode="fast"``, a fast sync read) of
-    the 25-byte block Moving (122) … Present Temperature (146). The stock ``GroupSyncRead`` drops
-    each status packet's error byte; we issue the sync read with the SDK's ``syncReadTx`` and take
-    each status packet with ``readRx`` (or parse the fast reply ourselves), which keeps the error
-    byte. When its alert bit (0x80) is set, we read Hardware Error Status (70) of that servo in a
-    second, single-servo transaction — only while a servo is in alert, so the healthy cycle stays
-    one transaction. Signed items (current, velocity, position) are converted from two's
-    complement.
+    One transaction per cycle: a sync read (or, with ``read_mode="fast"``, a fast sync read) of a
+    17-byte block at Indirect Data (208). ``configure`` points the servo's Indirect Addresses at
+    Hardware Error Status (70), Torque Enable (64), Moving (122), Present Current, Velocity,
+    Position, Input Voltage, Temperature, and a canary (:data:`control_table.STATE_MAP`), so
+    register 70 comes **in the same transaction** as the positions. The alert bit (0x80) is taken
+    from each status packet's error byte, which the stock ``GroupSyncRead`` drops: we issue the
+    sync read with the SDK's ``syncReadTx`` and take each status packet with ``readRx`` (which
+    returns the error byte), or parse the fast reply ourselves. Signed items (current, velocity,
+    position) are converted from two's complement. The canary is the low byte of Indirect
+    Address 1 (reads 70 while the map is in place): a servo that lost its RAM behind our back (a
+    power cycle) is noticed at the next read, re-configured, and its multi-turn offset restored
+    from the last position read (best effort; logged).
 
 Multi-turn restore
     A REBOOT folds Present Position into one turn (the turn count is RAM on the servo). We read
@@ -245,6 +249,7 @@ class DynamixelBus(ServoBus):
         self._last_tx = 0.0
         self._last_raw: dict[int, int] = {}
         self._ping_corrupt = False
+        self._mapped: set[int] = set()  # servos whose indirect addresses hold our state map
 
     # ---- plumbing -------------------------------------------------------------------------
     async def _call(self, fn: Callable[..., T], *args: Any) -> T:
@@ -495,6 +500,7 @@ class DynamixelBus(ServoBus):
                 if ct.BY_NAME[name].eeprom or (name == "bus_watchdog" and value == 0):
                     continue
                 self._write_item(dxl_id, name, value)
+            self._ensure_map([dxl_id])
         self._last_tx = time.monotonic()
 
     def _missing_text(self, ids: list[int]) -> str:
@@ -583,6 +589,7 @@ class DynamixelBus(ServoBus):
 
     def _read_states(self) -> dict[int, ServoReading]:
         ids = list(self.ids)
+        self._ensure_map([i for i in ids if i not in self._mapped])
         try:
             blocks = self._retrying(lambda: self._group_read(ids))
         except (BusTimeout, BusCorrupt) as exc:
@@ -594,10 +601,51 @@ class DynamixelBus(ServoBus):
         out: dict[int, ServoReading] = {}
         for i in ids:
             data, err = blocks[i]
-            alert = bool(err & proto.ERR_ALERT)
-            hw = self._read_item(i, "hardware_error_status") if alert else 0
-            out[i] = self._decode(i, data, hw, alert, t)
+            if data[ct.OFS_CANARY] != ct.STATE_CANARY:
+                data, err = self._recover_lost_ram(i)
+            out[i] = self._decode(i, data, bool(err & proto.ERR_ALERT), t)
         return out
+
+    def _ensure_map(self, ids: list[int]) -> None:
+        """Point Indirect Address 1..17 at the state items (:data:`ct.STATE_MAP`): RAM, so after
+        every reboot or power cycle again."""
+        data = list(b"".join(a.to_bytes(2, "little") for a in ct.STATE_MAP))
+        for i in ids:
+            self.port_handler.is_using = False
+            result, error = self._ph.writeTxRx(self.port_handler, i, ct.ADDR_INDIRECT_ADDRESS, len(data), data)
+            self._check(i, result, error, "write indirect addresses")
+            self._mapped.add(i)
+
+    def _recover_lost_ram(self, dxl_id: int) -> tuple[bytes, int]:
+        """The canary says the servo lost its RAM without our REBOOT (a power cycle or brown-out):
+        its turn count is gone too. Restore the map and our RAM settings, and the multi-turn offset
+        from the last position we read (best effort: right if the shaft moved less than half a
+        turn meanwhile). Torque stays off, as the servo left it."""
+        self.stats["ram_lost"] = self.stats.get("ram_lost", 0) + 1
+        self._mapped.discard(dxl_id)
+        after = self._read_item(dxl_id, "present_position")
+        before = self._last_raw.get(dxl_id)
+        if before is not None:
+            turns = round((before - after) / ct.TICKS_PER_REV)
+            self.offset_ticks[dxl_id] = self.offset_ticks.get(dxl_id, 0) + turns * ct.TICKS_PER_REV
+        self._restore_ram(dxl_id, after)
+        log.warning(
+            "%s lost its RAM (power cycle?): position %s before, %d after; multi-turn offset now %d ticks; torque off",
+            self._name(dxl_id),
+            before,
+            after,
+            self.offset_ticks.get(dxl_id, 0),
+        )
+        data, result, error = self._ph.readTxRx(self.port_handler, dxl_id, ct.STATE_BLOCK_ADDRESS, ct.STATE_BLOCK_SIZE)
+        self._check(dxl_id, result, error & ~proto.ERR_ALERT, "read state block")
+        return bytes(data), int(error)
+
+    def _restore_ram(self, dxl_id: int, raw_position: int) -> None:
+        for name, value in self.desired_settings().get(dxl_id, []):
+            if not ct.BY_NAME[name].eeprom and value != 0:
+                self._write_item(dxl_id, name, value)
+        self._write_item(dxl_id, "goal_position", raw_position)  # hold in place when torque comes on
+        self._ensure_map([dxl_id])
 
     def _group_read(self, ids: list[int]) -> dict[int, tuple[bytes, int]]:
         port = self.port_handler
@@ -638,26 +686,25 @@ class DynamixelBus(ServoBus):
             raise BusCorrupt(f"{self._name(dxl_id)}: corrupt status packet in {what}")
         raise BusError(f"{self._name(dxl_id)}: {what}: {self._ph.getTxRxResult(result)}")
 
-    def _decode(self, dxl_id: int, d: bytes, hw: int, alert: bool, t: float) -> ServoReading:
-        base = ct.STATE_BLOCK_ADDRESS
-
-        def item(addr: int, size: int, signed: bool) -> int:
-            raw = int.from_bytes(d[addr - base : addr - base + size], "little")
+    def _decode(self, dxl_id: int, d: bytes, alert: bool, t: float) -> ServoReading:
+        def item(ofs: int, size: int, signed: bool) -> int:
+            raw = int.from_bytes(d[ofs : ofs + size], "little")
             return ct.to_signed(raw, size) if signed else raw
 
-        raw_pos = item(ct.ADDR_PRESENT_POSITION, 4, True)
+        raw_pos = item(ct.OFS_POSITION, 4, True)
         self._last_raw[dxl_id] = raw_pos
         return ServoReading(
             id=dxl_id,
             position_rad=ct.ticks_to_rad(raw_pos + self.offset_ticks.get(dxl_id, 0)),
-            velocity_rad_s=item(ct.ADDR_PRESENT_VELOCITY, 4, True) * ct.RAD_S_PER_VELOCITY_UNIT,
-            current_a=item(ct.ADDR_PRESENT_CURRENT, 2, True) * ct.CURRENT_UNIT_A,
-            temperature_c=float(item(ct.ADDR_PRESENT_TEMPERATURE, 1, False)),
-            voltage_v=item(ct.ADDR_PRESENT_VOLTAGE, 2, False) * ct.VOLTAGE_UNIT_V,
-            hardware_error=hw,
+            velocity_rad_s=item(ct.OFS_VELOCITY, 4, True) * ct.RAD_S_PER_VELOCITY_UNIT,
+            current_a=item(ct.OFS_CURRENT, 2, True) * ct.CURRENT_UNIT_A,
+            temperature_c=float(d[ct.OFS_TEMPERATURE]),
+            voltage_v=item(ct.OFS_VOLTAGE, 2, False) * ct.VOLTAGE_UNIT_V,
+            hardware_error=d[ct.OFS_HW_ERROR],
             alert=alert,
-            moving=bool(item(ct.ADDR_MOVING, 1, False)),
+            moving=bool(d[ct.OFS_MOVING]),
             t_s=t,
+            torque_enabled=bool(d[ct.OFS_TORQUE]),
         )
 
     # ---- reboot ---------------------------------------------------------------------------
@@ -687,11 +734,10 @@ class DynamixelBus(ServoBus):
         else:
             self.offset_ticks[dxl_id] = 0
         self._last_raw[dxl_id] = after
-        # RAM is back to defaults: restore our RAM settings and hold in place (torque stays off)
-        for name, value in self.desired_settings().get(dxl_id, []):
-            if not ct.BY_NAME[name].eeprom and value != 0:
-                self._write_item(dxl_id, name, value)
-        self._write_item(dxl_id, "goal_position", after)
+        # RAM is back to defaults: restore our RAM settings and the indirect map, hold in place
+        # (torque stays off)
+        self._mapped.discard(dxl_id)
+        self._restore_ram(dxl_id, after)
         log.info(
             "rebooted %s: position %d before, %d after, offset %d ticks",
             self._name(dxl_id),

@@ -566,6 +566,7 @@ class Supervisor:
     async def _run_executor(self) -> None:
         from tiltx_mission.supervisor.executor import Executor, StepFailed
 
+        error: Exception | None = None
         try:
             await Executor(self).run()
         except StepFailed as exc:
@@ -587,8 +588,6 @@ class Supervisor:
             if self.failsafe_active:
                 return
             error = exc
-        else:
-            error = None
         if error is not None:
             # A hardware fault (servo, tracking) is what the safety rules name and handle: give the
             # monitor a moment to decide before the supervisor falls back on its own failsafe.

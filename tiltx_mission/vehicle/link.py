@@ -37,8 +37,10 @@ Conventions
   retries (~2 s without an ack) with TIMEOUT. Both become :class:`VehicleTimeout`.
 * **Telemetry.** One asyncio task per MAVSDK stream keeps the state current. MAVSDK reports
   the flight mode on every HEARTBEAT, so ``heartbeat_age_s`` is the wall-clock time since the
-  last flight-mode report. ``t_s`` of the state and of events is the ``clock`` given to
-  :meth:`Vehicle.connect` (the supervisor's; scaled in simulation).
+  last flight-mode report. Positions and velocities not refreshed for ``stale_after_s``
+  (1.5 s wall) read as None — an old position must never look like a good hold. ``t_s`` of the
+  state and of events is the ``clock`` given to :meth:`Vehicle.connect` (the supervisor's;
+  scaled in simulation).
 
 Events (``Event.source == "vehicle"``), on :attr:`Vehicle.events` (an ``asyncio.Queue``; the
 oldest is dropped when it is full) and to every :meth:`Vehicle.add_listener` callback:
@@ -55,7 +57,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -128,6 +130,7 @@ class Vehicle:
         self.url = url
         self.clock = clock
         self.mode_window_s = mode_window_s
+        self.stale_after_s = 1.5
         self.events: asyncio.Queue[Event] = asyncio.Queue(maxsize=event_queue_size)
         self._listeners: list[Listener] = []
         self._mavsdk: Any = None
@@ -144,6 +147,9 @@ class Vehicle:
         self._last_mode_wall: float | None = None
         self._last_status: tuple[float, str] | None = None
         self._position_lost = False
+        self._takeoff_alt_m: float | None = None
+        self._pos_wall = -math.inf  # when the last local / global position arrived
+        self._global_wall = -math.inf
         self.system_id: int | None = None
 
     # ------------------------------------------------------------------ connect / close
@@ -157,6 +163,7 @@ class Vehicle:
         clock: Clock | None = None,
         mode_window_s: float = 5.0,
         event_queue_size: int = 1000,
+        stale_after_s: float = 1.5,
     ) -> Vehicle:
         """Listen/connect on ``url`` (MAVSDK syntax: ``udpin://0.0.0.0:14540``,
         ``udpout://host:port``, ``tcpout://host:port``, ``serial:///dev/ttyAMA0:921600``) and
@@ -170,6 +177,7 @@ class Vehicle:
 
         url = check_url(url)
         self = cls(url, clock=clock or ScaledClock(1.0), mode_window_s=mode_window_s, event_queue_size=event_queue_size)
+        self.stale_after_s = stale_after_s
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(config)
         try:
@@ -260,8 +268,18 @@ class Vehicle:
 
     @property
     def state(self) -> VehicleState:
-        s = self._s
-        hb_age = None if self._last_mode_wall is None else time.monotonic() - self._last_mode_wall
+        """The telemetry now. Positions and velocities older than ``stale_after_s`` (wall clock:
+        PX4 stopped sending them, e.g. without a position estimate, or the link is down) are
+        None, so that nothing mistakes an old position for a hold."""
+        s = dict(self._s)
+        now = time.monotonic()
+        if now - self._pos_wall > self.stale_after_s:
+            s.pop("position_ned_m", None)
+            s.pop("velocity_ned_m_s", None)
+        if now - self._global_wall > self.stale_after_s:
+            for k in ("latitude_deg", "longitude_deg", "absolute_altitude_m", "relative_altitude_m"):
+                s.pop(k, None)
+        hb_age = None if self._last_mode_wall is None else now - self._last_mode_wall
         return VehicleState(t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self._home is not None, **s)
 
     @property
@@ -348,6 +366,7 @@ class Vehicle:
                         handler(item)
                     except Exception:
                         log.exception("vehicle: handling %s update failed", name)
+                await asyncio.sleep(0.5)  # the stream ended (it should not): subscribe again
             except asyncio.CancelledError:
                 raise
             except Exception:
@@ -421,6 +440,7 @@ class Vehicle:
             self._s["longitude_deg"] = p.longitude_deg
             self._s["absolute_altitude_m"] = _finite(p.absolute_altitude_m)
             self._s["relative_altitude_m"] = _finite(p.relative_altitude_m)
+            self._global_wall = time.monotonic()
 
     def _on_pos_vel_ned(self, pv: Any) -> None:
         p, v = pv.position, pv.velocity
@@ -428,6 +448,7 @@ class Vehicle:
             h = self._home_local
             self._s["position_ned_m"] = (p.north_m - h[0], p.east_m - h[1], p.down_m - h[2])
             self._s["velocity_ned_m_s"] = (v.north_m_s, v.east_m_s, v.down_m_s)
+            self._pos_wall = time.monotonic()
 
     def _on_quaternion(self, q: Any) -> None:
         if all(math.isfinite(x) for x in (q.w, q.x, q.y, q.z)):
@@ -558,7 +579,7 @@ class Vehicle:
         """Take off to ``alt_m`` above home (sets MIS_TAKEOFF_ALT first unless it is the value
         last set), then PX4 holds there. Returns when PX4 accepted; wait for the altitude with
         :meth:`wait_for` if needed."""
-        if alt_m is not None and getattr(self, "_takeoff_alt_m", None) != float(alt_m):
+        if alt_m is not None and self._takeoff_alt_m != float(alt_m):
             await self.set_takeoff_altitude(alt_m, timeout_s)
         await self._mode_call("takeoff", CHAIN_TAKEOFF, self._action.takeoff_async, timeout_s)
 
@@ -684,11 +705,3 @@ MAV_RESULT_NAMES = {
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
-
-
-async def with_timeout(aw: Awaitable[Any], timeout_s: float, what: str) -> Any:
-    """Await ``aw`` at most ``timeout_s``; :class:`VehicleTimeout` naming ``what`` otherwise."""
-    try:
-        return await asyncio.wait_for(aw, timeout_s)
-    except TimeoutError:
-        raise VehicleTimeout(f"timed out after {timeout_s:g} s: {what}", command=what, result="TIMEOUT") from None

@@ -122,7 +122,16 @@ class VirtualServo:
             return p.ERR_ACCESS, b""
         if self.dirty:
             self.sync_output()
-        return p.ERR_NONE, bytes(self.table[address : address + length])
+        out = bytearray(self.table[address : address + length])
+        lo = max(address, ct.ADDR_INDIRECT_DATA)
+        hi = min(address + length, ct.ADDR_INDIRECT_DATA + ct.INDIRECT_SLOTS)
+        for a in range(lo, hi):  # indirect data: the byte its indirect address points at
+            k = a - ct.ADDR_INDIRECT_DATA
+            target = (
+                self.table[ct.ADDR_INDIRECT_ADDRESS + 2 * k] | self.table[ct.ADDR_INDIRECT_ADDRESS + 2 * k + 1] << 8
+            )
+            out[a - address] = self.table[target]
+        return p.ERR_NONE, bytes(out)
 
     def check_write(self, address: int, data: bytes) -> int:
         """The error number a WRITE of ``data`` at ``address`` would get (0 = accepted)."""
@@ -138,6 +147,17 @@ class VirtualServo:
                 return p.ERR_DATA_LENGTH
             if not it.writable:
                 return p.ERR_ACCESS
+            if it.name.startswith("indirect_data_"):
+                k = a - ct.ADDR_INDIRECT_DATA
+                target = int.from_bytes(
+                    self.table[ct.ADDR_INDIRECT_ADDRESS + 2 * k : ct.ADDR_INDIRECT_ADDRESS + 2 * k + 2], "little"
+                )
+                t_it = ct.BY_ADDRESS.get(target)
+                if t_it is None or t_it.size != 1 or not t_it.writable or t_it.name.startswith("indirect_data_"):
+                    return p.ERR_ACCESS  # not emulated: write-through to multi-byte items
+                err = self.check_write(target, data[a - address : a - address + 1])
+                if err:
+                    return err
             if it.eeprom and self.torque:
                 return p.ERR_ACCESS  # EEPROM is locked while torque is on
             raw = int.from_bytes(data[a - address : a - address + it.size], "little")
@@ -184,6 +204,13 @@ class VirtualServo:
 
     def _apply(self, it: ct.Item, value: int) -> None:
         name = it.name
+        if name.startswith("indirect_data_"):
+            k = it.address - ct.ADDR_INDIRECT_DATA
+            target = int.from_bytes(
+                self.table[ct.ADDR_INDIRECT_ADDRESS + 2 * k : ct.ADDR_INDIRECT_ADDRESS + 2 * k + 2], "little"
+            )
+            self._apply(ct.BY_ADDRESS[target], value)
+            return
         if name == "torque_enable" and value == 1 and self.hw_error & self.get("shutdown"):
             return  # a servo in shutdown ignores torque on until rebooted
         if name == "torque_enable" and value == 1 and not self.torque:
