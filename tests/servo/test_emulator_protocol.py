@@ -198,5 +198,6 @@ def test_indirect_addresses_alias_bytes(emulator: Emulator, dxl) -> None:  # typ
     emulator.inject(1, "overload")
     data, result, err = ph.readTxRx(port, 1, ct.ADDR_INDIRECT_DATA, 2)
     assert result == sdk.COMM_SUCCESS and data == [1, ct.HW_OVERLOAD] and err & p.ERR_ALERT
-    assert ph.write1ByteTxRx(port, 1, ct.ADDR_INDIRECT_DATA + 1, 0) == (0, p.ERR_ACCESS)  # read-only target
-    assert ph.write2ByteTxRx(port, 1, ct.ADDR_INDIRECT_ADDRESS, 20) == (0, p.ERR_DATA_RANGE)  # EEPROM: 64..227 only
+    # (the alert bit rides on every status packet now)
+    assert ph.write1ByteTxRx(port, 1, ct.ADDR_INDIRECT_DATA + 1, 0) == (0, p.ERR_ALERT | p.ERR_ACCESS)  # read-only
+    assert ph.write2ByteTxRx(port, 1, ct.ADDR_INDIRECT_ADDRESS, 20) == (0, p.ERR_ALERT | p.ERR_DATA_RANGE)  # 64..227
