@@ -12,7 +12,8 @@ from conftest import Rig, free_port, next_system_id
 from vehicle_testlib import EventLog, take_off, wait_held
 
 from tiltx_mission.cli import main
-from tiltx_mission.vehicle import HoldMonitor, NotReady, Vehicle
+from tiltx_mission.vehicle import HoldMonitor, NotReady, Vehicle, VehicleLinkError
+from tiltx_mission.vehicle.sim import SimVehicle
 
 
 async def test_a_push_from_the_arm_breaks_the_hold_then_px4_recovers(sim_rig: Rig) -> None:
@@ -102,3 +103,24 @@ async def test_battery_drain_is_seen_and_px4_warns(sim_rig: Rig) -> None:
     await v.disarm()
     with pytest.raises(NotReady):
         await v.wait_ready(min_battery=0.3, timeout_s=5.0)
+
+
+async def test_vehicle_connects_out_to_a_listening_vehicle() -> None:
+    """MAVSDK's udpout:// to a vehicle that listens (as on PX4's 14580 port): the vehicle answers
+    the address MAVSDK's heartbeats come from."""
+    port = free_port()
+    sim = SimVehicle(
+        [f"udpin://127.0.0.1:{port}"], system_id=next_system_id(), time_scale=8.0, heartbeat_hz=4.0
+    ).start()
+    try:
+        v = await Vehicle.connect(f"udpout://127.0.0.1:{port}", timeout_s=15.0)
+        try:
+            await v.wait_ready(timeout_s=20.0)
+            await v.arm()
+            await v.disarm()
+        finally:
+            await v.close()
+        with pytest.raises(VehicleLinkError):
+            await v.arm()  # closed
+    finally:
+        sim.stop()

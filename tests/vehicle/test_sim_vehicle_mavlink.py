@@ -258,3 +258,53 @@ def test_scheduled_faults_and_motor_test(pair: tuple[SimVehicle, Client]) -> Non
     assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 2, mav.MOTOR_TEST_THROTTLE_PWM, 1500, 5) == mav.MAV_RESULT_UNSUPPORTED
     assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 1, mav.MOTOR_TEST_THROTTLE_PERCENT, 30, 5) == mav.MAV_RESULT_DENIED
+
+
+def test_rtl_from_afar_climbs_to_the_return_altitude() -> None:
+    client = Client()
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{client.port}"],
+        system_id=next_system_id(),
+        time_scale=20.0,
+        params={"COM_DISARM_PRFLT": 60.0},
+    )
+    client.target = sim.system_id
+    with sim:
+        client.wait("HEARTBEAT")
+        _take_off(sim, client)
+        # DO_REPOSITION (COMMAND_INT, global frame) 15 m north at 5 m above home, as MAVSDK sends it.
+        lat, lon = sim.home[0] + math.degrees(15.0 / 6_371_000.0), sim.home[1]
+        client.mav.send(
+            mav.MAVLink_command_int_message(
+                sim.system_id,
+                1,
+                mav.MAV_FRAME_GLOBAL_INT,
+                mav.MAV_CMD_DO_REPOSITION,
+                0,
+                0,
+                math.nan,
+                1,
+                math.nan,
+                0.0,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                sim.home[2] + 5.0,
+            )
+        )
+        assert (
+            client.wait("COMMAND_ACK", where=lambda m: m.command == mav.MAV_CMD_DO_REPOSITION).result
+            == mav.MAV_RESULT_ACCEPTED
+        )
+        client.wait("LOCAL_POSITION_NED", 10.0, lambda m: abs(m.x - 15.0) < 0.3 and abs(m.z + 5.0) < 0.3)
+        assert set_mode(client, FlightMode.return_to_launch) == mav.MAV_RESULT_ACCEPTED
+        top = 0.0
+        for m in client.messages(30.0):
+            if m.get_type() == "GLOBAL_POSITION_INT":
+                top = max(top, m.relative_alt / 1000.0)
+            if m.get_type() == "HEARTBEAT" and not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+                break
+        else:
+            raise AssertionError("not landed and disarmed after RTL")
+        assert top == pytest.approx(sim.param("RTL_RETURN_ALT"), abs=0.5)  # beyond RTL_MIN_DIST: climbs first
+        assert math.hypot(*sim.position_ned_m[:2]) < 0.5 and sim.position_ned_m[2] == 0.0
+    client.close()

@@ -515,7 +515,12 @@ class Vehicle:
                 loop.call_soon_threadsafe(deliver, result)
 
         t_sent = time.monotonic()
-        start(callback)
+        try:
+            start(callback)
+        except Exception as exc:  # e.g. MAVSDK already destroyed
+            raise VehicleLinkError(
+                f"{name}: MAVSDK could not send it ({exc})", command=name, result="CONNECTION_ERROR"
+            ) from exc
         try:
             result = await asyncio.wait_for(fut, timeout_s)
         except TimeoutError:
@@ -645,7 +650,12 @@ class Vehicle:
                 loop.call_soon_threadsafe(deliver, (result, ack.fields_json))
 
         t_sent = time.monotonic()
-        self._direct.send_command_async(msg, callback)
+        try:
+            self._direct.send_command_async(msg, callback)
+        except Exception as exc:
+            raise VehicleLinkError(
+                f"{name}: MAVSDK could not send it ({exc})", command=name, result="CONNECTION_ERROR"
+            ) from exc
         try:
             result, ack_json = await asyncio.wait_for(fut, timeout_s)
         except TimeoutError:
