@@ -224,3 +224,10 @@ def test_emulate_flag_runs_in_process(capsys: pytest.CaptureFixture[str]) -> Non
     assert main(["servo", "scan", "--emulate", "--ids", "1,2,3,4,5,6"]) == 0
     out = capsys.readouterr().out
     assert "(emulator: 5 XL330-M288-T on /dev/pts/" in out and "5 servo(s)" in out
+
+
+def test_servo_without_subcommand_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["servo"]) == 2
+    out = capsys.readouterr().out
+    for sub in ("emulate", "scan", "check", "setup", "jog"):
+        assert sub in out

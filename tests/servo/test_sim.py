@@ -48,3 +48,30 @@ async def test_start_stop_without_context_manager(profile: HardwareProfile) -> N
     finally:
         await b.stop()
     assert b._owner is None
+
+
+async def test_the_interface_default_write_and_read() -> None:
+    # a backend that only implements the abstract methods gets write_and_read for free
+    from tiltx_mission.servo.bus import ServoInfo, ServoReading
+
+    calls: list[str] = []
+
+    class Minimal(ServoBus):
+        async def open(self) -> None: ...
+        async def close(self) -> None: ...
+        async def scan(self, ids=None) -> list[ServoInfo]:  # type: ignore[no-untyped-def]
+            return []
+
+        async def configure(self) -> None: ...
+        async def set_torque(self, enabled, ids=None) -> None: ...  # type: ignore[no-untyped-def]
+        async def write_goals(self, goals_rad) -> None:  # type: ignore[no-untyped-def]
+            calls.append("write")
+
+        async def read_states(self) -> dict[int, ServoReading]:
+            calls.append("read")
+            return {}
+
+        async def reboot(self, id: int, restore_multiturn: bool = True) -> None: ...
+
+    assert await Minimal().write_and_read({1: 0.0}) == {}
+    assert calls == ["write", "read"]

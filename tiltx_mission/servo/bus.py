@@ -12,6 +12,12 @@ are applied above this layer, by the manipulator controller.
 
 All methods are coroutines; a backend does its port I/O on one owner thread, so the event loop
 never blocks on the bus and nothing else touches the port.
+
+Errors: every bus failure is a :class:`BusError` (a ``HardwareError``). ``read_states`` raises
+only for communication (:class:`BusTimeout`, :class:`BusCorrupt`, :class:`ServoMissing` naming
+the silent ids); a servo's hardware error is *data* — ``hardware_error`` bits and ``alert`` in its
+:class:`ServoReading` — so the caller always sees all servos. ``set_torque(True)`` on a servo in
+shutdown raises :class:`ServoHardwareError`; ``reboot`` clears it.
 """
 
 from __future__ import annotations
@@ -106,4 +112,11 @@ class ServoBus(abc.ABC):
 
     @abc.abstractmethod
     async def reboot(self, id: int, restore_multiturn: bool = True) -> None:
-        """Reboot one servo (clears a hardware error); restore its multi-turn position."""
+        """Reboot one servo (clears a hardware error); restore its multi-turn position.
+        Torque stays off afterwards."""
+
+    async def write_and_read(self, goals_rad: Mapping[int, float]) -> dict[int, ServoReading]:
+        """One control cycle: goals of all servos, then the state of all servos. Backends may do
+        both in one job on their owner thread (DynamixelBus does)."""
+        await self.write_goals(goals_rad)
+        return await self.read_states()
