@@ -231,3 +231,18 @@ def test_servo_without_subcommand_prints_help(capsys: pytest.CaptureFixture[str]
     out = capsys.readouterr().out
     for sub in ("emulate", "scan", "check", "setup", "jog"):
         assert sub in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--baud", "12345"], "not an XL330 baud rate"),
+        (["--time-scale", "0"], "must be positive"),
+        (["--fault", "unplug:9"], "no servo 9"),
+        (["--fault", "melt:1"], "unknown kind"),
+    ],
+)
+def test_emulate_rejects_bad_options(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["servo", "emulate", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
