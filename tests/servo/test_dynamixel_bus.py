@@ -340,3 +340,11 @@ async def test_a_power_cycle_behind_our_back_is_noticed_and_the_turns_kept(bus: 
     assert bus.emulator.servo(1).get("bus_watchdog") == 5  # RAM settings back
     states = await bus.read_states()
     assert bus.stats["ram_lost"] == 1  # once
+
+
+async def test_single_servo_calls_name_a_missing_servo(bus: EmulatedBus) -> None:
+    bus.emulator.inject(5, "unplug")
+    with pytest.raises(ServoMissing, match=r"servo 5 \(telescope\) not answering .* \(writing torque_enable\)") as e:
+        await bus.set_torque(False, [5])
+    assert e.value.ids == (5,)
+    await bus.set_torque(False, [1, 2, 3, 4])  # the others still answer

@@ -397,12 +397,18 @@ class DynamixelBus(ServoBus):
 
     def _read_item(self, dxl_id: int, name: str) -> int:
         it = ct.BY_NAME[name]
-        raw = self._retrying(lambda: self._read(dxl_id, it.address, it.size))
+        try:
+            raw = self._retrying(lambda: self._read(dxl_id, it.address, it.size))
+        except BusTimeout as exc:  # one servo, no reply after the retries: it is missing
+            raise ServoMissing([dxl_id], f"{self._missing_text([dxl_id])} (reading {name})") from exc
         return ct.to_signed(raw, it.size) if it.signed else raw
 
     def _write_item(self, dxl_id: int, name: str, value: int) -> int:
         it = ct.BY_NAME[name]
-        return self._retrying(lambda: self._write(dxl_id, it.address, it.size, value))
+        try:
+            return self._retrying(lambda: self._write(dxl_id, it.address, it.size, value))
+        except BusTimeout as exc:
+            raise ServoMissing([dxl_id], f"{self._missing_text([dxl_id])} (writing {name})") from exc
 
     def _answers(self, dxl_id: int, timeout_ms: float | None = None) -> bool:
         """Whether anything (even a corrupt packet) answers a ping: absent vs. a bad line."""
