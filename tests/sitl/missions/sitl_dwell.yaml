@@ -1,0 +1,23 @@
+# For the PX4 SITL failsafe tests: take off, hold, deploy the arm and dwell long enough for a
+# test to cut the link or take over as the pilot during the dwell; then stow and land.
+mission: sitl_dwell
+flies: true
+vehicle:
+  takeoff_altitude_m: 2.5
+  hold_tolerance_m: 0.3
+  hold_max_speed_m_s: 0.3
+  hold_stable_s: 2
+  min_battery_percent: 30
+steps:
+  - do: preflight
+  - do: arm
+  - do: takeoff
+  - do: hold
+  - do: tilt
+    tilt_deg: 45
+  - do: extend
+    extension_mm: 30
+  - do: dwell
+    duration_s: 60
+  - do: stow
+  - do: land

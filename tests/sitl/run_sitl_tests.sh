@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Run the PX4 SITL tests: tests/sitl and the SITL variants of tests/vehicle, against real PX4 SITL
+# (SIH quadrotor, headless). Needs a PX4 build (see docs/sitl.md):
+#   PX4_SITL_DIR=~/PX4-Autopilot/build/px4_sitl_default tests/sitl/run_sitl_tests.sh [pytest args]
+# Options through the environment:
+#   TILTX_SITL_SPEED=2        PX4_SIM_SPEED_FACTOR (default 1)
+#   TILTX_SITL_TIMEOUT_S=600  per-test limit in seconds (default 600 / speed)
+#   PYTEST=/work/venv/bin/pytest
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+if [ -z "${PX4_SITL_DIR:-}" ]; then
+  echo "PX4_SITL_DIR is not set: point it at a PX4 SITL build folder (with bin/px4 and etc/)," >&2
+  echo "e.g. PX4-Autopilot/build/px4_sitl_default after 'make px4_sitl_default' (see docs/sitl.md," >&2
+  echo "https://docs.px4.io/main/en/dev_setup/building_px4.html)." >&2
+  exit 2
+fi
+if [ ! -x "$PX4_SITL_DIR/bin/px4" ] || [ ! -d "$PX4_SITL_DIR/etc" ]; then
+  echo "PX4_SITL_DIR=$PX4_SITL_DIR: expected bin/px4 and etc/ there (the px4_sitl_default build folder)" >&2
+  exit 2
+fi
+speed="${TILTX_SITL_SPEED:-1}"
+timeout_s="${TILTX_SITL_TIMEOUT_S:-$(python3 -c "print(round(600 / float('$speed')))")}"
+pytest="${PYTEST:-pytest}"
+cd "$root"
+export PYTHONPATH="$here${PYTHONPATH:+:$PYTHONPATH}"
+exec "$pytest" -m sitl -p sitl_timeout --sitl-timeout-s "$timeout_s" -ra tests/sitl tests/vehicle "$@"

@@ -1,0 +1,149 @@
+"""Run ``tiltx-mission run`` against a vehicle URL (PX4 SITL) as a user would, and read its log.
+
+The run is a subprocess in its own process group (``stop()`` = SIGINT, i.e. an operator abort,
+then SIGKILL), with stdout/stderr kept in the test's folder beside its MCAP log. Tests wait on
+events of the log while it is being written (:meth:`MissionRun.wait_event`) to act mid-mission.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from px4sitl import start_process_group, stop_process_group, tail
+
+from tiltx_mission.flightlog import read_typed
+
+HERE = Path(__file__).parent
+ROOT = HERE.parents[1]
+WALL = ROOT / "missions" / "wall_inspection.yaml"
+DWELL = HERE / "missions" / "sitl_dwell.yaml"
+
+
+def mission_command(mission: Path, vehicle_url: str, log: Path, *extra: str) -> list[str]:
+    """The command line a user types for a real vehicle, minus the dashboard link."""
+    return [
+        sys.executable,
+        "-m",
+        "tiltx_mission",
+        "run",
+        str(mission),
+        "--vehicle",
+        vehicle_url,
+        "--confirm-real-hardware",
+        "--auto-confirm",
+        "--no-link",
+        "--log",
+        str(log),
+        *extra,
+    ]
+
+
+@dataclass
+class MissionRun:
+    proc: subprocess.Popen[bytes]
+    log: Path
+    stdout_path: Path
+    stderr_path: Path
+    code: int | None = None
+    _records: list[Any] = field(default_factory=list)
+
+    # --------------------------------------------------------------- process
+
+    def wait_exit(self, timeout_s: float) -> int:
+        """The exit code; on timeout the run is aborted (SIGINT, then SIGKILL) and this raises."""
+        try:
+            self.code = self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.code = self.stop()
+            raise AssertionError(f"the mission did not end within {timeout_s:g} s\n{self.output()}") from None
+        return self.code
+
+    def stop(self) -> int:
+        if self.code is None:
+            self.code = stop_process_group(self.proc, sigint_wait_s=20.0)
+        return self.code
+
+    def output(self) -> str:
+        return f"stdout:\n{tail(self.stdout_path, 40)}\nstderr:\n{tail(self.stderr_path, 40)}"
+
+    # --------------------------------------------------------------- log
+
+    def records(self, topic: str | None = None) -> list[Any]:
+        if self.code is None or not self._records:
+            self._records = list(read_typed(self.log))
+        return [r for r in self._records if topic is None or r.topic == topic]
+
+    def events(self) -> list[Any]:
+        return [r.msg for r in self.records("/mission/events")]
+
+    def kinds(self) -> list[str]:
+        return [e.kind for e in self.events()]
+
+    def decisions(self) -> list[Any]:
+        return [r.msg for r in self.records("/safety/decisions")]
+
+    def vehicle_states(self) -> list[Any]:
+        return [r.msg for r in self.records("/vehicle/state")]
+
+    def _try_events(self) -> list[Any]:
+        try:
+            return [r.msg for r in read_typed(self.log) if r.topic == "/mission/events"]
+        except Exception:  # the log is being written: a partial chunk at its end
+            return []
+
+    def wait_event(self, event_kind: str, timeout_s: float, /, **data: Any) -> Any:
+        """The first event of ``event_kind`` whose data has ``data``, polling the log being written."""
+        kind = event_kind
+        deadline = time.monotonic() + timeout_s
+        tick = threading.Event()
+        while True:
+            for e in self._try_events() if self.log.exists() else []:
+                if e.kind == kind and all(e.data.get(k) == v for k, v in data.items()):
+                    return e
+            if self.proc.poll() is not None:
+                raise AssertionError(
+                    f"the run ended ({self.proc.returncode}) before a {kind} event {data}\n{self.output()}"
+                )
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no {kind} event {data} within {timeout_s:g} s\n{self.output()}")
+            tick.wait(0.25)
+
+
+def start_mission(mission: Path, vehicle_url: str, workdir: Path, *extra: str) -> MissionRun:
+    workdir.mkdir(parents=True, exist_ok=True)
+    log = workdir / "run.mcap"
+    proc = start_process_group(
+        mission_command(mission, vehicle_url, log, *extra),
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        stdout_path=workdir / "run.stdout.log",
+        stderr_path=workdir / "run.stderr.log",
+    )
+    return MissionRun(proc, log, workdir / "run.stdout.log", workdir / "run.stderr.log")
+
+
+def check_failsafe(run: MissionRun, rule: str) -> tuple[Any, list[Any]]:
+    """Assert what every failsafe of ``rule`` without a vehicle action must show in our log: the
+    first decision is ``rule``; the arm retract started and finished; no vehicle command and no
+    arm move started after the decision. Returns (decision, events)."""
+    decisions = run.decisions()
+    assert decisions, "no safety decision logged\n" + run.output()
+    first = decisions[0]
+    assert first.rule == rule, [(d.rule, d.reason) for d in decisions]
+    events = run.events()
+    kinds = [e.kind for e in events]
+    assert "failsafe_retract_started" in kinds, kinds
+    i = kinds.index("failsafe_retract_started")
+    assert "failsafe_retract_done" in kinds[i:], kinds[i:]
+    after = [e for e in events if e.t_s >= first.t_s]
+    cmds = [e for e in after if e.kind == "vehicle_command"]
+    assert not cmds, [e.message for e in cmds]
+    assert not [e for e in after if e.kind == "manipulator_move_started"]
+    return first, events

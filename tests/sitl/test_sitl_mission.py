@@ -1,0 +1,164 @@
+"""Whole missions against real PX4 SITL (SIH quadrotor) with the built-in servo emulator, run as
+a user runs them (``tiltx-mission run MISSION --vehicle udpin://127.0.0.1:<14540+N>
+--confirm-real-hardware --auto-confirm --log ...``). Assertions read our MCAP log; PX4's own
+reactions are read from PX4 (a second MAVLink client on its ground-station port).
+
+* the ``wall_inspection`` mission completes: takeoff, holds, arm moves only in a stable hover,
+  retract, return, land;
+* link loss: a UDP relay between PX4 and our MAVSDK is cut during the dwell: our log shows the
+  ``link_loss`` decision and the retract and no vehicle command; PX4 reacts to the data-link loss
+  by itself (NAV_DLL_ACT = RTL, set before the run) — its flight mode goes to RETURN_TO_LAUNCH or
+  LAND;
+* pilot takeover: a second MAVLink client switches PX4 to POSCTL during the dwell, as QGC or
+  the RC would: our log shows ``pilot_takeover``, the retract, and no vehicle command after it;
+  PX4 stays in POSCTL until the pilot lands it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from pathlib import Path
+
+import pytest
+from mavgcs import MavlinkGcs
+from px4faults import pilot_switch
+from px4sitl import Px4Sitl
+from pymavlink.dialects.v20 import common as mav
+from sitl_mission import DWELL, WALL, check_failsafe, start_mission
+from udp_relay import UdpRelay, free_udp_port
+
+from tiltx_mission.messages import FlightMode
+
+pytestmark = pytest.mark.sitl
+
+EXIT_FAILSAFE = 4
+PX4_DLL_REACTIONS = {FlightMode.return_to_launch, FlightMode.land}
+
+
+def gcs_client(px4: Px4Sitl, *, heartbeat: bool = True) -> MavlinkGcs:
+    host, port = px4.gcs_address
+    gcs = MavlinkGcs(f"udpout:{host}:{port}", px4.ports.system_id, heartbeat=heartbeat).start()
+    gcs.wait_heartbeat(30.0)
+    return gcs
+
+
+def land_with(gcs: MavlinkGcs, timeout_s: float = 120.0) -> None:
+    """End the flight from the second client (after our supervisor has stopped commanding)."""
+    if gcs.armed:
+        gcs.set_mode(FlightMode.land)
+        gcs.wait_disarmed(timeout_s)
+
+
+def test_wall_inspection_mission(px4: Px4Sitl, tmp_path: Path) -> None:
+    asyncio.run(px4.wait_ready())
+    run = start_mission(WALL, px4.api_url, tmp_path)
+    code = run.wait_exit(900.0 / px4.speed)
+    assert code == 0, run.output()
+    events = run.events()
+    ended = [e for e in events if e.kind == "mission_ended"]
+    assert ended and ended[-1].data["outcome"] == "completed"
+    done = [e.data["kind"] for e in events if e.kind == "step_done"]
+    assert done == [
+        "preflight", "arm", "takeoff", "hold", "approach", "hold", "confirm", "tilt", "extend", "insert",
+        "dwell", "retract", "stow", "goto", "land",
+    ]  # fmt: skip
+    assert not run.decisions(), [(d.rule, d.reason) for d in run.decisions()]
+    # every arm move started in the air, in a stable hold within the mission's tolerance
+    starts = [e for e in events if e.kind == "manipulator_move_started"]
+    assert [e.data["kind"] for e in starts] == ["tilt", "extend", "insert", "retract", "stow"]
+    for e in starts:
+        assert e.data["in_air"] is True and e.data["stable"] is True, e.data
+        assert e.data["hold_distance_m"] is not None and e.data["hold_distance_m"] <= e.data["hold_tolerance_m"], e.data
+    # PX4 flew it: up to about the takeoff altitude, held during the dwell, landed and disarmed at home
+    states = run.vehicle_states()
+    alts = [-s.position_ned_m[2] for s in states if s.position_ned_m is not None]
+    assert max(alts) == pytest.approx(2.0, abs=0.6)
+    t0 = next(e.t_s for e in events if e.kind == "step_started" and e.data["kind"] == "dwell")
+    t1 = next(e.t_s for e in events if e.kind == "step_done" and e.data["kind"] == "dwell")
+    dwell = [s for s in states if t0 <= s.t_s <= t1]
+    assert dwell and all(s.in_air and s.flight_mode == FlightMode.hold for s in dwell)
+    last = states[-1]
+    assert not last.armed and not last.in_air
+    assert last.position_ned_m is not None and math.hypot(*last.position_ned_m[:2]) < 1.0
+    assert px4.running()  # PX4 itself did not fall over
+
+
+def link_loss_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_failsafe: bool = True) -> None:
+    """See the module docstring; ``px4_failsafe=False`` for a stand-in vehicle without PX4's
+    data-link-loss failsafe (the harness's own test)."""
+    client_port = free_udp_port()
+    relay = UdpRelay(("127.0.0.1", px4.ports.api_remote), ("127.0.0.1", client_port)).start()
+    try:
+        url = f"udpin://127.0.0.1:{client_port}"
+        asyncio.run(px4.wait_ready(url))
+        if px4_failsafe:
+            with gcs_client(px4) as setup:
+                # PX4's data-link-loss failsafe: return to launch after 5 s without a ground station
+                assert setup.param_set("NAV_DLL_ACT", 2) == 2
+                assert setup.param_set("COM_DL_LOSS_T", 5) == 5
+        observer = gcs_client(px4, heartbeat=False)  # does not count as a ground station
+        try:
+            run = start_mission(DWELL, url, tmp_path)
+            try:
+                run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
+                assert observer.mode == FlightMode.hold
+                t_cut = time.monotonic()
+                relay.cut()
+                retracted = run.wait_event("failsafe_retract_done", 60.0)
+                reaction = observer.wait_mode(PX4_DLL_REACTIONS, 60.0, since=t_cut) if px4_failsafe else None
+                relay.restore()
+                code = run.wait_exit(180.0)
+            finally:
+                run.stop()
+            assert code == EXIT_FAILSAFE, run.output()
+            first, _events = check_failsafe(run, "link_loss")
+            assert retracted.t_s >= first.t_s
+            # PX4 switched by itself, after the cut and only then (not before it)
+            assert not [m for (t, m) in observer.modes if t < t_cut and m in PX4_DLL_REACTIONS]
+            if px4_failsafe:
+                assert reaction in PX4_DLL_REACTIONS
+                # what our log heard once the link was back (fresh heartbeats) agrees with PX4
+                back = [
+                    s
+                    for s in run.vehicle_states()
+                    if s.t_s > first.t_s and s.armed and s.heartbeat_age_s is not None and s.heartbeat_age_s < 1.0
+                ]
+                assert all(s.flight_mode in PX4_DLL_REACTIONS for s in back), [s.flight_mode for s in back]
+            land_with(observer)
+        finally:
+            observer.close()
+    finally:
+        relay.stop()
+
+
+def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
+    asyncio.run(px4.wait_ready())
+    run = start_mission(DWELL, px4.api_url, tmp_path)
+    pilot: MavlinkGcs | None = None
+    try:
+        run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
+        pilot = gcs_client(px4)  # QGC / the RC pilot on PX4's ground-station port
+        t_switch = time.monotonic()
+        assert pilot_switch(pilot, FlightMode.posctl) == mav.MAV_RESULT_ACCEPTED
+        code = run.wait_exit(180.0)
+        assert code == EXIT_FAILSAFE, run.output()
+        _first, events = check_failsafe(run, "pilot_takeover")
+        ext = [e for e in events if e.kind == "mode_changed_externally"]
+        assert ext and ext[0].data["to"] == "POSCTL", [e.message for e in ext]
+        # nothing of ours reached PX4 either: it stayed in the pilot's mode
+        assert pilot.modes_since(t_switch) == [FlightMode.posctl], pilot.modes_since(t_switch)
+        land_with(pilot)
+    finally:
+        run.stop()
+        if pilot is not None:
+            pilot.close()
+
+
+def test_link_loss_failsafe_and_px4s_own_reaction(px4: Px4Sitl, tmp_path: Path) -> None:
+    link_loss_scenario(px4, tmp_path)
+
+
+def test_pilot_takeover_stops_our_commands(px4: Px4Sitl, tmp_path: Path) -> None:
+    pilot_takeover_scenario(px4, tmp_path)
