@@ -9,7 +9,9 @@ thread, select() wait). Rows:
   on the event loop gets;
 * ``thread``: the same cycle looped inside the owner thread — the driver without the hop to the
   event loop and back;
-* ``stock``: the ``asyncio`` loop with dynamixel-sdk's own PortHandler, which busy-waits.
+* ``stock``: the ``asyncio`` loop with dynamixel-sdk's own PortHandler, which busy-waits;
+* ``paced``: the controller's way, one cycle per 10 ms deadline (100 Hz) on the event loop —
+  its jitter is against the 10 ms period.
 
 Columns: the limit (``timing.CycleTiming`` for the bytes actually sent: 4-byte goals, the 25-byte
 state block, plain or fast sync read), the achieved rate and its ratio to the limit, p50/p99 of
@@ -37,6 +39,8 @@ from tiltx_mission.servo import timing
 from tiltx_mission.servo.dynamixel import DynamixelBus, SelectPortHandler
 from tiltx_mission.servo.emulator import EmulatorProcess
 
+PACED_HZ = 100.0
+
 
 async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: str, via: str) -> dict[str, Any]:
     prof = default_profile()
@@ -54,7 +58,16 @@ async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: st
             stamps: list[float] = []
             c0 = time.process_time()
             t_end = time.perf_counter() + seconds
-            if via in ("asyncio", "stock"):
+            if via == "paced":  # the controller's way: one cycle per 10 ms deadline on the event loop
+                loop = asyncio.get_running_loop()
+                period = 1.0 / PACED_HZ
+                t_next = loop.time()
+                while time.perf_counter() < t_end:
+                    t_next += period
+                    await bus.write_and_read(goals)
+                    stamps.append(time.perf_counter())
+                    await asyncio.sleep(max(0.0, t_next - loop.time()))
+            elif via in ("asyncio", "stock"):
                 k = 0
                 while time.perf_counter() < t_end:
                     k += 1
@@ -77,6 +90,8 @@ async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: st
             retries = bus.stats["retries"]
     periods = [b - a for a, b in itertools.pairwise(stamps)]
     mean = statistics.fmean(periods)
+    if via == "paced":
+        mean = 1.0 / PACED_HZ  # jitter against the nominal period
     dev = sorted(abs(p - mean) for p in periods)
     cycle = timing.CycleTiming(
         1_000_000, rdt_us * 1e-6, latency_ms / 1000.0, 5, 4, ct.STATE_BLOCK_SIZE, fast_read=read_mode == "fast"
@@ -87,8 +102,8 @@ async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: st
         "mode": read_mode,
         "via": via,
         "limit_hz": cycle.rate_hz,
-        "rate_hz": 1.0 / mean,
-        "ratio": (1.0 / mean) / cycle.rate_hz,
+        "rate_hz": (len(periods) / (stamps[-1] - stamps[0])),
+        "ratio": (len(periods) / (stamps[-1] - stamps[0])) / cycle.rate_hz,
         "p50_ms": dev[len(dev) // 2] * 1e3,
         "p99_ms": dev[min(len(dev) - 1, int(0.99 * len(dev)))] * 1e3,
         "period_ms": cycle.period_s * 1e3,
@@ -108,6 +123,7 @@ async def main() -> None:
     a = ap.parse_args()
     cases = [(rdt, mode, "asyncio") for mode in ("sync", "fast") for rdt in (0, 500)]
     cases += [(rdt, mode, "thread") for mode in ("sync", "fast") for rdt in (0, 500)]
+    cases += [(0, "sync", "paced")]
     if not a.no_stock:
         cases += [(rdt, "sync", "stock") for rdt in (0, 500)]
     rows = [await run_case(rdt, a.latency_ms, a.seconds, mode, via) for rdt, mode, via in cases]
@@ -122,6 +138,13 @@ async def main() -> None:
     print(head)
     print("-" * len(head))
     for r in rows:
+        if r["via"] == "paced":  # not a limit test: jitter against the 10 ms period
+            print(
+                f"{r['rdt_us']:>4}us {r['mode']:>5} {r['via']:>8} {'-':>6} {'-':>6} {r['rate_hz']:>7.1f}Hz {'-':>6} "
+                f"{'-':>7} {r['p50_ms']:>6.3f}ms {r['p99_ms']:>6.3f}ms {r['cpu_us']:>7.0f}us {r['ticks']:>6} "
+                f"{r['retries']:>5}  paced at {PACED_HZ:g} Hz"
+            )
+            continue
         ok = "ok" if r["ratio"] >= 0.9 and r["p99_ms"] < r["period_ms"] else "MISS"
         print(
             f"{r['rdt_us']:>4}us {r['mode']:>5} {r['via']:>8} {r['limit_hz']:>4.0f}Hz {r['slack_ms']:>4.2f}ms "
