@@ -489,6 +489,10 @@ class DynamixelBus(ServoBus):
         missing = [i for i in self.ids if self._ping(i, self.scan_timeout_ms() * 3) is None]
         if missing:
             raise ServoMissing(missing, self._missing_text(missing))
+        # Watchdogs off while we work through the servos one by one (a servo that hears nothing
+        # for 100 ms while the others are configured would trip), on again at the end.
+        for dxl_id in self.ids:
+            self._write_item(dxl_id, "bus_watchdog", 0)  # clears a tripped watchdog as well
         for dxl_id, items in self.desired_settings().items():
             model = self._read_item(dxl_id, "model_number")
             if model != self.servos.model_number:
@@ -501,12 +505,15 @@ class DynamixelBus(ServoBus):
                 self._write_item(dxl_id, "torque_enable", 0)
                 for name, value in eeprom:
                     self._write_item(dxl_id, name, value)
-            self._write_item(dxl_id, "bus_watchdog", 0)  # clears a tripped watchdog as well
             for name, value in items:
-                if ct.BY_NAME[name].eeprom or (name == "bus_watchdog" and value == 0):
+                if ct.BY_NAME[name].eeprom or name == "bus_watchdog":
                     continue
                 self._write_item(dxl_id, name, value)
             self._ensure_map([dxl_id])
+        watchdog = self.servos.bus_watchdog_ms // 20
+        if watchdog:
+            for dxl_id in self.ids:
+                self._write_item(dxl_id, "bus_watchdog", watchdog)
         self._last_tx = time.monotonic()
 
     def _missing_text(self, ids: list[int]) -> str:
