@@ -5,6 +5,7 @@ run everywhere, so the harness is not dead code where PX4 is missing."""
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import socket
@@ -126,17 +127,19 @@ def test_ports_follow_px4s_startup_script() -> None:
 
 
 def test_instances_are_exclusive_and_reused_after_release(tmp_path: Path) -> None:
-    kw = {"lock_dir": tmp_path / "locks", "px4_lock_dir": tmp_path, "port_free": lambda _p: True}
-    a = allocate_instance(range(3), **kw)
-    b = allocate_instance(range(3), **kw)
+    alloc = functools.partial(
+        allocate_instance, lock_dir=tmp_path / "locks", px4_lock_dir=tmp_path, port_free=lambda _p: True
+    )
+    a = alloc(range(3))
+    b = alloc(range(3))
     assert (a.instance, b.instance) == (0, 1)
     a.release()
-    c = allocate_instance(range(3), **kw)
+    c = alloc(range(3))
     assert c.instance == 0
-    d = allocate_instance(range(3), **kw)
+    d = alloc(range(3))
     assert d.instance == 2
     with pytest.raises(SitlSetupError) as ei:
-        allocate_instance(range(3), **kw)
+        alloc(range(3))
     assert "held by another test process" in str(ei.value)
     for lease in (b, c, d):
         lease.release()
@@ -145,15 +148,15 @@ def test_instances_are_exclusive_and_reused_after_release(tmp_path: Path) -> Non
 def test_an_instance_with_a_busy_port_or_a_running_px4_is_passed_over(tmp_path: Path) -> None:
     import fcntl
 
-    kw = {"lock_dir": tmp_path / "locks", "px4_lock_dir": tmp_path}
+    alloc = functools.partial(allocate_instance, lock_dir=tmp_path / "locks", px4_lock_dir=tmp_path)
     # a running PX4 instance 0 holds its daemon lock
     fd = os.open(tmp_path / "px4_lock-0", os.O_RDWR | os.O_CREAT)
     fcntl.flock(fd, fcntl.LOCK_EX)
     try:
-        with allocate_instance(range(2), port_free=lambda _p: True, **kw) as lease:
+        with alloc(range(2), port_free=lambda _p: True) as lease:
             assert lease.instance == 1
         with pytest.raises(SitlSetupError, match="already running"):
-            allocate_instance(range(1), port_free=lambda _p: True, **kw)
+            alloc(range(1), port_free=lambda _p: True)
     finally:
         os.close(fd)
     # a real socket on an instance's ground-station port
@@ -170,7 +173,7 @@ def test_an_instance_with_a_busy_port_or_a_running_px4_is_passed_over(tmp_path: 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("0.0.0.0", ports_for(n).gcs_local))
         with pytest.raises(SitlSetupError, match=f"{ports_for(n).gcs_local} in use"):
-            allocate_instance([n], **kw)
+            alloc([n])
 
 
 def test_px4_command_line_and_environment(tmp_path: Path) -> None:
@@ -427,3 +430,20 @@ def test_timeout_plugin_fails_a_hanging_test(tmp_path: Path) -> None:
     )  # fmt: skip
     assert r.returncode == 1, r.stdout + r.stderr
     assert "1 failed, 1 passed" in r.stdout and "SitlTestTimeout" in r.stdout, r.stdout
+
+
+# ---------------------------------------------------------------------- the runner script
+
+
+def test_runner_script_refuses_to_run_without_a_px4_build(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != ENV_BUILD}
+    r = subprocess.run([str(HERE / "run_sitl_tests.sh")], capture_output=True, text=True, env=env, timeout=30)
+    assert r.returncode == 2 and "PX4_SITL_DIR is not set" in r.stderr and "docs/sitl.md" in r.stderr
+    r = subprocess.run(
+        [str(HERE / "run_sitl_tests.sh")],
+        capture_output=True,
+        text=True,
+        env={**env, ENV_BUILD: str(tmp_path)},
+        timeout=30,
+    )
+    assert r.returncode == 2 and "expected bin/px4 and etc/" in r.stderr
