@@ -7,6 +7,9 @@ and waits for their COMMAND_ACK, sets parameters with PX4's encoding (integers b
 float field) and checks the PARAM_VALUE echo, and can stream MANUAL_CONTROL as a joystick
 (PX4 refuses the pilot's manual modes, e.g. POSCTL, without stick input).
 
+PX4's UDP links send only to the first client they hear from, for the rest of PX4's run: use one
+client per PX4 on its ground-station port (a second one can send commands but hears nothing).
+
 ``heartbeat=False`` makes it a silent observer: PX4 counts a ground station by its heartbeats, so
 an observer does not keep PX4's data link alive while a test cuts the API link.
 """
@@ -116,6 +119,9 @@ class MavlinkGcs:
     # --------------------------------------------------------------- lifecycle
 
     def start(self) -> MavlinkGcs:
+        """Start the reader and the heartbeat/joystick threads (again: no-op)."""
+        if self._threads[0].is_alive() or self._stop.is_set():
+            return self
         for t in self._threads:
             t.start()
         if not self.heartbeat:

@@ -55,7 +55,8 @@ class Px4Faults:
 
     @property
     def gcs(self) -> MavlinkGcs:
-        """The second MAVLink client on PX4's ground-station port (started on first use)."""
+        """The second MAVLink client on PX4's ground-station port (started on first use; one
+        for the rig's life: PX4's UDP link sends only to the first client it hears from)."""
         with self._lock:
             if self._gcs is None:
                 host, port = self.px4.gcs_address

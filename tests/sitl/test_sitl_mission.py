@@ -38,6 +38,8 @@ PX4_DLL_REACTIONS = {FlightMode.return_to_launch, FlightMode.land}
 
 
 def gcs_client(px4: Px4Sitl, *, heartbeat: bool = True) -> MavlinkGcs:
+    """The test's one client on PX4's ground-station port. PX4's UDP link sends only to the
+    first client it hears from (for its whole run), so a test must not open a second one there."""
     host, port = px4.gcs_address
     gcs = MavlinkGcs(f"udpout:{host}:{port}", px4.ports.system_id, heartbeat=heartbeat).start()
     gcs.wait_heartbeat(30.0)
@@ -51,7 +53,7 @@ def land_with(gcs: MavlinkGcs, timeout_s: float = 120.0) -> None:
         gcs.wait_disarmed(timeout_s)
 
 
-def test_wall_inspection_mission(px4: Px4Sitl, tmp_path: Path) -> None:
+def wall_inspection_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
     asyncio.run(px4.wait_ready())
     run = start_mission(WALL, px4.api_url, tmp_path)
     code = run.wait_exit(900.0 / px4.speed)
@@ -74,7 +76,8 @@ def test_wall_inspection_mission(px4: Px4Sitl, tmp_path: Path) -> None:
     # PX4 flew it: up to about the takeoff altitude, held during the dwell, landed and disarmed at home
     states = run.vehicle_states()
     alts = [-s.position_ned_m[2] for s in states if s.position_ned_m is not None]
-    assert max(alts) == pytest.approx(2.0, abs=0.6)
+    # PX4 swings by about +-1 m after TAKEOFF -> HOLD before it settles (shared/notes/mavsdk.md)
+    assert max(alts) == pytest.approx(2.0, abs=1.2)
     t0 = next(e.t_s for e in events if e.kind == "step_started" and e.data["kind"] == "dwell")
     t1 = next(e.t_s for e in events if e.kind == "step_done" and e.data["kind"] == "dwell")
     dwell = [s for s in states if t0 <= s.t_s <= t1]
@@ -93,13 +96,14 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_failsafe: bool = Tru
     try:
         url = f"udpin://127.0.0.1:{client_port}"
         asyncio.run(px4.wait_ready(url))
-        if px4_failsafe:
-            with gcs_client(px4) as setup:
-                # PX4's data-link-loss failsafe: return to launch after 5 s without a ground station
-                assert setup.param_set("NAV_DLL_ACT", 2) == 2
-                assert setup.param_set("COM_DL_LOSS_T", 5) == 5
-        observer = gcs_client(px4, heartbeat=False)  # does not count as a ground station
+        # One client on PX4's ground-station port for the whole test: PX4 answers only the first
+        # UDP client it hears there. Silent (no heartbeats), so it does not count as a ground station.
+        observer = gcs_client(px4, heartbeat=False)
         try:
+            if px4_failsafe:
+                # PX4's data-link-loss failsafe: return to launch after 5 s without a ground station
+                assert observer.param_set("NAV_DLL_ACT", 2) == 2
+                assert observer.param_set("COM_DL_LOSS_T", 5) == 5
             run = start_mission(DWELL, url, tmp_path)
             try:
                 run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
@@ -133,16 +137,22 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_failsafe: bool = Tru
         relay.stop()
 
 
-def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
+def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_params: bool = True) -> None:
+    """See the module docstring (``px4_params=False`` for a stand-in without PX4's parameters)."""
     asyncio.run(px4.wait_ready())
-    run = start_mission(DWELL, px4.api_url, tmp_path)
-    pilot: MavlinkGcs | None = None
-    try:
-        run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
-        pilot = gcs_client(px4)  # QGC / the RC pilot on PX4's ground-station port
-        t_switch = time.monotonic()
-        assert pilot_switch(pilot, FlightMode.posctl) == mav.MAV_RESULT_ACCEPTED
-        code = run.wait_exit(180.0)
+    # QGC / the RC pilot on PX4's ground-station port, connected all along as in the field
+    with gcs_client(px4) as pilot:
+        if px4_params and pilot.param_value("COM_RC_IN_MODE") in (0, 4):
+            # stick input over MAVLink (a joystick through QGC) must be allowed for POSCTL
+            assert pilot.param_set("COM_RC_IN_MODE", 3) == 3
+        run = start_mission(DWELL, px4.api_url, tmp_path)
+        try:
+            run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
+            t_switch = time.monotonic()
+            assert pilot_switch(pilot, FlightMode.posctl) == mav.MAV_RESULT_ACCEPTED
+            code = run.wait_exit(180.0)
+        finally:
+            run.stop()
         assert code == EXIT_FAILSAFE, run.output()
         _first, events = check_failsafe(run, "pilot_takeover")
         ext = [e for e in events if e.kind == "mode_changed_externally"]
@@ -150,10 +160,10 @@ def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
         # nothing of ours reached PX4 either: it stayed in the pilot's mode
         assert pilot.modes_since(t_switch) == [FlightMode.posctl], pilot.modes_since(t_switch)
         land_with(pilot)
-    finally:
-        run.stop()
-        if pilot is not None:
-            pilot.close()
+
+
+def test_wall_inspection_mission(px4: Px4Sitl, tmp_path: Path) -> None:
+    wall_inspection_scenario(px4, tmp_path)
 
 
 def test_link_loss_failsafe_and_px4s_own_reaction(px4: Px4Sitl, tmp_path: Path) -> None:

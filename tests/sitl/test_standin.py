@@ -57,7 +57,7 @@ async def test_rig_through_the_relay_with_px4_faults(tmp_path: Path) -> None:
 
 def test_pilot_takeover_scenario_on_the_stand_in(tmp_path: Path) -> None:
     with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
-        pilot_takeover_scenario(px4, tmp_path / "run")
+        pilot_takeover_scenario(px4, tmp_path / "run", px4_params=False)
 
 
 def test_link_loss_scenario_on_the_stand_in(tmp_path: Path) -> None:
