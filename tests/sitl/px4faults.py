@@ -32,6 +32,13 @@ if TYPE_CHECKING:
 MANUAL_MODES = {FlightMode.posctl, FlightMode.altctl, FlightMode.manual, FlightMode.stabilized, FlightMode.acro}
 
 
+def allow_mavlink_sticks(gcs: MavlinkGcs) -> None:
+    """Make PX4 accept joystick input over MAVLink (what POSCTL needs without an RC): sets
+    ``COM_RC_IN_MODE`` = 3 (RC or MAVLink, keep the first) if it is 0 (RC only) or 4 (none)."""
+    if gcs.param_value("COM_RC_IN_MODE") in (0, 4):
+        assert gcs.param_set("COM_RC_IN_MODE", 3) == 3
+
+
 def pilot_switch(gcs: MavlinkGcs, mode: FlightMode, timeout_s: float = 5.0) -> int:
     """Switch PX4 to ``mode`` from ``gcs`` as the pilot would; returns the last MAV_RESULT.
     Manual modes get centred stick input first; PX4 denies them until it has seen some, so a
@@ -96,6 +103,8 @@ class Px4Faults:
         self.relay.cut_for(wall_s)
 
     def pilot_mode(self, mode: FlightMode) -> None:
+        if mode in MANUAL_MODES:
+            allow_mavlink_sticks(self.gcs)
         result = pilot_switch(self.gcs, mode)
         assert result == mav.MAV_RESULT_ACCEPTED, f"PX4 refused the pilot's switch to {mode}: MAV_RESULT {result}"
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from mavgcs import MavlinkGcs, decode_param, encode_param
-from px4faults import pilot_switch
+from px4faults import allow_mavlink_sticks, pilot_switch
 from px4sitl import (
     ENV_BUILD,
     SKIP_MESSAGE,
@@ -378,7 +378,11 @@ def test_param_encoding_is_bytewise_for_integers() -> None:
 
 def test_gcs_client_against_the_simulated_vehicle() -> None:
     gcs_port = free_udp_port()
-    sim = SimVehicle([f"udpout://127.0.0.1:{free_udp_port()}", f"udpin://127.0.0.1:{gcs_port}"], system_id=7)
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{free_udp_port()}", f"udpin://127.0.0.1:{gcs_port}"],
+        system_id=7,
+        params={"COM_RC_IN_MODE": 0},
+    )
     sim.start()
     pilot = MavlinkGcs(f"udpout:127.0.0.1:{gcs_port}", 7).start()
     try:
@@ -387,6 +391,8 @@ def test_gcs_client_against_the_simulated_vehicle() -> None:
         assert pilot.param_value("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
         assert pilot.param_set("MIS_TAKEOFF_ALT", 4.0) == pytest.approx(4.0)
         assert sim.params["MIS_TAKEOFF_ALT"][0] == pytest.approx(4.0)
+        allow_mavlink_sticks(pilot)  # RC only (0) -> RC or MAVLink (3)
+        assert sim.params["COM_RC_IN_MODE"][0] == 3
         with pytest.raises(TimeoutError, match="NO_SUCH_PARAM"):
             pilot.param_get("NO_SUCH_PARAM", timeout_s=1.0)
         assert pilot.command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)) == mav.MAV_RESULT_ACCEPTED

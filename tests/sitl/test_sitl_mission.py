@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 from mavgcs import MavlinkGcs
-from px4faults import pilot_switch
+from px4faults import allow_mavlink_sticks, pilot_switch
 from px4sitl import Px4Sitl
 from pymavlink.dialects.v20 import common as mav
 from sitl_mission import DWELL, WALL, check_failsafe, start_mission
@@ -142,9 +142,8 @@ def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_params: bool = 
     asyncio.run(px4.wait_ready())
     # QGC / the RC pilot on PX4's ground-station port, connected all along as in the field
     with gcs_client(px4) as pilot:
-        if px4_params and pilot.param_value("COM_RC_IN_MODE") in (0, 4):
-            # stick input over MAVLink (a joystick through QGC) must be allowed for POSCTL
-            assert pilot.param_set("COM_RC_IN_MODE", 3) == 3
+        if px4_params:
+            allow_mavlink_sticks(pilot)  # a joystick through QGC, for POSCTL without an RC
         run = start_mission(DWELL, px4.api_url, tmp_path)
         try:
             run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
