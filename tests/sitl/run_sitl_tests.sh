@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run the PX4 SITL tests: tests/sitl and the SITL variants of tests/vehicle, against real PX4 SITL
 # (SIH quadrotor, headless). Needs a PX4 build (see docs/sitl.md):
-#   PX4_SITL_DIR=~/PX4-Autopilot/build/px4_sitl_default tests/sitl/run_sitl_tests.sh [pytest args]
+#   PX4_SITL_DIR=~/PX4-Autopilot/build/px4_sitl_default tests/sitl/run_sitl_tests.sh [pytest args] [tests]
 # Options through the environment:
 #   TILTX_SITL_SPEED=2        PX4_SIM_SPEED_FACTOR (default 1)
 #   TILTX_SITL_TIMEOUT_S=600  per-test limit in seconds (default 600 / speed)
@@ -24,4 +24,12 @@ timeout_s="${TILTX_SITL_TIMEOUT_S:-$(python3 -c "print(round(600 / float('$speed
 pytest="${PYTEST:-pytest}"
 cd "$root"
 export PYTHONPATH="$here${PYTHONPATH:+:$PYTHONPATH}"
-exec "$pytest" -m sitl -p sitl_timeout --sitl-timeout-s "$timeout_s" -ra tests/sitl tests/vehicle "$@"
+# default: every SITL test; test paths or node ids among the arguments replace that
+paths=(tests/sitl tests/vehicle)
+for a in "$@"; do
+  case "$a" in
+    -*) ;;
+    *) if [ -e "${a%%::*}" ]; then paths=(); fi ;;
+  esac
+done
+exec "$pytest" -m sitl -p sitl_timeout --sitl-timeout-s "$timeout_s" -ra "${paths[@]}" "$@"

@@ -63,3 +63,41 @@ def test_pilot_takeover_scenario_on_the_stand_in(tmp_path: Path) -> None:
 def test_link_loss_scenario_on_the_stand_in(tmp_path: Path) -> None:
     with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
         link_loss_scenario(px4, tmp_path / "run", px4_failsafe=False)
+
+
+STANDIN_PX4 = """#!/bin/sh
+# stand-in for bin/px4: the project's simulated vehicle on PX4 instance N's ports
+n=0
+while [ $# -gt 0 ]; do case "$1" in -i) n="$2"; shift 2;; *) shift;; esac; done
+echo "INFO  [px4] stand-in instance $n model $PX4_SIM_MODEL speed $PX4_SIM_SPEED_FACTOR"
+exec {python} -m tiltx_mission sim-vehicle --mavlink udpout://127.0.0.1:$((14540+n)) \\
+  --mavlink udpin://127.0.0.1:$((18570+n)) --system-id $((n+1)) --time-scale "$PX4_SIM_SPEED_FACTOR"
+"""
+
+
+def test_runner_script_end_to_end_with_a_stand_in_build(tmp_path: Path) -> None:
+    """run_sitl_tests.sh with PX4_SITL_DIR at a folder whose bin/px4 is the stand-in: the runner,
+    the time-limit plugin, the ``px4``/``sitl_rig`` fixtures and a SITL test run for real."""
+    import os
+    import subprocess
+
+    build = tmp_path / "px4_sitl_default"
+    (build / "bin").mkdir(parents=True)
+    (build / "etc" / "init.d-posix" / "airframes").mkdir(parents=True)
+    (build / "etc" / "init.d-posix" / "airframes" / "10040_sihsim_quadx").write_text("")
+    px4 = build / "bin" / "px4"
+    px4.write_text(STANDIN_PX4.format(python=sys.executable))
+    px4.chmod(0o755)
+    here = Path(__file__).parent
+    r = subprocess.run(
+        [str(here / "run_sitl_tests.sh"), "-q", "-p", "no:cacheprovider", "--basetemp", str(tmp_path / "runs"),
+         "tests/sitl/test_sitl_vehicle.py::test_connect_and_ready_state",
+         "tests/sitl/test_sitl_vehicle.py::test_arm_and_disarm_on_the_ground"],
+        capture_output=True, text=True, timeout=300,
+        env=dict(os.environ, PX4_SITL_DIR=str(build), TILTX_SITL_SPEED="2", PYTEST=str(Path(sys.executable).with_name("pytest"))),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    assert "2 passed" in r.stdout, r.stdout[-3000:]
+    logs = sorted((tmp_path / "runs").rglob("px4.stdout.log"))
+    assert len(logs) >= 2 and all("stand-in instance" in p.read_text() for p in logs)
+    assert all("speed 2" in p.read_text() for p in logs)
