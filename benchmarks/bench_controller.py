@@ -129,6 +129,33 @@ async def loop_bench(profile: HardwareProfile, rate_hz: float, seconds: float) -
         )
 
 
+async def one_reaction(
+    ctl: ManipulatorController, rec: GoalRecorder, case: str, k: int, reactions: list[float], to_stow: list[float]
+) -> None:
+    if case == "tilt move":
+        await ctl.extend(0.03)
+        task = asyncio.create_task(ctl.tilt(math.radians(60)))
+        delay = 0.5 + 0.05 * k
+    else:
+        await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
+        task = asyncio.create_task(ctl.insert(0.04))
+        delay = 0.8 + 0.05 * k
+    await asyncio.sleep(delay)
+    t_call = ctl.clock.now()
+    retract = asyncio.create_task(ctl.emergency_retract())
+    await ctl.wait_ticks(1)
+    while not any(r.move == "emergency_retract" for r in rec.records[-5:]):
+        await ctl.wait_ticks(1)
+    first = next(r for r in rec.records if r.move == "emergency_retract")
+    reactions.append(first.t_s - t_call)
+    with contextlib.suppress(MoveCancelled):
+        await task
+    await retract
+    while not ctl.is_stowed:  # at rest at stow, servos within the tracking limit
+        await ctl.wait_ticks(1)
+    to_stow.append(ctl.clock.now() - t_call)
+
+
 async def reaction_bench(profile: HardwareProfile, rate_hz: float, repeats: int) -> None:
     period = 1.0 / rate_hz
     print(f"== failsafe reaction (emergency_retract), {rate_hz:.0f} Hz, {repeats} runs per case")
@@ -138,35 +165,13 @@ async def reaction_bench(profile: HardwareProfile, rate_hz: float, repeats: int)
         faults: list[str] = []
         for k in range(repeats):
             ctl, rec = await make(profile, rate_hz)
-            if case == "tilt move":
-                await ctl.extend(0.03)
-                task = asyncio.create_task(ctl.tilt(math.radians(60)))
-                delay = 0.5 + 0.05 * k
-            else:
-                await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
-                task = asyncio.create_task(ctl.insert(0.04))
-                delay = 0.8 + 0.05 * k
-            await asyncio.sleep(delay)
-            t_call = ctl.clock.now()
-            retract = asyncio.create_task(ctl.emergency_retract())
-            await ctl.wait_ticks(1)
-            while not any(r.move == "emergency_retract" for r in rec.records[-5:]):
-                await ctl.wait_ticks(1)
-            first = next(r for r in rec.records if r.move == "emergency_retract")
-            reactions.append(first.t_s - t_call)
             try:
-                await retract
-            except ManipulatorFault as e:
+                await one_reaction(ctl, rec, case, k, reactions, to_stow)
+            except ManipulatorFault as e:  # e.g. a host stall longer than the bus watchdog
                 faults.append(str(e))
+            finally:
                 await ctl.close()
-                continue
-            while not ctl.is_stowed:  # at rest at stow, servos within the tracking limit
-                await ctl.wait_ticks(1)
-            to_stow.append(ctl.clock.now() - t_call)
-            with contextlib.suppress(MoveCancelled):
-                await task
-            await ctl.close()
-        r = np.array(reactions)
+        r = np.array(reactions) if reactions else np.array([math.nan])
         label = "a tilt move" if case == "tilt move" else "an insertion"
         print(
             f"   during {label}: call → first retract goal on the bus p50 {pct(r, 50) * 1e3:.2f} ms "
@@ -174,7 +179,7 @@ async def reaction_bench(profile: HardwareProfile, rate_hz: float, repeats: int)
             f"call → stowed p50 {statistics.median(to_stow) if to_stow else math.nan:.2f} s"
         )
         if faults:
-            print(f"   {len(faults)} of {repeats} retracts faulted: {faults[0]}")
+            print(f"   {len(faults)} of {repeats} runs faulted (first: {faults[0]})")
 
 
 async def main() -> int:
