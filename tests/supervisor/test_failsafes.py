@@ -9,22 +9,26 @@ from collections.abc import Callable
 import pytest
 from supervisor_helpers import SHORT, RunResult
 
-# rule, fault spec, expected exit code, vehicle action expected (None: the vehicle is not commanded)
+# rule, fault spec, expected exit code, vehicle action expected (None: the vehicle is not commanded),
+# how the retract ends: "done" (stowed) or "failed" (a servo that cannot move: the arm holds its
+# last safe goal, and the failsafe goes on with the vehicle action)
 CASES = [
-    ("operator_abort", "operator-abort@step=dwell", 3, "hold"),
-    ("pilot_takeover", "pilot-mode:POSCTL@step=dwell", 4, None),
-    ("link_loss", "link-drop:6@step=dwell", 4, None),
-    ("drift", "force:8,0,0@step=dwell", 4, "hold"),
-    ("battery_low", "battery:0.2@step=dwell", 4, "return_to_launch"),
-    ("servo_fault", "overload:tendon1@step=dwell", 4, "hold"),
-    ("servo_fault", "unplug:telescope@step=dwell", 4, "hold"),
-    ("tracking_error", "stall:tilt@step=tilt+1", 4, "hold"),
-    ("loop_stall", "loop-stall:1.5@step=dwell", 4, "hold"),
+    ("operator_abort", "operator-abort@step=dwell", 3, "hold", "done"),
+    ("pilot_takeover", "pilot-mode:POSCTL@step=dwell", 4, None, "done"),
+    ("link_loss", "link-drop:6@step=dwell", 4, None, "done"),
+    ("drift", "force:8,0,0@step=dwell", 4, "hold", "done"),
+    ("battery_low", "battery:0.2@step=dwell", 4, "return_to_launch", "done"),
+    ("servo_fault", "overload:tendon1@step=dwell", 4, "hold", "done"),  # rebooted, turns restored, stowed
+    ("servo_fault", "unplug:telescope@step=dwell", 4, "hold", "failed"),
+    ("tracking_error", "stall:tilt@step=tilt+1", 4, "hold", "failed"),
+    ("loop_stall", "loop-stall:1.5@step=dwell", 4, "hold", "done"),
 ]
 
 
-@pytest.mark.parametrize(("rule", "fault", "code", "action"), CASES, ids=[c[1].split("@")[0] for c in CASES])
-def test_failsafe_rule(run: Callable[..., RunResult], rule: str, fault: str, code: int, action: str | None) -> None:
+@pytest.mark.parametrize(("rule", "fault", "code", "action", "retract"), CASES, ids=[c[1].split("@")[0] for c in CASES])
+def test_failsafe_rule(
+    run: Callable[..., RunResult], rule: str, fault: str, code: int, action: str | None, retract: str
+) -> None:
     r = run(SHORT, "--time-scale", "5", "--fault", fault)
     assert r.code == code, r.stdout + r.stderr
     decisions = [x.msg for x in r.records("/safety/decisions")]
@@ -40,6 +44,7 @@ def test_failsafe_rule(run: Callable[..., RunResult], rule: str, fault: str, cod
     retract_end = next(
         i for i, k in enumerate(kinds) if k in ("failsafe_retract_done", "failsafe_retract_failed") and i > i_retract
     )
+    assert kinds[retract_end] == f"failsafe_retract_{retract}", [e.message for e in events[i_retract:]]
     vehicle_cmds_after = [(i, e) for i, e in enumerate(events) if e.kind == "vehicle_command" and e.t_s >= t_decision]
     if action is None:
         assert not vehicle_cmds_after, [e.message for _, e in vehicle_cmds_after]

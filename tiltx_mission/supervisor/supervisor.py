@@ -780,19 +780,56 @@ class Supervisor:
                 await self._failsafe_vehicle(action)
 
     async def _failsafe_retract(self) -> None:
+        """Retract the arm to stow. If the controller refuses because a servo reports a hardware
+        error (overload, overheating), reboot that servo — the bus restores its multi-turn
+        position — and retract once more; a missing servo cannot be recovered here, and the arm
+        then holds its last safe goal (the servos keep torque)."""
         if self.controller.is_stowed:
             return
         self.event(
             "safety", "failsafe_retract_started", "failsafe: retracting the arm to stow", level=EventLevel.warning
         )
-        try:
-            await asyncio.wait_for(self.controller.emergency_retract(), self.clock.to_wall(120.0))
-        except Exception as exc:
-            self.event(
-                "safety", "failsafe_retract_failed", f"failsafe: retract failed: {exc!r}", level=EventLevel.critical
-            )
-        else:
+        from tiltx_mission.manipulator import ManipulatorFault
+
+        for attempt in (1, 2):
+            try:
+                await asyncio.wait_for(self.controller.emergency_retract(), self.clock.to_wall(120.0))
+            except ManipulatorFault as exc:
+                if attempt == 1 and "hardware error" in str(exc):
+                    self.event(
+                        "safety",
+                        "failsafe_servo_reboot",
+                        f"failsafe: rebooting the faulted servo(s) before the retract ({exc})",
+                        level=EventLevel.warning,
+                    )
+                    try:
+                        ids = await asyncio.wait_for(self.controller.reset_faults(reboot=True), 10.0)
+                    except Exception as exc2:
+                        self.event(
+                            "safety",
+                            "failsafe_retract_failed",
+                            f"failsafe: servo recovery failed, the arm holds its last safe goal: {exc2!r}",
+                            level=EventLevel.critical,
+                        )
+                        return
+                    self.event(
+                        "safety", "failsafe_servo_rebooted", f"failsafe: servo(s) {ids} rebooted, turns restored"
+                    )
+                    continue
+                self.event(
+                    "safety",
+                    "failsafe_retract_failed",
+                    f"failsafe: retract impossible, the arm holds its last safe goal: {exc}",
+                    level=EventLevel.critical,
+                )
+                return
+            except Exception as exc:
+                self.event(
+                    "safety", "failsafe_retract_failed", f"failsafe: retract failed: {exc!r}", level=EventLevel.critical
+                )
+                return
             self.event("safety", "failsafe_retract_done", "failsafe: arm stowed", level=EventLevel.warning)
+            return
 
     async def _failsafe_vehicle(self, action: SafetyAction) -> None:
         if not self.vehicle_state().in_air or not self.plan.mission.flies:
