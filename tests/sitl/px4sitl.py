@@ -28,6 +28,7 @@ Conventions
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
 import errno
 import fcntl
@@ -262,16 +263,33 @@ def px4_env(
 # ---------------------------------------------------------------------- process groups
 
 
+_GROUPS: dict[int, subprocess.Popen[Any]] = {}
+
+
+def _kill_leftover_groups() -> None:
+    """At interpreter exit: no process group of ours outlives the test run, even if a fixture's
+    teardown never ran (e.g. an event loop broken by a timeout)."""
+    for proc in list(_GROUPS.values()):
+        with contextlib.suppress(Exception):
+            stop_process_group(proc, sigint_wait_s=2.0)
+
+
+atexit.register(_kill_leftover_groups)
+
+
 def start_process_group(
     cmd: list[str], *, cwd: Path, env: Mapping[str, str], stdout_path: Path, stderr_path: Path
 ) -> subprocess.Popen[bytes]:
-    """Start ``cmd`` as the leader of a new session (its own process group), output to files."""
+    """Start ``cmd`` as the leader of a new session (its own process group), output to files.
+    Every group started here is stopped at interpreter exit if nobody stopped it before."""
     out: IO[bytes] = open(stdout_path, "wb")  # noqa: SIM115 - closed once the child has them
     err: IO[bytes] = open(stderr_path, "wb")  # noqa: SIM115
     try:
-        return subprocess.Popen(
+        proc = subprocess.Popen(
             cmd, cwd=cwd, env=dict(env), stdin=subprocess.DEVNULL, stdout=out, stderr=err, start_new_session=True
         )
+        _GROUPS[proc.pid] = proc
+        return proc
     finally:
         out.close()
         err.close()
@@ -291,6 +309,7 @@ def stop_process_group(proc: subprocess.Popen[Any], sigint_wait_s: float = 5.0, 
         os.killpg(pgid, signal.SIGKILL)
     if proc.returncode is None:
         proc.wait(kill_wait_s)
+    _GROUPS.pop(pgid, None)
     return int(proc.returncode)
 
 

@@ -224,6 +224,22 @@ def test_stop_kills_children_left_behind_by_a_leader_that_exited(tmp_path: Path)
     wait_until(lambda: not group_alive(proc.pid), 10.0, "the orphan gone")
 
 
+def test_groups_left_running_are_stopped_when_python_exits(tmp_path: Path) -> None:
+    script = (
+        "import os, sys\n"
+        f"sys.path.insert(0, {str(HERE)!r})\n"
+        "from pathlib import Path\n"
+        "from px4sitl import start_process_group\n"
+        f"p = start_process_group(['sleep', '300'], cwd=Path({str(tmp_path)!r}), env=os.environ,\n"
+        f"    stdout_path=Path({str(tmp_path / 'o.log')!r}), stderr_path=Path({str(tmp_path / 'e.log')!r}))\n"
+        "print(p.pid)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    pgid = int(r.stdout.strip())
+    wait_until(lambda: not group_alive(pgid), 10.0, "the group stopped at exit")
+
+
 class SleepyPx4(Px4Sitl):
     """A stand-in PX4 that prints its instance and then just runs."""
 
