@@ -103,7 +103,7 @@ class Px4Faults:
         self.relay.cut_for(wall_s)
 
     def pilot_mode(self, mode: FlightMode) -> None:
-        if mode in MANUAL_MODES:
+        if mode in MANUAL_MODES and self.px4.has_px4_params:
             allow_mavlink_sticks(self.gcs)
         result = pilot_switch(self.gcs, mode)
         assert result == mav.MAV_RESULT_ACCEPTED, f"PX4 refused the pilot's switch to {mode}: MAV_RESULT {result}"

@@ -369,6 +369,7 @@ class Px4Sitl:
     home: tuple[float, float, float] | None = None
     proc: subprocess.Popen[bytes] | None = None
     returncode: int | None = None
+    has_px4_params = True  # a stand-in (the harness's own tests) has not got PX4's parameters
 
     @property
     def ports(self) -> Ports:

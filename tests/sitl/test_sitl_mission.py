@@ -88,9 +88,10 @@ def wall_inspection_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
     assert px4.running()  # PX4 itself did not fall over
 
 
-def link_loss_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_failsafe: bool = True) -> None:
-    """See the module docstring; ``px4_failsafe=False`` for a stand-in vehicle without PX4's
-    data-link-loss failsafe (the harness's own test)."""
+def link_loss_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
+    """See the module docstring. On a stand-in without PX4's parameters (the harness's own test)
+    PX4's data-link-loss failsafe is left out."""
+    px4_failsafe = px4.has_px4_params
     client_port = free_udp_port()
     relay = UdpRelay(("127.0.0.1", px4.ports.api_remote), ("127.0.0.1", client_port)).start()
     try:
@@ -137,12 +138,12 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_failsafe: bool = Tru
         relay.stop()
 
 
-def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path, *, px4_params: bool = True) -> None:
-    """See the module docstring (``px4_params=False`` for a stand-in without PX4's parameters)."""
+def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
+    """See the module docstring."""
     asyncio.run(px4.wait_ready())
     # QGC / the RC pilot on PX4's ground-station port, connected all along as in the field
     with gcs_client(px4) as pilot:
-        if px4_params:
+        if px4.has_px4_params:
             allow_mavlink_sticks(pilot)  # a joystick through QGC, for POSCTL without an RC
         run = start_mission(DWELL, px4.api_url, tmp_path)
         try:

@@ -27,6 +27,8 @@ STANDIN_SPEED = 3.0
 
 
 class StandInPx4(Px4Sitl):
+    has_px4_params = False
+
     def command(self) -> list[str]:
         p = self.ports
         return [
@@ -57,12 +59,12 @@ async def test_rig_through_the_relay_with_px4_faults(tmp_path: Path) -> None:
 
 def test_pilot_takeover_scenario_on_the_stand_in(tmp_path: Path) -> None:
     with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
-        pilot_takeover_scenario(px4, tmp_path / "run", px4_params=False)
+        pilot_takeover_scenario(px4, tmp_path / "run")
 
 
 def test_link_loss_scenario_on_the_stand_in(tmp_path: Path) -> None:
     with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
-        link_loss_scenario(px4, tmp_path / "run", px4_failsafe=False)
+        link_loss_scenario(px4, tmp_path / "run")
 
 
 STANDIN_PX4 = """#!/bin/sh
