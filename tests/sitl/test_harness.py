@@ -371,7 +371,7 @@ def test_relay_drops_and_delays_chosen_messages_inside_datagrams() -> None:
         assert [m.get_type() for m in rx.parse_buffer(data)] == ["HEARTBEAT", "ATTITUDE"]
         assert relay.counters.dropped_frames == 1
         relay.drop_to_client(())
-        relay.delay_to_client(COMMAND_ACK, 0.5)
+        relay.delay_to_client(COMMAND_ACK, 2.0)  # long: order holds on a loaded machine
         vehicle.sendto(_frames(ACK)[0], relay.listen)
         vehicle.sendto(_frames(HB)[0], relay.listen)
         first, _ = client.recvfrom(65536)
