@@ -120,6 +120,7 @@ class ManipulatorState(Msg):
     tip_position_ned_m: Vec3 | None = None
     tracking_error_rad: float | None = Field(None, description="largest motor-angle error, commanded - measured")
     fault: str | None = None
+    fault_kind: str | None = Field(None, description="missing, hardware, bus, tracking, limit or internal")
     servos: list[ServoState] = Field(default_factory=list)
     stowed: bool = False
 

@@ -27,7 +27,13 @@ DWELL = HERE / "missions" / "sitl_dwell.yaml"
 
 
 def mission_command(mission: Path, vehicle_url: str, log: Path, *extra: str) -> list[str]:
-    """The command line a user types for a real vehicle, minus the dashboard link."""
+    """The command line a user types for a real vehicle, minus the dashboard link. With PX4 at a
+    speed factor (TILTX_SITL_SPEED), the mission clock and the servo emulator run at it too."""
+    from px4sitl import speed_factor
+
+    speed = speed_factor()
+    if speed != 1.0:
+        extra = ("--sitl-speed-factor", f"{speed:g}", *extra)
     return [
         sys.executable,
         "-m",

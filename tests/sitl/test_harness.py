@@ -79,7 +79,7 @@ def test_sitl_tests_skip_with_the_message_when_px4_is_missing() -> None:
             "no:cacheprovider",
             "-m",
             "sitl",
-            str(HERE / "test_sitl_vehicle.py"),
+            str(HERE.parent / "vehicle" / "test_vehicle_link.py"),
         ],
         capture_output=True,
         text=True,

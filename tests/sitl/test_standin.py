@@ -93,8 +93,8 @@ def test_runner_script_end_to_end_with_a_stand_in_build(tmp_path: Path) -> None:
     here = Path(__file__).parent
     r = subprocess.run(
         [str(here / "run_sitl_tests.sh"), "-q", "-p", "no:cacheprovider", "--basetemp", str(tmp_path / "runs"),
-         "tests/sitl/test_sitl_vehicle.py::test_connect_and_ready_state",
-         "tests/sitl/test_sitl_vehicle.py::test_arm_and_disarm_on_the_ground"],
+         "tests/vehicle/test_vehicle_link.py::test_connect_and_ready_state[sitl]",
+         "tests/vehicle/test_vehicle_link.py::test_arm_and_disarm_on_the_ground[sitl]"],
         capture_output=True, text=True, timeout=300,
         env=dict(os.environ, PX4_SITL_DIR=str(build), TILTX_SITL_SPEED="2", PYTEST=str(Path(sys.executable).with_name("pytest"))),
     )  # fmt: skip

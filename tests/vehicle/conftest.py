@@ -2,11 +2,10 @@
 
 The Vehicle-interface tests only talk to ``rig.vehicle`` and ``rig.faults`` (a
 :class:`FaultInjector`), so the same tests can run against the built-in simulated vehicle
-("sim", always) and against real PX4 SITL ("sitl", marked ``sitl``). The SITL harness is issue 7
-(``tests/sitl/``): until it exists the "sitl" variant skips, saying so, when ``PX4_SITL_DIR`` is
-set, and skips because it is unset otherwise. A SITL rig would implement the same
-:class:`FaultInjector` with PX4's failure injection (``SYS_FAILURE_EN`` + MAV_CMD_INJECT_FAILURE)
-and a second MAVLink client on the ground-station port for the pilot's mode switch.
+("sim", always) and against real PX4 SITL ("sitl", marked ``sitl``) through the harness in
+``tests/sitl/`` (``px4_rig``), which implements the same :class:`FaultInjector` with PX4's failure
+injection and a second MAVLink client on the ground-station port for the pilot's mode switch. The
+"sitl" variant skips, saying how to enable it, unless ``PX4_SITL_DIR`` points at a PX4 build.
 
 Every rig gets its own UDP port and its own vehicle system id (two MAVSDK instances must never
 share a udpin port).
@@ -17,8 +16,10 @@ from __future__ import annotations
 import itertools
 import os
 import socket
+import sys
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import pytest
@@ -138,11 +139,21 @@ async def make_sim_rig(**sim_kwargs: Any) -> tuple[SimVehicle, Vehicle]:
 
 
 @pytest.fixture(params=["sim", pytest.param("sitl", marks=pytest.mark.sitl)])
-async def rig(request: pytest.FixtureRequest) -> AsyncIterator[Rig]:
+async def rig(request: pytest.FixtureRequest, tmp_path: Path) -> AsyncIterator[Rig]:
     if request.param == "sitl":
-        if os.environ.get("PX4_SITL_DIR"):
-            pytest.skip("PX4 SITL variant: the SITL harness (tests/sitl/, issue 7) is not built yet")
-        pytest.skip("PX4 SITL variant: set PX4_SITL_DIR to a PX4 build to run it")
+        # real PX4 SITL through the harness of tests/sitl (skips with how-to when PX4_SITL_DIR is unset)
+        sys.path.insert(0, str(Path(__file__).parents[1] / "sitl"))
+        from px4sitl import SKIP_MESSAGE, SitlSetupError, find_build, px4_rig
+
+        try:
+            build = find_build()
+        except SitlSetupError as exc:
+            pytest.fail(str(exc), pytrace=False)
+        if build is None:
+            pytest.skip(SKIP_MESSAGE)
+        async with px4_rig(build, tmp_path / "px4") as (vehicle, faults, px4):
+            yield Rig("sitl", vehicle, faults, px4.speed)
+        return
     sim, vehicle = await make_sim_rig()
     try:
         yield Rig("sim", vehicle, SimFaults(sim), sim.time_scale, sim)

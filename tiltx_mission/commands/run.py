@@ -31,6 +31,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--time-scale {args.time_scale}: must be within (0, 50]")
     if args.time_scale != 1.0 and (args.vehicle or args.servos):
         raise UserError("--time-scale works only with the simulators (drop --vehicle/--servos)")
+    if args.sitl_speed_factor is not None:
+        if not args.vehicle or args.servos:
+            raise UserError(
+                "--sitl-speed-factor needs --vehicle (PX4 SITL) and the built-in servo emulator (no --servos)"
+            )
+        if not 0 < args.sitl_speed_factor <= 20:
+            raise UserError(f"--sitl-speed-factor {args.sitl_speed_factor}: must be within (0, 20]")
     if args.fault and (args.vehicle or args.servos):
         raise UserError("--fault injects faults into the simulators; it cannot be used with --vehicle/--servos")
     if args.vehicle:
@@ -42,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
         vehicle_url=args.vehicle,
         servo_port=args.servos,
         confirm_real_hardware=args.confirm_real_hardware,
-        time_scale=args.time_scale,
+        time_scale=args.sitl_speed_factor if args.sitl_speed_factor is not None else args.time_scale,
+        sitl=args.sitl_speed_factor is not None,
         faults=list(args.fault or []),
         log_path=Path(args.log) if args.log else None,
         logs_dir=Path(args.logs_dir),
@@ -101,6 +109,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     sim.add_argument(
         "--fault", action="append", metavar="SPEC", help="inject a simulator fault (repeatable; see below)"
+    )
+    sim.add_argument(
+        "--sitl-speed-factor",
+        type=float,
+        metavar="K",
+        help="PX4 SITL runs K times faster (PX4_SIM_SPEED_FACTOR=K): run the mission clock and the servo "
+        "emulator at K too (with --vehicle, without --servos)",
     )
     log = p.add_argument_group("flight log")
     log.add_argument("--log", metavar="PATH", help="MCAP file to write (default: LOGS_DIR/MISSION-TIMESTAMP.mcap)")

@@ -279,7 +279,7 @@ class Executor:
     async def do_retract(self, step: PlanStep) -> None:
         await self.gate_arm_motion(step)
         c = self.sup.controller
-        if c._insertions:
+        if c.insertions:
             await c.retract()
         else:
             assert step.goal is not None

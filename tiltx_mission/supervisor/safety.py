@@ -364,7 +364,7 @@ class SafetyMonitor:
         m = i.manipulator
         if m is not None:
             problems: list[str] = []
-            if m.fault:
+            if m.fault and m.fault_kind != "tracking":  # a tracking trip is the tracking_error rule's
                 problems.append(f"manipulator fault: {m.fault}")
             if m.status == MoveStatus.fault and not m.fault:
                 problems.append("manipulator in fault state")
@@ -384,14 +384,18 @@ class SafetyMonitor:
 
         # tracking error while the arm is driven
         reason = None
-        if (
+        debounce = p.tracking_error_debounce_s
+        if m is not None and m.fault_kind == "tracking":
+            reason = f"the controller stopped the arm: {m.fault}"  # its own hard limit, no debounce
+            debounce = 0.0
+        elif (
             m is not None
             and m.tracking_error_rad is not None
             and m.status in (MoveStatus.moving, MoveStatus.holding)
             and math.degrees(m.tracking_error_rad) > p.tracking_error_max_deg
         ):
             reason = f"tracking error {math.degrees(m.tracking_error_rad):.1f} deg > {p.tracking_error_max_deg:g} deg"
-        out[Rule.tracking_error] = (reason, p.tracking_error_debounce_s)
+        out[Rule.tracking_error] = (reason, debounce)
 
         # drift from the hold target while manipulating
         reason = None

@@ -76,6 +76,7 @@ class RunOptions:
     servo_port: str | None = None  # None: the built-in servo emulator
     confirm_real_hardware: bool = False
     time_scale: float = 1.0
+    sitl: bool = False  # the vehicle is PX4 SITL running at time_scale (PX4_SIM_SPEED_FACTOR)
     faults: list[str] = field(default_factory=list)
     log_path: Path | None = None
     logs_dir: Path = Path("logs")
@@ -109,7 +110,8 @@ class Supervisor:
     def __init__(self, plan: Plan, options: RunOptions) -> None:
         self.plan = plan
         self.opts = options
-        if options.time_scale != 1.0 and not (options.simulated_vehicle and options.simulated_servos):
+        sim_time_ok = options.simulated_servos and (options.simulated_vehicle or options.sitl)
+        if options.time_scale != 1.0 and not sim_time_ok:
             raise UserError("--time-scale works only with the simulators (no --vehicle/--servos)")
         self.clock = ScaledClock(options.time_scale)
         self.outcome: ExitCode | None = None
