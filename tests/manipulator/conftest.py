@@ -2,8 +2,9 @@
 Protocol 2.0 emulator over a pty (``start_emulated_bus``), in scaled time.
 
 The wire model is off (replies at once) so the tests stay fast on a shared machine; the
-benchmark (benchmarks/bench_controller.py) runs with it on. ``rate_hz`` is in the controller's
-clock (simulated time): TIME_SCALE × RATE_HZ is the wall-clock tick rate."""
+benchmark (benchmarks/bench_controller.py) runs with it on. ``rate_hz`` is wall-clock ticks per
+second; each tick covers ``ctl.period_s`` = TIME_SCALE / RATE_HZ = 20 ms of the scaled mission
+clock, the same motion per tick as 50 Hz on hardware."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from tiltx_mission.servo.emulator.server import Emulator
 from tiltx_mission.servo.sim import EmulatedBus, start_emulated_bus
 
 TIME_SCALE = 4.0
-RATE_HZ = 50.0
+RATE_HZ = 200.0
 
 
 def streaming_profile(base: HardwareProfile | None = None) -> HardwareProfile:

@@ -172,11 +172,21 @@ async def test_missing_servo_stops_the_move(rig) -> None:
 async def test_stalled_servo_trips_tracking_error(rig) -> None:
     ctl = rig.ctl
     rig.emulator.inject(5, "stall")
+    released = []
+
+    def release(tick) -> None:
+        # free the shaft in the tick that faults: a stall held on for ~1 s more would end in an
+        # overload (current at the cap), which is a different fault than the one under test
+        if tick.fault and not released:
+            rig.emulator.inject(5, "clear")
+            released.append(tick.fault)
+
+    ctl.add_listener(release)
     with pytest.raises(ManipulatorFault, match="tracking error of servo telescope"):
         await asyncio.wait_for(ctl.extend(0.05), TIMEOUT)
     assert ctl.commanded.extension_m < 0.05
+    assert released and "tracking error" in released[0]
     # a tracking fault allows the failsafe once the servo moves again
-    rig.emulator.inject(5, "clear")
     await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
     await wait_for(lambda: ctl.is_stowed)
 
@@ -451,7 +461,9 @@ async def test_servo_profile_acceleration_slows_moves_to_keep_the_lag_in_bounds(
     rig = await make_rig(base.model_copy(update={"servos": servos}))
     try:
         ctl = rig.ctl
-        assert ctl.motor_speed_cap_rad_s[4] < 0.2 * ctl._motor_vmax[4]
+        amax = 1500.0 / 3600.0 * 2 * math.pi  # rev/min² → rad/s²
+        assert ctl.motor_speed_cap_rad_s[4] == pytest.approx(math.sqrt(amax * ctl.tracking_limit_rad))
+        assert ctl.motor_speed_cap_rad_s[4] < 0.5 * ctl._motor_vmax[4]
         start = len(rig.rec.records)
         await asyncio.wait_for(ctl.extend(0.004), TIMEOUT)
         errs = [r.tracking_error_rad for r in rig.rec.records[start:] if r.tracking_error_rad is not None]
@@ -486,3 +498,18 @@ async def test_emergency_retract_does_not_pause_but_can_be_cancelled(rig) -> Non
     with pytest.raises(MoveCancelled, match="operator stop"):
         await asyncio.wait_for(task, TIMEOUT)
     assert 0.0 < ctl.commanded.extension_m < 0.03
+
+
+async def test_a_servo_losing_torque_stops_the_move(rig) -> None:
+    ctl = rig.ctl
+    task = asyncio.create_task(ctl.extend(0.04))
+    await wait_for(lambda: ctl.commanded.extension_m > 0.003)
+    await rig.bus.set_torque(False, [3])  # behind the controller's back
+    with pytest.raises(ManipulatorFault, match=r"tendon3 \(id 3\) has torque off"):
+        await asyncio.wait_for(task, TIMEOUT)
+    with pytest.raises(ManipulatorFault, match="torque off"):
+        ctl.clear_fault()
+    await rig.bus.set_torque(True, [3])
+    await ctl.wait_ticks(2)
+    ctl.clear_fault()
+    assert ctl.status == MoveStatus.idle

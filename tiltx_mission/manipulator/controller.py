@@ -4,9 +4,13 @@ Lifecycle (as in ros2_control): ``await configure()`` (open and configure the bu
 ``await activate()`` (torque on, read the present state and adopt it as the commanded state,
 start streaming), ``await deactivate()`` (stop streaming, torque off), ``await close()``.
 
-**The streaming loop.** While active, one task ticks at ``rate_hz`` *of the controller's clock*
-(so under ``--time-scale`` the number of ticks per move does not change; on hardware the clock is
-wall time). Each tick, in this order:
+**The streaming loop.** While active, one task ticks at ``rate_hz`` of *wall-clock* time: under
+``--time-scale X`` (simulators only) each tick covers X/rate_hz seconds of mission time, because
+the bus and the emulator cannot carry more transactions per wall second (at 1 Mbaud about 330);
+the moves then keep their mission-time duration and run X times faster (the emulated servos
+move X times faster too); the tracking limit is widened by X/2 there, because a wall-clock
+hiccup costs X times more mission time. On hardware X = 1 and nothing changes. Each tick, in
+this order:
 
 1. sample the active move's trajectory at the trajectory time → the commanded configuration
    ``(tilt, extension, κ, φ)``. The trajectory time is the clock's time, except that one tick
@@ -244,7 +248,9 @@ class ManipulatorController:
         self.profile = profile
         self.clock: Clock = clock if clock is not None else ScaledClock(1.0)
         self.rate_hz = float(rate_hz)
-        self.period_s = 1.0 / self.rate_hz
+        scale = float(getattr(self.clock, "scale", 1.0))
+        self.period_s = scale / self.rate_hz
+        """Mission-clock seconds per tick (the tick rate itself is ``rate_hz`` of wall time)."""
         self.bus_error_ticks = int(bus_error_ticks)
         self.motor_speed_margin = float(motor_speed_margin)
         self.ik_tolerance_m = float(ik_tolerance_m)
@@ -268,7 +274,12 @@ class ManipulatorController:
             ],
             dtype=float,
         )
-        self.tracking_limit_rad = math.radians(profile.limits.tracking_error_deg)
+        self.configuration_tolerance_rad = math.radians(profile.limits.tracking_error_deg)
+        """How far the present motor angles may be from a configuration at activation."""
+        # Under --time-scale X a wall-clock hiccup of the simulation (GIL, a loaded machine) costs X
+        # times more mission time, and the goal moves on meanwhile: widen the tracking limit by X/2
+        # (simulators only; X = 1 on hardware, where the profile's limit applies as written).
+        self.tracking_limit_rad = self.configuration_tolerance_rad * max(1.0, scale / 2.0)
         # A servo with a Profile Acceleration A re-plans a trapezoid to every new goal, so it follows
         # a goal moving at speed v with a steady lag of v²/2A. Keep that lag within half the tracking
         # limit: v ≤ √(A · limit). (Streaming wants A = 0, "unlimited": the host shapes the motion.)
@@ -328,7 +339,7 @@ class ManipulatorController:
         # configuration, or the first goal would pull the tendons — the zero offsets are wrong
         mismatch = np.abs(self._cmd_motors - meas)
         worst = int(np.argmax(mismatch))
-        if mismatch[worst] > self.tracking_limit_rad:
+        if mismatch[worst] > self.configuration_tolerance_rad:
             raise ManipulatorFault(
                 f"the present motor angles are not a configuration of the arm: servo {SERVO_ROLES[worst]} "
                 f"(id {self.ids[worst]}) is {math.degrees(mismatch[worst]):.1f}° off the actuator map of the "
@@ -425,6 +436,16 @@ class ManipulatorController:
         return self._tick_index
 
     @property
+    def insertions(self) -> int:
+        """How many insertions :meth:`retract` would back out of (0: none)."""
+        return len(self._insertions)
+
+    @property
+    def fault_kind(self) -> str | None:
+        """missing, hardware, torque, bus, tracking, limit or internal (None without a fault)."""
+        return self._fault_kind
+
+    @property
     def is_stowed(self) -> bool:
         """At rest at ``model.stowed`` (commanded within ``stow_tolerance`` of tilt, extension,
         curvature; the measured motors within the tracking limit of the commanded ones)."""
@@ -488,7 +509,9 @@ class ManipulatorController:
                         hardware_error=r.hardware_error,
                         alert=r.alert,
                         moving=r.moving,
-                        torque_enabled=self._active if not r.hardware_error else False,
+                        torque_enabled=r.torque_enabled
+                        if r.torque_enabled is not None
+                        else (self._active and not r.hardware_error),
                         goal_position_rad=goal,
                     )
                 )
@@ -503,6 +526,7 @@ class ManipulatorController:
             tip_q_u=tip_q,
             tracking_error_rad=None if self._tracking is None else float(np.max(np.abs(self._tracking))),
             fault=self._fault,
+            fault_kind=self._fault_kind,
             servos=servos,
             stowed=self.is_stowed,
         )
@@ -673,6 +697,9 @@ class ManipulatorController:
                 if r.alert:
                     kind, reason = "hardware", f"servo {self._roles([i])} raised its alert bit"
                     break
+                if r.torque_enabled is False and self._active:
+                    kind, reason = "torque", f"servo {self._roles([i])} has torque off"
+                    break
         if reason is None:
             return True
         if raise_now:
@@ -734,6 +761,8 @@ class ManipulatorController:
             r = self._readings[i]
             if r.hardware_error:
                 return self._hw_reason(i, r.hardware_error)
+            if r.torque_enabled is False and self._active:
+                return f"servo {self._roles([i])} has torque off"
         return None
 
     # ------------------------------------------------------------------ moves: sampling
