@@ -50,7 +50,7 @@ import contextlib
 import logging
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -179,7 +179,6 @@ class _Move:
     cancelling: bool = False
     cancel_reason: str = "cancelled"
     on_complete: Callable[[], None] | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def current(self) -> _Segment:
@@ -874,21 +873,17 @@ class ManipulatorController:
         name: str,
         segments: list[_Segment],
         *,
-        preempt: bool = False,
         on_complete: Callable[[], None] | None = None,
-        extra: dict[str, Any] | None = None,
     ) -> ArmConfig:
         if not self._active:
             raise ManipulatorBusy(f"cannot start '{name}': the controller is not active")
         if self._status == MoveStatus.fault:
             raise ManipulatorFault(f"cannot start '{name}': {self._fault}")
-        if self._move is not None and not preempt:
+        if self._move is not None:
             raise ManipulatorBusy(f"cannot start '{name}': move '{self._move.name}' is running")
         self._validate(name, segments)
         fut: asyncio.Future[ArmConfig] = asyncio.get_running_loop().create_future()
-        move = _Move(name=name, segments=segments, future=fut, on_complete=on_complete, extra=extra or {})
-        if self._move is not None:
-            self._end_move(self._move, MoveCancelled(f"preempted by '{name}'"))
+        move = _Move(name=name, segments=segments, future=fut, on_complete=on_complete)
         self._move = move
         self._move_progress = 0.0
         self._status = MoveStatus.moving
