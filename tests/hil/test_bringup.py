@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import HIL, ROOT, cli, tiltx_mission_exe
+from hil_rig import HIL, ROOT, cli, tiltx_mission_exe
 
 from tiltx_mission.flightlog import read_typed
 from tiltx_mission.profile import SERVO_ROLES, default_profile_path, load_profile

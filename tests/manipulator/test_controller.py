@@ -421,7 +421,7 @@ async def test_tendon_load_follows_the_bend(rig) -> None:
 
 
 async def test_activate_refuses_motor_angles_that_are_not_a_configuration() -> None:
-    from conftest import streaming_profile
+    from manip_rig import streaming_profile
 
     from tiltx_mission.clock import ScaledClock
     from tiltx_mission.kinematics import ArmModel
@@ -448,7 +448,7 @@ async def test_servo_profile_acceleration_slows_moves_to_keep_the_lag_in_bounds(
     # With a finite Profile Acceleration A (here 1500 rev/min²) a servo lags a moving goal by
     # v²/2A. The controller caps motor speeds at √(A·limit) so the lag stays near half the
     # tracking limit and the move completes.
-    from conftest import make_rig
+    from manip_rig import make_rig
 
     from tiltx_mission.profile import SERVO_ROLES, default_profile
 

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import Rig, free_port, next_system_id
+from vehicle_rig import Rig, free_port, next_system_id
 from vehicle_testlib import EventLog, take_off, wait_held
 
 from tiltx_mission.cli import main

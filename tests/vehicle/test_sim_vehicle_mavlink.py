@@ -9,8 +9,8 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
-from conftest import free_port, next_system_id
 from pymavlink.dialects.v20 import common as mav
+from vehicle_rig import free_port, next_system_id
 
 from tiltx_mission.messages import FlightMode
 from tiltx_mission.vehicle.px4_modes import MODE_TO_PX4, decode_custom_mode

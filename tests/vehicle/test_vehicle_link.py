@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from conftest import Rig, free_port
+from vehicle_rig import Rig, free_port
 from vehicle_testlib import EventLog, land_and_disarm, take_off, wait_held
 
 from tiltx_mission.errors import UserError
@@ -208,7 +208,7 @@ async def test_missing_and_slow_acks(rig: Rig) -> None:
 
 
 async def test_call_timeout_is_ours_when_shorter() -> None:
-    from conftest import make_sim_rig
+    from vehicle_rig import make_sim_rig
 
     sim, v = await make_sim_rig()
     try:
