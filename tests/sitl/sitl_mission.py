@@ -99,8 +99,12 @@ class MissionRun:
         return [r.msg for r in self.records("/vehicle/state")]
 
     def _try_events(self) -> list[Any]:
+        # only the events topic, validated: cheaper than every record (the supervisor runs beside us)
+        from tiltx_mission.flightlog import read_log
+        from tiltx_mission.messages import Event
+
         try:
-            return [r.msg for r in read_typed(self.log) if r.topic == "/mission/events"]
+            return [Event.model_validate(r.data) for r in read_log(self.log, topics={"/mission/events"})]
         except Exception:  # the log is being written: a partial chunk at its end
             return []
 

@@ -92,21 +92,20 @@ def test_time_scale_runs_faster_than_real_time(wall_run: RunResult) -> None:
 
 
 def _wait_for_event(log: Path, kind: str, step_kind: str | None, proc: subprocess.Popen[str], timeout: float) -> None:
+    """Poll the growing log for an event (raw records, one topic: cheap, so the test does not
+    starve the supervisor of CPU on a 2-core machine)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         assert proc.poll() is None, proc.communicate()
         if log.exists():
             try:
-                for rec in read_typed(log):
-                    if (
-                        rec.topic == "/mission/events"
-                        and rec.msg.kind == kind
-                        and (step_kind is None or rec.msg.data.get("kind") == step_kind)
-                    ):
+                for rec in read_log(log, topics={"/mission/events"}):
+                    d = rec.data
+                    if d.get("kind") == kind and (step_kind is None or d.get("data", {}).get("kind") == step_kind):
                         return
             except Exception:
                 pass
-        time.sleep(0.1)
+        time.sleep(0.25)
     raise AssertionError(f"no {kind} {step_kind} within {timeout} s")
 
 

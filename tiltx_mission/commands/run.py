@@ -53,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         sitl=args.sitl_speed_factor is not None,
         faults=list(args.fault or []),
         log_path=Path(args.log) if args.log else None,
+        mocap_config=Path(args.mocap_config) if args.mocap_config else None,
         logs_dir=Path(args.logs_dir),
         link=not args.no_link,
         link_host=args.link_host,
@@ -121,6 +122,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     log.add_argument("--log", metavar="PATH", help="MCAP file to write (default: LOGS_DIR/MISSION-TIMESTAMP.mcap)")
     log.add_argument(
         "--logs-dir", default="logs", metavar="DIR", help="folder for the default log file (default: logs)"
+    )
+    log.add_argument(
+        "--mocap-config",
+        metavar="YAML",
+        help="record OptiTrack Motive poses (NatNet) of the frames U, H, B, T, E into the flight log "
+        "(the file: docs/analysis.md)",
     )
     link = p.add_argument_group("operator")
     link.add_argument("--tui", action="store_true", help="show the dashboard in this terminal")

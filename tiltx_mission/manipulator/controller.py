@@ -9,8 +9,9 @@ start streaming), ``await deactivate()`` (stop streaming, torque off), ``await c
 the bus and the emulator cannot carry more transactions per wall second (at 1 Mbaud about 330);
 the moves then keep their mission-time duration and run X times faster (the emulated servos
 move X times faster too); the tracking limit is widened by X/2 there, because a wall-clock
-hiccup costs X times more mission time. On hardware X = 1 and nothing changes. Each tick, in
-this order:
+hiccup costs X times more mission time. On hardware X = 1 and nothing changes. Between moves the
+loop ticks at ``idle_rate_hz`` (25 Hz: it still feeds the bus watchdog and watches the servos),
+and a new move wakes it at once. Each tick, in this order:
 
 1. sample the active move's trajectory at the trajectory time → the commanded configuration
    ``(tilt, extension, κ, φ)``. The trajectory time is the clock's time, except that one tick
@@ -235,6 +236,7 @@ class ManipulatorController:
         clock: Clock | None = None,
         rate_hz: float = 100.0,
         *,
+        idle_rate_hz: float | None = 25.0,
         bus_error_ticks: int = 3,
         motor_speed_margin: float = 0.9,
         ik_tolerance_m: float = 1e-3,
@@ -250,6 +252,12 @@ class ManipulatorController:
         scale = float(getattr(self.clock, "scale", 1.0))
         self.period_s = scale / self.rate_hz
         """Mission-clock seconds per tick (the tick rate itself is ``rate_hz`` of wall time)."""
+        idle = self.rate_hz if not idle_rate_hz else min(float(idle_rate_hz), self.rate_hz)
+        self.idle_period_s = scale / idle
+        """Between moves the loop ticks at ``idle_rate_hz`` (default 25 Hz: it still feeds the servos'
+        bus watchdog and watches them); a move wakes it at once and streams at ``rate_hz``."""
+        self._wake = asyncio.Event()
+        self._state_cache: tuple[tuple[Any, ...], ManipulatorState] | None = None
         self.bus_error_ticks = int(bus_error_ticks)
         self.motor_speed_margin = float(motor_speed_margin)
         self.ik_tolerance_m = float(ik_tolerance_m)
@@ -477,7 +485,16 @@ class ManipulatorController:
         await fut
 
     def state(self) -> ManipulatorState:
-        """A snapshot for the supervisor and the dashboard."""
+        """A snapshot for the supervisor and the dashboard (built once per tick and state change:
+        the safety monitor, the log and the link all ask for it)."""
+        key = (self._tick_index, self._status, id(self._move), self._fault, self._move_progress)
+        if self._state_cache is not None and self._state_cache[0] == key:
+            return self._state_cache[1]
+        st = self._build_state()
+        self._state_cache = (key, st)
+        return st
+
+    def _build_state(self) -> ManipulatorState:
         t = self.clock.now()
         meas_cfg = None
         tip_p = None
@@ -542,12 +559,24 @@ class ManipulatorController:
                 self._set_fault("internal", f"controller tick failed: {type(e).__name__}: {e}")
                 if self._move is not None:
                     self._end_move(self._move, ManipulatorFault(self._fault or "internal error"))
-            next_t += self.period_s
+            streaming = self._move is not None
+            next_t += self.period_s if streaming else self.idle_period_s
             now = self.clock.now()
             if next_t < now:
-                self.overruns += 1
+                if streaming:
+                    self.overruns += 1
                 next_t = now
-            await self.clock.sleep(next_t - now)
+            if streaming:
+                await self.clock.sleep(next_t - now)
+            else:
+                self._wake.clear()
+                scale = float(getattr(self.clock, "scale", 1.0))
+                try:
+                    await asyncio.wait_for(self._wake.wait(), max(0.0, next_t - now) / scale)
+                except TimeoutError:
+                    pass
+                else:
+                    next_t = self.clock.now()  # a move started: its first tick now
 
     def _advance_move_time(self, now: float) -> float:
         """The trajectory time base: clock time, except that one tick never advances it by more
@@ -885,6 +914,7 @@ class ManipulatorController:
         fut: asyncio.Future[ArmConfig] = asyncio.get_running_loop().create_future()
         move = _Move(name=name, segments=segments, future=fut, on_complete=on_complete)
         self._move = move
+        self._wake.set()
         self._move_progress = 0.0
         self._status = MoveStatus.moving
         return await fut
@@ -1090,6 +1120,12 @@ class ManipulatorController:
                 problem = "the last bus transaction failed"
             if problem is not None:
                 raise ManipulatorFault(f"emergency retract refused: {problem} (fault: {self._fault})")
+            if self._fault_kind == "tracking" and self._meas_motors is not None:
+                # the arm is where it was read, not where it was told to be: retract from there
+                self._cmd = self._motors_to_config(self._meas_motors)
+                self._cmd_motors = self._config_to_motors(self._cmd)
+                self._goals = self._to_bus(self._cmd_motors)
+                self._tracking = None
             self._status = MoveStatus.idle
             self._fault = None
             self._fault_kind = None
@@ -1122,6 +1158,7 @@ class ManipulatorController:
         if old is not None:
             self._end_move(old, MoveCancelled("preempted by emergency_retract"))
         self._move = move
+        self._wake.set()
         self._move_progress = 0.0
         self._status = MoveStatus.moving
         return await fut

@@ -89,6 +89,7 @@ class RunOptions:
     progress: bool = True  # print step progress on stdout
     stdin_commands: bool = True  # read Enter/p/r/a from a terminal (off under --tui: Textual owns it)
     rate_hz: float = 100.0
+    mocap_config: Path | None = None  # OptiTrack Motive over NatNet: poses into the flight log
     sim_gust_accel_m_s2: float = 0.05  # turbulence of the simulated vehicle, so holds are not perfect
     sim_extra_outputs: list[str] = field(default_factory=list)  # e.g. udpout://127.0.0.1:14550 for QGC
     sim_system_id: int = 1
@@ -102,7 +103,9 @@ class RunOptions:
         return self.servo_port is None
 
 
-PUBLISH_PERIOD_S = 0.05  # wall seconds between state records (log + link): 20 Hz
+PUBLISH_PERIOD_S = 0.1  # mission seconds between state records (log + link): 10 Hz ...
+PUBLISH_MIN_WALL_S = 0.02  # ... but not more often than 50 Hz of wall time under --time-scale
+PROGRESS_EVERY = 5  # the mission progress (with its step list) every 5th record, and on each event
 SAFETY_PERIOD_S = 0.02  # wall seconds between safety evaluations (50 Hz; telemetry arrives at 10-50 Hz)
 
 
@@ -114,6 +117,12 @@ class Supervisor:
         if options.time_scale != 1.0 and not sim_time_ok:
             raise UserError("--time-scale works only with the simulators (no --vehicle/--servos)")
         self.clock = ScaledClock(options.time_scale)
+        self.mocap_cfg: Any = None
+        if options.mocap_config is not None:
+            from tiltx_mission.mocap.config import load_mocap_config
+
+            self.mocap_cfg = load_mocap_config(options.mocap_config)  # a bad file stops the run here
+        self.mocap: Any = None
         self.outcome: ExitCode | None = None
         self.outcome_reason = ""
         self.paused = False
@@ -155,6 +164,8 @@ class Supervisor:
         self._bg: set[asyncio.Future[Any]] = set()
         self._thread_decisions: collections.deque[SafetyDecision] = collections.deque()
         self._failsafe_started = asyncio.Event()
+        self._publish_count = 0
+        self._progress_dirty = True
         self.failsafe_outcome: ExitCode | None = None
         self._fs_started: float | None = None
         self._fs_vehicle_action: SafetyAction | None = None
@@ -289,6 +300,7 @@ class Supervisor:
     ) -> Event:
         ev = Event(t_s=self.clock.now(), level=level, source=source, kind=kind, message=message, data=data or {})
         self.events.append(ev)
+        self._progress_dirty = True
         if self.log is not None:
             self.log.write("/mission/events", ev, t_s=ev.t_s)
         self._emit(EventMsg(event=ev))
@@ -431,6 +443,13 @@ class Supervisor:
         stack.callback(self._close_log)
         self._print(f"flight log: {self.log_path}")
 
+        if self.mocap_cfg is not None:
+            from tiltx_mission.mocap.natnet import NatNetSource, flight_log_sink
+
+            self.mocap = NatNetSource(self.mocap_cfg, flight_log_sink(self.log), self.clock.now)
+            await asyncio.to_thread(self.mocap.start)  # UserError if Motive does not answer
+            stack.callback(self.mocap.stop)
+            self._print(f"motion capture: NatNet from {self.mocap_cfg.server_address} into /mocap/poses")
         _route_mavsdk_logs()
         # vehicle
         if o.simulated_vehicle:
@@ -686,12 +705,18 @@ class Supervisor:
         self._stable = bool(self._hold_monitor.update(now, vs.position_ned_m, vs.velocity_ned_m_s, self.hold_target))
 
     async def _publish_loop(self) -> None:
+        period_wall = max(PUBLISH_MIN_WALL_S, PUBLISH_PERIOD_S / self.clock.scale)
+        beat_wall = min(period_wall, 0.05)
+        last = 0.0
         while not self._finished.is_set():
             if self.watchdog is not None:
                 self.watchdog.beat()
-            self._publish_state()
+            now = time.monotonic()
+            if now - last >= period_wall:
+                last = now
+                self._publish_state()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._finished.wait(), PUBLISH_PERIOD_S)
+                await asyncio.wait_for(self._finished.wait(), beat_wall)
 
     async def _vehicle_event_loop(self) -> None:
         queue = self.vehicle.events
@@ -921,12 +946,17 @@ class Supervisor:
 
             tip = u_to_ned(np.asarray(ms.tip_position_u_m), np.asarray(vs.position_ned_m), vs.yaw_rad)
             ms = ms.model_copy(update={"tip_position_ned_m": (float(tip[0]), float(tip[1]), float(tip[2]))})
-        prog = self.progress()
+        self._publish_count += 1
+        prog = None
+        if self._progress_dirty or self._publish_count % PROGRESS_EVERY == 0 or self.outcome is not None:
+            prog = self.progress()
+            self._progress_dirty = False
         if self.log is not None:
             self.log.write("/vehicle/state", vs, t_s=now)
             self.log.write("/manipulator/state", ms, t_s=now)
             self.log.write("/servo/states", ServoStates(t_s=now, servos=ms.servos), t_s=now)
-            self.log.write("/mission/progress", prog, t_s=now)
+            if prog is not None:
+                self.log.write("/mission/progress", prog, t_s=now)
         self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog))
 
     def _emit(self, msg: Any) -> None:
