@@ -137,7 +137,7 @@ def bench_cpu(quick: bool) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str]:
+def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str, float, list[tuple[str, float]]]:
     from tiltx_mission.mission.plan import load_mission
     from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
 
@@ -148,18 +148,26 @@ def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str]:
     sup = Supervisor(plan, opts)
     w0 = time.monotonic()
     code = asyncio.run(sup.run())
-    return time.monotonic() - w0, sup.clock.now(), code.name.lower()
+    wall = time.monotonic() - w0
+    exec_wall = (sup.clock.now() - sup.t_start) / scale  # from the first step to the end
+    steps = [(s.label, (s.ended_s or 0.0) - (s.started_s or 0.0)) for s in sup.steps]
+    if code != 0:
+        print(f"   (scale {scale:g} ended {code.name.lower()}: {sup.outcome_reason})")
+    return wall, sup.clock.now(), code.name.lower(), exec_wall, steps
 
 
 def bench_time_scale() -> None:
     print("3. wall_inspection: wall time at --time-scale 1 over wall time at --time-scale 10 (target >= 10)")
     with tempfile.TemporaryDirectory() as d:
-        w1, m1, c1 = _wall_run(1.0, Path(d))
-        w10, m10, c10 = _wall_run(10.0, Path(d))
+        w1, _m1, c1, e1, s1 = _wall_run(1.0, Path(d))
+        w10, _m10, c10, e10, s10 = _wall_run(10.0, Path(d))
+    print(f"   scale 1: {w1:.1f} s wall ({c1}); scale 10: {w10:.1f} s wall ({c10})")
+    print(f"   whole command: speed-up {w1 / w10:.1f}x = {w1 / w10 / 10:.2f} of the target (setup included)")
     print(
-        f"   scale 1: {w1:.1f} s wall ({m1:.1f} s mission, {c1}); scale 10: {w10:.1f} s wall ({m10:.1f} s mission, {c10})"
+        f"   mission, first step to the end: {e1:.1f} s -> {e10:.1f} s wall = {e1 / e10:.1f}x ({e1 / e10 / 10:.2f} of it)"
     )
-    print(f"   speed-up {w1 / w10:.1f}x = {w1 / w10 / 10:.2f} of the target (setup and connection included)")
+    slow = sorted(((b - a, n, a, b) for (n, a), (_, b) in zip(s1, s10, strict=True)), reverse=True)[:4]
+    print("   steps longer in mission time at scale 10: " + ", ".join(f"{n} {a:.1f}->{b:.1f} s" for _, n, a, b in slow))
 
 
 def main() -> None:

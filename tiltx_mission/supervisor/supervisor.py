@@ -106,7 +106,8 @@ class RunOptions:
 PUBLISH_PERIOD_S = 0.1  # mission seconds between state records (log + link): 10 Hz ...
 PUBLISH_MIN_WALL_S = 0.02  # ... but not more often than 50 Hz of wall time under --time-scale
 PROGRESS_EVERY = 5  # the mission progress (with its step list) every 5th record, and on each event
-SAFETY_PERIOD_S = 0.02  # wall seconds between safety evaluations (50 Hz; telemetry arrives at 10-50 Hz)
+SAFETY_PERIOD_S = 0.04  # wall seconds between safety evaluations (25 Hz; PX4 telemetry arrives at 10-50 Hz,
+# and the controller stops a move on a servo fault by itself, within its tick)
 
 
 class Supervisor:
@@ -461,6 +462,10 @@ class Supervisor:
                 system_id=o.sim_system_id,
                 time_scale=o.time_scale,
                 gust_accel_m_s2=o.sim_gust_accel_m_s2,
+                # PX4's 1 Hz heartbeat is 1 Hz of *its* time: under --time-scale it beats faster
+                # (MAVSDK updates health and mode on each heartbeat)
+                heartbeat_hz=min(20.0, 1.0 * o.time_scale),
+                stream_rate_scale=min(4.0, o.time_scale),
             )
             self.sim_vehicle.start()
             stack.callback(self.sim_vehicle.stop)

@@ -59,7 +59,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import UserError
@@ -210,6 +210,7 @@ class Vehicle:
             await self._destroy()
             raise
         self._s["connected"] = True
+        await self._set_rates()
         self._start_streams()
         self._emit("connected", f"vehicle (system {self.system_id}) connected on {url}")
         return self
@@ -280,7 +281,11 @@ class Vehicle:
             for k in ("latitude_deg", "longitude_deg", "absolute_altitude_m", "relative_altitude_m"):
                 s.pop(k, None)
         hb_age = None if self._last_mode_wall is None else now - self._last_mode_wall
-        return VehicleState(t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self._home is not None, **s)
+        # the values are ours and already typed: construct without re-validating (the supervisor
+        # asks for the state many times a second)
+        return VehicleState.model_construct(
+            t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self._home is not None, **s
+        )
 
     @property
     def home(self) -> tuple[float, float, float] | None:
@@ -334,6 +339,24 @@ class Vehicle:
             await asyncio.sleep(0.05)
 
     # ------------------------------------------------------------------ streams
+
+    TELEMETRY_RATES_HZ: ClassVar[dict[str, float]] = {
+        "set_rate_position": 10.0,
+        "set_rate_position_velocity_ned": 10.0,
+        "set_rate_attitude_quaternion": 10.0,
+        "set_rate_attitude_euler": 10.0,
+    }
+    """What the supervisor needs (hold checks, the log, the dashboard): PX4's onboard link sends
+    attitude and position far faster, and every message costs a callback into the event loop."""
+
+    async def _set_rates(self) -> None:
+        """Ask PX4 for the telemetry rates above (SET_MESSAGE_INTERVAL through MAVSDK); best
+        effort — a vehicle that refuses keeps its own rates."""
+        for name, hz in self.TELEMETRY_RATES_HZ.items():
+            try:
+                await asyncio.wait_for(getattr(self._telemetry, name)(hz), 2.0)
+            except Exception as exc:  # a refusal or a timeout is not a reason to fail the connection
+                log.debug("telemetry %s(%s) not accepted: %s", name, hz, exc)
 
     def _start_streams(self) -> None:
         tel = self._telemetry

@@ -154,6 +154,7 @@ class SimVehicle:
         faults: Iterable[VehicleFault | str] = (),
         params: dict[str, float] | None = None,
         heartbeat_hz: float = 1.0,
+        stream_rate_scale: float = 1.0,
     ) -> None:
         if not 1 <= system_id <= 254:
             raise ValueError("system_id must be 1..254")
@@ -201,7 +202,13 @@ class SimVehicle:
         self._delayed: list[tuple[float, mav.MAVLink_message]] = []
         self._offboard_sp: tuple[float, float, float, float | None] | None = None
         self._offboard_sp_wall = -math.inf
-        self._intervals: dict[int, float] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
+        # under a time scale the streams may run faster too (PX4's rates are of its own time), up to 50 Hz
+        if not stream_rate_scale > 0:
+            raise ValueError("stream_rate_scale must be positive")
+        self._stream_rate_scale = float(stream_rate_scale)
+        self._intervals: dict[int, float] = {
+            k: 1.0 / min(50.0, max(v, v * stream_rate_scale)) for k, v in DEFAULT_RATES_HZ.items()
+        }
         self._next_send: dict[int, float] = {}
         self._next_heartbeat = 0.0
         self._hb_key: tuple[FlightMode, bool] | None = None
@@ -753,9 +760,9 @@ class SimVehicle:
             if interval_us < 0:
                 self._intervals[msg_id] = math.inf
             elif interval_us == 0:
-                self._intervals[msg_id] = 1.0 / DEFAULT_RATES_HZ[msg_id]
+                self._intervals[msg_id] = 1.0 / min(50.0, DEFAULT_RATES_HZ[msg_id] * max(1.0, self._stream_rate_scale))
             else:
-                self._intervals[msg_id] = max(interval_us * 1e-6, 0.005)
+                self._intervals[msg_id] = max(interval_us * 1e-6 / self._stream_rate_scale, 0.005)
             self._next_send.pop(msg_id, None)
             return A
         return mav.MAV_RESULT_UNSUPPORTED
