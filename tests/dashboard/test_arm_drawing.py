@@ -9,7 +9,6 @@ import pytest
 
 from tiltx_mission.dashboard.drawing import (
     BrailleCanvas,
-    _fallback_backbone,
     backbone_points_u,
     draw_views,
     view_boxes,
@@ -31,45 +30,42 @@ def cfg(tilt_deg=0.0, ext_mm=0.0, kappa=0.0, phi_deg=0.0) -> ArmConfig:
 
 
 def test_straight_arm_hangs_down_at_tilt_0_and_points_forward_at_tilt_90():
-    down = _fallback_backbone(P, cfg(0, 75), 8)
+    down = backbone_points_u(P, cfg(0, 75), 8)
     assert down[0] == pytest.approx((HX, HY, -HZ))
     assert down[-1] == pytest.approx((HX, HY, -HZ - G.s_m - 0.075 - L))
-    fwd = _fallback_backbone(P, cfg(90, 0), 8)
+    fwd = backbone_points_u(P, cfg(90, 0), 8)
     assert fwd[-1] == pytest.approx((HX + G.s_m + L, HY, -HZ), abs=1e-12)
 
 
 def test_bent_section_keeps_its_arc_length_and_chord():
-    pts = _fallback_backbone(P, cfg(30, 40, kappa=6.0, phi_deg=45), 400)
+    pts = backbone_points_u(P, cfg(30, 40, kappa=6.0, phi_deg=45), 400)
     arc = sum(math.dist(a, b) for a, b in itertools.pairwise(pts[1:]))
     assert arc == pytest.approx(L, rel=1e-4)
     chord = math.dist(pts[1], pts[-1])
     assert chord == pytest.approx(2 * math.sin(6.0 * L / 2) / 6.0, rel=1e-9)
     # bending plane φ = 45°: at tilt 0 the tip leaves the hinge's vertical line along +x and +y equally
-    pts0 = _fallback_backbone(P, cfg(0, 0, kappa=6.0, phi_deg=45), 20)
+    pts0 = backbone_points_u(P, cfg(0, 0, kappa=6.0, phi_deg=45), 20)
     dx, dy = pts0[-1][0] - HX, pts0[-1][1] - HY
     assert dx > 0 and dx == pytest.approx(dy)
 
 
 def test_no_jump_across_zero_curvature():
-    a = _fallback_backbone(P, cfg(45, 20, kappa=1e-9, phi_deg=10), 10)[-1]
-    b = _fallback_backbone(P, cfg(45, 20, kappa=0.0, phi_deg=10), 10)[-1]
-    c = _fallback_backbone(P, cfg(45, 20, kappa=-1e-9, phi_deg=10), 10)[-1]
+    a = backbone_points_u(P, cfg(45, 20, kappa=1e-9, phi_deg=10), 10)[-1]
+    b = backbone_points_u(P, cfg(45, 20, kappa=0.0, phi_deg=10), 10)[-1]
+    c = backbone_points_u(P, cfg(45, 20, kappa=-1e-9, phi_deg=10), 10)[-1]
     assert math.dist(a, b) < 1e-9 and math.dist(b, c) < 1e-9
 
 
-def test_drawing_uses_the_kinematics_model_when_it_has_backbone_points():
-    try:
-        from tiltx_mission.kinematics import ArmModel
-    except ImportError:
-        pytest.skip("tiltx_mission.kinematics.ArmModel not available yet")
-    if not hasattr(ArmModel(P), "backbone_points_u"):
-        pytest.skip("ArmModel.backbone_points_u not available yet")
+def test_drawing_is_the_kinematics_models_backbone():
+    from tiltx_mission.kinematics import ArmModel
+
+    model = ArmModel(P)
     for c in (cfg(0, 0), cfg(90, 75, 3.0, 30), cfg(45, 10, -4.0, 200)):
-        ours = _fallback_backbone(P, c, 12)
-        theirs = backbone_points_u(P, c, 12)
+        ours = backbone_points_u(P, c, 12)
+        theirs = model.backbone_points_u(c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad, 14)
         assert len(theirs) == len(ours)
         for p, q in zip(ours, theirs, strict=True):
-            assert math.dist(p, q) < 1e-9, (c, p, q)
+            assert math.dist(p, tuple(q)) < 1e-12, (c, p, q)
 
 
 def test_braille_canvas_dots_lines_and_markers():

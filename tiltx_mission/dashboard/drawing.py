@@ -16,6 +16,7 @@ import logging
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from rich.style import Style
 from rich.text import Text
@@ -109,70 +110,31 @@ class BrailleCanvas:
 
 
 # ---------------------------------------------------------------------------- kinematics
-def _fallback_backbone(profile: HardwareProfile, cfg: ArmConfig, n: int) -> list[Point3]:
-    """Hinge, telescope end, then ``n`` points along the constant-curvature section, in {U}.
-
-    The chain of the paper as the kinematics package implements it: T_UH = T(H_x, H_y, −H_z),
-    T_HB = R_y(−α) (tilt 90° points forward), T_BT = T_z(−(s+β)), T_TE the arc with curvature κ
-    in the plane at angle φ (tangent along −z of {T} when straight)."""
-    g = profile.geometry
-    hx, hy, hz = g.hinge_offset.m
-    ca, sa = math.cos(cfg.tilt_rad), math.sin(cfg.tilt_rad)
-
-    def to_u(px: float, py: float, pz: float) -> Point3:
-        # R_y(−α) = [[cα, 0, −sα], [0, 1, 0], [sα, 0, cα]]
-        return (ca * px - sa * pz + hx, py + hy, sa * px + ca * pz - hz)
-
-    tz = -(g.s_m + cfg.extension_m)
-    pts = [to_u(0.0, 0.0, 0.0), to_u(0.0, 0.0, tz)]
-    length = g.section_length_m
-    k = cfg.kappa_per_m
-    for i in range(1, n + 1):
-        s = length * i / n
-        h = 0.5 * k * s
-        sinc = math.sin(h) / h if h != 0.0 else 1.0
-        u = s * math.sin(h) * sinc  # (1 − cos κs)/κ
-        w = s * sinc * math.cos(h)  # sin(κs)/κ
-        pts.append(to_u(u * math.cos(cfg.phi_rad), u * math.sin(cfg.phi_rad), tz - w))
-    return pts
+_MODELS: dict[int, tuple[HardwareProfile, Any]] = {}
 
 
-_MODELS: dict[int, tuple[HardwareProfile, object | None]] = {}
+def _arm_model(profile: HardwareProfile) -> Any:
+    from tiltx_mission.kinematics import ArmModel
 
-
-def _arm_model(profile: HardwareProfile) -> object | None:
     hit = _MODELS.get(id(profile))
     if hit is not None and hit[0] is profile:
-        return hit[1]  # None after a failure: the fallback from then on
-    try:
-        from tiltx_mission.kinematics import ArmModel
-    except ImportError:
-        return None
+        return hit[1]
     model = ArmModel(profile)
-    if not hasattr(model, "backbone_points_u"):
-        return None
     _MODELS[id(profile)] = (profile, model)
     return model
 
 
-def backbone_points_u(profile: HardwareProfile, cfg: ArmConfig, n: int = 12, *, use_model: bool = True) -> list[Point3]:
-    """The arm's backbone in {U}: the hinge, the telescope end {T}, then ``n`` points along the
-    section to the tip {E} (``n + 2`` points).
-
-    Uses :meth:`tiltx_mission.kinematics.ArmModel.backbone_points_u` when the kinematics package
-    provides it (and ``use_model``), and the same chain written out here otherwise."""
-    model = _arm_model(profile) if use_model else None
-    if model is None:
-        return _fallback_backbone(profile, cfg, n)
+def backbone_points_u(profile: HardwareProfile, cfg: ArmConfig, n: int = 12) -> list[Point3]:
+    """The arm's backbone in {U}: the hinge, the telescope end {T}, then points along the section
+    to the tip {E}, from :meth:`tiltx_mission.kinematics.ArmModel.backbone_points_u` (the one
+    implementation of the chain). A drawing never takes the dashboard down: on an error it is
+    empty."""
     try:
-        pts = model.backbone_points_u(  # type: ignore[attr-defined]
-            cfg.tilt_rad, cfg.extension_m, cfg.kappa_per_m, cfg.phi_rad, n + 2
-        )
+        pts = _arm_model(profile).backbone_points_u(cfg.tilt_rad, cfg.extension_m, cfg.kappa_per_m, cfg.phi_rad, n + 2)
         return [(float(p[0]), float(p[1]), float(p[2])) for p in pts]
-    except Exception:  # a drawing must never take the dashboard down
-        log.exception("ArmModel.backbone_points_u failed; drawing from the dashboard's own chain")
-        _MODELS[id(profile)] = (profile, None)
-        return _fallback_backbone(profile, cfg, n)
+    except Exception:
+        log.exception("ArmModel.backbone_points_u failed; no arm drawing")
+        return []
 
 
 # ---------------------------------------------------------------------------- the scene
