@@ -29,8 +29,6 @@ def run(args: argparse.Namespace) -> int:
 
     if args.time_scale <= 0 or args.time_scale > 50:
         raise UserError(f"--time-scale {args.time_scale}: must be within (0, 50]")
-    if args.time_scale != 1.0 and (args.vehicle or args.servos):
-        raise UserError("--time-scale works only with the simulators (drop --vehicle/--servos)")
     if args.sitl_speed_factor is not None:
         if not args.vehicle or args.servos:
             raise UserError(

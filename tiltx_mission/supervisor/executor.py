@@ -120,7 +120,6 @@ class Executor:
         sup = self.sup
         sup.set_hold_target(step.target_ned_m)
         await sup.vehicle.set_takeoff_altitude(alt)
-        sup.expect_mode("TAKEOFF", "HOLD")
         await sup.vehicle.takeoff(alt)
 
         def reached() -> bool:
@@ -137,7 +136,6 @@ class Executor:
         sup.set_hold_target(step.target_ned_m)
         while True:
             await sup.wait_not_paused()
-            sup.expect_mode("HOLD")
             await sup.vehicle.goto_ned(n, e, d, step.yaw_rad)
             t_end = self.clock.now() + self.plan.mission.vehicle.goto_timeout_s
             while not sup.paused:
@@ -189,7 +187,6 @@ class Executor:
 
     async def do_land(self, step: PlanStep) -> None:
         sup = self.sup
-        sup.expect_mode("LAND")
         await sup.vehicle.land()
         await self.wait_until(lambda: not sup.vehicle_state().in_air, "touchdown", step.timeout_s)
         await self.wait_until(lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0)
@@ -197,7 +194,6 @@ class Executor:
 
     async def do_return_to_launch(self, step: PlanStep) -> None:
         sup = self.sup
-        sup.expect_mode("RETURN_TO_LAUNCH", "LAND", "HOLD")
         await sup.vehicle.return_to_launch()
         await self.wait_until(lambda: not sup.vehicle_state().in_air, "touchdown at home", step.timeout_s)
         await self.wait_until(lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0)

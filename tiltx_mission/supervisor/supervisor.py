@@ -26,7 +26,6 @@ import contextlib
 import datetime as _dt
 import enum
 import math
-import os
 import signal
 import sys
 import time
@@ -150,8 +149,6 @@ class Supervisor:
         self._exec_task: asyncio.Task[None] | None = None
         self._hold_monitor: Any = None
         self._stable = False
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._listeners: list[Callable[[Any], None]] = []
         self.log: Any = None
         self.link: Any = None
         self.vehicle: Any = None
@@ -175,7 +172,6 @@ class Supervisor:
     # ================================================================== public API
     async def run(self) -> ExitCode:
         """Run the mission to its end; returns how it ended."""
-        self._loop = asyncio.get_running_loop()
         async with contextlib.AsyncExitStack() as stack:
             try:
                 await self._setup(stack)
@@ -228,10 +224,6 @@ class Supervisor:
             )
             self._publish_state()
         return self.outcome
-
-    def add_listener(self, fn: Callable[[Any], None]) -> None:
-        """Called with every link message (StateMsg, EventMsg, SafetyMsg) — used by --tui."""
-        self._listeners.append(fn)
 
     async def handle_command(self, cmd: OperatorCommand, client: str | None = None) -> CommandReply:
         """Operator commands from the link (which has already refused observers), the TUI, stdin
@@ -391,9 +383,6 @@ class Supervisor:
 
     def hold_stable(self) -> bool:
         return self._stable
-
-    def expect_mode(self, *modes: str) -> None:
-        """Kept for clarity at the call sites: the Vehicle records the modes it commands itself."""
 
     def require_arming_allowed(self) -> None:
         if not self.opts.simulated_vehicle and not self.opts.confirm_real_hardware:
@@ -694,15 +683,6 @@ class Supervisor:
             outcome = ExitCode.ABORTED if d.rule == "operator_abort" else ExitCode.FAILSAFE
         await self._failsafe(d, outcome=outcome)
 
-    def _manipulating(self) -> bool:
-        ex = self._exec_task
-        return not self.controller.is_stowed or (
-            ex is not None
-            and self.current_step is not None
-            and self.plan.steps[self.current_step].kind
-            in ("tilt", "extend", "bend", "tip_target", "insert", "retract", "stow", "sample_grid")
-        )
-
     def _update_hold(self, now: float, vs: VehicleState) -> None:
         if self._hold_monitor is None or self.hold_target is None:
             self._stable = False
@@ -967,8 +947,6 @@ class Supervisor:
     def _emit(self, msg: Any) -> None:
         if self.link is not None:
             self.link.publish(msg)
-        for fn in self._listeners:
-            fn(msg)
 
     # ================================================================== misc
     def _t(self) -> float:
@@ -1031,13 +1009,18 @@ class _LoggedVehicle:
         self._v = vehicle
         self._sup = sup
         self.takeover_flag = False
-        self.events: asyncio.Queue[Event] = asyncio.Queue()
         self._v.add_listener(self._on_event)
 
     def _on_event(self, ev: Event) -> None:
+        # latched at once (the safety loop reads it); the events themselves come from the
+        # Vehicle's own queue (``events``)
         if ev.kind == "mode_changed_externally":
             self.takeover_flag = True
-        self.events.put_nowait(ev)
+
+    @property
+    def events(self) -> asyncio.Queue[Event]:
+        q: asyncio.Queue[Event] = self._v.events
+        return q
 
     @property
     def state(self) -> VehicleState:
@@ -1076,7 +1059,3 @@ class _LoggedVehicle:
 
 def _fmt(a: Any) -> str:
     return f"{a:.2f}" if isinstance(a, float) and math.isfinite(a) else str(a)
-
-
-def default_log_dir() -> Path:
-    return Path(os.environ.get("TILTX_LOG_DIR", "logs"))
