@@ -36,6 +36,10 @@ class ScaledClock:
     def now(self) -> float:
         return (time.monotonic() - self._t0) * self.scale
 
+    def at_monotonic(self, t_monotonic: float) -> float:
+        """This clock's time at a ``time.monotonic()`` instant (e.g. when a thread did something)."""
+        return (t_monotonic - self._t0) * self.scale
+
     def to_wall(self, seconds: float) -> float:
         """A duration of this clock in wall-clock seconds."""
         return seconds / self.scale

@@ -4,6 +4,7 @@ cancel, faults, tracking error, emergency retract."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 
 import numpy as np
@@ -513,3 +514,28 @@ async def test_a_servo_losing_torque_stops_the_move(rig) -> None:
     await ctl.wait_ticks(2)
     ctl.clear_fault()
     assert ctl.status == MoveStatus.idle
+
+
+async def test_each_tick_is_one_bus_job_stamped_with_its_write_time(rig, monkeypatch) -> None:
+    # One owner-thread job per tick (the goals' sync write, then the state read): the event loop
+    # hops to the bus thread once per tick, and the tick record says when the goals went out.
+    ctl, bus = rig.ctl, rig.bus
+    calls: list[str] = []
+    for name in ("write_goals", "read_states", "write_and_read"):
+        real = getattr(bus, name)
+
+        def counted(*a, _real=real, _name=name):  # type: ignore[no-untyped-def]
+            calls.append(_name)
+            return _real(*a)
+
+        monkeypatch.setattr(bus, name, counted)
+    start = len(rig.rec.records)
+    await ctl.tilt(math.radians(20))
+    recs = rig.rec.records[start:]
+    assert len(recs) > 10
+    assert set(calls) == {"write_and_read"} and len(calls) >= len(recs) - 1  # (one was under way)
+    for a, b in itertools.pairwise(recs):
+        assert a.tick_t_s <= a.t_s <= b.tick_t_s  # written during its own tick
+    # the stamp is the bus's own record of the write, on the controller's clock
+    assert bus.last_goal_write_s is not None
+    assert abs(ctl.clock.at_monotonic(bus.last_goal_write_s) - ctl.last_goal_time) < 1e-9

@@ -207,6 +207,23 @@ async def test_watchdog_trip_is_cleared_before_the_next_goal(bus: EmulatedBus, p
     assert st[1].position_rad == pytest.approx(1.0, abs=2 * ct.RAD_PER_TICK)
 
 
+async def test_a_trip_the_host_did_not_time_is_seen_in_the_state_and_rearmed(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
+    # The host kept talking, but the servo tripped anyway (on hardware: a write held up in the
+    # USB adapter). The state read shows it; the next goal write re-arms it first.
+    await bus.set_torque(True)
+    st = await bus.read_states()
+    assert not any(r.watchdog_tripped for r in st.values())
+    emu = bus.emulator
+    with emu._changed:
+        emu.servo(3).trip_watchdog()
+    st = await bus.read_states()
+    assert st[3].watchdog_tripped and not st[1].watchdog_tripped
+    await bus.write_goals({i: (0.5 if i == 3 else 0.0) for i in bus.ids})
+    assert bus.stats["watchdog_rearm"] == 1 and not emu.servo(3).watchdog_tripped
+    st = await poll_states(bus, lambda st: abs(st[3].position_rad - 0.5) < 0.01)
+    assert not st[3].watchdog_tripped
+
+
 async def test_scan_finds_the_servos_quickly(bus: EmulatedBus) -> None:
     found = await bus.scan(range(0, 12))
     assert [(f.id, f.model_number, f.firmware) for f in found] == [(i, 1200, 46) for i in (1, 2, 3, 4, 5)]

@@ -6,6 +6,7 @@ simulator or PX4 SITL — so they only use the Vehicle API and the fault injecto
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import pytest
@@ -251,3 +252,25 @@ async def test_motor_test_on_the_bench(rig: Rig) -> None:
         await v.motor_test(0.3, 5.0)  # PX4 refuses a motor test when armed
     assert ei.value.result == "DENIED" and ei.value.command == "motor_test"
     await v.disarm()
+
+
+async def test_wait_update_wakes_on_telemetry_and_times_out_without_it(rig: Rig) -> None:
+    v = rig.vehicle
+    await v.wait_ready(timeout_s=20.0)
+    loop = asyncio.get_running_loop()
+    t0, woken = loop.time(), 0
+    while loop.time() - t0 < 1.0:
+        woken += await v.wait_update(1.0)
+    # position + position/velocity are asked for at 10 Hz each: a waiter sees most of them
+    assert woken >= 8
+    rig.faults.drop_link(6.0)  # link_lost comes after 3 s of silence: 3 s of it are left
+    await EventLog(v).wait("link_lost", timeout_s=10.0)
+    # no telemetry now (MAVSDK may still hand over what it had): a waiter times out
+    for _ in range(5):
+        t1 = loop.time()
+        if not await v.wait_update(0.3):
+            break
+    else:
+        raise AssertionError("wait_update kept waking with the link down")
+    assert 0.25 <= loop.time() - t1 < 1.0
+    assert not v._update_waiters  # a timed-out waiter is gone

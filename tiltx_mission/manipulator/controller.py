@@ -22,10 +22,13 @@ and a new move wakes it at once. Each tick, in this order:
 3. map it to all five motor angles through the actuator map (``ArmModel.config_to_motors``), so a
    tilt or extension move compensates the three tendons **on every tick**; apply each axis' zero
    offset and direction (profile ``servos.<role>``): ``bus_rad = direction·q + zero_offset_ticks·2π/4096``;
-4. ONE ``write_goals`` of all five servos (the goal recorder / listeners see exactly this);
-5. ONE ``read_states``; compute the measured configuration (``motors_to_config``), the tip pose
-   (FK of the measured angles) and the tracking error per motor: the goal of the *previous* tick
-   minus the angle read back (the goal written a moment ago cannot have been reached within the
+4. ONE sync write of the goals of all five servos (the goal recorder / listeners see exactly
+   this), and
+5. ONE state read right after it, both in one job of the bus's owner thread
+   (``ServoBus.write_and_read``: one hop from the event loop per tick); compute the measured
+   configuration (``motors_to_config``), the tip pose (FK of the measured angles, when a state is
+   asked for) and the tracking error per motor: the goal of the *previous* tick minus the angle
+   read back (the goal written a moment ago cannot have been reached within the
    same transaction; the previous one had a whole period);
 6. faults: a servo hardware error or alert bit, a missing servo, a bus error that persists for
    ``bus_error_ticks`` ticks in a row, or a tracking error above ``limits.tracking_error_deg``
@@ -119,11 +122,12 @@ class ManipulatorBusy(UserError):
 @dataclass(frozen=True)
 class TickRecord:
     """What one tick did. ``goals_rad`` are the five bus goals (motor radians with zero offsets,
-    bus order ``SERVO_ROLES``) exactly as written; ``t_s`` is the clock time right after the write;
+    bus order ``SERVO_ROLES``) exactly as written; ``t_s`` is the clock time at which they went out
+    on the bus (``ServoBus.last_goal_write_s``; the tick's start when the bus or clock cannot tell);
     ``move`` the move they were sampled from (None while holding)."""
 
     index: int
-    t_s: float  # clock time right after the goal write returned (tick start if the write failed)
+    t_s: float  # clock time at which the goals went out (tick start if the write failed)
     tick_t_s: float  # clock time at the start of the tick
     move_t_s: float  # the trajectory time the commanded configuration was sampled at
     goals_rad: tuple[float, ...]
@@ -208,6 +212,11 @@ def _quat_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
     return (w / n, x / n, y / n, z / n)
 
 
+def _resolve_once(fut: asyncio.Future[bool], value: bool) -> None:
+    if not fut.done():
+        fut.set_result(value)
+
+
 def _cfg(c: ArmConfig | Sequence[float] | np.ndarray) -> np.ndarray:
     if isinstance(c, ArmConfig):
         return np.array([c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad], dtype=float)
@@ -256,8 +265,9 @@ class ManipulatorController:
         self.idle_period_s = scale / idle
         """Between moves the loop ticks at ``idle_rate_hz`` (default 25 Hz: it still feeds the servos'
         bus watchdog and watches them); a move wakes it at once and streams at ``rate_hz``."""
-        self._wake = asyncio.Event()
+        self._wake_fut: asyncio.Future[bool] | None = None  # the idle wait a new move cuts short
         self._state_cache: tuple[tuple[Any, ...], ManipulatorState] | None = None
+        self._meas_cache: tuple[bytes, ArmConfig, tuple[float, float, float], tuple[float, ...]] | None = None
         self.bus_error_ticks = int(bus_error_ticks)
         self.motor_speed_margin = float(motor_speed_margin)
         self.ik_tolerance_m = float(ik_tolerance_m)
@@ -319,6 +329,8 @@ class ManipulatorController:
         self._last_now: float | None = None
         self._move_t = 0.0
         self.last_goal_time: float | None = None
+        """Clock time at which the last goals went out on the bus (when the bus and clock tell)."""
+        self._last_written: float | None = None
         self.last_tick_time: float | None = None
         self.overruns = 0
 
@@ -500,11 +512,14 @@ class ManipulatorController:
         tip_p = None
         tip_q = None
         if self._meas_motors is not None:
-            mq = self._motors_to_config(self._meas_motors)
-            meas_cfg = _arm_config(mq)
-            T = np.asarray(self.model.fk(mq[TILT], mq[EXT], mq[KAPPA], mq[PHI]), dtype=float)
-            tip_p = (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]))
-            tip_q = _quat_from_matrix(T[:3, :3])
+            # the arm at rest reads the same angles tick after tick: its kinematics once
+            key = self._meas_motors.tobytes()
+            if self._meas_cache is None or self._meas_cache[0] != key:
+                mq = self._motors_to_config(self._meas_motors)
+                T = np.asarray(self.model.fk(mq[TILT], mq[EXT], mq[KAPPA], mq[PHI]), dtype=float)
+                tip = (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]))
+                self._meas_cache = (key, _arm_config(mq), tip, _quat_from_matrix(T[:3, :3]))
+            _, meas_cfg, tip_p, tip_q = self._meas_cache
         servos = []
         for k, (role, sid) in enumerate(zip(SERVO_ROLES, self.ids, strict=True)):
             r = self._readings.get(sid)
@@ -568,15 +583,27 @@ class ManipulatorController:
                 next_t = now
             if streaming:
                 await self.clock.sleep(next_t - now)
-            else:
-                self._wake.clear()
-                scale = float(getattr(self.clock, "scale", 1.0))
-                try:
-                    await asyncio.wait_for(self._wake.wait(), max(0.0, next_t - now) / scale)
-                except TimeoutError:
-                    pass
-                else:
-                    next_t = self.clock.now()  # a move started: its first tick now
+            elif await self._idle_wait(max(0.0, next_t - now)):
+                next_t = self.clock.now()  # a move started: its first tick now
+
+    async def _idle_wait(self, seconds: float) -> bool:
+        """Sleep ``seconds`` of clock time between moves; True when a new move cut it short.
+        (A future and one timer: the cheapest wait asyncio has, at 25 Hz for the whole run.)"""
+        if self._move is not None:
+            return True
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[bool] = loop.create_future()
+        self._wake_fut = fut
+        timer = loop.call_later(seconds / float(getattr(self.clock, "scale", 1.0)), _resolve_once, fut, False)
+        try:
+            return await fut
+        finally:
+            timer.cancel()
+            self._wake_fut = None
+
+    def _wake_idle(self) -> None:
+        if self._wake_fut is not None:
+            _resolve_once(self._wake_fut, True)
 
     def _advance_move_time(self, now: float) -> float:
         """The trajectory time base: clock time, except that one tick never advances it by more
@@ -625,42 +652,38 @@ class ManipulatorController:
         assert self._goals is not None and self._cmd_motors is not None
         goals = self._goals
         t_written = now
-        write_ok = True
-        try:
-            await self.bus.write_goals(dict(zip(self.ids, goals.tolist(), strict=True)))
-            self.last_goal_time = self.clock.now()
-            t_written = self.last_goal_time
+        try:  # one bus job: the sync write of the goals, then the state read
+            readings = await self.bus.write_and_read(dict(zip(self.ids, goals.tolist(), strict=True)))
+        except ServoMissing as e:
+            for i in e.ids:
+                self._online[i] = False
+            self._set_fault("missing", f"servo(s) {self._roles(e.ids)} not answering")
+        except ServoHardwareError as e:
+            self._set_fault("hardware", self._hw_reason(e.id, e.bits))
         except BusError as e:
-            write_ok = False
             self._bus_error(e)
-        if write_ok:
-            try:
-                readings = await self.bus.read_states()
-            except ServoMissing as e:
-                for i in e.ids:
-                    self._online[i] = False
-                self._set_fault("missing", f"servo(s) {self._roles(e.ids)} not answering")
-            except ServoHardwareError as e:
-                self._set_fault("hardware", self._hw_reason(e.id, e.bits))
-            except BusError as e:
-                self._bus_error(e)
-            else:
-                self._bus_errors = 0
-                self._readings = readings
-                for i in self.ids:
-                    self._online[i] = i in readings
-                if self._check_readings(readings):
-                    self._meas_motors = self._axis_motors(readings)
-                    ref = prev_motors if prev_motors is not None else self._cmd_motors
-                    self._tracking = ref - self._meas_motors
-                    worst = int(np.argmax(np.abs(self._tracking)))
-                    err = float(abs(self._tracking[worst]))
-                    if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
-                        self._set_fault(
-                            "tracking",
-                            f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
-                            f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
-                        )
+        else:
+            self._bus_errors = 0
+            self._readings = readings
+            for i in self.ids:
+                self._online[i] = i in readings
+            if self._check_readings(readings):
+                self._meas_motors = self._axis_motors(readings)
+                ref = prev_motors if prev_motors is not None else self._cmd_motors
+                self._tracking = ref - self._meas_motors
+                worst = int(np.argmax(np.abs(self._tracking)))
+                err = float(abs(self._tracking[worst]))
+                if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
+                    self._set_fault(
+                        "tracking",
+                        f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
+                        f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
+                    )
+        written = self.bus.last_goal_write_s
+        at_monotonic = getattr(self.clock, "at_monotonic", None)
+        if written is not None and at_monotonic is not None and written != self._last_written:
+            self._last_written = written
+            t_written = self.last_goal_time = float(at_monotonic(written))
         # end of move bookkeeping
         move = self._move
         if move is not None:
@@ -914,7 +937,7 @@ class ManipulatorController:
         fut: asyncio.Future[ArmConfig] = asyncio.get_running_loop().create_future()
         move = _Move(name=name, segments=segments, future=fut, on_complete=on_complete)
         self._move = move
-        self._wake.set()
+        self._wake_idle()
         self._move_progress = 0.0
         self._status = MoveStatus.moving
         return await fut
@@ -1158,7 +1181,7 @@ class ManipulatorController:
         if old is not None:
             self._end_move(old, MoveCancelled("preempted by emergency_retract"))
         self._move = move
-        self._wake.set()
+        self._wake_idle()
         self._move_progress = 0.0
         self._status = MoveStatus.moving
         return await fut

@@ -51,6 +51,7 @@ class ServoReading:
     moving: bool
     t_s: float  # monotonic time of the read
     torque_enabled: bool | None = None  # Torque Enable (64), when the backend reads it each cycle
+    watchdog_tripped: bool | None = None  # Bus Watchdog (98) tripped: goals refused until re-armed
 
 
 class BusError(HardwareError):
@@ -84,6 +85,10 @@ class ServoHardwareError(BusError):
 
 class ServoBus(abc.ABC):
     """Five servos on one bus. Lifecycle: open → configure → torque on → (write/read)* → close."""
+
+    last_goal_write_s: float | None = None
+    """Monotonic time (``time.monotonic()``) at which the last goals went out on the wire; set by
+    the backend, None before the first write or when the backend does not know."""
 
     @abc.abstractmethod
     async def open(self) -> None: ...

@@ -174,10 +174,11 @@ ADDR_INDIRECT_ADDRESS = 168  # Indirect Address 1..20: 2 bytes each, RAM, values
 ADDR_INDIRECT_DATA = 208  # Indirect Data 1..20: byte k reads/writes the byte at Indirect Address k
 INDIRECT_SLOTS = 20
 
-# The state the driver reads every cycle, gathered by the indirect addresses into one 17-byte
+# The state the driver reads every cycle, gathered by the indirect addresses into one 18-byte
 # block: Hardware Error Status, Torque Enable, Moving, Present Current, Velocity, Position, Input Voltage,
-# Temperature, and a canary — the low byte of Indirect Address 1 itself, which reads 70 while our
-# map is in place and 208 (the default) after the servo lost its RAM (reboot, power cycle).
+# Temperature, Bus Watchdog (−1 once it tripped: the servo then refuses goals), and a canary — the
+# low byte of Indirect Address 1 itself, which reads 70 while our map is in place and 208 (the
+# default) after the servo lost its RAM (reboot, power cycle).
 STATE_MAP: tuple[int, ...] = (
     ADDR_HARDWARE_ERROR,
     ADDR_TORQUE_ENABLE,
@@ -187,10 +188,11 @@ STATE_MAP: tuple[int, ...] = (
     *range(ADDR_PRESENT_POSITION, ADDR_PRESENT_POSITION + 4),
     *range(ADDR_PRESENT_VOLTAGE, ADDR_PRESENT_VOLTAGE + 2),
     ADDR_PRESENT_TEMPERATURE,
+    ADDR_BUS_WATCHDOG,
     ADDR_INDIRECT_ADDRESS,
 )
 STATE_BLOCK_ADDRESS = ADDR_INDIRECT_DATA
-STATE_BLOCK_SIZE = len(STATE_MAP)  # 17 bytes
+STATE_BLOCK_SIZE = len(STATE_MAP)  # 18 bytes
 STATE_CANARY = ADDR_HARDWARE_ERROR  # what the canary byte reads while the map is in place
 # offsets of the items inside the block
 OFS_HW_ERROR = 0
@@ -201,7 +203,8 @@ OFS_VELOCITY = 5
 OFS_POSITION = 9
 OFS_VOLTAGE = 13
 OFS_TEMPERATURE = 15
-OFS_CANARY = 16
+OFS_BUS_WATCHDOG = 16
+OFS_CANARY = 17
 assert STATE_MAP[OFS_POSITION] == ADDR_PRESENT_POSITION and STATE_MAP[OFS_CANARY] == ADDR_INDIRECT_ADDRESS
 
 

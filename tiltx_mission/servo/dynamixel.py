@@ -11,7 +11,7 @@ Threading
 
 Reads
     One transaction per cycle: a sync read (or, with ``read_mode="fast"``, a fast sync read) of a
-    17-byte block at Indirect Data (208). ``configure`` points the servo's Indirect Addresses at
+    18-byte block at Indirect Data (208). ``configure`` points the servo's Indirect Addresses at
     Hardware Error Status (70), Torque Enable (64), Moving (122), Present Current, Velocity,
     Position, Input Voltage, Temperature, and a canary (:data:`control_table.STATE_MAP`), so
     register 70 comes **in the same transaction** as the positions. The alert bit (0x80) is taken
@@ -40,9 +40,12 @@ Errors and retries
     each :class:`ServoReading` so the caller sees all five servos.
 
 Bus watchdog
-    ``configure`` writes Bus Watchdog (98) from the profile. If the host was quiet for longer than
-    that (the servo stops and refuses goal writes), the next ``write_goals`` notices the gap,
-    reads 98 and re-arms tripped servos (write 0, then the value) before writing the goals.
+    ``configure`` writes Bus Watchdog (98) from the profile. If the servo heard nothing for longer
+    than that, it stops and refuses goal writes. Register 98 is in the state block, so every read
+    sees a trip (``ServoReading.watchdog_tripped``) even when the host's own clock says it was not
+    quiet (USB latency, a late write); and a ``write_goals`` after a gap of more than half the
+    watchdog reads 98 itself. Either way the tripped servos are re-armed (write 0, then the value)
+    before the goals are written.
 """
 
 from __future__ import annotations
@@ -250,6 +253,7 @@ class DynamixelBus(ServoBus):
         self._last_raw: dict[int, int] = {}
         self._ping_corrupt = False
         self._mapped: set[int] = set()  # servos whose indirect addresses hold our state map
+        self._tripped: set[int] = set()  # bus watchdog tripped in the last state read
 
     # ---- plumbing -------------------------------------------------------------------------
     async def _call(self, fn: Callable[..., T], *args: Any) -> T:
@@ -561,10 +565,21 @@ class DynamixelBus(ServoBus):
         self._last_tx = time.monotonic()
         if result != sdk.COMM_SUCCESS:
             raise BusError(f"{self.port_name}: goal sync write failed: {self._ph.getTxRxResult(result)}")
+        self.last_goal_write_s = self._last_tx
 
     def _maybe_rearm_watchdog(self) -> None:
         wd_s = self.servos.bus_watchdog_ms / 1000.0
-        if wd_s <= 0 or time.monotonic() - self._last_tx < 0.5 * wd_s:
+        if wd_s <= 0:
+            return
+        if self._tripped:  # seen in the last state read: re-arm those now, no need to ask
+            ids, self._tripped = sorted(self._tripped), set()
+            for i in ids:
+                with contextlib.suppress(BusError):  # a missing servo shows up in the next read
+                    self._write_item(i, "bus_watchdog", 0)
+                    self._write_item(i, "bus_watchdog", self.servos.bus_watchdog_ms // 20)
+            self.stats["watchdog_rearm"] += len(ids)
+            log.warning("bus watchdog had tripped on %s (seen in the state read); re-armed", ids)
+        if time.monotonic() - self._last_tx < 0.5 * wd_s:
             return
         self._rearm_watchdog(list(self.ids))
 
@@ -706,6 +721,9 @@ class DynamixelBus(ServoBus):
 
         raw_pos = item(ct.OFS_POSITION, 4, True)
         self._last_raw[dxl_id] = raw_pos
+        tripped = ct.to_signed(d[ct.OFS_BUS_WATCHDOG], 1) < 0
+        if tripped:
+            self._tripped.add(dxl_id)
         return ServoReading(
             id=dxl_id,
             position_rad=ct.ticks_to_rad(raw_pos + self.offset_ticks.get(dxl_id, 0)),
@@ -718,6 +736,7 @@ class DynamixelBus(ServoBus):
             moving=bool(d[ct.OFS_MOVING]),
             t_s=t,
             torque_enabled=bool(d[ct.OFS_TORQUE]),
+            watchdog_tripped=tripped,
         )
 
     # ---- reboot ---------------------------------------------------------------------------

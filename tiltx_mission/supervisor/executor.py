@@ -47,20 +47,19 @@ class Executor:
         remaining = seconds
         while remaining > 0:
             await self.sup.wait_not_paused()
-            dt = min(remaining, 0.05 * self.clock.scale)
             t0 = self.clock.now()
-            await self.clock.sleep(dt)
-            if not self.sup.paused:
-                remaining -= self.clock.now() - t0
+            await self.sup.sleep_unless_paused(remaining)  # returns early at a pause
+            remaining -= self.clock.now() - t0
 
     async def wait_until(self, cond: Any, what: str, timeout_s: float, poll_s: float = 0.05) -> None:
-        """Poll ``cond()`` (mission time) until true; StepFailed on timeout."""
+        """Check ``cond()`` at every vehicle state update (at least every ``poll_s`` wall
+        seconds) until true; StepFailed after ``timeout_s`` of mission time."""
         t_end = self.clock.now() + timeout_s
         while not cond():
             if self.clock.now() > t_end:
                 assert self.current is not None
                 raise StepFailed(self.current, f"timed out after {timeout_s:.0f} s waiting for {what}")
-            await asyncio.sleep(poll_s)
+            await self.sup.vehicle.wait_update(poll_s)
 
     def vehicle_speed(self) -> float | None:
         v = self.sup.vehicle_state().velocity_ned_m_s
@@ -147,7 +146,7 @@ class Executor:
                         step,
                         f"did not reach the target within {self.plan.mission.vehicle.goto_timeout_s:.0f} s (distance {dist} m)",
                     )
-                await asyncio.sleep(0.05)
+                await sup.vehicle.wait_update(0.05)
             # paused in flight: hold where we are, then fly on when resumed
             await sup.vehicle.hold()
 

@@ -13,6 +13,13 @@ Time: ``clock`` is mission time (scaled by ``--time-scale`` on simulators); time
 rules are in mission time, except the vehicle link's heartbeat age, which MAVSDK measures on the
 wall clock.
 
+Wake-ups (each costs the Pi CPU): the safety loop runs every ``SAFETY_PERIOD_S`` (wall); the
+publisher every ``PUBLISH_PERIOD_S`` of mission time (at most 50 Hz of wall time), and it beats the
+loop watchdog; the executor waits on events, not polls — a vehicle condition is re-checked at the
+vehicle's next telemetry message (:meth:`Vehicle.wait_update`), a dwell is one timer that a pause
+cuts short; vehicle events are awaited on their queue; the controller's tick is one job on the
+servo bus thread.
+
 Exit codes (:class:`ExitCode`): 0 completed, 2 setup error (bad input, hardware not found),
 3 aborted by the operator, 4 ended by a failsafe, 5 a step failed (then the failsafe ran too),
 6 internal error.
@@ -128,6 +135,7 @@ class Supervisor:
         self.paused = False
         self._resume = asyncio.Event()
         self._resume.set()
+        self._pause_waiters: set[asyncio.Future[None]] = set()  # sleeps a pause cuts short
         self._confirm = asyncio.Event()
         self._finished = asyncio.Event()
         self.abort_requested = False
@@ -192,7 +200,8 @@ class Supervisor:
                     self._exec_task = tg.create_task(self._run_executor(), name="executor")
                     tg.create_task(self._guard(self._safety_loop), name="safety")
                     tg.create_task(self._guard(self._publish_loop), name="publisher")
-                    tg.create_task(self._guard(self._vehicle_event_loop), name="vehicle-events")
+                    events = tg.create_task(self._guard(self._vehicle_event_loop), name="vehicle-events")
+                    tg.create_task(self._cancel_when_finished(events), name="stopper")
                     if self.faults is not None:
                         tg.create_task(self._guard(self.faults.run), name="faults")
                     if self.opts.stdin_commands and sys.stdin is not None and sys.stdin.isatty():
@@ -248,8 +257,7 @@ class Supervisor:
             elif self.paused:
                 ok, reason = False, "already paused"
             else:
-                self.paused = True
-                self._resume.clear()
+                self._set_paused(True)
                 self.state = RunState.paused
                 with contextlib.suppress(Exception):
                     self.controller.pause()
@@ -257,8 +265,7 @@ class Supervisor:
             if not self.paused:
                 ok, reason = False, "not paused"
             else:
-                self.paused = False
-                self._resume.set()
+                self._set_paused(False)
                 self.state = RunState.waiting_confirm if self.prompt else RunState.running
                 with contextlib.suppress(Exception):
                     self.controller.resume()
@@ -333,8 +340,34 @@ class Supervisor:
                 f"[{self._t():7.1f} s] step {step.index + 1}/{len(self.steps)} {step.label}: {status.value} ({dur:.1f} s)"
             )
 
+    def _set_paused(self, paused: bool) -> None:
+        """The run's pause flag; a pause cuts short every :meth:`sleep_unless_paused`."""
+        self.paused = paused
+        if paused:
+            self._resume.clear()
+            for fut in self._pause_waiters:
+                if not fut.done():
+                    fut.set_result(None)
+        else:
+            self._resume.set()
+
     async def wait_not_paused(self) -> None:
         await self._resume.wait()
+
+    async def sleep_unless_paused(self, seconds: float) -> None:
+        """Sleep ``seconds`` of mission time, or less when the run is paused meanwhile (one
+        timer: a long dwell costs one wake-up, not one per slice)."""
+        if self.paused or seconds <= 0:
+            return
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        timer = loop.call_later(seconds / self.clock.scale, _resolve_none, fut)
+        self._pause_waiters.add(fut)
+        try:
+            await fut
+        finally:
+            timer.cancel()
+            self._pause_waiters.discard(fut)
 
     async def wait_confirm(self, step: PlanStep, prompt: str) -> None:
         self._confirm.clear()
@@ -382,6 +415,9 @@ class Supervisor:
         self._stable = False
 
     def hold_stable(self) -> bool:
+        """Is the vehicle holding stable at the hold target now? (Judged on the latest vehicle
+        state, as the safety loop does; the executor asks when the state changed.)"""
+        self._update_hold(self.clock.now(), self.vehicle_state())
         return self._stable
 
     def require_arming_allowed(self) -> None:
@@ -454,7 +490,7 @@ class Supervisor:
                 # PX4's 1 Hz heartbeat is 1 Hz of *its* time: under --time-scale it beats faster
                 # (MAVSDK updates health and mode on each heartbeat)
                 heartbeat_hz=min(20.0, 1.0 * o.time_scale),
-                stream_rate_scale=min(4.0, o.time_scale),
+                stream_rate_scale=min(10.0, o.time_scale),
             )
             self.sim_vehicle.start()
             stack.callback(self.sim_vehicle.stop)
@@ -690,32 +726,37 @@ class Supervisor:
         self._stable = bool(self._hold_monitor.update(now, vs.position_ned_m, vs.velocity_ned_m_s, self.hold_target))
 
     async def _publish_loop(self) -> None:
+        # it also beats the loop watchdog: a task that never blocks on anything but its sleep
         period_wall = max(PUBLISH_MIN_WALL_S, PUBLISH_PERIOD_S / self.clock.scale)
-        beat_wall = min(period_wall, 0.05)
-        last = 0.0
         while not self._finished.is_set():
             if self.watchdog is not None:
                 self.watchdog.beat()
-            now = time.monotonic()
-            if now - last >= period_wall:
-                last = now
-                self._publish_state()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._finished.wait(), beat_wall)
+            self._publish_state()
+            await asyncio.sleep(period_wall)
 
     async def _vehicle_event_loop(self) -> None:
+        """Vehicle events into the run's events, log and link; cancelled when the run is finished
+        (what is queued by then is still taken)."""
         queue = self.vehicle.events
-        while not self._finished.is_set():
-            try:
-                ev = await asyncio.wait_for(queue.get(), 0.2)
-            except TimeoutError:
-                continue
-            ev = ev.model_copy(update={"t_s": self.clock.now()})
-            self.events.append(ev)
-            self.log.write("/mission/events", ev, t_s=ev.t_s)
-            self._emit(EventMsg(event=ev))
-            if self.opts.progress and ev.level in (EventLevel.warning, EventLevel.error, EventLevel.critical):
-                self._print(f"[{self._t():7.1f} s] {ev.level.value.upper()}: {ev.message}")
+        try:
+            while True:
+                self._vehicle_event(await queue.get())
+        finally:
+            while not queue.empty():
+                self._vehicle_event(queue.get_nowait())
+
+    def _vehicle_event(self, ev: Any) -> None:
+        ev = ev.model_copy(update={"t_s": self.clock.now()})
+        self.events.append(ev)
+        self.log.write("/mission/events", ev, t_s=ev.t_s)
+        self._emit(EventMsg(event=ev))
+        if self.opts.progress and ev.level in (EventLevel.warning, EventLevel.error, EventLevel.critical):
+            self._print(f"[{self._t():7.1f} s] {ev.level.value.upper()}: {ev.message}")
+
+    async def _cancel_when_finished(self, *tasks: asyncio.Task[None]) -> None:
+        await self._finished.wait()
+        for t in tasks:
+            t.cancel()
 
     async def _stdin_loop(self) -> None:
         loop = asyncio.get_running_loop()
@@ -770,8 +811,7 @@ class Supervisor:
             self.failsafe_outcome = outcome
             self.state = RunState.failsafe
             self.outcome_reason = f"{decision.rule}: {decision.reason}"
-            self.paused = False
-            self._resume.set()
+            self._set_paused(False)
             self._confirm.set()
             self.prompt = None
             ex = self._exec_task
@@ -1059,3 +1099,8 @@ class _LoggedVehicle:
 
 def _fmt(a: Any) -> str:
     return f"{a:.2f}" if isinstance(a, float) and math.isfinite(a) else str(a)
+
+
+def _resolve_none(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)

@@ -75,6 +75,15 @@ from tiltx_mission.vehicle.geo import ned_to_global
 
 log = logging.getLogger(__name__)
 
+_WAKING_STREAMS = frozenset(("position", "position_velocity_ned", "armed", "in_air", "landed_state"))
+"""The telemetry streams whose messages wake :meth:`Vehicle.wait_update`."""
+
+
+def _resolve_once(fut: asyncio.Future[bool], value: bool) -> None:
+    if not fut.done():
+        fut.set_result(value)
+
+
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
 # Mode chains a command leads to (see the module docstring).
@@ -139,6 +148,7 @@ class Vehicle:
         self._action: Any = None
         self._direct: Any = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._update_waiters: list[asyncio.Future[bool]] = []  # see wait_update
         self._closed = False
         self._expect: _Expect | None = None
         self._s: dict[str, Any] = {}
@@ -347,7 +357,9 @@ class Vehicle:
         "set_rate_attitude_euler": 10.0,
     }
     """What the supervisor needs (hold checks, the log, the dashboard): PX4's onboard link sends
-    attitude and position far faster, and every message costs a callback into the event loop."""
+    attitude and position far faster, and every message costs a callback into the event loop.
+    (ATTITUDE, MAVSDK's attitude_euler, is not subscribed — the yaw comes from the quaternion —
+    but its rate is set too, so PX4 does not send it at the onboard link's full rate.)"""
 
     async def _set_rates(self) -> None:
         """Ask PX4 for the telemetry rates above (SET_MESSAGE_INTERVAL through MAVSDK); best
@@ -369,7 +381,6 @@ class Vehicle:
             ("position", tel.subscribe_position, self._on_position),
             ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_pos_vel_ned),
             ("attitude_quaternion", tel.subscribe_attitude_quaternion, self._on_quaternion),
-            ("attitude_euler", tel.subscribe_attitude_euler, self._on_euler),
             ("home", tel.subscribe_home, self._on_home),
             ("battery", tel.subscribe_battery, self._on_battery),
             ("gps_info", tel.subscribe_gps_info, self._on_gps),
@@ -384,17 +395,38 @@ class Vehicle:
     ) -> None:
         while not self._closed:
             try:
+                wakes = name in _WAKING_STREAMS
                 async for item in subscribe():
                     try:
                         handler(item)
                     except Exception:
                         log.exception("vehicle: handling %s update failed", name)
+                    if wakes and self._update_waiters:
+                        waiters, self._update_waiters = self._update_waiters, []
+                        for fut in waiters:
+                            _resolve_once(fut, True)
                 await asyncio.sleep(0.5)  # the stream ended (it should not): subscribe again
             except asyncio.CancelledError:
                 raise
             except Exception:
                 log.exception("vehicle: stream %s failed; resubscribing", name)
                 await asyncio.sleep(0.5)
+
+    async def wait_update(self, timeout_s: float) -> bool:
+        """Wait until the next position, velocity, armed, in-air or landed-state message, or
+        ``timeout_s`` wall seconds; True when one came. For code that waits on a condition of the
+        vehicle state: it re-checks when the state changed, not on a timer of its own (under
+        ``--time-scale`` a wall-clock poll would see the simulated vehicle late)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[bool] = loop.create_future()
+        self._update_waiters.append(fut)
+        timer = loop.call_later(max(0.0, timeout_s), _resolve_once, fut, False)
+        try:
+            return await fut
+        finally:
+            timer.cancel()
+            with contextlib.suppress(ValueError):
+                self._update_waiters.remove(fut)
 
     def _on_connected(self, connected: bool) -> None:
         was = self._s.get("connected", False)
@@ -474,12 +506,12 @@ class Vehicle:
             self._pos_wall = time.monotonic()
 
     def _on_quaternion(self, q: Any) -> None:
-        if all(math.isfinite(x) for x in (q.w, q.x, q.y, q.z)):
-            self._s["attitude_q"] = (q.w, q.x, q.y, q.z)
-
-    def _on_euler(self, e: Any) -> None:
-        if math.isfinite(e.yaw_deg):
-            self._s["yaw_rad"] = math.radians(e.yaw_deg)
+        w, x, y, z = q.w, q.x, q.y, q.z
+        if all(math.isfinite(v) for v in (w, x, y, z)):
+            self._s["attitude_q"] = (w, x, y, z)
+            # yaw of PX4's ZYX Euler angles (FRD body in NED), from the same message: one stream
+            # less to call back into the event loop than subscribing to attitude_euler as well
+            self._s["yaw_rad"] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
     def _on_home(self, h: Any) -> None:
         if math.isfinite(h.latitude_deg) and math.isfinite(h.longitude_deg) and math.isfinite(h.absolute_altitude_m):

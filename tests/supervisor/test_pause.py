@@ -1,0 +1,48 @@
+"""Pause during a timed wait, in-process with the real Supervisor and Executor (no hardware:
+the supervisor is not set up, only its pause machinery is used)."""
+
+from __future__ import annotations
+
+import asyncio
+
+from supervisor_helpers import SHORT
+
+from tiltx_mission.messages import CommandKind, OperatorCommand
+from tiltx_mission.mission.plan import load_mission
+from tiltx_mission.supervisor.executor import Executor
+from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
+
+
+def _supervisor() -> Supervisor:
+    opts = RunOptions(time_scale=1.0, link=False, progress=False, auto_confirm=True)
+    return Supervisor(load_mission(SHORT), opts)
+
+
+async def test_a_dwell_does_not_count_the_time_paused() -> None:
+    sup = _supervisor()
+    clock = sup.clock
+    dwell_s = 0.6
+    t0 = clock.now()
+    task = asyncio.create_task(Executor(sup).pausable_sleep(dwell_s))
+    await asyncio.sleep(0.2)
+    assert (await sup.handle_command(OperatorCommand(command=CommandKind.pause))).accepted
+    t_pause = clock.now()
+    await asyncio.sleep(0.5)  # longer than what was left of the dwell
+    assert not task.done(), "the dwell ran on while paused"
+    t_resume = clock.now()
+    assert (await sup.handle_command(OperatorCommand(command=CommandKind.resume))).accepted
+    await asyncio.wait_for(task, 2.0)
+    counted = (clock.now() - t0) - (t_resume - t_pause)
+    # the dwell is never shortened; the pause stops the count at once (one timer, not a poll)
+    assert dwell_s - 1e-3 <= counted < dwell_s + 0.1
+
+
+async def test_sleep_unless_paused_returns_at_the_pause() -> None:
+    sup = _supervisor()
+    task = asyncio.create_task(sup.sleep_unless_paused(30.0))
+    await asyncio.sleep(0.05)
+    assert not task.done()
+    await sup.handle_command(OperatorCommand(command=CommandKind.pause))
+    await asyncio.wait_for(task, 1.0)  # cut short, not 30 s
+    await sup.sleep_unless_paused(30.0)  # already paused: returns at once
+    assert not sup._pause_waiters
