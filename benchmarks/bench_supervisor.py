@@ -8,7 +8,9 @@
    sim-vehicle`, `tiltx-mission servo emulate`) and the supervisor connects to them as to real
    hardware; the figure is this process's CPU time (MAVSDK's core threads and the servo bus
    thread included) over the mission time.
-3. wall_inspection with --time-scale 10: mission seconds per wall second (target ≥ 10).
+3. wall_inspection with --time-scale 10 against the same mission at scale 1: wall time from the
+   first step to the end, and of the whole command (target ≥ 10). The median of three scale-10
+   runs (the hold steps wait for a random turbulence to settle).
 
     .venv/bin/python benchmarks/bench_supervisor.py [--quick]
 """
@@ -156,29 +158,33 @@ def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str, float, list[t
     return wall, sup.clock.now(), code.name.lower(), exec_wall, steps
 
 
-def bench_time_scale() -> None:
+def bench_time_scale(quick: bool) -> None:
     print("3. wall_inspection: wall time at --time-scale 1 over wall time at --time-scale 10 (target >= 10)")
+    runs10 = 1 if quick else 3  # the hold steps wait for a random turbulence to settle: take the median
     with tempfile.TemporaryDirectory() as d:
         w1, _m1, c1, e1, s1 = _wall_run(1.0, Path(d))
-        w10, _m10, c10, e10, s10 = _wall_run(10.0, Path(d))
-    print(f"   scale 1: {w1:.1f} s wall ({c1}); scale 10: {w10:.1f} s wall ({c10})")
+        tens = sorted((_wall_run(10.0, Path(d)) for _ in range(runs10)), key=lambda r: r[3])
+    w10, _m10, c10, e10, s10 = tens[len(tens) // 2]
+    print(f"   scale 1: {w1:.1f} s wall ({c1}); scale 10: {w10:.1f} s wall ({c10}; median of {runs10})")
     print(f"   whole command: speed-up {w1 / w10:.1f}x = {w1 / w10 / 10:.2f} of the target (setup included)")
     print(
         f"   mission, first step to the end: {e1:.1f} s -> {e10:.1f} s wall = {e1 / e10:.1f}x ({e1 / e10 / 10:.2f} of it)"
     )
+    if runs10 > 1:
+        print("   mission speed-ups of each scale-10 run: " + ", ".join(f"{e1 / r[3]:.2f}x" for r in tens))
     slow = sorted(((b - a, n, a, b) for (n, a), (_, b) in zip(s1, s10, strict=True)), reverse=True)[:4]
     print("   steps longer in mission time at scale 10: " + ", ".join(f"{n} {a:.1f}->{b:.1f} s" for _, n, a, b in slow))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="one reaction run only")
+    ap.add_argument("--quick", action="store_true", help="one reaction run and one scale-10 run only")
     args = ap.parse_args()
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     print(f"cores: {os.cpu_count()}  python {sys.version.split()[0]}")
     bench_reaction(args.quick)
     bench_cpu(args.quick)
-    bench_time_scale()
+    bench_time_scale(args.quick)
 
 
 if __name__ == "__main__":

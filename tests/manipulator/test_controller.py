@@ -141,12 +141,16 @@ async def test_emergency_retract_preempts_and_reaches_stow(rig) -> None:
 
 async def test_servo_overload_stops_the_move_and_holds(rig) -> None:
     ctl = rig.ctl
+    faults: list[tuple[str, str, MoveStatus]] = []
+    ctl.on_fault = lambda kind, reason: faults.append((kind, reason, ctl.status))
     task = asyncio.create_task(ctl.tilt(math.radians(60)))
     await wait_for(lambda: ctl.commanded.tilt_rad > math.radians(10))
     rig.emulator.inject(4, "overload")
     with pytest.raises(ManipulatorFault, match="overload"):
         await asyncio.wait_for(task, TIMEOUT)
     assert ctl.status == MoveStatus.fault
+    # told once, already in the fault state (the supervisor runs its rules on it at once)
+    assert [(k, st) for k, _, st in faults] == [("hardware", MoveStatus.fault)] and "overload" in faults[0][1]
     assert "tilt (id 4)" in ctl.fault
     n = len(rig.rec.records)
     await ctl.wait_ticks(5)
@@ -539,3 +543,28 @@ async def test_each_tick_is_one_bus_job_stamped_with_its_write_time(rig, monkeyp
     # the stamp is the bus's own record of the write, on the controller's clock
     assert bus.last_goal_write_s is not None
     assert abs(ctl.clock.at_monotonic(bus.last_goal_write_s) - ctl.last_goal_time) < 1e-9
+
+
+async def test_a_move_ends_on_time_not_at_the_next_period() -> None:
+    # Coarse ticks (period 0.2 s of the clock): the loop ticks at the end of each segment's
+    # trajectory, so the last goal goes out on time and the move ends then, not up to a period late.
+    from manip_rig import make_rig
+
+    rig = await make_rig(rate_hz=20.0, time_scale=4.0)
+    ctl = rig.ctl
+    ends: set[float] = set()
+    ctl.add_listener(
+        lambda _r: ctl._move is not None and ctl._move.current.traj and ends.add(ctl._move.current.traj.t_end)
+    )
+    try:
+        start = len(rig.rec.records)
+        await ctl.tilt(math.radians(30))
+        recs = [r for r in rig.rec.records[start:] if r.move == "tilt"]
+        assert len(ends) == 1 and ctl.period_s == pytest.approx(0.2)
+        t_end = ends.pop()
+        last = recs[-1]
+        assert last.commanded[0] == pytest.approx(math.radians(30))
+        assert t_end <= last.move_t_s < t_end + 0.05  # a period would be 0.2
+        assert recs[-2].move_t_s < t_end  # the tick before was still on the way
+    finally:
+        await ctl.close()

@@ -1,9 +1,10 @@
-"""Pause during a timed wait, in-process with the real Supervisor and Executor (no hardware:
-the supervisor is not set up, only its pause machinery is used)."""
+"""Pause during a timed wait and the safety loop's wake-up, in-process with the real Supervisor
+and Executor (no hardware: the supervisor is not set up, only its timing machinery is used)."""
 
 from __future__ import annotations
 
 import asyncio
+import threading
 
 from supervisor_helpers import SHORT
 
@@ -46,3 +47,15 @@ async def test_sleep_unless_paused_returns_at_the_pause() -> None:
     await asyncio.wait_for(task, 1.0)  # cut short, not 30 s
     await sup.sleep_unless_paused(30.0)  # already paused: returns at once
     assert not sup._pause_waiters
+
+
+async def test_a_poke_wakes_the_safety_loop_at_once_from_the_loop_or_a_thread() -> None:
+    sup = _supervisor()
+    sup._loop = asyncio.get_running_loop()
+    for poke in (sup.poke_safety, lambda: threading.Thread(target=sup.poke_safety_threadsafe).start()):
+        task = asyncio.create_task(sup._safety_sleep(30.0))
+        await asyncio.sleep(0.05)
+        assert not task.done()
+        poke()
+        await asyncio.wait_for(task, 1.0)  # not 30 s
+    sup.poke_safety()  # nobody sleeping: nothing happens

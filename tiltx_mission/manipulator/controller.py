@@ -333,6 +333,9 @@ class ManipulatorController:
         self._last_written: float | None = None
         self.last_tick_time: float | None = None
         self.overruns = 0
+        self.on_fault: Callable[[str, str], None] | None = None
+        """Called with (kind, reason) when the controller enters a fault (from its tick: keep it
+        short). The supervisor uses it to run its safety rules at once."""
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -582,9 +585,21 @@ class ManipulatorController:
                     self.overruns += 1
                 next_t = now
             if streaming:
+                next_t = min(next_t, self._segment_end_clock(next_t))
                 await self.clock.sleep(next_t - now)
             elif await self._idle_wait(max(0.0, next_t - now)):
                 next_t = self.clock.now()  # a move started: its first tick now
+
+    def _segment_end_clock(self, default: float) -> float:
+        """When the running segment's trajectory ends, on the clock (``default`` if unknown or
+        past): the loop ticks then, so a move ends — and the next segment starts — on time
+        instead of up to one period late (under --time-scale 10 a period is 0.1 s of mission)."""
+        move = self._move
+        traj = move.current.traj if move is not None else None
+        if traj is None or self._last_now is None:
+            return default
+        end = self._last_now + (traj.t_end - self._move_t)  # move time → clock time
+        return end if self._last_now < end else default
 
     async def _idle_wait(self, seconds: float) -> bool:
         """Sleep ``seconds`` of clock time between moves; True when a new move cut it short.
@@ -770,6 +785,11 @@ class ManipulatorController:
         self._status = MoveStatus.fault
         self._fault = reason
         self._fault_kind = kind
+        if self.on_fault is not None:
+            try:
+                self.on_fault(kind, reason)
+            except Exception:
+                log.exception("manipulator on_fault callback failed")
 
     def clear_fault(self) -> None:
         """Leave the fault state (after the cause is gone): the last safe goal stays commanded.

@@ -112,8 +112,10 @@ class RunOptions:
 PUBLISH_PERIOD_S = 0.1  # mission seconds between state records (log + link): 10 Hz ...
 PUBLISH_MIN_WALL_S = 0.02  # ... but not more often than 50 Hz of wall time under --time-scale
 PROGRESS_EVERY = 5  # the mission progress (with its step list) every 5th record, and on each event
-SAFETY_PERIOD_S = 0.04  # wall seconds between safety evaluations (25 Hz; PX4 telemetry arrives at 10-50 Hz,
-# and the controller stops a move on a servo fault by itself, within its tick)
+SAFETY_PERIOD_S = 0.1  # wall seconds between safety evaluations (10 Hz, the rate of the vehicle's
+# position telemetry); a manipulator fault, an operator abort, a vehicle event (link lost, pilot
+# takeover) or a loop stall wakes the monitor at once (Supervisor.poke_safety). The controller
+# stops a move on a servo fault by itself, within its tick.
 
 
 class Supervisor:
@@ -169,6 +171,8 @@ class Supervisor:
         self.log_path: Path | None = None
         self._bg: set[asyncio.Future[Any]] = set()
         self._thread_decisions: collections.deque[SafetyDecision] = collections.deque()
+        self._safety_wake: asyncio.Future[None] | None = None  # the safety loop's sleep (poke_safety)
+        self._loop: asyncio.AbstractEventLoop | None = None  # the run's loop, for pokes from threads
         self._failsafe_started = asyncio.Event()
         self._publish_count = 0
         self._progress_dirty = True
@@ -180,6 +184,7 @@ class Supervisor:
     # ================================================================== public API
     async def run(self) -> ExitCode:
         """Run the mission to its end; returns how it ended."""
+        self._loop = asyncio.get_running_loop()
         async with contextlib.AsyncExitStack() as stack:
             try:
                 await self._setup(stack)
@@ -250,6 +255,7 @@ class Supervisor:
                 ok, reason = False, "already ending"
             else:
                 self.abort_requested = True
+                self.poke_safety()
                 self.abort_operator = cmd.operator
         elif kind == CommandKind.pause:
             if self.failsafe_active or self.outcome is not None:
@@ -518,6 +524,7 @@ class Supervisor:
             bus = DynamixelBus(o.servo_port, prof.servos)
             self._print(f"servos: {o.servo_port}")
         self.controller = ManipulatorController(bus, ArmModel(prof), prof, clock=self.clock, rate_hz=o.rate_hz)
+        self.controller.on_fault = lambda _kind, _reason: self.poke_safety()
         await self.controller.configure()
         stack.push_async_callback(self._shutdown_controller)
         await self.controller.activate()
@@ -690,7 +697,30 @@ class Supervisor:
             if self.failsafe_active and self._failsafe_done():
                 self._finished.set()
                 return
-            await asyncio.sleep(SAFETY_PERIOD_S)
+            await self._safety_sleep(SAFETY_PERIOD_S)
+
+    async def _safety_sleep(self, wall_s: float) -> None:
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._safety_wake = fut
+        timer = loop.call_later(wall_s, _resolve_none, fut)
+        try:
+            await fut
+        finally:
+            timer.cancel()
+            self._safety_wake = None
+
+    def poke_safety(self) -> None:
+        """Evaluate the safety rules now rather than at the next period (from the loop's thread;
+        other threads: :meth:`poke_safety_threadsafe`)."""
+        if self._safety_wake is not None:
+            _resolve_none(self._safety_wake)
+
+    def poke_safety_threadsafe(self) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self.poke_safety)
 
     async def _own_failsafe(self, rule: str, reason: str, outcome: ExitCode) -> None:
         """A failsafe the supervisor decides itself (a failed step, a dead task): retract, hold."""
@@ -746,6 +776,7 @@ class Supervisor:
                 self._vehicle_event(queue.get_nowait())
 
     def _vehicle_event(self, ev: Any) -> None:
+        self.poke_safety()  # link lost, a mode change nobody here commanded, ...
         ev = ev.model_copy(update={"t_s": self.clock.now()})
         self.events.append(ev)
         self.log.write("/mission/events", ev, t_s=ev.t_s)
@@ -798,6 +829,7 @@ class Supervisor:
         if self.log is not None:
             self.log.write("/safety/decisions", d, t_s=d.t_s)
         self._thread_decisions.append(d)
+        self.poke_safety_threadsafe()  # carried out as soon as the loop runs again
 
     # ================================================================== failsafe
     async def _failsafe(self, decision: SafetyDecision, outcome: ExitCode) -> None:
