@@ -125,7 +125,7 @@ async def loop_bench(profile: HardwareProfile, rate_hz: float, seconds: float) -
     print(f"   CPU per tick, whole process (incl. bus thread + emulator): {(p1 - p0) / max(ticks, 1) * 1e3:.3f} ms")
     if limit:
         print(
-            f"   bus limit for these settings (goal sync write + sync read of the 25-byte state block, 5 servos): {limit:.0f} Hz → target is {rate_hz / limit:.2f} of it"
+            f"   bus limit for these settings (goal sync write + sync read of the {control_table.STATE_BLOCK_SIZE}-byte state block, 5 servos): {limit:.0f} Hz → target is {rate_hz / limit:.2f} of it"
         )
 
 

@@ -547,24 +547,56 @@ async def test_each_tick_is_one_bus_job_stamped_with_its_write_time(rig, monkeyp
 
 async def test_a_move_ends_on_time_not_at_the_next_period() -> None:
     # Coarse ticks (period 0.2 s of the clock): the loop ticks at the end of each segment's
-    # trajectory, so the last goal goes out on time and the move ends then, not up to a period late.
+    # trajectory, so the last goal goes out on time and the move ends then, not up to a period
+    # late. Three moves: each one ends within a fifth of a period of its trajectory's end.
     from manip_rig import make_rig
 
     rig = await make_rig(rate_hz=20.0, time_scale=4.0)
     ctl = rig.ctl
-    ends: set[float] = set()
-    ctl.add_listener(
-        lambda _r: ctl._move is not None and ctl._move.current.traj and ends.add(ctl._move.current.traj.t_end)
-    )
+    ends: list[float] = []
+
+    def note_end(_r) -> None:  # type: ignore[no-untyped-def]
+        traj = ctl._move.current.traj if ctl._move is not None else None
+        if traj is not None and (not ends or ends[-1] != traj.t_end):
+            ends.append(traj.t_end)
+
+    ctl.add_listener(note_end)
     try:
-        start = len(rig.rec.records)
-        await ctl.tilt(math.radians(30))
-        recs = [r for r in rig.rec.records[start:] if r.move == "tilt"]
-        assert len(ends) == 1 and ctl.period_s == pytest.approx(0.2)
-        t_end = ends.pop()
-        last = recs[-1]
-        assert last.commanded[0] == pytest.approx(math.radians(30))
-        assert t_end <= last.move_t_s < t_end + 0.05  # a period would be 0.2
-        assert recs[-2].move_t_s < t_end  # the tick before was still on the way
+        assert ctl.period_s == pytest.approx(0.2)
+        for deg in (30, 10, 25):
+            start, n_ends = len(rig.rec.records), len(ends)
+            await ctl.tilt(math.radians(deg))
+            recs = [r for r in rig.rec.records[start:] if r.move == "tilt"]
+            assert len(ends) == n_ends + 1
+            t_end, last = ends[-1], recs[-1]
+            assert last.commanded[0] == pytest.approx(math.radians(deg))
+            assert t_end <= last.move_t_s < t_end + 0.02  # a period would be 0.2
+            assert recs[-2].move_t_s < t_end  # the tick before was still on the way
+    finally:
+        await ctl.close()
+
+
+async def test_an_emergency_retract_goes_out_at_once_not_at_the_next_period() -> None:
+    # Called right after a tick (the worst moment for a loop that just sleeps a period): its first
+    # goal must still reach the bus within a fraction of a period.
+    from manip_rig import make_rig
+
+    rig = await make_rig(rate_hz=40.0, time_scale=4.0)  # a period is 25 ms of wall time
+    ctl = rig.ctl
+    called: list[float] = []
+    retract: list[asyncio.Task[object]] = []
+
+    def after_tick(rec) -> None:  # type: ignore[no-untyped-def]
+        if rec.move == "tilt" and rec.commanded[0] > math.radians(5) and not called:
+            called.append(ctl.clock.now())
+            retract.append(asyncio.get_running_loop().create_task(ctl.emergency_retract()))
+
+    ctl.add_listener(after_tick)
+    try:
+        with pytest.raises(MoveCancelled):
+            await ctl.tilt(math.radians(40))
+        await asyncio.wait_for(retract[0], TIMEOUT)
+        first = next(r for r in rig.rec.records if r.move == "emergency_retract")
+        assert first.t_s - called[0] < 0.25 * ctl.period_s
     finally:
         await ctl.close()

@@ -11,7 +11,8 @@ the moves then keep their mission-time duration and run X times faster (the emul
 move X times faster too); the tracking limit is widened by X/2 there, because a wall-clock
 hiccup costs X times more mission time. On hardware X = 1 and nothing changes. Between moves the
 loop ticks at ``idle_rate_hz`` (25 Hz: it still feeds the bus watchdog and watches the servos),
-and a new move wakes it at once. Each tick, in this order:
+and a new move wakes it at once — so does an ``emergency_retract`` preempting a move, whose first
+goal goes out at once instead of at the next period. Each tick, in this order:
 
 1. sample the active move's trajectory at the trajectory time → the commanded configuration
    ``(tilt, extension, κ, φ)``. The trajectory time is the clock's time, except that one tick
@@ -29,7 +30,8 @@ and a new move wakes it at once. Each tick, in this order:
    configuration (``motors_to_config``), the tip pose (FK of the measured angles, when a state is
    asked for) and the tracking error per motor: the goal of the *previous* tick minus the angle
    read back (the goal written a moment ago cannot have been reached within the
-   same transaction; the previous one had a whole period);
+   same transaction; the previous one had a whole period — after a tick that came early, the
+   goal before it: ``_tracking_reference``);
 6. faults: a servo hardware error or alert bit, a missing servo, a bus error that persists for
    ``bus_error_ticks`` ticks in a row, or a tracking error above ``limits.tracking_error_deg``
    stops the move, holds the last safe goal (it keeps being written, which also keeps the servos'
@@ -50,6 +52,7 @@ and ends the move with :class:`MoveCancelled`.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import math
@@ -265,7 +268,8 @@ class ManipulatorController:
         self.idle_period_s = scale / idle
         """Between moves the loop ticks at ``idle_rate_hz`` (default 25 Hz: it still feeds the servos'
         bus watchdog and watches them); a move wakes it at once and streams at ``rate_hz``."""
-        self._wake_fut: asyncio.Future[bool] | None = None  # the idle wait a new move cuts short
+        self._wake_fut: asyncio.Future[bool] | None = None  # the wait for the next tick (a new move cuts it short)
+        self._wake_pending = False  # a new move came while a tick ran
         self._state_cache: tuple[tuple[Any, ...], ManipulatorState] | None = None
         self._meas_cache: tuple[bytes, ArmConfig, tuple[float, float, float], tuple[float, ...]] | None = None
         self.bus_error_ticks = int(bus_error_ticks)
@@ -331,6 +335,8 @@ class ManipulatorController:
         self.last_goal_time: float | None = None
         """Clock time at which the last goals went out on the bus (when the bus and clock tell)."""
         self._last_written: float | None = None
+        self._goal_history: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=4)
+        """(clock time written, motor goals) of the last ticks, for the tracking reference."""
         self.last_tick_time: float | None = None
         self.overruns = 0
         self.on_fault: Callable[[str, str], None] | None = None
@@ -356,6 +362,7 @@ class ManipulatorController:
         cmd = self._motors_to_config(meas)
         self._cmd = cmd
         self._cmd_motors = self._config_to_motors(cmd)
+        self._goal_history.clear()
         self._goals = self._to_bus(self._cmd_motors)
         # five motors, four configuration variables: the present angles must be (close to) a
         # configuration, or the first goal would pull the tendons — the zero offsets are wrong
@@ -586,9 +593,8 @@ class ManipulatorController:
                 next_t = now
             if streaming:
                 next_t = min(next_t, self._segment_end_clock(next_t))
-                await self.clock.sleep(next_t - now)
-            elif await self._idle_wait(max(0.0, next_t - now)):
-                next_t = self.clock.now()  # a move started: its first tick now
+            if await self._tick_wait(max(0.0, next_t - now)):
+                next_t = self.clock.now()  # a move started or preempted: its first tick now
 
     def _segment_end_clock(self, default: float) -> float:
         """When the running segment's trajectory ends, on the clock (``default`` if unknown or
@@ -601,10 +607,13 @@ class ManipulatorController:
         end = self._last_now + (traj.t_end - self._move_t)  # move time → clock time
         return end if self._last_now < end else default
 
-    async def _idle_wait(self, seconds: float) -> bool:
-        """Sleep ``seconds`` of clock time between moves; True when a new move cut it short.
-        (A future and one timer: the cheapest wait asyncio has, at 25 Hz for the whole run.)"""
-        if self._move is not None:
+    async def _tick_wait(self, seconds: float) -> bool:
+        """Sleep ``seconds`` of clock time until the next tick; True when a new move cut it short
+        (a move started between moves, or ``emergency_retract`` preempting one: its first goal
+        then goes out at once instead of at the next period). A future and one timer: the
+        cheapest wait asyncio has."""
+        if self._wake_pending:  # the move came while the last tick ran
+            self._wake_pending = False
             return True
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[bool] = loop.create_future()
@@ -619,6 +628,8 @@ class ManipulatorController:
     def _wake_idle(self) -> None:
         if self._wake_fut is not None:
             _resolve_once(self._wake_fut, True)
+        else:
+            self._wake_pending = True
 
     def _advance_move_time(self, now: float) -> float:
         """The trajectory time base: clock time, except that one tick never advances it by more
@@ -643,7 +654,6 @@ class ManipulatorController:
         move = self._move
         finished: BaseException | None = None
         finished_ok = False
-        prev_motors = self._cmd_motors  # the goal the servos have had one period to reach
         sampled_move = move.name if move is not None else None  # the move these goals come from
         if move is not None and self._status != MoveStatus.fault:
             try:
@@ -667,6 +677,7 @@ class ManipulatorController:
         assert self._goals is not None and self._cmd_motors is not None
         goals = self._goals
         t_written = now
+        readings: dict[int, ServoReading] | None = None
         try:  # one bus job: the sync write of the goals, then the state read
             readings = await self.bus.write_and_read(dict(zip(self.ids, goals.tolist(), strict=True)))
         except ServoMissing as e:
@@ -677,15 +688,20 @@ class ManipulatorController:
             self._set_fault("hardware", self._hw_reason(e.id, e.bits))
         except BusError as e:
             self._bus_error(e)
-        else:
+        written = self.bus.last_goal_write_s
+        went_out = readings is not None or (written is not None and written != self._last_written)
+        at_monotonic = getattr(self.clock, "at_monotonic", None)
+        if written is not None and at_monotonic is not None and written != self._last_written:
+            self._last_written = written
+            t_written = self.last_goal_time = float(at_monotonic(written))
+        if readings is not None:
             self._bus_errors = 0
             self._readings = readings
             for i in self.ids:
                 self._online[i] = i in readings
             if self._check_readings(readings):
                 self._meas_motors = self._axis_motors(readings)
-                ref = prev_motors if prev_motors is not None else self._cmd_motors
-                self._tracking = ref - self._meas_motors
+                self._tracking = self._tracking_reference(t_written) - self._meas_motors
                 worst = int(np.argmax(np.abs(self._tracking)))
                 err = float(abs(self._tracking[worst]))
                 if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
@@ -694,11 +710,8 @@ class ManipulatorController:
                         f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
                         f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
                     )
-        written = self.bus.last_goal_write_s
-        at_monotonic = getattr(self.clock, "at_monotonic", None)
-        if written is not None and at_monotonic is not None and written != self._last_written:
-            self._last_written = written
-            t_written = self.last_goal_time = float(at_monotonic(written))
+        if went_out:
+            self._goal_history.append((t_written, self._cmd_motors))
         # end of move bookkeeping
         move = self._move
         if move is not None:
@@ -737,6 +750,18 @@ class ManipulatorController:
                 else:
                     keep.append((target, fut))
             self._tick_waiters = keep
+
+    def _tracking_reference(self, t_read: float) -> np.ndarray:
+        """The goal the servos have had a period to reach by ``t_read``: the newest goal written at
+        least 3/4 of a period before (normally the previous tick's; after a tick that came early —
+        a segment's end, a preempting retract — the one before it), else the oldest one kept."""
+        assert self._cmd_motors is not None
+        if not self._goal_history:
+            return self._cmd_motors
+        for t, motors in reversed(self._goal_history):
+            if t_read - t >= 0.75 * self.period_s:
+                return motors
+        return self._goal_history[0][1]
 
     def _roles(self, ids: Iterable[int]) -> str:
         names = []
@@ -1167,6 +1192,7 @@ class ManipulatorController:
                 # the arm is where it was read, not where it was told to be: retract from there
                 self._cmd = self._motors_to_config(self._meas_motors)
                 self._cmd_motors = self._config_to_motors(self._cmd)
+                self._goal_history.clear()  # the held goals were never reached: not a reference
                 self._goals = self._to_bus(self._cmd_motors)
                 self._tracking = None
             self._status = MoveStatus.idle
