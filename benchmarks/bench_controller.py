@@ -135,11 +135,11 @@ async def one_reaction(
     if case == "tilt move":
         await ctl.extend(0.03)
         task = asyncio.create_task(ctl.tilt(math.radians(60)))
-        delay = 0.5 + 0.05 * k
+        delay = 0.5 + 0.0537 * k  # not a multiple of the period: the calls land at other phases
     else:
         await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
         task = asyncio.create_task(ctl.insert(0.04))
-        delay = 0.8 + 0.05 * k
+        delay = 0.8 + 0.0537 * k
     await asyncio.sleep(delay)
     t_call = ctl.clock.now()
     retract = asyncio.create_task(ctl.emergency_retract())
