@@ -3,6 +3,7 @@
 * :class:`ScaledClock` — simulated time running ``scale`` times faster than the wall clock
   (``--time-scale``; 1.0 on real hardware). ``now()`` is seconds since the clock's start.
 * :class:`FakeClock` — advanced by hand, for tests of pure logic (safety rules, hold checks).
+* :class:`Wakeup` — a wall-clock sleep that other code can cut short (one future and one timer).
 
 Safety logic never reads a clock itself: callers pass ``now`` in.
 """
@@ -64,3 +65,41 @@ class FakeClock:
     async def sleep(self, seconds: float) -> None:
         self.t += max(0.0, seconds)
         await asyncio.sleep(0)
+
+
+class Wakeup:
+    """A wall-clock sleep that other code can cut short: ``await w.sleep(s)`` returns True when
+    :meth:`wake` was called meanwhile, False after ``s`` seconds. One future and one timer per
+    sleep (the cheapest wait asyncio has); any number of sleepers. With ``latch=True`` a wake
+    while nobody sleeps is kept for the next sleep, which then returns True at once."""
+
+    def __init__(self, latch: bool = False) -> None:
+        self.latch = latch
+        self.pending = False
+        self.sleepers: set[asyncio.Future[bool]] = set()
+
+    async def sleep(self, wall_s: float) -> bool:
+        if self.pending:
+            self.pending = False
+            return True
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[bool] = loop.create_future()
+        timer = loop.call_later(max(0.0, wall_s), _resolve_once, fut, False)
+        self.sleepers.add(fut)
+        try:
+            return await fut
+        finally:
+            timer.cancel()
+            self.sleepers.discard(fut)
+
+    def wake(self) -> None:
+        if not self.sleepers:
+            self.pending = self.latch
+            return
+        for fut in self.sleepers:
+            _resolve_once(fut, True)
+
+
+def _resolve_once(fut: asyncio.Future[bool], value: bool) -> None:
+    if not fut.done():
+        fut.set_result(value)

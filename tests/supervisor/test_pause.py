@@ -46,14 +46,14 @@ async def test_sleep_unless_paused_returns_at_the_pause() -> None:
     await sup.handle_command(OperatorCommand(command=CommandKind.pause))
     await asyncio.wait_for(task, 1.0)  # cut short, not 30 s
     await sup.sleep_unless_paused(30.0)  # already paused: returns at once
-    assert not sup._pause_waiters
+    assert not sup._pause_wake.sleepers
 
 
 async def test_a_poke_wakes_the_safety_loop_at_once_from_the_loop_or_a_thread() -> None:
     sup = _supervisor()
     sup._loop = asyncio.get_running_loop()
     for poke in (sup.poke_safety, lambda: threading.Thread(target=sup.poke_safety_threadsafe).start()):
-        task = asyncio.create_task(sup._safety_sleep(30.0))
+        task = asyncio.create_task(sup._safety_wake.sleep(30.0))
         await asyncio.sleep(0.05)
         assert not task.done()
         poke()

@@ -273,4 +273,4 @@ async def test_wait_update_wakes_on_telemetry_and_times_out_without_it(rig: Rig)
     else:
         raise AssertionError("wait_update kept waking with the link down")
     assert 0.25 <= loop.time() - t1 < 1.0
-    assert not v._update_waiters  # a timed-out waiter is gone
+    assert not v._update.sleepers  # a timed-out waiter is gone

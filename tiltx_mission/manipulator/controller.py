@@ -62,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-from tiltx_mission.clock import Clock, ScaledClock
+from tiltx_mission.clock import Clock, ScaledClock, Wakeup
 from tiltx_mission.errors import HardwareError, LimitError, TiltxError, UserError
 from tiltx_mission.manipulator.trajectory import (
     EXT,
@@ -215,11 +215,6 @@ def _quat_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
     return (w / n, x / n, y / n, z / n)
 
 
-def _resolve_once(fut: asyncio.Future[bool], value: bool) -> None:
-    if not fut.done():
-        fut.set_result(value)
-
-
 def _cfg(c: ArmConfig | Sequence[float] | np.ndarray) -> np.ndarray:
     if isinstance(c, ArmConfig):
         return np.array([c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad], dtype=float)
@@ -268,8 +263,8 @@ class ManipulatorController:
         self.idle_period_s = scale / idle
         """Between moves the loop ticks at ``idle_rate_hz`` (default 25 Hz: it still feeds the servos'
         bus watchdog and watches them); a move wakes it at once and streams at ``rate_hz``."""
-        self._wake_fut: asyncio.Future[bool] | None = None  # the wait for the next tick (a new move cuts it short)
-        self._wake_pending = False  # a new move came while a tick ran
+        self._wake = Wakeup(latch=True)  # the wait for the next tick; a new move cuts it short (or, if
+        # it comes while a tick runs, the next wait)
         self._state_cache: tuple[tuple[Any, ...], ManipulatorState] | None = None
         self._meas_cache: tuple[bytes, ArmConfig, tuple[float, float, float], tuple[float, ...]] | None = None
         self.bus_error_ticks = int(bus_error_ticks)
@@ -610,26 +605,8 @@ class ManipulatorController:
     async def _tick_wait(self, seconds: float) -> bool:
         """Sleep ``seconds`` of clock time until the next tick; True when a new move cut it short
         (a move started between moves, or ``emergency_retract`` preempting one: its first goal
-        then goes out at once instead of at the next period). A future and one timer: the
-        cheapest wait asyncio has."""
-        if self._wake_pending:  # the move came while the last tick ran
-            self._wake_pending = False
-            return True
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future[bool] = loop.create_future()
-        self._wake_fut = fut
-        timer = loop.call_later(seconds / float(getattr(self.clock, "scale", 1.0)), _resolve_once, fut, False)
-        try:
-            return await fut
-        finally:
-            timer.cancel()
-            self._wake_fut = None
-
-    def _wake_idle(self) -> None:
-        if self._wake_fut is not None:
-            _resolve_once(self._wake_fut, True)
-        else:
-            self._wake_pending = True
+        then goes out at once instead of at the next period)."""
+        return await self._wake.sleep(seconds / float(getattr(self.clock, "scale", 1.0)))
 
     def _advance_move_time(self, now: float) -> float:
         """The trajectory time base: clock time, except that one tick never advances it by more
@@ -982,7 +959,7 @@ class ManipulatorController:
         fut: asyncio.Future[ArmConfig] = asyncio.get_running_loop().create_future()
         move = _Move(name=name, segments=segments, future=fut, on_complete=on_complete)
         self._move = move
-        self._wake_idle()
+        self._wake.wake()
         self._move_progress = 0.0
         self._status = MoveStatus.moving
         return await fut
@@ -1227,7 +1204,7 @@ class ManipulatorController:
         if old is not None:
             self._end_move(old, MoveCancelled("preempted by emergency_retract"))
         self._move = move
-        self._wake_idle()
+        self._wake.wake()
         self._move_progress = 0.0
         self._status = MoveStatus.moving
         return await fut

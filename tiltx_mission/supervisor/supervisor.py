@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from tiltx_mission.clock import ScaledClock
+from tiltx_mission.clock import ScaledClock, Wakeup
 from tiltx_mission.errors import UserError
 from tiltx_mission.messages import (
     CommandKind,
@@ -137,7 +137,7 @@ class Supervisor:
         self.paused = False
         self._resume = asyncio.Event()
         self._resume.set()
-        self._pause_waiters: set[asyncio.Future[None]] = set()  # sleeps a pause cuts short
+        self._pause_wake = Wakeup()  # sleeps a pause cuts short
         self._confirm = asyncio.Event()
         self._finished = asyncio.Event()
         self.abort_requested = False
@@ -171,7 +171,7 @@ class Supervisor:
         self.log_path: Path | None = None
         self._bg: set[asyncio.Future[Any]] = set()
         self._thread_decisions: collections.deque[SafetyDecision] = collections.deque()
-        self._safety_wake: asyncio.Future[None] | None = None  # the safety loop's sleep (poke_safety)
+        self._safety_wake = Wakeup()  # the safety loop's sleep (poke_safety)
         self._loop: asyncio.AbstractEventLoop | None = None  # the run's loop, for pokes from threads
         self._failsafe_started = asyncio.Event()
         self._publish_count = 0
@@ -351,9 +351,7 @@ class Supervisor:
         self.paused = paused
         if paused:
             self._resume.clear()
-            for fut in self._pause_waiters:
-                if not fut.done():
-                    fut.set_result(None)
+            self._pause_wake.wake()
         else:
             self._resume.set()
 
@@ -365,15 +363,7 @@ class Supervisor:
         timer: a long dwell costs one wake-up, not one per slice)."""
         if self.paused or seconds <= 0:
             return
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future[None] = loop.create_future()
-        timer = loop.call_later(seconds / self.clock.scale, _resolve_none, fut)
-        self._pause_waiters.add(fut)
-        try:
-            await fut
-        finally:
-            timer.cancel()
-            self._pause_waiters.discard(fut)
+        await self._pause_wake.sleep(seconds / self.clock.scale)
 
     async def wait_confirm(self, step: PlanStep, prompt: str) -> None:
         self._confirm.clear()
@@ -697,24 +687,12 @@ class Supervisor:
             if self.failsafe_active and self._failsafe_done():
                 self._finished.set()
                 return
-            await self._safety_sleep(SAFETY_PERIOD_S)
-
-    async def _safety_sleep(self, wall_s: float) -> None:
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future[None] = loop.create_future()
-        self._safety_wake = fut
-        timer = loop.call_later(wall_s, _resolve_none, fut)
-        try:
-            await fut
-        finally:
-            timer.cancel()
-            self._safety_wake = None
+            await self._safety_wake.sleep(SAFETY_PERIOD_S)
 
     def poke_safety(self) -> None:
         """Evaluate the safety rules now rather than at the next period (from the loop's thread;
         other threads: :meth:`poke_safety_threadsafe`)."""
-        if self._safety_wake is not None:
-            _resolve_none(self._safety_wake)
+        self._safety_wake.wake()
 
     def poke_safety_threadsafe(self) -> None:
         loop = self._loop
@@ -1131,8 +1109,3 @@ class _LoggedVehicle:
 
 def _fmt(a: Any) -> str:
     return f"{a:.2f}" if isinstance(a, float) and math.isfinite(a) else str(a)
-
-
-def _resolve_none(fut: asyncio.Future[None]) -> None:
-    if not fut.done():
-        fut.set_result(None)

@@ -61,7 +61,7 @@ from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from tiltx_mission.clock import Clock, ScaledClock
+from tiltx_mission.clock import Clock, ScaledClock, Wakeup
 from tiltx_mission.errors import UserError
 from tiltx_mission.messages import Event, EventLevel, FlightMode, VehicleState
 from tiltx_mission.vehicle.errors import (
@@ -77,11 +77,6 @@ log = logging.getLogger(__name__)
 
 _WAKING_STREAMS = frozenset(("position", "position_velocity_ned", "armed", "in_air", "landed_state"))
 """The telemetry streams whose messages wake :meth:`Vehicle.wait_update`."""
-
-
-def _resolve_once(fut: asyncio.Future[bool], value: bool) -> None:
-    if not fut.done():
-        fut.set_result(value)
 
 
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
@@ -148,7 +143,7 @@ class Vehicle:
         self._action: Any = None
         self._direct: Any = None
         self._tasks: list[asyncio.Task[None]] = []
-        self._update_waiters: list[asyncio.Future[bool]] = []  # see wait_update
+        self._update = Wakeup()  # see wait_update
         self._closed = False
         self._expect: _Expect | None = None
         self._s: dict[str, Any] = {}
@@ -401,10 +396,8 @@ class Vehicle:
                         handler(item)
                     except Exception:
                         log.exception("vehicle: handling %s update failed", name)
-                    if wakes and self._update_waiters:
-                        waiters, self._update_waiters = self._update_waiters, []
-                        for fut in waiters:
-                            _resolve_once(fut, True)
+                    if wakes:
+                        self._update.wake()
                 await asyncio.sleep(0.5)  # the stream ended (it should not): subscribe again
             except asyncio.CancelledError:
                 raise
@@ -417,16 +410,7 @@ class Vehicle:
         ``timeout_s`` wall seconds; True when one came. For code that waits on a condition of the
         vehicle state: it re-checks when the state changed, not on a timer of its own (under
         ``--time-scale`` a wall-clock poll would see the simulated vehicle late)."""
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future[bool] = loop.create_future()
-        self._update_waiters.append(fut)
-        timer = loop.call_later(max(0.0, timeout_s), _resolve_once, fut, False)
-        try:
-            return await fut
-        finally:
-            timer.cancel()
-            with contextlib.suppress(ValueError):
-                self._update_waiters.remove(fut)
+        return await self._update.sleep(timeout_s)
 
     def _on_connected(self, connected: bool) -> None:
         was = self._s.get("connected", False)
