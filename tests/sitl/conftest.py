@@ -20,20 +20,14 @@ from typing import Any
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from px4sitl import SKIP_MESSAGE, Px4Sitl, SitlRig, SitlSetupError, find_build, px4_rig, px4_sitl, tail
+from px4sitl import Px4Sitl, SitlRig, px4_rig, px4_sitl, require_build, tail
 
 _STASH: dict[str, Px4Sitl] = {}
 
 
 @pytest.fixture
 def px4_build() -> Path:
-    try:
-        build = find_build()
-    except SitlSetupError as exc:
-        pytest.fail(str(exc), pytrace=False)
-    if build is None:
-        pytest.skip(SKIP_MESSAGE)
-    return build
+    return require_build()
 
 
 @pytest.fixture

@@ -96,6 +96,20 @@ def find_build(env: Mapping[str, str] | None = None) -> Path | None:
     return build
 
 
+def require_build() -> Path:
+    """:func:`find_build` for a test: skipped, saying how to enable it, when ``PX4_SITL_DIR`` is
+    unset; failed (not skipped) when it is set but unusable."""
+    import pytest
+
+    try:
+        build = find_build()
+    except SitlSetupError as exc:
+        pytest.fail(str(exc), pytrace=False)
+    if build is None:
+        pytest.skip(SKIP_MESSAGE)
+    return build
+
+
 def speed_factor(env: Mapping[str, str] | None = None) -> float:
     env = os.environ if env is None else env
     text = env.get(ENV_SPEED, "1").strip() or "1"

@@ -114,15 +114,14 @@ class UdpRelay:
             return self._cut
 
     def cut(self) -> None:
-        with self._lock:
-            self._cut = True
-            if self._restore_timer is not None:
-                self._restore_timer.cancel()
-                self._restore_timer = None
+        self._set_cut(True)
 
     def restore(self) -> None:
+        self._set_cut(False)
+
+    def _set_cut(self, cut: bool) -> None:
         with self._lock:
-            self._cut = False
+            self._cut = cut
             if self._restore_timer is not None:
                 self._restore_timer.cancel()
                 self._restore_timer = None

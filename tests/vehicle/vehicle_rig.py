@@ -13,6 +13,7 @@ share a udpin port).
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import socket
@@ -143,28 +144,24 @@ async def rig(request: pytest.FixtureRequest, tmp_path: Path) -> AsyncIterator[R
     if request.param == "sitl":
         # real PX4 SITL through the harness of tests/sitl (skips with how-to when PX4_SITL_DIR is unset)
         sys.path.insert(0, str(Path(__file__).parents[1] / "sitl"))
-        from px4sitl import SKIP_MESSAGE, SitlSetupError, find_build, px4_rig
+        from px4sitl import px4_rig, require_build
 
-        try:
-            build = find_build()
-        except SitlSetupError as exc:
-            pytest.fail(str(exc), pytrace=False)
-        if build is None:
-            pytest.skip(SKIP_MESSAGE)
-        async with px4_rig(build, tmp_path / "px4") as (vehicle, faults, px4):
+        async with px4_rig(require_build(), tmp_path / "px4") as (vehicle, faults, px4):
             yield Rig("sitl", vehicle, faults, px4.speed)
         return
-    sim, vehicle = await make_sim_rig()
-    try:
-        yield Rig("sim", vehicle, SimFaults(sim), sim.time_scale, sim)
-    finally:
-        await vehicle.close()
-        sim.stop()
+    async with _sim_rig() as r:
+        yield r
 
 
 @pytest.fixture
 async def sim_rig() -> AsyncIterator[Rig]:
     """Sim-only rig, for tests that look behind the link (ground truth, disturbances)."""
+    async with _sim_rig() as r:
+        yield r
+
+
+@contextlib.asynccontextmanager
+async def _sim_rig() -> AsyncIterator[Rig]:
     sim, vehicle = await make_sim_rig()
     try:
         yield Rig("sim", vehicle, SimFaults(sim), sim.time_scale, sim)
