@@ -573,22 +573,19 @@ class DynamixelBus(ServoBus):
             return
         if self._tripped:  # seen in the last state read: re-arm those now, no need to ask
             ids, self._tripped = sorted(self._tripped), set()
-            for i in ids:
-                with contextlib.suppress(BusError):  # a missing servo shows up in the next read
-                    self._write_item(i, "bus_watchdog", 0)
-                    self._write_item(i, "bus_watchdog", self.servos.bus_watchdog_ms // 20)
-            self.stats["watchdog_rearm"] += len(ids)
-            log.warning("bus watchdog had tripped on %s (seen in the state read); re-armed", ids)
+            self._rearm_watchdog(ids, known_tripped=True)
         if time.monotonic() - self._last_tx < 0.5 * wd_s:
             return
         self._rearm_watchdog(list(self.ids))
 
-    def _rearm_watchdog(self, ids: list[int]) -> list[int]:
+    def _rearm_watchdog(self, ids: list[int], known_tripped: bool = False) -> list[int]:
+        """Re-arm those of ``ids`` whose bus watchdog tripped (write 0, then the value): read 98
+        of each first, unless the state read already said so (``known_tripped``)."""
         rearmed = []
         value = self.servos.bus_watchdog_ms // 20
         for i in ids:
             try:
-                if ct.to_signed(self._read_item(i, "bus_watchdog"), 1) < 0:
+                if known_tripped or ct.to_signed(self._read_item(i, "bus_watchdog"), 1) < 0:
                     self._write_item(i, "bus_watchdog", 0)
                     self._write_item(i, "bus_watchdog", value)
                     rearmed.append(i)
