@@ -666,11 +666,13 @@ class ManipulatorController:
         except BusError as e:
             self._bus_error(e)
         written = self.bus.last_goal_write_s
-        went_out = readings is not None or (written is not None and written != self._last_written)
-        at_monotonic = getattr(self.clock, "at_monotonic", None)
-        if written is not None and at_monotonic is not None and written != self._last_written:
+        fresh_write = written is not None and written != self._last_written  # this tick's goals went out
+        if fresh_write:
             self._last_written = written
-            t_written = self.last_goal_time = float(at_monotonic(written))
+            at_monotonic = getattr(self.clock, "at_monotonic", None)
+            if at_monotonic is not None:
+                t_written = self.last_goal_time = float(at_monotonic(written))
+        went_out = readings is not None or fresh_write
         if readings is not None:
             self._bus_errors = 0
             self._readings = readings
