@@ -300,8 +300,8 @@ class Vehicle:
     async def wait_for(
         self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
     ) -> VehicleState:
-        """Wait until ``predicate(state)`` holds; :class:`VehicleTimeout` naming ``what`` if not
-        within ``timeout_s`` (wall clock)."""
+        """Wait until ``predicate(state)`` holds, checked at every state update (at least every
+        ``poll_s``); :class:`VehicleTimeout` naming ``what`` if not within ``timeout_s`` (wall clock)."""
         deadline = time.monotonic() + timeout_s
         while True:
             st = self.state
@@ -311,7 +311,7 @@ class Vehicle:
                 raise VehicleTimeout(
                     f"timed out after {timeout_s:g} s waiting for {what}", command="wait_for", result="TIMEOUT"
                 )
-            await asyncio.sleep(poll_s)
+            await self.wait_update(min(poll_s, max(0.0, deadline - time.monotonic())))
 
     async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
         """Wait until the vehicle can fly the mission: connected, global and local position,
