@@ -668,10 +668,9 @@ async def test_an_emergency_retract_goes_out_at_once_not_at_the_next_period() ->
         await ctl.close()
 
 
-async def test_the_state_built_without_validation_is_a_valid_state(rig) -> None:
-    """``state()`` uses ``model_construct`` (it runs for every published state): what it builds
-    must be exactly what validation gives, and serialise without a warning — while moving, at
-    rest and with a servo offline."""
+async def test_the_state_round_trips_through_validation(rig) -> None:
+    """What ``state()`` builds (for every published state) must be exactly what validation of its
+    dump gives, and serialise without a warning — while moving, at rest and with a servo offline."""
     from tiltx_mission.messages import ManipulatorState
 
     def check() -> None:

@@ -578,18 +578,17 @@ class ManipulatorController:
                 tip = (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]))
                 self._meas_cache = (key, _arm_config(mq), tip, _quat_from_matrix(T[:3, :3]))
             _, meas_cfg, tip_p, tip_q = self._meas_cache
-        # Built with model_construct: every value is ours and already typed (floats, ints, bools,
-        # validated models), and this runs for each published state; a test checks that the result
-        # validates to the same model.
+        # Validated constructors: pydantic-core validates these small models faster than
+        # ``model_construct`` builds them (its Python loop over the fields), and checks them too.
         servos = []
         for k, (role, sid) in enumerate(zip(SERVO_ROLES, self.ids, strict=True)):
             r = self._readings.get(sid)
             goal = None if self._goals is None else float(self._goals[k])
             if r is None or not self._online.get(sid, False):
-                servos.append(ServoState.model_construct(role=role, id=sid, online=False, goal_position_rad=goal))
+                servos.append(ServoState(role=role, id=sid, online=False, goal_position_rad=goal))
             else:
                 servos.append(
-                    ServoState.model_construct(
+                    ServoState(
                         role=role,
                         id=sid,
                         online=True,
@@ -607,7 +606,7 @@ class ManipulatorController:
                         goal_position_rad=goal,
                     )
                 )
-        return ManipulatorState.model_construct(
+        return ManipulatorState(
             t_s=t,
             status=self._status,
             move=self._move.name if self._move is not None else None,
@@ -862,6 +861,20 @@ class ManipulatorController:
             elif tk.stopped_for_end:
                 self._end_move(move, MoveCancelled(move.cancel_reason))
         self._tick_index += 1
+        if self._listeners:  # (the supervisor has none: no record 100 times a second for nobody)
+            self._tell_listeners(tk, t_written, goals)
+        if self._tick_waiters:
+            keep = []
+            for target, fut in self._tick_waiters:
+                if self._tick_index >= target:
+                    if not fut.done():
+                        fut.set_result(None)
+                else:
+                    keep.append((target, fut))
+            self._tick_waiters = keep
+
+    def _tell_listeners(self, tk: _Tick, t_written: float, goals: np.ndarray) -> None:
+        assert self._cmd is not None and self._cmd_motors is not None
         rec = TickRecord(
             index=self._tick_index,
             t_s=t_written,
@@ -881,15 +894,6 @@ class ManipulatorController:
                 cb(rec)
             except Exception:
                 log.exception("manipulator tick listener %r failed", cb)
-        if self._tick_waiters:
-            keep = []
-            for target, fut in self._tick_waiters:
-                if self._tick_index >= target:
-                    if not fut.done():
-                        fut.set_result(None)
-                else:
-                    keep.append((target, fut))
-            self._tick_waiters = keep
 
     def _tracking_reference(self, t_read: float) -> np.ndarray:
         """The goal the servos have had a period to reach by ``t_read``: the newest goal written at

@@ -1029,12 +1029,11 @@ class Supervisor:
         if self.log is not None:  # one flush for the group, after its last record
             self.log.write("/vehicle/state", vs, t_s=now, flush=False)
             self.log.write("/manipulator/state", ms, t_s=now, flush=False)
-            # the parts are validated models already: no second validation 10 times a second
-            servos = ServoStates.model_construct(t_s=now, servos=ms.servos)
+            servos = ServoStates(t_s=now, servos=ms.servos)
             self.log.write("/servo/states", servos, t_s=now, flush=prog is None)
             if prog is not None:
                 self.log.write("/mission/progress", prog, t_s=now)
-        self._emit(StateMsg.model_construct(vehicle=vs, manipulator=ms, mission=prog))
+        self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog))
 
     def _emit(self, msg: Any) -> None:
         if self.link is not None:

@@ -78,6 +78,16 @@ log = logging.getLogger(__name__)
 _WAKING_STREAMS = frozenset(("position", "position_velocity_ned", "armed", "in_air", "landed_state"))
 """The telemetry streams whose messages wake :meth:`Vehicle.wait_update`."""
 
+_THREAD_STREAMS = frozenset(
+    ("position", "position_velocity_ned", "attitude_quaternion", "home", "battery", "gps_info", "landed_state")
+)
+"""The telemetry streams whose handlers only store values. They run in MAVSDK's callback thread
+and do not wake the event loop, unless something waits in :meth:`Vehicle.wait_update` (and the
+stream is one that wakes it). These are most of the messages: 25 a second that would otherwise
+each wake the loop. :attr:`Vehicle.state` copies the values in one step (``dict(...)``). The
+streams that emit events (connection, flight mode, armed, in air, health, status text) are
+handled in the event loop."""
+
 
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
@@ -143,6 +153,7 @@ class Vehicle:
         self._action: Any = None
         self._direct: Any = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._thread_subscriptions: list[tuple[Callable[[Any], None], Any]] = []  # (unsubscribe, handle)
         self._update = Wakeup()  # see wait_update
         self._closed = False
         self._expect: _Expect | None = None
@@ -230,6 +241,12 @@ class Vehicle:
         if self._tasks:
             await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
+        subs, self._thread_subscriptions = self._thread_subscriptions, []
+        for unsubscribe, handle in subs:
+            try:
+                unsubscribe(handle)
+            except Exception:  # the plugin is gone with the link: nothing left to stop
+                log.debug("vehicle: unsubscribing failed", exc_info=True)
         await self._destroy()
 
     async def _destroy(self) -> None:
@@ -286,11 +303,7 @@ class Vehicle:
             for k in ("latitude_deg", "longitude_deg", "absolute_altitude_m", "relative_altitude_m"):
                 s.pop(k, None)
         hb_age = None if self._last_mode_wall is None else now - self._last_mode_wall
-        # the values are ours and already typed: construct without re-validating (the supervisor
-        # asks for the state many times a second)
-        return VehicleState.model_construct(
-            t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self._home is not None, **s
-        )
+        return VehicleState(t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self._home is not None, **s)
 
     @property
     def home(self) -> tuple[float, float, float] | None:
@@ -386,7 +399,34 @@ class Vehicle:
             ("status_text", tel.subscribe_status_text, self._on_status_text),
         ]
         for name, subscribe, handler in streams:
-            self._tasks.append(asyncio.create_task(self._run_stream(name, subscribe, handler), name=f"vehicle-{name}"))
+            if name in _THREAD_STREAMS:
+                self._subscribe_in_thread(name, handler)
+            else:
+                self._tasks.append(
+                    asyncio.create_task(self._run_stream(name, subscribe, handler), name=f"vehicle-{name}")
+                )
+
+    def _subscribe_in_thread(self, name: str, handler: Callable[[Any], None]) -> None:
+        """Subscribe ``handler`` to a stream of :data:`_THREAD_STREAMS` on the synchronous plugin
+        under MAVSDK's asyncio wrapper: it runs in MAVSDK's callback thread."""
+        assert self._telemetry is not None
+        plugin = self._telemetry._plugin  # the wrapper's own plugin: a second one would parse every message twice
+        loop = asyncio.get_running_loop()
+        update = self._update if name in _WAKING_STREAMS else None
+
+        def callback(item: Any, _user_data: Any) -> None:
+            if self._closed:
+                return
+            try:
+                handler(item)
+            except Exception:
+                log.exception("vehicle: handling %s update failed", name)
+            if update is not None and update.sleepers:  # (a sleeper that came just now: the next one)
+                with contextlib.suppress(RuntimeError):  # the loop is closing
+                    loop.call_soon_threadsafe(update.wake)
+
+        handle = getattr(plugin, f"subscribe_{name}")(callback)
+        self._thread_subscriptions.append((getattr(plugin, f"unsubscribe_{name}"), handle))
 
     async def _run_stream(
         self, name: str, subscribe: Callable[[], AsyncIterator[Any]], handler: Callable[[Any], None]
