@@ -280,7 +280,7 @@ async def test_wait_update_wakes_on_telemetry_and_times_out_without_it(rig: Rig)
     t0, woken = loop.time(), 0
     while loop.time() - t0 < 1.0:
         woken += await v.wait_update(1.0)
-    # position + position/velocity are asked for at 10 Hz each: a waiter sees most of them
+    # position/velocity is asked for at 10 Hz (and position at 2 Hz): a waiter sees most of them
     assert woken >= 8
     rig.faults.drop_link(6.0)  # link_lost comes after 3 s of silence: 3 s of it are left
     await EventLog(v).wait("link_lost", timeout_s=10.0)
@@ -293,3 +293,30 @@ async def test_wait_update_wakes_on_telemetry_and_times_out_without_it(rig: Rig)
         raise AssertionError("wait_update kept waking with the link down")
     assert 0.25 <= loop.time() - t1 < 1.0
     assert not v._update.sleepers  # a timed-out waiter is gone
+
+
+async def test_value_streams_are_handled_off_the_loop_and_stop_at_close(rig: Rig) -> None:
+    """The streams that only store values run in MAVSDK's callback thread (no loop wake-up per
+    message); those that emit events run on the loop; close() unsubscribes them all."""
+    import threading
+
+    v = rig.vehicle
+    await v.wait_ready(timeout_s=20.0)
+    writes: list[tuple[str, int]] = []
+
+    class Recording(dict):  # type: ignore[type-arg]
+        def __setitem__(self, key: str, value: object) -> None:
+            writes.append((key, threading.get_ident()))
+            super().__setitem__(key, value)
+
+    v._s = Recording(v._s)
+    loop_thread = threading.get_ident()
+    await asyncio.sleep(1.5)  # flight mode comes with each heartbeat (1 Hz)
+    threads = {key: {t for k, t in writes if k == key} for key in ("position_ned_m", "attitude_q", "flight_mode")}
+    assert threads["position_ned_m"] and loop_thread not in threads["position_ned_m"]
+    assert threads["attitude_q"] and loop_thread not in threads["attitude_q"]
+    assert threads["flight_mode"] == {loop_thread}
+    await v.close()
+    n = len(writes)
+    await asyncio.sleep(0.5)  # 5 position messages at 10 Hz, had anything stayed subscribed
+    assert len(writes) == n
