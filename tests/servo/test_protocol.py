@@ -25,6 +25,13 @@ def test_crc_matches_sdk(data: bytes) -> None:
     assert p.crc16(data) == PH.updateCRC(0, list(data), len(data))
 
 
+@given(st.binary(max_size=120), st.binary(max_size=120), st.integers(0, 0xFFFF))
+def test_crc_continues_a_running_crc_like_the_sdk(a: bytes, b: bytes, start: int) -> None:
+    # the driver checks a fast sync read's segments as one running CRC, in pieces of any length
+    assert p.crc16(b, p.crc16(a, start)) == p.crc16(a + b, start) == PH.updateCRC(start, list(a + b), len(a + b))
+    assert p.crc16(memoryview(a + b)[len(a) :], p.crc16(a)) == p.crc16(a + b)
+
+
 def _sdk_stuffed(params: bytes) -> bytes:
     body = bytes([p.INST_WRITE]) + params
     n = len(body) + 2
@@ -85,46 +92,3 @@ def test_parser_reassembles_chunks_and_skips_garbage(chunk: int) -> None:
     assert [(q.id, q.instruction) for q in got] == [(1, p.INST_STATUS), (2, p.INST_READ)]
     assert got[0].error == 0 and got[0].params[1:] == b"\x01\x02"
     assert parser.crc_errors == 1
-
-
-# ---- the driver's LeanPacketHandler: the SDK's packet handler with faster helpers -------------
-def _lean() -> sdk.PacketHandler:
-    from tiltx_mission.servo.dynamixel import LeanPacketHandler
-
-    return LeanPacketHandler()
-
-
-@given(st.binary(max_size=300), st.integers(0, 0xFFFF))
-def test_lean_crc_equals_the_sdks_also_as_a_running_crc(data: bytes, start: int) -> None:
-    lean = _lean()
-    assert lean.updateCRC(start, list(data), len(data)) == PH.updateCRC(start, list(data), len(data))
-    # the SDK passes whole packet buffers with the length to use
-    assert lean.updateCRC(0, [*data, 0x55, 0xAA], len(data)) == PH.updateCRC(0, list(data), len(data))
-
-
-def _packet(inst: int, params: bytes) -> list[int]:
-    n = 1 + len(params) + 2
-    return [0xFF, 0xFF, 0xFD, 0x00, 1, n & 0xFF, n >> 8, inst, *params, 0, 0]
-
-
-# parameters with and without the header pattern (FF FF FD), also across the length bytes
-_params = st.binary(max_size=40).map(lambda b: b.replace(b"\xfd", b"\xff\xff\xfd\xfd"[: 2 + len(b) % 3]))
-
-
-@given(_params)
-def test_lean_stuffing_helpers_return_what_the_sdks_return(params: bytes) -> None:
-    lean = _lean()
-    for inst in (p.INST_WRITE, p.INST_STATUS, 0xFD, 0xFF):
-        pkt = _packet(inst, params)
-        assert lean.addStuffing(list(pkt)) == PH.addStuffing(list(pkt))
-        assert lean.removeStuffing(list(pkt)) == PH.removeStuffing(list(pkt))
-
-
-def test_lean_stuffing_runs_the_sdks_code_where_the_pattern_is() -> None:
-    lean = _lean()
-    pkt = _packet(p.INST_STATUS, b"\x00\xff\xff\xfd\xfd\x07")
-    out = lean.removeStuffing(list(pkt))
-    assert out[7:13] == [p.INST_STATUS, 0x00, 0xFF, 0xFF, 0xFD, 0x07]  # one FD removed
-    assert out == PH.removeStuffing(list(pkt))
-    pkt = _packet(p.INST_WRITE, b"\x74\x00\xff\xff\xfd\x01")
-    assert lean.addStuffing(list(pkt)) == PH.addStuffing(list(pkt))

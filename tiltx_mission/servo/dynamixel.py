@@ -68,9 +68,6 @@ from typing import Any, Literal, TypeVar
 import dynamixel_sdk as sdk
 import serial
 from dynamixel_sdk import port_handler as sdk_port_handler
-from dynamixel_sdk.protocol2_packet_handler import PKT_INSTRUCTION as _PKT_INSTRUCTION
-from dynamixel_sdk.protocol2_packet_handler import PKT_LENGTH_L as _PKT_LENGTH_L
-from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
 
 from tiltx_mission.profile import SERVO_ROLES, Servos
 from tiltx_mission.servo import control_table as ct
@@ -116,33 +113,6 @@ def read_latency_timer_ms(port: str) -> int | None:
         return int(path.read_text().strip())
     except (OSError, ValueError):
         return None
-
-
-class LeanPacketHandler(Protocol2PacketHandler):
-    """dynamixel-sdk's Protocol 2.0 packet handler with its per-byte helpers done faster. The SDK
-    runs them in Python on every packet: the CRC byte by byte (rebuilding its 256-entry table on
-    each call), and the byte-stuffing scans copy the packet into a 1 KiB list even when there is
-    nothing to stuff. Here the CRC takes two bytes per step (:func:`protocol.crc16`) and a
-    stuffing scan that finds no header pattern returns the packet as it is, which is what the
-    SDK's loop returns then too; where the pattern is there, the SDK's own code runs. Framing,
-    timeouts and the receive state machine stay the SDK's (the tests compare all three helpers
-    with the stock ones)."""
-
-    def updateCRC(self, crc_accum: int, data_blk_ptr: Sequence[int], data_blk_size: int) -> int:
-        return proto.crc16(bytes(data_blk_ptr[:data_blk_size]), crc_accum)
-
-    def addStuffing(self, packet: list[int]) -> list[int]:
-        n = packet[_PKT_LENGTH_L] | packet[_PKT_LENGTH_L + 1] << 8
-        # the SDK looks for FF FF FD ending at the instruction or after it, up to the CRC
-        if b"\xff\xff\xfd" not in bytes(packet[_PKT_LENGTH_L : _PKT_INSTRUCTION + n - 2]):
-            return packet
-        return list(super().addStuffing(packet))
-
-    def removeStuffing(self, packet: list[int]) -> list[int]:
-        n = packet[_PKT_LENGTH_L] | packet[_PKT_LENGTH_L + 1] << 8
-        if b"\xff\xff\xfd\xfd" not in bytes(packet[_PKT_LENGTH_L : _PKT_INSTRUCTION + n - 1]):
-            return packet
-        return list(super().removeStuffing(packet))
 
 
 class SelectPortHandler(sdk.PortHandler):
@@ -321,7 +291,7 @@ class DynamixelBus(ServoBus):
         self.stats: dict[str, int] = {"transactions": 0, "retries": 0, "timeouts": 0, "corrupt": 0, "watchdog_rearm": 0}
         self._owner: _Owner | None = None
         self._port: Any = None  # SelectPortHandler (or the stock PortHandler for comparison)
-        self._ph = LeanPacketHandler()
+        self._ph = sdk.PacketHandler(2.0)
         self._last_tx = 0.0
         self._last_raw: dict[int, int] = {}
         self._ping_corrupt = False

@@ -94,7 +94,8 @@ CRC_TABLE16 = _make_crc_table16()
 def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     """CRC-16/BUYPASS (poly 0x8005, init 0, no reflection), as Protocol 2.0 uses; ``crc``
     continues a running CRC. Two bytes per step (:data:`CRC_TABLE16`): about six times faster
-    than the byte-wise loop in pure Python, and it runs on every packet of the servo loop."""
+    than a byte-wise loop in pure Python. It runs on every packet the emulator hears and sends,
+    and on each segment of the driver's fast sync reads."""
     if len(data) & 1:
         crc = ((crc << 8) & 0xFF00) ^ CRC_TABLE[(crc >> 8) ^ data[0]]
         data = data[1:]
