@@ -378,14 +378,18 @@ async def test_every_streamed_goal_is_checked_against_the_limits(rig, monkeypatc
     monkeypatch.setattr(model.limits, "tilt", (model.limits.tilt[0], cap))
     with pytest.raises(ManipulatorFault, match=r"would leave the limits: tilt .* above max 20\.0"):
         await asyncio.wait_for(task, TIMEOUT)
-    tilt_goal = np.array([r.goals_rad[3] for r in rig.rec.records])
-    assert np.max(tilt_goal) <= _expected_bus_goals(rig, (cap, 0, 0, 0))[3] + 1e-9
+    tilt_goal = np.array([r.goals_rad[3] for r in rig.rec.records])  # the goals that went out
+    cap_goal = _expected_bus_goals(rig, (cap, 0, 0, 0))[3]
+    assert np.max(tilt_goal) <= cap_goal + 1e-9
+    assert max(sent) <= cap_goal + 1e-9  # nor any goal handed to the bus thread
     assert ctl.status == MoveStatus.fault and "would leave the limits" in ctl.fault
     # the last safe goal is held: the tick that would have left the limits sends it again, it does
     # not fall back to an older goal (a tilting-up move's goals never go down on the bus)
     await ctl.wait_ticks(3)
     assert rig.emulator.servo(tilt_id).get("goal_position") == round(tilt_goal[-1] / RAD_PER_TICK)
-    assert np.all(np.diff(sent) >= -1e-12)
+    # (of the goals that went out: on a loaded machine a batch can end at a late cycle, and the
+    # next one is planned again from there, so the goals handed over can step back, unsent)
+    assert np.all(np.diff(tilt_goal) >= -1e-12)
 
 
 async def test_pause_before_the_first_tick_holds(rig) -> None:
@@ -520,16 +524,16 @@ async def test_a_stalled_bus_thread_does_not_burst_the_late_ticks(rig, monkeypat
     import time
 
     ctl, bus = rig.ctl, rig.bus
-    real = bus._write_and_read
+    real = bus._write_goals
     calls = {"n": 0}
 
-    def slow(ticks):  # type: ignore[no-untyped-def]
+    def slow(ticks):  # type: ignore[no-untyped-def]  # the bus thread's goal write of each cycle
         calls["n"] += 1
         if calls["n"] == 15:
             time.sleep(20 * ctl.period_s / ctl.clock.scale)
         return real(ticks)
 
-    monkeypatch.setattr(bus, "_write_and_read", slow)
+    monkeypatch.setattr(bus, "_write_goals", slow)
     start = len(rig.rec.records)
     await ctl.tilt(math.radians(30))
     recs = [r for r in rig.rec.records[start:] if r.move == "tilt"]
@@ -540,7 +544,9 @@ async def test_a_stalled_bus_thread_does_not_burst_the_late_ticks(rig, monkeypat
     # tick of the batch after the stall, or a tick that a loaded machine made late, back on its
     # schedule). Without the late-cycle rule the stalled batch's goals go out one after the other.
     p = ctl.period_s
-    early = [i for i in range(len(gaps)) if gaps[i] < 0.5 * p]
+    # (the move's last tick is at its end time, which can be any part of a period after the one
+    # before: not counted)
+    early = [i for i in range(len(gaps) - 1) if gaps[i] < 0.5 * p]
     assert all(i > 0 and gaps[i - 1] > 1.2 * p for i in early), np.round(gaps / p, 2)
     steps = np.diff([r.move_t_s for r in recs])
     assert np.max(steps) <= ctl.max_step_periods * ctl.period_s + 1e-9  # the move time never jumps

@@ -327,6 +327,56 @@ async def test_a_stream_paces_its_cycles_and_stops_when_told(bus: EmulatedBus) -
     assert len(out) == 1
 
 
+async def test_a_stream_takes_each_reply_at_the_next_cycle_without_waiting(bus: EmulatedBus) -> None:
+    # Pipelined: a cycle's state read is requested after its goal write and its reply taken at
+    # the start of the next cycle (it came in meanwhile), so the bus thread does not block on
+    # replies — only on the last one. Each reading is stamped with its request time.
+    import time
+
+    await bus.set_torque(True)
+    port = bus.port_handler
+    n = 12
+    t0 = time.monotonic() + 0.02
+    due = [t0 + 0.03 * k for k in range(n)]
+    cycles = [{i: 0.01 * k for i in bus.ids} for k in range(n)]
+    waits = port.waits
+    out = await bus.start_stream(cycles, due, threading.Event())
+    assert len(out) == n
+    # the old way blocked once (fast read) or twice (sync read) per cycle: 12 or 24 waits; a reply
+    # the in-process emulator was slow to give on a loaded machine may add one
+    assert port.waits - waits <= 4
+    written = [w for w, _ in out]
+    for k, (w, readings) in enumerate(out):
+        assert isinstance(readings, dict) and set(readings) == set(bus.ids)
+        t_s = {r.t_s for r in readings.values()}
+        assert len(t_s) == 1  # one request for all five
+        assert w is not None and w <= min(t_s)
+        if k + 1 < n:
+            assert max(t_s) < written[k + 1]  # requested before the next cycle's goals
+    # the readings follow the goals: by the last cycles the servos are near their goals
+    assert abs(out[-1][1][1].position_rad - 0.01 * (n - 1)) < 0.02
+
+
+async def test_a_stream_reads_a_bad_pipelined_reply_again(bus: EmulatedBus, monkeypatch: pytest.MonkeyPatch) -> None:
+    await bus.set_torque(True)
+    real = bus._group_read_reply
+    calls = {"n": 0}
+
+    def flaky(*a, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 3:  # the reply of the third cycle, taken at the fourth
+            raise BusCorrupt("garbled on the line")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(bus, "_group_read_reply", flaky)
+    reads, retries = bus.emulator.stats["group_reads"], bus.stats["retries"]
+    cycles = [{i: 0.01 * k for i in bus.ids} for k in range(6)]
+    out = await bus.start_stream(cycles, [0.0] * 6, threading.Event())
+    assert len(out) == 6 and all(isinstance(r, dict) and set(r) == set(bus.ids) for _, r in out)
+    assert bus.stats["retries"] == retries + 1
+    assert bus.emulator.stats["group_reads"] - reads == 7  # six requests and the synchronous retry
+
+
 async def test_torque_on_holds_where_the_shaft_is(bus: EmulatedBus) -> None:
     s = bus.emulator.servo(3)
     with bus.emulator._lock:

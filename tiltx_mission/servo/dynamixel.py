@@ -10,7 +10,8 @@ Threading
     measures the CPU difference).
 
 Reads
-    One transaction per cycle: a sync read or a fast sync read (``read_mode``, default from the
+    One transaction per cycle (in a stream pipelined: the reply is taken at the next cycle, see
+    :meth:`DynamixelBus._stream_cycles`): a sync read or a fast sync read (``read_mode``, default from the
     profile: ``auto`` probes the fast one at :meth:`~DynamixelBus.configure` and keeps it if every
     servo answers it well, else falls back to sync; see :meth:`DynamixelBus._choose_read_mode`) of a
     18-byte block at Indirect Data (208). ``configure`` points the servo's Indirect Addresses at
@@ -703,38 +704,93 @@ class DynamixelBus(ServoBus):
         stop_after: StopAfter | None,
         late_s: float | None,
     ) -> list[CycleResult]:
+        """Pipelined: a cycle writes its goals and sends its state read's request; its reply is
+        taken at the start of the next cycle, before anything else goes out (it came in
+        meanwhile). That is one wake-up of this thread per cycle instead of two (the cycle's
+        time, then the reply), about a third of the bus thread's CPU. The reply of the last
+        cycle, and of the cycle before a stop or a stall, is awaited before the job returns, so
+        the line is quiet for the next job. ``stop_after`` is asked about a cycle's readings
+        before the next cycle's goals go out, as before; the readings' ``t_s`` is the time of
+        their request (when the servos sampled them)."""
         out: list[CycleResult] = []
+        pending: tuple[float | None, bool, float] | None = None  # (goals written at, fast read?, request time)
+
+        def take() -> bool:
+            """The pending cycle's readings into ``out``; True if the stream must end here."""
+            nonlocal pending
+            assert pending is not None
+            written, fast, t_request = pending
+            pending = None
+            try:
+                readings = self._take_states(fast, t_request)
+            except BusError as exc:
+                out.append((written, exc))
+                return True
+            out.append((written, readings))
+            return stop_after is not None and stop_after(len(out) - 1, readings)
+
         for k, (cycle, due) in enumerate(zip(ticks, due_s, strict=True)):
             delay = due - time.monotonic()
             if k and late_s is not None and -delay > late_s:
                 break  # a stall: these goals were for a time that has gone
             if stop.wait(delay) if delay > 0 else stop.is_set():
                 break
+            if pending is not None and take():
+                break
             try:
-                readings = self._write_and_read(cycle)
+                self._write_goals(cycle)
+                written = self.last_goal_write_s
+                fast, t_request = self._request_states()
             except BusError as exc:
                 out.append((self.last_goal_write_s, exc))
                 break
-            out.append((self.last_goal_write_s, readings))
-            if stop_after is not None and stop_after(k, readings):
-                break
+            pending = (written, fast, t_request)
+        if pending is not None:
+            take()
         return out
 
     def _write_and_read(self, ticks: dict[int, int]) -> dict[int, ServoReading]:
         self._write_goals(ticks)
         return self._read_states()
 
-    def _read_states(self) -> dict[int, ServoReading]:
+    def _read_states(self, fast_failed: bool = False) -> dict[int, ServoReading]:
         ids = list(self.ids)
         self._ensure_map([i for i in ids if i not in self._mapped])
         try:
-            blocks = self._read_blocks(ids)
+            blocks = self._read_blocks(ids, fast_failed)
         except (BusTimeout, BusCorrupt) as exc:
             missing = [i for i in ids if not self._answers(i, self.scan_timeout_ms())]
             if missing:
                 raise ServoMissing(missing, self._missing_text(missing)) from exc
             raise
-        t = time.monotonic()
+        return self._states(ids, blocks, time.monotonic())
+
+    def _request_states(self) -> tuple[bool, float]:
+        """Send the state read's request and return without its reply (a stream takes it at its
+        next cycle: :meth:`_take_states`); (fast read?, request time)."""
+        ids = list(self.ids)
+        self._ensure_map([i for i in ids if i not in self._mapped])
+        fast = self.read_mode == "fast"
+        self.port_handler.is_using = False
+        self._group_read_request(ids, fast)
+        return fast, self._last_tx
+
+    def _take_states(self, fast: bool, t_request: float) -> dict[int, ServoReading]:
+        """The reply to :meth:`_request_states`: it has come in meanwhile. A reply that is not
+        there whole by its packet timeout, or is garbled, is read again the synchronous way,
+        with the usual retries and the missing-servo check (:meth:`_read_states`)."""
+        ids = list(self.ids)
+        try:
+            blocks = self._group_read_reply(ids, fast)
+        except (BusTimeout, BusCorrupt):
+            self.stats["retries"] += 1
+            self._drain()
+            return self._read_states(fast_failed=fast)
+        finally:
+            self.port_handler.is_using = False
+        return self._states(ids, blocks, t_request)
+
+    def _states(self, ids: list[int], blocks: dict[int, tuple[bytes, int]], t: float) -> dict[int, ServoReading]:
         out: dict[int, ServoReading] = {}
         for i in ids:
             data, err = blocks[i]
@@ -808,11 +864,11 @@ class DynamixelBus(ServoBus):
             return f"{', '.join(self._name(i) for i in wrong)}: model number read back wrong"
         return None
 
-    def _read_blocks(self, ids: list[int]) -> dict[int, tuple[bytes, int]]:
+    def _read_blocks(self, ids: list[int], fast_failed: bool = False) -> dict[int, tuple[bytes, int]]:
         """The state blocks, with ``retries`` (:meth:`_retrying`). In ``auto`` mode a retry after
         a failed fast read is a sync read; once sync retries have worked ``FAST_FALLBACK_LIMIT``
-        times where the fast read failed, the bus stays on sync (logged)."""
-        fast_failed = False
+        times where the fast read failed, the bus stays on sync (logged). ``fast_failed``: a
+        fast read failed already (a stream's pipelined one)."""
 
         def attempt() -> dict[int, tuple[bytes, int]]:
             nonlocal fast_failed
@@ -840,6 +896,13 @@ class DynamixelBus(ServoBus):
     ) -> dict[int, tuple[bytes, int]]:
         """``n`` bytes at ``addr`` of each servo (the state block by default) and its status
         error byte, with a sync read or a fast sync read."""
+        self._group_read_request(ids, fast, addr, n)
+        return self._group_read_reply(ids, fast, n)
+
+    def _group_read_request(
+        self, ids: list[int], fast: bool, addr: int = ct.STATE_BLOCK_ADDRESS, n: int = ct.STATE_BLOCK_SIZE
+    ) -> None:
+        """Send a (fast) sync read's instruction packet; its packet timeout runs from now."""
         port = self.port_handler
         result = self._ph.syncReadTx(port, addr, n, ids, len(ids), fast)
         self.stats["transactions"] += 1
@@ -847,6 +910,13 @@ class DynamixelBus(ServoBus):
         if result != sdk.COMM_SUCCESS:
             port.is_using = False
             raise BusError(f"{self.port_name}: sync read request failed: {self._ph.getTxRxResult(result)}")
+
+    def _group_read_reply(
+        self, ids: list[int], fast: bool, n: int = ct.STATE_BLOCK_SIZE
+    ) -> dict[int, tuple[bytes, int]]:
+        """The reply to :meth:`_group_read_request`: what has come in, then waiting up to the
+        packet timeout that started with the request."""
+        port = self.port_handler
         out: dict[int, tuple[bytes, int]] = {}
         if fast:
             rx, result = self._ph.rxPacket(port, True)
