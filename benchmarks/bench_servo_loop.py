@@ -10,8 +10,12 @@ thread, select() wait). Rows:
 * ``thread``: the same cycle looped inside the owner thread — the driver without the hop to the
   event loop and back;
 * ``stock``: the ``asyncio`` loop with dynamixel-sdk's own PortHandler, which busy-waits;
-* ``paced``: the controller's way, one cycle per 10 ms deadline (100 Hz) on the event loop —
-  its jitter is against the 10 ms period.
+* ``paced``: one cycle per 10 ms deadline (100 Hz) on the event loop — its jitter is against the
+  10 ms period;
+* ``thread100``: one cycle per 10 ms deadline inside the owner thread, each read waited for;
+* ``stream``: the controller's way, batches of five cycles at 100 Hz as owner-thread jobs
+  (``start_stream``): the state reads are pipelined (each reply taken at the next cycle). Its
+  CPU per cycle is printed against ``thread100``'s, measured in the same run.
 
 Columns: the limit (``timing.CycleTiming`` for the bytes actually sent: 4-byte goals, the 25-byte
 state block, plain or fast sync read), the achieved rate and its ratio to the limit, p50/p99 of
@@ -28,6 +32,7 @@ import argparse
 import asyncio
 import itertools
 import statistics
+import threading
 import time
 from typing import Any
 
@@ -40,6 +45,7 @@ from tiltx_mission.servo.dynamixel import DynamixelBus, SelectPortHandler
 from tiltx_mission.servo.emulator import EmulatorProcess
 
 PACED_HZ = 100.0
+PACED = ("paced", "thread100", "stream")  # rows paced at PACED_HZ
 
 
 async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: str, via: str) -> dict[str, Any]:
@@ -59,14 +65,39 @@ async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: st
             c0 = time.process_time()
             t_end = time.perf_counter() + seconds
             if via == "paced":  # the controller's way: one cycle per 10 ms deadline on the event loop
-                loop = asyncio.get_running_loop()
+                ev_loop = asyncio.get_running_loop()
                 period = 1.0 / PACED_HZ
-                t_next = loop.time()
+                t_next = ev_loop.time()
                 while time.perf_counter() < t_end:
                     t_next += period
                     await bus.write_and_read(goals)
                     stamps.append(time.perf_counter())
-                    await asyncio.sleep(max(0.0, t_next - loop.time()))
+                    await asyncio.sleep(max(0.0, t_next - ev_loop.time()))
+            elif via == "stream":  # the controller's way: five-cycle batches at 100 Hz, pipelined reads
+                period = 1.0 / PACED_HZ
+                stop = threading.Event()
+                t_next, k = time.monotonic() + period, 0
+                while time.perf_counter() < t_end:
+                    cycles = [{i: 0.2 * ((k + j) % 200) / 200.0 for i in goals} for j in range(5)]
+                    due = [t_next + period * j for j in range(5)]
+                    out = await bus.start_stream(cycles, due, stop)
+                    stamps.extend(float(w) for w, _ in out if w is not None)  # monotonic: one clock per row
+                    t_next, k = due[-1] + period, k + 5
+            elif via == "thread100":
+
+                def paced_loop() -> None:
+                    period = 1.0 / PACED_HZ
+                    t, k = time.monotonic(), 0
+                    while time.perf_counter() < t_end:
+                        t, k = t + period, k + 1
+                        d = t - time.monotonic()
+                        if d > 0:
+                            time.sleep(d)
+                        tick = round(0.2 * (k % 200) / 200.0 / ct.RAD_PER_TICK)
+                        bus._write_and_read({i: tick for i in goals})
+                        stamps.append(time.perf_counter())
+
+                bus.call_sync(paced_loop, timeout=seconds + 30)
             elif via in ("asyncio", "stock"):
                 k = 0
                 while time.perf_counter() < t_end:
@@ -90,7 +121,7 @@ async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: st
             retries = bus.stats["retries"]
     periods = [b - a for a, b in itertools.pairwise(stamps)]
     mean = statistics.fmean(periods)
-    if via == "paced":
+    if via in PACED:
         mean = 1.0 / PACED_HZ  # jitter against the nominal period
     dev = sorted(abs(p - mean) for p in periods)
     cycle = timing.CycleTiming(
@@ -124,6 +155,7 @@ async def main() -> None:
     cases = [(rdt, mode, "asyncio") for mode in ("sync", "fast") for rdt in (0, 500)]
     cases += [(rdt, mode, "thread") for mode in ("sync", "fast") for rdt in (0, 500)]
     cases += [(0, "sync", "paced")]
+    cases += [(0, mode, via) for mode in ("fast", "sync") for via in ("thread100", "stream")]
     if not a.no_stock:
         cases += [(rdt, "sync", "stock") for rdt in (0, 500)]
     rows = [await run_case(rdt, a.latency_ms, a.seconds, mode, via) for rdt, mode, via in cases]
@@ -138,7 +170,7 @@ async def main() -> None:
     print(head)
     print("-" * len(head))
     for r in rows:
-        if r["via"] == "paced":  # not a limit test: jitter against the 10 ms period
+        if r["via"] in PACED:  # not a limit test: jitter against the 10 ms period
             print(
                 f"{r['rdt_us']:>4}us {r['mode']:>5} {r['via']:>8} {'-':>6} {'-':>6} {r['rate_hz']:>7.1f}Hz {'-':>6} "
                 f"{'-':>7} {r['p50_ms']:>6.3f}ms {r['p99_ms']:>6.3f}ms {r['cpu_us']:>7.0f}us {r['ticks']:>6} "
@@ -150,6 +182,13 @@ async def main() -> None:
             f"{r['rdt_us']:>4}us {r['mode']:>5} {r['via']:>8} {r['limit_hz']:>4.0f}Hz {r['slack_ms']:>4.2f}ms "
             f"{r['rate_hz']:>7.1f}Hz {r['ratio']:>6.0%} {r['on_tick']:>7.0%} {r['p50_ms']:>6.3f}ms "
             f"{r['p99_ms']:>6.3f}ms {r['cpu_us']:>7.0f}us {r['ticks']:>6} {r['retries']:>5}  {ok}"
+        )
+    for mode in ("fast", "sync"):
+        base = next(r for r in rows if r["via"] == "thread100" and r["mode"] == mode)
+        piped = next(r for r in rows if r["via"] == "stream" and r["mode"] == mode)
+        print(
+            f"pipelined stream ({mode} read) at {PACED_HZ:g} Hz: {piped['cpu_us']:.0f} us of CPU per cycle = "
+            f"{piped['cpu_us'] / base['cpu_us']:.2f} x the cycle that waits for its reply ({base['cpu_us']:.0f} us)"
         )
     print(
         "slack = limit period - wire time: the host's turnaround must fit in it, or the cycle slips to the next "

@@ -10,11 +10,11 @@ Threading
     measures the CPU difference).
 
 Reads
-    One transaction per cycle (in a stream pipelined: the reply is taken at the next cycle, see
-    :meth:`DynamixelBus._stream_cycles`): a sync read or a fast sync read (``read_mode``, default from the
-    profile: ``auto`` probes the fast one at :meth:`~DynamixelBus.configure` and keeps it if every
-    servo answers it well, else falls back to sync; see :meth:`DynamixelBus._choose_read_mode`) of a
-    18-byte block at Indirect Data (208). ``configure`` points the servo's Indirect Addresses at
+    One transaction per cycle (pipelined in a stream: the reply is taken at the next cycle,
+    see :meth:`DynamixelBus._stream_cycles`): a sync read or a fast sync read (``read_mode``,
+    default from the profile: ``auto`` probes the fast one at :meth:`~DynamixelBus.configure`
+    and keeps it if every servo answers it well, else falls back to sync; see
+    :meth:`DynamixelBus._choose_read_mode`) of a 18-byte block at Indirect Data (208). ``configure`` points the servo's Indirect Addresses at
     Hardware Error Status (70), Torque Enable (64), Moving (122), Present Current, Velocity,
     Position, Input Voltage, Temperature, and a canary (:data:`control_table.STATE_MAP`), so
     register 70 comes **in the same transaction** as the positions. The alert bit (0x80) is taken
@@ -707,7 +707,8 @@ class DynamixelBus(ServoBus):
         """Pipelined: a cycle writes its goals and sends its state read's request; its reply is
         taken at the start of the next cycle, before anything else goes out (it came in
         meanwhile). That is one wake-up of this thread per cycle instead of two (the cycle's
-        time, then the reply), about a third of the bus thread's CPU. The reply of the last
+        time, then the reply): 10–25 % less CPU per cycle here (``bench_servo_loop``'s stream
+        rows). The reply of the last
         cycle, and of the cycle before a stop or a stall, is awaited before the job returns, so
         the line is quiet for the next job. ``stop_after`` is asked about a cycle's readings
         before the next cycle's goals go out, as before; the readings' ``t_s`` is the time of
