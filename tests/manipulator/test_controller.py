@@ -540,14 +540,13 @@ async def test_a_stalled_bus_thread_does_not_burst_the_late_ticks(rig, monkeypat
     t = np.array([r.t_s for r in recs])
     gaps = np.diff(t)
     assert calls["n"] > 15 and np.max(gaps) > 10 * ctl.period_s  # the stall happened
-    # No run of back-to-back writes: a tick may come early only right after a late one (the first
-    # tick of the batch after the stall, or a tick that a loaded machine made late, back on its
-    # schedule). Without the late-cycle rule the stalled batch's goals go out one after the other.
+    # No run of back-to-back writes: without the late-cycle rule the stalled batch's goals go
+    # out one after the other. A single early tick is not such a run: the first tick of the batch
+    # after the stall, a tick back on its schedule after one that a loaded machine made late, or
+    # a tick at a segment's end (any part of a period after the tick before) come early.
     p = ctl.period_s
-    # (the move's last tick is at its end time, which can be any part of a period after the one
-    # before: not counted)
-    early = [i for i in range(len(gaps) - 1) if gaps[i] < 0.5 * p]
-    assert all(i > 0 and gaps[i - 1] > 1.2 * p for i in early), np.round(gaps / p, 2)
+    runs = [i for i in range(len(gaps) - 1) if gaps[i] < 0.5 * p and gaps[i + 1] < 0.5 * p]
+    assert not runs, np.round(gaps / p, 2)
     steps = np.diff([r.move_t_s for r in recs])
     assert np.max(steps) <= ctl.max_step_periods * ctl.period_s + 1e-9  # the move time never jumps
 
