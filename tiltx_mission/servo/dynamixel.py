@@ -707,8 +707,8 @@ class DynamixelBus(ServoBus):
         """Pipelined: a cycle writes its goals and sends its state read's request; its reply is
         taken at the start of the next cycle, before anything else goes out (it came in
         meanwhile). That is one wake-up of this thread per cycle instead of two (the cycle's
-        time, then the reply): 10–25 % less CPU per cycle here (``bench_servo_loop``'s stream
-        rows). The reply of the last
+        time, then the reply): about 15 % less CPU per cycle here (median of
+        ``bench_servo_loop``'s stream rows). The reply of the last
         cycle, and of the cycle before a stop or a stall, is awaited before the job returns, so
         the line is quiet for the next job. ``stop_after`` is asked about a cycle's readings
         before the next cycle's goals go out, as before; the readings' ``t_s`` is the time of
