@@ -24,6 +24,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tiltx_mission.yamlio import load_model
 
 SERVO_ROLES: tuple[str, ...] = ("tendon1", "tendon2", "tendon3", "tilt", "telescope")
+ReadMode = Literal["auto", "sync", "fast"]
+"""How the servo bus reads the state each cycle (``Servos.read_mode``)."""
 """Bus order of the five servos: q1, q2, q3 (tendons), q4 (tilt), q5 (telescope)."""
 
 DEFAULT_PROFILE_NAME = "tiltx_paper.yaml"
@@ -172,7 +174,7 @@ class Servos(_Model):
     baud: int = Field(1_000_000)
     return_delay_us: int = Field(0, ge=0, le=508)
     bus_watchdog_ms: int = Field(100, ge=0, le=2540, description="0 disables; units of 20 ms on the wire")
-    read_mode: Literal["auto", "sync", "fast"] = Field(
+    read_mode: ReadMode = Field(
         "auto",
         description="state read each cycle: a sync read (one status packet per servo), a fast sync read "
         "(one packet for all; needs firmware that has it), or auto: fast if the servos answer a probe "

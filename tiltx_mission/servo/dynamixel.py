@@ -14,9 +14,10 @@ Reads
     see :meth:`DynamixelBus._stream_cycles`): a sync read or a fast sync read (``read_mode``,
     default from the profile: ``auto`` probes the fast one at :meth:`~DynamixelBus.configure`
     and keeps it if every servo answers it well, else falls back to sync; see
-    :meth:`DynamixelBus._choose_read_mode`) of a 18-byte block at Indirect Data (208). ``configure`` points the servo's Indirect Addresses at
-    Hardware Error Status (70), Torque Enable (64), Moving (122), Present Current, Velocity,
-    Position, Input Voltage, Temperature, and a canary (:data:`control_table.STATE_MAP`), so
+    :meth:`DynamixelBus._choose_read_mode`) of a 18-byte block at Indirect Data (208).
+    ``configure`` points the servo's Indirect Addresses at Hardware Error Status (70), Torque
+    Enable (64), Moving (122), Present Current, Velocity, Position, Input Voltage, Temperature,
+    and a canary (:data:`control_table.STATE_MAP`), so
     register 70 comes **in the same transaction** as the positions. The alert bit (0x80) is taken
     from each status packet's error byte, which the stock ``GroupSyncRead`` drops: we issue the
     sync read with the SDK's ``syncReadTx`` and take each status packet with ``readRx`` (which
@@ -70,7 +71,7 @@ import dynamixel_sdk as sdk
 import serial
 from dynamixel_sdk import port_handler as sdk_port_handler
 
-from tiltx_mission.profile import SERVO_ROLES, Servos
+from tiltx_mission.profile import SERVO_ROLES, ReadMode, Servos
 from tiltx_mission.servo import control_table as ct
 from tiltx_mission.servo import protocol as proto
 from tiltx_mission.servo.bus import (
@@ -88,7 +89,6 @@ from tiltx_mission.servo.bus import (
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
-ReadMode = Literal["auto", "sync", "fast"]
 GOAL_RESEND_S = 0.2  # goals equal to the last ones written go out again at least this often
 FAST_FALLBACK_LIMIT = 3  # auto mode: fast reads that failed where a sync retry worked, before sync for good
 

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from tiltx_mission.profile import SERVO_ROLES, HardwareProfile
-from tiltx_mission.servo.dynamixel import DynamixelBus, ReadMode
+from tiltx_mission.profile import SERVO_ROLES, HardwareProfile, ReadMode
+from tiltx_mission.servo.dynamixel import DynamixelBus
 from tiltx_mission.servo.emulator.faults import Fault, parse_fault
 from tiltx_mission.servo.emulator.server import Emulator
 

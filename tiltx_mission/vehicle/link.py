@@ -365,7 +365,8 @@ class Vehicle:
         "set_rate_attitude_euler": 10.0,
     }
     """What the supervisor needs (hold checks, the log, the dashboard): PX4's onboard link sends
-    attitude and position far faster, and every message costs a callback into the event loop.
+    attitude and position far faster, and every message costs a Python callback (in MAVSDK's
+    thread for :data:`_THREAD_STREAMS`, in the event loop for the others).
     The local position and velocity (hold checks, takeoff altitude, the tip in NED) and the
     attitude come at 10 Hz; the global position (``position``: latitude, longitude, altitudes;
     for the log and the dashboard) at 2 Hz.
