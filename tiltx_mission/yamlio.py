@@ -3,11 +3,22 @@
 Every file a user edits (hardware profiles, missions) is read here: ruamel.yaml keeps the
 position of each key, and :func:`load_model` turns a pydantic ``ValidationError`` into one
 line per problem, ``FILE:LINE:COL: key.path: what was expected``.
+
+Every such file is bounded before it can cost much (the "billion laughs" of nested aliases, a
+huge or deeply nested file): at most :data:`MAX_YAML_BYTES` bytes, :data:`MAX_YAML_NODES` nodes
+once every alias is expanded (counted while composing, so nothing is ever expanded),
+:data:`MAX_YAML_ALIASES` aliases and :data:`MAX_YAML_DEPTH` levels of nesting. A file over a
+limit raises :class:`ConfigError` naming the file (and the line of the node that crossed it),
+the limit and what was found. The largest shipped file (``missions/bench_downwash.yaml``) has
+6 KB and 464 nodes, so the limits leave a margin of 20x and more; they are set so that a file
+just under all of them is still read in well under a second (ruamel's round-trip parser costs
+about 30-60 us per node here).
 """
 
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -15,23 +26,117 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 from ruamel.yaml import YAML
 from ruamel.yaml.comments import CommentedMap, CommentedSeq
+from ruamel.yaml.composer import Composer
 from ruamel.yaml.error import MarkedYAMLError, YAMLError
+from ruamel.yaml.events import AliasEvent
 
 from tiltx_mission.errors import ConfigError
 
 M = TypeVar("M", bound=BaseModel)
 
 
+MAX_YAML_BYTES = 256 * 1024
+"""Largest YAML file (mission, profile, mocap config) read, in bytes."""
+MAX_YAML_NODES = 10_000
+"""Most nodes (scalars, lists, mappings, keys included) of a document with its aliases expanded."""
+MAX_YAML_ALIASES = 1_000
+"""Most aliases (``*name``) in a document."""
+MAX_YAML_DEPTH = 32
+"""Deepest nesting of lists and mappings in a document."""
+
+
+class _LimitExceeded(Exception):
+    """A document crossed one of the limits; ``mark`` is where (ruamel mark, 0-based)."""
+
+    def __init__(self, message: str, mark: Any) -> None:
+        super().__init__(message)
+        self.message = message
+        self.mark = mark
+
+
+class _BoundedComposer(Composer):
+    """ruamel's composer that counts, while it composes, the nodes the document would have with
+    its aliases expanded, its aliases and its depth, and stops at the first limit crossed.
+
+    An alias adds the expanded size of the node it names (known, since that node is complete),
+    so the count is exact and costs one addition per alias; nothing is expanded. An alias to a
+    node still being composed (a recursive structure) is refused: it expands without end."""
+
+    def compose_document(self) -> Any:
+        self._expanded = 0
+        self._aliases = 0
+        self._nesting = 0
+        self._sizes: dict[int, int] = {}
+        return super().compose_document()
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.parser.check_event(AliasEvent):
+            event = self.parser.peek_event()
+            target = self.anchors.get(event.anchor)
+            if target is not None:
+                self._aliases += 1
+                if self._aliases > MAX_YAML_ALIASES:
+                    raise _LimitExceeded(
+                        f"more than {MAX_YAML_ALIASES} YAML aliases (the limit) in one document", event.start_mark
+                    )
+                size = self._sizes.get(id(target))
+                if size is None:
+                    raise _LimitExceeded(
+                        f"recursive YAML alias *{event.anchor}: it refers to a node that contains it", event.start_mark
+                    )
+                self._expanded += size
+                if self._expanded > MAX_YAML_NODES:
+                    raise _LimitExceeded(
+                        f"YAML aliases expand this document to more than {MAX_YAML_NODES} nodes "
+                        f"(the limit; at least {self._expanded} with alias *{event.anchor}, which expands "
+                        f"to {size})",
+                        event.start_mark,
+                    )
+            return super().compose_node(parent, index)
+        event = self.parser.peek_event()
+        self._nesting += 1
+        if self._nesting > MAX_YAML_DEPTH:
+            raise _LimitExceeded(f"nested more than {MAX_YAML_DEPTH} levels deep (the limit)", event.start_mark)
+        self._expanded += 1
+        if self._expanded > MAX_YAML_NODES:
+            raise _LimitExceeded(f"more than {MAX_YAML_NODES} YAML nodes in one document (the limit)", event.start_mark)
+        before = self._expanded - 1
+        node = super().compose_node(parent, index)
+        self._nesting -= 1
+        if node.anchor is not None:
+            self._sizes[id(node)] = self._expanded - before
+        return node
+
+
 def _yaml() -> YAML:
     y = YAML(typ="rt")
     y.allow_duplicate_keys = False
+    y.Composer = _BoundedComposer
     return y
 
 
+def _where(source: str, mark: Any) -> str:
+    return f"{source}:{mark.line + 1}:{mark.column + 1}" if mark is not None else source
+
+
+def _kib(n: int) -> str:
+    return f"{n / 1024:.0f} KiB" if n >= 10 * 1024 else f"{n} bytes"
+
+
 def parse_yaml(text: str, source: str) -> Any:
-    """Parse YAML text; a syntax error becomes a :class:`ConfigError` naming ``source:line:col``."""
+    """Parse YAML text; a syntax error or a crossed limit (see the module) becomes a
+    :class:`ConfigError` naming ``source:line:col``."""
+    size = len(text.encode("utf-8", "surrogatepass"))
+    if size > MAX_YAML_BYTES:
+        raise ConfigError(
+            f"{source}: {_kib(size)}, larger than the {_kib(MAX_YAML_BYTES)} limit of YAML files; is it the right file?"
+        )
     try:
         return _yaml().load(io.StringIO(text))
+    except _LimitExceeded as exc:
+        raise ConfigError(f"{_where(source, exc.mark)}: {exc.message}") from None
+    except RecursionError:  # pragma: no cover - the depth limit comes first
+        raise ConfigError(f"{source}: nested too deeply to read") from None
     except MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark is not None else source
@@ -45,9 +150,22 @@ def parse_yaml(text: str, source: str) -> Any:
 
 
 def read_yaml(path: str | Path) -> Any:
+    """Read and parse the YAML file ``path`` (at most :data:`MAX_YAML_BYTES` bytes are read)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as f:
+            raw = f.read(MAX_YAML_BYTES + 1)
+            if len(raw) > MAX_YAML_BYTES:
+                try:
+                    size = os.fstat(f.fileno()).st_size
+                except OSError:  # pragma: no cover
+                    size = 0
+                found = _kib(size) if size > MAX_YAML_BYTES else f"more than {_kib(MAX_YAML_BYTES)}"
+                raise ConfigError(
+                    f"{p}: {found}, larger than the {_kib(MAX_YAML_BYTES)} limit of YAML files; is it the right file?"
+                )
+        # As Path.read_text does (universal newlines), so positions stay those of an editor.
+        text = raw.decode("utf-8").replace("\r\n", "\n").replace("\r", "\n")
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
     except IsADirectoryError:
