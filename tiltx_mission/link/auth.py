@@ -6,7 +6,8 @@ Rules (tested in tests/link):
   interface, ``0.0.0.0``, ``::``) needs an operator token file; without one the server refuses to
   start (:class:`~tiltx_mission.errors.UserError`).
 * A token file holds one secret on its first non-empty line (whitespace around it is ignored).
-  An empty file is an error. A file that others than its owner can read is accepted with a
+  An empty file is an error, and so is one larger than :data:`MAX_TOKEN_FILE_BYTES` or not
+  UTF-8 text (it is not a token file; only that many bytes are read). A file that others than its owner can read is accepted with a
   warning (``chmod 600`` it).
 * With no token file at all (only possible on loopback) every client is an operator.
   As soon as a token file is configured, every client must present a valid token: the operator
@@ -41,6 +42,8 @@ log = logging.getLogger(__name__)
 
 AUTH_HEADER = "Authorization"
 BEARER = "Bearer "
+MAX_TOKEN_FILE_BYTES = 4096
+"""Largest token file read (a generated token has 43 characters)."""
 
 
 def is_loopback(host: str) -> bool:
@@ -57,11 +60,23 @@ def read_token_file(path: str | Path, *, what: str = "token file") -> str:
     """The secret in ``path``; :class:`UserError` naming the file if it is missing or empty."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as f:
+            raw = f.read(MAX_TOKEN_FILE_BYTES + 1)
     except FileNotFoundError:
         raise UserError(f"{what} {p}: no such file") from None
+    except IsADirectoryError:
+        raise UserError(f"{what} {p}: is a directory, expected a file holding the secret") from None
     except OSError as exc:
         raise UserError(f"{what} {p}: cannot read it ({exc.strerror or exc})") from None
+    if len(raw) > MAX_TOKEN_FILE_BYTES:
+        raise UserError(
+            f"{what} {p}: larger than the {MAX_TOKEN_FILE_BYTES}-byte limit of token files; "
+            "is it the right file? (it holds one secret on its first line)"
+        )
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{what} {p}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     token = next((line.strip() for line in text.splitlines() if line.strip()), "")
     if not token:
         raise UserError(f"{what} {p}: the file is empty; put the secret on its first line")
