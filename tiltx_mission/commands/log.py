@@ -1,4 +1,4 @@
-"""`tiltx-mission log info|export|recover`: look into, convert and repair MCAP flight logs."""
+"""`tiltx-mission log info|export|recover|audit`: look into, convert, repair and audit MCAP flight logs."""
 
 from __future__ import annotations
 
@@ -55,10 +55,40 @@ def _recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _audit(args: argparse.Namespace) -> int:
+    """Exit 0: every log clean; 1: a violation in some log; 2: some log unreadable (one line
+    each on stderr; the other logs are still audited)."""
+    import sys
+
+    from tiltx_mission.flightlog.audit import audit_file
+    from tiltx_mission.flightlog.reader import FlightLogError
+
+    code = 0
+    reports = []
+    for f in args.files:
+        try:
+            report = audit_file(f)
+        except FlightLogError as exc:
+            print(f"tiltx-mission log audit: error: {exc}", file=sys.stderr)
+            if args.json:
+                reports.append({"file": str(f), "error": str(exc)})
+            code = 2
+            continue
+        if not report.clean and code == 0:
+            code = 1
+        if args.json:
+            reports.append(report.to_dict())
+        else:
+            print(report.format())
+    if args.json:
+        print(json.dumps(reports, indent=2, default=str))
+    return code
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "log",
-        help="summarise, export or repair MCAP flight logs",
+        help="summarise, export, repair or audit MCAP flight logs",
         description="Work with the MCAP flight logs every run writes (they also open in Foxglove and PlotJuggler).",
     )
     logsub = p.add_subparsers(dest="log_command", metavar="SUBCOMMAND", required=True)
@@ -92,3 +122,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("file", metavar="FILE", help="the torn MCAP flight log")
     rec.add_argument("--out", metavar="FILE", help="output file (default: FILE's name with .recovered.mcap)")
     rec.set_defaults(func=_recover)
+
+    aud = logsub.add_parser(
+        "audit",
+        help="check logs against the safety invariants (exit 0 clean, 1 violations, 2 unreadable)",
+        description="Check flight logs (simulator, SITL or real flights, of this or older versions) against "
+        "the safety invariants: the arm leaves stow only in a stable hold; after a failsafe decision nothing "
+        "but the failsafe acts; the retract starts within one servo tick; the arm is stowed before a land, a "
+        "return and the failsafe's vehicle action; no disarm in the air; no vehicle command after a pilot "
+        "takeover; no gap in the state records; the log is complete; the deployed tip clears the ground. "
+        "Each violation is printed with its time, the rule and the records that show it; what the log "
+        "cannot show is said ('cannot check'), never passed. Exit 0 clean, 1 violations, 2 unreadable. "
+        "The rules: docs/flightlog.md, section Audit.",
+    )
+    aud.add_argument("files", nargs="+", metavar="FILE", help="MCAP flight logs")
+    aud.add_argument("--json", action="store_true", help="print the reports as a JSON list")
+    aud.set_defaults(func=_audit)
