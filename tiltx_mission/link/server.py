@@ -7,6 +7,15 @@ full ``state`` (if any), the recent ``event``/``safety`` backlog, then everythin
 a ``reply`` to each command. Client → server: only ``command`` messages. Authentication and roles:
 :mod:`tiltx_mission.link.auth`.
 
+Bad input from a client (authenticated or not, it is never trusted): a message longer than
+:data:`MAX_MESSAGE_BYTES` closes the connection (1009, message too big); a message that is not
+JSON, is nested too deeply (pydantic's JSON parser stops at its recursion limit), is not a link
+message or is not a command, or names an unknown command closes it with 1008 (policy violation)
+and the reason; a ``command`` of a known kind with a wrong field gets a refusal ``reply`` saying
+what is wrong, and after :data:`MAX_BAD_MESSAGES` of those the connection is closed. Each is
+reported once as a ``bad_message`` event; none reaches ``on_command``, and the other clients are
+not disturbed.
+
 Guarantees towards the supervisor: :meth:`LinkServer.publish` is synchronous and never waits (it
 must be called from the event loop's thread); a slow client gets coalesced state (see
 :class:`~tiltx_mission.link.source.Outbox`); a client whose sends stall longer than
@@ -21,6 +30,7 @@ import asyncio
 import contextlib
 import http
 import itertools
+import json
 import logging
 import ssl
 import time
@@ -41,6 +51,7 @@ from tiltx_mission import __version__
 from tiltx_mission.link.auth import AUTH_HEADER, Authenticator, check_bind, read_token_file
 from tiltx_mission.link.source import LinkStatus, LocalSource, Outbox, Role, merge_state
 from tiltx_mission.messages import (
+    CommandKind,
     CommandMsg,
     CommandReply,
     Event,
@@ -69,6 +80,10 @@ CommandHandler = Callable[[OperatorCommand, str], Awaitable[CommandReply]]
 
 _LINK_ADAPTER: TypeAdapter[Any] = TypeAdapter(LinkMessage)
 MAX_COMMANDS_IN_FLIGHT = 8
+MAX_MESSAGE_BYTES = 2**16
+"""Longest message a client may send (clients only send small commands, < 200 bytes)."""
+MAX_BAD_MESSAGES = 10
+"""Invalid commands answered with a refusal before the connection is closed."""
 AUTH_EVENT_BURST = 20
 AUTH_EVENT_PERIOD_S = 10.0
 
@@ -88,6 +103,7 @@ class ClientInfo:
     connected_at: float
     outbox: Outbox = field(repr=False)
     commands_in_flight: int = 0
+    bad_messages: int = 0
 
     @property
     def dropped(self) -> int:
@@ -178,7 +194,7 @@ class LinkServer:
             ping_interval=self.ping_interval_s,
             ping_timeout=self.ping_timeout_s,
             close_timeout=2.0,
-            max_size=2**16,  # clients only send small commands
+            max_size=MAX_MESSAGE_BYTES,  # clients only send small commands
             compression=None,
             ssl=self.ssl_context,
         )
@@ -382,9 +398,22 @@ class LinkServer:
         reason = "closed"
         try:
             async for raw in ws:
-                self._on_client_message(info, raw)
+                refusal = self._on_client_message(info, raw)
+                if refusal is not None:
+                    reason = f"closed by the link: {refusal}"
+                    await ws.close(1008, _close_reason(refusal))
+                    break
         except ConnectionClosed as exc:
-            reason = f"connection lost ({exc.rcvd.code if exc.rcvd else 'no close frame'})"
+            if exc.rcvd is None and exc.sent is not None and exc.sent.code == 1009:
+                reason = f"closed by the link: message larger than {MAX_MESSAGE_BYTES} bytes"
+                self._emit(
+                    EventLevel.warning,
+                    "bad_message",
+                    f"link client {info.name} sent a message larger than {MAX_MESSAGE_BYTES} bytes; disconnected it",
+                    client=info.name,
+                )
+            else:
+                reason = f"connection lost ({exc.rcvd.code if exc.rcvd else 'no close frame'})"
         finally:
             self._subscribers.pop(ws, None)
             info.outbox.close()
@@ -421,25 +450,44 @@ class LinkServer:
             except ConnectionClosed:
                 return
 
-    def _on_client_message(self, info: ClientInfo, raw: str | bytes) -> None:
+    def _on_client_message(self, info: ClientInfo, raw: str | bytes) -> str | None:
+        """Handle one message of a client; returns why to close the connection, or None."""
         try:
             msg = parse_link_message(raw)
         except ValidationError as exc:
+            problem = _first_problem(exc)
+            kind = _command_kind(raw)
+            if kind is not None:
+                info.bad_messages += 1
+                too_many = info.bad_messages > MAX_BAD_MESSAGES
+                self._emit(
+                    EventLevel.warning,
+                    "bad_message",
+                    f"link client {info.name} sent an invalid {kind.value} command ({problem}); "
+                    + ("too many invalid messages, disconnected it" if too_many else "refused"),
+                    client=info.name,
+                )
+                if too_many:
+                    return f"more than {MAX_BAD_MESSAGES} invalid messages"
+                info.outbox.put(
+                    ReplyMsg(reply=CommandReply(command=kind, accepted=False, reason=f"invalid command: {problem}"))
+                )
+                return None
             self._emit(
                 EventLevel.warning,
                 "bad_message",
-                f"link client {info.name} sent an invalid message ({exc.error_count()} errors); ignored",
+                f"link client {info.name} sent an invalid message ({problem}); disconnected it",
                 client=info.name,
             )
-            return
+            return f"invalid message: {problem}"
         if not isinstance(msg, CommandMsg):
             self._emit(
                 EventLevel.warning,
                 "bad_message",
-                f"link client {info.name} sent a {msg.type!r} message; clients may only send commands",
+                f"link client {info.name} sent a {msg.type!r} message; clients may only send commands; disconnected it",
                 client=info.name,
             )
-            return
+            return f"clients may only send commands, not {msg.type!r} messages"
         if info.commands_in_flight >= MAX_COMMANDS_IN_FLIGHT:
             info.outbox.put(
                 ReplyMsg(
@@ -448,11 +496,12 @@ class LinkServer:
                     )
                 )
             )
-            return
+            return None
         info.commands_in_flight += 1
         task = asyncio.create_task(self._command_task(info, msg.command))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        return None
 
     async def _command_task(self, info: ClientInfo, cmd: OperatorCommand) -> None:
         try:
@@ -488,6 +537,48 @@ _LOG_LEVELS = {
     EventLevel.error: logging.ERROR,
     EventLevel.critical: logging.CRITICAL,
 }
+
+
+_MESSAGE_TYPES = ("state", "event", "safety", "command", "reply", "hello")
+
+
+def _first_problem(exc: ValidationError) -> str:
+    """The first problem of a rejected message, short (``command.step: Input should be ...``)."""
+    errors = exc.errors(include_url=False, include_input=False)
+    if not errors:  # pragma: no cover
+        return "invalid"
+    err = errors[0]
+    parts = list(err.get("loc", ()))
+    if len(parts) > 1 and parts[0] in _MESSAGE_TYPES:  # the union's tag, not a key of the message
+        parts = parts[1:]
+    loc = ".".join(str(p) for p in parts)
+    msg = str(err.get("msg", "invalid"))
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return (f"{loc}: {msg}" if loc else msg)[:200] + more
+
+
+def _command_kind(raw: str | bytes) -> CommandKind | None:
+    """The command kind of a ``command`` message that failed validation, if it names a known one."""
+    try:
+        data = json.loads(raw)
+    except (ValueError, RecursionError):
+        return None
+    if not isinstance(data, dict) or data.get("type") != "command":
+        return None
+    cmd = data.get("command")
+    kind = cmd.get("command") if isinstance(cmd, dict) else None
+    try:
+        return CommandKind(kind) if isinstance(kind, str) else None
+    except ValueError:
+        return None
+
+
+def _close_reason(text: str) -> str:
+    """``text`` cut to the 123 bytes a WebSocket close reason may hold."""
+    data = text.encode("utf-8")
+    if len(data) <= 123:
+        return text
+    return data[:120].decode("utf-8", "ignore") + "..."
 
 
 def _peer(conn: ServerConnection) -> str:
