@@ -1,6 +1,7 @@
 """Supervisor tests run the real `tiltx-mission run` (subprocess) on the built-in simulators:
 the real MAVSDK core over UDP to the simulated vehicle, the real dynamixel-sdk over a pty to the
-servo emulator. Assertions read the MCAP flight log."""
+servo emulator. Assertions read the MCAP flight log, and every log goes through `log audit`
+(:func:`audit_log`)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from tiltx_mission.flightlog import read_typed
+from tiltx_mission.flightlog.audit import AuditReport, audit_file
 
 HERE = Path(__file__).parent
 SHORT = HERE / "missions" / "short_flight.yaml"
@@ -51,4 +55,25 @@ def run_mission(tmp_path: Path, mission: Path, *extra: str, timeout: float = 240
     ]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, stdin=subprocess.DEVNULL)
+    if log.exists():
+        audit_log(log)
     return RunResult(r.returncode, r.stdout, r.stderr, log)
+
+
+# Violations of this rule are the bug of issue #16 (the mission goes on after a failsafe
+# decision): expected until the failsafe latch lands, then this set is emptied.
+XFAIL_UNTIL_LATCH = {"after_failsafe"}
+
+
+def audit_log(log: Path, allow: frozenset[str] | set[str] = frozenset()) -> AuditReport:
+    """`log audit` of a test's flight log: fails the test on any violation (but of the rules in
+    ``allow``), printing them; xfails it when every violation is of the after-failsafe rule."""
+    report = audit_file(log)
+    bad = [v for v in report.violations if v.rule not in allow]
+    if bad:
+        text = report.format()
+        print(text)
+        if all(v.rule in XFAIL_UNTIL_LATCH for v in bad):
+            pytest.xfail(f"failsafe latch not landed yet: {text}")
+        raise AssertionError(f"log audit found violations:\n{text}")
+    return report

@@ -486,6 +486,9 @@ class _Audit:
         if d0 is None:
             self.status(rule, "not_applicable", "no failsafe decision in this log")
             return
+        if not self.events:
+            self.status(rule, "cannot_check", "a failsafe decision but no mission events (steps, moves, commands)")
+            return
         name = d0.data.get("rule") or d0.kind.removeprefix("rule_")
         what = f"after the failsafe decision '{name}' at {_at(d0.t_s)}"
         res = self.rules[rule]
