@@ -28,7 +28,7 @@ from ruamel.yaml import YAML
 from ruamel.yaml.comments import CommentedMap, CommentedSeq
 from ruamel.yaml.composer import Composer
 from ruamel.yaml.error import MarkedYAMLError, YAMLError
-from ruamel.yaml.events import AliasEvent
+from ruamel.yaml.events import AliasEvent, ScalarEvent
 
 from tiltx_mission.errors import ConfigError
 
@@ -42,7 +42,7 @@ MAX_YAML_NODES = 10_000
 MAX_YAML_ALIASES = 1_000
 """Most aliases (``*name``) in a document."""
 MAX_YAML_DEPTH = 32
-"""Deepest nesting of lists and mappings in a document."""
+"""Deepest nesting of lists and mappings in a document (the top-level mapping is level 1)."""
 
 
 class _LimitExceeded(Exception):
@@ -94,15 +94,18 @@ class _BoundedComposer(Composer):
                     )
             return super().compose_node(parent, index)
         event = self.parser.peek_event()
-        self._nesting += 1
-        if self._nesting > MAX_YAML_DEPTH:
-            raise _LimitExceeded(f"nested more than {MAX_YAML_DEPTH} levels deep (the limit)", event.start_mark)
+        collection = not isinstance(event, ScalarEvent)
+        if collection:
+            self._nesting += 1
+            if self._nesting > MAX_YAML_DEPTH:
+                raise _LimitExceeded(f"nested more than {MAX_YAML_DEPTH} levels deep (the limit)", event.start_mark)
         self._expanded += 1
         if self._expanded > MAX_YAML_NODES:
             raise _LimitExceeded(f"more than {MAX_YAML_NODES} YAML nodes in one document (the limit)", event.start_mark)
         before = self._expanded - 1
         node = super().compose_node(parent, index)
-        self._nesting -= 1
+        if collection:
+            self._nesting -= 1
         if node.anchor is not None:
             self._sizes[id(node)] = self._expanded - before
         return node
@@ -147,6 +150,10 @@ def parse_yaml(text: str, source: str) -> Any:
         raise ConfigError(f"{where}: YAML syntax error: {problem}") from None
     except YAMLError as exc:
         raise ConfigError(f"{source}: YAML error: {exc}") from None
+    except (ValueError, TypeError, OverflowError, ArithmeticError) as exc:
+        # ruamel's constructors raise these for a value of a known tag that is not one
+        # (``2020-02-30``, ``!!int x``); they carry no position.
+        raise ConfigError(f"{source}: YAML value that cannot be read: {exc}") from None
 
 
 def read_yaml(path: str | Path) -> Any:

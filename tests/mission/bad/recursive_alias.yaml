@@ -1,0 +1,7 @@
+# expect: recursive YAML alias *loop
+mission: loop
+flies: false
+steps: &loop
+  - do: dwell
+    duration_s: 1
+  - *loop  # <-- error
