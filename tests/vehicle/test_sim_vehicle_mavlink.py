@@ -15,6 +15,9 @@ from vehicle_rig import free_port, next_system_id
 from tiltx_mission.messages import FlightMode
 from tiltx_mission.vehicle.px4_modes import MODE_TO_PX4, decode_custom_mode
 from tiltx_mission.vehicle.sim import SimVehicle
+from tiltx_mission.vehicle.sim.mavlink_extra import register as register_px4_messages
+
+register_px4_messages()  # CURRENT_MODE
 
 
 class Client:
@@ -55,6 +58,31 @@ class Client:
         self.mav.send(mav.MAVLink_command_long_message(self.target, 1, cmd, 0, *p))
         return int(self.wait("COMMAND_ACK", timeout_s, lambda m: m.command == cmd).result)
 
+    def command_acks(
+        self,
+        cmd: int,
+        *params: float,
+        n: int = 2,
+        timeout_s: float = 2.0,
+        is_int: bool = False,
+        frame: int = mav.MAV_FRAME_GLOBAL_INT,
+    ) -> list[int]:
+        """Send a command and collect up to ``n`` COMMAND_ACKs for it within ``timeout_s``."""
+        p = [*params, *([0.0] * (7 - len(params)))]
+        if is_int:
+            self.mav.send(
+                mav.MAVLink_command_int_message(self.target, 1, frame, cmd, 0, 0, *p[:4], int(p[4]), int(p[5]), p[6])
+            )
+        else:
+            self.mav.send(mav.MAVLink_command_long_message(self.target, 1, cmd, 0, *p))
+        acks = []
+        for m in self.messages(timeout_s):
+            if m.get_type() == "COMMAND_ACK" and m.command == cmd:
+                acks.append(int(m.result))
+                if len(acks) >= n:
+                    break
+        return acks
+
     def mode(self, timeout_s: float = 5.0) -> FlightMode:
         return decode_custom_mode(self.wait("HEARTBEAT", timeout_s).custom_mode)
 
@@ -85,8 +113,12 @@ def pair() -> Iterator[tuple[SimVehicle, Client]]:
 
 
 def set_mode(c: Client, mode: FlightMode) -> int:
+    """DO_SET_MODE; PX4 main acks it twice (mavlink_receiver ACCEPTED, then commander): the
+    commander's answer."""
     main, sub = MODE_TO_PX4[mode]
-    return c.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+    acks = c.command_acks(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+    assert len(acks) == 2 and acks[0] == mav.MAV_RESULT_ACCEPTED, acks
+    return acks[1]
 
 
 def test_heartbeat_is_px4_like(pair: tuple[SimVehicle, Client]) -> None:
@@ -174,7 +206,7 @@ def _take_off(sim: SimVehicle, c: Client, alt_m: float = 2.5) -> None:
 def test_offboard_needs_setpoints_and_falls_back_to_hold(pair: tuple[SimVehicle, Client]) -> None:
     sim, c = pair
     _take_off(sim, c)
-    assert set_mode(c, FlightMode.offboard) == mav.MAV_RESULT_DENIED  # no setpoint yet
+    assert set_mode(c, FlightMode.offboard) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # no setpoint yet
     mask = 0b0000_1001_1111_1000  # position + yaw (velocity, acceleration, yaw rate ignored)
 
     def setpoint() -> None:
@@ -193,9 +225,11 @@ def test_offboard_needs_setpoints_and_falls_back_to_hold(pair: tuple[SimVehicle,
         for _ in c.messages(0.05):
             pass
     assert sim.mode == FlightMode.offboard
-    # The setpoints stop: PX4 falls back to Hold after COM_OF_LOSS_T.
+    # The setpoints stop: PX4's failsafe holds after COM_OF_LOSS_T, the user's intention stays Offboard.
     c.wait_mode(FlightMode.hold, timeout_s=5.0)
-    assert c.wait("STATUSTEXT", where=lambda m: "offboard" in m.text.lower())
+    assert c.wait("STATUSTEXT", where=lambda m: "failsafe activated" in m.text.lower())
+    cm = c.wait("CURRENT_MODE", where=lambda m: decode_custom_mode(m.custom_mode) == FlightMode.hold)
+    assert decode_custom_mode(cm.intended_custom_mode) == FlightMode.offboard
 
 
 def test_disarm_refused_in_the_air_and_land_auto_disarms(pair: tuple[SimVehicle, Client]) -> None:
@@ -253,11 +287,23 @@ def test_scheduled_faults_and_motor_test(pair: tuple[SimVehicle, Client]) -> Non
     sim, c = pair
     sim.inject(f"battery:0.5@{sim.sim_time_s + 2.0}")
     c.wait("BATTERY_STATUS", 5.0, lambda m: m.battery_remaining == 50)
-    assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 1, mav.MOTOR_TEST_THROTTLE_PERCENT, 30, 5) == mav.MAV_RESULT_ACCEPTED
+    # PX4 removed MAV_CMD_DO_MOTOR_TEST (2022): UNSUPPORTED, nothing spins.
+    assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 1, mav.MOTOR_TEST_THROTTLE_PERCENT, 30, 5) == mav.MAV_RESULT_UNSUPPORTED
+    assert sim.motor_test_throttle == {}
+    # MAV_CMD_ACTUATOR_TEST (310): param1 value, param2 timeout s, param5 output function (1 = motor 1).
+    assert c.command(310, 0.3, 5.0, 0, 0, 1) == mav.MAV_RESULT_ACCEPTED
     assert sim.motor_test_throttle == {1: pytest.approx(0.3)}
-    assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 2, mav.MOTOR_TEST_THROTTLE_PWM, 1500, 5) == mav.MAV_RESULT_UNSUPPORTED
+    t_start = sim.sim_time_s
+    while sim.motor_test_throttle:  # PX4 caps the timeout at 3 s (Commander::handleCommandActuatorTest)
+        for _ in c.messages(0.05):
+            pass
+    assert 2.9 <= sim.sim_time_s - t_start <= 3.3
+    assert c.command(310, 0.3, 1.0, 0, 0, 2) == mav.MAV_RESULT_ACCEPTED
+    assert c.command(310, 0.0, 0.0, 0, 0, 2) == mav.MAV_RESULT_ACCEPTED  # timeout 0: end the test
+    assert sim.motor_test_throttle == {}
+    assert c.command(310, 0.3, 1.0, 0, 0, 99) == mav.MAV_RESULT_UNSUPPORTED  # no such output function
     assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
-    assert c.command(mav.MAV_CMD_DO_MOTOR_TEST, 1, mav.MOTOR_TEST_THROTTLE_PERCENT, 30, 5) == mav.MAV_RESULT_DENIED
+    assert c.command(310, 0.3, 1.0, 0, 0, 1) == mav.MAV_RESULT_DENIED  # armed
 
 
 def test_rtl_from_afar_climbs_to_the_return_altitude() -> None:
@@ -267,6 +313,7 @@ def test_rtl_from_afar_climbs_to_the_return_altitude() -> None:
         system_id=next_system_id(),
         time_scale=20.0,
         params={"COM_DISARM_PRFLT": 60.0},
+        home_alt_corrections=(),  # relative_alt is above PX4's current home: keep it still here
     )
     client.target = sim.system_id
     with sim:

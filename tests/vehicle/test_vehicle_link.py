@@ -150,9 +150,12 @@ async def test_gps_loss_in_the_air_px4_descends(rig: Rig) -> None:
     await take_off(v, 3.0)
     rig.faults.gps_loss()
     await log.wait("position_lost")
-    ev = await log.wait("mode_changed_externally", to="LAND")
-    assert ev.level in (EventLevel.warning, EventLevel.critical)
+    # PX4's failsafe, not a pilot: reported as PX4's own mode change (CURRENT_MODE keeps the
+    # user's intended mode, PX4 says "Failsafe activated")
+    ev = await log.wait("mode_changed_by_vehicle", to="LAND")
+    assert ev.level in (EventLevel.warning, EventLevel.critical) and ev.data["reason"] == "failsafe"
     await v.wait_for(lambda s: not s.in_air, 40.0, "descended")
+    assert "mode_changed_externally" not in log.kinds(), [e.message for e in log.events]
 
 
 async def test_low_battery_is_not_ready(rig: Rig) -> None:
@@ -173,9 +176,10 @@ async def test_critical_battery_in_the_air_returns_home(rig: Rig) -> None:
     log = EventLog(v)
     await take_off(v, 3.0)
     rig.faults.set_battery(0.05)
-    ev = await log.wait("mode_changed_externally", to="RETURN_TO_LAUNCH")
-    assert ev.data["in_air"] is True
-    await log.wait("status_text", text="battery")
+    # PX4 holds COM_FAIL_ACT_T (5 s) before the return: a failsafe, not a pilot's switch
+    ev = await log.wait("mode_changed_by_vehicle", to="RETURN_TO_LAUNCH", timeout_s=30.0)
+    assert ev.data["in_air"] is True and ev.data["reason"] == "failsafe"
+    assert "mode_changed_externally" not in log.kinds(), [e.message for e in log.events]
 
 
 async def test_pilot_takeover_is_an_external_mode_change(rig: Rig) -> None:
@@ -221,6 +225,9 @@ async def test_missing_and_slow_acks(rig: Rig) -> None:
     rig.faults.restore_acks()
     rig.faults.ack_delay(0.2)  # slow, but within MAVSDK's retry window: succeeds
     await v.hold()
+    # PX4 main acks DO_SET_MODE twice (mavlink_receiver, then commander): let the commander's
+    # late ack of this call arrive before the next, or MAVSDK takes it for the next call's
+    await asyncio.sleep(0.5)
     rig.faults.ack_delay(6.0)  # later than MAVSDK waits: a timeout, however long we would wait
     with pytest.raises(VehicleTimeout):
         await v.hold(timeout_s=10.0)

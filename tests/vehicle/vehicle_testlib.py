@@ -59,8 +59,8 @@ async def take_off(v: Vehicle, alt_m: float = 3.0) -> VehicleState:
         lambda s: (
             s.in_air
             and s.flight_mode == FlightMode.hold
-            and s.relative_altitude_m is not None
-            and abs(s.relative_altitude_m - alt_m) < 0.5
+            and s.position_ned_m is not None
+            and abs(-s.position_ned_m[2] - alt_m) < 0.5  # our fixed frame: PX4 moves its home after takeoff
         ),
         30.0,
         f"holding at {alt_m} m after takeoff",

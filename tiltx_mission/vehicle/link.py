@@ -52,12 +52,13 @@ oldest is dropped when it is full) and to every :meth:`Vehicle.add_listener` cal
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -72,6 +73,7 @@ from tiltx_mission.vehicle.errors import (
     VehicleTimeout,
 )
 from tiltx_mission.vehicle.geo import ned_to_global
+from tiltx_mission.vehicle.px4_modes import decode_custom_mode
 
 log = logging.getLogger(__name__)
 
@@ -158,8 +160,21 @@ class Vehicle:
         self._closed = False
         self._expect: _Expect | None = None
         self._s: dict[str, Any] = {}
-        self._home: tuple[float, float, float] | None = None  # lat, lon, alt AMSL
-        self._home_local = (0.0, 0.0, 0.0)
+        # The origin of our positions: PX4's home latched at arming (before the first arming,
+        # PX4's current home); PX4's later moves of its home are events, not applied.
+        self._home: tuple[float, float, float] | None = None  # origin: lat, lon, alt AMSL
+        self._home_local = (0.0, 0.0, 0.0)  # origin in PX4's local frame
+        self._px4_home: tuple[float, float, float] | None = None
+        self._px4_home_local = (0.0, 0.0, 0.0)
+        self._home_latched = False
+        self._direct_subs: list[Any] = []
+        self._current_mode: tuple[float, FlightMode, FlightMode] | None = None  # wall, mode, intended
+        self._mode_seen: collections.deque[tuple[float, FlightMode]] = collections.deque(maxlen=64)
+        self._late_acks: collections.deque[tuple[float, int, int]] = collections.deque(maxlen=64)  # wall, cmd, result
+        self._pending_mode: dict[str, Any] | None = None
+        self._disarmed_wall = -math.inf
+        self._failsafe_text_wall = -math.inf
+        self._motor_task: asyncio.Task[None] | None = None
         self._last_mode_wall: float | None = None
         self._last_status: tuple[float, str] | None = None
         self._position_lost = False
@@ -167,6 +182,7 @@ class Vehicle:
         self._pos_wall = -math.inf  # when the last local / global position arrived
         self._global_wall = -math.inf
         self.system_id: int | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # ------------------------------------------------------------------ connect / close
 
@@ -194,7 +210,11 @@ class Vehicle:
         url = check_url(url)
         self = cls(url, clock=clock or ScaledClock(1.0), mode_window_s=mode_window_s, event_queue_size=event_queue_size)
         self.stale_after_s = stale_after_s
-        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._loop = asyncio.get_running_loop()
+        # The companion computer it is (MAVSDK: system 1, component 195, heartbeats of type
+        # MAV_TYPE_ONBOARD_CONTROLLER), not a ground station: PX4 then does not count our link
+        # as its GCS link (the data-link-loss failsafe watches QGC's), see docs/sitl.md.
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(config)
         try:
             try:
@@ -222,6 +242,7 @@ class Vehicle:
             self._action = Action(system._system)
             self._direct = MavlinkDirect(system._system)
             self.system_id = await system.get_system_id()
+            self._subscribe_direct()
         except BaseException:
             await self._destroy()
             raise
@@ -236,12 +257,17 @@ class Vehicle:
         if self._closed:
             return
         self._closed = True
+        if self._motor_task is not None:
+            self._motor_task.cancel()
         for t in self._tasks:
             t.cancel()
         if self._tasks:
             await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
         subs, self._thread_subscriptions = self._thread_subscriptions, []
+        if self._direct is not None:
+            subs += [(self._direct.unsubscribe_message, h) for h in self._direct_subs]
+        self._direct_subs = []
         for unsubscribe, handle in subs:
             try:
                 unsubscribe(handle)
@@ -307,8 +333,16 @@ class Vehicle:
 
     @property
     def home(self) -> tuple[float, float, float] | None:
-        """Home as (latitude_deg, longitude_deg, altitude_amsl_m), once PX4 has sent it."""
+        """The origin of our positions and goto targets as (latitude_deg, longitude_deg,
+        altitude_amsl_m): PX4's home as it was when the vehicle armed (before the first arming,
+        PX4's current home), once PX4 has sent one. PX4's later corrections of its home (its
+        altitude after takeoff) are ``home_changed`` events and do not move it."""
         return self._home
+
+    @property
+    def px4_home(self) -> tuple[float, float, float] | None:
+        """PX4's home position as PX4 reports it now (it moves after takeoff)."""
+        return self._px4_home
 
     async def wait_for(
         self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
@@ -373,6 +407,8 @@ class Vehicle:
     (ATTITUDE, MAVSDK's attitude_euler, is not subscribed — the yaw comes from the quaternion —
     but its rate is set too, so PX4 does not send it at the onboard link's full rate.)"""
 
+    CURRENT_MODE_HZ = 5.0
+
     async def _set_rates(self) -> None:
         """Ask PX4 for the telemetry rates above (SET_MESSAGE_INTERVAL through MAVSDK); best
         effort — a vehicle that refuses keeps its own rates."""
@@ -381,6 +417,15 @@ class Vehicle:
                 await asyncio.wait_for(getattr(self._telemetry, name)(hz), 2.0)
             except Exception as exc:  # a refusal or a timeout is not a reason to fail the connection
                 log.debug("telemetry %s(%s) not accepted: %s", name, hz, exc)
+        # CURRENT_MODE (PX4 streams it at 0.5 Hz): the mode and the user's intended mode, to tell
+        # PX4's failsafe modes from a pilot's switch soon after the heartbeat shows the change
+        with contextlib.suppress(VehicleError, ValueError):
+            await self.command_long(
+                "set_message_interval",
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                (MAVLINK_MSG_ID_CURRENT_MODE, 1e6 / self.CURRENT_MODE_HZ),
+                timeout_s=2.0,
+            )
 
     def _start_streams(self) -> None:
         tel = self._telemetry
@@ -465,26 +510,32 @@ class Vehicle:
             self._emit("link_restored", "heartbeats from the vehicle again", EventLevel.warning)
 
     def _on_flight_mode(self, mode: Any) -> None:
-        self._last_mode_wall = time.monotonic()
+        now = time.monotonic()
+        self._last_mode_wall = now
         try:
             new = FlightMode(mode.name)
         except ValueError:
             new = FlightMode.unknown
+        self._mode_seen.append((now, new))
         old = self._s.get("flight_mode")
         self._s["flight_mode"] = new
         if old is None or old == new:
             return
-        e = self._expect
-        now = time.monotonic()
-        ours = e is not None and new in e.chain and (now - e.t_wall <= self.mode_window_s or old in e.chain)
+        if self._pending_mode is not None:  # a change still being judged: judge it on what we know
+            self._resolve_pending_mode(final=True)
         data = {
             "from": old.value,
             "to": new.value,
             "armed": self._s.get("armed", False),
             "in_air": self._s.get("in_air", False),
         }
-        if ours:
-            assert e is not None
+        self._pending_mode = {"old": old, "new": new, "t_wall": now, "data": data}
+        if self._px4_reason(old, new, now) == "after_disarm":  # PX4's, whatever we commanded before
+            self._resolve_pending_mode(final=True)
+            return
+        self._pending_mode = None
+        e = self._expect
+        if e is not None and new in e.chain and (now - e.t_wall <= self.mode_window_s or old in e.chain):
             self._emit(
                 "mode_changed",
                 f"flight mode {old.value} → {new.value} ({e.command})",
@@ -492,21 +543,128 @@ class Vehicle:
                 command=e.command,
                 **data,
             )
-        else:
-            self._expect = None
-            level = EventLevel.warning if self._s.get("in_air") or self._s.get("armed") else EventLevel.info
+            return
+        self._pending_mode = {"old": old, "new": new, "t_wall": now, "data": data}
+        if not self._resolve_pending_mode(final=False):
+            loop = asyncio.get_running_loop()
+            pending = self._pending_mode
+            loop.call_later(
+                self.mode_classify_s,
+                lambda: self._resolve_pending_mode(final=True) if self._pending_mode is pending else None,
+            )
+
+    mode_classify_s = 0.6
+    """Wall seconds a mode change we did not command waits for PX4's word on it (CURRENT_MODE,
+    a failsafe STATUSTEXT) before it counts as the pilot's or a ground station's."""
+
+    _AFTER_DISARM_FROM = frozenset((FlightMode.land, FlightMode.return_to_launch, FlightMode.takeoff))
+
+    def _px4_reason(self, old: FlightMode, new: FlightMode, t_change: float) -> str | None:
+        """Why PX4 changed the mode by itself, or None if nothing says it did (yet).
+
+        * ``takeoff_complete``: TAKEOFF → HOLD (commander, when the takeoff is done);
+        * ``after_disarm``: on disarm PX4 returns from LAND / RTL / TAKEOFF to the last mode the
+          user chose that allows arming (UserModeIntention::onDisarm);
+        * ``failsafe``: PX4's CURRENT_MODE shows the new mode with another intended mode (the
+          failsafe state machine chose it, the user did not), or PX4 said "Failsafe activated".
+        """
+        if old == FlightMode.takeoff and new == FlightMode.hold:
+            return "takeoff_complete"
+        recently_disarmed = time.monotonic() - self._disarmed_wall < 3.0
+        if old in self._AFTER_DISARM_FROM and (not self._s.get("armed", False) or recently_disarmed):
+            return "after_disarm"
+        cm = self._current_mode
+        if cm is not None and cm[1] == new and cm[0] >= t_change - 1.0 and cm[2] not in (new, FlightMode.unknown):
+            return "failsafe"
+        if time.monotonic() - self._failsafe_text_wall < 3.0:
+            return "failsafe"
+        return None
+
+    def _user_intended(self, new: FlightMode, t_change: float) -> bool:
+        """PX4's CURRENT_MODE says the user (a pilot, a ground station) asked for ``new``."""
+        cm = self._current_mode
+        return cm is not None and cm[1] == new and cm[2] == new and cm[0] >= t_change - 1.0
+
+    def _resolve_pending_mode(self, final: bool) -> bool:
+        """Judge the pending mode change; True when it is judged (and reported)."""
+        p = self._pending_mode
+        if p is None:
+            return True
+        old, new, t_change, data = p["old"], p["new"], p["t_wall"], p["data"]
+        reason = self._px4_reason(old, new, t_change)
+        if reason is None and not final and not self._user_intended(new, t_change):
+            return False
+        self._pending_mode = None
+        if reason is not None:
+            level = EventLevel.warning if reason == "failsafe" else EventLevel.info
+            cm = self._current_mode
+            intended = cm[2].value if cm is not None and cm[1] == new else None
             self._emit(
-                "mode_changed_externally",
-                f"flight mode {old.value} → {new.value} without our command (safety pilot RC, ground station or PX4 failsafe)",
+                "mode_changed_by_vehicle",
+                f"flight mode {old.value} → {new.value} by PX4 ({reason.replace('_', ' ')})",
                 level,
+                reason=reason,
+                intended=intended,
                 **data,
             )
+            return True
+        self._expect = None
+        level = EventLevel.warning if self._s.get("in_air") or self._s.get("armed") else EventLevel.info
+        self._emit(
+            "mode_changed_externally",
+            f"flight mode {old.value} → {new.value} without our command (safety pilot RC or a ground station)",
+            level,
+            **data,
+        )
+        return True
+
+    def _on_current_mode(self, custom_mode: int, intended_custom_mode: int) -> None:
+        """PX4's CURRENT_MODE (MAVLink 436): the mode and the user's intended mode."""
+        mode = decode_custom_mode(custom_mode)
+        intended = decode_custom_mode(intended_custom_mode) if intended_custom_mode else FlightMode.unknown
+        now = time.monotonic()
+        self._current_mode = (now, mode, intended)
+        self._mode_seen.append((now, mode))
+        if self._pending_mode is not None:
+            self._resolve_pending_mode(final=False)
+
+    def _subscribe_direct(self) -> None:
+        """CURRENT_MODE and COMMAND_ACK through MAVSDK's MavlinkDirect, handled in the loop."""
+        loop = asyncio.get_running_loop()
+
+        def on_current_mode(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
+            try:
+                f = json.loads(msg.fields_json)
+                args = (int(f.get("custom_mode", 0)), int(f.get("intended_custom_mode", 0)))
+            except (ValueError, TypeError, AttributeError):
+                return
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._on_current_mode, *args)
+
+        def on_ack(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
+            try:
+                f = json.loads(msg.fields_json)
+                self._late_acks.append((time.monotonic(), int(f["command"]), int(f["result"])))
+            except (ValueError, TypeError, KeyError, AttributeError):
+                return
+
+        for name, cb in (("CURRENT_MODE", on_current_mode), ("COMMAND_ACK", on_ack)):
+            try:
+                self._direct_subs.append(self._direct.subscribe_message(name, cb))
+            except Exception as exc:  # an old MAVSDK without the message: judge by heartbeats only
+                log.debug("vehicle: cannot subscribe to %s: %s", name, exc)
 
     def _on_armed(self, armed: bool) -> None:
         old = self._s.get("armed")
         self._s["armed"] = bool(armed)
         if old is not None and old != armed:
+            if armed:
+                self._latch_home()
+            else:
+                self._disarmed_wall = time.monotonic()
             self._emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
+            if not armed and self._pending_mode is not None:
+                self._resolve_pending_mode(final=False)
 
     def _on_in_air(self, in_air: bool) -> None:
         old = self._s.get("in_air")
@@ -541,11 +699,50 @@ class Vehicle:
             # less to call back into the event loop than subscribing to attitude_euler as well
             self._s["yaw_rad"] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
-    def _on_home(self, h: Any) -> None:
+    def _on_home(self, h: Any) -> None:  # MAVSDK's callback thread
         if math.isfinite(h.latitude_deg) and math.isfinite(h.longitude_deg) and math.isfinite(h.absolute_altitude_m):
-            self._home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
+            home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
             local = (h.local_north_m, h.local_east_m, h.local_down_m)
-            self._home_local = local if all(math.isfinite(x) for x in local) else (0.0, 0.0, 0.0)
+            local = local if all(math.isfinite(x) for x in local) else (0.0, 0.0, 0.0)
+            old, old_local = self._px4_home, self._px4_home_local
+            self._px4_home, self._px4_home_local = home, local
+            if not self._home_latched:
+                self._home, self._home_local = home, local
+            if old is None or (old == home and old_local == local):
+                return
+            d_alt = home[2] - old[2]
+            d_ned = tuple(b - a for a, b in zip(old_local, local, strict=True))
+            text = (
+                f"PX4 moved its home by {d_ned[0]:+.2f} N {d_ned[1]:+.2f} E {d_ned[2]:+.2f} D m"
+                f" (altitude {d_alt:+.2f} m)"
+            )
+            if self._home_latched:
+                text += "; our origin stays where the vehicle armed"
+            self._emit_threadsafe(
+                "home_changed",
+                text,
+                d_north_m=d_ned[0],
+                d_east_m=d_ned[1],
+                d_down_m=d_ned[2],
+                d_alt_m=d_alt,
+                applied=not self._home_latched,
+                px4_home=list(home),
+                px4_home_local_ned_m=list(local),
+            )
+
+    def _latch_home(self) -> None:
+        """At arming: our origin becomes PX4's home now (PX4 also sets home at arming, from the
+        same standing position), and stays until the next arming."""
+        self._home_latched = True
+        if self._px4_home is not None:
+            self._home, self._home_local = self._px4_home, self._px4_home_local
+
+    def _emit_threadsafe(self, kind: str, message: str, **data: Any) -> None:
+        loop = self._loop
+        if loop is None:
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is closing
+            loop.call_soon_threadsafe(lambda: self._emit(kind, message, EventLevel.info, **data))
 
     def _on_battery(self, b: Any) -> None:
         if math.isfinite(b.remaining_percent):
@@ -577,6 +774,10 @@ class Vehicle:
         text = st.text
         self._s["last_status_text"] = text
         self._last_status = (time.monotonic(), text)
+        if "failsafe" in text.lower() and "warning" not in text.lower():
+            self._failsafe_text_wall = time.monotonic()
+            if self._pending_mode is not None:
+                self._resolve_pending_mode(final=False)
         self._emit("status_text", text, _STATUS_LEVEL.get(st.type.name, EventLevel.info), severity=st.type.name)
 
     # ------------------------------------------------------------------ commands
@@ -637,15 +838,73 @@ class Vehicle:
             await asyncio.sleep(0.02)
 
     async def _mode_call(
-        self, name: str, chain: tuple[FlightMode, ...], start: Callable[[Callable[..., None]], None], timeout_s: float
+        self,
+        name: str,
+        chain: tuple[FlightMode, ...],
+        start: Callable[[Callable[..., None]], None] | None,
+        timeout_s: float,
+        *,
+        command: int | None = None,
+        send: Callable[[], Awaitable[None]] | None = None,
     ) -> None:
+        """Send a mode-changing command and return once PX4 shows the mode (see
+        :meth:`_confirm_mode`). ``start`` is a MAVSDK action call, or ``send`` our own sender;
+        ``command`` the MAV_CMD whose later acks may still refuse it."""
         previous = self._expect
-        self._expect = _Expect(chain, time.monotonic(), name)
+        t_sent = time.monotonic()
+        self._expect = _Expect(chain, t_sent, name)
         try:
-            await self._call(name, start, timeout_s)
+            if send is not None:
+                await send()
+            else:
+                assert start is not None
+                await self._call(name, start, timeout_s)
+            await self._confirm_mode(name, chain, command, t_sent, timeout_s)
         except VehicleError:
             self._expect = previous if previous is not None and previous.command != name else None
             raise
+
+    mode_confirm_s = 3.0
+    """Wall seconds a mode command waits, after PX4's ack, for PX4 to show the mode (heartbeats
+    come at 1 Hz; CURRENT_MODE, asked for at 5 Hz, usually first)."""
+
+    async def _confirm_mode(
+        self, name: str, chain: tuple[FlightMode, ...], command: int | None, t_sent: float, timeout_s: float
+    ) -> None:
+        """PX4 main acks DO_SET_MODE twice: mavlink_receiver ACCEPTED at once, then commander,
+        which may refuse (TEMPORARILY_REJECTED; to a ground station it also says "Switching to
+        X is currently not available"). So a mode command is done only when PX4 shows the mode
+        (a heartbeat or CURRENT_MODE after the command); a later refusal raises
+        :class:`VehicleCommandDenied` with PX4's answer and its text."""
+        accept = set(chain[:1])
+        if chain and chain[0] == FlightMode.takeoff:
+            accept.add(FlightMode.hold)  # a short climb can be over before the next heartbeat
+        deadline = time.monotonic() + min(timeout_s, self.mode_confirm_s)
+        while True:
+            for t, cmd, result in list(self._late_acks):
+                if t >= t_sent and cmd == command and result != 0:
+                    rname = MAV_RESULT_NAMES.get(result, f"MAV_RESULT {result}")
+                    text = await self._status_since(t_sent - 0.05, wait_s=0.3)
+                    raise VehicleCommandDenied(
+                        f"{name} refused by the vehicle after its first ack ({rname})" + (f": {text}" if text else ""),
+                        command=name,
+                        result=rname,
+                    )
+            seen = [m for t, m in list(self._mode_seen) if t >= t_sent]
+            if any(m in accept for m in seen) and (
+                chain[:1] != (FlightMode.takeoff,) or FlightMode.takeoff in seen or self._s.get("in_air")
+            ):
+                return
+            if time.monotonic() >= deadline:
+                mode = self._s.get("flight_mode")
+                text = await self._status_since(t_sent - 0.05, wait_s=0.0)
+                raise VehicleCommandDenied(
+                    f"{name}: PX4 acknowledged it but stays in {getattr(mode, 'value', mode)}"
+                    + (f": {text}" if text else ""),
+                    command=name,
+                    result="NOT_APPLIED",
+                )
+            await asyncio.sleep(0.02)
 
     async def set_takeoff_altitude(self, alt_m: float, timeout_s: float = 10.0) -> None:
         """Set PX4's MIS_TAKEOFF_ALT (m above home) — the altitude ``takeoff`` climbs to."""
@@ -669,17 +928,25 @@ class Vehicle:
         :meth:`wait_for` if needed."""
         if alt_m is not None and self._takeoff_alt_m != float(alt_m):
             await self.set_takeoff_altitude(alt_m, timeout_s)
-        await self._mode_call("takeoff", CHAIN_TAKEOFF, self._action.takeoff_async, timeout_s)
+        await self._mode_call(
+            "takeoff", CHAIN_TAKEOFF, self._action.takeoff_async, timeout_s, command=MAV_CMD_NAV_TAKEOFF
+        )
 
     async def hold(self, timeout_s: float = 10.0) -> None:
         """PX4 Hold: brake and hold the current position."""
-        await self._mode_call("hold", CHAIN_HOLD, self._action.hold_async, timeout_s)
+        await self._mode_call("hold", CHAIN_HOLD, self._action.hold_async, timeout_s, command=MAV_CMD_DO_SET_MODE)
 
     async def land(self, timeout_s: float = 10.0) -> None:
-        await self._mode_call("land", CHAIN_LAND, self._action.land_async, timeout_s)
+        await self._mode_call("land", CHAIN_LAND, self._action.land_async, timeout_s, command=MAV_CMD_NAV_LAND)
 
     async def return_to_launch(self, timeout_s: float = 10.0) -> None:
-        await self._mode_call("return_to_launch", CHAIN_RTL, self._action.return_to_launch_async, timeout_s)
+        await self._mode_call(
+            "return_to_launch",
+            CHAIN_RTL,
+            self._action.return_to_launch_async,
+            timeout_s,
+            command=MAV_CMD_DO_SET_MODE,
+        )
 
     def ned_to_global(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
         """Local NED relative to home → (latitude_deg, longitude_deg, altitude_amsl_m)."""
@@ -690,37 +957,64 @@ class Vehicle:
     async def goto_ned(
         self, north_m: float, east_m: float, down_m: float, yaw_rad: float | None = None, timeout_s: float = 10.0
     ) -> None:
-        """Fly to a local NED position relative to home (``down_m`` negative above home) and
-        hold there, facing ``yaw_rad`` (None: keep the current yaw). PX4 DO_REPOSITION via
-        global coordinates computed from home; returns when PX4 accepted, not on arrival."""
+        """Fly to a local NED position relative to our origin (:attr:`home`; ``down_m``
+        negative above it) and hold there, facing ``yaw_rad`` (None: keep the current yaw).
+        PX4's DO_REPOSITION as a COMMAND_INT in MAV_FRAME_GLOBAL_INT (the only frame PX4 main
+        accepts for a COMMAND_INT; MAVSDK's goto_location sends frame 0 and is refused), with
+        the mode-change flag PX4 requires, at latitude/longitude/AMSL altitude computed from
+        the origin — so a target does not move when PX4 corrects its home. Returns when PX4
+        accepted and holds, not on arrival."""
         for name, x in (("north_m", north_m), ("east_m", east_m), ("down_m", down_m)):
             if not math.isfinite(x):
                 raise ValueError(f"goto_ned: {name} must be finite, got {x!r}")
         lat, lon, alt = self.ned_to_global(north_m, east_m, down_m)
         if yaw_rad is None:
             yaw_rad = self._s.get("yaw_rad", 0.0)
-        yaw_deg = math.degrees(float(yaw_rad if yaw_rad is not None else 0.0))
+        yaw = float(yaw_rad if yaw_rad is not None else 0.0)
+        fields = {
+            "frame": MAV_FRAME_GLOBAL_INT,
+            "current": 0,
+            "autocontinue": 0,
+            "param1": -1.0,  # default speed
+            "param2": float(MAV_DO_REPOSITION_FLAGS_CHANGE_MODE),
+            "param3": 0.0,
+            "param4": yaw,  # rad
+            "x": round(lat * 1e7),
+            "y": round(lon * 1e7),
+            "z": float(alt),  # AMSL
+        }
         await self._mode_call(
-            "goto_ned", CHAIN_HOLD, lambda cb: self._action.goto_location_async(lat, lon, alt, yaw_deg, cb), timeout_s
+            "goto_ned",
+            CHAIN_HOLD,
+            None,
+            timeout_s,
+            command=MAV_CMD_DO_REPOSITION,
+            send=lambda: self._direct_command("goto_ned", "COMMAND_INT", MAV_CMD_DO_REPOSITION, fields, timeout_s),
         )
 
     async def command_long(self, name: str, command: int, params: Sequence[float], timeout_s: float = 10.0) -> None:
         """Send a MAVLink COMMAND_LONG that MAVSDK has no plugin call for (MAVSDK retries it and
         waits for the final COMMAND_ACK); a refusal raises :class:`VehicleCommandDenied` with
         PX4's MAV_RESULT name."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        fields: dict[str, Any] = {"confirmation": 0}
+        fields.update({f"param{i + 1}": p[i] for i in range(7)})
+        await self._direct_command(name, "COMMAND_LONG", command, fields, timeout_s)
+
+    async def _direct_command(
+        self, name: str, message: str, command: int, fields: dict[str, Any], timeout_s: float
+    ) -> None:
+        """COMMAND_LONG / COMMAND_INT through MAVSDK's MavlinkDirect (retries, final ack)."""
         if self._closed or self._direct is None:
             raise VehicleLinkError(f"{name}: the vehicle link is closed", command=name, result="CLOSED")
         from mavsdk.plugins.mavlink_direct import MavlinkDirectResult, MavlinkMessage
 
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        fields: dict[str, Any] = {
-            "target_system": self.system_id,
-            "target_component": 1,
-            "command": int(command),
-            "confirmation": 0,
-        }
-        fields.update({f"param{i + 1}": p[i] for i in range(7)})
-        msg = MavlinkMessage("COMMAND_LONG", 0, 0, self.system_id, 1, json.dumps(fields))
+        body: dict[str, Any] = {"target_system": self.system_id, "target_component": 1, "command": int(command)}
+        body.update(fields)
+        for k, v in body.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError(f"{name}: {k} must be finite, got {v!r}")
+        msg = MavlinkMessage(message, 0, 0, self.system_id, 1, json.dumps(body))
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[Any] = loop.create_future()
 
@@ -770,21 +1064,62 @@ class Vehicle:
     async def motor_test(
         self, throttle: float, duration_s: float, motor_count: int = 4, timeout_s: float = 10.0
     ) -> None:
-        """Bench only: spin every motor at ``throttle`` (0..1; 0 stops) for ``duration_s`` with
-        PX4's MAV_CMD_DO_MOTOR_TEST (one command per motor, throttle in percent). PX4 accepts it
-        only disarmed and with COM_MOT_TEST_EN = 1, and stops the motors after the duration
-        (some PX4 versions cap it; repeat the call to keep spinning)."""
+        """Bench only: spin every motor at ``throttle`` (0..1; 0 stops) for ``duration_s``
+        seconds of the vehicle clock, with PX4's MAV_CMD_ACTUATOR_TEST (310; PX4 removed
+        DO_MOTOR_TEST in 2022 and answers it UNSUPPORTED). PX4 accepts it only disarmed, with
+        COM_MOT_TEST_EN = 1 and the safety switch off (else DENIED), and ends each test after
+        at most 3 s (Commander::handleCommandActuatorTest), so for a longer ``duration_s`` the
+        command is sent again every second in the background until the duration is over
+        (a refusal or a lost link ends that: PX4 stops the motors by itself within 3 s).
+        Returns when PX4 accepted the first command for every motor. A new call (or
+        :meth:`close`) replaces the running one; throttle 0 ends the test at once."""
         if not (math.isfinite(throttle) and 0.0 <= throttle <= 1.0):
             raise ValueError(f"motor_test: throttle must be 0..1, got {throttle!r}")
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise ValueError(f"motor_test: duration_s must be positive, got {duration_s!r}")
-        for motor in range(1, motor_count + 1):
-            await self.command_long(
-                "motor_test", MAV_CMD_DO_MOTOR_TEST, (motor, 0, throttle * 100.0, duration_s, 0, 0, 0), timeout_s
+        if self._motor_task is not None:
+            self._motor_task.cancel()
+            self._motor_task = None
+        if throttle == 0.0:
+            await self._actuator_test_all(0.0, 0.0, motor_count, timeout_s)  # timeout 0: release control
+            return
+        t_end = self.clock.now() + duration_s
+        await self._actuator_test_all(throttle, min(duration_s, ACTUATOR_TEST_MAX_S), motor_count, timeout_s)
+        if duration_s > ACTUATOR_TEST_MAX_S:
+            self._motor_task = asyncio.create_task(
+                self._keep_motors(throttle, t_end, motor_count, timeout_s), name="vehicle-motor-test"
             )
 
+    async def _actuator_test_all(self, value: float, test_s: float, motor_count: int, timeout_s: float) -> None:
+        for motor in range(1, motor_count + 1):
+            # param1 value, param2 timeout (s), param5 ACTUATOR_OUTPUT_FUNCTION_MOTORn (= n)
+            await self.command_long("motor_test", MAV_CMD_ACTUATOR_TEST, (value, test_s, 0, 0, motor, 0, 0), timeout_s)
 
-MAV_CMD_DO_MOTOR_TEST = 209
+    async def _keep_motors(self, throttle: float, t_end: float, motor_count: int, timeout_s: float) -> None:
+        scale = float(getattr(self.clock, "scale", 1.0)) or 1.0
+        try:
+            while True:
+                await asyncio.sleep(ACTUATOR_TEST_REPEAT_S / scale)
+                left = t_end - self.clock.now()
+                if left <= 0.05:
+                    return
+                await self._actuator_test_all(throttle, min(left, ACTUATOR_TEST_MAX_S), motor_count, timeout_s)
+        except VehicleError as exc:
+            self._emit("motor_test_stopped", f"motor test not renewed: {exc}", EventLevel.warning)
+
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_REPOSITION = 192
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_ACTUATOR_TEST = 310
+MAV_FRAME_GLOBAL_INT = 5
+MAV_DO_REPOSITION_FLAGS_CHANGE_MODE = 1
+MAVLINK_MSG_ID_CURRENT_MODE = 436
+ACTUATOR_TEST_MAX_S = 3.0
+"""PX4 ends an actuator test after at most 3 s (Commander::handleCommandActuatorTest)."""
+ACTUATOR_TEST_REPEAT_S = 1.0
 MAV_RESULT_NAMES = {
     0: "ACCEPTED",
     1: "TEMPORARILY_REJECTED",
@@ -793,6 +1128,9 @@ MAV_RESULT_NAMES = {
     4: "FAILED",
     5: "IN_PROGRESS",
     6: "CANCELLED",
+    7: "COMMAND_LONG_ONLY",
+    8: "COMMAND_INT_ONLY",
+    9: "UNSUPPORTED_MAV_FRAME",
 }
 
 

@@ -52,11 +52,45 @@ from tiltx_mission.vehicle.px4_modes import MAIN_AUTO, decode_set_mode, encode_c
 from tiltx_mission.vehicle.sim.dynamics import PointMass, Setpoint, euler_to_quaternion
 from tiltx_mission.vehicle.sim.faults import VehicleFault
 from tiltx_mission.vehicle.sim.links import UdpLink, parse_link_url
+from tiltx_mission.vehicle.sim.mavlink_extra import MAVLINK_MSG_ID_CURRENT_MODE, MAVLink_current_mode_message
 
 log = logging.getLogger(__name__)
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (Zurich), latitude/longitude deg, altitude AMSL m."""
+
+DEFAULT_HOME_ALT_CORRECTIONS: tuple[tuple[float, float], ...] = ((6.0, 1.3), (16.0, 1.4))
+"""PX4's home altitude correction after takeoff (commander ``HomePosition.cpp``): for 120 s after
+takeoff PX4 compares the barometer, the GPS altitude and the integrated GPS vertical velocity and,
+when they disagree by more than 1 m, moves home (``alt -= offset``, ``z += offset``) in a step.
+Here: (simulated seconds after takeoff, offset m) pairs, applied on every flight. SIH was seen
+moving home by up to 4.7 m in steps of a metre or more."""
+
+HOME_CORRECTION_WINDOW_S = 120.0  # kHomePositionCorrectionTimeWindow
+HOME_CORRECTION_MIN_M = 1.0  # kAltitudeDifferenceThreshold
+
+PX4_MODE_NAMES: dict[FlightMode, str] = {
+    FlightMode.manual: "Manual",
+    FlightMode.altctl: "Altitude",
+    FlightMode.posctl: "Position",
+    FlightMode.mission: "Mission",
+    FlightMode.hold: "Hold",
+    FlightMode.return_to_launch: "Return",
+    FlightMode.acro: "Acro",
+    FlightMode.offboard: "Offboard",
+    FlightMode.stabilized: "Stabilized",
+    FlightMode.takeoff: "Takeoff",
+    FlightMode.land: "Land",
+}
+"""PX4's names of its modes in "Switching to X is currently not available" (``lib/modes/ui.hpp``)."""
+
+PREVENTS_ARMING = frozenset((FlightMode.return_to_launch, FlightMode.land))
+"""Modes PX4 does not go back to after a disarm (``mode_req_prevent_arming``; takeoff neither)."""
+
+MAV_RESULT_UNSUPPORTED_MAV_FRAME = 9  # PX4 VEHICLE_CMD_RESULT_UNSUPPORTED_MAV_FRAME
+MAV_CMD_ACTUATOR_TEST = 310
+ACTUATOR_TEST_MAX_S = 3.0  # Commander::handleCommandActuatorTest caps the timeout at 3000 ms
+COMP_ID_MISSIONPLANNER = 190  # PX4 prints a mode refusal only to a command from this component
 
 # name → (value, MAV_PARAM_TYPE)
 DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
@@ -78,6 +112,7 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "COM_LOW_BAT_ACT": (3, mav.MAV_PARAM_TYPE_INT32),
     "SYS_AUTOSTART": (10040, mav.MAV_PARAM_TYPE_INT32),
     "COM_MOT_TEST_EN": (1, mav.MAV_PARAM_TYPE_INT32),
+    "COM_FAIL_ACT_T": (5.0, mav.MAV_PARAM_TYPE_REAL32),
 }
 
 # Default stream rates, Hz of wall-clock time (PX4's "onboard" link is of this order).
@@ -91,6 +126,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
     mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    MAVLINK_MSG_ID_CURRENT_MODE: 0.5,
 }
 _ON_REQUEST = (mav.MAVLINK_MSG_ID_HOME_POSITION, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
 
@@ -110,6 +146,15 @@ _SENSORS = (
     | mav.MAV_SYS_STATUS_AHRS
     | mav.MAV_SYS_STATUS_PREARM_CHECK
 )
+
+_STANDARD_MODE = {  # MAV_STANDARD_MODE of PX4's modes (mode_util::getStandardModeFromNavState)
+    FlightMode.posctl: 1,
+    FlightMode.altctl: 4,
+    FlightMode.return_to_launch: 5,
+    FlightMode.mission: 6,
+    FlightMode.land: 7,
+    FlightMode.takeoff: 8,
+}
 
 TICK_S = 0.02  # wall-clock period of the simulation loop
 MAX_STEP_S = 0.01  # largest integration step, simulated seconds
@@ -155,6 +200,7 @@ class SimVehicle:
         params: dict[str, float] | None = None,
         heartbeat_hz: float = 1.0,
         stream_rate_scale: float = 1.0,
+        home_alt_corrections: Sequence[tuple[float, float]] = DEFAULT_HOME_ALT_CORRECTIONS,
     ) -> None:
         if not 1 <= system_id <= 254:
             raise ValueError("system_id must be 1..254")
@@ -168,7 +214,14 @@ class SimVehicle:
         self.urls = [parse_link_url(u) for u in outputs]
         self.system_id = system_id
         self.time_scale = float(time_scale)
+        # ``home`` is also the fixed origin of the local frame (PX4's EKF origin); PX4's home
+        # position (HOME_POSITION) is _home_ned in that frame and moves as PX4's does.
         self.home = (float(home[0]), float(home[1]), float(home[2]))
+        self._home_ned = [0.0, 0.0, 0.0]
+        self._home_alt_corrections = sorted((float(t), float(o)) for t, o in home_alt_corrections)
+        self._corrections_left: list[tuple[float, float]] = []
+        self._takeoff_at: float | None = None
+        self.home_updates = 0
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -180,6 +233,11 @@ class SimVehicle:
         # Vehicle state (all under _lock).
         self.sim_time_s = 0.0
         self._mode = FlightMode.hold
+        self._intended = FlightMode.hold  # PX4's user intention (CURRENT_MODE.intended_custom_mode)
+        self._after_disarm = FlightMode.hold  # PX4's _nav_state_after_disarming
+        self._failsafe_action: FlightMode | None = None
+        self._failsafe_at: float | None = None  # when the delayed failsafe action starts (sim time)
+        self._second_acks: list[tuple[float, mav.MAVLink_message]] = []
         self._armed = False
         self._in_air = False
         self._landed_state = mav.MAV_LANDED_STATE_ON_GROUND
@@ -200,6 +258,7 @@ class SimVehicle:
         self._ack_delay_s = 0.0
         self._drop_acks: set[int] | None = set()  # None = drop all
         self._delayed: list[tuple[float, mav.MAVLink_message]] = []
+        self._cmd_src_component = 0
         self._offboard_sp: tuple[float, float, float, float | None] | None = None
         self._offboard_sp_wall = -math.inf
         # under a time scale the streams may run faster too (PX4's rates are of its own time), up to 50 Hz
@@ -289,6 +348,26 @@ class SimVehicle:
             return (v[0], v[1], v[2])
 
     @property
+    def home_ned_m(self) -> tuple[float, float, float]:
+        """PX4's home now (HOME_POSITION x, y, z) in the fixed local frame; it moves with PX4's
+        home altitude corrections after takeoff and is set again at arming and takeoff."""
+        with self._lock:
+            h = self._home_ned
+            return (h[0], h[1], h[2])
+
+    @property
+    def home_position(self) -> tuple[float, float, float]:
+        """PX4's home now as (latitude_deg, longitude_deg, altitude_amsl_m)."""
+        with self._lock:
+            return ned_to_global(*self.home, *self._home_ned)
+
+    @property
+    def intended_mode(self) -> FlightMode:
+        """The mode PX4's user intention holds (differs from :attr:`mode` during a failsafe)."""
+        with self._lock:
+            return self._intended
+
+    @property
     def battery_remaining(self) -> float:
         with self._lock:
             return self._battery
@@ -353,7 +432,7 @@ class SimVehicle:
         """The safety pilot (RC switch) or another ground station changes the mode."""
         m = FlightMode(mode)
         with self._lock:
-            self._set_mode(m)
+            self._set_mode(m, "user")
             self._statustext(mav.MAV_SEVERITY_INFO, f"RC: mode {m.value}")
 
     def set_ack_delay(self, wall_s: float) -> None:
@@ -473,7 +552,19 @@ class SimVehicle:
     def _p(self, name: str) -> float:
         return self.params[name][0]
 
-    def _set_mode(self, mode: FlightMode) -> None:
+    def _set_mode(self, mode: FlightMode, source: str = "user") -> None:
+        """Enter ``mode``. ``source``: "user" (a command, the pilot: PX4's user intention follows
+        and a pending failsafe is overridden), "px4" (PX4's own change of the intention: takeoff
+        done, the mode after a disarm) or "failsafe" (the intention stays; CURRENT_MODE shows
+        both)."""
+        if source != "failsafe":
+            self._intended = mode
+            if mode not in PREVENTS_ARMING and mode != FlightMode.takeoff:
+                self._after_disarm = mode
+            if source == "user":
+                self._failsafe_action = None
+                self._failsafe_at = None
+        self._pending_requests.add(MAVLINK_MSG_ID_CURRENT_MODE)
         if mode == self._mode and mode != FlightMode.hold:
             return
         pos = self.body.position
@@ -520,6 +611,10 @@ class SimVehicle:
             elif pos[2] < -0.1:
                 self._in_air = True
                 self._landed_state = mav.MAV_LANDED_STATE_TAKEOFF
+                # PX4 sets home when it detects the takeoff and corrects its altitude afterwards
+                self._set_home_here()
+                self._takeoff_at = t
+                self._corrections_left = list(self._home_alt_corrections)
             if not self._in_air:
                 since = self._touchdown_at if self._touchdown_at is not None else self._armed_at
                 limit = self._p("COM_DISARM_LAND") if self._touchdown_at is not None else self._p("COM_DISARM_PRFLT")
@@ -527,18 +622,19 @@ class SimVehicle:
                     self._disarm(
                         "Disarmed by auto-disarm on land" if self._touchdown_at is not None else "Disarmed: no takeoff"
                     )
+        self._home_logic(t)
         # Mode progressions.
         if self._mode == FlightMode.takeoff and self._armed:
             tz = self._target[2]
             if tz is not None and abs(pos[2] - tz) < 0.15 and abs(vel[2]) < 0.3:
-                self._set_mode(FlightMode.hold)
+                self._set_mode(FlightMode.hold, "px4")
                 self._target = [pos[0], pos[1], tz]
                 self._statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete, holding")
         elif self._mode == FlightMode.return_to_launch and self._armed and self._in_air:
             self._rtl_logic()
         elif self._mode == FlightMode.offboard and time.monotonic() - self._offboard_sp_wall > self._p("COM_OF_LOSS_T"):
-            self._set_mode(FlightMode.hold)
-            self._statustext(mav.MAV_SEVERITY_WARNING, "Failsafe: offboard signal lost, holding")
+            self._set_mode(FlightMode.hold, "failsafe")
+            self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe activated")
         # Failsafes.
         if self._armed and self._in_air:
             lost = not self._gps_ok and self._position_lost_at is not None and t - self._position_lost_at > 1.0
@@ -548,37 +644,78 @@ class SimVehicle:
                 FlightMode.altctl,
                 FlightMode.stabilized,
             ):
-                self._set_mode(FlightMode.land)
-                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe: no position, descending")
+                self._failsafe_action = self._failsafe_at = None
+                self._set_mode(FlightMode.land, "failsafe")
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe activated")
             if self._battery < self._p("BAT_CRIT_THR") and self._battery_warned != "critical":
                 self._battery_warned = "critical"
-                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Critical battery level! Executing RTL")
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Critical battery level, return now")
                 if self._mode not in (FlightMode.return_to_launch, FlightMode.land):
-                    self._set_mode(FlightMode.return_to_launch if self._gps_ok else FlightMode.land)
+                    # PX4 holds for COM_FAIL_ACT_T before the action (the pilot may take over)
+                    action = FlightMode.return_to_launch if self._gps_ok else FlightMode.land
+                    delay = self._p("COM_FAIL_ACT_T")
+                    if delay > 0.1:
+                        self._failsafe_action, self._failsafe_at = action, t + delay
+                        self._set_mode(FlightMode.hold, "failsafe")
+                        self._statustext(
+                            mav.MAV_SEVERITY_CRITICAL, f"Failsafe activated: entering Hold for {round(delay)} seconds"
+                        )
+                    else:
+                        self._set_mode(action, "failsafe")
+                        self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+            if self._failsafe_at is not None and t >= self._failsafe_at and self._failsafe_action is not None:
+                action, self._failsafe_action, self._failsafe_at = self._failsafe_action, None, None
+                self._set_mode(action, "failsafe")
         if self._battery < self._p("BAT_LOW_THR") and not self._battery_warned:
             self._battery_warned = "low"
             self._statustext(mav.MAV_SEVERITY_WARNING, "Low battery level! Return advised")
 
+    def _set_home_here(self) -> None:
+        pos = self.body.position
+        self._home_ned = [pos[0], pos[1], pos[2]]
+        self.home_updates += 1
+        self._pending_requests.add(mav.MAVLINK_MSG_ID_HOME_POSITION)
+
+    def _home_logic(self, t: float) -> None:
+        """PX4's home: altitude corrections for a while after takeoff (steps above 1 m), and a
+        new home when the vehicle stands disarmed away from it (HomePosition.cpp)."""
+        if self._takeoff_at is not None and self._corrections_left:
+            after, offset = self._corrections_left[0]
+            if t - self._takeoff_at > HOME_CORRECTION_WINDOW_S:
+                self._corrections_left = []
+            elif t - self._takeoff_at >= after:
+                self._corrections_left.pop(0)
+                if abs(offset) > HOME_CORRECTION_MIN_M:
+                    self._home_ned[2] += offset  # home.z += offset, home.alt -= offset
+                    self.home_updates += 1
+                    self._pending_requests.add(mav.MAVLINK_MSG_ID_HOME_POSITION)
+        if not self._armed and not self._in_air:
+            pos, h = self.body.position, self._home_ned
+            if math.hypot(pos[0] - h[0], pos[1] - h[1]) > 1.0 or abs(pos[2] - h[2]) > 1.5:
+                self._set_home_here()
+
     def _rtl_logic(self) -> None:
         pos = self.body.position
-        dist = math.hypot(pos[0], pos[1])
+        hx, hy, hz = self._home_ned
+        dist = math.hypot(pos[0] - hx, pos[1] - hy)
+        above_home = hz - pos[2]
         if self._rtl_phase == "climb":
-            ret_alt = self._p("RTL_RETURN_ALT") if dist > self._p("RTL_MIN_DIST") else -pos[2]
-            self._rtl_alt = max(-pos[2], ret_alt)
-            self._target = [pos[0], pos[1], -self._rtl_alt]
+            ret_alt = self._p("RTL_RETURN_ALT") if dist > self._p("RTL_MIN_DIST") else above_home
+            self._rtl_alt = max(above_home, ret_alt)
+            self._target = [pos[0], pos[1], hz - self._rtl_alt]
             self._target_yaw = self.body.yaw
             self._rtl_phase = "climbing"
         if self._rtl_phase == "climbing":
-            if abs(pos[2] + self._rtl_alt) < 0.3:
+            if abs(above_home - self._rtl_alt) < 0.3:
                 self._rtl_phase = "return"
-                self._target = [0.0, 0.0, -self._rtl_alt]
+                self._target = [hx, hy, hz - self._rtl_alt]
         elif (
             self._rtl_phase == "return"
             and dist < 0.3
             and math.hypot(self.body.velocity[0], self.body.velocity[1]) < 0.3
         ):
             self._rtl_phase = "descend"  # PX4 ≥ 1.14 reports RETURN_TO_LAUNCH until landed
-            self._target = [0.0, 0.0, None]
+            self._target = [hx, hy, None]
 
     def _setpoint(self) -> Setpoint | None:
         if not self._armed:
@@ -617,6 +754,7 @@ class SimVehicle:
         self._armed = True
         self._armed_at = self.sim_time_s
         self._touchdown_at = None
+        self._set_home_here()  # PX4 sets home at arming (Commander::arm)
         self.body.reset_controller()
         self._statustext(mav.MAV_SEVERITY_INFO, "Armed by external command")
         return mav.MAV_RESULT_ACCEPTED, None
@@ -626,7 +764,12 @@ class SimVehicle:
         self._in_air = False
         self._touchdown_at = None
         self._landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+        self._failsafe_action = self._failsafe_at = None
         self._statustext(mav.MAV_SEVERITY_INFO, text)
+        # PX4 goes back to the last mode the user chose that allows arming (LAND, RTL and
+        # TAKEOFF do not): UserModeIntention::onDisarm
+        if self._mode != self._after_disarm or self._intended != self._after_disarm:
+            self._set_mode(self._after_disarm, "px4")
 
     def _statustext(self, severity: int, text: str) -> None:
         self._status_texts.append((severity, text[:50]))
@@ -653,17 +796,46 @@ class SimVehicle:
 
     def _handle_command(self, link: UdpLink, m: Any, is_int: bool) -> None:
         cmd = m.command
+        result: int | None
         if is_int:
-            params = (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z)
+            # latitude/longitude in degrees, as PX4's receiver converts them
+            params = (m.param1, m.param2, m.param3, m.param4, m.x * 1e-7, m.y * 1e-7, m.z)
+            if m.x == 0x7FF80000 and m.y == 0x7FF80000:  # a NaN sent as an integer
+                result = mav.MAV_RESULT_DENIED
+            elif m.frame != mav.MAV_FRAME_GLOBAL_INT:
+                # PX4 main (mavlink_receiver.cpp): "frame invalid for command", for every command
+                result = MAV_RESULT_UNSUPPORTED_MAV_FRAME
+            else:
+                result = None
         else:
             params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
-        result = self._execute(cmd, params, m.get_srcSystem(), link)
+            result = None
+        self._cmd_src_component = m.get_srcComponent()
+        if result is None:
+            result = self._execute(cmd, params, m.get_srcSystem(), link)
         self.received_commands.append(ReceivedCommand(time.monotonic(), cmd, params, result))
         if result is None:
             return
         if self._drop_acks is None or cmd in self._drop_acks:
             return
-        ack = mav.MAVLink_command_ack_message(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if cmd == mav.MAV_CMD_DO_SET_MODE:
+            # PX4 main answers DO_SET_MODE twice: mavlink_receiver at once with ACCEPTED, then
+            # commander with its own result (TEMPORARILY_REJECTED when the mode cannot run).
+            self._queue_ack(mav.MAVLink_command_ack_message(cmd, mav.MAV_RESULT_ACCEPTED, 0, 0, *src))
+            self._second_acks.append(
+                (
+                    time.monotonic() + self.COMMANDER_ACK_DELAY_S,
+                    mav.MAVLink_command_ack_message(cmd, result, 0, 0, *src),
+                )
+            )
+            return
+        self._queue_ack(mav.MAVLink_command_ack_message(cmd, result, 0, 0, *src))
+
+    COMMANDER_ACK_DELAY_S = 0.03
+    """Wall seconds between mavlink_receiver's ack of DO_SET_MODE and commander's."""
+
+    def _queue_ack(self, ack: mav.MAVLink_message) -> None:
         if self._ack_delay_s > 0:
             self._delayed.append((time.monotonic() + self._ack_delay_s, ack))
         else:
@@ -690,11 +862,11 @@ class SimVehicle:
             if not self._gps_ok:
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "Takeoff denied: no position")
                 return D
-            alt = p[6] if math.isfinite(p[6]) else math.nan
-            rel = alt - self.home[2] if math.isfinite(alt) else self._p("MIS_TAKEOFF_ALT")
             pos = self.body.position
-            self._mode = FlightMode.takeoff
-            self._target = [pos[0], pos[1], -max(0.5, rel)]
+            # param7 AMSL through the fixed origin of the local frame, else MIS_TAKEOFF_ALT above home
+            tz = -(p[6] - self.home[2]) if math.isfinite(p[6]) else self._home_ned[2] - self._p("MIS_TAKEOFF_ALT")
+            self._set_mode(FlightMode.takeoff, "user")
+            self._target = [pos[0], pos[1], min(tz, pos[2] - 0.5)]
             self._target_yaw = self.body.yaw if not math.isfinite(p[3]) else p[3]
             self._statustext(mav.MAV_SEVERITY_INFO, "Takeoff detected")
             return A
@@ -702,7 +874,7 @@ class SimVehicle:
             if not self._armed:
                 return D
             if self._mode != FlightMode.land:
-                self._set_mode(FlightMode.land)
+                self._set_mode(FlightMode.land, "user")
             return A
         if cmd == mav.MAV_CMD_DO_SET_MODE:
             if not _int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -710,33 +882,25 @@ class SimVehicle:
             mode = decode_set_mode(_int(p[1]), _int(p[2]))
             return self._request_mode(mode)
         if cmd == mav.MAV_CMD_DO_REPOSITION:
+            # PX4 main's commander: param2 must ask for the mode change (bit 0) and nothing else
+            flags = _int(p[1])
+            if not flags & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE or flags & ~mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+                return mav.MAV_RESULT_UNSUPPORTED
             if not (self._armed and self._in_air):
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "Reposition denied: not flying")
                 return D
             if not self._gps_ok:
-                return D
-            lat, lon, alt = p[4] * 1e-7, p[5] * 1e-7, p[6]
-            n, e, d = global_to_ned(*self.home, lat, lon, alt)
-            if self._mode != FlightMode.hold:
-                self._set_mode(FlightMode.hold)
+                return mav.MAV_RESULT_TEMPORARILY_REJECTED
+            lat, lon, alt = p[4], p[5], p[6]  # degrees, AMSL
+            n, e, d = global_to_ned(*self.home, lat, lon, alt)  # through the fixed origin
+            self._set_mode(FlightMode.hold, "user")
             self._target = [n, e, min(d, -0.5)]
             if math.isfinite(p[3]):
                 self._target_yaw = p[3]
             return A
-        if cmd == mav.MAV_CMD_DO_MOTOR_TEST:
-            if self._armed:
-                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Motor test denied: vehicle armed")
-                return D
-            if self._p("COM_MOT_TEST_EN") != 1:
-                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Motor test denied: COM_MOT_TEST_EN disabled")
-                return D
-            if _int(p[1]) != mav.MOTOR_TEST_THROTTLE_PERCENT:
-                return mav.MAV_RESULT_UNSUPPORTED
-            motor = _int(p[0])
-            throttle = max(0.0, min(1.0, (p[2] if math.isfinite(p[2]) else 0.0) / 100.0))
-            duration = p[3] if math.isfinite(p[3]) and p[3] > 0 else 0.0
-            self._motor_test[motor] = (throttle, self.sim_time_s + duration)
-            return A
+        if cmd == MAV_CMD_ACTUATOR_TEST:
+            return self._actuator_test(p)
+        # MAV_CMD_DO_MOTOR_TEST (209) was removed from PX4 in 2022: UNSUPPORTED like any unknown command
         if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
             if math.isfinite(p[1]) and p[1] > 0:
                 self.params["MPC_XY_CRUISE"] = (float(p[1]), mav.MAV_PARAM_TYPE_REAL32)
@@ -767,26 +931,51 @@ class SimVehicle:
             return A
         return mav.MAV_RESULT_UNSUPPORTED
 
+    def _actuator_test(self, p: tuple[float, ...]) -> int:
+        """MAV_CMD_ACTUATOR_TEST as PX4's Commander::handleCommandActuatorTest: disarmed and
+        COM_MOT_TEST_EN = 1 only (DENIED, no text); param5 the output function (1..12 motors,
+        33..40 servos, or 1000 + PX4's own function number), param1 the value (0..1 for a
+        motor, NaN stops it), param2 the timeout in s (0 or less ends the test; at most 3 s)."""
+        if self._armed or self._p("COM_MOT_TEST_EN") != 1:
+            return mav.MAV_RESULT_DENIED
+        function = _int(round(p[4])) if math.isfinite(p[4]) else 0
+        if function < 1000:
+            if 1 <= function <= 12:
+                motor: int | None = function
+            elif 33 <= function < 33 + 8:
+                motor = None  # a servo: accepted, not simulated
+            else:
+                return mav.MAV_RESULT_UNSUPPORTED
+        else:
+            f = function - 1000
+            motor = f - 100 if 101 <= f <= 112 else None
+        timeout_ms = round(p[1] * 1000.0) if math.isfinite(p[1]) else 0
+        if motor is not None:
+            if timeout_ms <= 0:
+                self._motor_test.pop(motor, None)  # ACTION_RELEASE_CONTROL
+            else:
+                value = p[0] if math.isfinite(p[0]) else 0.0
+                timeout_s = min(timeout_ms, 1000.0 * ACTUATOR_TEST_MAX_S) / 1000.0
+                self._motor_test[motor] = (max(0.0, min(1.0, value)), self.sim_time_s + timeout_s)
+        return mav.MAV_RESULT_ACCEPTED
+
     def _request_mode(self, mode: FlightMode) -> int:
         A, D = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
         if mode == FlightMode.unknown or mode in (FlightMode.mission, FlightMode.ready, FlightMode.follow_me):
             return D
         if mode == self._mode:
             return A
-        if mode == FlightMode.offboard and time.monotonic() - self._offboard_sp_wall > self._p("COM_OF_LOSS_T"):
-            self._statustext(mav.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
-            return D
-        if (
-            mode in (FlightMode.hold, FlightMode.return_to_launch, FlightMode.posctl, FlightMode.takeoff)
-            and not self._gps_ok
-        ):
-            self._statustext(mav.MAV_SEVERITY_CRITICAL, "No valid position estimate")
-            return D
         if mode == FlightMode.takeoff:
             return D  # PX4 takes off with NAV_TAKEOFF, not by mode
-        if mode == FlightMode.return_to_launch and not self._in_air:
-            return D
-        self._set_mode(mode)
+        cannot_run = (
+            mode == FlightMode.offboard and time.monotonic() - self._offboard_sp_wall > self._p("COM_OF_LOSS_T")
+        ) or (mode in (FlightMode.hold, FlightMode.return_to_launch, FlightMode.posctl) and not self._gps_ok)
+        if cannot_run and self._armed:  # PX4 allows any mode change while disarmed
+            if self._cmd_src_component == COMP_ID_MISSIONPLANNER:  # Commander::printRejectMode
+                name = PX4_MODE_NAMES.get(mode, mode.value)
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, f"Switching to {name} is currently not available")
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED
+        self._set_mode(mode, "user")
         return A
 
     def _offboard_setpoint(self, m: Any) -> None:
@@ -859,6 +1048,11 @@ class SimVehicle:
             self._delayed = [a for a in self._delayed if a[0] > now]
             for _, ack in due:
                 self._send_all(ack)
+        if self._second_acks:
+            due = [a for a in self._second_acks if a[0] <= now]
+            self._second_acks = [a for a in self._second_acks if a[0] > now]
+            for _, ack in due:
+                self._queue_ack(ack)
         if now < self._link_down_until:
             self._status_texts.clear()
             return
@@ -943,7 +1137,7 @@ class SimVehicle:
                 round(lat * 1e7),
                 round(lon * 1e7),
                 round(alt * 1000),
-                round(-p[2] * 1000),
+                round((self._home_ned[2] - p[2]) * 1000),  # above PX4's current home
                 round(v[0] * 100),
                 round(v[1] * 100),
                 round(v[2] * 100),
@@ -984,15 +1178,20 @@ class SimVehicle:
             return mav.MAVLink_gps_raw_int_message(
                 int(time.monotonic() * 1e6), fix, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 70, 90, 0, 0, sats
             )
+        if msg_id == MAVLINK_MSG_ID_CURRENT_MODE:
+            return MAVLink_current_mode_message(
+                _STANDARD_MODE.get(self._mode, 0), encode_custom_mode(self._mode), encode_custom_mode(self._intended)
+            )
         if msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
-            lat, lon, alt = self.home
+            h = self._home_ned
+            lat, lon, alt = ned_to_global(*self.home, h[0], h[1], h[2])
             return mav.MAVLink_home_position_message(
                 round(lat * 1e7),
                 round(lon * 1e7),
                 round(alt * 1000),
-                0.0,
-                0.0,
-                0.0,
+                h[0],
+                h[1],
+                h[2],
                 [1.0, 0.0, 0.0, 0.0],
                 0.0,
                 0.0,
