@@ -29,6 +29,7 @@ from ruamel.yaml.comments import CommentedMap, CommentedSeq
 from ruamel.yaml.composer import Composer
 from ruamel.yaml.error import MarkedYAMLError, YAMLError
 from ruamel.yaml.events import AliasEvent, ScalarEvent
+from ruamel.yaml.scanner import RoundTripScanner
 
 from tiltx_mission.errors import ConfigError
 
@@ -111,10 +112,23 @@ class _BoundedComposer(Composer):
         return node
 
 
+class _BoundedScanner(RoundTripScanner):
+    """ruamel's round-trip scanner that stops at a flow collection (``[`` or ``{``) nested deeper
+    than :data:`MAX_YAML_DEPTH`. The composer's depth check alone comes too late for a long run of
+    ``[``: the scanner looks ahead up to 1024 characters for a simple key, and each open bracket
+    is a candidate it rescans (about half a second for ``[`` x 1000)."""
+
+    def fetch_flow_collection_start(self, TokenClass: Any, to_push: str) -> None:
+        if self.flow_level >= MAX_YAML_DEPTH:
+            raise _LimitExceeded(f"nested more than {MAX_YAML_DEPTH} levels deep (the limit)", self.reader.get_mark())
+        super().fetch_flow_collection_start(TokenClass, to_push)
+
+
 def _yaml() -> YAML:
     y = YAML(typ="rt")
     y.allow_duplicate_keys = False
     y.Composer = _BoundedComposer
+    y.Scanner = _BoundedScanner
     return y
 
 
