@@ -12,8 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 from tiltx_mission.flightlog import read_typed
 from tiltx_mission.flightlog.audit import AuditReport, audit_file
 
@@ -60,20 +58,13 @@ def run_mission(tmp_path: Path, mission: Path, *extra: str, timeout: float = 240
     return RunResult(r.returncode, r.stdout, r.stderr, log)
 
 
-# Violations of this rule are the bug of issue #16 (the mission goes on after a failsafe
-# decision): expected until the failsafe latch lands, then this set is emptied.
-XFAIL_UNTIL_LATCH = {"after_failsafe"}
-
-
 def audit_log(log: Path, allow: frozenset[str] | set[str] = frozenset()) -> AuditReport:
     """`log audit` of a test's flight log: fails the test on any violation (but of the rules in
-    ``allow``), printing them; xfails it when every violation is of the after-failsafe rule."""
+    ``allow``), printing them."""
     report = audit_file(log)
     bad = [v for v in report.violations if v.rule not in allow]
     if bad:
         text = report.format()
         print(text)
-        if all(v.rule in XFAIL_UNTIL_LATCH for v in bad):
-            pytest.xfail(f"failsafe latch not landed yet: {text}")
         raise AssertionError(f"log audit found violations:\n{text}")
     return report

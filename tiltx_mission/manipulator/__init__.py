@@ -7,6 +7,7 @@ from tiltx_mission.manipulator.controller import (
     ManipulatorController,
     ManipulatorFault,
     MoveCancelled,
+    MoveLockedOut,
     TickRecord,
 )
 from tiltx_mission.manipulator.trajectory import AxisLimits, LinePath, SampledPath, Trajectory
@@ -19,6 +20,7 @@ __all__ = [
     "ManipulatorController",
     "ManipulatorFault",
     "MoveCancelled",
+    "MoveLockedOut",
     "SampledPath",
     "TickRecord",
     "Trajectory",

@@ -143,6 +143,11 @@ class ManipulatorBusy(UserError):
     """A move was requested while another one runs (or the controller is not active)."""
 
 
+class MoveLockedOut(TiltxError):
+    """A move was requested after :meth:`ManipulatorController.lockout` (a failsafe): only the
+    emergency retract may move the arm."""
+
+
 @dataclass(frozen=True)
 class TickRecord:
     """What one tick did. ``goals_rad`` are the five bus goals (motor radians with zero offsets,
@@ -365,6 +370,7 @@ class ManipulatorController:
         self._online: dict[int, bool] = {i: False for i in self.ids}
         self._tracking_max: float | None = None  # the largest |goal − measured| of the last read (rad)
         self._move: _Move | None = None
+        self._lockout: str | None = None  # set once by a failsafe: only emergency_retract moves
         self._move_progress: float | None = None
         self._bus_errors = 0
         self._insertions: list[_Insertion] = []
@@ -1114,6 +1120,8 @@ class ManipulatorController:
         *,
         on_complete: Callable[[], None] | None = None,
     ) -> ArmConfig:
+        if self._lockout is not None:
+            raise MoveLockedOut(f"cannot start '{name}': {self._lockout}")
         if not self._active:
             raise ManipulatorBusy(f"cannot start '{name}': the controller is not active")
         if self._status == MoveStatus.fault:
@@ -1382,6 +1390,18 @@ class ManipulatorController:
         self._move_progress = 0.0
         self._status = MoveStatus.moving
         return await fut
+
+    # ------------------------------------------------------------------ lockout
+    def lockout(self, reason: str) -> None:
+        """From now on refuse every move (:class:`MoveLockedOut`) but :meth:`emergency_retract`;
+        a failsafe sets it, synchronously, the moment it is decided. Never lifted in a run. A
+        move under way is left to the failsafe (its retract preempts it)."""
+        if self._lockout is None:
+            self._lockout = reason
+
+    @property
+    def locked_out(self) -> str | None:
+        return self._lockout
 
     # ------------------------------------------------------------------ pause / resume / cancel
 

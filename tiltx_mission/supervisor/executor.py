@@ -5,23 +5,76 @@ holds stable within tolerance (``HoldMonitor``) — or is on the ground where th
 every manipulator move logs a ``manipulator_move_started`` event with the vehicle's distance to the
 hold target and speed at that moment, so the log proves the gate. Pause stops the arm (it
 decelerates and holds), freezes dwell timers and holds the vehicle; resume continues. Abort is a
-safety rule (see :mod:`tiltx_mission.supervisor.safety`): the supervisor cancels the executor and
-runs the failsafe.
+safety rule (see :mod:`tiltx_mission.supervisor.safety`): the supervisor runs the failsafe.
+
+After a failsafe decision the executor can do nothing: no step starts (``latch.check_step``), the
+controller refuses every move but the failsafe's, the vehicle handle refuses every command
+(:mod:`tiltx_mission.supervisor.failsafe`); the supervisor also cancels this task, but safety does
+not rest on that cancellation arriving. The executor knows the run only through
+:class:`ExecutorHost`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from tiltx_mission.messages import BenchSample, EventLevel, StepStatus
-from tiltx_mission.mission.plan import PlanStep
+from tiltx_mission.manipulator import MoveLockedOut
+from tiltx_mission.messages import BenchSample, Event, EventLevel, StepStatus, VehicleState
+from tiltx_mission.mission.plan import Plan, PlanStep
+from tiltx_mission.supervisor.failsafe import FailsafeLatch, FailsafeLatched
 
-if TYPE_CHECKING:
-    from tiltx_mission.supervisor.supervisor import Supervisor
+
+class ExecutorHost(Protocol):
+    """What the executor needs of the run (the supervisor provides it): the plan, mission time,
+    the gated vehicle and controller handles, the latch, the operator (pause, confirm), the hold
+    monitor and an event sink."""
+
+    plan: Plan
+    wall: dict[str, Any] | None
+    throttle: float
+    hold_target: tuple[float, float, float] | None
+    hold_tolerance_m: float
+
+    @property
+    def clock(self) -> Any: ...
+    @property
+    def vehicle(self) -> Any: ...
+    @property
+    def controller(self) -> Any: ...
+    @property
+    def latch(self) -> FailsafeLatch: ...
+    @property
+    def paused(self) -> bool: ...
+    def vehicle_state(self) -> VehicleState: ...
+    def event(
+        self,
+        source: str,
+        kind: str,
+        message: str,
+        *,
+        level: EventLevel = ...,
+        data: dict[str, Any] | None = ...,
+    ) -> Event: ...
+    def step_started(self, step: PlanStep) -> None: ...
+    def step_ended(self, step: PlanStep, status: StepStatus) -> None: ...
+    async def wait_not_paused(self) -> None: ...
+    async def sleep_unless_paused(self, seconds: float) -> None: ...
+    async def wait_confirm(self, step: PlanStep, prompt: str) -> None: ...
+    def set_hold_target(
+        self,
+        target: tuple[float, float, float] | None,
+        *,
+        tolerance_m: float | None = None,
+        max_speed_m_s: float | None = None,
+        stable_s: float | None = None,
+    ) -> None: ...
+    def hold_stable(self) -> bool: ...
+    def require_arming_allowed(self) -> None: ...
+    def log_sample(self, sample: Any) -> None: ...
 
 
 class StepFailed(Exception):
@@ -32,7 +85,7 @@ class StepFailed(Exception):
 
 
 class Executor:
-    def __init__(self, sup: Supervisor) -> None:
+    def __init__(self, sup: ExecutorHost) -> None:
         self.sup = sup
         self.plan = sup.plan
         self.current: PlanStep | None = None
@@ -75,15 +128,23 @@ class Executor:
     async def run(self) -> None:
         for step in self.plan.steps:
             await self.sup.wait_not_paused()
+            self.sup.latch.check_step(step.label)  # nothing starts after a failsafe decision
             self.current = step
             self.sup.step_started(step)
             try:
-                await asyncio.wait_for(self.run_step(step), timeout=self.clock.to_wall(step.timeout_s))
+                # asyncio.timeout, not wait_for: the step runs in this task, so a cancellation of
+                # the executor reaches it whatever the step is doing (Python 3.11's wait_for can
+                # lose a cancellation that comes as the step ends)
+                async with asyncio.timeout(self.clock.to_wall(step.timeout_s)):
+                    await self.run_step(step)
             except TimeoutError:
                 self.sup.step_ended(step, StepStatus.failed)
                 raise StepFailed(step, f"timed out after {step.timeout_s:.0f} s") from None
             except StepFailed:
                 self.sup.step_ended(step, StepStatus.failed)
+                raise
+            except (asyncio.CancelledError, FailsafeLatched, MoveLockedOut):
+                self.sup.step_ended(step, StepStatus.aborted)  # by the failsafe
                 raise
             self.sup.step_ended(step, StepStatus.done)
         self.current = None
@@ -239,6 +300,7 @@ class Executor:
         elif m.flies and not m.manipulate_on_ground and step.kind not in ("stow", "retract"):
             raise StepFailed(step, "the arm may not move on the ground in a flying mission")
         await sup.wait_not_paused()
+        sup.latch.check(f"arm move '{step.kind}'")
         st = sup.vehicle_state()
         sup.event(
             "manipulator",

@@ -18,14 +18,38 @@ from __future__ import annotations
 import asyncio
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from tiltx_mission.errors import UserError
-from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand
+from tiltx_mission.messages import CommandKind, CommandReply, Event, EventLevel, OperatorCommand, StepInfo
+from tiltx_mission.mission.plan import Plan
 from tiltx_mission.profile import SERVO_ROLES
 
-if TYPE_CHECKING:
-    from tiltx_mission.supervisor.supervisor import Supervisor
+
+class FaultHost(Protocol):
+    """What the fault injector needs of the run (the supervisor provides it)."""
+
+    plan: Plan
+    t_start: float
+    steps: list[StepInfo]
+    sim_vehicle: Any
+    emulated_bus: Any
+
+    @property
+    def clock(self) -> Any: ...
+    @property
+    def finished(self) -> bool: ...
+    def event(
+        self,
+        source: str,
+        kind: str,
+        message: str,
+        *,
+        level: EventLevel = ...,
+        data: dict[str, Any] | None = ...,
+    ) -> Event: ...
+    async def handle_command(self, cmd: OperatorCommand, client: str | None = None) -> CommandReply: ...
+
 
 SUPERVISOR_KINDS = {
     "loop-stall": "SECONDS: block the supervisor's event loop (drills the loop-stall watchdog)",
@@ -58,7 +82,7 @@ class ScheduledFault:
     after_s: float = 0.0
 
 
-def _parse_when(spec: str, when: str, sup: Supervisor) -> tuple[float | None, int | None, str | None, float]:
+def _parse_when(spec: str, when: str, sup: FaultHost) -> tuple[float | None, int | None, str | None, float]:
     when = when.strip()
     if not when.startswith("step="):
         try:
@@ -91,14 +115,14 @@ def _parse_when(spec: str, when: str, sup: Supervisor) -> tuple[float | None, in
     return None, None, what, after
 
 
-def _role_to_id(args: str, sup: Supervisor) -> str:
+def _role_to_id(args: str, sup: FaultHost) -> str:
     parts = args.split(":")
     if parts and parts[0] in SERVO_ROLES:
         parts[0] = str(sup.plan.profile.servos.axis(parts[0]).id)
     return ":".join(parts)
 
 
-def parse_one(spec: str, sup: Supervisor) -> ScheduledFault:
+def parse_one(spec: str, sup: FaultHost) -> ScheduledFault:
     from tiltx_mission.servo.emulator.faults import KINDS as SERVO_KINDS
     from tiltx_mission.servo.emulator.faults import parse_fault
     from tiltx_mission.vehicle.sim.faults import FAULT_KINDS, VehicleFault
@@ -136,13 +160,13 @@ def parse_one(spec: str, sup: Supervisor) -> ScheduledFault:
 
 
 class FaultInjector:
-    def __init__(self, sup: Supervisor, faults: list[ScheduledFault]) -> None:
+    def __init__(self, sup: FaultHost, faults: list[ScheduledFault]) -> None:
         self.sup = sup
         self.faults = faults
         self.fired: list[ScheduledFault] = []
 
     @classmethod
-    def parse(cls, specs: list[str], sup: Supervisor) -> FaultInjector:
+    def parse(cls, specs: list[str], sup: FaultHost) -> FaultInjector:
         return cls(sup, [parse_one(s, sup) for s in specs])
 
     @property
@@ -165,7 +189,7 @@ class FaultInjector:
 
     async def run(self) -> None:
         pending = list(self.faults)
-        while pending and not self.sup._finished.is_set():
+        while pending and not self.sup.finished:
             for f in list(pending):
                 if self._due(f):
                     pending.remove(f)

@@ -4,10 +4,13 @@ It owns the vehicle link (MAVSDK), the manipulator controller (servo bus), the m
 the safety monitor, the flight log and the state publisher for the dashboard link. Every task's
 failure is caught, logged and turned into an outcome; none is lost silently.
 
-Failsafe sequence (any rule of :class:`~tiltx_mission.supervisor.safety.SafetyMonitor`, operator
-abort included): cancel the executor → fast retract of the arm to stow (tendon compensation kept)
-→ the vehicle action the mission's policy names (hold, return to launch, land; never disarm in the
-air) → wait for its end → exit. Each stage is a mission event in the log.
+Failsafe (any rule of :class:`~tiltx_mission.supervisor.safety.SafetyMonitor`, operator abort
+included, or a failed step): the latch closes at once — from then on only the failsafe acts, which
+the executor, the controller and the vehicle handle enforce (:mod:`tiltx_mission.supervisor.failsafe`,
+where "what happens after a failsafe" is written down) — the executor is cancelled, the arm
+retracts to stow (fast, tendon compensation kept), then the vehicle action the mission's policy
+names (hold, return to launch, land; never disarm in the air), then the run ends. Each stage is a
+mission event in the log.
 
 Time: ``clock`` is mission time (scaled by ``--time-scale`` on simulators); timeouts of steps and
 rules are in mission time, except the vehicle link's heartbeat age, which MAVSDK measures on the
@@ -67,6 +70,7 @@ from tiltx_mission.messages import (
     VehicleState,
 )
 from tiltx_mission.mission.plan import Plan, PlanStep
+from tiltx_mission.supervisor.failsafe import FailsafeLatch, FailsafeLatched, FailsafeSequence, GatedVehicle
 
 
 class ExitCode(enum.IntEnum):
@@ -184,9 +188,9 @@ class Supervisor:
         self._publish_period_wall = max(PUBLISH_MIN_WALL_S, PUBLISH_PERIOD_S / self.clock.scale)
         self._safety_publishes = True  # False while the safety loop handles a decision
         self.failsafe_outcome: ExitCode | None = None
-        self._fs_started: float | None = None
-        self._fs_vehicle_action: SafetyAction | None = None
-        self._fs_vehicle_t = 0.0
+        self.latch = FailsafeLatch(self.event)
+        self.latch.on_close(self._on_latch)
+        self.failsafe: FailsafeSequence | None = None  # set up with the vehicle
 
     # ================================================================== public API
     async def run(self) -> ExitCode:
@@ -275,7 +279,9 @@ class Supervisor:
                 with contextlib.suppress(Exception):
                     self.controller.pause()
         elif kind == CommandKind.resume:
-            if not self.paused:
+            if self.latch.latched:
+                ok, reason = False, self.latch.refusal() or ""
+            elif not self.paused:
                 ok, reason = False, "not paused"
             else:
                 self._set_paused(False)
@@ -283,7 +289,9 @@ class Supervisor:
                 with contextlib.suppress(Exception):
                     self.controller.resume()
         elif kind == CommandKind.confirm:
-            if self.prompt is None:
+            if self.latch.latched:
+                ok, reason = False, self.latch.refusal() or ""
+            elif self.prompt is None:
                 ok, reason = False, "nothing waits for confirmation"
             elif cmd.step is not None and cmd.step != self.current_step:
                 ok, reason = False, f"step {cmd.step} is not the step waiting (step {self.current_step})"
@@ -301,6 +309,17 @@ class Supervisor:
     def vehicle_state(self) -> VehicleState:
         st: VehicleState = self.vehicle.state
         return st
+
+    @property
+    def flies(self) -> bool:
+        return self.plan.mission.flies
+
+    @property
+    def finished(self) -> bool:
+        return self._finished.is_set()
+
+    def rule_active(self, rule: str) -> bool:
+        return bool(self.monitor is not None and self.monitor.is_active(rule))
 
     def event(
         self,
@@ -390,7 +409,11 @@ class Supervisor:
             if self.opts.auto_confirm:
                 await self.clock.sleep(0.5)
                 await self.handle_command(OperatorCommand(command=CommandKind.confirm, operator="auto-confirm"))
-            await self._confirm.wait()
+            await _first(self._confirm.wait(), self.latch.wait_closed())
+            if not self._confirm.is_set() or self.latch.latched:
+                raise self.latch.refuse(
+                    f"step '{step.label}' (confirmed: {self._confirm.is_set()})", self.latch.refusal() or ""
+                )
         finally:
             self.prompt = None
             if self.state == RunState.waiting_confirm:
@@ -502,8 +525,11 @@ class Supervisor:
             assert o.vehicle_url is not None
             url = o.vehicle_url
         self._print(f"vehicle: {'built-in simulated PX4 vehicle' if o.simulated_vehicle else url}")
-        self.vehicle = _LoggedVehicle(await Vehicle.connect(url, timeout_s=15.0, clock=self.clock), self)
+        self.vehicle = GatedVehicle(
+            await Vehicle.connect(url, timeout_s=15.0, clock=self.clock), self.latch, self.event
+        )
         stack.push_async_callback(self.vehicle.close)
+        self.failsafe = FailsafeSequence(self, self.vehicle.for_failsafe())
 
         # servos
         if o.simulated_servos:
@@ -623,11 +649,18 @@ class Supervisor:
             self._finished.set()
 
     async def _run_executor(self) -> None:
+        from tiltx_mission.manipulator import MoveLockedOut
         from tiltx_mission.supervisor.executor import Executor, StepFailed
 
         error: Exception | None = None
         try:
             await Executor(self).run()
+        except (FailsafeLatched, MoveLockedOut) as exc:
+            if self.latch.latched:
+                if isinstance(exc, MoveLockedOut):
+                    self.latch.refuse("arm move", str(exc))
+                return  # the failsafe has the run (its refusal is in the log)
+            error = exc
         except StepFailed as exc:
             self.event("mission", "step_failed", str(exc), level=EventLevel.error)
             if not self.failsafe_active:
@@ -847,144 +880,34 @@ class Supervisor:
         self.poke_safety_threadsafe()  # carried out as soon as the loop runs again
 
     # ================================================================== failsafe
+    def _on_latch(self, decision: SafetyDecision) -> None:
+        """The latch closed (synchronously, before anything awaits): no arm move but the
+        failsafe's from now on, no prompt, no pause; the executor is cancelled (it would be
+        refused anyway)."""
+        self.failsafe_active = True
+        self._failsafe_started.set()
+        self.state = RunState.failsafe
+        self.outcome_reason = f"{decision.rule}: {decision.reason}"
+        if self.controller is not None:
+            self.controller.lockout(f"a failsafe is in progress ({decision.rule})")
+        self._set_paused(False)
+        self.prompt = None
+        ex = self._exec_task
+        if ex is not None and not ex.done() and ex is not asyncio.current_task():
+            ex.cancel()
+
     async def _failsafe(self, decision: SafetyDecision, outcome: ExitCode) -> None:
-        """Enter the failsafe (once: cancel the executor) and carry out ``decision.actions`` in
-        order — the retract is awaited before the vehicle action. Later decisions (a deferred
-        vehicle action, a more severe rule) are carried out as they come. The safety loop ends the
-        run when :meth:`_failsafe_done`."""
-        if not self.failsafe_active:
-            self.failsafe_active = True
-            self._failsafe_started.set()
+        """Close the latch (the first decision), then carry out ``decision.actions`` in order —
+        the retract is awaited before the vehicle action. Later decisions (a deferred vehicle
+        action, a more severe rule) are carried out as they come. The safety loop ends the run
+        when the failsafe is done."""
+        if self.latch.close(decision):
             self.failsafe_outcome = outcome
-            self.state = RunState.failsafe
-            self.outcome_reason = f"{decision.rule}: {decision.reason}"
-            self._set_paused(False)
-            self._confirm.set()
-            self.prompt = None
-            ex = self._exec_task
-            if ex is not None and not ex.done() and ex is not asyncio.current_task():
-                ex.cancel()
-                with contextlib.suppress(BaseException):
-                    await asyncio.wait_for(asyncio.shield(ex), 2.0)
-            with contextlib.suppress(Exception):
-                self.controller.resume()
-        for action in decision.actions:
-            if action == SafetyAction.retract_arm:
-                await self._failsafe_retract()
-            elif action == SafetyAction.stop_arm:
-                self.event("safety", "failsafe_stop_arm", "failsafe: arm stopped where it is", level=EventLevel.warning)
-                with contextlib.suppress(Exception):
-                    self.controller.cancel()
-            elif action in (SafetyAction.hold, SafetyAction.return_to_launch, SafetyAction.land):
-                await self._failsafe_vehicle(action)
-
-    async def _failsafe_retract(self) -> None:
-        """Retract the arm to stow. If the controller refuses because a servo reports a hardware
-        error (overload, overheating), reboot that servo — the bus restores its multi-turn
-        position — and retract once more; a missing servo cannot be recovered here, and the arm
-        then holds its last safe goal (the servos keep torque)."""
-        if self.controller.is_stowed:
-            return
-        self.event(
-            "safety", "failsafe_retract_started", "failsafe: retracting the arm to stow", level=EventLevel.warning
-        )
-        from tiltx_mission.manipulator import ManipulatorFault
-
-        for attempt in (1, 2):
-            try:
-                await asyncio.wait_for(self.controller.emergency_retract(), self.clock.to_wall(120.0))
-            except ManipulatorFault as exc:
-                if attempt == 1 and "hardware error" in str(exc):
-                    self.event(
-                        "safety",
-                        "failsafe_servo_reboot",
-                        f"failsafe: rebooting the faulted servo(s) before the retract ({exc})",
-                        level=EventLevel.warning,
-                    )
-                    try:
-                        ids = await asyncio.wait_for(self.controller.reset_faults(reboot=True), 10.0)
-                    except Exception as exc2:
-                        self.event(
-                            "safety",
-                            "failsafe_retract_failed",
-                            f"failsafe: servo recovery failed, the arm holds its last safe goal: {exc2!r}",
-                            level=EventLevel.critical,
-                        )
-                        return
-                    self.event(
-                        "safety", "failsafe_servo_rebooted", f"failsafe: servo(s) {ids} rebooted, turns restored"
-                    )
-                    continue
-                self.event(
-                    "safety",
-                    "failsafe_retract_failed",
-                    f"failsafe: retract impossible, the arm holds its last safe goal: {exc}",
-                    level=EventLevel.critical,
-                )
-                return
-            except Exception as exc:
-                self.event(
-                    "safety", "failsafe_retract_failed", f"failsafe: retract failed: {exc!r}", level=EventLevel.critical
-                )
-                return
-            self.event("safety", "failsafe_retract_done", "failsafe: arm stowed", level=EventLevel.warning)
-            return
-
-    async def _failsafe_vehicle(self, action: SafetyAction) -> None:
-        if not self.vehicle_state().in_air or not self.plan.mission.flies:
-            self.event("safety", "failsafe_on_ground", f"failsafe: no {action.value}, the vehicle is not flying")
-            return
-        self.event(
-            "safety",
-            "failsafe_vehicle_action",
-            f"failsafe: vehicle {action.value}",
-            level=EventLevel.warning,
-            data={"action": action.value},
-        )
-        self._fs_vehicle_action = action
-        self._fs_vehicle_t = self.clock.now()
-        try:
-            if action == SafetyAction.hold:
-                await self.vehicle.hold()
-            elif action == SafetyAction.return_to_launch:
-                await self.vehicle.return_to_launch()
-            else:
-                await self.vehicle.land()
-        except Exception as exc:
-            self.event(
-                "safety",
-                "failsafe_vehicle_action_failed",
-                f"failsafe: vehicle {action.value} failed: {exc!r}",
-                level=EventLevel.critical,
-            )
+        assert self.failsafe is not None
+        await self.failsafe.carry_out(decision)
 
     def _failsafe_done(self) -> bool:
-        """The failsafe has done what it can: the vehicle is down, or holding, or not ours."""
-        now = self.clock.now()
-        if self._fs_started is None:
-            self._fs_started = now
-        vs = self.vehicle_state()
-        since = now - self._fs_started
-        if not vs.in_air and not vs.armed:
-            return True  # landed (or never flew)
-        if self.monitor.is_active("pilot_takeover"):
-            return since > 1.0  # the pilot has the vehicle
-        act = self._fs_vehicle_action
-        if act == SafetyAction.hold:
-            return now - self._fs_vehicle_t > 3.0
-        if act in (SafetyAction.return_to_launch, SafetyAction.land):
-            if now - self._fs_vehicle_t > 300.0:
-                self.event(
-                    "safety",
-                    "failsafe_land_timeout",
-                    "failsafe: vehicle did not land in time",
-                    level=EventLevel.critical,
-                )
-                return True
-            return False
-        if self.monitor.is_active("link_loss"):
-            return since > 60.0  # PX4's own data-link-loss failsafe acts; wait for it or the link
-        return since > 3.0
+        return self.failsafe is not None and self.failsafe.done()
 
     # ================================================================== publishing
     def progress(self) -> MissionProgress:
@@ -1080,73 +1003,11 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-class _LoggedVehicle:
-    """The vehicle link with every command logged as a mission event (so the log shows exactly what
-    was commanded, and when), and with the 'mode changed externally' flag latched for the rules."""
-
-    COMMANDS = (
-        "arm",
-        "disarm",
-        "set_takeoff_altitude",
-        "takeoff",
-        "goto_ned",
-        "hold",
-        "land",
-        "return_to_launch",
-        "motor_test",
-    )
-
-    def __init__(self, vehicle: Any, sup: Supervisor) -> None:
-        self._v = vehicle
-        self._sup = sup
-        self.takeover_flag = False
-        self._v.add_listener(self._on_event)
-
-    def _on_event(self, ev: Event) -> None:
-        # latched at once (the safety loop reads it); the events themselves come from the
-        # Vehicle's own queue (``events``)
-        if ev.kind == "mode_changed_externally":
-            self.takeover_flag = True
-
-    @property
-    def events(self) -> asyncio.Queue[Event]:
-        q: asyncio.Queue[Event] = self._v.events
-        return q
-
-    @property
-    def state(self) -> VehicleState:
-        st: VehicleState = self._v.state
-        return st
-
-    async def close(self) -> None:
-        await self._v.close()
-
-    def __getattr__(self, name: str) -> Any:
-        attr = getattr(self._v, name)
-        if name not in self.COMMANDS:
-            return attr
-
-        async def call(*args: Any, **kwargs: Any) -> Any:
-            t0 = time.monotonic()
-            self._sup.event(
-                "vehicle",
-                "vehicle_command",
-                f"vehicle command: {name}({', '.join(_fmt(a) for a in args)})",
-                data={"command": name, "args": [float(a) if isinstance(a, int | float) else str(a) for a in args]},
-            )
-            try:
-                return await attr(*args, **kwargs)
-            except Exception as exc:
-                self._sup.event(
-                    "vehicle",
-                    "vehicle_command_failed",
-                    f"vehicle command {name} failed after {time.monotonic() - t0:.1f} s: {exc}",
-                    level=EventLevel.error,
-                )
-                raise
-
-        return call
-
-
-def _fmt(a: Any) -> str:
-    return f"{a:.2f}" if isinstance(a, float) and math.isfinite(a) else str(a)
+async def _first(*aws: Awaitable[Any]) -> None:
+    """Wait until the first of ``aws`` is done; cancel the others."""
+    tasks = [asyncio.ensure_future(a) for a in aws]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
