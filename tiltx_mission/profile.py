@@ -260,6 +260,37 @@ class Airframe(_Model):
         return self.min_wall_clearance_mm / 1000.0
 
 
+class SimArm(_Model):
+    """Simulator only: the physical arm that the emulated bench measures.
+
+    A statics model of the continuum section (:mod:`tiltx_mission.kinematics.physical`): backbone
+    bending stiffness and self-weight, tendon stiffness and routing friction, an optional tip
+    payload, and how the real build departs from the nominal geometry above (``*_error_*``,
+    ``*_offset_*``: true value minus the profile's). Nothing on the hardware path reads it. A
+    profile written by ``tiltx-mission calibrate`` carries the identified mechanics here and zero
+    tolerances (they are folded into the geometry and servo zero offsets)."""
+
+    links: int = Field(10, ge=2, le=64, description="segments of the reduced model")
+    backbone_ei_n_mm2: float = Field(2000.0, gt=0, description="backbone bending stiffness E*I")
+    section_mass_g: float = Field(40.0, ge=0, description="discs and backbone, spread along the section")
+    tip_mass_g: float = Field(15.0, ge=0, description="tip disc and end effector (markers)")
+    payload_g: float = Field(0.0, ge=0, description="held at the tip")
+    friction_coefficient: float = Field(0.15, ge=0, le=2, description="tendon-eyelet friction (capstan)")
+    tendon_ea_n: float = Field(300.0, gt=0, description="tendon axial stiffness E*A (with its routing and spool)")
+    tendon_route_length_mm: float = Field(250.0, ge=0, description="spool to section base at zero extension")
+    gravity_u_m_s2: tuple[float, float, float] = Field((0.0, 0.0, -9.81), description="gravity in {U}")
+    section_length_error_mm: float = 5.0
+    cable_offset_error_mm: float = -2.0
+    spool_radius_error_mm: tuple[float, float, float] = (0.5, -0.3, 0.2)
+    cable_length_error_mm: tuple[float, float, float] = Field(
+        (1.5, 1.0, 1.2), description="cable longer than nominal at the zero (+ = slack)"
+    )
+    tilt_offset_deg: float = Field(1.0, description="true tilt minus the commanded one")
+    telescope_offset_mm: float = Field(2.0, description="true fixed telescope length minus s")
+    hinge_offset_error_mm: tuple[float, float, float] = (2.0, -1.0, 3.0)
+    mocap_noise_mm: float = Field(0.2, ge=0, description="emulated motion capture: position noise (1 sigma)")
+
+
 class HardwareProfile(_Model):
     name: str
     description: str = ""
@@ -268,6 +299,7 @@ class HardwareProfile(_Model):
     servos: Servos
     limits: Limits
     airframe: Airframe
+    sim_arm: SimArm = Field(default_factory=SimArm)
 
 
 def default_profile_path() -> Path:

@@ -78,3 +78,28 @@ airframe:
   propeller_radius_mm: 127              # 1045 propeller (paper)
   motor_arm_angle_deg: 45               # X frame
   min_wall_clearance_mm: 100            # propeller tips to a wall, at the least
+
+# Simulator only: the physical arm that the emulated bench measures (statics of the section with
+# backbone stiffness, self-weight, tendon stiffness and friction; tiltx_mission.kinematics.physical).
+# Tolerances are true minus nominal. These values make the constant-curvature model miss the
+# simulated tip by the paper's order: mean over the Exp 1 cases ~90 mm in slice 1, 104-134 mm in
+# slices 2-4 (docs/kinematics.md). A profile from `tiltx-mission calibrate` has the identified
+# mechanics here and zero tolerances (folded into the geometry and servo zero offsets above).
+sim_arm:
+  links: 10                             # segments of the reduced model
+  backbone_ei_n_mm2: 2000               # E*I (nitinol rod ~0.9 mm)
+  section_mass_g: 40                    # discs + backbone, spread along the section
+  tip_mass_g: 15                        # tip disc + marker tree
+  payload_g: 0
+  friction_coefficient: 0.15            # tendon on eyelets (capstan)
+  tendon_ea_n: 300                      # tendon with its routing, spool and discs, lumped
+  tendon_route_length_mm: 250           # spool to section base at zero extension
+  gravity_u_m_s2: [0, 0, -9.81]         # vehicle level on the bench
+  section_length_error_mm: 5
+  cable_offset_error_mm: -2
+  spool_radius_error_mm: [0.5, -0.3, 0.2]
+  cable_length_error_mm: [1.5, 1.0, 1.2]  # + = slack at the zero
+  tilt_offset_deg: 1
+  telescope_offset_mm: 2
+  hinge_offset_error_mm: [2, -1, 3]
+  mocap_noise_mm: 0.2                   # emulated motion capture, 1 sigma per axis
