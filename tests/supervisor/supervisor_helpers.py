@@ -37,7 +37,9 @@ class RunResult:
         return [e.kind for e in self.events()]
 
 
-def run_mission(tmp_path: Path, mission: Path, *extra: str, timeout: float = 240.0) -> RunResult:
+def run_mission(
+    tmp_path: Path, mission: Path, *extra: str, timeout: float = 240.0, auto_confirm: bool = True
+) -> RunResult:
     log = tmp_path / "run.mcap"
     cmd = [
         sys.executable,
@@ -48,7 +50,7 @@ def run_mission(tmp_path: Path, mission: Path, *extra: str, timeout: float = 240
         "--log",
         str(log),
         "--no-link",
-        "--auto-confirm",
+        *(["--auto-confirm"] if auto_confirm else []),
         *extra,
     ]
     env = dict(os.environ, PYTHONUNBUFFERED="1")

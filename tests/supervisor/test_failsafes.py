@@ -5,10 +5,13 @@ commanded after it."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
-from supervisor_helpers import SHORT, RunResult
+from supervisor_helpers import HERE, ROOT, SHORT, RunResult, run_mission
+
+SHORT_GOTO = HERE / "missions" / "short_goto.yaml"
 
 # rule, fault spec, expected exit code, vehicle action expected (None: the vehicle is not commanded),
 # how the retract ends: "done" (stowed) or "failed" (a servo that cannot move: the arm holds its
@@ -64,3 +67,35 @@ def test_failsafe_rule(
     gaps = np.diff([*([] if rule == "loop_stall" else [t_decision]), *t_states, t_end])
     assert np.max(gaps) < 1.5, np.round(gaps, 2)
     assert np.median(gaps) < 0.2, np.round(gaps, 2)  # 0.1 s: the publisher's own period
+
+
+# The failsafe decided while a step ends: the issue #16 reproduction (battery low while the
+# operator leaves the confirm unanswered), a decision during a goto, and one as a move ends.
+# Before the latch the first ran on into tilt, extend, insert after the decision.
+WALL = ROOT / "missions" / "wall_inspection.yaml"
+RACES = [
+    ("battery_at_unanswered_confirm", WALL, "battery:0.2@step=confirm+1", False, "battery_low", 4),
+    ("abort_during_goto", SHORT_GOTO, "operator-abort@step=goto+0.3", True, "operator_abort", 3),
+    ("abort_as_tilt_ends", SHORT, "operator-abort@step=extend", True, "operator_abort", 3),
+]
+
+
+@pytest.mark.parametrize(("name", "mission", "fault", "auto", "rule", "code"), RACES, ids=[r[0] for r in RACES])
+def test_nothing_after_the_decision(
+    tmp_path: Path, name: str, mission: Path, fault: str, auto: bool, rule: str, code: int
+) -> None:
+    r = run_mission(tmp_path, mission, "--time-scale", "4", "--fault", fault, auto_confirm=auto)
+    assert r.code == code, r.stdout + r.stderr
+    first = next(x.msg for x in r.records("/safety/decisions"))
+    assert first.rule == rule
+    events = r.events()
+    i_latch = next(i for i, e in enumerate(events) if e.kind == "failsafe_latched")
+    after = events[i_latch:]
+    assert not [e.message for e in after if e.kind in ("step_started", "manipulator_move_started")]
+    fs_cmds = [e for e in after if e.kind == "vehicle_command"]
+    assert all(e.data["failsafe"] for e in fs_cmds), [e.message for e in fs_cmds]
+    # the retract (if the arm was out) and the vehicle action come from the failsafe
+    kinds = [e.kind for e in after]
+    if "failsafe_retract_started" in kinds and "failsafe_vehicle_action" in kinds:
+        assert kinds.index("failsafe_retract_done") < kinds.index("failsafe_vehicle_action")
+    # run_mission has put the log through `log audit` (no violation)

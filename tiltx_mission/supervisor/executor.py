@@ -98,7 +98,7 @@ class Executor:
     async def pausable_sleep(self, seconds: float) -> None:
         """Sleep ``seconds`` of mission time, not counting time spent paused."""
         remaining = seconds
-        while remaining > 0:
+        while remaining > 1e-6:  # (not 0: a clock's rounding must not leave a last tiny sleep)
             await self.sup.wait_not_paused()
             t0 = self.clock.now()
             await self.sup.sleep_unless_paused(remaining)  # returns early at a pause
