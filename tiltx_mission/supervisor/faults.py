@@ -7,7 +7,12 @@
   no-acks, wind, force, gusts, ...), of the servo emulator (unplug, noreply, corrupt, overload,
   overheat, low_voltage, stall, load, clear; a servo is named by its id or its role, e.g.
   ``overload:tendon1``), or of the supervisor itself: ``loop-stall:SECONDS`` (blocks the event
-  loop, to drill the watchdog) and ``operator-abort``.
+  loop, to drill the watchdog) and the operator's commands, sent through
+  ``Supervisor.handle_command`` as the dashboard sends them: ``operator-abort``,
+  ``operator-pause``, ``operator-resume`` and ``operator-confirm`` (a confirm that comes when it
+  comes: late, early, after a failsafe — the supervisor accepts or refuses it as it would the
+  dashboard's). A run without ``--auto-confirm`` and without an ``operator-confirm`` is a confirm
+  that never comes.
 * ``WHEN`` is ``SECONDS`` of mission time after the start (default 0), ``step=N`` (when step N
   starts, 1-based), or ``step=KIND[+SECONDS]`` (SECONDS after the first step of that kind starts,
   e.g. ``@step=insert+1``).
@@ -54,7 +59,20 @@ class FaultHost(Protocol):
 SUPERVISOR_KINDS = {
     "loop-stall": "SECONDS: block the supervisor's event loop (drills the loop-stall watchdog)",
     "operator-abort": "an operator abort, as from the dashboard",
+    "operator-pause": "an operator pause, as from the dashboard",
+    "operator-resume": "an operator resume, as from the dashboard",
+    "operator-confirm": "an operator confirm, as from the dashboard (late, early or refused: as it comes)",
 }
+
+OPERATOR_COMMANDS: dict[str, CommandKind] = {
+    "operator-abort": CommandKind.abort,
+    "operator-pause": CommandKind.pause,
+    "operator-resume": CommandKind.resume,
+    "operator-confirm": CommandKind.confirm,
+}
+"""The supervisor fault kinds that are operator commands, and the command each sends."""
+FAULT_OPERATOR = "fault-injection"
+"""The operator name of the commands the fault injector sends (in the flight log)."""
 
 
 def fault_help() -> str:
@@ -67,6 +85,7 @@ def fault_help() -> str:
         "  servos:  " + ", ".join(SERVO_KINDS) + " (KIND:ID_OR_ROLE[:VALUE], e.g. overload:tendon1)",
         "  supervisor: " + ", ".join(f"{k} ({v})" for k, v in SUPERVISOR_KINDS.items()),
         "  e.g. --fault link-drop:5@step=insert+1  --fault overload:tilt@40  --fault pilot-mode:POSCTL@step=tilt",
+        "       --fault operator-confirm@step=confirm+20 (a late confirm; without --auto-confirm)",
     ]
     return "\n".join(lines)
 
@@ -153,6 +172,8 @@ def parse_one(spec: str, sup: FaultHost) -> ScheduledFault:
                 raise UserError(f"--fault {spec!r}: loop-stall needs SECONDS (loop-stall:2)") from None
             if not 0 < value <= 60:
                 raise UserError(f"--fault {spec!r}: loop-stall seconds must be within 0..60")
+        elif args:
+            raise UserError(f"--fault {spec!r}: {kind} takes no value")
         fault = (kind, value)
     else:
         raise UserError(f"--fault {spec!r}: unknown fault {kind!r}\n{fault_help()}")
@@ -215,4 +236,4 @@ class FaultInjector:
             if kind == "loop-stall":
                 time.sleep(value)  # the fault: block the event loop
             else:
-                await sup.handle_command(OperatorCommand(command=CommandKind.abort, operator="fault-injection"))
+                await sup.handle_command(OperatorCommand(command=OPERATOR_COMMANDS[kind], operator=FAULT_OPERATOR))
