@@ -369,6 +369,10 @@ async def test_operator_confirm_and_resume_refused_after_the_latch(tmp_path: Pat
         assert not reply.accepted, kind
     reply = await sup.handle_command(OperatorCommand(command=CommandKind.confirm, operator="op"))
     assert "failsafe" in reply.reason and "battery_low" in reply.reason
+    pause = await sup.handle_command(OperatorCommand(command=CommandKind.pause, operator="op"))
+    assert "the failsafe does not pause" in pause.reason
+    abort = await sup.handle_command(OperatorCommand(command=CommandKind.abort, operator="op"))
+    assert "the failsafe goes on" in abort.reason
 
 
 async def test_gated_vehicle_mission_refused_failsafe_passes_pilot_blocks_all() -> None:
@@ -399,3 +403,82 @@ async def test_gated_vehicle_mission_refused_failsafe_passes_pilot_blocks_all() 
     assert "pilot" in refused[1]["reason"]
     sent = [d for k, d in events if k == "vehicle_command"]
     assert [d["failsafe"] for d in sent] == [False, True]
+
+
+# ---------------------------------------------------------------- operator races (defined outcomes)
+CONFIRM_ONLY = """
+mission: confirm_only
+flies: false
+manipulate_on_ground: true
+steps:
+  - do: preflight
+  - do: confirm
+    prompt: go?
+    timeout_s: {timeout}
+  - do: stow
+"""
+
+
+def _harness(plan: Any) -> tuple[Supervisor, FakeLink, Points]:
+    from tiltx_mission.supervisor.failsafe import FailsafeSequence
+
+    points = Points(None)
+    sup = Supervisor(plan, RunOptions(progress=False, link=False))
+    clock = FakeClock(points)
+    sup.clock = clock  # type: ignore[assignment]
+    link = FakeLink(points, clock)
+    sup.controller = FakeController(points, clock)
+    sup.vehicle = GatedVehicle(link, sup.latch, sup.event)
+    sup.failsafe = FailsafeSequence(sup, sup.vehicle.for_failsafe())
+    return sup, link, points
+
+
+async def _until(cond: Any, what: str) -> None:
+    for _ in range(10_000):
+        if cond():
+            return
+        await asyncio.sleep(0)
+    raise AssertionError(f"never: {what}")
+
+
+async def test_two_operators_answer_one_prompt(tmp_path: Path) -> None:
+    sup, _, _ = _harness(_plan(tmp_path, CONFIRM_ONLY.format(timeout=60)))
+    task = asyncio.ensure_future(sup._run_executor())
+    sup._exec_task = task
+    await _until(lambda: sup.prompt is not None, "the prompt")
+    first = await sup.handle_command(OperatorCommand(command=CommandKind.confirm, operator="alice"))
+    second = await sup.handle_command(OperatorCommand(command=CommandKind.confirm, operator="bob"))
+    assert first.accepted
+    assert not second.accepted and "already confirmed by 'alice'" in second.reason
+    await asyncio.wait_for(task, 10.0)
+    assert sup.outcome is not None and sup.outcome.name == "COMPLETED"
+    assert [s.status.value for s in sup.steps] == ["done", "done", "done"]
+
+
+async def test_a_confirm_after_its_step_timed_out_is_refused(tmp_path: Path) -> None:
+    sup, _, _ = _harness(_plan(tmp_path, CONFIRM_ONLY.format(timeout=0.2)))
+    task = asyncio.ensure_future(sup._run_executor())
+    sup._exec_task = task
+    await asyncio.wait_for(task, 10.0)  # the confirm step timed out: a failed step, the failsafe ran
+    assert sup.latch.latched and sup.latch.decision is not None
+    assert sup.latch.decision.rule == "step_failed"
+    assert sup.failsafe_outcome is not None and sup.failsafe_outcome.name == "STEP_FAILED"
+    late = await sup.handle_command(OperatorCommand(command=CommandKind.confirm, operator="late"))
+    assert not late.accepted and "failsafe" in late.reason
+    assert [s.status.value for s in sup.steps] == ["done", "failed", "pending"]
+
+
+async def test_abort_during_a_confirm_ends_the_wait(tmp_path: Path) -> None:
+    sup, _, _ = _harness(_plan(tmp_path, CONFIRM_ONLY.format(timeout=60)))
+    task = asyncio.ensure_future(sup._run_executor())
+    sup._exec_task = task
+    await _until(lambda: sup.prompt is not None, "the prompt")
+    # the safety loop turns the abort into a decision; here the latch closes as it would
+    sup.latch.close(
+        SafetyDecision(t_s=0.0, rule="operator_abort", reason="abort", actions=[], severity=EventLevel.critical)
+    )
+    await asyncio.wait_for(task, 10.0)
+    assert sup.prompt is None
+    assert [s.status.value for s in sup.steps] == ["done", "aborted", "pending"]
+    late = await sup.handle_command(OperatorCommand(command=CommandKind.confirm, operator="op"))
+    assert not late.accepted

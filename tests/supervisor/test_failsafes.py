@@ -99,3 +99,17 @@ def test_nothing_after_the_decision(
     if "failsafe_retract_started" in kinds and "failsafe_vehicle_action" in kinds:
         assert kinds.index("failsafe_retract_done") < kinds.index("failsafe_vehicle_action")
     # run_mission has put the log through `log audit` (no violation)
+
+
+def test_abort_during_a_confirm(tmp_path: Path) -> None:
+    """The operator aborts while a confirm waits: the wait ends, the confirm step is aborted, the
+    arm never leaves stow, the vehicle holds (the mission's abort policy) and the run ends as an
+    abort."""
+    r = run_mission(
+        tmp_path, WALL, "--time-scale", "4", "--fault", "operator-abort@step=confirm+0.5", auto_confirm=False
+    )
+    assert r.code == 3, r.stdout + r.stderr
+    events = r.events()
+    confirm_end = [e for e in events if e.kind.startswith("step_") and e.data.get("kind") == "confirm"]
+    assert [e.kind for e in confirm_end] == ["step_started", "step_aborted"]
+    assert "manipulator_move_started" not in [e.kind for e in events]

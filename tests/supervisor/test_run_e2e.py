@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from supervisor_helpers import ROOT, SHORT, RunResult, run_mission
+from supervisor_helpers import ROOT, SHORT, RunResult, audit_log, run_mission
 
 from tiltx_mission.flightlog import read_log, read_typed
 
@@ -128,10 +128,10 @@ def _wait_for_event(log: Path, kind: str, step_kind: str | None, proc: subproces
     raise AssertionError(f"no {kind} {step_kind} within {timeout} s")
 
 
-def _start(log: Path) -> subprocess.Popen[str]:
+def _start(log: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "tiltx_mission", "run", str(SHORT), "--log", str(log), "--no-link", "--auto-confirm",
-         "--time-scale", "4"],
+         "--time-scale", "4", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
     )  # fmt: skip
@@ -151,6 +151,29 @@ def test_sigint_is_an_operator_abort(tmp_path: Path) -> None:
     assert decisions[0].rule == "operator_abort"
     kinds = [r.msg.kind for r in read_typed(log) if r.topic == "/mission/events"]
     assert kinds.index("failsafe_retract_started") < kinds.index("failsafe_retract_done")
+    audit_log(log)
+
+
+def test_ctrl_c_during_the_failsafe_retract_lets_it_finish(tmp_path: Path) -> None:
+    """Ctrl-C while the failsafe retracts: refused (logged, printed), the retract and the
+    vehicle action go on, the run ends as the failsafe (exit 4), not as an abort."""
+    log = tmp_path / "run.mcap"
+    proc = _start(log, "--fault", "battery:0.2@step=dwell+1")
+    try:
+        _wait_for_event(log, "failsafe_retract_started", None, proc, 120)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 4, out + err
+    assert "the failsafe is under way and goes on" in out
+    events = [r.msg for r in read_typed(log) if r.topic == "/mission/events"]
+    kinds = [e.kind for e in events]
+    refused = [e for e in events if e.kind == "command_abort"]
+    assert refused and "refused" in refused[0].message and "the failsafe goes on" in refused[0].message
+    assert kinds.index("failsafe_retract_started") < kinds.index("failsafe_retract_done")
+    assert kinds.index("failsafe_retract_done") < kinds.index("failsafe_vehicle_action")
+    audit_log(log)
 
 
 def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
@@ -169,6 +192,8 @@ def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
     assert 0 <= (kill_ns - last) / 1e6 <= 200.0
     topics = {r.topic for r in recs}
     assert "/vehicle/state" in topics and "/manipulator/state" in topics
+    report = audit_log(log, allow={"log_complete"})  # torn on purpose; every other invariant holds
+    assert [v.rule for v in report.violations] == ["log_complete"]
 
 
 @pytest.mark.parametrize(

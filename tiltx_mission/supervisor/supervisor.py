@@ -146,6 +146,7 @@ class Supervisor:
         self._resume.set()
         self._pause_wake = Wakeup()  # sleeps a pause cuts short
         self._confirm = asyncio.Event()
+        self._confirmed_by = ""
         self._finished = asyncio.Event()
         self.abort_requested = False
         self.abort_operator = ""
@@ -262,14 +263,18 @@ class Supervisor:
         kind = cmd.command
         ok, reason = True, ""
         if kind == CommandKind.abort:
-            if self.outcome is not None or self.failsafe_active:
+            if self.latch.latched:
+                ok, reason = False, f"already ending: {self.latch.refusal()}; the failsafe goes on"
+            elif self.outcome is not None:
                 ok, reason = False, "already ending"
             else:
                 self.abort_requested = True
                 self.poke_safety()
                 self.abort_operator = cmd.operator
         elif kind == CommandKind.pause:
-            if self.failsafe_active or self.outcome is not None:
+            if self.latch.latched:
+                ok, reason = False, f"{self.latch.refusal()}: the failsafe does not pause"
+            elif self.outcome is not None:
                 ok, reason = False, "not running"
             elif self.paused:
                 ok, reason = False, "already paused"
@@ -295,7 +300,10 @@ class Supervisor:
                 ok, reason = False, "nothing waits for confirmation"
             elif cmd.step is not None and cmd.step != self.current_step:
                 ok, reason = False, f"step {cmd.step} is not the step waiting (step {self.current_step})"
+            elif self._confirm.is_set():  # a second operator answering the same prompt
+                ok, reason = False, f"already confirmed by '{self._confirmed_by}'"
             else:
+                self._confirmed_by = cmd.operator
                 self._confirm.set()
         self.event(
             "operator",
@@ -623,7 +631,10 @@ class Supervisor:
         loop = asyncio.get_running_loop()
 
         def on_signal(name: str) -> None:
-            self._print(f"{name}: operator abort")
+            if self.latch.latched:  # Ctrl-C during the failsafe: it goes on (logged as a refused abort)
+                self._print(f"{name}: the failsafe is under way and goes on to its end (retract, then the vehicle)")
+            else:
+                self._print(f"{name}: operator abort")
             task = asyncio.ensure_future(self.handle_command(OperatorCommand(command=CommandKind.abort, operator=name)))
             self._bg.add(task)
             task.add_done_callback(self._bg.discard)
@@ -778,7 +789,7 @@ class Supervisor:
 
     async def _handle_decision(self, d: SafetyDecision, logged: bool = False, outcome: ExitCode | None = None) -> None:
         self.decisions.append(d)
-        if not logged:
+        if not logged and self.log is not None:
             self.log.write("/safety/decisions", d, t_s=d.t_s)
         self._emit(SafetyMsg(decision=d))
         self.event(
