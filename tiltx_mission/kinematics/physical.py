@@ -276,6 +276,21 @@ class SolveInfo:
     ramped: int = 0
 
 
+def residual_jacobian(prob: SectionProblem, u: F64) -> tuple[F64, F64]:
+    """Residual (B, 2N) and its Jacobian d r / d u (B, 2N, 2N) by forward differences (all
+    columns in one batched evaluation)."""
+    b, n = u.shape[0], u.shape[1]
+    m = 2 * n
+    eps = 1e-7 * (1.0 + np.abs(u).max(axis=(1, 2)))
+    pert = np.repeat(u[:, None], m + 1, axis=1)
+    idx = np.arange(m)
+    pert.reshape(b, m + 1, m)[:, idx + 1, idx] += eps[:, None]
+    res = prob.residual(pert).reshape(b, m + 1, m)
+    r0 = res[:, 0]
+    jac = np.swapaxes((res[:, 1:] - r0[:, None]) / eps[:, None, None], 1, 2)
+    return r0, jac
+
+
 def _newton(prob: SectionProblem, u0: F64, *, max_iter: int, tol: float) -> tuple[F64, NDArray[np.bool_], int]:
     u = u0.copy()
     b, n = u.shape[0], u.shape[1]
@@ -288,14 +303,7 @@ def _newton(prob: SectionProblem, u0: F64, *, max_iter: int, tol: float) -> tupl
     for its in range(1, max_iter + 1):  # noqa: B007
         sub = prob.take(active)
         ua = u[active]
-        eps = 1e-7 * (1.0 + np.abs(ua).max(axis=(1, 2)))  # (A,)
-        pert = np.repeat(ua[:, None], m + 1, axis=1)  # (A, m+1, N, 2)
-        idx = np.arange(m)
-        pert.reshape(len(active), m + 1, m)[:, idx + 1, idx] += eps[:, None]
-        res = sub.residual(pert).reshape(len(active), m + 1, m)
-        r0 = res[:, 0]
-        jac = (res[:, 1:] - r0[:, None]) / eps[:, None, None]  # (A, col, row)
-        jac = np.swapaxes(jac, 1, 2)
+        r0, jac = residual_jacobian(sub, ua)
         try:
             du = np.linalg.solve(jac, -r0[..., None])[..., 0]
         except np.linalg.LinAlgError:
@@ -326,11 +334,13 @@ def _newton(prob: SectionProblem, u0: F64, *, max_iter: int, tol: float) -> tupl
     return u, conv, its
 
 
-def solve_section(prob: SectionProblem, u0: F64, *, max_iter: int = 40, tol: float = 1e-9) -> tuple[F64, SolveInfo]:
+def solve_section(
+    prob: SectionProblem, u0: F64, *, max_iter: int = 40, tol: float = 1e-9, ramp: bool = True
+) -> tuple[F64, SolveInfo]:
     """Equilibrium curvatures u (B, N, 2) from the guess ``u0``; a load ramp for stragglers."""
     u, conv, its = _newton(prob, u0, max_iter=max_iter, tol=tol)
     info = SolveInfo(iterations=its, converged=conv)
-    if not conv.all():
+    if ramp and not conv.all():
         bad = np.flatnonzero(~conv)
         sub = prob.take(bad)
         ub = np.zeros_like(u[bad])
@@ -445,14 +455,15 @@ class PhysicalArm:
         return np.repeat(u[:, None, :], self.mech.links, axis=1)
 
     # -- solve
-    def solve(self, q: ArrayLike, *, guess: F64 | None = None) -> ArmState:
-        """Equilibrium of the arm for motor angles q (..., 5) [rad]."""
+    def solve(self, q: ArrayLike, *, guess: F64 | None = None, max_iter: int = 40, ramp: bool = True) -> ArmState:
+        """Equilibrium of the arm for motor angles q (..., 5) [rad]. ``guess``: curvatures
+        (..., N, 2) to start from (a previous solution); without, constant curvature."""
         qa = np.asarray(q, dtype=np.float64)
         shape = qa.shape[:-1]
         flat = qa.reshape(-1, 5)
         prob, alpha, beta, b = self.problem(flat)
         u0 = self.guess(b) if guess is None else np.asarray(guess, dtype=np.float64).reshape(-1, self.mech.links, 2)
-        u, info = solve_section(prob, u0)
+        u, info = solve_section(prob, u0, max_iter=max_iter, ramp=ramp)
         p, rr, _, _ = chain(u, prob.h)
         fr = np.exp(-prob.friction * prob.friction_sign[:, None, :] * prob.wrap(u)[..., None])
         tension = prob.base_tensions(u, fr)
@@ -510,6 +521,7 @@ __all__ = [
     "Tolerances",
     "chain",
     "mechanics_from_sim",
+    "residual_jacobian",
     "solve_section",
     "tolerances_from_sim",
 ]
