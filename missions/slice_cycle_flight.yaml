@@ -7,6 +7,7 @@ profile: default
 flies: true
 
 vehicle:
+  positioning: mocap-vision     # indoors with motion capture (the paper); a GPS vehicle holds only ~0.5 m
   takeoff_altitude_m: 2.5
   hold_tolerance_m: 0.3
   hold_max_speed_m_s: 0.25

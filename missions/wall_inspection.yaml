@@ -10,6 +10,7 @@ profile: default
 flies: true
 
 vehicle:
+  positioning: mocap-vision     # indoors with motion capture (the paper); a GPS vehicle holds only ~0.5 m
   takeoff_altitude_m: 2.0
   hold_tolerance_m: 0.15        # stable hold: within 15 cm of the target ...
   hold_max_speed_m_s: 0.15      # ... slower than 15 cm/s ...

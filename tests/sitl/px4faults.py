@@ -6,10 +6,16 @@ What each fault does on PX4:
 * ``drop_acks`` / ``ack_delay`` — the relay removes / holds COMMAND_ACK frames to our MAVSDK;
 * ``pilot_mode`` — DO_SET_MODE from a second MAVLink client on PX4's ground-station port, with
   centred joystick input (MANUAL_CONTROL) for the manual modes, as QGC with a joystick would;
-* ``gps_loss`` / ``gps_restore`` — PX4 failure injection (``SYS_FAILURE_EN`` = 1,
-  MAV_CMD_INJECT_FAILURE for the GPS, OFF / OK);
-* ``set_battery`` — PX4's battery simulator: ``SIM_BAT_MIN_PCT`` to the level and a fast drain
-  (``SIM_BAT_DRAIN``), so the reading falls to that level within seconds;
+* ``gps_loss`` / ``gps_restore`` — SIH's simulated GPS (``sensor_gps_sim``) has no failure
+  injection (MAV_CMD_INJECT_FAILURE for the GPS is not handled there); its ``SIM_GPS_USED``
+  parameter is the number of satellites it reports, and below 4 it sends no fix
+  (SensorGpsSim.cpp): 0 for the loss, 10 (the default) to restore;
+* ``set_battery`` — PX4's battery simulator (BatterySimulator.cpp) refills to 100 % whenever the
+  vehicle is disarmed and drains only when armed, down to ``SIM_BAT_MIN_PCT``: armed, the floor
+  goes to the level with a fast drain (``SIM_BAT_DRAIN``), so the reading falls to it within
+  seconds; disarmed, the only low battery PX4 can simulate is an empty one (MAV_CMD_INJECT_FAILURE
+  battery OFF, ``SYS_FAILURE_EN`` = 1, set by PX4's SITL startup), so the level is 0 % there.
+  ``set_battery`` returns the level the vehicle will report;
 * ``deny_arm`` — PX4 has no switch for it: the test is skipped on SITL, saying so.
 """
 
@@ -83,21 +89,24 @@ class Px4Faults:
         pytest.skip("PX4 SITL has no switch that makes it deny arming on request (sim-only fault)")
 
     def gps_loss(self, for_s: float | None = None) -> None:
-        self.gcs.param_set("SYS_FAILURE_EN", 1)
-        result = self.gcs.inject_failure(mav.FAILURE_UNIT_SENSOR_GPS, mav.FAILURE_TYPE_OFF)
-        assert result == mav.MAV_RESULT_ACCEPTED, f"PX4 refused GPS failure injection: MAV_RESULT {result}"
+        self.gcs.param_set("SIM_GPS_USED", 0)  # SIH's GPS: no fix below 4 satellites
         if for_s is not None:
             t = threading.Timer(for_s / self.px4.speed, self.gps_restore)
             t.daemon = True
             t.start()
 
     def gps_restore(self) -> None:
-        result = self.gcs.inject_failure(mav.FAILURE_UNIT_SENSOR_GPS, mav.FAILURE_TYPE_OK)
-        assert result == mav.MAV_RESULT_ACCEPTED, f"PX4 refused to end the GPS failure: MAV_RESULT {result}"
+        self.gcs.param_set("SIM_GPS_USED", 10)
 
-    def set_battery(self, remaining: float) -> None:
-        self.gcs.param_set("SIM_BAT_MIN_PCT", round(remaining * 100.0))
-        self.gcs.param_set("SIM_BAT_DRAIN", 10.0)
+    def set_battery(self, remaining: float) -> float:
+        if self.gcs.armed:
+            self.gcs.param_set("SIM_BAT_MIN_PCT", round(remaining * 100.0))
+            self.gcs.param_set("SIM_BAT_DRAIN", 10.0)
+            return round(remaining * 100.0) / 100.0
+        self.gcs.param_set("SYS_FAILURE_EN", 1)
+        result = self.gcs.inject_failure(mav.FAILURE_UNIT_SYSTEM_BATTERY, mav.FAILURE_TYPE_OFF)
+        assert result == mav.MAV_RESULT_ACCEPTED, f"PX4 refused the empty-battery injection: MAV_RESULT {result}"
+        return 0.0
 
     def drop_link(self, wall_s: float) -> None:
         self.relay.cut_for(wall_s)

@@ -22,7 +22,7 @@ from tiltx_mission.flightlog import read_typed
 
 HERE = Path(__file__).parent
 ROOT = HERE.parents[1]
-WALL = ROOT / "missions" / "wall_inspection.yaml"
+WALL = HERE / "missions" / "wall_inspection_gps.yaml"  # missions/wall_inspection.yaml with GPS tolerances
 DWELL = HERE / "missions" / "sitl_dwell.yaml"
 
 

@@ -76,7 +76,10 @@ class Client:
         else:
             self.mav.send(mav.MAVLink_command_long_message(self.target, 1, cmd, 0, *p))
         acks = []
+        self.texts: list[str] = []  # STATUSTEXTs seen meanwhile
         for m in self.messages(timeout_s):
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
             if m.get_type() == "COMMAND_ACK" and m.command == cmd:
                 acks.append(int(m.result))
                 if len(acks) >= n:

@@ -47,8 +47,9 @@ async def test_takeoff_goto_hold_land(rig: Rig) -> None:
 
     target = (4.0, -3.0, -4.0)
     await v.goto_ned(*target, yaw_rad=math.pi / 2)
-    hm = await wait_held(v, target, tolerance_m=0.3, duration_s=2.0)
-    assert hm.distance_m is not None and hm.distance_m <= 0.3
+    tol = max(0.3, rig.hold_accuracy_m)  # PX4 SITL's SIH is a GPS vehicle (docs/sitl.md)
+    hm = await wait_held(v, target, tolerance_m=tol, duration_s=2.0)
+    assert hm.distance_m is not None and hm.distance_m <= tol
     st = v.state
     assert st.flight_mode == FlightMode.hold
     assert st.yaw_rad is not None and abs(math.remainder(st.yaw_rad - math.pi / 2, 2 * math.pi)) < 0.1
@@ -72,7 +73,7 @@ async def test_return_to_launch_lands_at_home(rig: Rig) -> None:
     log = EventLog(v)
     await take_off(v, 3.0)
     await v.goto_ned(5.0, 2.0, -3.0)
-    await wait_held(v, (5.0, 2.0, -3.0), tolerance_m=0.5, duration_s=0.5)
+    await wait_held(v, (5.0, 2.0, -3.0), tolerance_m=max(0.5, rig.hold_accuracy_m), duration_s=0.5)
     await v.return_to_launch()
     st = await v.wait_for(lambda s: not s.armed and not s.in_air, 60.0, "RTL landed and disarmed")
     assert st.position_ned_m is not None and math.dist(st.position_ned_m[:2], (0.0, 0.0)) < 1.0
@@ -161,13 +162,14 @@ async def test_gps_loss_in_the_air_px4_descends(rig: Rig) -> None:
 async def test_low_battery_is_not_ready(rig: Rig) -> None:
     v = rig.vehicle
     await v.wait_ready(timeout_s=20.0)
-    rig.faults.set_battery(0.2)
+    # PX4's battery simulator is full while disarmed: there the injector can only empty it
+    level = rig.faults.set_battery(0.2)
     await v.wait_for(
-        lambda s: s.battery_remaining is not None and s.battery_remaining < 0.25, 10.0, "battery reading 20%"
+        lambda s: s.battery_remaining is not None and s.battery_remaining < level + 0.05, 10.0, f"battery {level:.0%}"
     )
     with pytest.raises(NotReady) as ei:
         await v.wait_ready(min_battery=0.3, timeout_s=10.0)
-    assert any(m.startswith("battery 20%") for m in ei.value.missing), ei.value.missing
+    assert any(m.startswith(f"battery {level:.0%}") for m in ei.value.missing), ei.value.missing
     assert "battery" in ei.value.reason
 
 

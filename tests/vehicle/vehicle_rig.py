@@ -28,6 +28,7 @@ import pytest
 from tiltx_mission.clock import ScaledClock
 from tiltx_mission.messages import FlightMode
 from tiltx_mission.vehicle import Vehicle, VehicleLinkError
+from tiltx_mission.vehicle.hold import HOLD_ACCURACY_M
 from tiltx_mission.vehicle.sim import SimVehicle
 
 TIME_SCALE = 8.0
@@ -56,7 +57,11 @@ class FaultInjector(Protocol):
     def deny_arm(self, deny: bool = True) -> None: ...
     def gps_loss(self, for_s: float | None = None) -> None: ...
     def gps_restore(self) -> None: ...
-    def set_battery(self, remaining: float) -> None: ...
+    def set_battery(self, remaining: float) -> float:
+        """Make the vehicle report ``remaining`` (0..1), or the nearest level it can simulate
+        now; returns the level it will report."""
+        ...
+
     def drop_link(self, wall_s: float) -> None: ...
     def pilot_mode(self, mode: FlightMode) -> None: ...
     def ack_delay(self, wall_s: float) -> None: ...
@@ -79,8 +84,9 @@ class SimFaults:
     def gps_restore(self) -> None:
         self.sim.set_gps(True)
 
-    def set_battery(self, remaining: float) -> None:
+    def set_battery(self, remaining: float) -> float:
         self.sim.set_battery(remaining)
+        return remaining
 
     def drop_link(self, wall_s: float) -> None:
         self.sim.drop_link(wall_s)
@@ -105,6 +111,9 @@ class Rig:
     faults: FaultInjector
     time_scale: float
     sim: SimVehicle | None = None
+    hold_accuracy_m: float = 0.0
+    """How close the vehicle can hold by its positioning source (HOLD_ACCURACY_M): 0 for the
+    simulated vehicle (it knows its position), a GPS vehicle's for PX4 SITL's SIH."""
 
 
 async def make_sim_rig(**sim_kwargs: Any) -> tuple[SimVehicle, Vehicle]:
@@ -147,7 +156,7 @@ async def rig(request: pytest.FixtureRequest, tmp_path: Path) -> AsyncIterator[R
         from px4sitl import px4_rig, require_build
 
         async with px4_rig(require_build(), tmp_path / "px4") as (vehicle, faults, px4):
-            yield Rig("sitl", vehicle, faults, px4.speed)
+            yield Rig("sitl", vehicle, faults, px4.speed, hold_accuracy_m=HOLD_ACCURACY_M["gps"])
         return
     async with _sim_rig() as r:
         yield r

@@ -5,11 +5,46 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from tiltx_mission.mission.schema import Mission
 
 
 def _duration(seconds: float) -> str:
     m, s = divmod(round(seconds), 60)
     return f"{m} min {s:02d} s" if m else f"{s} s"
+
+
+def tolerance_warnings(mission: Mission) -> list[str]:
+    """Hold and drift tolerances of ``mission`` tighter than its positioning source holds
+    (:data:`tiltx_mission.vehicle.hold.HOLD_ACCURACY_M`): such a hold may never settle, and
+    a drift rule may fire on the estimate's own wander. One line each."""
+    from tiltx_mission.mission.schema import Hold, Repeat
+    from tiltx_mission.vehicle.hold import HOLD_ACCURACY_M
+
+    if not mission.flies:
+        return []
+    source = mission.vehicle.positioning
+    accuracy = HOLD_ACCURACY_M[source]
+    found: list[tuple[str, float]] = [("vehicle.hold_tolerance_m", mission.vehicle.hold_tolerance_m)]
+    if mission.failsafe.drift_tolerance_m is not None:
+        found.append(("failsafe.drift_tolerance_m", mission.failsafe.drift_tolerance_m))
+
+    def walk(steps: list[Any], where: str) -> None:
+        for i, step in enumerate(steps):
+            if isinstance(step, Hold) and step.tolerance_m is not None:
+                found.append((f"{where}[{i}].tolerance_m", step.tolerance_m))
+            elif isinstance(step, Repeat):
+                walk(step.steps, f"{where}[{i}].steps")
+
+    walk(list(mission.steps), "steps")
+    return [
+        f"{name} {value:g} m is tighter than a {source} vehicle holds (typically within {accuracy:g} m): "
+        f"the hold may never settle; widen it or set vehicle.positioning (gps, rtk, mocap-vision)"
+        for name, value in found
+        if value < accuracy
+    ]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {line}", file=sys.stderr)
             continue
         m = plan.mission
+        for warning in tolerance_warnings(m):
+            print(f"{path}: warning: {warning}", file=sys.stderr)
         kinds: dict[str, int] = {}
         for s in plan.steps:
             kinds[s.kind] = kinds.get(s.kind, 0) + 1

@@ -16,6 +16,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from tiltx_mission.supervisor.safety import FailsafePolicy
+from tiltx_mission.vehicle.hold import HOLD_ACCURACY_M, PositioningSource
 
 Vec3 = tuple[float, float, float]
 
@@ -25,6 +26,13 @@ class _M(BaseModel):
 
 
 class VehicleSettings(_M):
+    positioning: PositioningSource = Field(
+        "gps",
+        description="what PX4's position estimate rests on, which sets how close it can hold: 'gps' (typically "
+        f"within {HOLD_ACCURACY_M['gps']} m; PX4 SITL's SIH is a GPS vehicle), 'rtk' (about {HOLD_ACCURACY_M['rtk']} m), "
+        f"'mocap-vision' (motion capture or vision, about {HOLD_ACCURACY_M['mocap-vision']} m). `validate` warns when "
+        "a hold or drift tolerance is tighter than the source allows",
+    )
     takeoff_altitude_m: float = Field(2.5, gt=0.5, le=50, description="above home")
     hold_tolerance_m: float = Field(0.3, gt=0, le=5, description="stable hold: within this distance of the target")
     hold_max_speed_m_s: float = Field(0.25, gt=0, le=5, description="stable hold: slower than this")
@@ -61,8 +69,8 @@ class Bench(_M):
         "operator_rc",
         description="how propellers are spun for the downwash cases: 'operator_rc' asks the operator to set "
         "the throttle on their RC and confirm at each throttle step; 'px4_motor_test' sends PX4's "
-        "MAV_CMD_DO_MOTOR_TEST (PX4 needs COM_MOT_TEST_EN = 1, runs it disarmed, and stops after "
-        "the step's duration_s)",
+        "MAV_CMD_ACTUATOR_TEST to each motor (PX4 needs COM_MOT_TEST_EN = 1 and runs it disarmed; "
+        "it ends each test after 3 s, so it is renewed every second until the step's duration_s)",
     )
 
 

@@ -11,8 +11,25 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Literal
 
 Vec = Sequence[float]
+
+PositioningSource = Literal["gps", "rtk", "mocap-vision"]
+
+HOLD_ACCURACY_M: dict[str, float] = {"gps": 0.5, "rtk": 0.1, "mocap-vision": 0.05}
+"""How close (3-D, m) PX4 typically holds its position setpoint, by the vehicle's positioning
+source: what a hold tolerance can promise.
+
+* ``gps``: a single-frequency GNSS receiver. PX4's estimate wanders with the GPS noise and the
+  position controller follows it: on PX4 SITL's SIH quadrotor (simulated GPS noise 0.2 m
+  horizontal, 0.5 m vertical, SensorGpsSim.cpp) the hold stays within 0.3–0.5 m of the setpoint
+  and moves at up to about 0.3 m/s; outdoors with a real receiver it is of the same order or worse.
+* ``rtk``: RTK GNSS with a fixed solution (centimetre positions): about 0.1 m, the controller's
+  own error in calm air.
+* ``mocap-vision``: motion capture or visual odometry fused by PX4 (EKF2 external vision) indoors:
+  a few centimetres.
+"""
 
 
 class HoldMonitor:

@@ -167,6 +167,7 @@ class Vehicle:
         self._px4_home: tuple[float, float, float] | None = None
         self._px4_home_local = (0.0, 0.0, 0.0)
         self._home_latched = False
+        self._raw_local: tuple[float, float, float] | None = None  # PX4's local position, last
         self._direct_subs: list[Any] = []
         self._current_mode: tuple[float, FlightMode, FlightMode] | None = None  # wall, mode, intended
         self._mode_seen: collections.deque[tuple[float, FlightMode]] = collections.deque(maxlen=64)
@@ -686,6 +687,7 @@ class Vehicle:
     def _on_pos_vel_ned(self, pv: Any) -> None:
         p, v = pv.position, pv.velocity
         if all(math.isfinite(x) for x in (p.north_m, p.east_m, p.down_m)):
+            self._raw_local = (p.north_m, p.east_m, p.down_m)
             h = self._home_local
             self._s["position_ned_m"] = (p.north_m - h[0], p.east_m - h[1], p.down_m - h[2])
             self._s["velocity_ned_m_s"] = (v.north_m_s, v.east_m_s, v.down_m_s)
@@ -731,11 +733,18 @@ class Vehicle:
             )
 
     def _latch_home(self) -> None:
-        """At arming: our origin becomes PX4's home now (PX4 also sets home at arming, from the
-        same standing position), and stays until the next arming."""
+        """At arming: our origin becomes where the vehicle stands (PX4 sets its home there too,
+        Commander::arm), until the next arming. Its latitude/longitude/altitude come through
+        the last HOME_POSITION (whose global and local coordinates agree in PX4's frame), so a
+        HOME_POSITION that arrives after the armed state cannot leave a stale origin."""
         self._home_latched = True
-        if self._px4_home is not None:
-            self._home, self._home_local = self._px4_home, self._px4_home_local
+        raw, home = self._raw_local, self._px4_home
+        if raw is not None and home is not None:
+            hl = self._px4_home_local
+            self._home = ned_to_global(*home, raw[0] - hl[0], raw[1] - hl[1], raw[2] - hl[2])
+            self._home_local = raw
+        elif home is not None:
+            self._home, self._home_local = home, self._px4_home_local
 
     def _emit_threadsafe(self, kind: str, message: str, **data: Any) -> None:
         loop = self._loop
@@ -849,7 +858,7 @@ class Vehicle:
     ) -> None:
         """Send a mode-changing command and return once PX4 shows the mode (see
         :meth:`_confirm_mode`). ``start`` is a MAVSDK action call, or ``send`` our own sender;
-        ``command`` the MAV_CMD whose later acks may still refuse it."""
+        ``command`` the MAV_CMD that PX4 acks twice (DO_SET_MODE: a later ack may still refuse it)."""
         previous = self._expect
         t_sent = time.monotonic()
         self._expect = _Expect(chain, t_sent, name)
@@ -859,7 +868,7 @@ class Vehicle:
             else:
                 assert start is not None
                 await self._call(name, start, timeout_s)
-            await self._confirm_mode(name, chain, command, t_sent, timeout_s)
+            await self._confirm_mode(name, chain, command, t_sent, time.monotonic(), timeout_s)
         except VehicleError:
             self._expect = previous if previous is not None and previous.command != name else None
             raise
@@ -869,7 +878,13 @@ class Vehicle:
     come at 1 Hz; CURRENT_MODE, asked for at 5 Hz, usually first)."""
 
     async def _confirm_mode(
-        self, name: str, chain: tuple[FlightMode, ...], command: int | None, t_sent: float, timeout_s: float
+        self,
+        name: str,
+        chain: tuple[FlightMode, ...],
+        command: int | None,
+        t_sent: float,
+        t_acked: float,
+        timeout_s: float,
     ) -> None:
         """PX4 main acks DO_SET_MODE twice: mavlink_receiver ACCEPTED at once, then commander,
         which may refuse (TEMPORARILY_REJECTED; to a ground station it also says "Switching to
@@ -882,7 +897,7 @@ class Vehicle:
         deadline = time.monotonic() + min(timeout_s, self.mode_confirm_s)
         while True:
             for t, cmd, result in list(self._late_acks):
-                if t >= t_sent and cmd == command and result != 0:
+                if t >= t_acked - 0.005 and cmd == command and result != 0:
                     rname = MAV_RESULT_NAMES.get(result, f"MAV_RESULT {result}")
                     text = await self._status_since(t_sent - 0.05, wait_s=0.3)
                     raise VehicleCommandDenied(
@@ -928,16 +943,14 @@ class Vehicle:
         :meth:`wait_for` if needed."""
         if alt_m is not None and self._takeoff_alt_m != float(alt_m):
             await self.set_takeoff_altitude(alt_m, timeout_s)
-        await self._mode_call(
-            "takeoff", CHAIN_TAKEOFF, self._action.takeoff_async, timeout_s, command=MAV_CMD_NAV_TAKEOFF
-        )
+        await self._mode_call("takeoff", CHAIN_TAKEOFF, self._action.takeoff_async, timeout_s)
 
     async def hold(self, timeout_s: float = 10.0) -> None:
         """PX4 Hold: brake and hold the current position."""
         await self._mode_call("hold", CHAIN_HOLD, self._action.hold_async, timeout_s, command=MAV_CMD_DO_SET_MODE)
 
     async def land(self, timeout_s: float = 10.0) -> None:
-        await self._mode_call("land", CHAIN_LAND, self._action.land_async, timeout_s, command=MAV_CMD_NAV_LAND)
+        await self._mode_call("land", CHAIN_LAND, self._action.land_async, timeout_s)
 
     async def return_to_launch(self, timeout_s: float = 10.0) -> None:
         await self._mode_call(
@@ -988,7 +1001,6 @@ class Vehicle:
             CHAIN_HOLD,
             None,
             timeout_s,
-            command=MAV_CMD_DO_REPOSITION,
             send=lambda: self._direct_command("goto_ned", "COMMAND_INT", MAV_CMD_DO_REPOSITION, fields, timeout_s),
         )
 
@@ -1109,8 +1121,6 @@ class Vehicle:
 
 
 MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_REPOSITION = 192
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_ACTUATOR_TEST = 310

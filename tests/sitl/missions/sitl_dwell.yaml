@@ -3,9 +3,10 @@
 mission: sitl_dwell
 flies: true
 vehicle:
+  positioning: gps          # PX4 SITL's SIH quadrotor: holds within about 0.5 m
   takeoff_altitude_m: 2.5
-  hold_tolerance_m: 0.3
-  hold_max_speed_m_s: 0.3
+  hold_tolerance_m: 0.5
+  hold_max_speed_m_s: 0.4
   hold_stable_s: 2
   min_battery_percent: 30
 steps:

@@ -1,0 +1,223 @@
+"""PX4 main behaviours found on PX4 SITL (issue 15) that the simulated vehicle copies, and what
+the Vehicle makes of them. Each test fails on the simulator / Vehicle before issue 15."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Iterator
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+from test_sim_vehicle_mavlink import Client, _take_off, set_mode
+from vehicle_rig import Rig, make_sim_rig, next_system_id
+from vehicle_testlib import EventLog, land_and_disarm, take_off, wait_held
+
+from tiltx_mission.messages import FlightMode
+from tiltx_mission.vehicle import VehicleCommandDenied
+from tiltx_mission.vehicle.px4_modes import MODE_TO_PX4, decode_custom_mode
+from tiltx_mission.vehicle.sim import SimVehicle
+from tiltx_mission.vehicle.sim.vehicle import DEFAULT_HOME_ALT_CORRECTIONS
+
+
+@pytest.fixture
+def pair() -> Iterator[tuple[SimVehicle, Client]]:
+    client = Client()
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{client.port}"],
+        system_id=next_system_id(),
+        time_scale=8.0,
+        params={"COM_DISARM_PRFLT": 60.0},
+    )
+    client.target = sim.system_id
+    sim.start()
+    try:
+        client.wait("HEARTBEAT")
+        yield sim, client
+    finally:
+        sim.stop()
+        client.close()
+
+
+# ---------------------------------------------------------------------- 1. home moves after takeoff
+
+
+async def test_px4_home_correction_moves_neither_our_positions_nor_goto_targets(sim_rig: Rig) -> None:
+    """PX4 corrects its home altitude after takeoff in steps of a metre or more (HomePosition.cpp):
+    HOME_POSITION.z and the relative altitude jump. Our positions (fixed origin: home at arming)
+    and our goto targets do not; the correction is logged as a ``home_changed`` event."""
+    v, sim = sim_rig.vehicle, sim_rig.sim
+    assert sim is not None
+    log = EventLog(v)
+    await take_off(v, 3.0)
+    target = (1.0, 0.5, -3.0)
+    await v.goto_ned(*target)
+    total = sum(o for _, o in DEFAULT_HOME_ALT_CORRECTIONS)
+    # wait until PX4 (the simulator) has made every correction
+    await v.wait_for(lambda s: abs(sim.home_ned_m[2] - total) < 0.3, 60.0, "PX4's home altitude corrections")
+    await log.wait("home_changed", timeout_s=10.0, applied=False)
+    hm = await wait_held(v, target, tolerance_m=0.2, duration_s=1.0)
+    assert hm.distance_m is not None and hm.distance_m <= 0.2
+    st = v.state
+    assert st.position_ned_m is not None
+    truth = sim.position_ned_m
+    assert math.dist(st.position_ned_m, truth) < 0.2, (st.position_ned_m, truth)  # not shifted by PX4's new home
+    assert math.dist(truth, target) < 0.3, truth  # PX4 flew to the target we meant
+    # PX4's own relative altitude did move (the simulator corrects its home as PX4 does)
+    await v.wait_for(
+        lambda s: s.relative_altitude_m is not None and abs(s.relative_altitude_m - (3.0 + total)) < 0.35,
+        10.0,
+        "PX4's relative altitude above its moved home",
+    )
+    # a goto after the corrections goes where we mean too
+    await v.goto_ned(0.0, 0.0, -2.0)
+    await wait_held(v, (0.0, 0.0, -2.0), tolerance_m=0.2, duration_s=1.0)
+    assert abs(sim.position_ned_m[2] + 2.0) < 0.25
+    assert v.home is not None and sim.home_position[2] < v.home[2] - 1.0  # PX4's home is lower, ours stays
+
+
+def test_px4_sets_home_at_arming_and_takeoff(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    n = sim.home_updates
+    _take_off(sim, c)
+    assert sim.home_updates >= n + 2  # arming, takeoff detection (and the corrections later)
+    hp = c.wait("HOME_POSITION", 5.0)
+    assert hp.z == pytest.approx(sim.home_ned_m[2], abs=1e-3)
+
+
+# ---------------------------------------------------------------------- 2. DO_REPOSITION frame
+
+
+def test_command_int_outside_global_int_frame_is_unsupported(pair: tuple[SimVehicle, Client]) -> None:
+    """PX4 main (mavlink_receiver.cpp) refuses a COMMAND_INT in any frame but MAV_FRAME_GLOBAL_INT
+    with UNSUPPORTED_MAV_FRAME (9), and a reposition without the mode-change flag (Commander)."""
+    sim, c = pair
+    _take_off(sim, c)
+    lat, lon = sim.home[0] + math.degrees(3.0 / 6_371_000.0), sim.home[1]
+    args = (-1.0, 1.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), sim.home[2] + 3.0)
+    for frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):  # MAVSDK's goto_location: 0
+        acks = c.command_acks(mav.MAV_CMD_DO_REPOSITION, *args, n=1, is_int=True, frame=frame)
+        assert acks == [9], (frame, acks)
+    no_flag = (-1.0, 0.0, *args[2:])
+    assert c.command_acks(mav.MAV_CMD_DO_REPOSITION, *no_flag, n=1, is_int=True) == [mav.MAV_RESULT_UNSUPPORTED]
+    assert math.dist(sim.position_ned_m[:2], (0.0, 0.0)) < 0.3  # nothing moved
+    assert c.command_acks(mav.MAV_CMD_DO_REPOSITION, *args, n=1, is_int=True) == [mav.MAV_RESULT_ACCEPTED]
+    c.wait("LOCAL_POSITION_NED", 15.0, lambda m: abs(m.x - 3.0) < 0.2)
+
+
+async def test_mavsdk_goto_location_is_refused_and_goto_ned_is_not() -> None:
+    """MAVSDK 4.1's goto_location (frame 0) is what PX4 main refuses; goto_ned is accepted."""
+    from mavsdk.plugins.action import ActionResult
+
+    sim, v = await make_sim_rig()
+    try:
+        await take_off(v, 2.5)
+        lat, lon, alt = v.ned_to_global(2.0, 0.0, -2.5)
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[object] = loop.create_future()
+
+        def done(r: object) -> None:
+            if not fut.done():
+                fut.set_result(r)
+
+        v._action.goto_location_async(lat, lon, alt, 0.0, lambda r, _u=None: loop.call_soon_threadsafe(done, r))
+        assert await asyncio.wait_for(fut, 10.0) != ActionResult.SUCCESS
+        frames = sim.commands_received(mav.MAV_CMD_DO_REPOSITION)
+        assert frames and all(c.result == 9 for c in frames)
+        await v.goto_ned(2.0, 0.0, -2.5)
+        await wait_held(v, (2.0, 0.0, -2.5), tolerance_m=0.2, duration_s=0.5)
+    finally:
+        await v.close()
+        sim.stop()
+
+
+# ---------------------------------------------------------------------- 3. PX4's own mode changes
+
+
+def test_after_disarm_px4_goes_back_to_the_last_user_mode(pair: tuple[SimVehicle, Client]) -> None:
+    sim, c = pair
+    _take_off(sim, c)
+    assert c.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan) == mav.MAV_RESULT_ACCEPTED
+    c.wait_mode(FlightMode.land)
+    hb = c.wait("HEARTBEAT", 30.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert decode_custom_mode(hb.custom_mode) == FlightMode.hold  # LAND → HOLD by itself
+
+
+async def test_px4_own_mode_changes_are_not_a_takeover(sim_rig: Rig) -> None:
+    """TAKEOFF → HOLD, LAND → HOLD after the disarm, RTL → HOLD after the disarm: PX4's, not a
+    pilot's (``mode_changed_by_vehicle`` with the reason, never ``mode_changed_externally``)."""
+    v = sim_rig.vehicle
+    log = EventLog(v)
+    await take_off(v, 2.5)
+    await v.return_to_launch()
+    await v.wait_for(lambda s: not s.armed, 60.0, "RTL landed and disarmed")
+    ev = await log.wait("mode_changed_by_vehicle", to="HOLD", timeout_s=10.0)
+    assert ev.data["from"] == "RETURN_TO_LAUNCH" and ev.data["reason"] == "after_disarm"
+    n = len(log.events)
+    await take_off(v, 2.5)
+    await land_and_disarm(v)
+    await log.wait("mode_changed_by_vehicle", after=n, to="HOLD", timeout_s=10.0)
+    by_px4 = [e for e in log.events[n:] if e.kind == "mode_changed_by_vehicle"]
+    assert any(e.data["from"] == "LAND" and e.data["to"] == "HOLD" for e in by_px4), [e.message for e in log.events]
+    assert "mode_changed_externally" not in log.kinds(), [e.message for e in log.events]
+
+
+# ---------------------------------------------------------------------- 4. DO_SET_MODE acked twice
+
+
+def test_do_set_mode_is_acked_twice_and_the_refusal_is_said_to_a_ground_station(
+    pair: tuple[SimVehicle, Client],
+) -> None:
+    sim, c = pair
+    _take_off(sim, c)
+    main, sub = MODE_TO_PX4[FlightMode.offboard]
+    acks = c.command_acks(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, timeout_s=2.0)
+    assert acks == [mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_TEMPORARILY_REJECTED]
+    texts = c.texts + [m.text for m in c.messages(0.5) if m.get_type() == "STATUSTEXT"]
+    assert "Switching to Offboard is currently not available" in texts, texts
+    assert c.mode() == FlightMode.hold
+    # to a component other than MAV_COMP_ID_MISSIONPLANNER (190), PX4 says nothing
+    c.mav.srcComponent = 195
+    acks = c.command_acks(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, timeout_s=2.0)
+    assert acks == [mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_TEMPORARILY_REJECTED]
+    texts = c.texts + [m.text for m in c.messages(1.0) if m.get_type() == "STATUSTEXT"]
+    assert not any("Switching to" in t for t in texts), texts
+    assert set_mode(c, FlightMode.posctl) == mav.MAV_RESULT_ACCEPTED
+
+
+async def test_a_mode_refused_after_the_first_ack_is_an_error(sim_rig: Rig) -> None:
+    """PX4's first ack of DO_SET_MODE says ACCEPTED whatever commander decides: hold() without a
+    position must still fail, with PX4's answer, and the mode is not ours."""
+    v, sim = sim_rig.vehicle, sim_rig.sim
+    assert sim is not None
+    log = EventLog(v)
+    await take_off(v, 3.0)
+    sim.set_gps(False)
+    await log.wait("position_lost")
+    await log.wait("mode_changed_by_vehicle", to="LAND")
+    with pytest.raises(VehicleCommandDenied) as ei:
+        await v.hold()
+    assert ei.value.result == "TEMPORARILY_REJECTED" and ei.value.command == "hold"
+    assert v.state.flight_mode == FlightMode.land
+    assert not [e for e in log.of("mode_changed") if e.data.get("command") == "hold"]
+
+
+# ---------------------------------------------------------------------- 5. actuator test
+
+
+async def test_motor_test_uses_actuator_test_and_outlasts_px4s_3_s_cap(sim_rig: Rig) -> None:
+    v, sim = sim_rig.vehicle, sim_rig.sim
+    assert sim is not None
+    await v.wait_ready(timeout_s=20.0)
+    t0 = sim.sim_time_s
+    await v.motor_test(0.4, 6.0)
+    assert sim.motor_test_throttle == dict.fromkeys((1, 2, 3, 4), pytest.approx(0.4))
+    assert sim.commands_received(310) and not sim.commands_received(mav.MAV_CMD_DO_MOTOR_TEST)
+    # still spinning after PX4's 3 s cap (the test is renewed), stopped after the 6 s
+    await v.wait_for(lambda s: sim.sim_time_s > t0 + 4.5, 30.0, "4.5 s of vehicle time")
+    assert set(sim.motor_test_throttle) == {1, 2, 3, 4}
+    await v.wait_for(lambda s: not sim.motor_test_throttle, 30.0, "motors stopped")
+    assert sim.sim_time_s - t0 >= 5.5
+    await v.motor_test(0.3, 10.0)
+    await v.motor_test(0.0, 1.0)  # stop at once
+    assert sim.motor_test_throttle == {}
