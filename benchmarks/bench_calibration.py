@@ -1,0 +1,49 @@
+"""Calibration benchmark (#18): a simulated physical arm whose parameters the calibration does not
+know (the shipped sim arm's tolerances, other mechanics, and 20 segments where the calibrated model
+has 10), a three-repeat Exp 1 data set (six tilt/extension cases, slices 1-4, 0.2 mm mocap noise);
+prints the held-out (slice-out) error of the calibrated model against constant curvature, per slice
+and overall, and the time of the whole calibration (fit on all data + four cross-validation folds).
+
+    nice .venv/bin/python benchmarks/bench_calibration.py
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+from tiltx_mission.analysis.calibration import cross_validate, fit, synthesize_exp1
+from tiltx_mission.kinematics import ArmModel
+from tiltx_mission.kinematics.physical import PhysicalArm, mechanics_from_sim, tolerances_from_sim
+from tiltx_mission.profile import default_profile
+
+
+def main() -> None:
+    profile = default_profile()
+    model = ArmModel(profile)
+    mech = replace(mechanics_from_sim(profile.sim_arm), links=20, ei=2.6e-3, tendon_ea=380.0, friction=0.1)
+    truth = PhysicalArm(profile, mech, tolerances_from_sim(profile.sim_arm))
+    t = time.perf_counter()
+    data = synthesize_exp1(truth, model, repeats=3, noise_m=0.2e-3, seed=7)
+    print(f"data: {len(data)} holds (6 cases x 48 points x 3 repeats), made in {time.perf_counter() - t:.1f} s")
+    t = time.perf_counter()
+    res = fit(data, profile)
+    t_fit = time.perf_counter() - t
+    val = cross_validate(data, profile)
+    t_all = time.perf_counter() - t
+    print(f"fit on all data: rms {res.rms_m * 1e3:.3f} mm, {res.iterations} iterations, {t_fit:.1f} s")
+    print()
+    print("held-out tip error per slice (each slice predicted by the model fitted on the other three), mm")
+    print("| slice | holds | constant curvature | calibrated | ratio |")
+    print("| ---: | ---: | ---: | ---: | ---: |")
+    for r in val.rows:
+        print(f"| {r.slice} | {r.n} | {r.before_mm:.2f} | {r.after_mm:.2f} | {r.after_mm / r.before_mm:.4f} |")
+    ratio = val.after_mm / val.before_mm
+    print(f"| all | {sum(r.n for r in val.rows)} | {val.before_mm:.2f} | {val.after_mm:.2f} | {ratio:.4f} |")
+    print()
+    print(f"ratio calibrated / constant curvature: {ratio:.4f} (target <= 0.2: {'met' if ratio <= 0.2 else 'NOT met'})")
+    print(f"calibration time (fit + 4 folds): {t_all:.1f} s (target < 60 s: {'met' if t_all < 60 else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()
