@@ -242,6 +242,14 @@ class Airframe(_Model):
     propeller_radius_mm: float = Field(gt=0)
     motor_arm_angle_deg: float = Field(45.0, ge=0, lt=90, description="motor arms from body x (X frame: 45)")
     min_wall_clearance_mm: float = Field(gt=0, description="propeller tips to a wall, at the least")
+    gear_height_mm: float = Field(
+        450.0,
+        gt=0,
+        description="height of the hub ({U} origin) above the ground when the vehicle stands on its landing gear",
+    )
+    min_ground_clearance_mm: float = Field(
+        50.0, ge=0, description="the arm's tip above the ground, at the least (takeoff, landing, low flight)"
+    )
 
     @property
     def propeller_tip_radius_m(self) -> float:
@@ -258,6 +266,14 @@ class Airframe(_Model):
     @property
     def min_wall_clearance_m(self) -> float:
         return self.min_wall_clearance_mm / 1000.0
+
+    @property
+    def gear_height_m(self) -> float:
+        return self.gear_height_mm / 1000.0
+
+    @property
+    def min_ground_clearance_m(self) -> float:
+        return self.min_ground_clearance_mm / 1000.0
 
 
 class SimArm(_Model):

@@ -22,6 +22,7 @@ from tiltx_mission.kinematics import ArmModel, quaternion_from_matrix, sample_gr
 from tiltx_mission.messages import ArmConfig
 from tiltx_mission.mission import schema as S
 from tiltx_mission.mission.approach import HoverPlan, plan_hover
+from tiltx_mission.mission.ground import clearing_tilt_rad, lowest, sweep
 from tiltx_mission.profile import HardwareProfile, load_profile
 from tiltx_mission.yamlio import format_loc, position_of, read_yaml, validate_data
 
@@ -171,6 +172,56 @@ class _Compiler:
             self.problem(loc, f"{what}: {text}")
         return not v
 
+    def hub_height_m(self, worst: bool = True) -> float:
+        """The hub above the ground now (the planned position; ``worst``: lower by what the
+        failsafe lets the vehicle drift while manipulating)."""
+        h = self.profile.airframe.gear_height_m - float(self.position[2])
+        if worst and self.in_air:  # the drift rule's tolerance (it falls back on the hold tolerance)
+            h -= self.m.failsafe.drift_tolerance_m or self.m.vehicle.hold_tolerance_m
+        return h
+
+    def check_ground(self, loc: tuple[int | str, ...], configs: np.ndarray, what: str) -> None:
+        """The tip clears the ground by ``airframe.min_ground_clearance_mm`` at every configuration
+        (N, 4) with the hub where the vehicle is now (a flying mission only: the bench has its rig)."""
+        if not self.m.flies:
+            return
+        af = self.profile.airframe
+        hub = self.hub_height_m()
+        h, cfg = lowest(self.model, configs, hub)
+        if h >= af.min_ground_clearance_m:
+            return
+        where = "on the ground" if not self.in_air else f"at {hub:.2f} m of hub height (drift included)"
+        msg = (
+            f"{what}: the arm's tip would come to {h * 1000:.0f} mm above the ground {where} "
+            f"(tilt {math.degrees(cfg[0]):.0f} deg, extension {cfg[1] * 1000:.0f} mm; airframe.gear_height_mm "
+            f"{af.gear_height_mm:g}, min_ground_clearance_mm {af.min_ground_clearance_mm:g})"
+        )
+        if not self.in_air:
+            t = clearing_tilt_rad(self.model, af.gear_height_m, af.min_ground_clearance_m)
+            msg += (
+                f"; a stow at tilt {math.degrees(t):.0f} deg or more would clear it (geometry.tilt_min_deg)"
+                if t is not None
+                else "; no tilt clears it: the landing gear is too short for the arm"
+            )
+        self.problem(loc, msg)
+
+    def arm_vec(self, g: ArmGoal | None = None) -> list[float]:
+        g = g or self.arm
+        return [g.tilt_rad, g.extension_m, g.kappa_per_m, g.phi_rad]
+
+    def stow_vec(self) -> list[float]:
+        st = self.model.stowed
+        return [float(st.tilt_rad), float(st.extension_m), float(st.kappa_per_m), float(st.phi_rad)]
+
+    def check_pose_and_retract(self, loc: tuple[int | str, ...], what: str, path_from: ArmGoal | None = None) -> None:
+        """The path to the arm's pose now (from ``path_from``) and the failsafe's retract sweep
+        from it to stow clear the ground where the vehicle is."""
+        here = self.arm_vec()
+        cfgs = [sweep(here, self.stow_vec())]
+        if path_from is not None:
+            cfgs.append(sweep(self.arm_vec(path_from), here))
+        self.check_ground(loc, np.concatenate(cfgs), what)
+
     def gate_manipulation(self, loc: tuple[int | str, ...], kind: str) -> None:
         if not self.m.flies:
             return
@@ -246,6 +297,7 @@ class _Compiler:
                 self.problem(loc, "'takeoff' before 'arm'")
             if self.m.flies and not self.arm_is_stowed():
                 self.problem(loc, "'takeoff' with the arm out: stow it first (the arm hangs below the landing gear)")
+            self.check_ground(loc, np.array([self.arm_vec()]), "'takeoff'")
             alt = step.altitude_m or v.takeoff_altitude_m
             self.position = np.array([0.0, 0.0, -alt])
             self.in_air, self.holding = True, False
@@ -288,6 +340,8 @@ class _Compiler:
             est = float(np.linalg.norm(target[:2] - self.position[:2])) / HORIZONTAL_SPEED_M_S
             est += abs(target[2] - self.position[2]) / VERTICAL_SPEED_M_S + 3.0
             self.position = target
+            if not self.arm_is_stowed():
+                self.check_pose_and_retract(loc, f"'{kind}' with the arm out")
             self.holding = False
             extra["target_ned_m"] = tuple(float(x) for x in target)
             extra["yaw_rad"] = yaw
@@ -352,7 +406,14 @@ class _Compiler:
             if not self.check_goal(where, new, f"'{kind}'"):
                 return
             est = self.arm.distance_time_s(new, p) + 0.5
-            self.arm = new
+            old, self.arm = self.arm, new
+            # (a stow's or retract's path leads back along what the failsafe retract from the pose
+            # before was already judged on)
+            self.check_pose_and_retract(
+                where,
+                f"'{kind}' (its move and the failsafe's retract from it)",
+                None if kind in ("stow", "retract") else old,
+            )
             extra["goal"] = new
         elif kind == "sample_grid":
             self.gate_manipulation(loc, kind)
@@ -406,6 +467,8 @@ class _Compiler:
             est = -self.position[2] / 0.7 + 5.0
             self.in_air = self.armed = self.holding = False
             self.position = np.array([self.position[0], self.position[1], 0.0])
+            if self.arm_is_stowed():
+                self.check_ground(loc, np.array([self.arm_vec()]), "'land'")
         elif kind == "return_to_launch":
             if self.m.flies and not self.in_air:
                 self.problem(loc, "'return_to_launch' while not in the air")
@@ -414,6 +477,8 @@ class _Compiler:
             est = float(np.linalg.norm(self.position[:2])) / HORIZONTAL_SPEED_M_S + 10.0 - self.position[2] / 0.7
             self.in_air = self.armed = self.holding = False
             self.position = np.zeros(3)
+            if self.arm_is_stowed():
+                self.check_ground(loc, np.array([self.arm_vec()]), "'return_to_launch'")
         elif kind == "throttle":
             if self.m.bench is None:
                 self.problem(

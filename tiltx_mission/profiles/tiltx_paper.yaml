@@ -78,6 +78,11 @@ airframe:
   propeller_radius_mm: 127              # 1045 propeller (paper)
   motor_arm_angle_deg: 45               # X frame
   min_wall_clearance_mm: 100            # propeller tips to a wall, at the least
+  gear_height_mm: 450                   # hub above the ground on the landing gear  PLACEHOLDER: measure it.
+                                        #   The stowed arm (tilt 0, straight down) reaches hinge 40 + s 131 +
+                                        #   L 200 = 371 mm below the hub, so the gear must be taller than that
+                                        #   (the stock X500 V2 gear is not): `validate` checks every pose.
+  min_ground_clearance_mm: 50           # the tip above the ground, at the least
 
 # Simulator only: the physical arm that the emulated bench measures (statics of the section with
 # backbone stiffness, self-weight, tendon stiffness and friction; tiltx_mission.kinematics.physical).

@@ -498,6 +498,7 @@ class Supervisor:
             servos=o.servo_port or "emulated",
             time_scale=str(o.time_scale),
             mission_file=self.plan.source,
+            gear_height_m=str(prof.airframe.gear_height_m),  # the ground below home, for `log audit`
         )
         self.log = FlightLogWriter(self.log_path, info=info)
         stack.callback(self._close_log)

@@ -1,0 +1,59 @@
+"""The arm and the ground: how high the tip is above the ground for a hub height and arm poses.
+
+Conventions: {U} is the vehicle frame of the kinematic model (x forward, y left, z up, origin at
+the hub); PX4 local NED has D down, relative to home, and home is where the vehicle stood on its
+landing gear, so the hub is ``airframe.gear_height_m`` above the ground at D = 0. With the vehicle
+level (a hover), the tip is ``gear_height_m − D + z_U(tip)`` above the ground. The check judges
+the tip, the arm's lowest point while its tangent points downwards (a constant-curvature section
+bent by at most 90° from a downward tilt); a pose whose section curls back up is judged by its
+tip too, which is then a little optimistic — it is the documented limit of this check.
+
+A path between two poses is judged on samples of the straight line in configuration space
+(:func:`sweep`): the controller's moves and the failsafe retract to stow follow such lines (the
+retract backs out of an insertion first, along the same straight line in extension).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tiltx_mission.kinematics import ArmModel
+
+F64 = NDArray[np.float64]
+
+SWEEP_SAMPLES = 24
+
+
+def tip_heights_above_ground_m(model: ArmModel, configs: F64, hub_height_m: float | F64) -> F64:
+    """Tip heights above the ground (m) of configurations ``configs`` (N, 4: tilt, extension, κ,
+    φ) with the hub ``hub_height_m`` above the ground (scalar or (N,)), vehicle level."""
+    c = np.asarray(configs, dtype=float).reshape(-1, 4)
+    tip = model.tip_position_u(c[:, 0], c[:, 1], c[:, 2], c[:, 3])
+    return np.asarray(hub_height_m, dtype=float) + tip[..., 2]
+
+
+def sweep(a: Sequence[float], b: Sequence[float], n: int = SWEEP_SAMPLES) -> F64:
+    """``n`` configurations on the straight line from ``a`` to ``b`` (both ends included)."""
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return np.asarray(a, dtype=float)[None, :] * (1.0 - t) + np.asarray(b, dtype=float)[None, :] * t
+
+
+def lowest(model: ArmModel, configs: F64, hub_height_m: float) -> tuple[float, F64]:
+    """The lowest tip height above the ground among ``configs`` and the configuration there."""
+    h = tip_heights_above_ground_m(model, configs, hub_height_m)
+    i = int(np.argmin(h))
+    return float(h[i]), np.asarray(configs, dtype=float).reshape(-1, 4)[i]
+
+
+def clearing_tilt_rad(model: ArmModel, hub_height_m: float, clearance_m: float) -> float | None:
+    """The smallest tilt (arm retracted and straight) whose tip clears the ground by
+    ``clearance_m`` with the hub ``hub_height_m`` up, within the tilt range; None if none does."""
+    lo, hi = model.profile.geometry.tilt_range_rad
+    ext = model.profile.geometry.extension_range_m[0]
+    tilts = np.linspace(lo, hi, 181)
+    cfg = np.stack([tilts, np.full_like(tilts, ext), np.zeros_like(tilts), np.zeros_like(tilts)], axis=1)
+    ok = tip_heights_above_ground_m(model, cfg, hub_height_m) >= clearance_m
+    return float(tilts[int(np.argmax(ok))]) if ok.any() else None
