@@ -53,8 +53,18 @@ def pilot_switch(gcs: MavlinkGcs, mode: FlightMode, timeout_s: float = 5.0) -> i
         gcs.sticks()  # centred sticks, mid throttle: the vehicle holds where it is
     deadline = time.monotonic() + timeout_s
     while True:
+        t = time.monotonic()
         result = gcs.set_mode(mode, timeout_s=max(1.0, deadline - time.monotonic()))
-        if result == mav.MAV_RESULT_ACCEPTED or time.monotonic() >= deadline:
+        if result == mav.MAV_RESULT_ACCEPTED:
+            # PX4 main's first ack of DO_SET_MODE is mavlink_receiver's ACCEPTED whatever
+            # commander decides: the switch happened only when the heartbeat shows it
+            end = min(deadline, time.monotonic() + 2.0)
+            while time.monotonic() < end and mode not in gcs.modes_since(t):
+                threading.Event().wait(0.05)
+            if mode in gcs.modes_since(t):
+                return result
+            result = mav.MAV_RESULT_TEMPORARILY_REJECTED
+        if time.monotonic() >= deadline:
             return result
         threading.Event().wait(0.2)
 
@@ -110,6 +120,9 @@ class Px4Faults:
 
     def drop_link(self, wall_s: float) -> None:
         self.relay.cut_for(wall_s)
+
+    def set_param(self, name: str, value: float) -> None:
+        self.gcs.param_set(name, value)
 
     def pilot_mode(self, mode: FlightMode) -> None:
         if mode in MANUAL_MODES and self.px4.has_px4_params:

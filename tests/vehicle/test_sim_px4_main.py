@@ -221,3 +221,19 @@ async def test_motor_test_uses_actuator_test_and_outlasts_px4s_3_s_cap(sim_rig: 
     await v.motor_test(0.3, 10.0)
     await v.motor_test(0.0, 1.0)  # stop at once
     assert sim.motor_test_throttle == {}
+
+
+# ---------------------------------------------------------------------- arming without GNSS
+
+
+def test_px4_arms_without_gps_with_a_warning_unless_told_not_to(pair: tuple[SimVehicle, Client]) -> None:
+    """COM_ARM_WO_GPS (PX4 default 1): arming without GNSS is allowed with a warning; 0 denies."""
+    sim, c = pair
+    sim.set_gps(False)
+    acks = c.command_acks(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, n=1)
+    assert acks == [mav.MAV_RESULT_ACCEPTED]
+    texts = c.texts + [m.text for m in c.messages(0.5) if m.get_type() == "STATUSTEXT"]
+    assert any("GPS fix too low" in t for t in texts), texts
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
+    sim.set_param("COM_ARM_WO_GPS", 0)
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import re
 
 import pytest
 from vehicle_rig import Rig, free_port
@@ -138,6 +139,8 @@ async def test_gps_loss_on_the_ground_is_not_ready(rig: Rig) -> None:
     with pytest.raises(NotReady) as ei:
         await v.wait_ready(timeout_s=1.0)
     assert "global position" in ei.value.missing
+    # PX4 arms without GNSS by default (COM_ARM_WO_GPS = 1, a warning); with 0 it refuses
+    rig.faults.set_param("COM_ARM_WO_GPS", 0)
     with pytest.raises(VehicleCommandDenied):
         await v.arm()
     rig.faults.gps_restore()
@@ -169,7 +172,9 @@ async def test_low_battery_is_not_ready(rig: Rig) -> None:
     )
     with pytest.raises(NotReady) as ei:
         await v.wait_ready(min_battery=0.3, timeout_s=10.0)
-    assert any(m.startswith(f"battery {level:.0%}") for m in ei.value.missing), ei.value.missing
+    # the reading PX4 reports for the level (PX4 estimates an empty battery at a few percent)
+    readings = [re.fullmatch(r"battery (\d+)% < 30%", m) for m in ei.value.missing]
+    assert any(r is not None and int(r.group(1)) / 100 < level + 0.05 for r in readings), ei.value.missing
     assert "battery" in ei.value.reason
 
 

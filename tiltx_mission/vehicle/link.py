@@ -2,21 +2,27 @@
 
 One small interface for the supervisor (:class:`Vehicle`): connect, wait until ready, arm,
 take off, go to a local NED position, hold, land, return to launch, disarm, and on the bench a PX4
-motor test — every call with a timeout and a typed error (:mod:`.errors`) that carries PX4's
+actuator (motor) test — every call with a timeout and a typed error (:mod:`.errors`) that carries PX4's
 answer — plus a telemetry state
 (:attr:`Vehicle.state`, a :class:`~tiltx_mission.messages.VehicleState`) and events.
 
 Conventions
 -----------
-* **Frames.** Positions are PX4 local NED in metres **relative to home**: MAVSDK's
-  ``position_velocity_ned`` is relative to PX4's EKF origin, so the home position's own local
-  coordinates (``HOME_POSITION.x/y/z``) are subtracted (on PX4 the origin and home usually
-  coincide on the ground). Yaw is radians, NED (0 = north, clockwise positive).
+* **Frames.** Positions are PX4 local NED in metres relative to a **fixed origin**: PX4's home
+  where the vehicle stood when it armed (before the first arming, PX4's current home). PX4 keeps
+  moving its home after that — at the takeoff detection, and its altitude for up to 120 s after
+  takeoff in steps above 1 m (commander ``HomePosition.cpp``; on SITL by ±1 m every few
+  seconds) — so subtracting the live HOME_POSITION would make positions and holds jump while PX4
+  holds still. Each such move is a ``home_changed`` event (with the deltas, ``applied=False``
+  once the origin is latched); :attr:`Vehicle.px4_home` is PX4's home as it reports it now.
+  MAVSDK's ``position_velocity_ned`` is relative to PX4's EKF origin; the origin's local
+  coordinates are subtracted. Yaw is radians, NED (0 = north, clockwise positive).
 * **Going to a local position.** :meth:`Vehicle.goto_ned` turns the NED offset into latitude,
-  longitude and AMSL altitude from the home position with PX4's own projection
-  (:mod:`.geo`) and sends MAVSDK ``goto_location`` — PX4's DO_REPOSITION, flown and then held
-  by PX4 in Hold mode (MAVSDK first switches to Hold if needed). MAVLink's 1e-7° integer
-  coordinates give about 1 cm resolution.
+  longitude and AMSL altitude from the origin with PX4's own projection (:mod:`.geo`) and sends
+  PX4's DO_REPOSITION itself (MavlinkDirect): a COMMAND_INT in MAV_FRAME_GLOBAL_INT (PX4 main
+  refuses any other frame with UNSUPPORTED_MAV_FRAME, ``mavlink_receiver.cpp``; MAVSDK 4.1's
+  ``goto_location`` sends frame 0) with the mode-change flag that PX4's commander requires;
+  PX4 flies there and holds in Hold mode. MAVLink's 1e-7° integer coordinates give about 1 cm.
 * **Holding near a target: PX4 Hold / reposition, not offboard.** With Hold the position loop
   runs on the flight controller: if our process stalls, crashes or loses the companion link the
   vehicle keeps holding where it was told, the pilot can take over with the RC mode switch, and
@@ -28,10 +34,24 @@ Conventions
   :class:`~tiltx_mission.vehicle.hold.HoldMonitor` on the telemetry.
 * **Whose mode change?** Before each command that changes the flight mode we record the chain
   of modes it leads to (takeoff → TAKEOFF, HOLD; RTL → RETURN_TO_LAUNCH, LAND; land → LAND; hold
-  and goto → HOLD) and the time. A new mode is ours if it is in that chain and either arrives
-  within ``mode_window_s`` of the command or follows the previous mode of the chain (TAKEOFF →
-  HOLD happens only when the climb is done). Anything else — the safety pilot's RC switch, QGC,
-  a PX4 failsafe — is reported as ``mode_changed_externally`` and clears the chain.
+  and goto → HOLD) and the time. A new mode is ours (``mode_changed``) if it is in that chain and
+  either arrives within ``mode_window_s`` of the command or follows the previous mode of the
+  chain. PX4's own changes are ``mode_changed_by_vehicle`` with ``data.reason``:
+  ``takeoff_complete`` (TAKEOFF → HOLD), ``after_disarm`` (PX4 leaves LAND / RTL / TAKEOFF for
+  the last mode the user chose when it disarms, UserModeIntention::onDisarm) and ``failsafe``
+  (PX4's CURRENT_MODE shows the new mode with a different *intended* mode — its failsafe state
+  machine chose it — or PX4 said "Failsafe activated"). A change nothing explains within
+  ``mode_classify_s`` (0.6 s, usually much less: CURRENT_MODE is asked for at 5 Hz, and one
+  showing the user's intention settles it at once) is the safety pilot's RC or a ground station:
+  ``mode_changed_externally``, which clears the chain.
+* **Mode commands complete when PX4 shows the mode.** PX4 main acks DO_SET_MODE twice
+  (mavlink_receiver ACCEPTED at once, then commander, which may refuse with
+  TEMPORARILY_REJECTED and, to a ground station only, "Switching to X is currently not
+  available"): hold, land, RTL, takeoff and goto return only once a heartbeat or CURRENT_MODE
+  after the command shows the mode (within ``mode_confirm_s``); a late refusal or a mode that
+  never shows raises :class:`VehicleCommandDenied` with PX4's answer and its text if any.
+* **Companion computer.** MAVSDK is configured as an onboard computer (system 1, component 195),
+  so PX4 counts QGC's heartbeats, not ours, for its data-link-loss failsafe (docs/sitl.md).
 * **Timeouts.** Each call waits at most ``timeout_s`` (wall clock) for PX4's acknowledgement
   via MAVSDK's callback API, so no executor thread is held; MAVSDK itself gives up after its
   retries (~2 s without an ack) with TIMEOUT. Both become :class:`VehicleTimeout`.
@@ -45,8 +65,10 @@ Conventions
 Events (``Event.source == "vehicle"``), on :attr:`Vehicle.events` (an ``asyncio.Queue``; the
 oldest is dropped when it is full) and to every :meth:`Vehicle.add_listener` callback:
 ``connected``, ``link_lost``, ``link_restored``, ``armed``, ``disarmed``, ``in_air``,
-``landed``, ``mode_changed`` (ours), ``mode_changed_externally``, ``position_lost``,
-``position_restored``, ``status_text`` (PX4's STATUSTEXT; ``data.severity``).
+``landed``, ``mode_changed`` (ours), ``mode_changed_by_vehicle`` (PX4's own; ``data.reason``),
+``mode_changed_externally`` (a pilot or ground station), ``home_changed``, ``position_lost``,
+``position_restored``, ``status_text`` (PX4's STATUSTEXT; ``data.severity``),
+``motor_test_stopped`` (a renewal of the bench motor test failed).
 """
 
 from __future__ import annotations

@@ -113,6 +113,7 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "SYS_AUTOSTART": (10040, mav.MAV_PARAM_TYPE_INT32),
     "COM_MOT_TEST_EN": (1, mav.MAV_PARAM_TYPE_INT32),
     "COM_FAIL_ACT_T": (5.0, mav.MAV_PARAM_TYPE_REAL32),
+    "COM_ARM_WO_GPS": (1, mav.MAV_PARAM_TYPE_INT32),
 }
 
 # Default stream rates, Hz of wall-clock time (PX4's "onboard" link is of this order).
@@ -378,6 +379,12 @@ class SimVehicle:
         with self._lock:
             t = self.sim_time_s
             return {m: thr for m, (thr, until) in self._motor_test.items() if t < until and thr > 0}
+
+    def set_param(self, name: str, value: float) -> None:
+        """Set a PX4 parameter as a PARAM_SET would (integers rounded)."""
+        with self._lock:
+            ptype = self.params[name][1]
+            self.params[name] = (float(value) if ptype == mav.MAV_PARAM_TYPE_REAL32 else float(round(value)), ptype)
 
     def param(self, name: str) -> float:
         with self._lock:
@@ -744,13 +751,16 @@ class SimVehicle:
         reason = None
         if self._deny_arm:
             reason = "Arming denied: preflight check failed (injected)"
-        elif not self._gps_ok:
-            reason = "Arming denied: no global position"
+        elif not self._gps_ok and self._p("COM_ARM_WO_GPS") == 0:
+            reason = "Arming denied: GPS fix too low"
         elif self._battery < self._p("BAT_LOW_THR"):
             reason = "Arming denied: low battery"
         if reason:
             self._statustext(mav.MAV_SEVERITY_CRITICAL, reason)
             return mav.MAV_RESULT_DENIED, reason
+        if not self._gps_ok and self._p("COM_ARM_WO_GPS") == 1:
+            # PX4's default: arming without GNSS is allowed, with a warning (COM_ARM_WO_GPS = 1)
+            self._statustext(mav.MAV_SEVERITY_WARNING, "Preflight: GPS fix too low")
         self._armed = True
         self._armed_at = self.sim_time_s
         self._touchdown_at = None
