@@ -149,9 +149,13 @@ class FakeLink:
         self.clock = clock
         self.events: asyncio.Queue[Any] = asyncio.Queue()
         self.commands: list[tuple[int, str]] = []  # (point count when it came, name)
+        self.listeners = []
         self._st = {"armed": False, "in_air": False, "pos": (0.0, 0.0, 0.0), "yaw": 0.0}
 
+    listeners: list[Any]
+
     def add_listener(self, cb: Any) -> Any:
+        self.listeners.append(cb)
         return lambda: None
 
     @property
@@ -271,7 +275,7 @@ def _plan(tmp_path: Path, text: str | None, path: Path | None = None) -> Any:
     return load_mission(path)
 
 
-async def _run(plan: Any, trigger: int | None, *, cancel: bool) -> dict[str, Any]:
+async def _run(plan: Any, trigger: int | None, *, cancel: bool | str) -> dict[str, Any]:
     """Run ``plan``'s executor, deciding the failsafe at await point ``trigger``."""
     points = Points(trigger)
     sup = Supervisor(plan, RunOptions(progress=False, link=False, auto_confirm=True))
@@ -297,7 +301,21 @@ async def _run(plan: Any, trigger: int | None, *, cancel: bool) -> dict[str, Any
 
     def decide() -> None:
         after["events"] = len(sup.events)
-        if cancel:
+        if cancel == "stall":
+            # the loop watchdog's decision, taken in its thread while the loop is blocked: the
+            # safety loop carries it out later (here: never); the latch must hold meanwhile
+            from tiltx_mission.supervisor.safety import SafetyMonitor
+
+            m = plan.mission
+            sup.monitor = SafetyMonitor(
+                m.failsafe,
+                hold_tolerance_m=m.vehicle.hold_tolerance_m,
+                min_battery_percent=m.vehicle.min_battery_percent,
+            )
+            sup._exec_task = None
+            sup._on_loop_stall(10.0)
+            assert sup._thread_decisions and not sup.latch.decision
+        elif cancel:
             # decided by another task (the safety loop), before this await returns: the
             # supervisor's _on_latch cancels the executor
             asyncio.get_running_loop().call_soon(sup.latch.close, decision)
@@ -333,9 +351,11 @@ MISSIONS = {
 }
 
 
-@pytest.mark.parametrize("cancel", [True, False], ids=["cancelled", "cancellation_lost"])
+@pytest.mark.parametrize(
+    "cancel", [True, False, "stall"], ids=["cancelled", "cancellation_lost", "decided_in_the_watchdog_thread"]
+)
 @pytest.mark.parametrize("mission", list(MISSIONS))
-async def test_failsafe_at_every_await_point(tmp_path: Path, mission: str, cancel: bool) -> None:
+async def test_failsafe_at_every_await_point(tmp_path: Path, mission: str, cancel: bool | str) -> None:
     text, path = MISSIONS[mission]
     plan = _plan(tmp_path, text, path)
     base = await _run(plan, None, cancel=cancel)
@@ -482,3 +502,26 @@ async def test_abort_during_a_confirm_ends_the_wait(tmp_path: Path) -> None:
     assert [s.status.value for s in sup.steps] == ["done", "aborted", "pending"]
     late = await sup.handle_command(OperatorCommand(command=CommandKind.confirm, operator="op"))
     assert not late.accepted
+
+
+async def test_px4_failsafe_mode_change_is_a_takeover_its_own_completions_are_not() -> None:
+    from tiltx_mission.messages import Event
+    from tiltx_mission.supervisor.failsafe import FailsafeLatch
+
+    def ev(kind: str, reason: str) -> Event:
+        return Event(t_s=0.0, source="vehicle", kind=kind, message="m", data={"reason": reason})
+
+    points = Points(None)
+    link = FakeLink(points, FakeClock(points))
+    latch = FailsafeLatch(lambda *a, **k: None)  # type: ignore[arg-type,return-value]
+    v = GatedVehicle(link, latch, lambda *a, **k: None)  # type: ignore[arg-type,return-value]
+    for cb in link.listeners:
+        cb(ev("mode_changed_by_vehicle", "takeoff_complete"))
+        cb(ev("mode_changed_by_vehicle", "after_disarm"))
+    assert not v.takeover_flag and not latch.pilot_has_vehicle
+    await v.hold()
+    for cb in link.listeners:
+        cb(ev("mode_changed_by_vehicle", "failsafe"))
+    assert v.takeover_flag and latch.pilot_has_vehicle
+    with pytest.raises(FailsafeLatched):
+        await v.for_failsafe().land()

@@ -73,6 +73,7 @@ class FailsafeLatch:
     def __init__(self, event: EventSink) -> None:
         self._event = event
         self.decision: SafetyDecision | None = None
+        self.pending: SafetyDecision | None = None  # decided in another thread, not yet carried out
         self.pilot_has_vehicle = False
         self._closed = asyncio.Event()
         self._on_close: list[Callable[[SafetyDecision], None]] = []
@@ -80,7 +81,14 @@ class FailsafeLatch:
 
     @property
     def latched(self) -> bool:
-        return self.decision is not None
+        return self.decision is not None or self.pending is not None
+
+    def close_from_thread(self, decision: SafetyDecision) -> None:
+        """A decision taken in another thread (the loop watchdog's, while the event loop is
+        blocked): every check refuses from now on; :meth:`close` follows when the loop carries
+        the decision out. (One attribute store: safe from any thread.)"""
+        if self.pending is None:
+            self.pending = decision
 
     def on_close(self, callback: Callable[[SafetyDecision], None]) -> None:
         """Call ``callback(decision)`` when the latch closes (synchronously, in :meth:`close`)."""
@@ -115,9 +123,10 @@ class FailsafeLatch:
     def refusal(self) -> str | None:
         """Why an operator's confirm or resume, or a mission action, is refused now (None: it is
         not)."""
-        if self.decision is None:
+        d = self.decision or self.pending
+        if d is None:
             return None
-        return f"a failsafe is in progress ({self.decision.rule}: {self.decision.reason})"
+        return f"a failsafe is in progress ({d.rule}: {d.reason})"
 
     def refuse(self, what: str, why: str) -> FailsafeLatched:
         """Log the refusal of ``what`` and return the exception to raise."""
@@ -175,7 +184,11 @@ class GatedVehicle:
     def _on_event(self, ev: Event) -> None:
         # latched at once (the safety loop reads it); the events themselves come from the
         # Vehicle's own queue (``events``)
-        if ev.kind == "mode_changed_externally":
+        # PX4's own failsafe (its state machine chose the mode) is a takeover as well: PX4 has
+        # the vehicle, and we command it no more (its takeoff-done and after-disarm changes are not)
+        if ev.kind == "mode_changed_externally" or (
+            ev.kind == "mode_changed_by_vehicle" and (ev.data or {}).get("reason") == "failsafe"
+        ):
             self._shared["takeover"] = True
             self._latch.note_pilot_takeover()
 

@@ -417,7 +417,8 @@ class Supervisor:
             if self.opts.auto_confirm:
                 await self.clock.sleep(0.5)
                 await self.handle_command(OperatorCommand(command=CommandKind.confirm, operator="auto-confirm"))
-            await _first(self._confirm.wait(), self.latch.wait_closed())
+            if not self.latch.latched:  # (latched from a thread meanwhile: the event is not set yet)
+                await _first(self._confirm.wait(), self.latch.wait_closed())
             if not self._confirm.is_set() or self.latch.latched:
                 raise self.latch.refuse(
                     f"step '{step.label}' (confirmed: {self._confirm.is_set()})", self.latch.refusal() or ""
@@ -701,7 +702,7 @@ class Supervisor:
             if not self.failsafe_active:
                 await self._own_failsafe("step_error", f"{type(error).__name__}: {error}", ExitCode.STEP_FAILED)
             return
-        if not self.failsafe_active:
+        if not self.failsafe_active and not self.latch.latched:
             self.outcome = ExitCode.COMPLETED
             self._finished.set()
 
@@ -888,6 +889,11 @@ class Supervisor:
             return
         if self.log is not None:
             self.log.write("/safety/decisions", d, t_s=d.t_s)
+        # nothing of the mission may act when the loop runs again, before the safety loop has
+        # carried the decision out (the executor may be scheduled first)
+        self.latch.close_from_thread(d)
+        if self.controller is not None:
+            self.controller.lockout(f"a failsafe is in progress ({d.rule})")
         self._thread_decisions.append(d)
         self.poke_safety_threadsafe()  # carried out as soon as the loop runs again
 
