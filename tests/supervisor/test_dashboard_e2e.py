@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from supervisor_helpers import ROOT
+from supervisor_helpers import ROOT, audit_log
 
 from tiltx_mission.dashboard import ConfirmAbort, DashboardApp
 from tiltx_mission.flightlog import read_typed
@@ -71,6 +71,7 @@ async def test_dashboard_drives_a_real_supervisor(tmp_path: Path) -> None:
     assert all("e2e" in c.operator for c in cmds)
     decisions = [r.msg for r in read_typed(log) if r.topic == "/safety/decisions"]
     assert decisions[0].rule == "operator_abort"
+    audit_log(log)
 
 
 def _current_kind(model) -> str | None:  # type: ignore[no-untyped-def]
