@@ -270,7 +270,26 @@ class HelloMsg(Msg):
     mission: str | None = None
 
 
-LinkMessage = Annotated[StateMsg | EventMsg | SafetyMsg | CommandMsg | ReplyMsg | HelloMsg, Field(discriminator="type")]
+class RunEnded(Msg):
+    """The last message of the server to a client when the supervisor closes its link on purpose:
+    the run is over. After it the server closes the connection with code 4000 (``RUN_ENDED_CLOSE_CODE``
+    in :mod:`tiltx_mission.link.server`), so that a dashboard says "mission ended", not "link lost"."""
+
+    type: Literal["run_ended"] = "run_ended"
+    mission: str | None = None
+    outcome: str = Field(
+        description="how the run ended: completed, aborted, failsafe, step_failed, setup_error, internal_error "
+        "(the run's exit code name), or unknown"
+    )
+    exit_code: int | None = None
+    reason: str = ""
+    log_path: str | None = Field(None, description="the run's flight log, as the supervisor's host names it")
+    t_s: float | None = None
+
+
+LinkMessage = Annotated[
+    StateMsg | EventMsg | SafetyMsg | CommandMsg | ReplyMsg | HelloMsg | RunEnded, Field(discriminator="type")
+]
 
 
 class ServoStates(Msg):

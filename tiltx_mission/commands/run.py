@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from tiltx_mission.supervisor.supervisor import ExitCode, Supervisor
 
 EPILOG = """\
 Without --vehicle and --servos everything runs on the built-in simulators: a PX4-like vehicle
@@ -42,6 +46,15 @@ def run(args: argparse.Namespace) -> int:
         from tiltx_mission.vehicle import check_url
 
         check_url(args.vehicle)
+    if args.tui or not args.no_link:
+        # the link's address and token files, before anything is created (the flight log)
+        from tiltx_mission.link.auth import check_bind, read_token_file
+
+        check_bind(args.link_host, Path(args.token_file) if args.token_file else None)
+        if args.token_file:
+            read_token_file(args.token_file, what="operator token file")
+        if args.observer_token_file:
+            read_token_file(args.observer_token_file, what="observer token file")
     plan = load_mission(args.mission, profile=args.profile)
     opts = RunOptions(
         vehicle_url=args.vehicle,
@@ -68,13 +81,26 @@ def run(args: argparse.Namespace) -> int:
 
         code = run_with_tui(sup)
     else:
-        code = asyncio.run(sup.run())
+        code = asyncio.run(run_announcing_log(sup))
     print(
         f"run ended: {code.name.lower().replace('_', ' ')} (exit {int(code)})"
         + (f": {sup.outcome_reason}" if sup.outcome_reason and code != 0 else ""),
         file=sys.stderr if code else sys.stdout,
     )
     return int(code)
+
+
+async def run_announcing_log(sup: Supervisor) -> ExitCode:
+    """``sup.run()``, with the flight log's path handed to the link once it is up (the link's
+    last message, ``run_ended``, names it for the dashboards)."""
+    import asyncio
+
+    task = asyncio.ensure_future(sup.run())
+    while sup.link is None and not task.done():
+        await asyncio.sleep(0.05)
+    if sup.link is not None and sup.log_path is not None:
+        sup.link.log_path = str(sup.log_path.resolve())
+    return await task
 
 
 def register(sub: argparse._SubParsersAction) -> None:

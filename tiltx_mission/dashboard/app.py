@@ -11,6 +11,11 @@ Keys (in the footer): ``p`` pause, ``r`` resume, ``c`` confirm the waiting step,
 closing the dashboard never stops the mission. Commands are sent in workers, so a slow reply
 never freezes the screen; every reply (or failure to deliver) goes to the log.
 
+The end of the run (the supervisor's last message, ``run_ended``, in-process or over the link):
+the :class:`RunEndedScreen` says how it ended — outcome, exit code, reason, the flight log's path
+and what to press (``q`` quits, ``esc`` goes back to the final state); the banner keeps a line of
+it, the command keys are disabled, and nothing reconnects.
+
 Layout: three rows (vehicle · manipulator · mission; drawing · servos; log). At 80×24 the rows
 have fixed heights; from 32 rows (``-tall``) and 120 columns (``-wide``) the panels grow and
 show more detail.
@@ -32,7 +37,7 @@ from textual.screen import ModalScreen
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
-from tiltx_mission.dashboard.model import DashboardModel
+from tiltx_mission.dashboard.model import DashboardModel, ended_text
 from tiltx_mission.dashboard.widgets import (
     RUN_STYLE,
     ArmPanel,
@@ -45,7 +50,7 @@ from tiltx_mission.dashboard.widgets import (
     fmt_age,
 )
 from tiltx_mission.link.source import DashboardSource, LinkStatus, LinkUnavailable
-from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunState
+from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunEnded, RunState
 from tiltx_mission.profile import HardwareProfile, default_profile
 
 TALL_ROWS = 32
@@ -85,6 +90,69 @@ class ConfirmAbort(ModalScreen[bool]):
         self.dismiss(yes)
 
 
+OUTCOME_STYLE = {"completed": "bold white on green"}
+"""Banner style per outcome; any other outcome (aborted, failsafe, step_failed, ...) is red."""
+ENDED_STYLE = "bold white on dark_red"
+
+
+def outcome_title(e: RunEnded) -> str:
+    """``FAILSAFE (exit 4)``."""
+    code = "" if e.exit_code is None else f" (exit {e.exit_code})"
+    return e.outcome.upper().replace("_", " ") + code
+
+
+class RunEndedScreen(ModalScreen[None]):
+    """How the run ended: outcome, reason, the flight log and the keys (``q`` quits the dashboard,
+    ``esc`` closes this box to look at the final state)."""
+
+    BINDINGS: ClassVar[list[Binding | tuple[str, str] | tuple[str, str, str]]] = [
+        Binding("q", "quit_app", "quit"),
+        Binding("escape", "close", "back to the final state"),
+    ]
+    DEFAULT_CSS = """
+    RunEndedScreen { align: center middle; background: $background 60%; }
+    #ended { width: 70; max-width: 100%; height: auto; border: thick $primary; background: $surface; padding: 1 2; }
+    #ended.-bad { border: thick $error; }
+    #ended.-good { border: thick $success; }
+    """
+
+    def __init__(self, ended: RunEnded) -> None:
+        super().__init__()
+        self.ended = ended
+
+    def compose(self) -> ComposeResult:
+        e = self.ended
+        good = e.outcome == "completed"
+        t = Text()
+        t.append("MISSION ENDED", "bold")
+        if e.mission:
+            t.append(f"  {e.mission}")
+        t.append("\n\n")
+        t.append(f" {outcome_title(e)} ", OUTCOME_STYLE.get(e.outcome, ENDED_STYLE))
+        t.append("\n")
+        if e.reason:
+            t.append(f"\n{e.reason}\n")
+        t.append("\nflight log: ", "bold")
+        t.append(e.log_path or "(not known to this dashboard)", "" if e.log_path else "dim")
+        if e.log_path:
+            t.append("\n  tiltx-mission log report " + e.log_path + " --out report", "dim")
+        t.append("\n\nThe supervisor has closed the link; the panels show the final state.\n\n")
+        t.append("q", "bold")
+        t.append(" quit      ")
+        t.append("esc", "bold")
+        t.append(" back to the final state")
+        yield Static(t, id="ended", classes="-good" if good else "-bad")
+        yield Footer()
+
+    async def action_quit_app(self) -> None:
+        app = self.app
+        assert isinstance(app, DashboardApp)
+        await app.action_quit()
+
+    def action_close(self) -> None:
+        self.dismiss(None)
+
+
 class DashboardApp(App[None]):
     TITLE = "tiltx-mission"
     ENABLE_COMMAND_PALETTE = False
@@ -121,6 +189,7 @@ class DashboardApp(App[None]):
         self.commands_sent: list[OperatorCommand] = []
         self._consumer_done = asyncio.Event()
         self._widgets: dict[str, Widget] = {}
+        self._ended_shown = False
 
     # ------------------------------------------------------------------ layout
     def compose(self) -> ComposeResult:
@@ -171,6 +240,10 @@ class DashboardApp(App[None]):
                 self.model.apply(item)
                 self.items_seen += 1
                 self.render_all()
+                if self.model.run_ended is not None and not self._ended_shown:
+                    self._ended_shown = True
+                    self.refresh_bindings()
+                    self.push_screen(RunEndedScreen(self.model.run_ended))
             # The source ended (the supervisor stopped its link, or the client was closed).
             if self.model.connected:
                 self.model.apply(LinkStatus(connected=False, reason="the link source ended"))
@@ -190,8 +263,8 @@ class DashboardApp(App[None]):
         assert isinstance(topbar, Static) and isinstance(banner, Static)
         topbar.update(self._topbar())
         lost = not m.connected
-        banner.set_class(lost, "-shown")
-        if lost:
+        banner.set_class(lost or m.ended, "-shown")
+        if lost or m.ended:
             banner.update(self._banner())
         for name in ("vehicle", "arm", "mission", "drawing", "servos"):
             panel = w[name]
@@ -224,6 +297,10 @@ class DashboardApp(App[None]):
 
     def _banner(self) -> Text:
         m = self.model
+        if m.run_ended is not None:
+            e = m.run_ended
+            text = f" MISSION ENDED: {outcome_title(e)} · q quits" + (f" · {e.reason}" if e.reason else "")
+            return Text(text, OUTCOME_STYLE.get(e.outcome, ENDED_STYLE), no_wrap=True, overflow="ellipsis")
         if not m.ever_connected:
             head = f" NO LINK — connecting to {self.url or 'the supervisor'}"
         else:
@@ -233,8 +310,11 @@ class DashboardApp(App[None]):
 
     # ------------------------------------------------------------------ commands
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
-        if action in ("command", "abort") and self.model.role == "observer":
-            return None  # shown disabled: observers cannot command
+        if action in ("command", "abort"):
+            if self.model.ended:
+                return False  # hidden: an ended run takes no commands (the footer shows q quit)
+            if self.model.role == "observer":
+                return None  # shown disabled: observers cannot command
         return True
 
     def action_command(self, kind: str) -> None:
@@ -251,6 +331,11 @@ class DashboardApp(App[None]):
         self.push_screen(ConfirmAbort(), answered)
 
     def _send(self, kind: CommandKind) -> None:
+        if self.model.ended:
+            assert self.model.run_ended is not None
+            self.model.note(f"{kind.value} not sent: {ended_text(self.model.run_ended)}", EventLevel.warning)
+            self.render_all()
+            return
         step = None
         mission = self.model.mission
         if kind == CommandKind.confirm and mission is not None:

@@ -30,6 +30,7 @@ def run_with_tui(sup: Supervisor) -> ExitCode:
             sup.opts.progress = True
             return await run
         if sup.log_path is not None:
+            sup.link.log_path = str(sup.log_path.resolve())  # named in the link's last message
             handler = logging.FileHandler(str(sup.log_path) + ".txt")
             root = logging.getLogger()
             for h in list(root.handlers):

@@ -6,6 +6,10 @@ Staleness: each part (vehicle, manipulator, mission) is *stale* when it has not 
 ``stale_after_s`` seconds of the dashboard's own clock (not the supervisor's ``t_s``, which may be
 scaled simulated time). The supervisor is expected to publish every part at least once a second.
 All times here come from the injected ``clock`` so tests and snapshots are deterministic.
+
+The end of the run: a :class:`~tiltx_mission.messages.RunEnded` (the supervisor's last message)
+sets :attr:`DashboardModel.run_ended`; the link closing after it (``LinkStatus(ended=True)``) is
+not a loss. Once ended, nothing is stale: the panels show the run's final state.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from tiltx_mission.messages import (
     HelloMsg,
     ManipulatorState,
     MissionProgress,
+    RunEnded,
     SafetyMsg,
     ServoState,
     StateMsg,
@@ -100,6 +105,7 @@ class DashboardModel:
         self._seen: deque[tuple[object, ...]] = deque(maxlen=2000)
         self._seen_set: set[tuple[object, ...]] = set()
         self.log_serial = 0  # bumps with every line appended (widgets compare it)
+        self.run_ended: RunEnded | None = None
 
     # ------------------------------------------------------------------ input
     def apply(self, item: object) -> None:
@@ -126,6 +132,10 @@ class DashboardModel:
         elif isinstance(item, HelloMsg):
             self.hello = item
             self.role = item.role
+        elif isinstance(item, RunEnded):
+            self.run_ended = item
+            level = EventLevel.info if item.outcome == "completed" else EventLevel.warning
+            self._append(LogLine("link", level, item.t_s, "supervisor", ended_text(item)))
 
     def _apply_status(self, st: LinkStatus, now: float) -> None:
         self.link_attempts = st.attempt
@@ -138,6 +148,14 @@ class DashboardModel:
             self.lost_at = None
             if not was:
                 self._append(LogLine("link", EventLevel.info, None, "link", f"link up ({st.role or '?'})"))
+        elif st.ended or self.run_ended is not None:
+            # the supervisor closed the link because the run is over: not a loss
+            if self.run_ended is None:
+                self.run_ended = RunEnded(outcome="unknown", reason=st.reason)
+            if self.connected:
+                self._append(LogLine("link", EventLevel.info, None, "link", "link closed by the supervisor (run over)"))
+            self.connected = False
+            self.link_reason = st.reason
         else:
             if self.connected or self.lost_at is None:
                 self.lost_at = now
@@ -178,7 +196,13 @@ class DashboardModel:
         at = self.received_at[part]
         return None if at is None else max(0.0, self.clock() - at)
 
+    @property
+    def ended(self) -> bool:
+        return self.run_ended is not None
+
     def stale(self, part: str) -> bool:
+        if self.run_ended is not None:
+            return False  # the final state: it will not be refreshed, and it is not out of date
         a = self.age(part)
         return a is not None and (a > self.stale_after_s or not self.connected)
 
@@ -206,3 +230,9 @@ class DashboardModel:
         if m.state.value == "waiting_confirm" or m.prompt:
             return m.prompt or "a step waits for confirmation"
         return None
+
+
+def ended_text(e: RunEnded) -> str:
+    """``mission ended: failsafe (exit 4): tracking_error: ...`` (the log line)."""
+    code = "" if e.exit_code is None else f" (exit {e.exit_code})"
+    return f"mission ended: {e.outcome}{code}" + (f": {e.reason}" if e.reason else "")

@@ -144,7 +144,8 @@ class VehiclePanel(Panel):
         t.append(fmt_age(hb), "" if hb is None or hb < 1.0 else "bold red")
         t.append(" · link ")
         la = model.link_age()
-        t.append(fmt_age(la), "" if model.connected and (la or 0) <= model.stale_after_s else "bold red")
+        fresh = model.ended or (model.connected and (la or 0) <= model.stale_after_s)
+        t.append(fmt_age(la), "" if fresh else "bold red")
         # more room, more detail
         vel = v.velocity_ned_m_s
         if vel is not None:
@@ -289,7 +290,8 @@ class ServoPanel(Panel):
                 sev = None if stale else bad.get(key)
                 return Text(text, "bold white on red" if sev == "bad" else "black on yellow" if sev == "warn" else "")
 
-            name = s.role.replace("tendon", "tend").replace("telescope", "tele") + (f"#{s.id}" if wide else "")
+            # the profile's role names, as the flags (--fault overload:telescope), logs and docs say them
+            name = s.role + (f"#{s.id}" if wide else "")
             row: list[Text] = [cell(name if s.online else f"{name} off", "online")]
             row.append(Text(_num(None if s.position_rad is None else math.degrees(s.position_rad), ".1f")))
             if wide:

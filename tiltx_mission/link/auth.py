@@ -138,7 +138,7 @@ def check_bind(host: str, operator_token_file: Path | None) -> None:
     if not is_loopback(host) and operator_token_file is None:
         raise UserError(
             f"refusing to listen on {host!r} without a token: only loopback (127.0.0.1) may be used "
-            "without one; pass a token file (e.g. --link-token-file FILE, create it with "
+            "without one; pass a token file (--token-file FILE; create it with "
             "`python -c 'import secrets; print(secrets.token_urlsafe(32))' > FILE; chmod 600 FILE`)"
         )
 

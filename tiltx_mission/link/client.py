@@ -4,7 +4,13 @@ reconnects with exponential backoff, yields what arrives and sends operator comm
 Items yielded by ``async for item in client``: :class:`~tiltx_mission.link.source.LinkStatus`
 when the link comes up (after the server's hello, with the granted role) or goes down (with the
 reason: refused, unreachable, lost), and the link messages (state, event, safety; hello too).
-Replies are not yielded: :meth:`LinkClient.send_command` returns them. The client keeps what
+Replies are not yielded: :meth:`LinkClient.send_command` returns them.
+
+When the supervisor ends its run it sends a last ``run_ended`` message and closes the link with
+code 4000 (:data:`~tiltx_mission.link.server.RUN_ENDED_CLOSE_CODE`): the client yields the
+:class:`~tiltx_mission.messages.RunEnded`, then ``LinkStatus(connected=False, ended=True,
+reason="mission ended: …")``, and stops reconnecting (there is nothing to reconnect to; the
+iteration ends). The client keeps what
 arrives in an :class:`~tiltx_mission.link.source.Outbox`, so a slow consumer sees coalesced
 state rather than a growing backlog.
 """
@@ -26,9 +32,17 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidSta
 
 from tiltx_mission.errors import UserError
 from tiltx_mission.link.auth import AUTH_HEADER, BEARER, read_token_file
-from tiltx_mission.link.server import DEFAULT_HOST, DEFAULT_PORT, parse_link_message
+from tiltx_mission.link.server import DEFAULT_HOST, DEFAULT_PORT, RUN_ENDED_CLOSE_CODE, parse_link_message
 from tiltx_mission.link.source import LinkStatus, LinkUnavailable, Outbox, Role
-from tiltx_mission.messages import CommandKind, CommandMsg, CommandReply, HelloMsg, OperatorCommand, ReplyMsg
+from tiltx_mission.messages import (
+    CommandKind,
+    CommandMsg,
+    CommandReply,
+    HelloMsg,
+    OperatorCommand,
+    ReplyMsg,
+    RunEnded,
+)
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +95,8 @@ class LinkClient:
         self.hello: HelloMsg | None = None
         self.attempts = 0
         self.last_status: LinkStatus | None = None
+        self.run_ended: RunEnded | None = None
+        """The supervisor's last message when it ended the run (then the client stops)."""
         self._ws: ClientConnection | None = None
         self._pending: deque[tuple[CommandKind, asyncio.Future[CommandReply]]] = deque()
         self._task: asyncio.Task[None] | None = None
@@ -186,7 +202,7 @@ class LinkClient:
                 self._status(LinkStatus(connected=False, reason=reason, attempt=self.attempts))
                 if not self.reconnect:
                     break
-            if not self.reconnect:
+            if not self.reconnect or self.run_ended is not None:
                 break
             self._wake.clear()
             with contextlib.suppress(TimeoutError):
@@ -247,9 +263,22 @@ class LinkClient:
                 rcvd = ws.close_code
                 reason = f"connection closed by the server (code {rcvd})" if rcvd is not None else reason
             self._ws = None
-            self._fail_pending("link lost before the reply (the command may or may not have been executed)")
+            if ws.close_code == RUN_ENDED_CLOSE_CODE and self.run_ended is None:
+                # the close frame says the run is over, but its message did not arrive
+                self.run_ended = RunEnded(outcome="unknown", reason=ws.close_reason or "")
+                self.outbox.put(self.run_ended)
+            ended = self.run_ended is not None
+            if ended:
+                reason = (
+                    ws.close_reason if ws.close_code == RUN_ENDED_CLOSE_CODE and ws.close_reason else "mission ended"
+                )
+            self._fail_pending(
+                "the supervisor ended the run before the reply"
+                if ended
+                else "link lost before the reply (the command may or may not have been executed)"
+            )
             if not self._closed:
-                self._status(LinkStatus(connected=False, reason=reason, attempt=self.attempts))
+                self._status(LinkStatus(connected=False, reason=reason, attempt=self.attempts, ended=ended))
             return None
         except ConnectionClosed as exc:
             self._ws = None
@@ -271,4 +300,6 @@ class LinkClient:
                     return
             log.info("reply to %s with no command waiting for it", msg.reply.command.value)
             return
+        if isinstance(msg, RunEnded):
+            self.run_ended = msg
         self.outbox.put(msg)

@@ -7,6 +7,12 @@ full ``state`` (if any), the recent ``event``/``safety`` backlog, then everythin
 a ``reply`` to each command. Client → server: only ``command`` messages. Authentication and roles:
 :mod:`tiltx_mission.link.auth`.
 
+The end of a run: :meth:`LinkServer.stop` sends every subscriber a last ``run_ended`` message
+(:class:`~tiltx_mission.messages.RunEnded`: outcome, exit code, reason, the flight log's path —
+taken from the supervisor's ``mission_ended`` event as it is published, or given to ``stop``)
+and then closes each connection with code :data:`RUN_ENDED_CLOSE_CODE` (4000, reason
+``mission ended: OUTCOME``), so that a dashboard can tell a deliberate end from a lost link.
+
 Bad input from a client (authenticated or not, it is never trusted): a message longer than
 :data:`MAX_MESSAGE_BYTES` closes the connection (1009, message too big); a message that is not
 JSON, is nested too deeply (pydantic's JSON parser stops at its recursion limit), is not a link
@@ -63,6 +69,7 @@ from tiltx_mission.messages import (
     MissionProgress,
     OperatorCommand,
     ReplyMsg,
+    RunEnded,
     SafetyDecision,
     SafetyMsg,
     StateMsg,
@@ -84,6 +91,11 @@ MAX_MESSAGE_BYTES = 2**16
 """Longest message a client may send (clients only send small commands, < 200 bytes)."""
 MAX_BAD_MESSAGES = 10
 """Invalid commands answered with a refusal before the connection is closed."""
+RUN_ENDED_CLOSE_CODE = 4000
+"""WebSocket close code of a link the supervisor closed because the run is over (4000-4999: the
+application's own codes); the close reason is ``mission ended: OUTCOME``."""
+RUN_ENDED_DRAIN_S = 2.0
+"""How long :meth:`LinkServer.stop` waits for each client to get its ``run_ended`` message."""
 AUTH_EVENT_BURST = 20
 AUTH_EVENT_PERIOD_S = 10.0
 
@@ -180,6 +192,12 @@ class LinkServer:
         self._auth_tokens = float(AUTH_EVENT_BURST)
         self._auth_t = rate_clock()
         self._auth_suppressed = 0
+        self.log_path: str | None = None
+        """The run's flight log (for the ``run_ended`` message); set by whoever knows it."""
+        self.run_ended: RunEnded | None = None
+        """How the run ended, from the supervisor's ``mission_ended`` event once published."""
+        self._senders: dict[ServerConnection, asyncio.Task[None]] = {}
+        self._ending: RunEnded | None = None
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> int:
@@ -214,14 +232,45 @@ class LinkServer:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"{'wss' if self.ssl_context else 'ws'}://{host}:{self.port}"
 
-    async def stop(self) -> None:
-        """Close every connection (code 1001 going away) and stop listening. Local sources end."""
+    def final_message(self, ended: RunEnded | None = None) -> RunEnded | None:
+        """The ``run_ended`` message :meth:`stop` sends: ``ended``, else what the supervisor's
+        ``mission_ended`` event said, with :attr:`log_path` filled in; None when neither is known."""
+        msg = ended or self.run_ended
+        if msg is None:
+            return None
+        if msg.log_path is None and self.log_path is not None:
+            msg = msg.model_copy(update={"log_path": str(self.log_path)})
+        if msg.mission is None and self.mission_name is not None:
+            msg = msg.model_copy(update={"mission": self.mission_name})
+        return msg
+
+    async def stop(self, ended: RunEnded | None = None) -> None:
+        """Stop the link. When the run's end is known (``ended``, or the supervisor's
+        ``mission_ended`` event was published), every subscriber gets a last ``run_ended`` message
+        (:meth:`final_message`) and each connection is closed with :data:`RUN_ENDED_CLOSE_CODE`
+        (a client that does not take it within :data:`RUN_ENDED_DRAIN_S` is closed with 1001);
+        otherwise connections are closed with 1001 (going away) and clients reconnect. Local
+        sources end either way. Then the server stops listening."""
+        final = self.final_message(ended)
+        self._ending = final
+        senders: list[asyncio.Task[None]] = []
         for sub, info in list(self._subscribers.items()):
             if isinstance(sub, LocalSource):
-                sub.deliver(LinkStatus(connected=False, reason="the supervisor stopped its link", attempt=1))
+                if final is not None:
+                    sub.deliver(final)
+                    sub.deliver(LinkStatus(connected=False, reason=_ended_reason(final), attempt=1, ended=True))
+                else:
+                    sub.deliver(LinkStatus(connected=False, reason="the supervisor stopped its link", attempt=1))
                 await sub.close()
             else:
-                info.outbox.close()
+                if final is not None:
+                    info.outbox.put(final)
+                info.outbox.close()  # the send loop sends what is queued, then closes (4000 at a run's end)
+                task = self._senders.get(sub) if isinstance(sub, ServerConnection) else None
+                if task is not None:
+                    senders.append(task)
+        if senders:
+            await asyncio.wait(senders, timeout=RUN_ENDED_DRAIN_S)
         if self._server is not None:
             self._server.close(close_connections=True)
             await self._server.wait_closed()
@@ -274,6 +323,8 @@ class LinkServer:
                 self.mission_name = env.mission.mission
         else:
             self._backlog.append(env)
+            if isinstance(env, EventMsg) and env.event.kind == "mission_ended" and env.event.source == "supervisor":
+                self.run_ended = _run_ended_from(env.event, self.mission_name)
         for info in list(self._subscribers.values()):
             before = info.outbox.dropped
             info.outbox.put(env)
@@ -395,6 +446,7 @@ class LinkServer:
             EventLevel.info, "client_connected", f"link client {info.name} connected", client=info.name, role=role
         )
         sender = asyncio.create_task(self._send_loop(ws, info), name=f"link-send-{info.name}")
+        self._senders[ws] = sender
         reason = "closed"
         try:
             async for raw in ws:
@@ -416,6 +468,7 @@ class LinkServer:
                 reason = f"connection lost ({exc.rcvd.code if exc.rcvd else 'no close frame'})"
         finally:
             self._subscribers.pop(ws, None)
+            self._senders.pop(ws, None)
             info.outbox.close()
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
@@ -432,6 +485,9 @@ class LinkServer:
         while True:
             item = await info.outbox.get()
             if item is None:
+                if self._ending is not None:  # the run is over: say so in the close frame too
+                    with contextlib.suppress(Exception):
+                        await ws.close(RUN_ENDED_CLOSE_CODE, _close_reason(_ended_reason(self._ending)))
                 return
             assert hasattr(item, "model_dump_json")
             text = item.model_dump_json()
@@ -539,7 +595,27 @@ _LOG_LEVELS = {
 }
 
 
-_MESSAGE_TYPES = ("state", "event", "safety", "command", "reply", "hello")
+_MESSAGE_TYPES = ("state", "event", "safety", "command", "reply", "hello", "run_ended")
+
+
+def _ended_reason(msg: RunEnded) -> str:
+    """``mission ended: failsafe (exit 4)``: the close reason and the local sources' status."""
+    code = "" if msg.exit_code is None else f" (exit {msg.exit_code})"
+    return f"mission ended: {msg.outcome}{code}"
+
+
+def _run_ended_from(event: Event, mission: str | None) -> RunEnded:
+    """The ``run_ended`` message from the supervisor's ``mission_ended`` event (its data carries
+    ``outcome``, ``exit_code`` and ``reason``)."""
+    d = event.data
+    code = d.get("exit_code")
+    return RunEnded(
+        mission=mission,
+        outcome=str(d.get("outcome") or "unknown"),
+        exit_code=code if isinstance(code, int) and not isinstance(code, bool) else None,
+        reason=str(d.get("reason") or ""),
+        t_s=event.t_s,
+    )
 
 
 def _first_problem(exc: ValidationError) -> str:

@@ -30,12 +30,16 @@ Role = Literal["operator", "observer"]
 @dataclass(frozen=True)
 class LinkStatus:
     """The connection came up (``connected``, with the role the server granted) or went down
-    (``reason`` says why: refused, closed, unreachable). ``attempt`` counts connection attempts."""
+    (``reason`` says why: refused, closed, unreachable, the run ended). ``attempt`` counts
+    connection attempts."""
 
     connected: bool
     reason: str = ""
     role: Role | None = None
     attempt: int = 0
+    ended: bool = False
+    """The supervisor closed the link on purpose because the run is over (``run_ended``, close
+    code 4000): not a loss, and nothing to reconnect to."""
 
 
 class LinkUnavailable(Exception):

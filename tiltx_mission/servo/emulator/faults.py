@@ -14,10 +14,16 @@
 ``clear[:ID]``        remove the persistent conditions (stall, corrupt, noreply, low voltage,
                       load; cools an overheated servo). Register 70 still needs a REBOOT.
 ====================  ==========================================================================
+
+``ID`` is the servo's Dynamixel id (0..252). ``run --fault`` also takes the profile's role names
+(``tendon1``, ``tendon2``, ``tendon3``, ``tilt``, ``telescope``, the names the dashboard, the
+flight log and the docs use); no other names or abbreviations. A servo field that is neither is
+refused with the list of ids and names.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from tiltx_mission.errors import UserError
@@ -33,8 +39,23 @@ class Fault:
     value: float | None = None
 
 
-def parse_fault(spec: str) -> Fault:
-    """Parse ``KIND[:ID[:VALUE]]`` (see the module docstring). Raises UserError naming the problem."""
+def _servo_list(roles: Mapping[str, int] | None) -> str:
+    """``1 tendon1, 2 tendon2, ...``: the servos of ``roles`` (role → id), or of the shipped profile."""
+    note = ""
+    if roles is None:
+        from tiltx_mission.profile import SERVO_ROLES, default_profile
+
+        servos = default_profile().servos
+        roles = {r: servos.axis(r).id for r in SERVO_ROLES}
+        note = " (the ids of the shipped profile)"
+    return ", ".join(f"{i} {r}" for r, i in sorted(roles.items(), key=lambda kv: kv[1])) + note
+
+
+def parse_fault(spec: str, roles: Mapping[str, int] | None = None) -> Fault:
+    """Parse ``KIND[:ID[:VALUE]]`` (see the module docstring). Raises UserError naming the problem.
+
+    ``roles`` (role → id, the profile's servos) are accepted in place of ids and listed when a
+    servo field is neither an id nor a role (without it, the shipped profile's are listed)."""
     parts = [s.strip() for s in spec.strip().split(":")]
     kind = parts[0].lower().replace("-", "_")
     if kind not in KINDS:
@@ -44,16 +65,22 @@ def parse_fault(spec: str) -> Fault:
         raise UserError(f"fault {spec!r}: too many fields (KIND[:ID[:VALUE]])")
     dxl_id: int | None = None
     value: float | None = None
-    try:
-        if kind == "corrupt" and len(args) == 1:
-            value = float(args[0])
-        else:
-            if args:
-                dxl_id = int(args[0])
-            if len(args) == 2:
-                value = float(args[1])
-    except ValueError:
-        raise UserError(f"fault {spec!r}: expected an integer id and a number, got {':'.join(args)!r}") from None
+    if kind == "corrupt" and len(args) == 1:
+        value = _number(spec, args[0], "a corruption rate")
+    else:
+        if args:
+            if roles is not None and args[0] in roles:
+                dxl_id = roles[args[0]]
+            else:
+                try:
+                    dxl_id = int(args[0])
+                except ValueError:
+                    raise UserError(
+                        f"fault {spec!r}: no servo {args[0]!r}: expected an integer id or a role name; "
+                        f"servos: {_servo_list(roles)}"
+                    ) from None
+        if len(args) == 2:
+            value = _number(spec, args[1], "a number")
     if kind in _NEEDS_ID and dxl_id is None:
         raise UserError(f"fault {spec!r}: {kind} needs a servo id ({kind}:ID)")
     if kind == "corrupt":
@@ -66,3 +93,10 @@ def parse_fault(spec: str) -> Fault:
     if dxl_id is not None and not 0 <= dxl_id <= 252:
         raise UserError(f"fault {spec!r}: servo id {dxl_id} is outside 0..252")
     return Fault(kind, dxl_id, value)
+
+
+def _number(spec: str, text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise UserError(f"fault {spec!r}: expected {what}, got {text!r}") from None
