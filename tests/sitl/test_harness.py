@@ -413,7 +413,13 @@ def test_gcs_client_against_the_simulated_vehicle() -> None:
             pilot.param_get("NO_SUCH_PARAM", timeout_s=1.0)
         assert pilot.command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)) == mav.MAV_RESULT_ACCEPTED
         wait_until(lambda: pilot.armed is True, 10.0, "armed seen in the heartbeat")
-        assert pilot.set_mode(FlightMode.return_to_launch) == mav.MAV_RESULT_DENIED  # not in the air
+        # PX4 main's first ack of DO_SET_MODE is mavlink_receiver's ACCEPTED even when commander
+        # refuses (offboard without setpoints): the heartbeat keeps the mode
+        t_off = time.monotonic()
+        assert pilot.set_mode(FlightMode.offboard) == mav.MAV_RESULT_ACCEPTED
+        time.sleep(0.5)
+        assert FlightMode.offboard not in pilot.modes_since(t_off) and pilot.mode == FlightMode.hold
+        assert pilot_switch(pilot, FlightMode.offboard, timeout_s=1.5) != mav.MAV_RESULT_ACCEPTED
         t0 = time.monotonic()
         assert pilot_switch(pilot, FlightMode.posctl) == mav.MAV_RESULT_ACCEPTED
         assert pilot.wait_mode({FlightMode.posctl}, 10.0, since=t0) == FlightMode.posctl
