@@ -75,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         rate_hz=args.rate_hz,
     )
+    # the emulated bench's motion capture (read by Supervisor._sim_mocap_wanted; None: automatic)
+    setattr(opts, "sim_mocap", args.sim_mocap)  # noqa: B010
     sup = Supervisor(plan, opts)
     if args.tui:
         from tiltx_mission.dashboard.inprocess import run_with_tui
@@ -141,6 +143,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help="PX4 SITL runs K times faster (PX4_SIM_SPEED_FACTOR=K): run the mission clock and the servo "
         "emulator at K too (with --vehicle, without --servos)",
+    )
+    sim.add_argument(
+        "--sim-mocap",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="emulated motion capture of the simulated physical arm (profile sim_arm; a calibrated profile "
+        "is measured against the shipped arm) into /mocap/poses; default: on for bench missions on the simulators",
     )
     log = p.add_argument_group("flight log")
     log.add_argument("--log", metavar="PATH", help="MCAP file to write (default: LOGS_DIR/MISSION-TIMESTAMP.mcap)")

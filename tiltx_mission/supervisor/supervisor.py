@@ -507,11 +507,16 @@ class Supervisor:
 
         if self.mocap_cfg is not None:
             from tiltx_mission.mocap.natnet import NatNetSource, flight_log_sink
+            from tiltx_mission.mocap.sim_bench import TipTap, tee_sink
 
-            self.mocap = NatNetSource(self.mocap_cfg, flight_log_sink(self.log), self.clock.now)
+            self.mocap_tip = TipTap()  # the live tip track, for a closed-loop tip_target
+            sink = tee_sink(flight_log_sink(self.log), self.mocap_tip.add)
+            self.mocap = NatNetSource(self.mocap_cfg, sink, self.clock.now)
             await asyncio.to_thread(self.mocap.start)  # UserError if Motive does not answer
             stack.callback(self.mocap.stop)
             self._print(f"motion capture: NatNet from {self.mocap_cfg.server_address} into /mocap/poses")
+        elif self._sim_mocap_wanted():
+            self._start_sim_mocap(stack)
         _route_mavsdk_logs()
         # vehicle
         if o.simulated_vehicle:
@@ -577,6 +582,44 @@ class Supervisor:
         # link for the dashboard
         if o.link:
             await self._start_link(stack)
+
+    def _sim_mocap_wanted(self) -> bool:
+        """The emulated bench's motion capture (the physical arm, :mod:`tiltx_mission.mocap.sim_bench`):
+        ``run --sim-mocap/--no-sim-mocap``; by default on for a bench mission on the simulators."""
+        o = self.opts
+        on: bool | None = getattr(o, "sim_mocap", None)
+        sims = o.simulated_vehicle and o.simulated_servos
+        if on and not sims:
+            raise UserError(
+                "--sim-mocap emulates the bench's motion capture: only on the simulators (no --vehicle/--servos)"
+            )
+        return (sims and self.plan.mission.bench is not None) if on is None else on
+
+    def _start_sim_mocap(self, stack: contextlib.AsyncExitStack) -> None:
+        from tiltx_mission.kinematics import ArmModel
+        from tiltx_mission.mocap.sim_bench import EmulatedMotive, TipTap, log_batch_sink
+
+        model = ArmModel(self.plan.profile)
+        tap = TipTap()
+
+        def read_motors() -> np.ndarray | None:  # on the emulator's thread: one attribute read
+            meas = None if self.controller is None else self.controller.measured
+            if meas is None:
+                return None
+            return np.asarray(model.config_to_motors(meas.tilt_rad, meas.extension_m, meas.kappa_per_m, meas.phi_rad))
+
+        write = log_batch_sink(self.log)
+
+        def sink(poses: Any) -> None:
+            write(poses)
+            tap.add_all(poses)
+
+        self.mocap_tip = tap
+        self.mocap = EmulatedMotive(self.plan.profile, read_motors, self.clock.now, sink, time_scale=self.clock.scale)
+        self.mocap.start()
+        stack.callback(self.mocap.stop)  # (after the controller's shutdown, before the log closes)
+        truth = self.mocap.bench.truth
+        self._print(f"motion capture: emulated bench (physical arm of profile {truth.name}) into /mocap/poses")
 
     async def _start_link(self, stack: contextlib.AsyncExitStack) -> None:
         from tiltx_mission.link import DEFAULT_PORT, LinkServer
