@@ -6,9 +6,9 @@ reactions are read from PX4 (a second MAVLink client on its ground-station port)
 * the ``wall_inspection`` mission completes: takeoff, holds, arm moves only in a stable hover,
   retract, return, land;
 * link loss: a UDP relay between PX4 and our MAVSDK is cut during the dwell: our log shows the
-  ``link_loss`` decision and the retract and no vehicle command; PX4 reacts to the data-link loss
-  by itself (NAV_DLL_ACT = RTL, set before the run) — its flight mode goes to RETURN_TO_LAUNCH or
-  LAND;
+  ``link_loss`` decision and the retract and no vehicle command; PX4 keeps holding — our MAVSDK is
+  a companion computer, not a ground station, so PX4's data-link-loss failsafe (NAV_DLL_ACT = RTL,
+  set before the run) does not fire on our link (docs/sitl.md, "Whose link PX4 watches");
 * pilot takeover: a second MAVLink client switches PX4 to POSCTL during the dwell, as QGC or
   the RC would: our log shows ``pilot_takeover``, the retract, and no vehicle command after it;
   PX4 stays in POSCTL until the pilot lands it.
@@ -35,6 +35,7 @@ pytestmark = pytest.mark.sitl
 
 EXIT_FAILSAFE = 4
 PX4_DLL_REACTIONS = {FlightMode.return_to_launch, FlightMode.land}
+DLL_LOSS_T_S = 5.0
 
 
 def gcs_client(px4: Px4Sitl, *, heartbeat: bool = True) -> MavlinkGcs:
@@ -103,8 +104,9 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
         try:
             if px4_failsafe:
                 # PX4's data-link-loss failsafe: return to launch after 5 s without a ground station
+                # (it must not fire: our link is the companion computer's, not a ground station's)
                 assert observer.param_set("NAV_DLL_ACT", 2) == 2
-                assert observer.param_set("COM_DL_LOSS_T", 5) == 5
+                assert observer.param_set("COM_DL_LOSS_T", DLL_LOSS_T_S) == DLL_LOSS_T_S
             run = start_mission(DWELL, url, tmp_path)
             try:
                 run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
@@ -112,7 +114,9 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
                 t_cut = time.monotonic()
                 relay.cut()
                 retracted = run.wait_event("failsafe_retract_done", 60.0)
-                reaction = observer.wait_mode(PX4_DLL_REACTIONS, 60.0, since=t_cut) if px4_failsafe else None
+                # longer than COM_DL_LOSS_T (and COM_OBC_LOSS_T) with our link cut
+                time.sleep(max(0.0, t_cut + (DLL_LOSS_T_S + 4.0) / px4.speed - time.monotonic()))
+                during_cut = observer.modes_since(t_cut)
                 relay.restore()
                 code = run.wait_exit(180.0)
             finally:
@@ -120,17 +124,17 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
             assert code == EXIT_FAILSAFE, run.output()
             first, _events = check_failsafe(run, "link_loss")
             assert retracted.t_s >= first.t_s
-            # PX4 switched by itself, after the cut and only then (not before it)
+            # PX4 kept holding through the cut: no data-link-loss reaction to our (companion) link
             assert not [m for (t, m) in observer.modes if t < t_cut and m in PX4_DLL_REACTIONS]
+            assert during_cut in ([], [FlightMode.hold]), during_cut
             if px4_failsafe:
-                assert reaction in PX4_DLL_REACTIONS
                 # what our log heard once the link was back (fresh heartbeats) agrees with PX4
                 back = [
                     s
                     for s in run.vehicle_states()
                     if s.t_s > first.t_s and s.armed and s.heartbeat_age_s is not None and s.heartbeat_age_s < 1.0
                 ]
-                assert all(s.flight_mode in PX4_DLL_REACTIONS for s in back), [s.flight_mode for s in back]
+                assert back and all(s.flight_mode == FlightMode.hold for s in back), [s.flight_mode for s in back]
             land_with(observer)
         finally:
             observer.close()
@@ -166,7 +170,7 @@ def test_wall_inspection_mission(px4: Px4Sitl, tmp_path: Path) -> None:
     wall_inspection_scenario(px4, tmp_path)
 
 
-def test_link_loss_failsafe_and_px4s_own_reaction(px4: Px4Sitl, tmp_path: Path) -> None:
+def test_link_loss_failsafe_and_px4_keeps_holding(px4: Px4Sitl, tmp_path: Path) -> None:
     link_loss_scenario(px4, tmp_path)
 
 
