@@ -17,6 +17,7 @@ def run(args: argparse.Namespace) -> int:
     from tiltx_mission.errors import UserError
     from tiltx_mission.vehicle.sim import SimVehicle, VehicleFault
     from tiltx_mission.vehicle.sim.links import parse_link_url
+    from tiltx_mission.vehicle.sim.vehicle import DEFAULT_HOME_ALT_CORRECTIONS
 
     urls = args.mavlink or ["udpout://127.0.0.1:14540"]
     for u in urls:
@@ -41,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         faults=faults,
         heartbeat_hz=args.heartbeat_hz,
+        home_alt_corrections=() if args.no_home_correction else DEFAULT_HOME_ALT_CORRECTIONS,
     )
     sim.start()
     stop = False
@@ -102,6 +104,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--heartbeat-hz", type=float, default=1.0, help="HEARTBEAT rate (default 1, as PX4; 0.2..50)")
     p.add_argument("--seed", type=int, default=0, help="seed of the turbulence")
+    p.add_argument(
+        "--no-home-correction",
+        action="store_true",
+        help="keep home still after takeoff (PX4 corrects its home altitude for 120 s after takeoff, "
+        "and so does this vehicle by default)",
+    )
     p.add_argument(
         "--fault", action="append", metavar="SPEC", help="inject a fault, KIND[:VALUE][@AT_S] (see below); repeatable"
     )
