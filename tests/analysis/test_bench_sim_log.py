@@ -1,6 +1,8 @@
 """The analysis on a real simulator log of bench_workspace: the shipped mission, shortened (one
 tilt/extension case, slices 1-2, one repeat, 0.5 s holds) and run with `tiltx-mission run` on the
-built-in simulators; then `tiltx-mission analyze` on its log."""
+built-in simulators without the emulated motion capture (``--no-sim-mocap``: the measured tip of
+/manipulator/state is the constant-curvature FK of the measured servo angles); then
+`tiltx-mission analyze` on its log. With the emulated bench's mocap: tests/calibration/."""
 
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ def test_analyze_a_simulated_bench_workspace_run(tmp_path: Path) -> None:
     log = tmp_path / "bench.mcap"
     r = subprocess.run(
         [sys.executable, "-m", "tiltx_mission", "run", str(short), "--auto-confirm", "--time-scale", "8",
-         "--log", str(log), "--no-link", "-q"],
+         "--log", str(log), "--no-link", "-q", "--no-sim-mocap"],
         capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr

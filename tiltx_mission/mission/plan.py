@@ -507,6 +507,26 @@ class _Compiler:
             ext = hp.extension_at_hover_m
             point_u = np.asarray(self.model.tip_position_u(hp.tilt_rad, ext, 0.0, 0.0), dtype=float).reshape(3)
         tilt = math.radians(step.tilt_deg) if step.tilt_deg is not None else None
+        import logging
+
+        from tiltx_mission.kinematics.tip import TipSolver, is_calibrated
+
+        if is_calibrated(self.profile):
+            # the calibrated physical model lands the tip; constant curvature is the start and fallback
+            try:
+                tip = TipSolver(self.profile).solve(point_u, tilt_rad=tilt)
+            except LimitError as exc:
+                self.problem(where, f"tip target unreachable: {exc}")
+                return None
+            if tip.reason is not None:
+                logging.getLogger(__name__).warning(
+                    "%s: tip target: constant-curvature solution used (the calibrated model's tip would miss "
+                    "by %.1f mm): %s",
+                    self.where(where),
+                    1e3 * (tip.cc_physical_error_m or 0.0),
+                    tip.reason,
+                )
+            return ArmGoal(*tip.config)
         try:
             sol = self.model.ik(point_u, frame="U", tilt_rad=tilt)
         except LimitError as exc:

@@ -133,8 +133,11 @@ class EmulatedMotive:
         for f in ("U", "E"):
             if f not in self.bodies:
                 self.bodies[f] = BodyMap(frame=f, name=f)
-        self.r_mu = frame_axes_in_mocap(self.config)  # {U}'s axes in {M}: level, nose forward
-        self.q_mu = qt.from_matrix(self.r_mu)
+        # {U} (x forward, y left, z up) in {M}: level, nose along forward_axis; the frames' own
+        # axes (u_axes: frd turns every paper frame by FRD_FROM_U)
+        self.r_mu = frame_axes_in_mocap(self.config.model_copy(update={"u_axes": "flu"}))
+        self.f_axes = np.eye(3) if self.config.u_axes == "flu" else np.diag([1.0, -1.0, -1.0])
+        self.q_mu = qt.from_matrix(self.r_mu @ self.f_axes)
         self.p_mu = np.asarray(bench_position_m, dtype=float)
         self.frames = 0
         self.errors = 0
@@ -148,7 +151,7 @@ class EmulatedMotive:
         out: list[MocapPose] = []
         for i, t in enumerate(t_s):
             p_me = self.p_mu + self.r_mu @ p_ue[i]
-            q_me = qt.from_matrix(self.r_mu @ r_ue[i])
+            q_me = qt.from_matrix(self.r_mu @ r_ue[i] @ self.f_axes)
             for frame, p, q in (("U", self.p_mu, self.q_mu), ("E", p_me, q_me)):
                 body = self.bodies[frame]
                 pb, qb = frame_to_body(self.config, body, p, q)
