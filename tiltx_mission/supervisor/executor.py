@@ -23,9 +23,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from tiltx_mission.manipulator import MoveLockedOut
-from tiltx_mission.messages import BenchSample, Event, EventLevel, StepStatus, VehicleState
+from tiltx_mission.messages import BenchSample, EventLevel, StepStatus, VehicleState
 from tiltx_mission.mission.plan import Plan, PlanStep
-from tiltx_mission.supervisor.failsafe import FailsafeLatch, FailsafeLatched
+from tiltx_mission.supervisor.failsafe import EventSink, FailsafeLatch, FailsafeLatched
 
 
 class ExecutorHost(Protocol):
@@ -50,15 +50,8 @@ class ExecutorHost(Protocol):
     @property
     def paused(self) -> bool: ...
     def vehicle_state(self) -> VehicleState: ...
-    def event(
-        self,
-        source: str,
-        kind: str,
-        message: str,
-        *,
-        level: EventLevel = ...,
-        data: dict[str, Any] | None = ...,
-    ) -> Event: ...
+    @property
+    def event(self) -> EventSink: ...
     def step_started(self, step: PlanStep) -> None: ...
     def step_ended(self, step: PlanStep, status: StepStatus) -> None: ...
     async def wait_not_paused(self) -> None: ...

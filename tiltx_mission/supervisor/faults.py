@@ -26,9 +26,10 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from tiltx_mission.errors import UserError
-from tiltx_mission.messages import CommandKind, CommandReply, Event, EventLevel, OperatorCommand, StepInfo
+from tiltx_mission.messages import CommandKind, CommandReply, EventLevel, OperatorCommand, StepInfo
 from tiltx_mission.mission.plan import Plan
 from tiltx_mission.profile import SERVO_ROLES
+from tiltx_mission.supervisor.failsafe import EventSink
 
 
 class FaultHost(Protocol):
@@ -44,15 +45,8 @@ class FaultHost(Protocol):
     def clock(self) -> Any: ...
     @property
     def finished(self) -> bool: ...
-    def event(
-        self,
-        source: str,
-        kind: str,
-        message: str,
-        *,
-        level: EventLevel = ...,
-        data: dict[str, Any] | None = ...,
-    ) -> Event: ...
+    @property
+    def event(self) -> EventSink: ...
     async def handle_command(self, cmd: OperatorCommand, client: str | None = None) -> CommandReply: ...
 
 
