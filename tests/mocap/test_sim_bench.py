@@ -46,7 +46,7 @@ def test_relative_pose_is_the_physical_tip(config: MocapConfig) -> None:
     q = _motors(model, CONFIGS)
     poses = em.poses([1.0, 1.1, 1.2], q)
     assert [p.frame for p in poses] == ["U", "E"] * 3 and {p.source for p in poses} == {"sim"}
-    t, p, qq = relative_track(poses)
+    _, p, qq = relative_track(poses)
     st = PhysicalArm().solve(q)
     p_u = p if config.u_axes == "flu" else p @ np.diag([1.0, -1.0, -1.0])  # FRD_FROM_U is its own inverse
     np.testing.assert_allclose(p_u, st.tip_u, atol=1e-9)
@@ -90,7 +90,7 @@ def test_noise_is_the_profiles_and_unbiased() -> None:
     em = _bench(noise=True)
     assert em.noise_m == pytest.approx(default_profile().sim_arm.mocap_noise_mm * 1e-3)
     q = np.repeat(_motors(ArmModel(), CONFIGS[1:2]), 400, axis=0)
-    t, p, _ = relative_track(em.poses(list(np.arange(400) * 0.01), q))
+    _, p, _ = relative_track(em.poses(list(np.arange(400) * 0.01), q))
     exact = PhysicalArm().solve(q[:1]).tip_u[0]
     d = p - exact
     # two bodies, each 0.2 mm per axis: the relative position scatters by 0.2·√2 mm per axis

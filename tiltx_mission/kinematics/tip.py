@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tiltx_mission.errors import LimitError
 from tiltx_mission.kinematics.model import ArmModel
 from tiltx_mission.kinematics.physical import PhysicalArm
 from tiltx_mission.profile import HardwareProfile
@@ -185,13 +184,13 @@ class TipSolver:
         out = self._lm(p, x0, cfg, project, scale, eps, lo_e, hi_e)
         its = out[2]
         if out[1] > self.tolerance_m and start is None:
-            # restart from the best of a coarse polar grid of bends at the extension (one batch)
+            # restart from the best of a coarse grid: bends on polar rings at the constant-curvature
+            # extension and at a quarter, half and three quarters of the range (one batch)
             ks = np.array([1 / 3, 2 / 3, 1.0]) * kmax
             ph = np.radians(np.arange(0, 360, 45))
-            grid = np.stack(
-                [np.full(len(ks) * len(ph), x0[0]), np.outer(ks, np.cos(ph)).ravel(), np.outer(ks, np.sin(ph)).ravel()],
-                axis=-1,
-            )
+            bends = np.stack([np.outer(ks, np.cos(ph)).ravel(), np.outer(ks, np.sin(ph)).ravel()], axis=-1)
+            exts = np.unique(np.array([x0[0], *(lo_e + f * (hi_e - lo_e) for f in (0.25, 0.5, 0.75))]))
+            grid = np.concatenate([np.concatenate([np.full((len(bends), 1), e), bends], axis=1) for e in exts], axis=0)
             self._guess = None
             tips = self.physical_tip(cfg(grid))
             x1 = grid[int(np.argmin(np.linalg.norm(tips - p, axis=-1)))]
@@ -271,45 +270,81 @@ class TipSolver:
 
 @dataclass
 class TipCorrector:
-    """Closed-loop tip correction: iteration k measures the tip after the move, and when it is
-    more than ``tolerance_m`` from the target, aims the IK ``target − measured`` further and moves
-    again, at most ``max_iterations`` corrections. The tilt stays that of the first solution."""
+    """Closed-loop tip correction: after each move the tip is measured; when it is more than
+    ``tolerance_m`` from the target, the point the IK aims at moves by ``B⁻¹ (target − measured)``
+    and the arm moves again, at most ``max_iterations`` corrections. ``B`` ≈ d measured / d aim
+    starts as the identity (the model is right) and learns the arm's gain by Broyden's update from
+    each correction (skipped for steps below ``min_update_m``, where the mocap noise would
+    dominate); a step is at most ``max_step_factor`` × the error. The tilt stays the first
+    solution's."""
 
     solver: TipSolver
     target_u: F64
     tilt_rad: float
     tolerance_m: float = 2e-3
     max_iterations: int = 5
+    min_update_m: float = 1e-3
+    max_step_factor: float = 4.0
     aim_u: F64 = field(init=False)
+    gain: F64 = field(init=False)
     errors_m: list[float] = field(default_factory=list)
     configs: list[Config] = field(default_factory=list)
+    reasons: list[str] = field(default_factory=list)
+    _last: tuple[F64, F64] | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         self.target_u = np.asarray(self.target_u, dtype=float).reshape(3)
         self.aim_u = self.target_u.copy()
+        self.gain = np.eye(3)
 
     @property
     def corrections(self) -> int:
-        return max(0, len(self.errors_m) - 1)
-
-    def update(self, measured_u: ArrayLike) -> Config | None:
-        """The next configuration to command after a measurement, or None: within tolerance
-        (``done``), or the iterations are used up (``exhausted``)."""
-        e = self.target_u - np.asarray(measured_u, dtype=float).reshape(3)
-        self.errors_m.append(float(np.linalg.norm(e)))
-        if self.done or self.corrections >= self.max_iterations:
-            return None
-        self.aim_u = self.aim_u + e
-        try:
-            sol = self.solver.solve(self.aim_u, tilt_rad=self.tilt_rad, nearest=True)
-        except LimitError:  # (nearest: not raised; kept for safety)
-            return None
-        self.configs.append(sol.config)
-        return sol.config
+        return len(self.configs)
 
     @property
     def done(self) -> bool:
         return bool(self.errors_m) and self.errors_m[-1] <= self.tolerance_m
+
+    def update(self, measured_u: ArrayLike, start: Config | None = None) -> Config | None:
+        """The next configuration to command after a measurement, or None: within tolerance
+        (:attr:`done`) or the corrections used up."""
+        m = np.asarray(measured_u, dtype=float).reshape(3)
+        e = self.target_u - m
+        self.errors_m.append(float(np.linalg.norm(e)))
+        if self._last is not None:  # Broyden: what the last aim change did to the measured tip
+            aim0, m0 = self._last
+            da, dm = self.aim_u - aim0, m - m0
+            if float(np.linalg.norm(da)) >= self.min_update_m:
+                self.gain = self.gain + np.outer(dm - self.gain @ da, da) / float(da @ da)
+        if self.done:
+            return None
+        if self.corrections >= self.max_iterations:
+            if not self.reasons:
+                sv = np.linalg.svd(self.gain, compute_uv=False)
+                self.reasons.append(
+                    f"the arm does not follow the model's corrections: it answers an aim change with between "
+                    f"{sv[-1]:.2f} and {sv[0]:.2f} of it (slack, friction or sag the model does not have)"
+                )
+            return None
+        try:
+            step = np.linalg.solve(self.gain, e)
+            if not np.all(np.isfinite(step)) or np.linalg.cond(self.gain) > 1e3:
+                raise np.linalg.LinAlgError
+        except np.linalg.LinAlgError:
+            self.reasons.append("the learned gain became singular: reset to the model's")
+            self.gain = np.eye(3)
+            step = e
+        n = float(np.linalg.norm(step))
+        cap = self.max_step_factor * self.errors_m[-1]
+        if n > cap:
+            step *= cap / n
+        self._last = (self.aim_u.copy(), m)
+        self.aim_u = self.aim_u + step
+        sol = self.solver.solve(self.aim_u, tilt_rad=self.tilt_rad, nearest=True, start=start)
+        if sol.reason is not None and self.solver.physical is not None and not self.reasons:
+            self.reasons.append(sol.reason)
+        self.configs.append(sol.config)
+        return sol.config
 
 
 __all__ = [

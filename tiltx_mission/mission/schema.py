@@ -140,6 +140,11 @@ class TipTarget(_Step):
     point_u_mm: Vec3 | None = None
     target: str | None = None
     tilt_deg: float | None = Field(None, description="fix the tilt (default: IK policy)")
+    closed_loop: bool = Field(
+        False,
+        description="correct the tip with live motion capture after the move: at most 5 iterations, "
+        "until within 2 mm (tiltx_mission.mocap.tip_correction)",
+    )
 
     @model_validator(mode="after")
     def _one(self) -> TipTarget:

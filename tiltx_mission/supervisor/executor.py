@@ -318,7 +318,14 @@ class Executor:
     do_tilt = _move_to_goal
     do_extend = _move_to_goal
     do_bend = _move_to_goal
-    do_tip_target = _move_to_goal
+
+    async def do_tip_target(self, step: PlanStep) -> None:
+        await self._move_to_goal(step)
+        if step.step.closed_loop:  # live motion capture corrects the tip (bounded, logged)
+            from tiltx_mission.mocap.tip_correction import correct_tip
+
+            await correct_tip(self, step)
+
     do_stow = _move_to_goal
 
     async def do_insert(self, step: PlanStep) -> None:
