@@ -12,6 +12,7 @@ import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from tiltx_mission.analysis.bench import (
     TABLE_COLUMNS,
@@ -27,6 +28,7 @@ from tiltx_mission.errors import UserError
 from tiltx_mission.messages import MocapPose
 from tiltx_mission.mocap.align import estimate_offset_s, log_tip_track, relative_track, shift
 from tiltx_mission.mocap.config import MocapConfig
+from tiltx_mission.profile import HardwareProfile, default_profile
 
 
 @dataclass
@@ -36,6 +38,8 @@ class Report:
     mocap_offset_s: float | None
     offset_estimated: bool
     files: list[Path] = field(default_factory=list)
+    comparison: Any = None
+    """:class:`~tiltx_mission.analysis.models.Comparison` of the propellers-off holds (both models)"""
 
 
 def load_mocap_file(path: str | Path, config: MocapConfig) -> list[MocapPose]:
@@ -60,6 +64,8 @@ def run_analysis(
     mocap_offset_s: float | None = None,
     settle_s: float = 0.0,
     figures: bool = True,
+    profile: HardwareProfile | None = None,
+    calibrated: HardwareProfile | None = None,
 ) -> Report:
     log = load_log(log_path)
     if not log.samples:
@@ -107,6 +113,31 @@ def run_analysis(
         from tiltx_mission.analysis.figures import write_all
 
         files += write_all(results, out)
+    # both models against the measured tip (constant curvature; the calibrated physical model if given)
+    from tiltx_mission.analysis.models import compare_models, csv_rows, residuals_figure
+
+    comparison = compare_models(measured, profile or default_profile(), calibrated)
+    model_summary: dict[str, Any] = {}
+    if comparison.rows:
+        cols, rows = csv_rows(comparison)
+        with (out / "model_errors.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            w.writerows(rows)
+        files.append(out / "model_errors.csv")
+        if figures:
+            residuals_figure(comparison, str(out / "exp1_residuals_by_direction.png"))
+            files.append(out / "exp1_residuals_by_direction.png")
+        for n in comparison.models:
+            st = comparison.overall[n]
+            du, ds = comparison.dominant(n)
+            model_summary[n] = {
+                "err_mean_mm": st.mean_mm,
+                "rms_u_mm": list(st.rms_u_mm),
+                "rms_radial_tangential_axial_mm": list(st.rms_section_mm),
+                "dominant_u": du,
+                "dominant_section": ds,
+            }
     summary = {
         "log": str(log_path),
         "source": source,
@@ -116,10 +147,12 @@ def run_analysis(
         "n_bench_samples": len(log.samples),
         "notes": results.notes,
         "files": [f.name for f in files],
+        "models": model_summary,
+        "calibrated_profile": None if calibrated is None else calibrated.name,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     files.append(out / "summary.json")
-    return Report(results, source, offset, estimated, files)
+    return Report(results, source, offset, estimated, files, comparison)
 
 
 def _write_csv(path: Path, results: Results, *, points: bool) -> Path:

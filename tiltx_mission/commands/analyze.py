@@ -16,6 +16,10 @@ def run(args: argparse.Namespace) -> int:
     if args.settle_s < 0:
         raise UserError("--settle-s must be >= 0")
     config = load_mocap_config(args.mocap_config)
+    from tiltx_mission.profile import load_profile
+
+    profile = load_profile(args.profile)
+    calibrated = load_profile(args.calibrated) if args.calibrated else None
     report = run_analysis(
         args.log,
         args.out,
@@ -24,6 +28,8 @@ def run(args: argparse.Namespace) -> int:
         mocap_offset_s=args.mocap_offset_s,
         settle_s=args.settle_s,
         figures=not args.no_figures,
+        profile=profile,
+        calibrated=calibrated,
     )
     print(f"poses: {report.source}")
     if report.mocap_offset_s is not None:
@@ -34,6 +40,13 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(report.results.slices) if report.results.slices else "(no samples with measurements)")
     for note in report.results.notes:
         print(f"note: {note}")
+    if report.comparison is not None and report.comparison.rows:
+        from tiltx_mission.analysis.models import format_comparison
+
+        print()
+        which = "constant curvature and the calibrated model" if calibrated is not None else "constant curvature"
+        print(f"Propellers-off tip error per slice, hold means against {which} (mean ± population σ, mm):")
+        print(format_comparison(report.comparison))
     print()
     out = Path(args.out)
     for f in report.files:
@@ -64,6 +77,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="t_log = t_mocap + S; default: estimated by cross-correlating the tip motion",
     )
     p.add_argument("--settle-s", type=float, default=0.0, metavar="S", help="skip the first S seconds of each hold")
+    p.add_argument("--profile", metavar="P", help="the profile the log was run with (default: shipped)")
+    p.add_argument(
+        "--calibrated",
+        metavar="P2",
+        help="a calibrated profile (tiltx-mission calibrate): its physical model's tip against the measured one, "
+        "per slice and by direction, next to constant curvature's (model_errors.csv, "
+        "exp1_residuals_by_direction.png)",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.set_defaults(func=run)
