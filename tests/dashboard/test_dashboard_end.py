@@ -136,3 +136,22 @@ async def test_in_process_dashboard_shows_the_end_on_the_local_source():
         assert all(c.command != CommandKind.confirm for c in app.commands_sent)
         await pilot.press("q")
         await wait_for(lambda: not app.is_running, what="quit")
+
+
+async def test_a_burst_of_states_is_drawn_a_few_times_not_once_each():
+    """The operator's dashboards redraw states at most every RENDER_INTERVAL_S (the in-process one
+    shares the supervisor's loop): 200 states back to back are a handful of redraws, and the
+    last one is on the screen."""
+    from tiltx_mission.dashboard.app import RENDER_INTERVAL_S
+
+    states = [full_state(10.0 + 0.1 * i, state=RunState.running, elapsed_s=float(i)) for i in range(200)]
+    items = [*connected_script(), *states]
+    app = DashboardApp(
+        ScriptedSource(items), clock=MutableClock(), tick_s=0, url=URL, render_interval_s=RENDER_INTERVAL_S
+    )
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_for(lambda: app.items_seen == len(items), what="all items")
+        await wait_for(lambda: app._render_timer is None, what="the trailing redraw")
+        await pilot.pause()
+        assert app.renders < 20  # 200 without the interval
+        assert "step 4/7  03:19" in screen_text(app)  # elapsed 199 s: the last state

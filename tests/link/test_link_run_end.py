@@ -111,3 +111,41 @@ async def test_local_source_gets_run_ended_then_an_ended_status():
     assert len(ended) == 1 and ended[0].outcome == "aborted" and ended[0].log_path == "logs/w.mcap"
     last = items[-1]
     assert isinstance(last, LinkStatus) and last.ended and last.reason == "mission ended: aborted (exit 3)"
+
+
+async def test_at_the_end_the_link_waits_for_a_first_client_that_is_still_starting():
+    """`run --tui`: its dashboard process may connect only after a short run has ended; with
+    ``first_client_wait_s`` the link waits for it, and it still gets the run's end."""
+    server = LinkServer(mission_name="wall-inspection")
+    server.first_client_wait_s = 30.0
+    await server.start()
+    server.publish(vehicle(1.0))
+    server.publish(mission_ended("completed", 0, ""))
+    stopping = asyncio.create_task(server.stop())
+    await asyncio.sleep(0)  # stop() is waiting now: nobody has connected
+    assert not stopping.done()
+    client = LinkClient(server.url, backoff_initial_s=0.05)
+    try:
+        it = aiter(client)
+        ended = await next_of(it, RunEnded)
+        assert ended.outcome == "completed" and ended.exit_code == 0
+        assert (await next_of(it, LinkStatus)).ended
+        await stopping
+    finally:
+        await client.close()
+
+
+def test_the_tui_dashboard_process_connects_through_loopback_with_the_runs_token(tmp_path):
+    from types import SimpleNamespace
+
+    from tiltx_mission.dashboard.inprocess import monitor_command
+
+    token = tmp_path / "op.token"
+    sup = SimpleNamespace(link=SimpleNamespace(host="0.0.0.0", port=8790), opts=SimpleNamespace(token_file=token))
+    cmd = monitor_command(sup, tmp_path / "p.json")  # type: ignore[arg-type]
+    assert cmd[1:5] == ["-m", "tiltx_mission", "monitor", "ws://127.0.0.1:8790"]
+    assert cmd[cmd.index("--token-file") + 1] == str(token)
+    assert cmd[cmd.index("--profile") + 1] == str(tmp_path / "p.json")
+    sup.link.host, sup.opts.token_file = "::1", None
+    cmd = monitor_command(sup, tmp_path / "p.json")  # type: ignore[arg-type]
+    assert cmd[4] == "ws://[::1]:8790" and "--token-file" not in cmd

@@ -11,6 +11,7 @@ DEFAULT_PORT = 8765  # the same as tiltx_mission.link.DEFAULT_PORT (checked by a
 
 def run(args: argparse.Namespace) -> int:
     from tiltx_mission.dashboard import DashboardApp
+    from tiltx_mission.dashboard.app import RENDER_INTERVAL_S
     from tiltx_mission.errors import UserError
     from tiltx_mission.link import DEFAULT_URL, LinkClient, client_tls_context
     from tiltx_mission.profile import load_profile
@@ -26,7 +27,14 @@ def run(args: argparse.Namespace) -> int:
     client = LinkClient(url, token_file=args.token_file, ssl_context=tls)
     profile = load_profile(args.profile)
     operator = args.operator or f"{getpass.getuser()}@{socket.gethostname()}"
-    app = DashboardApp(client, profile=profile, url=url, operator=operator, stale_after_s=args.stale_after_s)
+    app = DashboardApp(
+        client,
+        profile=profile,
+        url=url,
+        operator=operator,
+        stale_after_s=args.stale_after_s,
+        render_interval_s=RENDER_INTERVAL_S,
+    )
     app.run()
     return 0
 

@@ -4,7 +4,12 @@
 :class:`~tiltx_mission.link.LinkClient` (``tiltx-mission monitor``) or the supervisor's
 ``LinkServer.local_source()`` (``tiltx-mission run ... --tui``). The app reads the source in a
 worker, keeps a :class:`~tiltx_mission.dashboard.model.DashboardModel` and redraws the panels
-after every item and on a ``tick_s`` timer (ages, staleness).
+after every item — states at most every ``render_interval_s`` (``monitor`` and ``run --tui``
+use :data:`RENDER_INTERVAL_S`, 0.1 s: the first state after a quiet spell at once, the rest of a
+burst in one redraw at the end of the interval, so a state published at 50 Hz under
+``--time-scale`` costs 10 redraws a second, not 50; the default 0 redraws on every state, which
+tests rely on) — and on a ``tick_s`` timer (ages, staleness). Events, link changes and the end
+of the run are drawn at once.
 
 Keys (in the footer): ``p`` pause, ``r`` resume, ``c`` confirm the waiting step, ``a`` abort
 (asks once more: ``y`` aborts, ``n``/``esc`` keeps going), ``q`` quits the dashboard only —
@@ -24,6 +29,7 @@ show more detail.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from collections.abc import Callable
 from typing import Any, ClassVar
@@ -34,6 +40,7 @@ from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.events import Resize
 from textual.screen import ModalScreen
+from textual.timer import Timer
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
@@ -50,9 +57,12 @@ from tiltx_mission.dashboard.widgets import (
     fmt_age,
 )
 from tiltx_mission.link.source import DashboardSource, LinkStatus, LinkUnavailable
-from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunEnded, RunState
+from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunEnded, RunState, StateMsg
 from tiltx_mission.profile import HardwareProfile, default_profile
 
+RENDER_INTERVAL_S = 0.1
+"""Shortest time between two redraws for states in the operator's dashboards (``monitor``,
+``run --tui``): the in-process dashboard shares the supervisor's event loop and CPU."""
 TALL_ROWS = 32
 WIDE_COLS = 120
 
@@ -173,6 +183,7 @@ class DashboardApp(App[None]):
         clock: Callable[[], float] = time.monotonic,
         stale_after_s: float = 2.0,
         tick_s: float = 0.5,
+        render_interval_s: float = 0.0,
         url: str = "",
         operator: str = "dashboard",
         close_source_on_exit: bool = True,
@@ -182,6 +193,10 @@ class DashboardApp(App[None]):
         self.profile = profile or default_profile()
         self.model = DashboardModel(clock, stale_after_s)
         self.tick_s = tick_s
+        self.render_interval_s = render_interval_s
+        self.renders = 0  # full redraws (tests and the load measurement read it)
+        self._rendered_at = -math.inf
+        self._render_timer: Timer | None = None
         self.url = url
         self.operator = operator
         self.close_source_on_exit = close_source_on_exit
@@ -239,7 +254,10 @@ class DashboardApp(App[None]):
             async for item in self.source:
                 self.model.apply(item)
                 self.items_seen += 1
-                self.render_all()
+                if isinstance(item, StateMsg):
+                    self._render_soon()
+                else:
+                    self.render_all()
                 if self.model.run_ended is not None and not self._ended_shown:
                     self._ended_shown = True
                     self.refresh_bindings()
@@ -251,21 +269,40 @@ class DashboardApp(App[None]):
         finally:
             self._consumer_done.set()
 
+    def _render_soon(self) -> None:
+        """Redraw now if the last redraw is ``render_interval_s`` old, else once when it is."""
+        now = time.monotonic()
+        wait = self._rendered_at + self.render_interval_s - now
+        if wait <= 0:
+            self.render_all()
+        elif self._render_timer is None:
+            self._render_timer = self.set_timer(wait, self._render_due, name="render")
+
+    def _render_due(self) -> None:
+        self._render_timer = None
+        self.render_all()
+
     def render_all(self) -> None:
-        """Redraw every panel from the model (cheap; called per item and on the tick)."""
+        """Redraw every panel from the model (called per item, at most every
+        ``render_interval_s`` for states, and on the tick)."""
         w = self._widgets
         if not w or not self.is_running:
             return
+        self._rendered_at = time.monotonic()
+        self.renders += 1
+        if self._render_timer is not None:
+            self._render_timer.stop()
+            self._render_timer = None
         m = self.model
         topbar, banner = w["topbar"], w["banner"]
         if not topbar.is_attached:
             return
         assert isinstance(topbar, Static) and isinstance(banner, Static)
-        topbar.update(self._topbar())
+        topbar.update(self._topbar(), layout=False)  # one line, fixed height: no layout pass
         lost = not m.connected
         banner.set_class(lost or m.ended, "-shown")
         if lost or m.ended:
-            banner.update(self._banner())
+            banner.update(self._banner(), layout=False)
         for name in ("vehicle", "arm", "mission", "drawing", "servos"):
             panel = w[name]
             assert isinstance(panel, Panel)

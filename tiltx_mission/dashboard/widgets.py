@@ -100,7 +100,9 @@ class Panel(Static):
         if self.has_class("-stale") and isinstance(content, Text):
             # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey.
             content = Text(content.plain, style=STALE_STYLE, no_wrap=True, overflow="ellipsis")
-        self.update(content)
+        # the panels' sizes come from the layout, never from their content: no layout pass (a
+        # layout of the whole screen per redraw was most of the dashboard's CPU under --time-scale)
+        self.update(content, layout=False)
 
     def build(self, model: DashboardModel) -> Text | Table:
         return Text("")

@@ -198,6 +198,10 @@ class LinkServer:
         """How the run ended, from the supervisor's ``mission_ended`` event once published."""
         self._senders: dict[ServerConnection, asyncio.Task[None]] = {}
         self._ending: RunEnded | None = None
+        self.first_client_wait_s = 0.0
+        """At a run's end, how long :meth:`stop` waits for a first WebSocket client when none has
+        connected yet (``run --tui`` sets it: its dashboard process may still be starting)."""
+        self._client_seen = asyncio.Event()
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> int:
@@ -252,6 +256,10 @@ class LinkServer:
         otherwise connections are closed with 1001 (going away) and clients reconnect. Local
         sources end either way. Then the server stops listening."""
         final = self.final_message(ended)
+        if final is not None and self.first_client_wait_s > 0 and self._server is not None:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(self.first_client_wait_s):
+                    await self._client_seen.wait()
         self._ending = final
         senders: list[asyncio.Task[None]] = []
         for sub, info in list(self._subscribers.items()):
@@ -442,6 +450,7 @@ class LinkServer:
             outbox=Outbox(self.max_queue),
         )
         self._subscribe(ws, info)
+        self._client_seen.set()
         self._emit(
             EventLevel.info, "client_connected", f"link client {info.name} connected", client=info.name, role=role
         )
