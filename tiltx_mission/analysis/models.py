@@ -13,7 +13,7 @@ Directions of a residual:
 * the section's own: **axial** ``a`` = the section base's axis (−z of {T}, the straight arm's
   direction, in {U}: ``R_y(−α) (0, 0, −1)``), **radial** ``ρ`` = in the bending plane, away from
   the axis (``R_y(−α) (cos φ, sin φ, 0)``), **tangential** ``τ = ρ × a = R_y(−α) (−sin φ, cos φ, 0)``
-  (across the bending plane), with α, φ the commanded ones (right-handed: ρ, τ, a).
+  (across the bending plane), with α, φ the commanded ones (orthonormal; ρ, τ, −a right-handed).
 
 Per slice row (experiment, tilt, extension, slice): hold count, mean and population σ of ``‖r‖``
 for each model, and the RMS of each component (mm). ``dominant`` names, per model, the component

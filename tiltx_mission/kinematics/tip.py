@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tiltx_mission.kinematics.inverse import IK_TOLERANCE_M
 from tiltx_mission.kinematics.model import ArmModel
 from tiltx_mission.kinematics.physical import PhysicalArm
 from tiltx_mission.profile import HardwareProfile
@@ -120,11 +121,13 @@ class TipSolver:
         self, point_u: ArrayLike, tilt_rad: float | None = None, *, nearest: bool = False, start: Config | None = None
     ) -> TipSolution:
         """The configuration that puts the tip at ``point_u`` (m, {U}). Raises
-        :class:`~tiltx_mission.kinematics.Unreachable` when constant curvature cannot reach it
-        (unless ``nearest``: then the nearest configuration of each model). ``start``: a
+        :class:`~tiltx_mission.kinematics.Unreachable` when no model reaches it (constant
+        curvature's, with its nearest point), unless ``nearest``: then the nearest configuration. ``start``: a
         configuration to start the physical model's search from (a previous solution nearby)."""
         p = np.asarray(point_u, dtype=float).reshape(3)
-        cc, cc_err = self.cc_solve(p, tilt_rad, nearest=nearest)
+        # a point the physical arm reaches may be outside constant curvature's workspace (the arm
+        # sags below it): on the physical model the CC solution is only the start
+        cc, cc_err = self.cc_solve(p, tilt_rad, nearest=nearest or self.physical is not None)
         cc_tip = np.asarray(self.model.tip_position_u(*cc), dtype=float)
         cc_t = (float(cc_tip[0]), float(cc_tip[1]), float(cc_tip[2]))
         if self.physical is None:
@@ -136,6 +139,8 @@ class TipSolver:
             if bad:
                 why = "the physical model's solution is outside the limits: " + "; ".join(bad)
         if why is not None:
+            if not nearest and cc_err > IK_TOLERANCE_M:
+                self.cc_solve(p, tilt_rad)  # raises Unreachable: neither model reaches it
             return TipSolution(cc, "constant_curvature", cc_err, cc, miss, its, why, cc_t)
         return TipSolution(cfg, "physical", err, cc, miss, its, None, (float(tip[0]), float(tip[1]), float(tip[2])))
 
