@@ -9,6 +9,8 @@ reactions are read from PX4 (a second MAVLink client on its ground-station port)
   ``link_loss`` decision and the retract and no vehicle command; PX4 keeps holding — our MAVSDK is
   a companion computer, not a ground station, so PX4's data-link-loss failsafe (NAV_DLL_ACT = RTL,
   set before the run) does not fire on our link (docs/sitl.md, "Whose link PX4 watches");
+* a bench case (propellers spun with PX4's actuator test, ``throttle_method: px4_motor_test``)
+  completes, PX4 never armed;
 * pilot takeover: a second MAVLink client switches PX4 to POSCTL during the dwell, as QGC or
   the RC would: our log shows ``pilot_takeover``, the retract, and no vehicle command after it;
   PX4 stays in POSCTL until the pilot lands it.
@@ -26,7 +28,7 @@ from mavgcs import MavlinkGcs
 from px4faults import allow_mavlink_sticks, pilot_switch
 from px4sitl import Px4Sitl
 from pymavlink.dialects.v20 import common as mav
-from sitl_mission import DWELL, WALL, check_failsafe, start_mission
+from sitl_mission import BENCH, DWELL, WALL, check_failsafe, start_mission
 from udp_relay import UdpRelay, free_udp_port
 
 from tiltx_mission.messages import FlightMode
@@ -99,8 +101,9 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
         url = f"udpin://127.0.0.1:{client_port}"
         asyncio.run(px4.wait_ready(url))
         # One client on PX4's ground-station port for the whole test: PX4 answers only the first
-        # UDP client it hears there. Silent (no heartbeats), so it does not count as a ground station.
-        observer = gcs_client(px4, heartbeat=False)
+        # UDP client it hears there. It is QGC, connected all along (heartbeats): PX4 refuses to
+        # arm with NAV_DLL_ACT set and no ground station, and our MAVSDK is none (a companion).
+        observer = gcs_client(px4)
         try:
             if px4_failsafe:
                 # PX4's data-link-loss failsafe: return to launch after 5 s without a ground station
@@ -164,6 +167,26 @@ def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
         # nothing of ours reached PX4 either: it stayed in the pilot's mode
         assert pilot.modes_since(t_switch) == [FlightMode.posctl], pilot.modes_since(t_switch)
         land_with(pilot)
+
+
+def bench_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
+    asyncio.run(px4.wait_ready())
+    run = start_mission(BENCH, px4.api_url, tmp_path)
+    code = run.wait_exit(300.0 / px4.speed)
+    assert code == 0, run.output()
+    events = run.events()
+    ended = [e for e in events if e.kind == "mission_ended"]
+    assert ended and ended[-1].data["outcome"] == "completed"
+    assert not run.decisions(), [(d.rule, d.reason) for d in run.decisions()]
+    cmds = [e.data for e in events if e.kind == "vehicle_command"]
+    assert [c["command"] for c in cmds] == ["motor_test", "motor_test"], cmds
+    # PX4 accepted the actuator test (the renewals past its 3 s cap too): no stop event
+    assert not [e for e in events if e.kind == "motor_test_stopped"], [e.message for e in events]
+    assert not any(s.armed for s in run.vehicle_states())
+
+
+def test_bench_mission_with_px4_actuator_test(px4: Px4Sitl, tmp_path: Path) -> None:
+    bench_scenario(px4, tmp_path)
 
 
 def test_wall_inspection_mission(px4: Px4Sitl, tmp_path: Path) -> None:

@@ -82,5 +82,7 @@ def test_sitl_missions_use_a_gps_vehicles_tolerance(path: Path) -> None:
     from tiltx_mission.mission.plan import load_mission
 
     m = load_mission(path).mission
+    if not m.flies:
+        return  # a bench mission does not hold
     assert m.vehicle.positioning == "gps"
     assert tolerance_warnings(m) == []

@@ -9,6 +9,8 @@ vehicle:
   hold_max_speed_m_s: 0.4
   hold_stable_s: 2
   min_battery_percent: 30
+failsafe:
+  drift_tolerance_m: 0.8    # a GPS vehicle's (the default, the hold tolerance, fires on its wander)
 steps:
   - do: preflight
   - do: arm
