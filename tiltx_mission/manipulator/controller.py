@@ -235,6 +235,65 @@ class _Tick:
     undo: tuple[int, Trajectory | None] | None = None  # (segment index, next segment's trajectory) before
 
 
+class _Follower:
+    """Where healthy servos can be, under ``--time-scale X`` (the tracking reference there).
+
+    An ideal servo heads for its goal at its speed cap from the moment the goal is written (the
+    emulator's servo with Profile Acceleration 0 does exactly that). The servos' own time is not
+    the host's: a goal takes effect when the emulator's thread takes the packet in, some time
+    between the host's write and the reply to the read after it, and the state is sampled
+    between the read's request and its reply. So a healthy servo's motor angle, at the read of
+    tick k, is this follower's at some time of the window [request − lag, reply], lag the
+    longest write → reply of the goals since (a uniform lag shifts the whole follower in
+    time). Each motor's follower is monotone between two writes, so its range over the window
+    is spanned by the window's ends and the writes inside it. Times are clock (mission) seconds.
+    """
+
+    def __init__(self, vmax_rad_s: np.ndarray, keep: int = 8) -> None:
+        self.vmax = vmax_rad_s
+        self._writes: collections.deque[list[Any]] = collections.deque(maxlen=keep)
+        """[t written, angles then, goal, write → reply lag] per write, oldest first."""
+
+    def reset(self, t: float, motors: np.ndarray, goal: np.ndarray | None = None) -> None:
+        """The servos are at ``motors`` at ``t``, heading for ``goal`` (default: nowhere)."""
+        self._writes.clear()
+        self._writes.append([t, motors.copy(), (motors if goal is None else goal).copy(), 0.0])
+
+    @property
+    def ready(self) -> bool:
+        return bool(self._writes)
+
+    def at(self, t: float) -> np.ndarray:
+        w = self._writes
+        k = len(w) - 1
+        while k > 0 and w[k][0] > t:
+            k -= 1
+        t_w, pos, goal, _ = w[k]
+        reach = self.vmax * max(0.0, t - t_w)
+        return np.asarray(pos + np.clip(goal - pos, -reach, reach))
+
+    def write(self, t: float, goal: np.ndarray) -> None:
+        if self._writes and t < self._writes[-1][0]:
+            t = self._writes[-1][0]
+        self._writes.append([t, self.at(t), goal.copy(), 0.0])
+
+    def replied(self, t_reply: float) -> None:
+        """The reply of the read after the newest write came in at ``t_reply``."""
+        if self._writes:
+            last = self._writes[-1]
+            last[3] = max(last[3], t_reply - last[0])
+
+    def distance(self, measured: np.ndarray, t_request: float, t_reply: float) -> np.ndarray:
+        """Per motor: how far ``measured`` is outside every angle a healthy servo could have had
+        when it was sampled, between ``t_request`` and ``t_reply`` (0 inside)."""
+        lag = max(w[3] for w in list(self._writes)[-3:])
+        t0, t1 = t_request - lag, max(t_reply, t_request)
+        pts = [self.at(t0), self.at(t1)] + [w[1] for w in self._writes if t0 < w[0] < t1]
+        arr = np.array(pts)
+        lo, hi = arr.min(axis=0), arr.max(axis=0)
+        return np.asarray(np.maximum(lo - measured, 0.0) + np.maximum(measured - hi, 0.0))
+
+
 def _quat_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
     """(w, x, y, z) of a rotation matrix (Hamilton, rotating child into parent), w ≥ 0."""
     m = r
@@ -344,10 +403,18 @@ class ManipulatorController:
         )
         self.configuration_tolerance_rad = math.radians(profile.limits.tracking_error_deg)
         """How far the present motor angles may be from a configuration at activation."""
-        # Under --time-scale X a wall-clock hiccup of the simulation (GIL, a loaded machine) costs X
-        # times more mission time, and the goal moves on meanwhile: widen the tracking limit by X/2
-        # (simulators only; X = 1 on hardware, where the profile's limit applies as written).
-        self.tracking_limit_rad = self.configuration_tolerance_rad * max(1.0, scale / 2.0)
+        self.tracking_limit_rad = self.configuration_tolerance_rad
+        """The profile's tracking limit, as written, at every time scale (see ``_Follower``)."""
+        self.scaled_tracking = scale != 1.0
+        """Under ``--time-scale X`` (simulators only) a tick is X times longer in mission time, so
+        "the previous goal" is X times farther from where the servos may be, and a wall-clock
+        hiccup of the simulation (the GIL, a loaded machine) costs X times more mission time:
+        there a servo is also judged against where a healthy servo could be (``_Follower``), and
+        the smaller of the two errors counts. At X = 1 (hardware) only the previous goal counts."""
+        # the follower's speed: each servo's Profile Velocity (0 = its no-load speed, ~103 rev/min)
+        vmax_f = np.where(self._motor_vmax > 0, self._motor_vmax, 103.0 * 2 * math.pi / 60.0)
+        self._follower = _Follower(vmax_f)
+        self._follower_stale = True  # reset to the measured angles at the next good reading
         # A servo with a Profile Acceleration A re-plans a trapezoid to every new goal, so it follows
         # a goal moving at speed v with a steady lag of v²/2A. Keep that lag within half the tracking
         # limit: v ≤ √(A · limit). (Streaming wants A = 0, "unlimited": the host shapes the motion.)
@@ -365,6 +432,7 @@ class ManipulatorController:
         self._cmd: np.ndarray | None = None
         self._cmd_motors: np.ndarray | None = None
         self._goals: np.ndarray | None = None
+        self._prev_goals: np.ndarray | None = None  # the bus goals written before ``_goals``
         self._meas_motors: np.ndarray | None = None
         self._readings: dict[int, ServoReading] = {}
         self._online: dict[int, bool] = {i: False for i in self.ids}
@@ -411,7 +479,9 @@ class ManipulatorController:
         self._cmd = cmd
         self._cmd_motors = self._config_to_motors(cmd)
         self._goal_history.clear()
+        self._follower_stale = True
         self._goals = self._to_bus(self._cmd_motors)
+        self._prev_goals = self._goals
         # five motors, four configuration variables: the present angles must be (close to) a
         # configuration, or the first goal would pull the tendons — the zero offsets are wrong
         mismatch = np.abs(self._cmd_motors - meas)
@@ -740,20 +810,31 @@ class ManipulatorController:
                 ticks[k].cmd = (q, motors[k], bus[k])
         return ticks
 
-    def _stop_check(self, refs: list[np.ndarray]) -> Callable[[int, dict[int, ServoReading]], bool]:
+    def _stop_check(
+        self, refs: list[np.ndarray], refs2: list[np.ndarray], replies: list[float]
+    ) -> Callable[[int, dict[int, ServoReading]], bool]:
         """For the bus thread: end the stream after a cycle whose readings the controller must act
         on at once — a hardware error or alert, torque off, a tripped watchdog, or a servo farther
         from the previous goal than the tracking limit (the tick's own check decides; this only
-        makes sure it comes right after that cycle)."""
+        makes sure it comes right after that cycle). Under ``--time-scale`` a servo between the
+        previous goal and the one before it is not stopped for: a late goal may still be on its
+        way there. Also notes when each cycle's reply came in (``replies``, monotonic)."""
         ids, limit = self.ids, self.tracking_limit_rad
+        scaled = self.scaled_tracking
 
         def stop_after(k: int, readings: dict[int, ServoReading]) -> bool:
-            ref = refs[k]
+            replies.append(time.monotonic())
+            ref, ref2 = refs[k], refs2[k]
             for j, i in enumerate(ids):
                 r = readings.get(i)
                 if r is None or r.hardware_error or r.alert or r.torque_enabled is False or r.watchdog_tripped:
                     return True
-                if abs(ref[j] - r.position_rad) > limit:
+                x = r.position_rad
+                if scaled:
+                    lo, hi = min(ref[j], ref2[j]), max(ref[j], ref2[j])
+                    if lo - x > limit or x - hi > limit:
+                        return True
+                elif abs(ref[j] - x) > limit:
                     return True
             return False
 
@@ -766,12 +847,16 @@ class ManipulatorController:
         assert self._goals is not None
         cycles: list[dict[int, float]] = []
         refs: list[np.ndarray] = []  # each cycle's previous goals, for _stop_check
+        refs2: list[np.ndarray] = []  # and the goals before those
         prev = self._goals
+        prev2 = self._prev_goals if self._prev_goals is not None else prev
         for tk in ticks:
             g = tk.cmd[2] if tk.cmd is not None else prev  # a tick without new goals holds the last ones
             cycles.append(dict(zip(self.ids, g.tolist(), strict=True)))
             refs.append(prev)
-            prev = g
+            refs2.append(prev2)
+            prev2, prev = prev, g
+        replies: list[float] = []  # when each cycle's reply came in (bus thread, monotonic)
         monotonic_at = getattr(self.clock, "monotonic_at", None)
         now_c, now_m = self.clock.now(), time.monotonic()
         due = [
@@ -780,13 +865,15 @@ class ManipulatorController:
         ]
         self._stop_batch.clear()
         late_s = 0.5 * (self.period_s if self._move is not None else self.idle_period_s) / self._scale
-        self._batch = self.bus.start_stream(cycles, due, self._stop_batch, self._stop_check(refs), late_s)
+        self._batch = self.bus.start_stream(
+            cycles, due, self._stop_batch, self._stop_check(refs, refs2, replies), late_s
+        )
         try:
             results = await self._batch
         finally:
             self._batch = None
-        for tk, (written, res) in zip(ticks, results, strict=False):
-            self._finish_tick(tk, written, res)
+        for k, (tk, (written, res)) in enumerate(zip(ticks, results, strict=False)):
+            self._finish_tick(tk, written, res, replies[k] if k < len(replies) else None)
         if len(results) < len(ticks):
             self._undo(ticks[len(results)])
             return self._stop_batch.is_set()
@@ -803,14 +890,22 @@ class ManipulatorController:
             if index + 1 < len(move.segments):
                 move.segments[index + 1].traj = next_traj
 
-    def _finish_tick(self, tk: _Tick, written: float | None, res: dict[int, ServoReading] | BusError) -> None:
+    def _finish_tick(
+        self,
+        tk: _Tick,
+        written: float | None,
+        res: dict[int, ServoReading] | BusError,
+        replied: float | None = None,
+    ) -> None:
         """What a tick does once its cycle ran: adopt its goals, take in the readings (faults,
-        tracking), end a move that ended, and tell the listeners."""
+        tracking), end a move that ended, and tell the listeners. ``replied``: when the reply of
+        its read came in (monotonic), if known."""
         self._last_now, self._move_t = tk.t_clock, tk.t_move
         self.last_tick_time = tk.t_clock
         move = self._move
         if tk.violation is not None and move is not None:
             self._set_fault("limit", f"move '{move.name}' would leave the limits: {tk.violation}")
+        self._prev_goals = self._goals
         if tk.cmd is not None:
             self._cmd, self._cmd_motors, self._goals = tk.cmd
             self._move_progress = tk.progress
@@ -838,6 +933,8 @@ class ManipulatorController:
                 t_written = self.last_goal_time = float(at_monotonic(written))
             if tk.move is not None and t_written - tk.t_clock > self.period_s:
                 self.overruns += 1  # went out more than a period after its time
+            if self.scaled_tracking and not self._follower_stale:
+                self._follower.write(t_written, self._cmd_motors)
         went_out = readings is not None or fresh_write
         if readings is not None:
             self._bus_errors = 0
@@ -847,6 +944,8 @@ class ManipulatorController:
             if self._check_readings(readings):
                 self._meas_motors = self._axis_motors(readings)
                 abs_err = np.abs(self._tracking_reference(t_written) - self._meas_motors)
+                if self.scaled_tracking:
+                    abs_err = self._scaled_tracking_error(readings, replied, abs_err)
                 worst = int(np.argmax(abs_err))
                 err = self._tracking_max = float(abs_err[worst])
                 if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
@@ -855,6 +954,8 @@ class ManipulatorController:
                         f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
                         f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
                     )
+            else:
+                self._follower_stale = True
         if went_out:
             self._goal_history.append((t_written, self._cmd_motors))
         # end of move bookkeeping
@@ -900,6 +1001,25 @@ class ManipulatorController:
                 cb(rec)
             except Exception:
                 log.exception("manipulator tick listener %r failed", cb)
+
+    def _scaled_tracking_error(
+        self, readings: dict[int, ServoReading], replied: float | None, ref_err: np.ndarray
+    ) -> np.ndarray:
+        """Under ``--time-scale``: the smaller of the error against the previous goal and the
+        distance from where healthy servos could be (``_Follower``) at the read's time."""
+        assert self._meas_motors is not None
+        at_monotonic = getattr(self.clock, "at_monotonic", None)
+        t_req_m = next(iter(readings.values())).t_s
+        if at_monotonic is None:
+            return ref_err
+        t_req = float(at_monotonic(t_req_m))
+        t_rx = float(at_monotonic(replied)) if replied is not None else t_req
+        if self._follower_stale or not self._follower.ready:
+            self._follower.reset(t_req, self._meas_motors, self._cmd_motors)
+            self._follower_stale = False
+            return ref_err
+        self._follower.replied(t_rx)
+        return np.asarray(np.minimum(ref_err, self._follower.distance(self._meas_motors, t_req, t_rx)))
 
     def _tracking_reference(self, t_read: float) -> np.ndarray:
         """The goal the servos have had a period to reach by ``t_read``: the newest goal written at
@@ -1352,6 +1472,7 @@ class ManipulatorController:
                 self._cmd = self._motors_to_config(self._meas_motors)
                 self._cmd_motors = self._config_to_motors(self._cmd)
                 self._goal_history.clear()  # the held goals were never reached: not a reference
+                self._follower_stale = True
                 self._goals = self._to_bus(self._cmd_motors)
                 self._tracking_max = None
             self._status = MoveStatus.idle

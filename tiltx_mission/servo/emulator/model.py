@@ -43,6 +43,8 @@ LOW_VOLTAGE_V = 3.2
 VOLTAGE_DROOP_V_PER_A = 0.15
 STALL_CURRENT_RISE_A_S = 1.5
 OVERLOAD_AFTER_S = 1.0  # at the current cap this long → overload
+SUBSTEP_S = 0.002  # integration sub-step where the motion has no closed form (simulated seconds)
+MAX_SUBSTEPS = 100  # per step: a long step is sub-stepped more coarsely, never more often
 
 
 _UFMT = {1: "<B", 2: "<H", 4: "<I"}
@@ -274,14 +276,109 @@ class VirtualServo:
         return cap * ct.CURRENT_UNIT_A
 
     def step(self, dt: float) -> None:
+        """Integrate ``dt`` simulated seconds, however long: the whole interval is always
+        integrated (a servo whose emulator thread was held up has still moved for all that time).
+
+        The cost does not grow with ``dt`` where the motion has a closed form — at rest, torque
+        off, unplugged, velocity mode, and the position modes with Profile Acceleration 0 (the
+        shipped profile: the servo heads for its goal at its speed cap) — so a ``--time-scale X``
+        run, whose steps are X times longer, costs the same CPU per wall second as a run at
+        scale 1 (with 2 ms sub-steps it cost X times more: at X = 50 more than the core the
+        emulator shares with the supervisor). There the interval is advanced exactly and only
+        its last ``SUBSTEP_S`` is sub-stepped as before, so the current and acceleration read
+        back are those of the last 2 ms. Otherwise (a finite Profile Acceleration, a stall) it
+        is sub-stepped, at most ``MAX_SUBSTEPS`` times."""
         if dt <= 0:
             return
-        # sub-steps keep the profile integration stable at coarse ticks
-        n = max(1, math.ceil(dt / 0.002))
-        h = dt / n
-        for _ in range(n):
-            self._step(h)
+        n = math.ceil(dt / SUBSTEP_S)
+        if n > 2 and self._exact_motion():
+            self._advance_exact(dt - SUBSTEP_S)
+            self._step(SUBSTEP_S)
+        else:
+            # sub-steps keep the profile integration stable at coarse ticks
+            n = max(1, min(n, MAX_SUBSTEPS))
+            h = dt / n
+            for _ in range(n):
+                self._step(h)
         self.sync_output()
+
+    def _exact_motion(self) -> bool:
+        """True when :meth:`_advance_exact` integrates any interval exactly (see :meth:`step`)."""
+        if self.unplugged or not self.torque:
+            return True
+        if self.stalled:
+            return False
+        mode = self.mode
+        if mode in (ct.MODE_POSITION, ct.MODE_EXTENDED_POSITION, ct.MODE_CURRENT_BASED_POSITION):
+            return self.get("profile_acceleration") <= 0
+        return True  # velocity mode (constant speed); current / PWM modes: the shaft holds
+
+    def _advance_exact(self, h: float) -> None:
+        """``h`` seconds in one go, in the cases of :meth:`_exact_motion`: the same motion as the
+        sub-steps of :meth:`_step` (which move ``min(v·h, |error|)`` toward the goal per step),
+        split at the arrival; temperature first-order, solved exactly over each phase."""
+        if self.unplugged:
+            self.vel = self.acc = self.current_a = 0.0
+            self._heat(h, 0.0)
+            return
+        cap = self._current_cap_a()
+        if not self.torque:
+            self.vel = self.acc = self.current_a = 0.0
+            self.at_cap_s = 0.0
+            self._phase(h, 0.0, cap)
+            return
+        mode = self.mode
+        phases: list[tuple[float, float]] = []  # (duration, velocity in ticks/s)
+        if mode == ct.MODE_VELOCITY:
+            v_goal = self.get("goal_velocity") * ct.VELOCITY_UNIT_REV_MIN * TICKS_PER_S_PER_REV_MIN
+            vmax = self._speed_cap_ticks_s()
+            v = max(-vmax, min(vmax, v_goal))
+            self.pos += v * h
+            phases.append((h, v))
+        elif mode in (ct.MODE_POSITION, ct.MODE_EXTENDED_POSITION, ct.MODE_CURRENT_BASED_POSITION):
+            target = float(self.get("goal_position") - self.get("homing_offset"))
+            err = target - self.pos
+            vmax = self._speed_cap_ticks_s()
+            t_arrive = abs(err) / vmax if vmax > 0 else math.inf
+            if err and t_arrive <= h:
+                self.pos = target
+                phases += [(t_arrive, math.copysign(vmax, err)), (h - t_arrive, 0.0)]
+            elif err:
+                self.pos += math.copysign(vmax * h, err)
+                phases.append((h, math.copysign(vmax, err)))
+            else:
+                phases.append((h, 0.0))
+        else:
+            phases.append((h, 0.0))
+        for d, v in phases:
+            self.vel = v
+            i = self.load_a + VISCOUS_A_PER_RAD_S * v * ct.RAD_PER_TICK
+            if abs(v) > 1.0:
+                i += math.copysign(FRICTION_A, v)
+            if d > 0:
+                self._phase(d, max(-cap, min(cap, i)), cap)
+        self.acc = 0.0
+
+    def _phase(self, d: float, current_a: float, cap: float) -> None:
+        """``d`` seconds at a constant current: overload, temperature and voltage as in
+        :meth:`_step`."""
+        self.current_a = current_a
+        if self.torque and cap > 0 and abs(current_a) >= 0.98 * cap:
+            self.at_cap_s += d
+            if self.at_cap_s >= OVERLOAD_AFTER_S:
+                self.hardware_fault(ct.HW_OVERLOAD)
+        else:
+            self.at_cap_s = 0.0
+        self._heat(d, current_a)
+        if self.temp_c > self.get("temperature_limit"):
+            self.hardware_fault(ct.HW_OVERHEATING)
+        v = self.voltage_v
+        if not self.get("min_voltage_limit") * 0.1 <= v <= self.get("max_voltage_limit") * 0.1:
+            self.hardware_fault(ct.HW_INPUT_VOLTAGE)
+
+    def _heat(self, d: float, current_a: float) -> None:
+        t_inf = AMBIENT_C + THERMAL_GAIN_C_PER_A2 * current_a**2
+        self.temp_c = t_inf + (self.temp_c - t_inf) * math.exp(-d / THERMAL_TAU_S)
 
     def _step(self, h: float) -> None:
         if self.unplugged:

@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 _READS = frozenset((p.INST_READ, p.INST_SYNC_READ, p.INST_FAST_SYNC_READ, p.INST_BULK_READ, p.INST_FAST_BULK_READ))
 REBOOT_TIME_S = 0.02  # wall time a rebooting servo stays off the bus
 TICK_S = 0.005  # physics / watchdog integration when the bus is idle
+MIN_STEP_S = 0.0005  # simulated seconds: a packet integrates first if this much went by
 
 _TERMIOS_BAUDS: dict[int, int] = {}
 for _name in dir(termios):
@@ -268,7 +269,7 @@ class Emulator:
         dt = t - self._t_sim
         self._t_sim = t
         for s in self.servos.values():
-            s.step(min(dt, 1.0))
+            s.step(dt)  # all of it: a thread held up must not leave the servos behind in time
             wd = s.get("bus_watchdog")
             if (
                 wd > 0
@@ -298,8 +299,11 @@ class Emulator:
         tb = timing.byte_time_s(line or self.baud)
         for pkt in packets:
             self.stats["packets"] += 1
-            if pkt.instruction in _READS and now - self._t_integrated_wall > 0.0005:
-                self._integrate(now)  # fresh state for the reply; writes wait for the next tick
+            if self.clock.now() - self._t_sim >= MIN_STEP_S:
+                # the servos move up to now first: a read answers with the state of now, and a
+                # goal written takes effect from now — not from the last integration, which
+                # under --time-scale X (or after the thread was held up) can be far back
+                self._integrate(now)
             start = max(now, self._wire_free) if self.wire_model else now
             t = start + len(pkt.raw) * tb
             replies = self._handle(pkt, line, now)
