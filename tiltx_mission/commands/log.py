@@ -1,4 +1,5 @@
-"""`tiltx-mission log info|export|recover|audit`: look into, convert, repair and audit MCAP flight logs."""
+"""`tiltx-mission log info|export|recover|audit|report`: look into, convert, repair, audit and review
+MCAP flight logs."""
 
 from __future__ import annotations
 
@@ -85,6 +86,45 @@ def _audit(args: argparse.Namespace) -> int:
     return code
 
 
+def _report(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    from tiltx_mission.errors import UserError
+    from tiltx_mission.flightlog.report import write_report
+
+    if args.out is None:
+        raise UserError("log report: give --out DIR (the folder for report.html and the PNG figures)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    src = Path(args.file)
+    big = src.is_file() and src.stat().st_size > 5 * 2**20
+    shown = {"at": 0.0}
+
+    def progress(frac: float) -> None:  # long logs: a line per tenth of the file, at most one a second
+        now = time.monotonic()
+        if big and (frac >= 1.0 or now - shown["at"] >= 1.0):
+            shown["at"] = now
+            print(f"reading {src}: {frac * 100:3.0f} %", file=sys.stderr, flush=True)
+
+    try:
+        r = write_report(src, out, ulog=args.ulog, progress=progress)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot write: {exc.strerror or exc}") from exc
+    if r.torn_note:
+        print(f"{src}: {r.torn_note}", file=sys.stderr)
+    if r.px4 is not None:
+        print(f"PX4 ULog {args.ulog}: {r.px4.alignment.detail}")
+    verdict = (
+        "audit: not run"
+        if r.audit is None
+        else f"audit: {'clean' if r.audit.clean else f'{len(r.audit.violations)} violation(s)'}"
+    )
+    print(f"{r.html}  ({len(r.pngs)} figures beside it; {verdict})")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "log",
@@ -138,3 +178,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     aud.add_argument("files", nargs="+", metavar="FILE", help="MCAP flight logs")
     aud.add_argument("--json", action="store_true", help="print the reports as a JSON list")
     aud.set_defaults(func=_audit)
+
+    rep = logsub.add_parser(
+        "report",
+        help="flight review: one self-contained HTML page with the figures, and the figures as PNG",
+        description="Write a flight review of one run: DIR/report.html (figures embedded, opens offline) and "
+        "DIR/NN-name.png: the vehicle track in local NED with the hold targets and tolerances, altitude, "
+        "distance to the hold target, the arm's commanded vs measured configuration, the tip against the "
+        "mission's targets, servo current/temperature/voltage, battery, and a timeline of steps, operator "
+        "commands, faults and safety decisions, with the audit's verdict. Works on torn logs (says where the "
+        "log ends). With --ulog, PX4's own view (estimator position vs setpoint, nav state, failsafe flags) is "
+        "added, aligned by PX4's GPS time or by cross-correlating the altitude (docs/flightlog.md).",
+    )
+    rep.add_argument("file", metavar="FILE", help="an MCAP flight log")
+    rep.add_argument("--out", metavar="DIR", help="folder for report.html and the PNGs (created if missing)")
+    rep.add_argument("--ulog", metavar="PX4.ulg", help="PX4's ULog of the same flight (SITL: the test's px4/log/)")
+    rep.set_defaults(func=_report)
