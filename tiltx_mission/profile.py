@@ -316,6 +316,10 @@ class HardwareProfile(_Model):
     limits: Limits
     airframe: Airframe
     sim_arm: SimArm = Field(default_factory=SimArm)
+    calibrated: bool = Field(
+        False,
+        description="written by `tiltx-mission calibrate`: sim_arm is the model identified from this arm's bench logs",
+    )
 
 
 def default_profile_path() -> Path:

@@ -13,7 +13,6 @@ from tiltx_mission.analysis.bench import Measured
 from tiltx_mission.analysis.models import CALIBRATED, CC, by_slice, compare_models, residuals_figure, section_axes_u
 from tiltx_mission.kinematics import ArmModel, sample_grid
 from tiltx_mission.kinematics.physical import PhysicalArm
-from tiltx_mission.kinematics.tip import CALIBRATED_MARKER
 from tiltx_mission.messages import ArmConfig, BenchSample
 from tiltx_mission.profile import default_profile
 
@@ -83,7 +82,7 @@ def test_calibrated_model_of_the_arm_itself_has_no_residual(tmp_path: Path) -> N
         return arm.solve(q[None]).tip_u[0] - tip
 
     meas = _measured(90.0, physical, slices=(1, 2, 3, 4))
-    cal = prof.model_copy(update={"description": f"shipped arm {CALIBRATED_MARKER}"})
+    cal = prof.model_copy(update={"calibrated": True})
     comp = compare_models(meas, prof, cal)
     assert comp.models == [CC, CALIBRATED]
     assert comp.overall[CALIBRATED].mean_mm < 1e-6

@@ -15,7 +15,6 @@ from tiltx_mission.analysis.calibration import write_profile
 from tiltx_mission.analysis.logio import load_log
 from tiltx_mission.flightlog import read_typed
 from tiltx_mission.flightlog.audit import audit_file
-from tiltx_mission.kinematics.tip import CALIBRATED_MARKER
 from tiltx_mission.mocap.align import relative_track
 from tiltx_mission.profile import default_profile
 
@@ -39,7 +38,7 @@ def _run(tmp_path: Path, *extra: str) -> tuple[Path, list]:  # type: ignore[type
 @pytest.mark.slow
 def test_closed_loop_with_the_calibrated_model_lands_within_2_mm(tmp_path: Path) -> None:
     p = default_profile()
-    cal = write_profile(p.model_copy(update={"name": "shipped-arm-model", "description": f"x {CALIBRATED_MARKER}"}),
+    cal = write_profile(p.model_copy(update={"name": "shipped-arm-model", "calibrated": True}),
                         tmp_path / "cal.yaml")  # fmt: skip
     log, ev = _run(tmp_path, "--profile", str(cal))
     done = ev[-1]

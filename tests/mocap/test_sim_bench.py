@@ -14,7 +14,6 @@ import pytest
 from tiltx_mission.analysis import quaternion as qt
 from tiltx_mission.kinematics.model import ArmModel
 from tiltx_mission.kinematics.physical import PhysicalArm
-from tiltx_mission.kinematics.tip import CALIBRATED_MARKER
 from tiltx_mission.messages import MocapPose
 from tiltx_mission.mocap.align import relative_track
 from tiltx_mission.mocap.config import MocapConfig
@@ -103,7 +102,7 @@ def test_calibrated_profile_is_measured_against_the_shipped_arm() -> None:
     p = default_profile()
     cal = p.model_copy(
         update={
-            "description": f"x {CALIBRATED_MARKER}",
+            "calibrated": True,
             "sim_arm": p.sim_arm.model_copy(update={"backbone_ei_n_mm2": 9999.0}),
         }
     )

@@ -586,6 +586,7 @@ def calibrated_profile(profile: HardwareProfile, result: FitResult) -> HardwareP
         update={
             "name": f"{profile.name}-calibrated",
             "description": (profile.description + " (calibrated by tiltx-mission calibrate)").strip(),
+            "calibrated": True,
             "geometry": geometry,
             "drives": drives,
             "sim_arm": sim,

@@ -74,9 +74,8 @@ def run(args: argparse.Namespace) -> int:
         auto_confirm=args.auto_confirm,
         progress=not args.quiet,
         rate_hz=args.rate_hz,
+        sim_mocap=args.sim_mocap,  # the emulated bench's motion capture (None: automatic)
     )
-    # the emulated bench's motion capture (read by Supervisor._sim_mocap_wanted; None: automatic)
-    setattr(opts, "sim_mocap", args.sim_mocap)  # noqa: B010
     sup = Supervisor(plan, opts)
     if args.tui:
         from tiltx_mission.dashboard.inprocess import run_with_tui

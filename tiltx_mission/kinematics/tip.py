@@ -41,8 +41,8 @@ from tiltx_mission.profile import HardwareProfile
 
 F64 = NDArray[np.float64]
 CALIBRATED_MARKER = "(calibrated by tiltx-mission calibrate)"
-"""In the ``description`` of a profile written by ``tiltx-mission calibrate``: its ``sim_arm`` is
-the identified model of the real arm (not a simulator's invented arm)."""
+"""Added to the ``description`` of a profile written by ``tiltx-mission calibrate`` (for people;
+the program reads the profile's ``calibrated`` field)."""
 TIP_TOLERANCE_M = 1e-4
 """Newton's acceptance on the physical model's tip (0.1 mm; the model's own accuracy is ~0.3 mm)."""
 Config = tuple[float, float, float, float]
@@ -50,7 +50,7 @@ Config = tuple[float, float, float, float]
 
 def is_calibrated(profile: HardwareProfile) -> bool:
     """True for a profile written by ``tiltx-mission calibrate`` (its physical model is the arm's)."""
-    return CALIBRATED_MARKER in profile.description
+    return profile.calibrated
 
 
 @dataclass

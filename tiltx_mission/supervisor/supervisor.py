@@ -102,6 +102,7 @@ class RunOptions:
     stdin_commands: bool = True  # read Enter/p/r/a from a terminal (off under --tui: Textual owns it)
     rate_hz: float = 100.0
     mocap_config: Path | None = None  # OptiTrack Motive over NatNet: poses into the flight log
+    sim_mocap: bool | None = None  # the emulated bench's motion capture; None: on for a bench mission on the simulators
     sim_gust_accel_m_s2: float = 0.05  # turbulence of the simulated vehicle, so holds are not perfect
     sim_extra_outputs: list[str] = field(default_factory=list)  # e.g. udpout://127.0.0.1:14550 for QGC
     sim_system_id: int = 1
@@ -587,7 +588,7 @@ class Supervisor:
         """The emulated bench's motion capture (the physical arm, :mod:`tiltx_mission.mocap.sim_bench`):
         ``run --sim-mocap/--no-sim-mocap``; by default on for a bench mission on the simulators."""
         o = self.opts
-        on: bool | None = getattr(o, "sim_mocap", None)
+        on = o.sim_mocap
         sims = o.simulated_vehicle and o.simulated_servos
         if on and not sims:
             raise UserError(

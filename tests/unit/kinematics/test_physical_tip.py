@@ -10,10 +10,10 @@ import pytest
 
 from tiltx_mission.kinematics import ArmModel, Unreachable
 from tiltx_mission.kinematics.physical import PhysicalArm
-from tiltx_mission.kinematics.tip import CALIBRATED_MARKER, TipCorrector, TipSolver, is_calibrated
+from tiltx_mission.kinematics.tip import TipCorrector, TipSolver, is_calibrated
 from tiltx_mission.profile import default_profile
 
-CAL = default_profile().model_copy(update={"description": f"the shipped arm {CALIBRATED_MARKER}"})
+CAL = default_profile().model_copy(update={"calibrated": True})
 
 
 def test_uncalibrated_profile_uses_constant_curvature() -> None:
