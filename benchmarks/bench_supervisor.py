@@ -15,8 +15,16 @@
    mission (from the first step's start to the last step's end), and of the whole command with
    setup and shutdown (target ≥ 10). The median of three scale-10 runs (the hold steps wait for a
    random turbulence to settle, so a run's holds can be shorter or longer than at scale 1).
+   A run that does not complete is reported as a failure (its outcome and reason), never as a
+   figure: a speed-up comes only from completed runs.
+4. The highest --time-scale that holds, per mission (``--scales``): a scale holds when the run
+   completes with the same step sequence as at scale 1 (every step of the plan done, in order;
+   for the missions short enough, a scale-1 run is made and compared too). Quiet, and with a CPU
+   hog process (``python -c 'while 1: pass'``) beside it for the first ``--hog-max-s`` (60) wall
+   seconds of the run. Scales are tried from the top down; the first that holds is the figure
+   (``--all-scales`` tries every one).
 
-    .venv/bin/python benchmarks/bench_supervisor.py [--quick]
+    .venv/bin/python benchmarks/bench_supervisor.py [--quick] [--only scales] [--missions wall_inspection,...]
 """
 
 from __future__ import annotations
@@ -192,11 +200,11 @@ def bench_cpu(quick: bool) -> None:
             phases.append(("end", w_end, cpu_end))
             for label, moving in (("while the arm moves", True), ("while it does not", False)):
                 dt, use = 0.0, dict.fromkeys(phases[0][2], 0.0)
-                for (kind, t0, c0), (_, t1, c1) in itertools.pairwise(phases):
+                for (kind, t0, u0), (_, t1, u1) in itertools.pairwise(phases):
                     if (kind in MOVING_STEPS) == moving:
                         dt += t1 - t0
                         for k in use:
-                            use[k] += c1[k] - c0[k]
+                            use[k] += u1[k] - u0[k]
                 if dt > 0:
                     parts = ", ".join(f"{k} {100 * v / dt:.1f} %" for k, v in use.items())
                     print(f"   {label} ({dt:.1f} s wall): {100 * sum(use.values()) / dt:.1f} % = {parts}")
@@ -210,7 +218,7 @@ def bench_cpu(quick: bool) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str, float, list[tuple[str, float]]]:
+def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str, float, list[tuple[str, float]], str | None]:
     from tiltx_mission.mission.plan import load_mission
     from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
 
@@ -227,39 +235,165 @@ def _wall_run(scale: float, tmp: Path) -> tuple[float, float, str, float, list[t
     exec_wall = ((sup.steps[-1].ended_s or 0.0) - (sup.steps[0].started_s or 0.0)) / scale
     steps = [(s.label, (s.ended_s or 0.0) - (s.started_s or 0.0)) for s in sup.steps]
     if code != 0:
-        print(f"   (scale {scale:g} ended {code.name.lower()}: {sup.outcome_reason})")
-    return wall, sup.clock.now(), code.name.lower(), exec_wall, steps
+        print(f"   FAILED: scale {scale:g} ended {code.name.lower()}: {sup.outcome_reason}")
+    return wall, sup.clock.now(), code.name.lower(), exec_wall, steps, None if code == 0 else sup.outcome_reason
 
 
 def bench_time_scale(quick: bool) -> None:
     print("3. wall_inspection: wall time at --time-scale 1 over wall time at --time-scale 10 (target >= 10)")
     runs10 = 1 if quick else 3  # the hold steps wait for a random turbulence to settle: take the median
     with tempfile.TemporaryDirectory() as d:
-        w1, _m1, c1, e1, s1 = _wall_run(1.0, Path(d))
-        tens = sorted((_wall_run(10.0, Path(d)) for _ in range(runs10)), key=lambda r: r[3])
-    w10, _m10, c10, e10, s10 = tens[len(tens) // 2]
-    print(f"   scale 1: {w1:.1f} s wall ({c1}); scale 10: {w10:.1f} s wall ({c10}; median of {runs10})")
+        r1 = _wall_run(1.0, Path(d))
+        runs = [_wall_run(10.0, Path(d)) for _ in range(runs10)]
+    w1, _m1, c1, e1, s1, why1 = r1
+    failed = [r for r in runs if r[5] is not None or r[2] != "completed"]
+    if why1 is not None or c1 != "completed":
+        print(f"   FAILED: the scale-1 run ended {c1}: {why1} (no figure)")
+        return
+    print(f"   scale 1: {w1:.1f} s wall ({c1})")
+    if failed:
+        print(f"   FAILED: {len(failed)} of {runs10} scale-10 runs did not complete: "
+              + "; ".join(f"{r[2]}: {r[5]}" for r in failed))  # fmt: skip
+    tens = sorted((r for r in runs if r not in failed), key=lambda r: r[3])
+    if not tens:
+        print("   no speed-up: no scale-10 run completed")
+        return
+    w10, _m10, _c10, e10, s10, _ = tens[len(tens) // 2]
+    print(f"   scale 10: {w10:.1f} s wall (median of the {len(tens)} completed of {runs10})")
     print(f"   whole command: speed-up {w1 / w10:.1f}x = {w1 / w10 / 10:.2f} of the target (setup included)")
     print(
         f"   the mission, first step's start to last step's end: {e1:.1f} s -> {e10:.2f} s wall = {e1 / e10:.2f}x "
         f"({e1 / e10 / 10:.3f} of it)"
     )
-    if runs10 > 1:
-        print("   mission speed-ups of each scale-10 run: " + ", ".join(f"{e1 / r[3]:.2f}x" for r in tens))
+    if len(tens) > 1:
+        print("   mission speed-ups of each completed scale-10 run: " + ", ".join(f"{e1 / r[3]:.2f}x" for r in tens))
     print(f"   mission time of the scale-10 run / of the scale-1 run: {e10 * 10 / e1:.3f} (the same mission: 1)")
     slow = sorted(((b - a, n, a, b) for (n, a), (_, b) in zip(s1, s10, strict=True)), reverse=True)[:4]
     print("   steps longer in mission time at scale 10: " + ", ".join(f"{n} {a:.1f}->{b:.1f} s" for _, n, a, b in slow))
 
 
+SCALE_MISSIONS = {
+    "wall_inspection": ROOT / "missions" / "wall_inspection.yaml",
+    "slice_cycle_flight": ROOT / "missions" / "slice_cycle_flight.yaml",
+    "bench_throttle": ROOT / "tests" / "supervisor" / "missions" / "bench_throttle.yaml",
+    "bench_workspace": ROOT / "missions" / "bench_workspace.yaml",
+    "bench_downwash": ROOT / "missions" / "bench_downwash.yaml",
+}
+SCALE_1_UP_TO_S = 120.0  # missions estimated at most this long are also run at scale 1 for the reference
+
+
+def _scale_run(path: Path, scale: float, tmp: Path) -> tuple[str, str | None, list[tuple[str, str]], float]:
+    """One run: (outcome, reason, [(step label, status)], wall seconds)."""
+    from tiltx_mission.mission.plan import load_mission
+    from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
+
+    plan = load_mission(path)
+    opts = RunOptions(time_scale=scale, log_path=tmp / f"s{scale:g}-{time.monotonic_ns()}.mcap", link=False,
+                      auto_confirm=True, progress=False)  # fmt: skip
+    sup = Supervisor(plan, opts)
+    w0 = time.monotonic()
+    code = asyncio.run(sup.run())
+    wall = time.monotonic() - w0
+    steps = [(st.label, str(st.status)) for st in sup.steps]
+    return code.name.lower(), None if code == 0 else sup.outcome_reason, steps, wall
+
+
+@contextlib.contextmanager
+def _cpu_hog(max_s: float) -> Any:
+    """A CPU-bound process beside the run, for at most ``max_s`` wall seconds (always killed)."""
+    hog = subprocess.Popen([sys.executable, "-c", "while 1: pass"])
+    timer = None
+    try:
+        import threading
+
+        timer = threading.Timer(max_s, hog.kill)
+        timer.daemon = True
+        timer.start()
+        yield hog
+    finally:
+        if timer is not None:
+            timer.cancel()
+        hog.kill()
+        hog.wait()
+
+
+def bench_scales(missions: list[str], scales: list[float], all_scales: bool, hog_max_s: float) -> None:
+    """The highest scale that holds per mission, quiet and loaded (see the module docstring)."""
+    from tiltx_mission.mission.plan import load_mission
+
+    print("4. highest --time-scale that holds (completed, the same step sequence as at scale 1), quiet and with "
+          f"a CPU hog process for the first {hog_max_s:g} s of each run")  # fmt: skip
+    order = sorted(scales) if all_scales else sorted(scales, reverse=True)
+    summary: list[str] = []
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        for name in missions:
+            path = SCALE_MISSIONS[name]
+            plan = load_mission(path)
+            expected = [(st.label, "done") for st in plan.steps]
+            estimate = sum(st.estimate_s for st in plan.steps)
+            ref = "the plan (every step done)"
+            if estimate <= SCALE_1_UP_TO_S:
+                outcome, reason, steps1, wall1 = _scale_run(path, 1.0, tmp)
+                if outcome != "completed" or steps1 != expected:
+                    print(f"   {name}: FAILED at scale 1 ({outcome}: {reason}); no reference")
+                    continue
+                ref = f"the scale-1 run ({wall1:.0f} s wall)"
+            print(f"   {name} (~{estimate / 60:.0f} min of mission; reference: {ref})")
+            for loaded in (False, True):
+                best: float | None = None
+                for scale in order:
+                    hog = _cpu_hog(hog_max_s) if loaded else contextlib.nullcontext()
+                    with hog:
+                        outcome, reason, steps, wall = _scale_run(path, scale, tmp)
+                    holds = outcome == "completed" and steps == expected
+                    label = "loaded" if loaded else "quiet "
+                    if holds:
+                        print(f"     {label} scale {scale:4g}: holds ({wall:.1f} s wall, {len(steps)} steps done)")
+                        best = scale if best is None else max(best, scale)
+                        if not all_scales:
+                            break
+                    else:
+                        done = sum(1 for s in steps if s[1] == "done")
+                        print(f"     {label} scale {scale:4g}: FAILED {outcome}: {reason} ({done}/{len(expected)} "
+                              f"steps done, {wall:.1f} s wall)")  # fmt: skip
+                summary.append(f"{name} {'loaded' if loaded else 'quiet'}: "
+                               + (f"{best:g}" if best is not None else f"none of {order}"))  # fmt: skip
+    print("   highest scale that holds: " + "; ".join(summary))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="one reaction run and one scale-10 run only")
+    ap.add_argument(
+        "--only", choices=("reaction", "cpu", "time-scale", "scales"), action="append", help="run only these parts"
+    )
+    ap.add_argument(
+        "--missions",
+        default="wall_inspection,slice_cycle_flight,bench_throttle",
+        help=f"part 4: comma-separated, of {', '.join(SCALE_MISSIONS)} (the bench missions take minutes at scale 50)",
+    )
+    ap.add_argument("--scales", default="4,8,10,20,50", help="part 4: the scales to try")
+    ap.add_argument(
+        "--all-scales", action="store_true", help="part 4: try every scale, not only down to one that holds"
+    )
+    ap.add_argument("--hog-max-s", type=float, default=60.0, help="part 4: the CPU hog runs at most this long per run")
     args = ap.parse_args()
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     print(f"cores: {os.cpu_count()}  python {sys.version.split()[0]}")
-    bench_reaction(args.quick)
-    bench_cpu(args.quick)
-    bench_time_scale(args.quick)
+    only = set(args.only or ("reaction", "cpu", "time-scale"))
+    if "reaction" in only:
+        bench_reaction(args.quick)
+    if "cpu" in only:
+        bench_cpu(args.quick)
+    if "time-scale" in only:
+        bench_time_scale(args.quick)
+    if "scales" in only:
+        names = [m.strip() for m in args.missions.split(",") if m.strip()]
+        unknown = [m for m in names if m not in SCALE_MISSIONS]
+        if unknown:
+            ap.error(f"--missions: unknown {unknown}; choose from {list(SCALE_MISSIONS)}")
+        bench_scales(names, [float(x) for x in args.scales.split(",")], args.all_scales, args.hog_max_s)
 
 
 if __name__ == "__main__":

@@ -245,19 +245,24 @@ class _Follower:
     between the read's request and its reply. So a healthy servo's motor angle, at the read of
     tick k, is this follower's at some time of the window [request − lag, reply], lag the
     longest write → reply of the goals since (a uniform lag shifts the whole follower in
-    time). Each motor's follower is monotone between two writes, so its range over the window
-    is spanned by the window's ends and the writes inside it. Times are clock (mission) seconds.
+    time). The host's own records are late too: a write's time is taken after the write call,
+    and the emulator's thread may have taken the packet in before it (the GIL), so a goal may
+    have taken effect as early as the moment the previous reply was in hand ("lead"): the window
+    runs to reply + lead. Each motor's follower is monotone between two writes, so its range
+    over the window is spanned by the window's ends and the writes inside it. Times are clock
+    (mission) seconds.
     """
 
     def __init__(self, vmax_rad_s: np.ndarray, keep: int = 8) -> None:
         self.vmax = vmax_rad_s
         self._writes: collections.deque[list[Any]] = collections.deque(maxlen=keep)
-        """[t written, angles then, goal, write → reply lag] per write, oldest first."""
+        """[t written, angles then, goal, write → reply lag, previous reply → write lead] per
+        write, oldest first."""
 
     def reset(self, t: float, motors: np.ndarray, goal: np.ndarray | None = None) -> None:
         """The servos are at ``motors`` at ``t``, heading for ``goal`` (default: nowhere)."""
         self._writes.clear()
-        self._writes.append([t, motors.copy(), (motors if goal is None else goal).copy(), 0.0])
+        self._writes.append([t, motors.copy(), (motors if goal is None else goal).copy(), 0.0, 0.0])
 
     @property
     def ready(self) -> bool:
@@ -268,14 +273,14 @@ class _Follower:
         k = len(w) - 1
         while k > 0 and w[k][0] > t:
             k -= 1
-        t_w, pos, goal, _ = w[k]
+        t_w, pos, goal = w[k][0], w[k][1], w[k][2]
         reach = self.vmax * max(0.0, t - t_w)
         return np.asarray(pos + np.clip(goal - pos, -reach, reach))
 
-    def write(self, t: float, goal: np.ndarray) -> None:
+    def write(self, t: float, goal: np.ndarray, lead: float = 0.0) -> None:
         if self._writes and t < self._writes[-1][0]:
             t = self._writes[-1][0]
-        self._writes.append([t, self.at(t), goal.copy(), 0.0])
+        self._writes.append([t, self.at(t), goal.copy(), 0.0, max(0.0, lead)])
 
     def replied(self, t_reply: float) -> None:
         """The reply of the read after the newest write came in at ``t_reply``."""
@@ -286,8 +291,9 @@ class _Follower:
     def distance(self, measured: np.ndarray, t_request: float, t_reply: float) -> np.ndarray:
         """Per motor: how far ``measured`` is outside every angle a healthy servo could have had
         when it was sampled, between ``t_request`` and ``t_reply`` (0 inside)."""
-        lag = max(w[3] for w in list(self._writes)[-3:])
-        t0, t1 = t_request - lag, max(t_reply, t_request)
+        recent = list(self._writes)[-3:]
+        lag, lead = max(w[3] for w in recent), max(w[4] for w in recent)
+        t0, t1 = t_request - lag, max(t_reply, t_request) + lead
         pts = [self.at(t0), self.at(t1)] + [w[1] for w in self._writes if t0 < w[0] < t1]
         arr = np.array(pts)
         lo, hi = arr.min(axis=0), arr.max(axis=0)
@@ -433,6 +439,7 @@ class ManipulatorController:
         self._cmd_motors: np.ndarray | None = None
         self._goals: np.ndarray | None = None
         self._prev_goals: np.ndarray | None = None  # the bus goals written before ``_goals``
+        self._last_reply_m: float | None = None  # when the last reply of a batch came in (monotonic)
         self._meas_motors: np.ndarray | None = None
         self._readings: dict[int, ServoReading] = {}
         self._online: dict[int, bool] = {i: False for i in self.ids}
@@ -873,7 +880,10 @@ class ManipulatorController:
         finally:
             self._batch = None
         for k, (tk, (written, res)) in enumerate(zip(ticks, results, strict=False)):
-            self._finish_tick(tk, written, res, replies[k] if k < len(replies) else None)
+            before = self._last_reply_m if k == 0 else (replies[k - 1] if k - 1 < len(replies) else None)
+            self._finish_tick(tk, written, res, replies[k] if k < len(replies) else None, before)
+        if replies:
+            self._last_reply_m = replies[-1]
         if len(results) < len(ticks):
             self._undo(ticks[len(results)])
             return self._stop_batch.is_set()
@@ -896,10 +906,11 @@ class ManipulatorController:
         written: float | None,
         res: dict[int, ServoReading] | BusError,
         replied: float | None = None,
+        before: float | None = None,
     ) -> None:
         """What a tick does once its cycle ran: adopt its goals, take in the readings (faults,
         tracking), end a move that ended, and tell the listeners. ``replied``: when the reply of
-        its read came in (monotonic), if known."""
+        its read came in, ``before``: when the one before it did (monotonic), if known."""
         self._last_now, self._move_t = tk.t_clock, tk.t_move
         self.last_tick_time = tk.t_clock
         move = self._move
@@ -934,13 +945,16 @@ class ManipulatorController:
             if tk.move is not None and t_written - tk.t_clock > self.period_s:
                 self.overruns += 1  # went out more than a period after its time
             if self.scaled_tracking and not self._follower_stale:
-                self._follower.write(t_written, self._cmd_motors)
+                lead = t_written - float(at_monotonic(before)) if at_monotonic is not None and before else 0.0
+                self._follower.write(t_written, self._cmd_motors, lead)
         went_out = readings is not None or fresh_write
         if readings is not None:
             self._bus_errors = 0
             self._readings = readings
             for i in self.ids:
                 self._online[i] = i in readings
+            if self.scaled_tracking and any(r.watchdog_tripped for r in readings.values()):
+                self._follower_stale = True  # the servos stopped at the trip: follow from what is read
             if self._check_readings(readings):
                 self._meas_motors = self._axis_motors(readings)
                 abs_err = np.abs(self._tracking_reference(t_written) - self._meas_motors)

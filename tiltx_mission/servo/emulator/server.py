@@ -263,7 +263,10 @@ class Emulator:
             log.exception("emulator I/O thread failed")
             raise
 
-    def _integrate(self, now_wall: float) -> None:
+    def _integrate(self, now_wall: float, watchdog: bool = True) -> None:
+        """The servos up to the clock's now; and, with ``watchdog``, the bus watchdog checked
+        (not before a packet just taken in: when this thread was held up, the host's bytes
+        waited in the pty, and the servos did hear them in time)."""
         self._t_integrated_wall = now_wall
         t = self.clock.now()
         dt = t - self._t_sim
@@ -272,7 +275,8 @@ class Emulator:
             s.step(dt)  # all of it: a thread held up must not leave the servos behind in time
             wd = s.get("bus_watchdog")
             if (
-                wd > 0
+                watchdog
+                and wd > 0
                 and s.torque
                 and not s.watchdog_tripped
                 and not s.unplugged
@@ -303,7 +307,7 @@ class Emulator:
                 # the servos move up to now first: a read answers with the state of now, and a
                 # goal written takes effect from now — not from the last integration, which
                 # under --time-scale X (or after the thread was held up) can be far back
-                self._integrate(now)
+                self._integrate(now, watchdog=False)
             start = max(now, self._wire_free) if self.wire_model else now
             t = start + len(pkt.raw) * tb
             replies = self._handle(pkt, line, now)
