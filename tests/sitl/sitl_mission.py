@@ -24,6 +24,7 @@ HERE = Path(__file__).parent
 ROOT = HERE.parents[1]
 WALL = HERE / "missions" / "wall_inspection_gps.yaml"  # missions/wall_inspection.yaml with GPS tolerances
 DWELL = HERE / "missions" / "sitl_dwell.yaml"
+SLICE = HERE / "missions" / "slice_cycle_flight_gps.yaml"  # missions/slice_cycle_flight.yaml, GPS tolerances
 BENCH = HERE / "missions" / "bench_motor_test.yaml"  # a bench case with PX4's actuator test
 
 

@@ -9,6 +9,7 @@ reactions are read from PX4 (a second MAVLink client on its ground-station port)
   ``link_loss`` decision and the retract and no vehicle command; PX4 keeps holding — our MAVSDK is
   a companion computer, not a ground station, so PX4's data-link-loss failsafe (NAV_DLL_ACT = RTL,
   set before the run) does not fire on our link (docs/sitl.md, "Whose link PX4 watches");
+* the ``slice_cycle_flight`` mission completes (every sample point held in a stable hover);
 * a bench case (propellers spun with PX4's actuator test, ``throttle_method: px4_motor_test``)
   completes, PX4 never armed;
 * pilot takeover: a second MAVLink client switches PX4 to POSCTL during the dwell, as QGC or
@@ -28,7 +29,7 @@ from mavgcs import MavlinkGcs
 from px4faults import allow_mavlink_sticks, pilot_switch
 from px4sitl import Px4Sitl
 from pymavlink.dialects.v20 import common as mav
-from sitl_mission import BENCH, DWELL, WALL, check_failsafe, start_mission
+from sitl_mission import BENCH, DWELL, SLICE, WALL, check_failsafe, start_mission
 from udp_relay import UdpRelay, free_udp_port
 
 from tiltx_mission.messages import FlightMode
@@ -183,6 +184,29 @@ def bench_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
     # PX4 accepted the actuator test (the renewals past its 3 s cap too): no stop event
     assert not [e for e in events if e.kind == "motor_test_stopped"], [e.message for e in events]
     assert not any(s.armed for s in run.vehicle_states())
+
+
+def slice_cycle_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
+    asyncio.run(px4.wait_ready())
+    run = start_mission(SLICE, px4.api_url, tmp_path)
+    code = run.wait_exit(900.0 / px4.speed)
+    assert code == 0, run.output()
+    events = run.events()
+    ended = [e for e in events if e.kind == "mission_ended"]
+    assert ended and ended[-1].data["outcome"] == "completed"
+    assert not run.decisions(), [(d.rule, d.reason) for d in run.decisions()]
+    done = [e.data["kind"] for e in events if e.kind == "step_done"]
+    assert done == ["preflight", "arm", "takeoff", "hold", "confirm", "tilt", "sample_grid", "stow", "land"], done
+    for e in (e for e in events if e.kind == "manipulator_move_started"):
+        assert e.data["in_air"] is True and e.data["stable"] is True, e.data
+        assert e.data["hold_distance_m"] is not None and e.data["hold_distance_m"] <= e.data["hold_tolerance_m"], e.data
+    assert run.records("/bench/samples"), "no sample logged"
+    last = run.vehicle_states()[-1]
+    assert not last.armed and not last.in_air
+
+
+def test_slice_cycle_flight_mission(px4: Px4Sitl, tmp_path: Path) -> None:
+    slice_cycle_scenario(px4, tmp_path)
 
 
 def test_bench_mission_with_px4_actuator_test(px4: Px4Sitl, tmp_path: Path) -> None:
