@@ -28,11 +28,14 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
 
     from tiltx_mission.errors import UserError
+    from tiltx_mission.manipulator.controller import MAX_TIME_SCALE, TIME_SCALE_LIMIT_REASON
     from tiltx_mission.mission.plan import load_mission
     from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
 
-    if args.time_scale <= 0 or args.time_scale > 50:
-        raise UserError(f"--time-scale {args.time_scale}: must be within (0, 50]")
+    if not args.time_scale > 0:
+        raise UserError(f"--time-scale {args.time_scale:g}: must be positive")
+    if args.time_scale > MAX_TIME_SCALE:
+        raise UserError(f"--time-scale {args.time_scale:g}: at most {MAX_TIME_SCALE:g}: {TIME_SCALE_LIMIT_REASON}")
     if args.sitl_speed_factor is not None:
         if not args.vehicle or args.servos:
             raise UserError(

@@ -111,6 +111,18 @@ from tiltx_mission.servo.bus import (
 log = logging.getLogger(__name__)
 
 TICKS_PER_REV = 4096
+
+MAX_TIME_SCALE = 50.0
+"""The highest ``--time-scale`` supported (simulators only). Measured (``python
+benchmarks/bench_supervisor.py --only scales``): every shipped mission completes with its scale-1
+step sequence at 50, on this 2-core machine quiet and with a CPU hog beside it
+(docs/manipulator.md, "Time scale"). Above it the simulated vehicle falls behind the mission
+clock by construction (its loop integrates at most 1 s of its time per 20 ms tick), and a
+servo tick (100 Hz of wall time) would cover more than half a second of mission."""
+TIME_SCALE_LIMIT_REASON = (
+    f"the simulators hold up to {MAX_TIME_SCALE:g} (measured, docs/manipulator.md 'Time scale'); above it the "
+    "simulated vehicle falls behind the mission clock"
+)
 RAD_PER_TICK = 2 * math.pi / TICKS_PER_REV
 
 HARDWARE_ERROR_BITS = {
