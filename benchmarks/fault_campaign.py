@@ -340,7 +340,7 @@ def run_campaign(
 
     def one(d: Draw) -> Result:
         r = run_one(d, out, time_scale, timeout_s)
-        if not r.finding and not keep:
+        if not r.finding and not keep and r.code != 2:  # a setup error's output is kept, to look at
             for p in (r.log, out / f"run-{d.index}.out"):
                 with contextlib.suppress(FileNotFoundError):
                     p.unlink()
@@ -396,9 +396,15 @@ def summary(results: Sequence[Result], *, seed: int, time_scale: float, wall_s: 
     crashed = [r for r in results if r.code == 6]
     hung = [r for r in results if r.code == TIMEOUT]
     nolog = [r for r in results if r.unreadable]
+    setup = [r for r in results if r.code == 2]
     lines.append(
         f"internal errors (exit 6): {len(crashed)}; timeouts (hangs): {len(hung)}; no readable log: {len(nolog)}"
     )
+    if setup:  # not a safety finding (the simulators did not start, the tree was being edited ...)
+        lines.append(
+            f"setup errors (exit 2): {len(setup)}, outputs kept: "
+            + ", ".join(str(out / f"run-{r.draw.index}.out") for r in setup)
+        )
     bad = [r for r in results if r.finding]
     if bad:
         lines.append("")
@@ -420,6 +426,16 @@ def summary(results: Sequence[Result], *, seed: int, time_scale: float, wall_s: 
     else:
         lines.append("no findings: every run's log audited clean")
     return "\n".join(lines)
+
+
+def _revision() -> str:
+    """The checkout's commit, with '+changes' when the working tree differs from it."""
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True)
+    except OSError:
+        return "unknown"
+    return rev.stdout.strip() + ("+changes" if dirty.stdout.strip() else "") if rev.returncode == 0 else "unknown"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -446,6 +462,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     timeout_s = a.timeout if a.timeout is not None else 60.0 + 600.0 / a.time_scale
     print(
         f"fault campaign: seed {a.seed}, {len(draws)} runs, --time-scale {a.time_scale:g}, {a.jobs} at a time, "
+        f"code {_revision()}, "
         f"timeout {timeout_s:.0f} s per run, logs in {out}",
         flush=True,
     )
