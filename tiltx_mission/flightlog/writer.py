@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import getpass
 import json
+import logging
 import os
 import platform
 import socket
@@ -23,6 +24,12 @@ from tiltx_mission.messages import TOPICS
 
 SCHEMA_PREFIX = "tiltx_mission."
 """Schema names in the log are ``tiltx_mission.<ModelName>``."""
+
+log = logging.getLogger(__name__)
+
+FOXGLOVE_MIN_INTERVAL_S = 0.1
+"""Wall seconds between two 3-D scene records at the least (10 Hz: every state record at
+``--time-scale 1``; fewer when a faster mission clock publishes states at up to 50 Hz of wall time)."""
 
 MCAP_PROFILE = ""  # no MCAP profile: plain JSON channels (the ``ros1``/``ros2`` profiles do not apply)
 LIBRARY = f"tiltx-mission/{__version__}"
@@ -149,6 +156,11 @@ class FlightLogWriter:
         self._closed = False
         self.records_written = 0
         self.last_log_time_ns: int | None = None
+        self._foxglove: Any = None  # the 3-D scene's encoder and channels, made at the first write_foxglove
+        self._foxglove_channels: dict[str, int] = {}
+        self._foxglove_failed = False
+        self._foxglove_last = -float("inf")  # time.monotonic() of the last scene record
+        self.foxglove_min_interval_s = FOXGLOVE_MIN_INTERVAL_S
 
     @property
     def closed(self) -> bool:
@@ -178,11 +190,85 @@ class FlightLogWriter:
                 raise RuntimeError(f"flight log {self.path} is closed")
             now_ns = time.time_ns()
             self._writer.add_message(channel_id=channel, log_time=now_ns, data=data, publish_time=now_ns)
+            if self._foxglove_channels and topic in ("/mission/events", "/safety/decisions"):
+                self._mirror_log(topic, msg, now_ns)
             if flush:
                 self._file.flush()
             self.records_written += 1
             self.last_log_time_ns = now_ns
         return now_ns
+
+    def write_foxglove(
+        self,
+        vehicle: Any,
+        manipulator: Any,
+        profile: Any,
+        wall: Mapping[str, Any] | None = None,
+        *,
+        flush: bool = False,
+    ) -> None:
+        """The 3-D scene of one state record for Foxglove: ``/foxglove/frames``
+        (``foxglove.FrameTransforms``: world, ned, the vehicle {U} and the arm's {H}, {B}, {T},
+        {E}) and ``/foxglove/scene`` (``foxglove.SceneUpdate``: backbone, vehicle, the target),
+        with Foxglove's published JSON schemas (:mod:`tiltx_mission.flightlog.foxglove`).
+
+        The channels are registered at the first call (a log without it has none); from then on
+        every ``/mission/events`` and ``/safety/decisions`` record :meth:`write` writes is also
+        written to ``/foxglove/log`` (``foxglove.Log``) for Foxglove's Log panel. Unflushed by
+        default: call it before the state group's records, whose last one flushes. It never
+        raises for a bad state: a failure is logged once and the scene is left out from then on
+        (the flight log's own records go on); RuntimeError after :meth:`close` as for
+        :meth:`write`. At most one scene per :data:`FOXGLOVE_MIN_INTERVAL_S` of wall time: calls
+        in between write nothing."""
+        if self._foxglove_failed:
+            return
+        mono = time.monotonic()
+        if mono - self._foxglove_last < self.foxglove_min_interval_s - 1e-3:
+            return
+        self._foxglove_last = mono
+        now_ns = time.time_ns()  # the scene's time: when the state was handed over, before encoding it
+        from tiltx_mission.flightlog import foxglove as fx
+
+        try:
+            if self._foxglove is None or self._foxglove.profile is not profile:
+                self._foxglove = fx.FoxgloveScene(profile)
+            frames, scene = self._foxglove.encode(vehicle, manipulator, now_ns, wall)
+        except Exception:
+            self._foxglove_failed = True
+            log.exception("the Foxglove scene could not be made; the flight log goes on without it")
+            return
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"flight log {self.path} is closed")
+            if not self._foxglove_channels:
+                for topic, name in fx.SCHEMAS.items():
+                    sid = self._writer.register_schema(name=name, encoding="jsonschema", data=fx.schema_bytes(topic))
+                    self._foxglove_channels[topic] = self._writer.register_channel(
+                        topic=topic, message_encoding="json", schema_id=sid
+                    )
+            for topic, data in ((fx.FRAMES_TOPIC, frames), (fx.SCENE_TOPIC, scene)):
+                self._writer.add_message(
+                    channel_id=self._foxglove_channels[topic], log_time=now_ns, data=data, publish_time=now_ns
+                )
+            if flush:
+                self._file.flush()
+            self.records_written += 2
+            self.last_log_time_ns = now_ns
+
+    def _mirror_log(self, topic: str, msg: BaseModel, now_ns: int) -> None:
+        """``/foxglove/log``: an event or decision for Foxglove's Log panel (under the lock)."""
+        from tiltx_mission.flightlog import foxglove as fx
+
+        try:
+            rec = fx.log_record(topic, msg.model_dump(mode="json"), now_ns)
+        except Exception:  # never at the cost of the flight log's own record
+            log.exception("the Foxglove log record could not be made")
+            return
+        if rec is not None:
+            self._writer.add_message(
+                channel_id=self._foxglove_channels[fx.LOG_TOPIC], log_time=now_ns, data=rec, publish_time=now_ns
+            )
+            self.records_written += 1
 
     def close(self, outcome: str | None = None, exit_code: int | None = None, **extra: Any) -> None:
         """Write ``run_end`` (outcome such as completed/aborted/failsafe/setup_error, exit code,

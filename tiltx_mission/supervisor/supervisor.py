@@ -1012,6 +1012,7 @@ class Supervisor:
             prog = self.progress()
             self._progress_dirty = False
         if self.log is not None:  # one flush for the group, after its last record
+            self.log.write_foxglove(vs, ms, self.plan.profile, self.wall)  # 3-D scene (docs/flightlog.md)
             self.log.write("/vehicle/state", vs, t_s=now, flush=False)
             self.log.write("/manipulator/state", ms, t_s=now, flush=False)
             servos = ServoStates(t_s=now, servos=ms.servos)

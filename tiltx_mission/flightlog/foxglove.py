@@ -1,0 +1,515 @@
+"""The arm in 3-D for Foxglove: the flight log's state records as Foxglove's well-known schemas.
+
+Two channels, JSON encoded, with Foxglove's own published JSON schemas (vendored unchanged in
+``foxglove_schemas/``, MIT, see its README) so that Foxglove's 3D panel recognises them:
+
+* ``/foxglove/frames`` — ``foxglove.FrameTransforms``: the frame tree
+  ``world → ned → U → H → B → T → E``. ``world`` is x north, y west, z up (Foxglove draws its
+  grid in the xy plane of the display frame, so a z-up root keeps the ground level); ``ned`` is
+  PX4's local NED relative to home (a rotation of 180° about x of ``world``); ``U`` is the
+  vehicle frame {U} (x forward, y left, z up) at the vehicle's position and attitude (PX4's
+  FRD attitude, ``VehicleState.attitude_q``, times ``FRD_FROM_U``; the yaw alone when there
+  is no attitude); ``H``, ``B``, ``T``, ``E`` are the paper's hinge, telescope base, telescope
+  tip and section tip, each in its parent, from the *measured* configuration (the factors
+  T_UH, T_HB, T_BT, T_TE of :func:`tiltx_mission.kinematics.forward.chain_transforms`).
+* ``/foxglove/scene`` — ``foxglove.SceneUpdate``: the measured backbone (the telescope from the
+  hinge, then the constant-curvature arc to the tip; cyan) and the commanded one (magenta) in
+  ``U``, a schematic vehicle (body and the four propeller discs of the profile's airframe) in
+  ``U``, and, once the approach step has planned it, the mission's target in ``ned``: the
+  conduit (red: its mouth and its axis, 5 cm) and the wall through it (translucent grey).
+* ``/foxglove/log`` — ``foxglove.Log``: every mission event and safety decision once the scene
+  has started, for Foxglove's Log panel (the event log of ``docs/foxglove_layout.json``);
+  ``name`` is ``source/kind`` (``safety/RULE`` for decisions).
+
+Everything is computed by pure, batched numpy functions over arrays of states
+(:func:`vehicle_poses_ned`, :func:`arm_factors`, :func:`frame_transforms_messages`,
+:func:`scene_update_messages`); :class:`FoxgloveScene` keeps the profile's arm model and encodes
+one state record (measured and commanded configurations in one batch of two), and
+:meth:`tiltx_mission.flightlog.writer.FlightLogWriter.write_foxglove` writes it with the state
+group. Times: each message's ``timestamp`` is the record's MCAP log time (Unix).
+
+Cost: ``python -m tiltx_mission.flightlog.foxglove`` (docs/flightlog.md, "Foxglove").
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import time
+from collections.abc import Mapping, Sequence
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tiltx_mission.kinematics.forward import bend_terms, chain_transforms
+from tiltx_mission.kinematics.frames import FRD_FROM_U, quaternion_from_matrix
+from tiltx_mission.messages import ManipulatorState, VehicleState
+from tiltx_mission.profile import HardwareProfile
+
+F64 = NDArray[np.float64]
+
+FRAMES_TOPIC = "/foxglove/frames"
+SCENE_TOPIC = "/foxglove/scene"
+WORLD = "world"
+NED = "ned"
+ARM_FRAMES = ("U", "H", "B", "T", "E")
+SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
+LOG_TOPIC = "/foxglove/log"
+SCHEMAS = {FRAMES_TOPIC: "foxglove.FrameTransforms", SCENE_TOPIC: "foxglove.SceneUpdate", LOG_TOPIC: "foxglove.Log"}
+LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "critical": 5}
+"""Our event levels → ``foxglove.LogLevel`` (DEBUG 1 … FATAL 5)."""
+BACKBONE_POINTS = 16
+CONDUIT_AXIS_M = 0.05
+WALL_SIZE_M = (1.5, 1.5, 0.02)
+
+WORLD_FROM_NED = np.diag([1.0, -1.0, -1.0])
+"""NED → world (x north, y west, z up): 180° about x."""
+
+MEASURED = {"r": 0.0, "g": 0.8, "b": 0.9, "a": 1.0}
+COMMANDED = {"r": 0.9, "g": 0.0, "b": 0.9, "a": 0.6}
+BODY = {"r": 0.5, "g": 0.5, "b": 0.5, "a": 0.5}
+PROPELLER = {"r": 0.3, "g": 0.3, "b": 0.3, "a": 0.25}
+CONDUIT = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
+WALL = {"r": 0.7, "g": 0.7, "b": 0.7, "a": 0.3}
+
+
+@cache
+def schema_bytes(topic: str) -> bytes:
+    """The published Foxglove JSON schema of ``topic`` (``FrameTransforms.json``, ``SceneUpdate.json``)."""
+    return (SCHEMA_DIR / (SCHEMAS[topic].removeprefix("foxglove.") + ".json")).read_bytes()
+
+
+# ---------------------------------------------------------------- batched geometry
+
+
+def rotation_from_quaternion(q: F64) -> F64:
+    """(..., 4) (w, x, y, z) → (..., 3, 3), normalised."""
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = (q[..., i] for i in range(4))
+    r = np.empty((*q.shape[:-1], 3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - w * z)
+    r[..., 0, 2] = 2 * (x * z + w * y)
+    r[..., 1, 0] = 2 * (x * y + w * z)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - w * x)
+    r[..., 2, 0] = 2 * (x * z - w * y)
+    r[..., 2, 1] = 2 * (y * z + w * x)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def vehicle_poses_ned(position_ned: F64, attitude_q: F64, yaw_rad: F64) -> F64:
+    """T_NED←U, (n, 4, 4): {U} at the vehicle's position; its rotation is PX4's attitude (FRD in
+    NED, (w, x, y, z)) where it is finite, else the heading ``yaw_rad`` (level), then FRD_FROM_U."""
+    n = len(position_ned)
+    r_frd = np.empty((n, 3, 3))
+    have_q = np.all(np.isfinite(attitude_q), axis=1)
+    if np.any(have_q):
+        r_frd[have_q] = rotation_from_quaternion(attitude_q[have_q])
+    yaw = np.where(np.isfinite(yaw_rad), yaw_rad, 0.0)
+    c, s = np.cos(yaw), np.sin(yaw)
+    r_yaw = np.zeros((n, 3, 3))
+    r_yaw[:, 0, 0], r_yaw[:, 0, 1], r_yaw[:, 1, 0], r_yaw[:, 1, 1], r_yaw[:, 2, 2] = c, -s, s, c, 1.0
+    r_frd[~have_q] = r_yaw[~have_q]
+    t = np.zeros((n, 4, 4))
+    t[:, :3, :3] = r_frd @ FRD_FROM_U
+    t[:, :3, 3] = np.where(np.isfinite(position_ned), position_ned, 0.0)
+    t[:, 3, 3] = 1.0
+    return t
+
+
+def quaternion_u_in_ned(position_ned: F64, attitude_q: F64, yaw_rad: F64) -> F64:
+    """The rotation of :func:`vehicle_poses_ned` as quaternions (n, 4) (w, x, y, z), without
+    matrices: q_FRD ⊗ q(FRD_FROM_U), FRD_FROM_U being 180° about x, i.e. (w, x, y, z) ⊗ (0, 1, 0, 0)
+    = (−x, w, z, −y); from the yaw alone (0, 0, 0, 1)-style where there is no attitude."""
+    n = len(position_ned)
+    q = np.array(attitude_q, dtype=float, copy=True).reshape(n, 4)
+    have = np.all(np.isfinite(q), axis=1)
+    q[have] /= np.linalg.norm(q[have], axis=1, keepdims=True)
+    half = 0.5 * np.where(np.isfinite(yaw_rad), yaw_rad, 0.0)
+    q[~have] = np.column_stack([np.cos(half), 0 * half, 0 * half, np.sin(half)])[~have]
+    w, x, y, z = q.T
+    return np.column_stack([-x, w, z, -y])
+
+
+def arm_factors(model: Any, config: F64) -> dict[str, F64]:
+    """T_UH, T_HB, T_BT, T_TE, each (n, 4, 4), of configurations (n, 4) (tilt, extension, κ, φ):
+    the model's own factors (:func:`~tiltx_mission.kinematics.forward.chain_transforms`)."""
+    a, b, k, p = (np.ascontiguousarray(config[:, i]) for i in range(4))
+    return chain_transforms(a, b, k, p, s=model.s, length=model.length, offset=model.hinge_offset)
+
+
+def _qmul(a: F64, b: F64) -> F64:
+    """Hamilton products of quaternions (n, 4) (w, x, y, z)."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.column_stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def arm_links(model: Any, config: F64) -> tuple[F64, F64]:
+    """The poses of the links U→H, H→B, B→T, T→E of configurations (n, 4) in closed form:
+    translations (4, n, 3) and quaternions (4, n, 4) (w, x, y, z). The same transforms as
+    :func:`arm_factors` (tested against them): T_UH = T(H_x, H_y, −H_z); T_HB = R_y(−α);
+    T_BT = T(0, 0, −(s + β)); T_TE has R = R_z(φ) R_y(−κℓ) R_x(π) and
+    t = ((1 − cos κℓ)/κ cos φ, (1 − cos κℓ)/κ sin φ, −sin(κℓ)/κ) (eq TelToEE_homogeneous), with
+    the model's κ → 0-safe terms (:func:`~tiltx_mission.kinematics.forward.bend_terms`)."""
+    n = len(config)
+    a, b, k, p = config.T
+    _, _, u, w = bend_terms(k, model.length)
+    t = np.zeros((4, n, 3))
+    h = model.hinge_offset
+    t[0] = (h[0], h[1], -h[2])
+    t[2, :, 2] = -(model.s + b)
+    t[3, :, 0] = u * np.cos(p)
+    t[3, :, 1] = u * np.sin(p)
+    t[3, :, 2] = -w
+    q = np.zeros((4, n, 4))
+    q[0, :, 0] = q[2, :, 0] = 1.0
+    q[1, :, 0], q[1, :, 2] = np.cos(-a / 2), np.sin(-a / 2)
+    # q_z(φ) ⊗ q_y(−κℓ) ⊗ (0, 1, 0, 0) multiplied out: (S s, C c, S c, −C s)
+    cz, sz = np.cos(p / 2), np.sin(p / 2)
+    cy, sy = np.cos(-k * model.length / 2), np.sin(-k * model.length / 2)
+    q[3, :, 0] = sz * sy
+    q[3, :, 1] = cz * cy
+    q[3, :, 2] = sz * cy
+    q[3, :, 3] = -cz * sy
+    return t, q
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
+
+
+def _tf(stamp: dict[str, int], parent: str, child: str, xyz: Sequence[float], q: Sequence[float]) -> dict[str, Any]:
+    return {
+        "timestamp": stamp,
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": {"x": xyz[0], "y": xyz[1], "z": xyz[2]},
+        "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
+    }
+
+
+def frame_transforms_messages(
+    t_ns: Sequence[int],
+    vehicle_xyz: F64 | None,
+    vehicle_q: F64 | None,
+    link_xyz: F64 | None,
+    link_q: F64 | None,
+) -> list[dict[str, Any]]:
+    """One ``foxglove.FrameTransforms`` per time: world → ned always; ned → U where the vehicle
+    has a position (``vehicle_xyz`` (n, 3) in NED, ``vehicle_q`` (n, 4) (w, x, y, z) of
+    :func:`quaternion_u_in_ned`); U → H → B → T → E where the links are finite (``link_xyz``
+    (4, n, 3) and ``link_q`` (4, n, 4) of :func:`arm_links`; NaN where there is no measured
+    configuration)."""
+    links: list[tuple[str, str, list[list[float]], list[list[float]], list[bool]]] = []
+    if vehicle_xyz is not None and vehicle_q is not None:
+        ok = np.all(np.isfinite(vehicle_xyz), axis=1) & np.all(np.isfinite(vehicle_q), axis=1)
+        links.append(
+            (NED, "U", vehicle_xyz.round(5).tolist(), vehicle_q[:, [1, 2, 3, 0]].round(6).tolist(), ok.tolist())
+        )
+    if link_xyz is not None and link_q is not None:
+        ok = np.all(np.isfinite(link_xyz), axis=(0, 2)) & np.all(np.isfinite(link_q), axis=(0, 2))
+        okl = ok.tolist()
+        xyz = link_xyz.round(5).tolist()  # 10 µm and 1e-6: shorter JSON, far below what is drawn
+        q = link_q[..., [1, 2, 3, 0]].round(6).tolist()
+        for j, (parent, child) in enumerate(itertools.pairwise(ARM_FRAMES)):
+            links.append((parent, child, xyz[j], q[j], okl))
+    out = []
+    for i, ns in enumerate(t_ns):
+        stamp = _stamp(ns)
+        tfs = [_tf(stamp, WORLD, NED, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]  # 180° about x
+        tfs += [_tf(stamp, pa, ch, xyz_[i], q_[i]) for pa, ch, xyz_, q_, ok_ in links if ok_[i]]
+        out.append({"transforms": tfs})
+    return out
+
+
+def _pose(xyz: Sequence[float] = (0.0, 0.0, 0.0), q: Sequence[float] = (0.0, 0.0, 0.0, 1.0)) -> dict[str, Any]:
+    return {
+        "position": {"x": xyz[0], "y": xyz[1], "z": xyz[2]},
+        "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
+    }
+
+
+def _entity(stamp: dict[str, int], frame: str, id_: str, **primitives: list[dict[str, Any]]) -> dict[str, Any]:
+    e: dict[str, Any] = {
+        "timestamp": stamp,
+        "frame_id": frame,
+        "id": id_,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": True,
+        "metadata": [],
+    }
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
+        e[kind] = primitives.get(kind, [])
+    return e
+
+
+def _line(points: Sequence[Sequence[float]], colour: dict[str, float], thickness: float) -> dict[str, Any]:
+    return {
+        "type": 0,  # LINE_STRIP
+        "pose": _pose(),
+        "thickness": thickness,
+        "scale_invariant": False,
+        "points": [{"x": p[0], "y": p[1], "z": p[2]} for p in points],
+        "color": colour,
+        "colors": [],
+        "indices": [],
+    }
+
+
+def _z_to(direction: F64) -> list[float]:
+    """Foxglove quaternion (x, y, z, w) of a rotation that takes +z to ``direction``."""
+    z = direction / np.linalg.norm(direction)
+    x = np.cross([0.0, 0.0, 1.0], z) if abs(z[2]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    q = quaternion_from_matrix(np.column_stack([x, y, z])[None])[0]
+    return [float(q[1]), float(q[2]), float(q[3]), float(q[0])]
+
+
+def vehicle_entity(stamp: dict[str, int], profile: HardwareProfile) -> dict[str, Any]:
+    """The vehicle, schematic: a body box and the four propeller discs (X frame) of the airframe."""
+    return _entity(stamp, "U", "vehicle", **_vehicle_primitives(profile))
+
+
+_VEHICLE_CACHE: dict[int, tuple[HardwareProfile, dict[str, list[dict[str, Any]]]]] = {}
+
+
+def _vehicle_primitives(profile: HardwareProfile) -> dict[str, list[dict[str, Any]]]:
+    hit = _VEHICLE_CACHE.get(id(profile))
+    if hit is not None and hit[0] is profile:
+        return hit[1]
+    af = profile.airframe
+    r = af.wheelbase_radius_mm / 1000.0
+    d = 2 * af.propeller_radius_mm / 1000.0
+    arm = math.radians(af.motor_arm_angle_deg)
+    props = [
+        {
+            "pose": _pose((sx * r * math.cos(arm), sy * r * math.sin(arm), 0.05)),
+            "size": {"x": d, "y": d, "z": 0.005},
+            "bottom_scale": 1.0,
+            "top_scale": 1.0,
+            "color": PROPELLER,
+        }
+        for sx in (1, -1)
+        for sy in (1, -1)
+    ]
+    body = {"pose": _pose(), "size": {"x": 0.2, "y": 0.2, "z": 0.08}, "color": BODY}
+    prims: dict[str, list[dict[str, Any]]] = {"cubes": [body], "cylinders": props}
+    _VEHICLE_CACHE[id(profile)] = (profile, prims)
+    return prims
+
+
+def target_entity(stamp: dict[str, int], wall: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The mission's target in ``ned``: the conduit (mouth and axis) and the wall through it; None
+    when ``wall`` (``MissionProgress.wall``) has no target."""
+    try:
+        key = (tuple(float(x) for x in wall["target_ned_m"]), tuple(float(x) for x in wall["direction_ned"]))
+    except (KeyError, TypeError, ValueError):
+        return None
+    prims = _target_primitives(key)
+    return None if prims is None else _entity(stamp, NED, "target", **prims)
+
+
+@cache
+def _target_primitives(key: tuple[tuple[float, ...], tuple[float, ...]]) -> dict[str, list[dict[str, Any]]] | None:
+    p = np.asarray(key[0], dtype=float)
+    d = np.asarray(key[1], dtype=float)
+    if p.shape != (3,) or d.shape != (3,):
+        return None
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(d))) or np.linalg.norm(d) == 0:
+        return None
+    d = d / np.linalg.norm(d)
+    q = _z_to(d)
+    plate = p + d * (WALL_SIZE_M[2] / 2)
+    return dict(
+        spheres=[{"pose": _pose(p.tolist()), "size": {"x": 0.02, "y": 0.02, "z": 0.02}, "color": CONDUIT}],
+        lines=[_line([p.tolist(), (p + CONDUIT_AXIS_M * d).tolist()], CONDUIT, 0.01)],
+        cubes=[
+            {
+                "pose": _pose(plate.tolist(), q),
+                "size": {"x": WALL_SIZE_M[0], "y": WALL_SIZE_M[1], "z": WALL_SIZE_M[2]},
+                "color": WALL,
+            }
+        ],
+    )
+
+
+def scene_update_messages(
+    t_ns: Sequence[int],
+    measured_backbone: F64 | None,
+    commanded_backbone: F64 | None,
+    profile: HardwareProfile,
+    walls: Sequence[Mapping[str, Any] | None] | None = None,
+    keyframes: Sequence[bool] | None = None,
+) -> list[dict[str, Any]]:
+    """One ``foxglove.SceneUpdate`` per time: the backbones (n, k, 3) in ``U`` (rows of NaN: not
+    drawn) and, in the *keyframes* (all of them when ``keyframes`` is None), the vehicle and the
+    target of ``walls[i]`` when there is one. An entity stays in Foxglove's scene until one of
+    the same id replaces it (lifetime 0), so the ones that do not move need not be in every
+    update: :class:`FoxgloveScene` sends them once a second and when the target changes."""
+    out = []
+    meas = measured_backbone.round(5).tolist() if measured_backbone is not None else None
+    cmd = commanded_backbone.round(5).tolist() if commanded_backbone is not None else None
+    for i, ns in enumerate(t_ns):
+        stamp = _stamp(ns)
+        key = keyframes is None or keyframes[i]
+        entities = [vehicle_entity(stamp, profile)] if key else []
+        for pts, name, colour, thick in ((meas, "arm", MEASURED, 0.012), (cmd, "arm_commanded", COMMANDED, 0.006)):
+            if pts is not None and all(math.isfinite(v) for v in pts[i][0]):
+                entities.append(_entity(stamp, "U", name, lines=[_line(pts[i], colour, thick)]))
+        wall = walls[i] if walls is not None else None
+        if wall and key:
+            target = target_entity(stamp, wall)
+            if target is not None:
+                entities.append(target)
+        out.append({"deletions": [], "entities": entities})
+    return out
+
+
+def log_message(t_ns: int, level: str, name: str, message: str) -> dict[str, Any]:
+    """A ``foxglove.Log`` of one of our events or safety decisions."""
+    return {
+        "timestamp": _stamp(t_ns),
+        "level": LOG_LEVELS.get(level, 0),
+        "message": message,
+        "name": name,
+        "file": "",
+        "line": 0,
+    }
+
+
+def log_record(topic: str, data: Mapping[str, Any], t_ns: int) -> bytes | None:
+    """The ``/foxglove/log`` record (JSON) mirroring a record of ``/mission/events`` or
+    ``/safety/decisions`` (model dumps), or None for other topics."""
+    if topic == "/mission/events":
+        msg = log_message(
+            t_ns,
+            str(data.get("level", "info")),
+            f"{data.get('source')}/{data.get('kind')}",
+            str(data.get("message", "")),
+        )
+    elif topic == "/safety/decisions":
+        acts = ", ".join(str(a) for a in data.get("actions") or []) or "no action"
+        msg = log_message(t_ns, "critical", f"safety/{data.get('rule')}", f"{data.get('reason')} -> {acts}")
+    else:
+        return None
+    return json.dumps(msg, separators=(",", ":")).encode()
+
+
+# ---------------------------------------------------------------- one state record
+
+
+def _cfg(c: Any) -> list[float]:
+    if c is None:
+        return [math.nan] * 4
+    return [c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad]
+
+
+class FoxgloveScene:
+    """Encodes state records for the two Foxglove channels, with the profile's arm model."""
+
+    KEYFRAME_EVERY = 10
+    """Records between two that carry the vehicle and the target (1 s at the 10 Hz state rate)."""
+
+    def __init__(self, profile: HardwareProfile) -> None:
+        from tiltx_mission.kinematics import ArmModel
+
+        self.profile = profile
+        self.model = ArmModel(profile)
+        self._count = 0
+        self._last_wall: Any = None
+
+    def messages(
+        self,
+        vehicles: Sequence[VehicleState],
+        arms: Sequence[ManipulatorState],
+        t_ns: Sequence[int],
+        walls: Sequence[Mapping[str, Any] | None] | None = None,
+    ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        """FrameTransforms and SceneUpdate messages of n records (batched over them)."""
+        n = len(t_ns)
+        pos = np.array([v.position_ned_m or (math.nan,) * 3 for v in vehicles], dtype=float).reshape(n, 3)
+        att = np.array([v.attitude_q or (math.nan,) * 4 for v in vehicles], dtype=float).reshape(n, 4)
+        yaw = np.array([math.nan if v.yaw_rad is None else v.yaw_rad for v in vehicles], dtype=float)
+        q_u = quaternion_u_in_ned(pos, att, yaw)
+        cfg = np.array([_cfg(m.measured) for m in arms] + [_cfg(m.commanded) for m in arms], dtype=float)
+        ok = np.all(np.isfinite(cfg), axis=1)
+        link_xyz, link_q = arm_links(self.model, cfg[:n])  # NaN rows stay NaN: no arm frames then
+        safe = np.where(ok[:, None], cfg, 0.0)
+        bb = self.model.backbone_points_u(safe[:, 0], safe[:, 1], safe[:, 2], safe[:, 3], n=BACKBONE_POINTS)
+        bb[~ok] = math.nan
+        frames = frame_transforms_messages(t_ns, pos, q_u, link_xyz, link_q)
+        keys = []
+        for i in range(n):
+            wall = walls[i] if walls is not None else None
+            keys.append(self._count % self.KEYFRAME_EVERY == 0 or wall != self._last_wall)
+            self._last_wall = wall
+            self._count += 1
+        scene = scene_update_messages(t_ns, bb[:n], bb[n:], self.profile, walls, keys)
+        return frames, scene
+
+    def encode(
+        self, vehicle: VehicleState, arm: ManipulatorState, t_ns: int, wall: Mapping[str, Any] | None = None
+    ) -> tuple[bytes, bytes]:
+        """The two records of one state (JSON bytes): frames, scene."""
+        frames, scene = self.messages([vehicle], [arm], [t_ns], [wall])
+        dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+        return dumps(frames[0]).encode(), dumps(scene[0]).encode()
+
+
+def bench(n: int = 2000) -> dict[str, float]:
+    """CPU µs per state record (this thread's CPU time, not wall time: the machine may be shared):
+    the state group as the supervisor writes it (vehicle, manipulator, servos), and the same
+    with the Foxglove records, in the same run (the group alone twice, before and after; the
+    smaller counts)."""
+    import tempfile
+
+    from tiltx_mission.flightlog.bench import sample
+    from tiltx_mission.flightlog.writer import FlightLogWriter
+    from tiltx_mission.messages import ServoStates
+    from tiltx_mission.profile import default_profile
+
+    prof = default_profile()
+    ms = sample()
+    vs = VehicleState(
+        t_s=1.0, connected=True, position_ned_m=(3.5, 0.1, -2.0), attitude_q=(0.99, 0.01, 0.02, 0.1), yaw_rad=0.2
+    )
+    servos = ServoStates(t_s=1.0, servos=ms.servos)
+    wall = {"target_ned_m": [4.0, 0.0, -2.0], "direction_ned": [1.0, 0.0, 0.0], "hover_ned_m": [3.6, 0.0, -2.04]}
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as d:
+        for label, fox in (("state group", False), ("state group + foxglove", True), ("state group", False)):
+            w = FlightLogWriter(Path(d) / f"{label}-{fox}.mcap")
+            w.foxglove_min_interval_s = 0.0  # one scene per state record, as at --time-scale 1
+            t0 = time.thread_time()  # CPU time of this thread: the machine may be shared
+            for _ in range(n):
+                if fox:
+                    w.write_foxglove(vs, ms, prof, wall)
+                w.write("/vehicle/state", vs, flush=False)
+                w.write("/manipulator/state", ms, flush=False)
+                w.write("/servo/states", servos)
+            out[label] = min(out.get(label, math.inf), (time.thread_time() - t0) / n * 1e6)
+            w.close()
+    out["foxglove"] = out["state group + foxglove"] - out["state group"]
+    return out
+
+
+if __name__ == "__main__":
+    r = bench()
+    for k, v in r.items():
+        print(f"{k:<24} {v:8.1f} µs of CPU per state record")
+    print(f"at the 10 Hz state rate the Foxglove records cost {r['foxglove'] * 10 / 1e4:.3f} % of a core")
