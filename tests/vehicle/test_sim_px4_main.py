@@ -237,3 +237,75 @@ def test_px4_arms_without_gps_with_a_warning_unless_told_not_to(pair: tuple[SimV
     assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
     sim.set_param("COM_ARM_WO_GPS", 0)
     assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED
+
+
+# ---------------------------------------------------------------------- 8. whose link PX4 watches
+
+
+def test_no_arming_with_nav_dll_act_and_no_ground_station(pair: tuple[SimVehicle, Client]) -> None:
+    """rcAndDataLinkCheck.cpp: with NAV_DLL_ACT set PX4 needs a GCS heartbeat to arm."""
+    sim, c = pair
+    sim.set_param("NAV_DLL_ACT", 2)
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED
+    c.mav.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+    for _ in c.messages(0.3):
+        pass
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+
+
+async def test_px4_watches_the_ground_stations_link_not_the_companions() -> None:
+    """Our Vehicle is a companion computer (system 1, MAV_TYPE_ONBOARD_CONTROLLER): its silence is
+    only reported ("Connection to mission computer lost"); a ground station's silence triggers
+    NAV_DLL_ACT, which the Vehicle reports as PX4's failsafe, not as a takeover."""
+    import socket
+    import threading
+    import time
+
+    from vehicle_rig import free_port
+
+    from tiltx_mission.clock import ScaledClock
+    from tiltx_mission.vehicle import Vehicle
+
+    api, gcs_port = free_port(), free_port()
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{api}", f"udpin://127.0.0.1:{gcs_port}"],
+        system_id=1,  # our MAVSDK's system: PX4 counts an onboard controller of its own system only
+        time_scale=8.0,
+        params={"NAV_DLL_ACT": 2, "COM_DL_LOSS_T": 2, "COM_OBC_LOSS_T": 2.0, "COM_DISARM_PRFLT": 60.0},
+        heartbeat_hz=4.0,
+    ).start()
+    qgc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    qgc_mav = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    beating = threading.Event()
+    beating.set()
+    stop = threading.Event()
+
+    def heartbeats() -> None:
+        while not stop.is_set():
+            if beating.is_set():
+                hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+                qgc.sendto(hb.pack(qgc_mav), ("127.0.0.1", gcs_port))
+            stop.wait(0.2)
+
+    threading.Thread(target=heartbeats, daemon=True).start()
+    v = await Vehicle.connect(f"udpin://127.0.0.1:{api}", timeout_s=15.0, clock=ScaledClock(8.0))
+    try:
+        log = EventLog(v)
+        await take_off(v, 2.5)
+        # our link silent (the sim stops hearing us; QGC's heartbeats go on): PX4 keeps holding
+        with sim._lock:
+            sim._obc_heartbeat_wall = time.monotonic() - 10.0  # as if our heartbeats stopped 10 s ago
+        await v.wait_for(lambda s: True, 0.5, "a tick")
+        await log.wait("status_text", text="mission computer lost", timeout_s=5.0)
+        assert sim.mode == FlightMode.hold
+        # QGC silent: PX4's data-link-loss failsafe (after COM_FAIL_ACT_T in Hold: RTL)
+        n = len(log.events)
+        beating.clear()
+        ev = await log.wait("mode_changed_by_vehicle", after=n, to="RETURN_TO_LAUNCH", timeout_s=20.0)
+        assert ev.data["reason"] == "failsafe", ev.data
+        assert "mode_changed_externally" not in log.kinds(), [e.message for e in log.events]
+    finally:
+        stop.set()
+        await v.close()
+        sim.stop()
+        qgc.close()

@@ -114,6 +114,9 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "COM_MOT_TEST_EN": (1, mav.MAV_PARAM_TYPE_INT32),
     "COM_FAIL_ACT_T": (5.0, mav.MAV_PARAM_TYPE_REAL32),
     "COM_ARM_WO_GPS": (1, mav.MAV_PARAM_TYPE_INT32),
+    "NAV_DLL_ACT": (0, mav.MAV_PARAM_TYPE_INT32),
+    "COM_DL_LOSS_T": (10, mav.MAV_PARAM_TYPE_INT32),
+    "COM_OBC_LOSS_T": (5.0, mav.MAV_PARAM_TYPE_REAL32),
 }
 
 # Default stream rates, Hz of wall-clock time (PX4's "onboard" link is of this order).
@@ -260,6 +263,10 @@ class SimVehicle:
         self._drop_acks: set[int] | None = set()  # None = drop all
         self._delayed: list[tuple[float, mav.MAVLink_message]] = []
         self._cmd_src_component = 0
+        self._gcs_heartbeat_wall: float | None = None  # last GCS heartbeat (None: never one)
+        self._gcs_lost = True  # PX4 starts with no GCS connection
+        self._obc_heartbeat_wall: float | None = None
+        self._obc_lost = False
         self._offboard_sp: tuple[float, float, float, float | None] | None = None
         self._offboard_sp_wall = -math.inf
         # under a time scale the streams may run faster too (PX4's rates are of its own time), up to 50 Hz
@@ -536,6 +543,7 @@ class SimVehicle:
                     dt_sim = min((now - last) * self.time_scale, 1.0)
                     last = now
                     self._step(dt_sim)
+                    self._link_checks(now)
                     self._send_due(now)
                 next_tick += TICK_S
                 if next_tick < now:
@@ -659,17 +667,7 @@ class SimVehicle:
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "Critical battery level, return now")
                 if self._mode not in (FlightMode.return_to_launch, FlightMode.land):
                     # PX4 holds for COM_FAIL_ACT_T before the action (the pilot may take over)
-                    action = FlightMode.return_to_launch if self._gps_ok else FlightMode.land
-                    delay = self._p("COM_FAIL_ACT_T")
-                    if delay > 0.1:
-                        self._failsafe_action, self._failsafe_at = action, t + delay
-                        self._set_mode(FlightMode.hold, "failsafe")
-                        self._statustext(
-                            mav.MAV_SEVERITY_CRITICAL, f"Failsafe activated: entering Hold for {round(delay)} seconds"
-                        )
-                    else:
-                        self._set_mode(action, "failsafe")
-                        self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+                    self._failsafe(FlightMode.return_to_launch if self._gps_ok else FlightMode.land)
             if self._failsafe_at is not None and t >= self._failsafe_at and self._failsafe_action is not None:
                 action, self._failsafe_action, self._failsafe_at = self._failsafe_action, None, None
                 self._set_mode(action, "failsafe")
@@ -755,6 +753,8 @@ class SimVehicle:
             reason = "Arming denied: GPS fix too low"
         elif self._battery < self._p("BAT_LOW_THR"):
             reason = "Arming denied: low battery"
+        elif self._p("NAV_DLL_ACT") > 0 and self._gcs_lost:  # rcAndDataLinkCheck.cpp
+            reason = "Preflight Fail: No connection to the GCS"
         if reason:
             self._statustext(mav.MAV_SEVERITY_CRITICAL, reason)
             return mav.MAV_RESULT_DENIED, reason
@@ -803,6 +803,14 @@ class SimVehicle:
                 return
             with self._lock:
                 self._handle_param(link, m)
+        elif t == "HEARTBEAT":
+            with self._lock:
+                # PX4 (mavlink_receiver.cpp): a GCS from any system counts for the data-link-loss
+                # failsafe, an onboard controller only from the vehicle's own system
+                if m.type == mav.MAV_TYPE_GCS:
+                    self._gcs_heartbeat_wall = time.monotonic()
+                elif m.type == mav.MAV_TYPE_ONBOARD_CONTROLLER and m.get_srcSystem() == self.system_id:
+                    self._obc_heartbeat_wall = time.monotonic()
 
     def _handle_command(self, link: UdpLink, m: Any, is_int: bool) -> None:
         cmd = m.command
@@ -1051,6 +1059,46 @@ class SimVehicle:
 
     def _boot_ms(self) -> int:
         return int((time.monotonic() - self._t_boot_wall) * 1000) & 0xFFFFFFFF
+
+    def _link_checks(self, now: float) -> None:
+        """PX4's data link checks (Commander.cpp), on the wall clock as the sim's other link
+        timers: the GCS is lost COM_DL_LOSS_T after its last heartbeat (only once one was seen)
+        and then NAV_DLL_ACT acts in the air (1 hold, 2 return, 3 land, after COM_FAIL_ACT_T);
+        the onboard controller's loss after COM_OBC_LOSS_T is only reported."""
+        if self._gcs_heartbeat_wall is not None:
+            lost = now - self._gcs_heartbeat_wall > self._p("COM_DL_LOSS_T")
+            if lost and not self._gcs_lost:
+                self._gcs_lost = True
+                self._statustext(mav.MAV_SEVERITY_INFO, "Connection to ground station lost")
+                action = {1: FlightMode.hold, 2: FlightMode.return_to_launch, 3: FlightMode.land}.get(
+                    _int(self._p("NAV_DLL_ACT"))
+                )
+                if action is not None and self._armed and self._in_air:
+                    self._failsafe(action)
+            elif not lost and self._gcs_lost:
+                self._gcs_lost = False
+                self._statustext(mav.MAV_SEVERITY_INFO, "GCS connection regained")
+        if self._obc_heartbeat_wall is not None:
+            lost = now - self._obc_heartbeat_wall > self._p("COM_OBC_LOSS_T")
+            if lost and not self._obc_lost:
+                self._obc_lost = True
+                self._statustext(mav.MAV_SEVERITY_CRITICAL, "Connection to mission computer lost")
+            elif not lost and self._obc_lost:
+                self._obc_lost = False
+                self._statustext(mav.MAV_SEVERITY_INFO, "Onboard controller regained")
+
+    def _failsafe(self, action: FlightMode) -> None:
+        """PX4's failsafe: Hold for COM_FAIL_ACT_T, then ``action`` (the user's intention stays)."""
+        if self._mode == action:
+            return
+        delay = self._p("COM_FAIL_ACT_T")
+        if delay > 0.1 and action != FlightMode.hold:
+            self._failsafe_action, self._failsafe_at = action, self.sim_time_s + delay
+            self._set_mode(FlightMode.hold, "failsafe")
+            self._statustext(mav.MAV_SEVERITY_CRITICAL, f"Failsafe activated: entering Hold for {round(delay)} seconds")
+        else:
+            self._set_mode(action, "failsafe")
+            self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe activated")
 
     def _send_due(self, now: float) -> None:
         if self._delayed:
