@@ -501,6 +501,9 @@ class Supervisor:
             time_scale=str(o.time_scale),
             mission_file=self.plan.source,
             gear_height_m=str(prof.airframe.gear_height_m),  # the ground below home, for `log audit`
+            # the longest gap between state records (wall s) this run allows without a loop-stall
+            # decision: the watchdog's limit plus the publisher's fallback and one period
+            state_gap_limit_s=str(m.failsafe.loop_stall_timeout_s + PUBLISH_FALLBACK_S + self._publish_period_wall),
         )
         self.log = FlightLogWriter(self.log_path, info=info)
         stack.callback(self._close_log)
