@@ -23,9 +23,10 @@ source: what a hold tolerance can promise.
 
 * ``gps``: a single-frequency GNSS receiver. PX4's estimate wanders with the GPS noise and the
   position controller follows it: on PX4 SITL's SIH quadrotor (simulated GPS noise 0.2 m
-  horizontal, 0.5 m vertical, SensorGpsSim.cpp) the hold stays within 0.3–0.5 m of the setpoint,
-  with slow excursions to 0.85 m over a minute, and moves at up to about 0.3 m/s; outdoors with a
-  real receiver it is of the same order or worse. A drift rule for a GPS vehicle needs about 1 m.
+  horizontal, 0.5 m vertical, SensorGpsSim.cpp) the hold settles within 0.3–0.5 m of the
+  setpoint and moves at up to about 0.3 m/s, but wanders slowly, up to 1.1 m over a minute and a
+  half; outdoors with a real receiver it is of the same order or worse. A drift rule for a GPS
+  vehicle over a long manipulation needs about 1.5 m.
 * ``rtk``: RTK GNSS with a fixed solution (centimetre positions): about 0.1 m, the controller's
   own error in calm air.
 * ``mocap-vision``: motion capture or visual odometry fused by PX4 (EKF2 external vision) indoors:

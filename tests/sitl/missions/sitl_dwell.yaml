@@ -10,7 +10,7 @@ vehicle:
   hold_stable_s: 2
   min_battery_percent: 30
 failsafe:
-  drift_tolerance_m: 1.0    # a GPS vehicle wanders up to 0.85 m on SIH (the default, the hold tolerance, fires)
+  drift_tolerance_m: 1.5    # a GPS vehicle wanders up to 1.1 m on SIH (the default, the hold tolerance, fires)
 steps:
   - do: preflight
   - do: arm

@@ -18,7 +18,7 @@ vehicle:
   min_battery_percent: 35
 
 failsafe:
-  drift_tolerance_m: 1.0        # a GPS vehicle wanders up to 0.85 m over a minute on SIH
+  drift_tolerance_m: 1.5        # a GPS vehicle wanders up to 1.1 m over 90 s on SIH
 
 steps:
   - do: preflight

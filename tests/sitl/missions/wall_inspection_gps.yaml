@@ -22,7 +22,7 @@ vehicle:
   min_battery_percent: 35
 
 failsafe:
-  drift_tolerance_m: 1.0        # during manipulation: retract, then hold, beyond 1 m (GPS: up to 0.85 m seen)
+  drift_tolerance_m: 1.5        # during manipulation: retract, then hold, beyond 1.5 m (GPS: up to 1.1 m seen)
 
 targets:
   conduit:
