@@ -5,9 +5,9 @@
 ``LinkServer.local_source()`` (``tiltx-mission run ... --tui``). The app reads the source in a
 worker, keeps a :class:`~tiltx_mission.dashboard.model.DashboardModel` and redraws the panels
 after every item — states at most every ``render_interval_s`` (``monitor`` and ``run --tui``
-use :data:`RENDER_INTERVAL_S`, 0.1 s: the first state after a quiet spell at once, the rest of a
+use :data:`RENDER_INTERVAL_S`, 0.2 s: the first state after a quiet spell at once, the rest of a
 burst in one redraw at the end of the interval, so a state published at 50 Hz under
-``--time-scale`` costs 10 redraws a second, not 50; the default 0 redraws on every state, which
+``--time-scale`` costs 5 redraws a second, not 50; the default 0 redraws on every state, which
 tests rely on) — and on a ``tick_s`` timer (ages, staleness). Events, link changes and the end
 of the run are drawn at once.
 
@@ -60,7 +60,7 @@ from tiltx_mission.link.source import DashboardSource, LinkStatus, LinkUnavailab
 from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunEnded, RunState, StateMsg
 from tiltx_mission.profile import HardwareProfile, default_profile
 
-RENDER_INTERVAL_S = 0.1
+RENDER_INTERVAL_S = 0.2
 """Shortest time between two redraws for states in the operator's dashboards (``monitor``,
 ``run --tui``): the in-process dashboard shares the supervisor's event loop and CPU."""
 TALL_ROWS = 32
