@@ -80,6 +80,7 @@ def run_with_tui(sup: Supervisor) -> ExitCode:
             viewing = asyncio.create_task(view.wait(), name="dashboard")
             done, _ = await asyncio.wait({run, viewing}, return_when=asyncio.FIRST_COMPLETED)
             if viewing in done and not run.done():
+                sup.link.first_client_wait_s = 0.0  # nobody to wait for at the end
                 sup.opts.progress = True
                 print("dashboard closed; the mission goes on (Ctrl-C aborts)", flush=True)
             try:
