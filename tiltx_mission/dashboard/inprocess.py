@@ -58,7 +58,6 @@ def run_with_tui(sup: Supervisor) -> ExitCode:
         if sup.link is None:  # setup failed before the link came up
             sup.opts.progress = True
             return await run
-        sup.link.first_client_wait_s = FIRST_CLIENT_WAIT_S  # a run that ends at once still shows its end
         if sup.log_path is not None:
             sup.link.log_path = str(sup.log_path.resolve())  # named in the link's last message
             handler = logging.FileHandler(str(sup.log_path) + ".txt")
@@ -77,6 +76,7 @@ def run_with_tui(sup: Supervisor) -> ExitCode:
                 sup.opts.progress = True
                 print(f"cannot start the dashboard ({exc}); the mission goes on (Ctrl-C aborts)", flush=True)
                 return await run
+            sup.link.first_client_wait_s = FIRST_CLIENT_WAIT_S  # a run that ends at once still shows its end
             viewing = asyncio.create_task(view.wait(), name="dashboard")
             done, _ = await asyncio.wait({run, viewing}, return_when=asyncio.FIRST_COMPLETED)
             if viewing in done and not run.done():
