@@ -236,6 +236,7 @@ class Result:
     violations: list[str] = field(default_factory=list)  # "RULE: message"
     rules: list[str] = field(default_factory=list)  # the invariants violated (one per violation)
     decisions: list[str] = field(default_factory=list)  # the failsafe decisions' rules
+    fired: int = 0  # faults injected (a fault due after the mission's end never fires)
     unreadable: str | None = None  # why the log could not be audited
     audit_text: str = ""
 
@@ -251,9 +252,9 @@ class Result:
         return bool(self.violations) or self.code in (6, TIMEOUT) or self.unreadable is not None
 
 
-def audit_log(path: Path) -> tuple[list[str], list[str], list[str], str]:
+def audit_log(path: Path) -> tuple[list[str], list[str], list[str], int, str]:
     """Audit one log (as ``audit_file`` does); returns (violations as text, violated rules, the
-    rules of its safety decisions, the audit's report)."""
+    rules of its safety decisions, how many faults were injected, the audit's report)."""
     from tiltx_mission.flightlog.audit import audit
     from tiltx_mission.flightlog.reader import read_log
 
@@ -268,10 +269,12 @@ def audit_log(path: Path) -> tuple[list[str], list[str], list[str], str]:
         file=str(path),
     )
     decisions = [str(r.data.get("rule")) for r in records if r.topic == "/safety/decisions"]
+    fired = sum(1 for r in records if r.topic == "/mission/events" and r.data.get("kind") == "fault_injected")
     return (
         [f"{v.rule}: {v.line()}" for v in report.violations],
         [v.rule for v in report.violations],
         decisions,
+        fired,
         report.format(verbose=False),
     )
 
@@ -303,7 +306,7 @@ def run_one(d: Draw, out: Path, time_scale: float, timeout_s: float) -> Result:
         res.unreadable = "no log file"
         return res
     try:
-        res.violations, res.rules, res.decisions, res.audit_text = audit_log(log)
+        res.violations, res.rules, res.decisions, res.fired, res.audit_text = audit_log(log)
     except Exception as exc:  # FlightLogError: not a readable MCAP file
         res.unreadable = f"{type(exc).__name__}: {exc}"
     return res
@@ -380,6 +383,10 @@ def summary(results: Sequence[Result], *, seed: int, time_scale: float, wall_s: 
         f"campaign: seed {seed}, {n} runs at --time-scale {time_scale:g}, {wall_s / 60:.1f} min wall: "
         f"{rpm:.2f} audited runs per minute",
     ]
+    scheduled = sum(len(r.draw.faults) for r in results)
+    lines.append(
+        f"faults: {sum(r.fired for r in results)} injected of {scheduled} scheduled (the others were due after the run ended, or at a step it never reached)"
+    )
     outcomes = collections.Counter(r.outcome for r in results)
     lines.append("outcomes: " + ", ".join(f"{k}: {v}" for k, v in sorted(outcomes.items())))
     decisions = collections.Counter(rule for r in results for rule in dict.fromkeys(r.decisions))

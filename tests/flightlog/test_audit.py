@@ -275,6 +275,32 @@ def test_retract_latency_of_a_loop_stall_counts_from_the_loop_running_again() ->
     assert "retract_latency" not in rules(log.report())
 
 
+def test_retract_latency_of_a_loop_stall_skips_what_other_threads_wrote_meanwhile() -> None:
+    """Fault campaign finding (seed 1600, run 69): the /foxglove/log copy of the decision and the
+    emulated bench's motion-capture poses are written while the loop is blocked; the loop's tick
+    counts from its own first record, not from them."""
+    log = flying_deployed()
+    log.decision("loop_stall", "retract_arm", "hold")  # written by the watchdog thread
+    log.add("/foxglove/log", {"level": 4, "message": "loop_stall", "name": "safety/loop_stall"})  # its copy
+    for _ in range(3):
+        log.add("/mocap/poses", {"frame": "T"}, wall=0.2)  # the mocap thread, 0.6 s of the stall
+    log.vehicle(wall=0.3)  # the loop runs again
+    log.event("rule_loop_stall")
+    log.add("/foxglove/log", {"level": 4, "message": "rule_loop_stall", "name": "safety/rule_loop_stall"})
+    log.event("failsafe_retract_started")
+    r = log.report()
+    assert "retract_latency" not in rules(r)
+    assert r.rules["retract_latency"].checked == 1
+    # a retract that starts late after the loop runs again is still late
+    log = flying_deployed()
+    log.decision("loop_stall", "retract_arm", "hold")
+    log.add("/foxglove/log", {"level": 4, "message": "loop_stall", "name": "safety/loop_stall"})
+    log.vehicle(wall=0.5)  # the loop runs again
+    log.add("/mocap/poses", {"frame": "T"})
+    log.add("/mission/events", {"kind": "failsafe_retract_started", "message": "", "data": {}}, wall=0.05)
+    assert rules(log.report()) == {"retract_latency"}
+
+
 def test_retract_latency_cannot_check_a_log_torn_at_the_decision() -> None:
     log = flying_deployed()
     log.decision("drift", "retract_arm", "hold")

@@ -33,7 +33,8 @@ The rules (``RULES``; docs/flightlog.md, section "Audit", says the same for user
     log says why not: the arm was stowed at the decision, the retract was already under way, a
     ``failsafe_retract_failed`` came instead. A ``loop_stall`` decision is written by the
     watchdog thread while the event loop is blocked; its tick counts from the first record the
-    loop wrote afterwards.
+    loop wrote afterwards (a record of ``LOOP_TOPICS``: other threads go on writing meanwhile —
+    the ``/foxglove/log`` copy of the decision, motion-capture poses).
 ``stowed_before_vehicle_action``
     The arm is stowed (the latest manipulator state, or a later ``failsafe_retract_done`` /
     stow step done) when a ``land`` or ``return_to_launch`` command goes out, and when the
@@ -108,6 +109,11 @@ STOW_TOL = {"tilt_rad": 0.02, "extension_m": 0.002, "kappa_per_m": 0.5}
 VEHICLE_ACTIONS = ("hold", "return_to_launch", "land")
 DISARM_COMMANDS = ("disarm", "kill", "terminate")
 FAILSAFE_MOVES = ("emergency_retract",)
+LOOP_TOPICS = ("/mission/events", "/vehicle/state", "/manipulator/state", "/servo/states", "/mission/progress")
+"""Topics only the supervisor's event loop writes: the first of them after a ``loop_stall``
+decision (which the watchdog thread writes while the loop is blocked) shows the loop running
+again. Other threads write meanwhile: the flight-log writer's ``/foxglove/log`` copy of each
+event and decision (in the thread that wrote it), motion-capture poses (``/mocap/poses``)."""
 SKIP_DATA_KEYS = ("servos", "steps")  # bulky fields left out of the evidence's data
 
 
@@ -553,7 +559,7 @@ class _Audit:
             later = [r for r in self.recs if r.i > d.i]
             ref = d
             if (d.data.get("rule") or d.kind.removeprefix("rule_")) == "loop_stall":
-                ref = next((r for r in later if r.topic != "/safety/decisions"), d)
+                ref = next((r for r in later if r.topic in LOOP_TOPICS), d)
             # the arm's state at the decision
             ms = next((r for r in reversed(self.mstates) if r.i < d.i), None)
             start = next(
