@@ -73,10 +73,10 @@ def test_every_foxglove_record_of_a_run_is_valid_against_the_published_schemas(s
     frames = [r for r in fox if r.topic == fx.FRAMES_TOPIC]
     scenes = [r for r in fox if r.topic == fx.SCENE_TOPIC]
     assert len(frames) == len(scenes) > 0 and states > len(frames)
-    # at most one scene per 0.1 s of wall time (states come at 40 Hz here, at --time-scale 4) ...
+    # at most one scene per FOXGLOVE_MIN_INTERVAL_S of wall time (states come at 40 Hz here, at --time-scale 4) ...
     gaps = np.diff([r.log_time_ns for r in frames]) / 1e9
     assert gaps.min() >= FOXGLOVE_MIN_INTERVAL_S - 1e-3
-    # ... and about one per 0.1 s: the first state record after each interval gets one
+    # ... and about one per interval: the first state record after each interval gets one
     span = (frames[-1].log_time_ns - frames[0].log_time_ns) / 1e9
     assert len(frames) > 0.5 * span / FOXGLOVE_MIN_INTERVAL_S
     # every event and decision after the scene started is mirrored to the Log panel's channel
@@ -213,7 +213,7 @@ def test_writer_bounds_the_rate_and_survives_a_bad_state(tmp_path: Path, caplog:
     ms = sample()
     w = FlightLogWriter(tmp_path / "a.mcap")
     for _ in range(5):
-        w.write_foxglove(vs, ms, prof)  # back to back: one scene, the rest within 0.1 s
+        w.write_foxglove(vs, ms, prof)  # back to back: one scene, the rest within the interval
     w.foxglove_min_interval_s = 0.0
     w.write_foxglove(vs, ms, prof, {"target_ned_m": [2.0, 2.0, -3.0], "direction_ned": [1.0, 0.0, 0.0]})
     w.write_foxglove(vs, "not a state", prof)  # a bug upstream: logged, the scene stops, the log goes on

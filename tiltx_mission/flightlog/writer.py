@@ -27,9 +27,11 @@ SCHEMA_PREFIX = "tiltx_mission."
 
 log = logging.getLogger(__name__)
 
-FOXGLOVE_MIN_INTERVAL_S = 0.1
-"""Wall seconds between two 3-D scene records at the least (10 Hz: every state record at
-``--time-scale 1``; fewer when a faster mission clock publishes states at up to 50 Hz of wall time)."""
+FOXGLOVE_MIN_INTERVAL_S = 0.2
+"""Wall seconds between two 3-D scene records at the least (5 Hz: every second state record at
+``--time-scale 1``; fewer when a faster mission clock publishes states at up to 50 Hz of wall time).
+A scene costs ≈ 0.5 ms of CPU, ten times the state group: at 5 Hz that is ≈ 0.27 % of a core, within
+the supervisor's 5 % budget, and smooth enough for a 3-D replay."""
 
 MCAP_PROFILE = ""  # no MCAP profile: plain JSON channels (the ``ros1``/``ros2`` profiles do not apply)
 LIBRARY = f"tiltx-mission/{__version__}"
