@@ -148,14 +148,12 @@ def test_watchdog_loop_stall_latches_before_the_executor_runs(tmp_path: Path) ->
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="campaign finding (seed 16, run 19): the event loop blocked for less than loop_stall_timeout_s "
-    "(0.8 s < 1 s) stops the state records for 0.8 s of wall time, more than the audit's 0.5 s gap limit, and "
-    "nothing in the log says the loop was blocked (the watchdog logs only stalls past its timeout): state_gaps",
-)
 def test_short_loop_block_is_logged(tmp_path: Path) -> None:
+    """Campaign finding (seed 16, run 19): a loop block shorter than loop_stall_timeout_s (0.8 s <
+    1 s) stopped the state records for longer than the audit's gap limit with nothing in the log
+    to say why. The publisher now logs such a block (loop_stall_below_limit); no failsafe."""
     # run_mission audits the log: state_gaps on /vehicle/state and /manipulator/state
     r = run_mission(tmp_path, SHORT, "--time-scale", "4", "--fault", "loop-stall:0.8@step=extend+1.8")
     assert r.code == 0, r.stdout + r.stderr
+    blocks = [e for e in r.events() if e.kind == "loop_stall_below_limit"]
+    assert blocks and 0.6 < blocks[0].data["blocked_s"] < 1.0, [e.message for e in blocks]

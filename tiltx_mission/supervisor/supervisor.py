@@ -119,6 +119,7 @@ class RunOptions:
 PUBLISH_PERIOD_S = 0.1  # mission seconds between state records (log + link): 10 Hz ...
 PUBLISH_MIN_WALL_S = 0.02  # ... but not more often than 50 Hz of wall time under --time-scale
 PUBLISH_FALLBACK_S = 0.15  # the publisher loop takes over when the safety loop's record is this late
+LOOP_BLOCK_LOG_S = 0.3  # a loop block this long (wall) is logged even below the watchdog's failsafe limit
 PROGRESS_EVERY = 5  # the mission progress (with its step list) every 5th record, and on each event
 SAFETY_PERIOD_S = 0.1  # wall seconds between safety evaluations (10 Hz, the rate of the vehicle's
 # position telemetry); a manipulator fault, an operator abort, a vehicle event (link lost, pilot
@@ -864,13 +865,29 @@ class Supervisor:
         decision, or is late. While the safety loop publishes, this one wakes only when the record
         is ``PUBLISH_FALLBACK_S`` overdue (each safety-loop record pushes that back)."""
         period = self._publish_period_wall
+        wake_at: float | None = None
         while not self._finished.is_set():
             if self.watchdog is not None:
                 self.watchdog.beat()
+            late = 0.0 if wake_at is None else time.monotonic() - wake_at
+            if late > LOOP_BLOCK_LOG_S and not self.rule_active("loop_stall"):
+                # a block shorter than the watchdog's limit: no failsafe, but the log says why the
+                # state records stopped (`log audit` excuses a gap with a loop_stall* event)
+                self.event(
+                    "supervisor",
+                    "loop_stall_below_limit",
+                    f"supervisor event loop blocked for {late:.2f} s (below the "
+                    f"{self.plan.mission.failsafe.loop_stall_timeout_s:g} s "
+                    "failsafe limit)",
+                    level=EventLevel.warning,
+                    data={"blocked_s": round(late, 3)},
+                )
             if time.monotonic() - self._published_wall >= period:
                 self._publish_state()
             grace = PUBLISH_FALLBACK_S if self._safety_publishes else 0.0
-            await asyncio.sleep(max(PUBLISH_MIN_WALL_S, self._published_wall + period + grace - time.monotonic()))
+            delay = max(PUBLISH_MIN_WALL_S, self._published_wall + period + grace - time.monotonic())
+            wake_at = time.monotonic() + delay
+            await asyncio.sleep(delay)
 
     async def _vehicle_event_loop(self) -> None:
         """Vehicle events into the run's events, log and link; cancelled when the run is finished
