@@ -204,7 +204,8 @@ async def test_watchdog_trip_is_cleared_before_the_next_goal(bus: EmulatedBus, p
     await bus.write_goals({1: 1.0})
     assert bus.stats["watchdog_rearm"] >= 1
     assert emu.servo(1).get("bus_watchdog") == 5
-    st = await poll_states(bus, lambda st: abs(st[1].position_rad - 1.0) < 0.01)
+    # the servo moves to the goal and stops there (not merely passes near it)
+    st = await poll_states(bus, lambda st: abs(st[1].position_rad - 1.0) < 0.01 and not st[1].moving)
     assert st[1].position_rad == pytest.approx(1.0, abs=2 * ct.RAD_PER_TICK)
 
 
@@ -586,3 +587,34 @@ async def test_a_servo_whose_watchdog_tripped_gets_the_unchanged_goal_again(
         assert b.emulator.stats["sync_writes"] == writes + 1
         states = await b.read_states()
         assert not states[2].watchdog_tripped
+
+
+async def test_a_late_reply_to_the_indirect_address_write_is_retried(bus: EmulatedBus) -> None:
+    """Seen in CI on a loaded machine: one reply to the state map's write came after the packet
+    timeout and the whole setup failed. The write is idempotent: it is retried like the others."""
+    import dynamixel_sdk as sdk
+
+    from tiltx_mission.servo import control_table as ct
+
+    ph = bus._ph
+    real = ph.writeTxRx
+    calls: list[int] = []
+
+    def late_once(port, dxl_id, address, length, data):  # type: ignore[no-untyped-def]
+        if address == ct.ADDR_INDIRECT_ADDRESS:
+            calls.append(dxl_id)
+            if len(calls) == 1:
+                real(port, dxl_id, address, length, data)  # the servo takes it, its reply is lost
+                bus._drain()
+                return sdk.COMM_RX_TIMEOUT, 0
+        return real(port, dxl_id, address, length, data)
+
+    ph.writeTxRx = late_once
+    try:
+        retries = bus.stats["retries"]
+        await bus._call(lambda: bus._ensure_map([2]))
+    finally:
+        ph.writeTxRx = real
+    assert calls == [2, 2] and bus.stats["retries"] == retries + 1
+    states = await bus.read_states()
+    assert set(states) == {1, 2, 3, 4, 5}

@@ -806,10 +806,18 @@ class DynamixelBus(ServoBus):
         if not ids:
             return
         data = list(b"".join(a.to_bytes(2, "little") for a in ct.STATE_MAP))
-        for i in ids:
-            self.port_handler.is_using = False
+
+        def write(i: int) -> None:
             result, error = self._ph.writeTxRx(self.port_handler, i, ct.ADDR_INDIRECT_ADDRESS, len(data), data)
             self._check(i, result, error, "write indirect addresses")
+
+        for i in ids:
+            # retried like every other transaction (the write is idempotent): one late reply on a
+            # loaded machine must not fail the setup
+            try:
+                self._retrying(lambda i=i: write(i))  # type: ignore[misc]
+            except BusTimeout as exc:
+                raise ServoMissing([i], f"{self._missing_text([i])} (writing the indirect addresses)") from exc
             self._mapped.add(i)
 
     def _recover_lost_ram(self, dxl_id: int) -> tuple[bytes, int]:
