@@ -128,13 +128,6 @@ def _parse_when(spec: str, when: str, sup: FaultHost) -> tuple[float | None, int
     return None, None, what, after
 
 
-def _role_to_id(args: str, sup: FaultHost) -> str:
-    parts = args.split(":")
-    if parts and parts[0] in SERVO_ROLES:
-        parts[0] = str(sup.plan.profile.servos.axis(parts[0]).id)
-    return ":".join(parts)
-
-
 def parse_one(spec: str, sup: FaultHost) -> ScheduledFault:
     from tiltx_mission.servo.emulator.faults import KINDS as SERVO_KINDS
     from tiltx_mission.servo.emulator.faults import parse_fault
@@ -149,7 +142,9 @@ def parse_one(spec: str, sup: FaultHost) -> ScheduledFault:
         target, fault = "vehicle", VehicleFault.parse(body)
     elif kind.replace("-", "_") in SERVO_KINDS:
         target = "servo"
-        sfault = parse_fault(kind + (":" + _role_to_id(args, sup) if args else ""))
+        servos = sup.plan.profile.servos
+        roles = {r: servos.axis(r).id for r in SERVO_ROLES}  # this profile's ids, listed in errors
+        sfault = parse_fault(kind + (":" + args if args else ""), roles=roles)
         ids = set(sup.plan.profile.servos.ids)
         fault = sfault
         if sfault.id is not None and sfault.id not in ids:
