@@ -488,6 +488,29 @@ def test_ground_clearance_clean_stowed_cannot_check_and_gear_height() -> None:
     assert no_tip.report().rules["ground_clearance"].status == "cannot_check"
 
 
+def test_ground_clearance_is_judged_against_the_ground_the_vehicle_stood_on() -> None:
+    """Seen on PX4 SITL (a GPS vehicle): the estimated D on the ground was 0.2 m below home's at
+    takeoff; the stowed arm on the gear is where it always is, 0.37 m below the hub."""
+    meta = {**CLOSED, "run": {"command_line": "[]", "gear_height_m": "0.45"}}
+    log = Log()
+    log.vehicle(in_air=False, armed=True, d=0.2)
+    log.arm(True, tip_d=0.2 + 0.371)  # on the gear: 0.079 m above the ground
+    log.vehicle(in_air=True, d=-1.8)
+    log.arm(True, tip_d=-1.8 + 0.371)
+    assert "ground_clearance" not in rules(log.report(metadata=meta))
+    liftoff = Log()  # in the air, the estimate dips 0.16 m below the ground it just stood on
+    liftoff.vehicle(in_air=False, armed=True, d=0.0)
+    liftoff.arm(True, tip_d=0.371)
+    liftoff.vehicle(in_air=True, d=0.16)
+    liftoff.arm(True, tip_d=0.16 + 0.371)
+    assert "ground_clearance" not in rules(liftoff.report(metadata=meta))
+    low = Log()  # the same estimator offset, the arm really too low on the gear
+    low.vehicle(in_air=False, armed=True, d=0.2)
+    low.arm(True, tip_d=0.2 + 0.48)
+    (v,) = low.report(metadata=meta).by_rule("ground_clearance")
+    assert "0.030 m below the ground" in v.message
+
+
 # ------------------------------------------------------------------------ real logs
 
 

@@ -67,6 +67,7 @@ whose ``data`` says ``refused: true`` or ``accepted: false`` is something that d
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import json
 import math
@@ -796,6 +797,27 @@ class _Audit:
                 x[2],
             )
 
+        # The ground: where the vehicle stood on its gear. The estimator's altitude wanders (a GPS
+        # vehicle's by tenths of a metre over a flight, PX4 SITL included), so a record is judged
+        # against the D of the landed vehicle state nearest in time (its own, on the ground),
+        # not against home's D = 0 alone, and the hub is at least the gear height above it.
+        landed = [
+            (r.wall_s, p[2])
+            for r in self.recs
+            if r.topic == "/vehicle/state"
+            and r.data.get("in_air") is False
+            and (p := _vec(r.data.get("position_ned_m"))) is not None
+        ]
+        landed.sort()
+        landed_t = [t for t, _ in landed]
+
+        def ground_d(wall_s: float) -> float:
+            if not landed:
+                return 0.0
+            k = bisect.bisect_left(landed_t, wall_s)
+            near = [landed[j] for j in (k - 1, k) if 0 <= j < len(landed)]
+            return min(near, key=lambda x: abs(x[0] - wall_s))[1]
+
         for r in self.recs:
             if r.topic == "/vehicle/state":
                 vehicle = r
@@ -807,7 +829,11 @@ class _Audit:
                 continue
             have_tip = True
             flying = vehicle.data.get("armed") is True or vehicle.data.get("in_air") is True
-            height = -tip[2] + (gear or 0.0)
+            # the hub is never lower than it stands on its gear (the gear would be in the ground): an
+            # estimate below that is the estimator's error, e.g. at liftoff
+            d_v = _vec(vehicle.data.get("position_ned_m"))[2]  # type: ignore[index]
+            hub = (gear or 0.0) + max(0.0, ground_d(vehicle.wall_s) - d_v)
+            height = hub - (tip[2] - d_v)
             judged = flying and (gear is not None or self.out_of_stow(r) is not False)
             if flying and not judged and (stowed_low is None or height < stowed_low[0]):
                 stowed_low = (height, r)
