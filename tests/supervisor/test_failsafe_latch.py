@@ -525,3 +525,23 @@ async def test_px4_failsafe_mode_change_is_a_takeover_its_own_completions_are_no
     assert v.takeover_flag and latch.pilot_has_vehicle
     with pytest.raises(FailsafeLatched):
         await v.for_failsafe().land()
+
+
+async def test_a_bench_failsafe_stops_the_propellers_first(tmp_path: Path) -> None:
+    """PX4's actuator test is renewed in the background until its duration (#15): a failsafe on
+    the bench stops it first, through the failsafe's own vehicle handle, once."""
+    plan = _plan(tmp_path, None, ROOT / "tests/supervisor/missions/bench_throttle.yaml")
+    sup, link, _ = _harness(plan)
+    sup.throttle = 1.0
+    d = SafetyDecision(
+        t_s=0.0, rule="servo_fault", reason="r", actions=[SafetyAction.retract_arm], severity=EventLevel.error
+    )
+    sup.latch.close(d)
+    assert sup.failsafe is not None
+    await sup.failsafe.carry_out(d)
+    await sup.failsafe.carry_out(d)  # a later decision: not again
+    assert [c[1] for c in link.commands] == ["motor_test"]
+    kinds = [e.kind for e in sup.events]
+    assert "failsafe_motors_stop" in kinds
+    cmd = next(e for e in sup.events if e.kind == "vehicle_command")
+    assert cmd.data["failsafe"] is True and cmd.data["args"] == [0.0, 1.0]

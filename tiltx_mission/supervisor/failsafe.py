@@ -36,6 +36,7 @@ from typing import Any, Protocol
 
 from tiltx_mission.errors import TiltxError
 from tiltx_mission.messages import Event, EventLevel, SafetyAction, SafetyDecision, VehicleState
+from tiltx_mission.mission.plan import Plan
 
 VEHICLE_COMMANDS = (
     "arm",
@@ -258,6 +259,10 @@ class FailsafeHost(Protocol):
     @property
     def flies(self) -> bool: ...
     @property
+    def throttle(self) -> float: ...
+    @property
+    def plan(self) -> Plan: ...
+    @property
     def event(self) -> EventSink: ...
     def vehicle_state(self) -> VehicleState: ...
     def rule_active(self, rule: str) -> bool: ...
@@ -272,11 +277,13 @@ class FailsafeSequence:
         self.started_s: float | None = None
         self.vehicle_action: SafetyAction | None = None
         self.vehicle_action_s = 0.0
+        self.motors_stopped = False
 
     async def carry_out(self, decision: SafetyDecision) -> None:
         """The decision's actions in order; the retract is awaited before the vehicle action."""
         if self.started_s is None:
             self.started_s = self.host.clock.now()
+        await self.stop_bench_motors()
         for action in decision.actions:
             if action == SafetyAction.retract_arm:
                 await self.retract()
@@ -288,6 +295,31 @@ class FailsafeSequence:
                     self.host.controller.cancel()
             elif action in (SafetyAction.hold, SafetyAction.return_to_launch, SafetyAction.land):
                 await self.vehicle_command(action)
+
+    async def stop_bench_motors(self) -> None:
+        """On the bench, propellers spun by PX4's actuator test are stopped first (the test is
+        renewed in the background until its duration; a failsafe must not leave them spinning).
+        Once; with the RC throttle method the operator has them."""
+        h = self.host
+        if self.motors_stopped or h.flies or h.throttle <= 0.0:
+            return
+        self.motors_stopped = True
+        bench = h.plan.mission.bench
+        if bench is not None and bench.throttle_method != "px4_motor_test":
+            h.event(
+                "safety", "failsafe_motors_rc", "failsafe: the propellers are on the operator's RC: stop them there"
+            )
+            return
+        h.event("safety", "failsafe_motors_stop", "failsafe: stopping the propellers (actuator test off)")
+        try:
+            await self.vehicle.motor_test(0.0, 1.0)
+        except Exception as exc:
+            h.event(
+                "safety",
+                "failsafe_motors_stop_failed",
+                f"failsafe: could not stop the propellers: {exc!r}",
+                level=EventLevel.critical,
+            )
 
     async def retract(self) -> None:
         """Retract the arm to stow. If the controller refuses because a servo reports a hardware
