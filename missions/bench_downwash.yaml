@@ -9,7 +9,7 @@
 # Throttle on a locked bench: this mission declares `bench:` and `flies: false`, so the vehicle is
 # never flown; the propellers are spun by the OPERATOR'S RC (throttle_method: operator_rc): every
 # throttle step asks the operator to set the throttle and confirm, with a confirmation before
-# spinning up and after stopping. (px4_motor_test, PX4's MAV_CMD_DO_MOTOR_TEST, is the other method.)
+# spinning up and after stopping. (px4_motor_test, PX4's actuator test MAV_CMD_ACTUATOR_TEST, disarmed with COM_MOT_TEST_EN = 1, is the other method.)
 mission: bench_downwash
 description: Paper experiments 2-4 - slice 1 under full-throttle downwash, free air, wall and ground
 profile: default

@@ -71,7 +71,16 @@ class MissionRun:
         except subprocess.TimeoutExpired:
             self.code = self.stop()
             raise AssertionError(f"the mission did not end within {timeout_s:g} s\n{self.output()}") from None
+        self.audit()
         return self.code
+
+    def audit(self) -> None:
+        """`log audit` of the run's flight log on real PX4: every end-to-end log goes through it."""
+        from tiltx_mission.flightlog.audit import audit_file
+
+        report = audit_file(self.log)
+        if report.violations:
+            raise AssertionError(f"log audit found violations on PX4 SITL:\n{report.format()}")
 
     def stop(self) -> int:
         if self.code is None:
