@@ -468,7 +468,7 @@ def make_figures(d: FlightData, px4: Px4Overlay | None = None) -> dict[str, Figu
     ned = tr["ned"]
     if len(ned):
         top.plot(ned[:, 1], ned[:, 0], lw=1, label="vehicle (our log)")
-        side.plot(ned[:, 0], -ned[:, 2], lw=1, label="vehicle (our log)")
+        side.plot(ned[:, 0], -ned[:, 2], lw=1)  # (one legend entry for both panels)
     for i, tg in enumerate(tr["hold_targets"]):
         top.plot(tg[1], tg[0], "kx", label="hold targets" if i == 0 else None)
         side.plot(tg[0], -tg[2], "kx")
@@ -482,7 +482,10 @@ def make_figures(d: FlightData, px4: Px4Overlay | None = None) -> dict[str, Figu
             top.plot(px4.sp[:, 1], px4.sp[:, 0], label=f"PX4 setpoint ({px4.setpoint_topic})", **PX4_SP_STYLE)
             side.plot(px4.sp[:, 0], -px4.sp[:, 2], **PX4_SP_STYLE)
     tol = f" (tolerance {tr['tolerance_m']:.2f} m dashed)" if tr["tolerance_m"] else ""
-    top.set(title="track from above" + tol, xlabel="east (m)", ylabel="north (m)", aspect="equal")
+    top.set(title="track from above" + tol, xlabel="east (m)", ylabel="north (m)")
+    # equal scales, with the narrower axis widened to the other's span (a straight flight north
+    # would otherwise squash the east axis to a sliver with overlapping tick labels)
+    top.set_aspect("equal", adjustable="datalim")
     side.set(title="track from the side", xlabel="north (m)", ylabel="up (m)", aspect="equal")
     fig.legend(loc="outside lower center", fontsize="small", ncol=4)
     figs["track"] = fig
@@ -541,7 +544,7 @@ def make_figures(d: FlightData, px4: Px4Overlay | None = None) -> dict[str, Figu
     tip = tp["tip_ned"]
     if len(tip):
         top.plot(tip[:, 1], tip[:, 0], "c-", lw=1, label="tip")
-        side.plot(tip[:, 0], -tip[:, 2], "c-", lw=1, label="tip")
+        side.plot(tip[:, 0], -tip[:, 2], "c-", lw=1)
     if len(ned):
         top.plot(ned[:, 1], ned[:, 0], color="lightgrey", lw=1, label="vehicle")
         side.plot(ned[:, 0], -ned[:, 2], color="lightgrey", lw=1)
@@ -555,7 +558,8 @@ def make_figures(d: FlightData, px4: Px4Overlay | None = None) -> dict[str, Figu
     for i, h in enumerate(tp["hover_ned"]):
         top.plot(h[1], h[0], "k+", ms=9, label="hover point" if i == 0 else None)
         side.plot(h[0], -h[2], "k+", ms=9)
-    top.set(title="tip from above (conduit axis red)", xlabel="east (m)", ylabel="north (m)", aspect="equal")
+    top.set(title="tip from above (conduit axis red)", xlabel="east (m)", ylabel="north (m)")
+    top.set_aspect("equal", adjustable="datalim")
     side.set(title="tip from the side", xlabel="north (m)", ylabel="up (m)", aspect="equal")
     fig.legend(loc="outside lower center", fontsize="small", ncol=4)
     figs["tip"] = fig
