@@ -157,3 +157,20 @@ def test_short_loop_block_is_logged(tmp_path: Path) -> None:
     assert r.code == 0, r.stdout + r.stderr
     blocks = [e for e in r.events() if e.kind == "loop_stall_below_limit"]
     assert blocks and 0.6 < blocks[0].data["blocked_s"] < 1.0, [e.message for e in blocks]
+
+
+@pytest.mark.slow
+def test_short_loop_block_at_the_end_of_a_failsafe_is_logged(tmp_path: Path) -> None:
+    """Campaign finding (seed 1600, runs 29 and 89): the block came as the failsafe finished, the
+    run ended before the publisher looked again, and the gap went unexplained. The publisher now
+    judges its lateness right after each sleep."""
+    r = run_mission(
+        tmp_path,
+        HERE / "missions" / "short_goto.yaml",
+        "--time-scale", "4",
+        "--fault", "allow-arm@step=goto+1.7",
+        "--fault", "loop-stall:0.7@step=takeoff+4.9",
+        "--fault", "low_voltage@step=hold+1.1",
+    )  # fmt: skip
+    assert r.code == 4, r.stdout + r.stderr
+    assert "loop_stall_below_limit" in r.kinds()

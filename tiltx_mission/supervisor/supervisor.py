@@ -865,29 +865,31 @@ class Supervisor:
         decision, or is late. While the safety loop publishes, this one wakes only when the record
         is ``PUBLISH_FALLBACK_S`` overdue (each safety-loop record pushes that back)."""
         period = self._publish_period_wall
-        wake_at: float | None = None
         while not self._finished.is_set():
             if self.watchdog is not None:
                 self.watchdog.beat()
-            late = 0.0 if wake_at is None else time.monotonic() - wake_at
-            if late > LOOP_BLOCK_LOG_S and not self.rule_active("loop_stall"):
-                # a block shorter than the watchdog's limit: no failsafe, but the log says why the
-                # state records stopped (`log audit` excuses a gap with a loop_stall* event)
-                self.event(
-                    "supervisor",
-                    "loop_stall_below_limit",
-                    f"supervisor event loop blocked for {late:.2f} s (below the "
-                    f"{self.plan.mission.failsafe.loop_stall_timeout_s:g} s "
-                    "failsafe limit)",
-                    level=EventLevel.warning,
-                    data={"blocked_s": round(late, 3)},
-                )
             if time.monotonic() - self._published_wall >= period:
                 self._publish_state()
             grace = PUBLISH_FALLBACK_S if self._safety_publishes else 0.0
             delay = max(PUBLISH_MIN_WALL_S, self._published_wall + period + grace - time.monotonic())
             wake_at = time.monotonic() + delay
             await asyncio.sleep(delay)
+            # (checked before the loop condition: a block at the run's very end counts too)
+            self._note_loop_block(time.monotonic() - wake_at)
+
+    def _note_loop_block(self, late_s: float) -> None:
+        """A block of the event loop shorter than the watchdog's limit: no failsafe, but the log
+        says why the state records stopped (`log audit` excuses a gap with a loop_stall* event)."""
+        if late_s <= LOOP_BLOCK_LOG_S or self.rule_active("loop_stall"):
+            return
+        self.event(
+            "supervisor",
+            "loop_stall_below_limit",
+            f"supervisor event loop blocked for {late_s:.2f} s (below the "
+            f"{self.plan.mission.failsafe.loop_stall_timeout_s:g} s failsafe limit)",
+            level=EventLevel.warning,
+            data={"blocked_s": round(late_s, 3)},
+        )
 
     async def _vehicle_event_loop(self) -> None:
         """Vehicle events into the run's events, log and link; cancelled when the run is finished
