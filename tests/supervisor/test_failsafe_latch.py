@@ -538,10 +538,19 @@ async def test_a_bench_failsafe_stops_the_propellers_first(tmp_path: Path) -> No
     )
     sup.latch.close(d)
     assert sup.failsafe is not None
+    sup.controller.is_stowed = False
+    sup.controller.active = True
+
+    async def emergency_retract() -> None:
+        await asyncio.sleep(0)
+
+    sup.controller.emergency_retract = emergency_retract  # type: ignore[attr-defined]
     await sup.failsafe.carry_out(d)
     await sup.failsafe.carry_out(d)  # a later decision: not again
     assert [c[1] for c in link.commands] == ["motor_test"]
     kinds = [e.kind for e in sup.events]
     assert "failsafe_motors_stop" in kinds
+    # the retract did not wait for the propellers' command and its ack (one servo tick)
+    assert kinds.index("failsafe_retract_started") < kinds.index("vehicle_command")
     cmd = next(e for e in sup.events if e.kind == "vehicle_command")
     assert cmd.data["failsafe"] is True and cmd.data["args"] == [0.0, 1.0]

@@ -283,7 +283,9 @@ class FailsafeSequence:
         """The decision's actions in order; the retract is awaited before the vehicle action."""
         if self.started_s is None:
             self.started_s = self.host.clock.now()
-        await self.stop_bench_motors()
+        # the propellers are stopped alongside (a MAVLink command with its ack), not before: the
+        # retract starts within a servo tick of the decision
+        motors = asyncio.ensure_future(self.stop_bench_motors())
         for action in decision.actions:
             if action == SafetyAction.retract_arm:
                 await self.retract()
@@ -295,6 +297,7 @@ class FailsafeSequence:
                     self.host.controller.cancel()
             elif action in (SafetyAction.hold, SafetyAction.return_to_launch, SafetyAction.land):
                 await self.vehicle_command(action)
+        await motors
 
     async def stop_bench_motors(self) -> None:
         """On the bench, propellers spun by PX4's actuator test are stopped first (the test is
