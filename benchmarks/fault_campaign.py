@@ -255,19 +255,9 @@ class Result:
 def audit_log(path: Path) -> tuple[list[str], list[str], list[str], int, str]:
     """Audit one log (as ``audit_file`` does); returns (violations as text, violated rules, the
     rules of its safety decisions, how many faults were injected, the audit's report)."""
-    from tiltx_mission.flightlog.audit import audit
-    from tiltx_mission.flightlog.reader import read_log
+    from tiltx_mission.flightlog.audit import audit_file_records
 
-    stream = read_log(path)
-    records = list(stream)
-    report = audit(
-        records,
-        metadata=stream.metadata,
-        torn=stream.torn,
-        end_offset=stream.end_offset,
-        bad_records=stream.bad_records,
-        file=str(path),
-    )
+    report, records = audit_file_records(path)
     decisions = [str(r.data.get("rule")) for r in records if r.topic == "/safety/decisions"]
     fired = sum(1 for r in records if r.topic == "/mission/events" and r.data.get("kind") == "fault_injected")
     return (

@@ -894,11 +894,16 @@ def audit(
 def audit_file(path: str | os.PathLike[str]) -> AuditReport:
     """Read the log at ``path`` (complete or torn) and audit it. FlightLogError if it is not a
     readable MCAP file."""
+    return audit_file_records(path)[0]
+
+
+def audit_file_records(path: str | os.PathLike[str]) -> tuple[AuditReport, list[Any]]:
+    """:func:`audit_file`, and the records it read (for callers that look at them too)."""
     from tiltx_mission.flightlog.reader import read_log
 
     stream = read_log(path)
     records = list(stream)
-    return audit(
+    report = audit(
         records,
         metadata=stream.metadata,
         torn=stream.torn,
@@ -906,3 +911,4 @@ def audit_file(path: str | os.PathLike[str]) -> AuditReport:
         bad_records=stream.bad_records,
         file=str(path),
     )
+    return report, records
