@@ -78,7 +78,6 @@ class FailsafeLatch:
         self.pilot_has_vehicle = False
         self._closed = asyncio.Event()
         self._on_close: list[Callable[[SafetyDecision], None]] = []
-        self.refused: list[tuple[str, str]] = []  # (what, why), also in the log
 
     @property
     def latched(self) -> bool:
@@ -131,7 +130,6 @@ class FailsafeLatch:
 
     def refuse(self, what: str, why: str) -> FailsafeLatched:
         """Log the refusal of ``what`` and return the exception to raise."""
-        self.refused.append((what, why))
         self._event(
             "safety",
             "failsafe_refused",
@@ -173,14 +171,11 @@ class GatedVehicle:
         self._latch = latch
         self._event = event
         self._by_failsafe = by_failsafe
-        self._shared = {"takeover": False} if not by_failsafe else {}
         if not by_failsafe:
             self._v.add_listener(self._on_event)
 
     def for_failsafe(self) -> GatedVehicle:
-        h = GatedVehicle(self._v, self._latch, self._event, by_failsafe=True)
-        h._shared = self._shared
-        return h
+        return GatedVehicle(self._v, self._latch, self._event, by_failsafe=True)
 
     def _on_event(self, ev: Event) -> None:
         # latched at once (the safety loop reads it); the events themselves come from the
@@ -190,12 +185,12 @@ class GatedVehicle:
         if ev.kind == "mode_changed_externally" or (
             ev.kind == "mode_changed_by_vehicle" and (ev.data or {}).get("reason") == "failsafe"
         ):
-            self._shared["takeover"] = True
             self._latch.note_pilot_takeover()
 
     @property
     def takeover_flag(self) -> bool:
-        return bool(self._shared.get("takeover", False))
+        """A pilot (or PX4's own failsafe) took the vehicle: the latch's record of it."""
+        return self._latch.pilot_has_vehicle
 
     @property
     def events(self) -> asyncio.Queue[Event]:
