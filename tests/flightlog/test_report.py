@@ -107,7 +107,10 @@ def test_series_are_the_logs_records(sim_log: Path) -> None:
     np.testing.assert_allclose(sv["telescope"]["t"], [rec.msg.t_s for rec in ss])
 
     bt = battery_series(d)
-    np.testing.assert_allclose(bt["remaining_pct"], [v.msg.battery_remaining * 100 for v in vs])
+    # (a state before the first battery message has none: NaN in the series, a gap in the figure)
+    expected = [np.nan if v.msg.battery_remaining is None else v.msg.battery_remaining * 100 for v in vs]
+    np.testing.assert_allclose(bt["remaining_pct"], expected)
+    assert np.isfinite(bt["remaining_pct"]).sum() > 0.9 * len(vs)
 
 
 def test_timeline_has_every_step_command_and_the_end(sim_log: Path) -> None:
