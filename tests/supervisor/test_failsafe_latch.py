@@ -554,3 +554,76 @@ async def test_a_bench_failsafe_stops_the_propellers_first(tmp_path: Path) -> No
     assert kinds.index("failsafe_retract_started") < kinds.index("vehicle_command")
     cmd = next(e for e in sup.events if e.kind == "vehicle_command")
     assert cmd.data["failsafe"] is True and cmd.data["args"] == [0.0, 1.0]
+
+
+class _Trace:
+    """What reached the disk and the console, in order, as the flight log's record count then."""
+
+    def __init__(self, log: Any) -> None:
+        self.log = log
+        self.ops: list[tuple[str, int, str]] = []
+
+    def spy(self, what: str, fn: Any) -> Any:
+        def call(*args: Any, **kwargs: Any) -> Any:
+            text = str(args[0]) if args else ""
+            if what != "print" or text.strip():
+                self.ops.append((what, self.log.records_written, text.strip()))
+            return fn(*args, **kwargs)
+
+        return call
+
+
+@pytest.mark.parametrize("stowed", [False, True], ids=["arm_out", "arm_stowed"])
+async def test_nothing_gives_the_loop_away_between_the_decision_and_the_retract(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], stowed: bool
+) -> None:
+    """From the decision to the retract's start the loop writes no file and prints nothing (each
+    would let another thread take the GIL: the retract must start within a servo tick,
+    ``log audit``'s ``retract_latency``). The decision's records are flushed with the retract's
+    own record, the console lines follow it in their order; with nothing to retract they are
+    flushed and printed when the failsafe's actions are done."""
+    import sys
+
+    from tiltx_mission.flightlog import FlightLogWriter, read_log
+
+    plan = _plan(tmp_path, CONFIRM_ONLY.format(timeout=60))
+    sup, _, _ = _harness(plan)
+    sup.opts.progress = True
+    log = sup.log = FlightLogWriter(tmp_path / "run.mcap")
+    trace = _Trace(log)
+    monkeypatch.setattr(log._file, "flush", trace.spy("flush", log._file.flush))
+    monkeypatch.setattr(sys.stdout, "write", trace.spy("print", sys.stdout.write))
+    sup.controller.is_stowed = stowed
+    sup.controller.active = True
+
+    async def emergency_retract() -> None:
+        await asyncio.sleep(0)
+
+    sup.controller.emergency_retract = emergency_retract  # type: ignore[attr-defined]
+    d = SafetyDecision(
+        t_s=0.0, rule="battery_low", reason="r", actions=[SafetyAction.retract_arm], severity=EventLevel.error
+    )
+    before = log.records_written
+    await sup._handle_decision(d)
+    log.close()
+    ops = trace.ops
+    recs = list(read_log(tmp_path / "run.mcap"))[before:]
+    kinds = [r.topic if r.topic == "/safety/decisions" else r.data["kind"] for r in recs]
+    first = ["/safety/decisions", "rule_battery_low", "failsafe_latched"]
+    assert kinds[:3] == first
+    # nothing went to the file or the console while the decision's three records were written
+    # (a flush inside the write of record k happens at ``records_written == k``)
+    assert ops and min(op[1] for op in ops) >= before + 3, ops
+    if not stowed:
+        assert kinds[3] == "failsafe_retract_started"
+        # the first thing to reach the disk is the retract's record, which flushes all four;
+        # the console lines come after it
+        assert ops[0] == ("flush", before + 3, ""), ops
+        assert min(op[1] for op in ops if op[0] == "print") >= before + 4, ops
+    else:
+        assert "failsafe_retract_started" not in kinds
+        assert [op for op in ops if op[0] == "flush"], ops
+    lines = [op[2] for op in ops if op[0] == "print"]
+    want = ["failsafe 'battery_low'", "failsafe latched"] + ([] if stowed else ["retracting the arm"])
+    got = [next((i for i, line in enumerate(lines) if w in line), -1) for w in want]
+    assert -1 not in got and got == sorted(got), lines

@@ -200,6 +200,12 @@ class FlightLogWriter:
             self.last_log_time_ns = now_ns
         return now_ns
 
+    def flush(self) -> None:
+        """Flush what ``write(..., flush=False)`` left in the buffer (a no-op once closed)."""
+        with self._lock:
+            if not self._closed:
+                self._file.flush()
+
     def write_foxglove(
         self,
         vehicle: Any,

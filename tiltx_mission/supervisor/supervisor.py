@@ -121,6 +121,11 @@ PUBLISH_MIN_WALL_S = 0.02  # ... but not more often than 50 Hz of wall time unde
 PUBLISH_FALLBACK_S = 0.15  # the publisher loop takes over when the safety loop's record is this late
 LOOP_BLOCK_LOG_S = 0.3  # a loop block this long (wall) is logged even below the watchdog's failsafe limit
 PROGRESS_EVERY = 5  # the mission progress (with its step list) every 5th record, and on each event
+GIL_SWITCH_INTERVAL_S = 0.001
+"""While a run is under way, a thread that holds the GIL (the servo bus thread, an emulated
+bench's motion-capture solver, the MAVSDK callbacks) hands it over to the event loop within this
+(``sys.setswitchinterval``). Python's default, 5 ms, is half a servo tick at 100 Hz: a loop that
+gave the GIL up for a file write could wait that long to carry a failsafe decision on."""
 SAFETY_PERIOD_S = 0.1  # wall seconds between safety evaluations (10 Hz, the rate of the vehicle's
 # position telemetry); a manipulator fault, an operator abort, a vehicle event (link lost, pilot
 # takeover) or a loop stall wakes the monitor at once (Supervisor.poke_safety). The controller
@@ -194,11 +199,21 @@ class Supervisor:
         self.latch = FailsafeLatch(self.event)
         self.latch.on_close(self._on_latch)
         self.failsafe: FailsafeSequence | None = None  # set up with the vehicle
+        self._defer_flush = False  # True while a decision's records are written (see _handle_decision)
+        self._deferred_prints: list[tuple[str, bool]] = []
 
     # ================================================================== public API
     async def run(self) -> ExitCode:
         """Run the mission to its end; returns how it ended."""
         self._loop = asyncio.get_running_loop()
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, GIL_SWITCH_INTERVAL_S))
+        try:
+            return await self._run()
+        finally:
+            sys.setswitchinterval(switch)
+
+    async def _run(self) -> ExitCode:
         async with contextlib.AsyncExitStack() as stack:
             try:
                 await self._setup(stack)
@@ -344,7 +359,7 @@ class Supervisor:
         self.events.append(ev)
         self._progress_dirty = True
         if self.log is not None:
-            self.log.write("/mission/events", ev, t_s=ev.t_s)
+            self.log.write("/mission/events", ev, t_s=ev.t_s, flush=not self._defer_flush)
         self._emit(EventMsg(event=ev))
         if self.opts.progress and (
             level in (EventLevel.warning, EventLevel.error, EventLevel.critical) or source == "safety"
@@ -838,20 +853,37 @@ class Supervisor:
         await self._handle_decision(d, outcome=outcome)
 
     async def _handle_decision(self, d: SafetyDecision, logged: bool = False, outcome: ExitCode | None = None) -> None:
+        """Log ``d``, close the latch on it (the first decision) and carry it out.
+
+        From the decision to the failsafe's first action (the retract's start) nothing gives the
+        GIL away: the decision, its event and the latch's are written to the log's buffer
+        unflushed and their console lines held back; the first action's own record flushes them
+        all and prints the lines (a file write or a print lets the other threads run, and the
+        retract must start within a servo tick: ``log audit``'s ``retract_latency``)."""
         self.decisions.append(d)
-        if not logged and self.log is not None:
-            self.log.write("/safety/decisions", d, t_s=d.t_s)
-        self._emit(SafetyMsg(decision=d))
-        self.event(
-            "safety",
-            f"rule_{d.rule}",
-            f"failsafe '{d.rule}': {d.reason} -> {', '.join(a.value for a in d.actions) or 'no action'}",
-            level=d.severity,
-            data={"rule": d.rule, "actions": [a.value for a in d.actions]},
-        )
         if outcome is None:
             outcome = ExitCode.ABORTED if d.rule == "operator_abort" else ExitCode.FAILSAFE
-        await self._failsafe(d, outcome=outcome)
+        self._defer_flush = True
+        try:
+            if not logged and self.log is not None:
+                self.log.write("/safety/decisions", d, t_s=d.t_s, flush=False)
+            self._emit(SafetyMsg(decision=d))
+            self.event(
+                "safety",
+                f"rule_{d.rule}",
+                f"failsafe '{d.rule}': {d.reason} -> {', '.join(a.value for a in d.actions) or 'no action'}",
+                level=d.severity,
+                data={"rule": d.rule, "actions": [a.value for a in d.actions]},
+            )
+            if self.latch.close(d):
+                self.failsafe_outcome = outcome
+        finally:
+            self._defer_flush = False
+        try:
+            assert self.failsafe is not None
+            await self.failsafe.carry_out(d)
+        finally:
+            self._flush_deferred()
 
     def _update_hold(self, now: float, vs: VehicleState) -> None:
         if self._hold_monitor is None or self.hold_target is None:
@@ -980,16 +1012,6 @@ class Supervisor:
         if ex is not None and not ex.done() and ex is not asyncio.current_task():
             ex.cancel()
 
-    async def _failsafe(self, decision: SafetyDecision, outcome: ExitCode) -> None:
-        """Close the latch (the first decision), then carry out ``decision.actions`` in order —
-        the retract is awaited before the vehicle action. Later decisions (a deferred vehicle
-        action, a more severe rule) are carried out as they come. The safety loop ends the run
-        when the failsafe is done."""
-        if self.latch.close(decision):
-            self.failsafe_outcome = outcome
-        assert self.failsafe is not None
-        await self.failsafe.carry_out(decision)
-
     def _failsafe_done(self) -> bool:
         return self.failsafe is not None and self.failsafe.done()
 
@@ -1052,8 +1074,22 @@ class Supervisor:
         return self.clock.now() - self.t_start
 
     def _print(self, text: str, err: bool = False) -> None:
-        if self.opts.progress or err:
+        if not (self.opts.progress or err):
+            return
+        if self._defer_flush:  # a decision is being written: its lines follow its first action
+            self._deferred_prints.append((text, err))
+            return
+        if self._deferred_prints:
+            self._flush_deferred()
+        print(text, file=sys.stderr if err else sys.stdout, flush=True)
+
+    def _flush_deferred(self) -> None:
+        """Print the lines held back while a decision was written, and flush the log."""
+        lines, self._deferred_prints = self._deferred_prints, []
+        for text, err in lines:
             print(text, file=sys.stderr if err else sys.stdout, flush=True)
+        if self.log is not None and not self.log.closed:
+            self.log.flush()
 
 
 _MAVSDK_LOGS_ROUTED = False
