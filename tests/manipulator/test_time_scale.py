@@ -95,3 +95,68 @@ async def test_a_stall_is_still_a_tracking_error_under_a_time_scale(scale: float
         assert ctl.fault_kind == "tracking"
     finally:
         await ctl.close()
+
+
+def _quiet_after_writes(bus: Any, at: tuple[int, ...], hold_s: float) -> list[int]:
+    """Hold the bus thread up right after the ``at``-th goal writes, before their state read: the
+    line is quiet for ``hold_s`` (a loaded machine holding the process up)."""
+    orig = bus._write_goals
+    held: list[int] = []
+    count = [0]
+
+    def write(ticks: dict[int, int]) -> None:
+        orig(ticks)
+        count[0] += 1
+        if count[0] in at and threading.current_thread() is not threading.main_thread():
+            held.append(count[0])
+            time.sleep(hold_s)
+
+    bus._write_goals = write
+    return held
+
+
+@pytest.mark.parametrize("scale", [10.0, 50.0])
+async def test_a_bus_watchdog_trip_under_a_time_scale_is_not_a_tracking_error(scale: float) -> None:
+    """The bus thread is held up for longer than the servos' bus watchdog (100 ms) twice during a
+    tilt: the servos stop at the trip and refuse goals until the bus re-arms them. Judged against
+    "the previous goal" the tilt servo then read a tick of motion off (35° at scale 10, over the
+    profile's 25°: the failure of ``run missions/wall_inspection.yaml --time-scale 10`` on a
+    loaded machine, 4 runs in 8); at scale 1 the same stall costs a tenth of that. The servos
+    did trip, the move completes, and no error above the limit is reported."""
+    rig = await make_rig(time_scale=scale, rate_hz=100.0)
+    ctl = rig.ctl
+    wd_s = rig.profile.servos.bus_watchdog_ms / 1000.0
+    try:
+        held = _quiet_after_writes(rig.bus, at=(8, 20), hold_s=1.6 * wd_s)
+        start = len(rig.rec.records)
+        await asyncio.wait_for(ctl.tilt(math.radians(90)), TIMEOUT)
+        await asyncio.wait_for(ctl.stow(), TIMEOUT)
+        assert held == [8, 20]
+        assert min(rig.emulator.watchdog_trips.values()) >= 1  # every servo tripped
+        moving = [r for r in rig.rec.records[start:] if r.move is not None]
+        errs = [r.tracking_error_rad for r in moving if r.tracking_error_rad is not None]
+        assert errs and max(errs) < math.radians(rig.profile.limits.tracking_error_deg)
+        assert ctl.status == MoveStatus.idle and ctl.fault is None
+    finally:
+        await ctl.close()
+
+
+async def test_a_stall_is_a_tracking_error_after_a_watchdog_trip() -> None:
+    """The trip does not hide a servo that cannot move: the line quiet past the watchdog, then
+    the tilt servo stalled, it is still a tracking error (judged from the angles read at the
+    trip)."""
+    rig = await make_rig(time_scale=10.0, rate_hz=100.0)
+    ctl = rig.ctl
+    try:
+        tilt_id = rig.profile.servos.axis("tilt").id
+        held = _quiet_after_writes(rig.bus, at=(6,), hold_s=1.6 * rig.profile.servos.bus_watchdog_ms / 1000.0)
+        task = asyncio.create_task(ctl.tilt(math.radians(90)))
+        while not held and not task.done():
+            await ctl.wait_ticks(1)
+        await ctl.wait_ticks(1)  # the tick that read the trip
+        assert held == [6] and rig.emulator.watchdog_trips[tilt_id] >= 1
+        rig.emulator.inject(tilt_id, "stall")
+        with pytest.raises(ManipulatorFault, match=r"tracking error of servo tilt \(id 4\)"):
+            await asyncio.wait_for(task, TIMEOUT)
+    finally:
+        await ctl.close()

@@ -8,8 +8,10 @@ start streaming), ``await deactivate()`` (stop streaming, torque off), ``await c
 ``--time-scale X`` (simulators only) each tick covers X/rate_hz seconds of mission time, because
 the bus and the emulator cannot carry more transactions per wall second (at 1 Mbaud about 330);
 the moves then keep their mission-time duration and run X times faster (the emulated servos
-move X times faster too); the tracking limit is widened by X/2 there, because a wall-clock
-hiccup costs X times more mission time. On hardware X = 1 and nothing changes. Between moves the
+move X times faster too). The tracking limit stays the profile's, but a wall-clock hiccup
+costs X times more mission time, so there a servo is also judged against where a healthy servo
+could be (``_Follower``), and after a bus watchdog trip (the host held up for longer than the
+watchdog) against where it could have stopped. On hardware X = 1 and nothing changes. Between moves the
 loop ticks at ``idle_rate_hz`` (25 Hz: it still feeds the bus watchdog and watches the servos).
 
 **Batches.** The ticks go to the bus a batch at a time (``batch_wall_s``, 50 ms: five ticks at
@@ -433,6 +435,7 @@ class ManipulatorController:
         vmax_f = np.where(self._motor_vmax > 0, self._motor_vmax, 103.0 * 2 * math.pi / 60.0)
         self._follower = _Follower(vmax_f)
         self._follower_stale = True  # reset to the measured angles at the next good reading
+        self._last_read_t: float | None = None  # clock time of the last state read judged by the follower
         # A servo with a Profile Acceleration A re-plans a trapezoid to every new goal, so it follows
         # a goal moving at speed v with a steady lag of v²/2A. Keep that lag within half the tracking
         # limit: v ≤ √(A · limit). (Streaming wants A = 0, "unlimited": the host shapes the motion.)
@@ -965,13 +968,14 @@ class ManipulatorController:
             self._readings = readings
             for i in self.ids:
                 self._online[i] = i in readings
-            if self.scaled_tracking and any(r.watchdog_tripped for r in readings.values()):
+            tripped = self.scaled_tracking and any(r.watchdog_tripped for r in readings.values())
+            if tripped:
                 self._follower_stale = True  # the servos stopped at the trip: follow from what is read
             if self._check_readings(readings):
                 self._meas_motors = self._axis_motors(readings)
                 abs_err = np.abs(self._tracking_reference(t_written) - self._meas_motors)
                 if self.scaled_tracking:
-                    abs_err = self._scaled_tracking_error(readings, replied, abs_err)
+                    abs_err = self._scaled_tracking_error(readings, replied, abs_err, tripped)
                 worst = int(np.argmax(abs_err))
                 err = self._tracking_max = float(abs_err[worst])
                 if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
@@ -1029,10 +1033,18 @@ class ManipulatorController:
                 log.exception("manipulator tick listener %r failed", cb)
 
     def _scaled_tracking_error(
-        self, readings: dict[int, ServoReading], replied: float | None, ref_err: np.ndarray
+        self, readings: dict[int, ServoReading], replied: float | None, ref_err: np.ndarray, tripped: bool = False
     ) -> np.ndarray:
         """Under ``--time-scale``: the smaller of the error against the previous goal and the
-        distance from where healthy servos could be (``_Follower``) at the read's time."""
+        distance from where healthy servos could be (``_Follower``) at the read's time.
+
+        ``tripped``: the read shows a servo whose bus watchdog tripped (the host was quiet for
+        longer than the watchdog: a loaded machine held the process up). That servo stopped at
+        the trip, at some moment since the previous read, and took no goal after it (the bus
+        re-arms it before the next write), so it is judged against every angle a healthy servo
+        could have had since that read, not against a goal it was not allowed to follow — one
+        tick of motion, X times more under ``--time-scale X``, than at scale 1, where the same
+        stall costs a tenth of the limit. The follower then starts again from the angles read."""
         assert self._meas_motors is not None
         at_monotonic = getattr(self.clock, "at_monotonic", None)
         t_req_m = next(iter(readings.values())).t_s
@@ -1040,10 +1052,15 @@ class ManipulatorController:
             return ref_err
         t_req = float(at_monotonic(t_req_m))
         t_rx = float(at_monotonic(replied)) if replied is not None else t_req
+        last_read, self._last_read_t = self._last_read_t, t_req
         if self._follower_stale or not self._follower.ready:
+            err = ref_err
+            if tripped and self._follower.ready and last_read is not None:
+                self._follower.replied(t_rx)
+                err = np.minimum(ref_err, self._follower.distance(self._meas_motors, last_read, t_rx))
             self._follower.reset(t_req, self._meas_motors, self._cmd_motors)
             self._follower_stale = False
-            return ref_err
+            return np.asarray(err)
         self._follower.replied(t_rx)
         return np.asarray(np.minimum(ref_err, self._follower.distance(self._meas_motors, t_req, t_rx)))
 
