@@ -627,3 +627,17 @@ async def test_nothing_gives_the_loop_away_between_the_decision_and_the_retract(
     want = ["failsafe 'battery_low'", "failsafe latched"] + ([] if stowed else ["retracting the arm"])
     got = [next((i for i, line in enumerate(lines) if w in line), -1) for w in want]
     assert -1 not in got and got == sorted(got), lines
+
+
+async def test_preflight_names_the_controllers_fault(tmp_path: Path) -> None:
+    """A controller in fault at preflight (a servo read as far from its goal, say) fails the step
+    with the fault, not with "the arm is not stowed"; nothing moves."""
+    sup, link, _ = _harness(_plan(tmp_path, CONFIRM_ONLY.format(timeout=60)))
+    sup.controller.fault = "tracking error of servo tilt (id 4) is 30.0° (limit 25.0°)"  # type: ignore[attr-defined]
+    task = asyncio.ensure_future(sup._run_executor())
+    sup._exec_task = task
+    await asyncio.wait_for(task, 10.0)
+    assert sup.latch.decision is not None and sup.latch.decision.rule == "step_failed"
+    assert "the arm is not ready: tracking error of servo tilt" in sup.latch.decision.reason
+    assert [s.status.value for s in sup.steps] == ["failed", "pending", "pending"]
+    assert sup.controller.moves == [] and link.commands == []

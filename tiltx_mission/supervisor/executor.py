@@ -159,6 +159,9 @@ class Executor:
         bad = [s for s in ms.servos if not s.online or s.hardware_error]
         if bad:
             raise StepFailed(step, "servo(s) not ready: " + ", ".join(f"{s.role} (id {s.id})" for s in bad))
+        fault = getattr(sup.controller, "fault", None)
+        if fault:
+            raise StepFailed(step, f"the arm is not ready: {fault}")
         if m.flies and not sup.controller.is_stowed:
             raise StepFailed(step, "the arm is not stowed: a flying mission starts with the arm stowed")
         sup.event("mission", "preflight_ok", "preflight checks passed")
