@@ -80,6 +80,14 @@ class Geometry(_Model):
     )
     tilt_pulley: TiltPulley
     hinge_offset: HingeOffset
+    stow_tilt_deg: float | None = Field(
+        None,
+        description=(
+            "the stowed arm's tilt (retracted, straight); unset: tilt_min_deg when the tip then "
+            "clears the ground on the landing gear (airframe.gear_height_mm, "
+            "min_ground_clearance_mm), else the smallest tilt that does (kinematics.ArmModel.stowed)"
+        ),
+    )
 
     @model_validator(mode="after")
     def _check(self) -> Geometry:
@@ -89,6 +97,11 @@ class Geometry(_Model):
             )
         if self.tilt_min_deg > self.tilt_max_deg:
             raise ValueError(f"tilt_min_deg ({self.tilt_min_deg}) is above tilt_max_deg ({self.tilt_max_deg})")
+        if self.stow_tilt_deg is not None and not self.tilt_min_deg <= self.stow_tilt_deg <= self.tilt_max_deg:
+            raise ValueError(
+                f"stow_tilt_deg ({self.stow_tilt_deg:g}) is outside the tilt range "
+                f"[{self.tilt_min_deg:g}, {self.tilt_max_deg:g}] deg"
+            )
         if 2 * self.cable_offset_mm > self.section_diameter_mm:
             raise ValueError(
                 f"cable_offset_mm ({self.cable_offset_mm}) puts the cables outside the section "

@@ -47,6 +47,25 @@ def tolerance_warnings(mission: Mission) -> list[str]:
     ]
 
 
+def stow_note(plan: Any) -> str | None:
+    """One line when the stow is not the arm straight down at ``tilt_min_deg``: the tilt the
+    profile sets, or the one chosen because the tip would not clear the ground on the gear."""
+    g, af = plan.profile.geometry, plan.profile.airframe
+    from tiltx_mission.kinematics import ArmModel
+
+    tilt_deg = math.degrees(ArmModel(plan.profile).stowed.tilt_rad)
+    if abs(tilt_deg - g.tilt_min_deg) < 1e-6:
+        return None
+    if g.stow_tilt_deg is not None:
+        return f"stow: tilt {tilt_deg:.0f} deg (geometry.stow_tilt_deg)"
+    return (
+        f"stow: tilt {tilt_deg:.0f} deg, chosen so that the tip clears the ground by "
+        f"{af.min_ground_clearance_mm:g} mm on {af.gear_height_mm:g} mm of landing gear "
+        f"(straight down at tilt {g.tilt_min_deg:g} deg it would not): the arm starts, lands and "
+        "ends every failsafe there"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from tiltx_mission.errors import ConfigError
     from tiltx_mission.mission.plan import load_mission
@@ -72,6 +91,9 @@ def run(args: argparse.Namespace) -> int:
             f"{path}: OK  mission '{m.mission}', profile '{plan.profile.name}', {'flies' if m.flies else 'ground/bench'}"
         )
         print(f"  {len(plan.steps)} steps, estimated {_duration(plan.estimate_s)} (operator confirmations not counted)")
+        stow_line = stow_note(plan)
+        if stow_line:
+            print(f"  {stow_line}")
         if not args.quiet:
             for s in plan.steps:
                 extra = ""

@@ -23,7 +23,7 @@ Frame = Literal["U", "H"]
 
 @dataclass(frozen=True)
 class StowedConfig:
-    """A configuration (SI). ``ArmModel.stowed`` is tilt min, extension min, straight (κ = 0, φ = 0)."""
+    """A configuration (SI). ``ArmModel.stowed``: the stow tilt, extension min, straight (κ = 0, φ = 0)."""
 
     tilt_rad: float
     extension_m: float
@@ -78,12 +78,40 @@ class ArmModel:
             kappa_max=self.profile.limits.max_curvature_per_m,
         )
         self._ik = InverseSolver(self._bounds, self._tip_h)
+        self._stowed: StowedConfig | None = None
 
     # ------------------------------------------------------------------ forward
     @property
     def stowed(self) -> StowedConfig:
-        lo_t, lo_e = self._bounds.tilt[0], self._bounds.extension[0]
-        return StowedConfig(tilt_rad=lo_t, extension_m=lo_e, kappa_per_m=0.0, phi_rad=0.0)
+        """The stowed configuration: telescope in, straight, at the stow tilt. That is
+        ``geometry.stow_tilt_deg`` when set; else ``tilt_min_deg`` (straight down) when the tip
+        then clears the ground by ``airframe.min_ground_clearance_mm`` with the vehicle on its
+        landing gear, else the smallest tilt that does (whole degrees, rounded up): the failsafe
+        retracts to this stow before the vehicle lands, so it must clear the ground. When no tilt
+        clears it, ``tilt_min_deg`` (``validate`` refuses every flying mission then)."""
+        if self._stowed is None:
+            g, af = self.profile.geometry, self.profile.airframe
+            tilt = self._bounds.tilt[0]
+            if g.stow_tilt_deg is not None:
+                tilt = math.radians(g.stow_tilt_deg)
+            elif (t := self.clearing_tilt_rad(af.gear_height_m, af.min_ground_clearance_m)) is not None:
+                tilt = t
+            self._stowed = StowedConfig(tilt_rad=tilt, extension_m=self._bounds.extension[0])
+        return self._stowed
+
+    def clearing_tilt_rad(self, hub_height_m: float, clearance_m: float) -> float | None:
+        """The smallest tilt (telescope in, straight) whose tip clears the ground by
+        ``clearance_m`` with the hub ``hub_height_m`` above it (vehicle level), in whole degrees
+        from ``tilt_min_deg`` (which is returned when it clears), within the tilt range; None
+        when no tilt does."""
+        lo, hi = self._bounds.tilt
+        ext = self._bounds.extension[0]
+        first = math.ceil(math.degrees(lo) - 1e-9)
+        tilts = np.radians(np.arange(first, math.degrees(hi) + 1e-9, 1.0))
+        tilts = np.concatenate([[lo], tilts[tilts > lo]])
+        z = self.tip_position_u(tilts, ext, 0.0, 0.0)[:, 2]
+        ok = hub_height_m + z >= clearance_m
+        return float(tilts[int(np.argmax(ok))]) if ok.any() else None
 
     def _poses(self, offset: tuple[float, float, float], *cfg: ArrayLike) -> F64:
         a, b, k, p = _f64(*cfg)

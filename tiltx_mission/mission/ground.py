@@ -46,14 +46,3 @@ def lowest(model: ArmModel, configs: F64, hub_height_m: float) -> tuple[float, F
     h = tip_heights_above_ground_m(model, configs, hub_height_m)
     i = int(np.argmin(h))
     return float(h[i]), np.asarray(configs, dtype=float).reshape(-1, 4)[i]
-
-
-def clearing_tilt_rad(model: ArmModel, hub_height_m: float, clearance_m: float) -> float | None:
-    """The smallest tilt (arm retracted and straight) whose tip clears the ground by
-    ``clearance_m`` with the hub ``hub_height_m`` up, within the tilt range; None if none does."""
-    lo, hi = model.profile.geometry.tilt_range_rad
-    ext = model.profile.geometry.extension_range_m[0]
-    tilts = np.linspace(lo, hi, 181)
-    cfg = np.stack([tilts, np.full_like(tilts, ext), np.zeros_like(tilts), np.zeros_like(tilts)], axis=1)
-    ok = tip_heights_above_ground_m(model, cfg, hub_height_m) >= clearance_m
-    return float(tilts[int(np.argmax(ok))]) if ok.any() else None

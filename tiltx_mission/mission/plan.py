@@ -22,7 +22,7 @@ from tiltx_mission.kinematics import ArmModel, quaternion_from_matrix, sample_gr
 from tiltx_mission.messages import ArmConfig
 from tiltx_mission.mission import schema as S
 from tiltx_mission.mission.approach import HoverPlan, plan_hover
-from tiltx_mission.mission.ground import clearing_tilt_rad, lowest, sweep
+from tiltx_mission.mission.ground import lowest, sweep
 from tiltx_mission.profile import HardwareProfile, load_profile
 from tiltx_mission.yamlio import format_loc, position_of, read_yaml, validate_data
 
@@ -197,9 +197,10 @@ class _Compiler:
             f"{af.gear_height_mm:g}, min_ground_clearance_mm {af.min_ground_clearance_mm:g})"
         )
         if not self.in_air:
-            t = clearing_tilt_rad(self.model, af.gear_height_m, af.min_ground_clearance_m)
+            t = self.model.clearing_tilt_rad(af.gear_height_m, af.min_ground_clearance_m)
             msg += (
-                f"; a stow at tilt {math.degrees(t):.0f} deg or more would clear it (geometry.tilt_min_deg)"
+                f"; a stow at tilt {math.degrees(t):.0f} deg or more would clear it (geometry.stow_tilt_deg, "
+                "or leave it unset: the stow is then chosen to clear the ground)"
                 if t is not None
                 else "; no tilt clears it: the landing gear is too short for the arm"
             )

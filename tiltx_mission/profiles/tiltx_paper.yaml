@@ -13,6 +13,8 @@ geometry:
   extension_max_mm: 75
   tilt_min_deg: 0                       # alpha range (paper: 0 = down, 90 = forward)
   tilt_max_deg: 90
+  # stow_tilt_deg: unset = straight down (tilt_min_deg) when the tip then clears the ground on the
+  #   landing gear (airframe.gear_height_mm), else the smallest tilt that does; `validate` says which
   section_length_mm: 200                # L  PLACEHOLDER (with hinge_offset.x_mm = 60 it matches the
                                         #    paper's ~16 cm wall clearance at tilt 90, beta 75)
   section_diameter_mm: 20               # paper

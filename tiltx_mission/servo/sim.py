@@ -49,9 +49,16 @@ class EmulatedBus(DynamixelBus):
             time_scale=time_scale,
             link=link,
         )
-        for role in SERVO_ROLES:
+        # the emulated arm starts stowed (ArmModel.stowed: straight down, or at the stow tilt a
+        # short landing gear needs), as a team sets the real arm before power-up
+        from tiltx_mission.kinematics import ArmModel
+        from tiltx_mission.servo.control_table import RAD_PER_TICK
+
+        model = ArmModel(profile)
+        q = model.config_to_motors(*model.stowed.as_tuple())
+        for k, role in enumerate(SERVO_ROLES):
             ax = servos.axis(role)
-            self.emulator.servo(ax.id).pos = float(ax.zero_offset_ticks)
+            self.emulator.servo(ax.id).pos = float(ax.zero_offset_ticks) + ax.direction * float(q[k]) / RAD_PER_TICK
             self.emulator.servo(ax.id).sync_output()
         self._faults = [f if isinstance(f, Fault) else parse_fault(f) for f in faults]
         self._configure_on_open = configure
