@@ -20,9 +20,9 @@
 4. The highest --time-scale that holds, per mission (``--scales``): a scale holds when the run
    completes with the same step sequence as at scale 1 (every step of the plan done, in order;
    for the missions short enough, a scale-1 run is made and compared too). Quiet, and with a CPU
-   hog process (``python -c 'while 1: pass'``) beside it for the first ``--hog-max-s`` (60) wall
-   seconds of the run. Scales are tried from the top down; the first that holds is the figure
-   (``--all-scales`` tries every one).
+   hog process (``python -c 'while 1: pass'``; ``--hogs N`` of them) beside it for the first
+   ``--hog-max-s`` (60) wall seconds of the run. Scales are tried from the top down; the first
+   that holds in every one of ``--repeats`` runs is the figure (``--all-scales`` tries every one).
 
     .venv/bin/python benchmarks/bench_supervisor.py [--quick] [--only scales] [--missions wall_inspection,...]
 """
@@ -299,30 +299,36 @@ def _scale_run(path: Path, scale: float, tmp: Path) -> tuple[str, str | None, li
 
 
 @contextlib.contextmanager
-def _cpu_hog(max_s: float) -> Any:
-    """A CPU-bound process beside the run, for at most ``max_s`` wall seconds (always killed)."""
-    hog = subprocess.Popen([sys.executable, "-c", "while 1: pass"])
-    timer = None
+def _cpu_hog(max_s: float, n: int = 1) -> Any:
+    """``n`` CPU-bound processes beside the run, for at most ``max_s`` wall seconds (always killed)."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(n)]
+    timers = []
     try:
         import threading
 
-        timer = threading.Timer(max_s, hog.kill)
-        timer.daemon = True
-        timer.start()
-        yield hog
+        for hog in hogs:
+            timer = threading.Timer(max_s, hog.kill)
+            timer.daemon = True
+            timer.start()
+            timers.append(timer)
+        yield hogs
     finally:
-        if timer is not None:
+        for timer in timers:
             timer.cancel()
-        hog.kill()
-        hog.wait()
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
 
 
-def bench_scales(missions: list[str], scales: list[float], all_scales: bool, hog_max_s: float) -> None:
+def bench_scales(
+    missions: list[str], scales: list[float], all_scales: bool, hog_max_s: float, hogs: int = 1, repeats: int = 1
+) -> None:
     """The highest scale that holds per mission, quiet and loaded (see the module docstring)."""
     from tiltx_mission.mission.plan import load_mission
 
-    print("4. highest --time-scale that holds (completed, the same step sequence as at scale 1), quiet and with "
-          f"a CPU hog process for the first {hog_max_s:g} s of each run")  # fmt: skip
+    print("4. highest --time-scale that holds (completed, the same step sequence as at scale 1, in every one of "
+          f"{repeats} run(s)), quiet and with {hogs} CPU hog process(es) for the first {hog_max_s:g} s of "
+          f"each run ({os.cpu_count()} cores)")  # fmt: skip
     order = sorted(scales) if all_scales else sorted(scales, reverse=True)
     summary: list[str] = []
     with tempfile.TemporaryDirectory() as d:
@@ -343,20 +349,24 @@ def bench_scales(missions: list[str], scales: list[float], all_scales: bool, hog
             for loaded in (False, True):
                 best: float | None = None
                 for scale in order:
-                    hog = _cpu_hog(hog_max_s) if loaded else contextlib.nullcontext()
-                    with hog:
-                        outcome, reason, steps, wall = _scale_run(path, scale, tmp)
-                    holds = outcome == "completed" and steps == expected
                     label = "loaded" if loaded else "quiet "
-                    if holds:
-                        print(f"     {label} scale {scale:4g}: holds ({wall:.1f} s wall, {len(steps)} steps done)")
+                    held = 0
+                    for k in range(repeats):
+                        hog = _cpu_hog(hog_max_s, hogs) if loaded else contextlib.nullcontext()
+                        with hog:
+                            outcome, reason, steps, wall = _scale_run(path, scale, tmp)
+                        if outcome == "completed" and steps == expected:
+                            held += 1
+                            print(f"     {label} scale {scale:4g} run {k + 1}/{repeats}: holds ({wall:.1f} s wall, "
+                                  f"{len(steps)} steps done)")  # fmt: skip
+                        else:
+                            done = sum(1 for s in steps if s[1] == "done")
+                            print(f"     {label} scale {scale:4g} run {k + 1}/{repeats}: FAILED {outcome}: {reason} "
+                                  f"({done}/{len(expected)} steps done, {wall:.1f} s wall)")  # fmt: skip
+                    if held == repeats:
                         best = scale if best is None else max(best, scale)
                         if not all_scales:
                             break
-                    else:
-                        done = sum(1 for s in steps if s[1] == "done")
-                        print(f"     {label} scale {scale:4g}: FAILED {outcome}: {reason} ({done}/{len(expected)} "
-                              f"steps done, {wall:.1f} s wall)")  # fmt: skip
                 summary.append(f"{name} {'loaded' if loaded else 'quiet'}: "
                                + (f"{best:g}" if best is not None else f"none of {order}"))  # fmt: skip
     print("   highest scale that holds: " + "; ".join(summary))
@@ -378,6 +388,8 @@ def main() -> None:
         "--all-scales", action="store_true", help="part 4: try every scale, not only down to one that holds"
     )
     ap.add_argument("--hog-max-s", type=float, default=60.0, help="part 4: the CPU hog runs at most this long per run")
+    ap.add_argument("--hogs", type=int, default=1, help="part 4: CPU hog processes beside a loaded run (default 1)")
+    ap.add_argument("--repeats", type=int, default=1, help="part 4: runs per scale; a scale holds when all do")
     args = ap.parse_args()
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     print(f"cores: {os.cpu_count()}  python {sys.version.split()[0]}")
@@ -393,7 +405,14 @@ def main() -> None:
         unknown = [m for m in names if m not in SCALE_MISSIONS]
         if unknown:
             ap.error(f"--missions: unknown {unknown}; choose from {list(SCALE_MISSIONS)}")
-        bench_scales(names, [float(x) for x in args.scales.split(",")], args.all_scales, args.hog_max_s)
+        bench_scales(
+            names,
+            [float(x) for x in args.scales.split(",")],
+            args.all_scales,
+            args.hog_max_s,
+            hogs=args.hogs,
+            repeats=args.repeats,
+        )
 
 
 if __name__ == "__main__":
