@@ -35,7 +35,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import datetime as _dt
 import enum
 import math
 import signal
@@ -70,7 +69,7 @@ from tiltx_mission.messages import (
     VehicleState,
 )
 from tiltx_mission.mission.plan import Plan, PlanStep
-from tiltx_mission.supervisor.failsafe import FailsafeLatch, FailsafeLatched, FailsafeSequence, GatedVehicle
+from tiltx_mission.supervisor.failsafe import FailsafeLatch, FailsafeLatched, FailsafeSequence
 
 
 class ExitCode(enum.IntEnum):
@@ -146,6 +145,7 @@ class Supervisor:
 
             self.mocap_cfg = load_mocap_config(options.mocap_config)  # a bad file stops the run here
         self.mocap: Any = None
+        self.mocap_tip: Any = None  # the live tip track (TipTap) when motion capture runs
         self.outcome: ExitCode | None = None
         self.outcome_reason = ""
         self.paused = False
@@ -486,190 +486,19 @@ class Supervisor:
             level=EventLevel.debug,
         )
 
+    @property
+    def state_gap_limit_s(self) -> float:
+        """The longest gap between state records (wall s) this run allows without a loop-stall
+        decision: the watchdog's limit plus the publisher's fallback and one period (the run's
+        metadata carries it for ``log audit``)."""
+        return self.plan.mission.failsafe.loop_stall_timeout_s + PUBLISH_FALLBACK_S + self._publish_period_wall
+
     # ================================================================== setup
     async def _setup(self, stack: contextlib.AsyncExitStack) -> None:
-        from tiltx_mission.flightlog import FlightLogWriter, run_info
-        from tiltx_mission.kinematics import ArmModel
-        from tiltx_mission.manipulator import ManipulatorController
-        from tiltx_mission.supervisor.faults import FaultInjector
-        from tiltx_mission.supervisor.safety import SafetyMonitor
-        from tiltx_mission.supervisor.watchdog import LoopWatchdog
-        from tiltx_mission.vehicle import Vehicle
+        """Bring the run's parts up (:func:`tiltx_mission.supervisor.bringup.bring_up`)."""
+        from tiltx_mission.supervisor.bringup import bring_up
 
-        o = self.opts
-        m = self.plan.mission
-        prof = self.plan.profile
-        # faults are parsed first: a bad --fault must stop the run before anything starts
-        self.faults = FaultInjector.parse(o.faults, self) if o.faults else None
-        if self.faults is not None and not (o.simulated_vehicle and o.simulated_servos) and self.faults.needs_sim:
-            raise UserError("--fault injects into the simulators; it cannot be used with --vehicle/--servos")
-        if self.plan.mission.flies and not o.simulated_vehicle and not o.confirm_real_hardware:
-            raise UserError("this mission arms a real vehicle: add --confirm-real-hardware (after your checklist)")
-
-        # flight log
-        self.log_path = o.log_path or (o.logs_dir / f"{m.mission}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}.mcap")
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        info = run_info(
-            mission=m.mission,
-            profile=prof.name,
-            vehicle=o.vehicle_url or "simulated",
-            servos=o.servo_port or "emulated",
-            time_scale=str(o.time_scale),
-            mission_file=self.plan.source,
-            gear_height_m=str(prof.airframe.gear_height_m),  # the ground below home, for `log audit`
-            # the longest gap between state records (wall s) this run allows without a loop-stall
-            # decision: the watchdog's limit plus the publisher's fallback and one period
-            state_gap_limit_s=str(m.failsafe.loop_stall_timeout_s + PUBLISH_FALLBACK_S + self._publish_period_wall),
-        )
-        self.log = FlightLogWriter(self.log_path, info=info)
-        stack.callback(self._close_log)
-        self._print(f"flight log: {self.log_path}")
-
-        if self.mocap_cfg is not None:
-            from tiltx_mission.mocap.natnet import NatNetSource, flight_log_sink
-            from tiltx_mission.mocap.sim_bench import TipTap, tee_sink
-
-            self.mocap_tip = TipTap()  # the live tip track, for a closed-loop tip_target
-            sink = tee_sink(flight_log_sink(self.log), self.mocap_tip.add)
-            self.mocap = NatNetSource(self.mocap_cfg, sink, self.clock.now)
-            await asyncio.to_thread(self.mocap.start)  # UserError if Motive does not answer
-            stack.callback(self.mocap.stop)
-            self._print(f"motion capture: NatNet from {self.mocap_cfg.server_address} into /mocap/poses")
-        elif self._sim_mocap_wanted():
-            self._start_sim_mocap(stack)
-        _route_mavsdk_logs()
-        # vehicle
-        if o.simulated_vehicle:
-            from tiltx_mission.vehicle.sim import SimVehicle
-
-            port = _free_udp_port()
-            self.sim_vehicle = SimVehicle(
-                outputs=[f"udpout://127.0.0.1:{port}", *o.sim_extra_outputs],
-                system_id=o.sim_system_id,
-                time_scale=o.time_scale,
-                gust_accel_m_s2=o.sim_gust_accel_m_s2,
-                # PX4's 1 Hz heartbeat is 1 Hz of *its* time: under --time-scale it beats faster
-                # (MAVSDK updates health and mode on each heartbeat)
-                heartbeat_hz=min(20.0, 1.0 * o.time_scale),
-                stream_rate_scale=min(10.0, o.time_scale),
-            )
-            self.sim_vehicle.start()
-            stack.callback(self.sim_vehicle.stop)
-            url = f"udpin://127.0.0.1:{port}"
-        else:
-            assert o.vehicle_url is not None
-            url = o.vehicle_url
-        self._print(f"vehicle: {'built-in simulated PX4 vehicle' if o.simulated_vehicle else url}")
-        self.vehicle = GatedVehicle(
-            await Vehicle.connect(url, timeout_s=15.0, clock=self.clock), self.latch, self.event
-        )
-        stack.push_async_callback(self.vehicle.close)
-        self.failsafe = FailsafeSequence(self, self.vehicle.for_failsafe())
-
-        # servos
-        if o.simulated_servos:
-            from tiltx_mission.servo.sim import start_emulated_bus
-
-            self.emulated_bus = await stack.enter_async_context(
-                start_emulated_bus(prof, time_scale=o.time_scale, wire_model=True)
-            )
-            bus = self.emulated_bus
-            self._print(f"servos: built-in XL330 emulator on {self.emulated_bus.emulator.port}")
-        else:
-            from tiltx_mission.servo.dynamixel import DynamixelBus
-
-            assert o.servo_port is not None
-            bus = DynamixelBus(o.servo_port, prof.servos)
-            self._print(f"servos: {o.servo_port}")
-        self.controller = ManipulatorController(bus, ArmModel(prof), prof, clock=self.clock, rate_hz=o.rate_hz)
-        self.controller.on_fault = lambda _kind, _reason: self.poke_safety()
-        await self.controller.configure()
-        read = getattr(bus, "read_mode", None)
-        if read is not None:
-            how = "fast sync read" if read == "fast" else "sync read"
-            self._print(f"servo state read: {how} (read_mode {prof.servos.read_mode} in the profile)")
-        stack.push_async_callback(self._shutdown_controller)
-        await self.controller.activate()
-
-        # safety
-        self.monitor = SafetyMonitor(
-            m.failsafe, hold_tolerance_m=m.vehicle.hold_tolerance_m, min_battery_percent=m.vehicle.min_battery_percent
-        )
-        self.watchdog = LoopWatchdog(timeout_s=m.failsafe.loop_stall_timeout_s, on_stall=self._on_loop_stall)
-        self.watchdog.start()
-        stack.callback(self.watchdog.stop)
-
-        # link for the dashboard
-        if o.link:
-            await self._start_link(stack)
-
-    def _sim_mocap_wanted(self) -> bool:
-        """The emulated bench's motion capture (the physical arm, :mod:`tiltx_mission.mocap.sim_bench`):
-        ``run --sim-mocap/--no-sim-mocap``; by default on for a bench mission on the simulators."""
-        o = self.opts
-        on = o.sim_mocap
-        sims = o.simulated_vehicle and o.simulated_servos
-        if on and not sims:
-            raise UserError(
-                "--sim-mocap emulates the bench's motion capture: only on the simulators (no --vehicle/--servos)"
-            )
-        return (sims and self.plan.mission.bench is not None) if on is None else on
-
-    def _start_sim_mocap(self, stack: contextlib.AsyncExitStack) -> None:
-        from tiltx_mission.kinematics import ArmModel
-        from tiltx_mission.mocap.sim_bench import EmulatedMotive, TipTap, log_batch_sink
-
-        model = ArmModel(self.plan.profile)
-        tap = TipTap()
-
-        def read_motors() -> np.ndarray | None:  # on the emulator's thread: one attribute read
-            meas = None if self.controller is None else self.controller.measured
-            if meas is None:
-                return None
-            return np.asarray(model.config_to_motors(meas.tilt_rad, meas.extension_m, meas.kappa_per_m, meas.phi_rad))
-
-        write = log_batch_sink(self.log)
-
-        def sink(poses: Any) -> None:
-            write(poses)
-            tap.add_all(poses)
-
-        self.mocap_tip = tap
-        self.mocap = EmulatedMotive(self.plan.profile, read_motors, self.clock.now, sink, time_scale=self.clock.scale)
-        self.mocap.start()
-        stack.callback(self.mocap.stop)  # (after the controller's shutdown, before the log closes)
-        truth = self.mocap.bench.truth
-        self._print(f"motion capture: emulated bench (physical arm of profile {truth.name}) into /mocap/poses")
-
-    async def _start_link(self, stack: contextlib.AsyncExitStack) -> None:
-        from tiltx_mission.link import DEFAULT_PORT, LinkServer
-
-        o = self.opts
-        port = o.link_port if o.link_port is not None else DEFAULT_PORT
-
-        def make(p: int) -> Any:
-            return LinkServer(
-                host=o.link_host,
-                port=p,
-                token_file=o.token_file,
-                observer_token_file=o.observer_token_file,
-                on_command=self.handle_command,
-                on_event=self._on_link_event,
-                clock=self.clock.now,
-                mission_name=self.plan.mission.mission,
-            )
-
-        server = make(port)
-        try:
-            bound = await server.start()
-        except OSError:
-            if o.link_port is not None:
-                raise UserError(f"--link-port {port}: cannot listen on {o.link_host}:{port} (in use?)") from None
-            server = make(0)
-            bound = await server.start()
-        self.link = server
-        stack.push_async_callback(server.stop)
-        self._print(f"dashboard link: ws://{o.link_host}:{bound}  (tiltx-mission monitor ws://{o.link_host}:{bound})")
+        await bring_up(self, stack)
 
     def _on_link_event(self, ev: Event) -> None:
         self.events.append(ev)
@@ -677,20 +506,6 @@ class Supervisor:
             self.log.write("/mission/events", ev, t_s=ev.t_s)
         if self.opts.progress and ev.level in (EventLevel.warning, EventLevel.error, EventLevel.critical):
             self._print(f"[{self._t():7.1f} s] {ev.level.value.upper()}: {ev.message}")
-
-    async def _shutdown_controller(self) -> None:
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(self.controller.deactivate(), 5.0)
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(self.controller.close(), 5.0)
-
-    def _close_log(self) -> None:
-        if self.log is not None:
-            self.log.close(
-                outcome=self.outcome.name.lower() if self.outcome is not None else "unknown",
-                exit_code=int(self.outcome) if self.outcome is not None else None,
-            )
-            self._print(f"flight log written: {self.log_path}")
 
     def _install_signal_handlers(self, stack: contextlib.ExitStack | contextlib.AsyncExitStack) -> None:
         loop = asyncio.get_running_loop()
@@ -1090,38 +905,6 @@ class Supervisor:
             print(text, file=sys.stderr if err else sys.stdout, flush=True)
         if self.log is not None and not self.log.closed:
             self.log.flush()
-
-
-_MAVSDK_LOGS_ROUTED = False
-
-
-def _route_mavsdk_logs() -> None:
-    """Send the MAVSDK core's log lines to Python logging (logger ``mavsdk``) instead of the
-    terminal: the operator sees our progress lines; ``--debug`` shows MAVSDK's too."""
-    global _MAVSDK_LOGS_ROUTED
-    if _MAVSDK_LOGS_ROUTED:
-        return
-    import logging
-
-    import mavsdk
-
-    logger = logging.getLogger("mavsdk")
-    levels = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
-
-    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
-        logger.log(levels.get(int(level), logging.INFO), "%s", message)
-        return True  # suppress MAVSDK's own printing
-
-    mavsdk.log_subscribe(handler)
-    _MAVSDK_LOGS_ROUTED = True
-
-
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 async def _first(*aws: Awaitable[Any]) -> None:
