@@ -36,6 +36,29 @@ async def test_configure_names_a_missing_servo(profile: HardwareProfile) -> None
         assert info.value.ids == (3,)
 
 
+async def test_configure_pings_a_silent_servo_again_before_calling_it_missing(profile: HardwareProfile) -> None:
+    """A ping reply late or lost once (the emulator's thread held up on a loaded machine: a
+    campaign run ended in "servo 4 (tilt) not answering" at setup) is not a missing servo: the
+    servo is pinged again, and configure goes on."""
+    b = start_emulated_bus(profile, wire_model=False, configure=False)
+    async with b:
+        b.emulator.inject(4, "noreply")
+        real = b._ping
+        pinged: list[int] = []
+
+        def ping(dxl_id: int, timeout_ms: float | None = None):  # type: ignore[no-untyped-def]
+            pinged.append(dxl_id)
+            if dxl_id == 4 and pinged.count(4) == 1:
+                out = real(dxl_id, timeout_ms)  # silent: its reply is lost
+                b.emulator.inject(4, "clear")
+                return out
+            return real(dxl_id, timeout_ms)
+
+        b._ping = ping  # type: ignore[method-assign]
+        await b.configure()
+        assert pinged.count(4) == 2 and all(pinged.count(i) == 1 for i in (1, 2, 3, 5))
+
+
 async def test_configure_spares_eeprom_when_already_set(profile: HardwareProfile) -> None:
     b = start_emulated_bus(profile, wire_model=False)
     async with b:

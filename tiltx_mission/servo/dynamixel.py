@@ -89,6 +89,7 @@ from tiltx_mission.servo.bus import (
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+CONFIGURE_PING_RETRIES = 2  # pings again of a servo silent at configure before it counts as missing
 GOAL_RESEND_S = 0.2  # goals equal to the last ones written go out again at least this often
 FAST_FALLBACK_LIMIT = 3  # auto mode: fast reads that failed where a sync retry worked, before sync for good
 
@@ -535,7 +536,13 @@ class DynamixelBus(ServoBus):
         return out
 
     def _configure(self) -> None:
-        missing = [i for i in self.ids if self._ping(i, self.scan_timeout_ms() * 3) is None]
+        t = self.scan_timeout_ms() * 3
+        missing = [i for i in self.ids if self._ping(i, t) is None]
+        for _ in range(CONFIGURE_PING_RETRIES):  # a reply late or lost once is not a missing servo
+            if not missing:
+                break
+            self._drain()
+            missing = [i for i in missing if self._ping(i, t) is None]
         if missing:
             raise ServoMissing(missing, self._missing_text(missing))
         # Watchdogs off while we work through the servos one by one (a servo that hears nothing
