@@ -215,6 +215,59 @@ class _Insertion:
     end_point_u: np.ndarray
     tilt_rad: float
     start_config: np.ndarray
+    line: Any = None
+    """the calibrated model's line (:class:`~tiltx_mission.kinematics.insertion.InsertionLine`),
+    None for a constant-curvature insertion"""
+
+
+class _ModelLinePath(SampledPath):
+    """A stretch s_from → s_to of a calibrated-model insertion line: the knots' configurations
+    (exact solutions on the model), linear between them; ``start`` pins the first configuration
+    (the commanded one, when backing out from where the arm stopped on the line)."""
+
+    def __init__(self, line: Any, s_from: float = 0.0, s_to: float = 1.0, start: np.ndarray | None = None) -> None:
+        self.line = line
+        first = line.at(s_from) if start is None else np.asarray(start, dtype=float).copy()
+        last = line.at(s_to)
+        n = max(2, math.ceil(abs(s_to - s_from) * (len(line.configs) - 1) - 1e-9))
+
+        def f_batch(u: np.ndarray) -> np.ndarray:
+            ua = np.asarray(u, dtype=float)
+            q = np.asarray(line.at(s_from + ua * (s_to - s_from)), dtype=float)
+            q[ua <= 0.0] = first
+            q[ua >= 1.0] = last
+            return q
+
+        super().__init__(lambda u: f_batch(np.array([u]))[0], n=n, f_batch=f_batch)
+
+
+class _CalibratedInsertions:
+    """What the controller keeps for insertions on a calibrated profile: the solver (the one tip
+    targets use), the tip frames of the configurations insertions started from (the failsafe's
+    retract looks them up, it must not solve statics), and the last insertion's model and reason."""
+
+    def __init__(self, profile: HardwareProfile) -> None:
+        self.profile = profile
+        self._solver: Any = None
+        self.frames: collections.OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = collections.OrderedDict()
+        self.last_model: str | None = None
+        self.last_reason: str | None = None
+
+    @property
+    def solver(self) -> Any:
+        """A :class:`~tiltx_mission.kinematics.tip.TipSolver` when the profile is calibrated, else None."""
+        if not self.profile.calibrated:
+            return None
+        if self._solver is None:
+            from tiltx_mission.kinematics.tip import TipSolver
+
+            self._solver = TipSolver(self.profile)
+        return self._solver
+
+    def remember(self, q: np.ndarray, tip: np.ndarray, tangent: np.ndarray) -> None:
+        self.frames[np.asarray(q, dtype=float).tobytes()] = (tip.copy(), tangent.copy())
+        while len(self.frames) > 32:
+            self.frames.popitem(last=False)
 
 
 @dataclass
@@ -464,6 +517,7 @@ class ManipulatorController:
         self._move_progress: float | None = None
         self._bus_errors = 0
         self._insertions: list[_Insertion] = []
+        self._calibrated = _CalibratedInsertions(profile)  # insertions along the calibrated model
         self._listeners: list[Callable[[TickRecord], None]] = []
         self._tick_index = 0
         self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
@@ -1369,10 +1423,33 @@ class ManipulatorController:
         return await self._run_move("tip_target", [self._line(start, goal, self._limits(speed_factor))])
 
     def tip_frame(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(tip position, tip tangent) in {U} of a configuration (the commanded one by default)."""
-        q = self._current() if q is None else q
+        """(tip position, tip tangent) in {U} of a configuration (the commanded one by default): the
+        calibrated model's when the profile is calibrated (from the frames an insertion remembered,
+        else one statics solve), constant curvature's otherwise."""
+        q = self._current() if q is None else np.asarray(q, dtype=float)
+        solver = self._calibrated.solver
+        if solver is None:
+            return self._cc_tip_frame(q)
+        hit = self._calibrated.frames.get(q.tobytes())
+        if hit is not None:
+            return hit[0].copy(), hit[1].copy()
+        from tiltx_mission.kinematics.insertion import tip_frame_u
+
+        tip, tangent = tip_frame_u(solver, q)
+        self._calibrated.remember(q, tip, tangent)
+        return tip, tangent
+
+    def _cc_tip_frame(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tip position, tip tangent) in {U} of a configuration on constant curvature."""
         T = np.asarray(self.model.fk(q[TILT], q[EXT], q[KAPPA], q[PHI]), dtype=float)
         return T[:3, 3].copy(), T[:3, 2].copy()
+
+    @property
+    def last_insertion_model(self) -> tuple[str | None, str | None]:
+        """(model, reason) of the last insertion planned: ``physical`` (the calibrated model's line)
+        or ``constant_curvature`` with the reason the calibrated model was not used (None when the
+        profile is not calibrated)."""
+        return self._calibrated.last_model, self._calibrated.last_reason
 
     def _cartesian_line(self, start: np.ndarray, p0: np.ndarray, p1: np.ndarray, tilt_rad: float) -> SampledPath:
         """Tip along the straight line p0 → p1 (in {U}) at fixed tilt, each sample an IK solution
@@ -1424,32 +1501,87 @@ class ManipulatorController:
         self, distance_m: float, direction_u: Sequence[float] | None = None, speed_factor: float = 1.0
     ) -> ArmConfig:
         """Move the tip ``distance_m`` along a straight line (the current tip tangent by default,
-        or ``direction_u`` in {U}) at constant tilt, the configuration following by IK each tick.
-        ``retract()`` undoes it along the same line."""
+        or ``direction_u`` in {U}) at constant tilt; ``retract()`` undoes it along the same line.
+
+        On a calibrated profile the line is the calibrated model's (its tip and tangent at the
+        start, its IK at every knot: :mod:`tiltx_mission.kinematics.insertion`, planned in a
+        thread); when that model cannot follow it (reach, a limit, statics) the constant-curvature
+        line is used and the reason logged (:attr:`last_insertion_model`). On constant curvature
+        each tick is an IK solution (closed form)."""
         start = self._current()
-        p0, tangent = self.tip_frame(start)
-        d = np.asarray(direction_u if direction_u is not None else tangent, dtype=float)
-        nd = float(np.linalg.norm(d))
-        if not nd > 0:
-            raise UserError("insert: direction_u must be a non-zero vector")
-        d = d / nd
+        limits = self._limits(speed_factor)
+        d = None
+        if direction_u is not None:
+            d = np.asarray(direction_u, dtype=float)
+            nd = float(np.linalg.norm(d))
+            if not nd > 0:
+                raise UserError("insert: direction_u must be a non-zero vector")
+            d = d / nd
+        solver = self._calibrated.solver
+        if solver is not None:
+            if self._move is not None:
+                raise ManipulatorBusy(f"cannot start 'insert': move '{self._move.name}' is running")
+            from tiltx_mission.kinematics.insertion import plan_insertion
+
+            line = await asyncio.to_thread(plan_insertion, solver, start, distance_m, d)
+            if self._lockout is not None:
+                raise MoveLockedOut(f"cannot start 'insert': {self._lockout}")
+            if self._move is not None or self._cmd is None or not np.array_equal(self._cmd, start):
+                raise ManipulatorBusy("cannot start 'insert': the arm moved while its line was planned")
+            self._calibrated.remember(start, line.start_point_u, line.start_tangent_u)
+            if line.ok:
+                path = _ModelLinePath(line)
+                self._calibrated.remember(path.start, line.start_point_u, line.start_tangent_u)
+                self._calibrated.last_model, self._calibrated.last_reason = "physical", None
+                ins = _Insertion(line.start_point_u, line.end_point_u, float(start[TILT]), path.start.copy(), line)
+                return await self._run_move(
+                    "insert", [_Segment(path, limits)], on_complete=lambda: self._insertions.append(ins)
+                )
+            self._calibrated.last_model, self._calibrated.last_reason = "constant_curvature", line.reason
+            log.warning("insert: the constant-curvature line is used (the fallback): %s", line.reason)
+        p0, tangent = self._cc_tip_frame(start)
+        d = tangent if d is None else d
         p1 = p0 + distance_m * d
-        path = self._cartesian_line(start, p0, p1, float(start[TILT]))
-        seg = _Segment(path, self._limits(speed_factor))
+        path_cc = self._cartesian_line(start, p0, p1, float(start[TILT]))
+        seg = _Segment(path_cc, limits)
         ins = _Insertion(start_point_u=p0, end_point_u=p1, tilt_rad=float(start[TILT]), start_config=start)
         return await self._run_move("insert", [seg], on_complete=lambda: self._insertions.append(ins))
 
     def _forget_insertions(self) -> None:
         self._insertions.clear()
 
+    def _insertion_line(self, ins: _Insertion) -> Any:
+        """The calibrated-model line of a recorded insertion: its own, or (an insertion the failsafe
+        braked inside, recorded by ``emergency_retract`` from the path's start) the running move's."""
+        if ins.line is not None:
+            return ins.line
+        move = self._move
+        if move is not None and move.name == "insert":
+            path = move.current.path
+            if isinstance(path, _ModelLinePath) and np.array_equal(path.start, ins.start_config):
+                return path.line
+        return None
+
     def _retract_segments(self, start: np.ndarray, limits: AxisLimits) -> tuple[list[_Segment], np.ndarray]:
-        """Back along every recorded insertion line (last first); returns (segments, end config)."""
+        """Back along every recorded insertion line (last first); returns (segments, end config).
+        A calibrated-model line is run backwards from where the arm is on it (no IK: its knots);
+        a constant-curvature one is solved again from the tip now to the start's tip."""
         segs: list[_Segment] = []
         q = start
         for ins in reversed(self._insertions):
-            p_now, _ = self.tip_frame(q)
-            path = self._cartesian_line(q, p_now, ins.start_point_u, ins.tilt_rad)
-            # the line ends on the recorded start configuration exactly
+            line = self._insertion_line(ins)
+            path: SampledPath | None = None
+            if line is not None:
+                s_q, off = line.progress_of(q)
+                if off <= 1e-6:
+                    path = _ModelLinePath(line, s_q, 0.0, start=q)
+                else:
+                    log.warning("retract: the arm is %.3g off the insertion's line: constant curvature back", off)
+            if path is None:
+                p_now, _ = self._cc_tip_frame(q)
+                p_start, _ = self._cc_tip_frame(np.asarray(ins.start_config, dtype=float))
+                path = self._cartesian_line(q, p_now, p_start, ins.tilt_rad)
+            # the line ends on the recorded start configuration (or one moving no motor from it)
             segs.append(_Segment(path, limits))
             q = path.goal
         return segs, q
