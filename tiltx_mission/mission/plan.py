@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from tiltx_mission.errors import ConfigError, LimitError
-from tiltx_mission.kinematics import ArmModel, quaternion_from_matrix, sample_grid
+from tiltx_mission.kinematics import FRD_FROM_U, ArmModel, quaternion_from_matrix, sample_grid
 from tiltx_mission.messages import ArmConfig
 from tiltx_mission.mission import schema as S
-from tiltx_mission.mission.approach import HoverPlan, plan_hover
+from tiltx_mission.mission.approach import HoverPlan, plan_hover, yaw_rotation
 from tiltx_mission.mission.ground import lowest, sweep
 from tiltx_mission.profile import HardwareProfile, load_profile
 from tiltx_mission.yamlio import format_loc, position_of, read_yaml, validate_data
@@ -384,6 +384,7 @@ class _Compiler:
             else:  # insert
                 where = (*loc, "distance_mm")
                 dist = step.distance_mm / 1000.0 if step.distance_mm is not None else None
+                direction_u: tuple[float, float, float] | None = None
                 if step.target is not None:
                     tgt = self.m.targets.get(step.target)
                     if tgt is None:
@@ -391,6 +392,12 @@ class _Compiler:
                         return
                     if dist is None:
                         dist = (tgt.standoff_mm + tgt.depth_mm) / 1000.0
+                    # the target's direction in {U}, the vehicle facing it from the approach's hover point
+                    d_ned = np.asarray(tgt.direction_ned, dtype=float)
+                    d_u = FRD_FROM_U @ (yaw_rotation(plan_hover(tgt, p, self.model).yaw_rad).T @ d_ned)
+                    d_u = d_u / np.linalg.norm(d_u)
+                    direction_u = (float(d_u[0]), float(d_u[1]), float(d_u[2]))
+                    extra["insert_direction_u"] = direction_u
                 if dist is None:
                     if self.last_hover is None:
                         self.problem(loc, "'insert' needs distance_mm (or a target, or an earlier approach)")
@@ -402,6 +409,10 @@ class _Compiler:
                         "'insert' needs a straight arm (kappa 0): the insertion extends the telescope along the tip axis",
                     )
                 new = replace(self.arm, extension_m=self.arm.extension_m + dist)
+                line = self.calibrated_insertion(where, dist, direction_u)
+                if line is not None:
+                    new = ArmGoal(*(float(x) for x in line.goal))
+                    self.check_ground(where, line.configs, "'insert' (the calibrated model's line)")
                 extra["insert_distance_m"] = dist
                 self.before_insert.append(self.arm)
             if not self.check_goal(where, new, f"'{kind}'"):
@@ -492,6 +503,30 @@ class _Compiler:
         self.steps.append(
             PlanStep(index, kind, label, step, loc, float(timeout), float(est), repeat_index=rep, **extra)
         )
+
+    def calibrated_insertion(
+        self, where: tuple[int | str, ...], dist: float, direction_u: tuple[float, float, float] | None = None
+    ) -> Any:
+        """On a calibrated profile, the insertion the controller will run from the arm's goal now:
+        the calibrated model's line (:func:`~tiltx_mission.kinematics.insertion.plan_insertion`,
+        the same planner), or None (not calibrated, or that model cannot follow the line: the
+        controller then takes the constant-curvature line, an extension of the straight arm; the
+        reason is logged as a warning)."""
+        from tiltx_mission.kinematics.tip import TipSolver, is_calibrated
+
+        if not is_calibrated(self.profile):
+            return None
+        import logging
+
+        from tiltx_mission.kinematics.insertion import plan_insertion
+
+        line = plan_insertion(TipSolver(self.profile), self.arm_vec(), dist, direction_u)
+        if line.ok:
+            return line
+        logging.getLogger(__name__).warning(
+            "%s: insert: the constant-curvature line will be used (the fallback): %s", self.where(where), line.reason
+        )
+        return None
 
     def resolve_tip_target(self, step: S.TipTarget, where: tuple[int | str, ...]) -> ArmGoal | None:
         if step.point_u_mm is not None:
