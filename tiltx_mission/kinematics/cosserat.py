@@ -1,6 +1,7 @@
 """Reference: the section as a Cosserat rod with tendon routing (Rucker & Webster 2011), solved as
 a boundary-value problem by shooting. Used to measure how far the reduced model of
-:mod:`.physical` departs from the rod model (tests and docs); not used at run time.
+:mod:`.physical` departs from the rod model (:func:`departure`: tests, docs, and
+``benchmarks/bench_torsion.py``); not used at run time.
 
 Same conventions as :mod:`.physical` (body frames with z along the tangent, base frame {S}).
 The rod is inextensible and unshearable (v = e_z), bends and **twists** (K = diag(EI, EI, GJ),
@@ -19,8 +20,12 @@ fixed step).
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+
 import numpy as np
 from numpy.typing import NDArray
+
+from tiltx_mission.kinematics.physical import PhysicalArm, chain
 
 F64 = NDArray[np.float64]
 
@@ -141,4 +146,58 @@ def solve_tensions(
     return p, rr, ell
 
 
-__all__ = ["integrate", "solve_tensions"]
+@dataclass
+class Departure:
+    """How far the reduced model (:mod:`.physical`) is from the rod over a set of configurations:
+    tip positions in the section's base frame {S} (C, 3) of the reduced model, of the rod with
+    torsion (GJ = EI/(1 + ν)) and of the rod without (GJ → ∞), for the same base tensions and
+    gravity (friction off: the rod has none)."""
+
+    reduced_s: F64
+    rod_s: F64
+    rod_rigid_s: F64
+    tension_n: F64
+
+    @property
+    def torsion_m(self) -> F64:
+        """|rod − reduced|: what leaving the twist out costs (plus the discretisation below)."""
+        out: F64 = np.linalg.norm(self.rod_s - self.reduced_s, axis=-1)
+        return out
+
+    @property
+    def discretisation_m(self) -> F64:
+        """|torsion-free rod − reduced|: lumped weight and piecewise-constant curvature."""
+        out: F64 = np.linalg.norm(self.rod_rigid_s - self.reduced_s, axis=-1)
+        return out
+
+
+def departure(arm: PhysicalArm, q: F64, *, poisson: float | None = None, steps: int = 200) -> Departure:
+    """The reduced model against the rod for motor angles q (C, 5) on ``arm`` (its friction set to
+    0): the reduced model's equilibrium gives the base tensions, the rod is solved with them. The
+    rod's ν: ``poisson``, else the arm's (0.33 when the arm has no twist)."""
+    if poisson is None:
+        poisson = arm.mech.poisson if arm.mech.poisson is not None else 0.33
+    arm0 = PhysicalArm(arm.profile, replace(arm.mech, friction=0.0), arm.tol)
+    qa = np.asarray(q, dtype=float).reshape(-1, 5)
+    st = arm0.solve(qa)
+    if not st.converged.all():
+        raise RuntimeError("the reduced model did not converge")
+    prob, _, _, _ = arm0.problem(qa)
+    p, _, _, _ = chain(st.curvature, prob.h)
+    mech = arm0.mech
+    kw = dict(
+        length=arm0.length,
+        ei=mech.ei,
+        cables=arm0.cables,
+        tensions=st.tension_n,
+        gravity_s=prob.gravity_s,
+        line_mass=mech.section_mass / arm0.length,
+        tip_mass=mech.tip_mass + mech.payload,
+        steps=steps,
+    )
+    rod, _, _ = solve_tensions(poisson=poisson, **kw)  # type: ignore[arg-type]
+    rigid, _, _ = solve_tensions(poisson=-1 + 1e-9, **kw)  # type: ignore[arg-type]
+    return Departure(p[:, -1].copy(), rod, rigid, st.tension_n)
+
+
+__all__ = ["Departure", "departure", "integrate", "solve_tensions"]

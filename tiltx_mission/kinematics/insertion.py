@@ -202,7 +202,7 @@ def plan_insertion(
         line.reason = "the calibrated model's statics do not converge at the start configuration"
         line.evaluations = evals
         return line
-    solver._guess = st.curvature.reshape(1, -1, 2)[0].copy()
+    solver._guess = st.curvature.reshape(1, -1, solver.physical.components)[0].copy()
     x = _to_x(s0)
     tip, jac = jacobian(x)
     tip = p0  # the knot 0 is the start itself

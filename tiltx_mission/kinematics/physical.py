@@ -9,9 +9,10 @@ measure (profile section ``sim_arm``) and the model that ``tiltx-mission calibra
 
 Reduced model (what is solved)
 ------------------------------
-The section (true length L, N segments of length h = L/N) is a chain of N circular arcs: segment j
-has a constant curvature vector u_j = (u_x, u_y, 0) in its body frame (piecewise constant
-curvature, no torsion, inextensible and unshearable backbone). Body frames have **z along the
+The section (true length L, N segments of length h = L/N) is a chain of N helices: segment j
+has a constant curvature vector u_j = (u_x, u_y, u_z) in its body frame (piecewise constant
+curvature and twist u_z, inextensible and unshearable backbone; ``Mechanics.poisson = None``
+drops the twist: circular arcs, u_z = 0). Body frames have **z along the
 backbone tangent**; the base body frame {S} is {T} turned by D = diag(1, −1, −1) (the paper's {E}
 at the straight pose), so a point p_S is D p_S in {T}, and the tip disc frame in {T} is D R_S.
 Cable i sits at r_i = d (cos θ_i, −sin θ_i, 0) in every body frame (θ_i its angle about {T}'s +z).
@@ -22,10 +23,13 @@ single arc ℓ_i = L − L κ d cos(φ − θ_i), the paper's eq continuum_tendo
 length σ sees the distal part pulled by each cable's tension T_i(σ) along the tangent at the
 eyelet, whose moment about the backbone is −T_i(σ) R (r_i × e_z): the same in every body frame.
 
-Equilibrium (one 2-vector equation per segment, at its midpoint σ_j, body components x, y):
+Equilibrium (one 3-vector equation per segment, at its midpoint σ_j, body components x, y, z):
 
-    EI u_j = [R(σ_j)ᵀ Σ_{discs k distal of σ_j} (p_k − p(σ_j)) × m_k g]_xy − Σ_i T_i(σ_j) (r_iy, −r_ix)
+    EI u_j,xy = [R(σ_j)ᵀ Σ_{discs k distal of σ_j} (p_k − p(σ_j)) × m_k g]_xy − Σ_i T_i(σ_j) (r_iy, −r_ix)
+    GJ u_j,z  = [R(σ_j)ᵀ Σ_{discs k distal of σ_j} (p_k − p(σ_j)) × m_k g]_z
 
+(GJ = EI/(1 + ν); tendons parallel to the backbone carry no torque, and the twist changes their
+length only at second order, u_z² d²/2, left out)
 with the self-weight lumped at the N discs (trapezoid: M/N at each inner disc, M/(2N) at the
 tip, plus the tip mass and payload there).
 
@@ -48,8 +52,10 @@ against weight with slack tendons → the section hangs along gravity.
 
 Solved by damped Newton (finite-difference Jacobian over all 2N unknowns at once, batched over
 configurations, backtracking on the residual, a load ramp for any configuration that does not
-converge). Where it departs from the Cosserat rod of Rucker & Webster (``.cosserat``): no
-torsion, lumped weight, piecewise-constant curvature; figures in docs/kinematics.md.
+converge). Where it departs from the Cosserat rod of Rucker & Webster (``.cosserat``): lumped
+weight and piecewise-constant curvature and twist, under 0.5 mm over the workspace at N = 10;
+without the twist up to 20 mm where gravity pulls across the bending plane
+(:func:`.cosserat.departure`, figures in docs/kinematics.md).
 """
 
 from __future__ import annotations
@@ -86,6 +92,11 @@ class Mechanics:
     tendon_ea: float = 300.0  # N
     route_length: float = 0.25  # m
     gravity_u: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    poisson: float | None = 0.33
+    """Poisson's ratio ν of the backbone: the segments twist, GJ = EI/(1 + ν) (3 unknowns per
+    segment, the rod's torsion; docs/kinematics.md). None: no torsion (2 unknowns per segment, the
+    model before #18's torsion item). Not a profile field (``SimArm`` has none): an isotropic
+    backbone's 0.33, the Cosserat reference's."""
 
 
 @dataclass(frozen=True)
@@ -131,10 +142,13 @@ def tolerances_from_sim(sim: SimArm) -> Tolerances:
 
 
 # ---------------------------------------------------------------------------- arc kinematics
-def _arc(ux: F64, uy: F64, t: float) -> tuple[F64, F64]:
+def _arc(ux: F64, uy: F64, t: float, uz: F64 | None = None) -> tuple[F64, F64]:
     """Rotation (..., 3, 3) and displacement (..., 3) of an arc of length t with body curvature
     (ux, uy, 0), tangent +z: R = I + A[ω]× + B[ω]×², p = A e_z + B (uy, −ux, 0), with
-    A = sin θ/|ω|, B = (1 − cos θ)/|ω|², θ = t|ω| (no division: sinc forms)."""
+    A = sin θ/|ω|, B = (1 − cos θ)/|ω|², θ = t|ω| (no division: sinc forms). With a twist uz
+    (ω = (ux, uy, uz), a helix): p = t e_z + B [ω]× e_z + C [ω]×² e_z, C = (t − A)/|ω|²."""
+    if uz is not None:
+        return _helix(ux, uy, uz, t)
     k2 = ux * ux + uy * uy
     theta = t * np.sqrt(k2)
     a = t * np.sinc(theta / math.pi)
@@ -157,14 +171,44 @@ def _arc(ux: F64, uy: F64, t: float) -> tuple[F64, F64]:
     return r, p
 
 
+def _helix(ux: F64, uy: F64, uz: F64, t: float) -> tuple[F64, F64]:
+    k2 = ux * ux + uy * uy + uz * uz
+    theta = t * np.sqrt(k2)
+    a = t * np.sinc(theta / math.pi)
+    hs = np.sinc(theta / (2.0 * math.pi))
+    b = 0.5 * t * t * hs * hs
+    # C = t³ (θ − sin θ)/θ³, its series below θ = 1e-2 (1/6 − θ²/120 + θ⁴/5040)
+    small = theta < 1e-2
+    th = np.where(small, 1.0, theta)
+    th2 = theta * theta
+    c = t**3 * np.where(small, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0, (th - np.sin(th)) / th**3)
+    r = np.empty((*ux.shape, 3, 3))
+    r[..., 0, 0] = 1.0 + b * (ux * ux - k2)
+    r[..., 0, 1] = -a * uz + b * ux * uy
+    r[..., 0, 2] = a * uy + b * ux * uz
+    r[..., 1, 0] = a * uz + b * ux * uy
+    r[..., 1, 1] = 1.0 + b * (uy * uy - k2)
+    r[..., 1, 2] = -a * ux + b * uy * uz
+    r[..., 2, 0] = -a * uy + b * ux * uz
+    r[..., 2, 1] = a * ux + b * uy * uz
+    r[..., 2, 2] = 1.0 + b * (uz * uz - k2)
+    p = np.empty((*ux.shape, 3))
+    p[..., 0] = b * uy + c * uz * ux
+    p[..., 1] = -b * ux + c * uz * uy
+    p[..., 2] = t + c * (uz * uz - k2)
+    return r, p
+
+
 def chain(u: F64, h: float) -> tuple[F64, F64, F64, F64]:
-    """Disc poses and segment-midpoint poses in {S} of a chain of arcs u (..., N, 2).
+    """Disc poses and segment-midpoint poses in {S} of a chain of arcs u (..., N, 2), or of
+    helices u (..., N, 3) (with the twist).
 
     Returns p (..., N+1, 3), R (..., N+1, 3, 3) (disc 0 = base), p_mid (..., N, 3), R_mid (..., N, 3, 3)."""
     n = u.shape[-2]
     ux, uy = u[..., 0], u[..., 1]
-    r_full, p_full = _arc(ux, uy, h)
-    r_half, p_half = _arc(ux, uy, 0.5 * h)
+    uz = u[..., 2] if u.shape[-1] == 3 else None
+    r_full, p_full = _arc(ux, uy, h, uz)
+    r_half, p_half = _arc(ux, uy, 0.5 * h, uz)
     shape = u.shape[:-2]
     p = np.zeros((*shape, n + 1, 3))
     rr = np.zeros((*shape, n + 1, 3, 3))
@@ -201,6 +245,11 @@ class SectionProblem:
     avail: F64 | None = None
     tension: F64 | None = None
     load_scale: F64 | None = None  # (B,) 0..1, the load ramp
+    gj: float | None = None  # torsional stiffness [N m²]: u has 3 components per segment (None: 2)
+
+    @property
+    def components(self) -> int:
+        return 2 if self.gj is None else 3
 
     @property
     def h(self) -> float:
@@ -244,7 +293,8 @@ class SectionProblem:
         return out
 
     def residual(self, u: F64) -> F64:
-        """(..., N, 2) moment balance per segment [N m], leading axis = batch B."""
+        """(..., N, 2) moment balance per segment [N m], leading axis = batch B; (..., N, 3) with
+        the twist (GJ u_z = the z moment of the weight: parallel tendons carry no torque)."""
         extra = u.ndim - 3
         bshape = (u.shape[0], *([1] * extra))
         p, _, pm, rm = chain(u, self.h)
@@ -256,7 +306,7 @@ class SectionProblem:
         s1 = np.cumsum(xf[..., ::-1, :], axis=-2)[..., ::-1, :]
         sf = np.cumsum(f[..., ::-1, :], axis=-2)[..., ::-1, :]
         mg = s1 - np.cross(pm, sf)  # (..., N, 3) in {S}
-        mloc = np.einsum("...ba,...b->...a", rm[..., :, :2], mg)  # R_midᵀ M, x and y
+        mloc = np.einsum("...ba,...b->...a", rm[..., :, : self.components], mg)  # R_midᵀ M (x, y[, z])
         sign = self.friction_sign.reshape(*bshape, 1, 3)
         fr = np.exp(-self.friction * sign * self.wrap(u)[..., None])  # (..., N, 3)
         t0 = self.base_tensions(u, fr)  # (..., 3)
@@ -265,7 +315,12 @@ class SectionProblem:
         t = t0[..., None, :] * fr  # (..., N, 3)
         arm = np.stack([self.cables[:, 1], -self.cables[:, 0]], axis=-1)  # (3, 2): (r_y, −r_x)
         tendon = np.einsum("...ni,ic->...nc", t, arm)
-        out: F64 = self.ei * u - mloc + tendon
+        if self.gj is None:
+            out: F64 = self.ei * u - mloc + tendon
+            return out
+        out = np.empty_like(u)
+        out[..., :2] = self.ei * u[..., :2] - mloc[..., :2] + tendon
+        out[..., 2] = self.gj * u[..., 2] - mloc[..., 2]
         return out
 
 
@@ -280,7 +335,7 @@ def residual_jacobian(prob: SectionProblem, u: F64) -> tuple[F64, F64]:
     """Residual (B, 2N) and its Jacobian d r / d u (B, 2N, 2N) by forward differences (all
     columns in one batched evaluation)."""
     b, n = u.shape[0], u.shape[1]
-    m = 2 * n
+    m = u.shape[2] * n
     eps = 1e-7 * (1.0 + np.abs(u).max(axis=(1, 2)))
     pert = np.repeat(u[:, None], m + 1, axis=1)
     idx = np.arange(m)
@@ -294,7 +349,7 @@ def residual_jacobian(prob: SectionProblem, u: F64) -> tuple[F64, F64]:
 def _newton(prob: SectionProblem, u0: F64, *, max_iter: int, tol: float) -> tuple[F64, NDArray[np.bool_], int]:
     u = u0.copy()
     b, n = u.shape[0], u.shape[1]
-    m = 2 * n
+    m = u.shape[2] * n
     conv = np.zeros(b, dtype=bool)
     active = np.arange(b)
     its = 0
@@ -363,7 +418,7 @@ class ArmState:
 
     tip_u: F64  # (..., 3) tip position in {U}
     disc_r_u: F64  # (..., 3, 3) tip disc orientation in {U} (z = tangent, as ArmModel.disc_pose_u)
-    curvature: F64  # (..., N, 2) body curvature per segment [1/m]
+    curvature: F64  # (..., N, 2) body curvature per segment [1/m] ((..., N, 3) with the twist)
     tension_n: F64  # (..., 3) tendon tension at the section base
     converged: NDArray[np.bool_]
     iterations: int
@@ -444,6 +499,7 @@ class PhysicalArm:
             tendon_ea=self.mech.tendon_ea,
             route=self.mech.route_length + self.s + beta,
             avail=self.length + b,
+            gj=None if self.mech.poisson is None else self.mech.ei / (1.0 + self.mech.poisson),
         )
         return prob, alpha, beta, b
 
@@ -451,8 +507,13 @@ class PhysicalArm:
         """Constant-curvature start (B, N, 2) from the bending payouts b (B, 3):
         b_i = −L d (κ cos φ cos θ_i + κ sin φ sin θ_i), body curvature ω = κ (sin φ, cos φ)."""
         v = (b / self.d) @ self._ls.T  # (κ cos φ, κ sin φ)
-        u = np.stack([v[..., 1], v[..., 0]], axis=-1)
+        u = np.stack([v[..., 1], v[..., 0], *([np.zeros_like(v[..., 0])] if self.components == 3 else [])], axis=-1)
         return np.repeat(u[:, None, :], self.mech.links, axis=1)
+
+    @property
+    def components(self) -> int:
+        """Unknowns per segment: 2 (bending), 3 with the twist (``Mechanics.poisson``)."""
+        return 2 if self.mech.poisson is None else 3
 
     # -- solve
     def solve(self, q: ArrayLike, *, guess: F64 | None = None, max_iter: int = 40, ramp: bool = True) -> ArmState:
@@ -462,7 +523,8 @@ class PhysicalArm:
         shape = qa.shape[:-1]
         flat = qa.reshape(-1, 5)
         prob, alpha, beta, b = self.problem(flat)
-        u0 = self.guess(b) if guess is None else np.asarray(guess, dtype=np.float64).reshape(-1, self.mech.links, 2)
+        nc = self.components
+        u0 = self.guess(b) if guess is None else np.asarray(guess, dtype=np.float64).reshape(-1, self.mech.links, nc)
         u, info = solve_section(prob, u0, max_iter=max_iter, ramp=ramp)
         p, rr, _, _ = chain(u, prob.h)
         fr = np.exp(-prob.friction * prob.friction_sign[:, None, :] * prob.wrap(u)[..., None])
@@ -472,7 +534,7 @@ class PhysicalArm:
         return ArmState(
             tip_u=tip_u.reshape((*shape, 3)),
             disc_r_u=disc_r.reshape((*shape, 3, 3)),
-            curvature=u.reshape((*shape, n, 2)),
+            curvature=u.reshape((*shape, n, nc)),
             tension_n=tension.reshape((*shape, 3)),
             converged=info.converged.reshape(shape),
             iterations=info.iterations,
@@ -503,7 +565,7 @@ class PhysicalArm:
 
     def backbone_points_u(self, state: ArmState) -> F64:
         """Disc centres (..., N+1, 3) in {U} of a solved state (for drawing)."""
-        u = state.curvature.reshape(-1, self.mech.links, 2)
+        u = state.curvature.reshape(-1, self.mech.links, self.components)
         p, rr, _, _ = chain(u, self.length / self.mech.links)
         a = state.true_tilt_rad.reshape(-1)
         b = state.true_extension_m.reshape(-1)

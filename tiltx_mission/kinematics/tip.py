@@ -101,7 +101,7 @@ class TipSolver:
         st = self.physical.solve(q, guess=guess)
         if guess is not None and not st.converged.all():
             st = self.physical.solve(q)  # cold, with the load ramp
-        self._guess = st.curvature.reshape(len(q), -1, 2)[0].copy()
+        self._guess = st.curvature.reshape(len(q), -1, self.physical.components)[0].copy()
         return st.tip_u.reshape((*c.shape[:-1], 3))
 
     def predict_u(self, config: ArrayLike) -> F64:

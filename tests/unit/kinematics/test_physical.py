@@ -79,8 +79,8 @@ def test_batch_shape_and_warm_start() -> None:
     q, _ = grid(30.0, 0.075)
     arm = PhysicalArm()
     st = arm.solve(q.reshape(4, 12, 5))
-    assert st.tip_u.shape == (4, 12, 3) and st.curvature.shape == (4, 12, arm.mech.links, 2)
-    again = arm.solve(q, guess=st.curvature.reshape(48, -1, 2))
+    assert st.tip_u.shape == (4, 12, 3) and st.curvature.shape == (4, 12, arm.mech.links, arm.components)
+    again = arm.solve(q, guess=st.curvature.reshape(48, -1, arm.components))
     assert np.abs(again.tip_u - st.tip_u.reshape(48, 3)).max() < 1e-9
 
 
@@ -140,3 +140,47 @@ def test_default_sim_arm_misses_constant_curvature_by_the_papers_order() -> None
     assert per_slice[0] < 0.100
     assert np.all(per_slice[1:] > 0.100)
     assert np.all(np.diff(per_slice) > 0)  # grows with bending
+
+
+def test_the_reduced_model_with_twist_follows_the_rods_torsion() -> None:
+    """The same force-controlled cases with the twist u_z in the reduced model (GJ = EI/1.33, the
+    rod's): out of plane too it stays within the discretisation's millimetre."""
+    tens, g_s, cables = _rod_cases()
+    kw = dict(length=0.2, ei=2e-3, cables=cables, tensions=tens, gravity_s=g_s, line_mass=0.2, tip_mass=0.015)
+    rod, _, _ = solve_tensions(**kw)  # type: ignore[arg-type]
+    n, m, mt = 10, 0.04, 0.015
+    masses = np.full(n, m / n)
+    masses[-1] = m / (2 * n) + mt
+    prob = SectionProblem(
+        length=0.2, links=n, cables=cables, ei=2e-3, disc_masses=masses, gravity_s=g_s, friction=0.0,
+        friction_sign=np.ones((len(tens), 3)), tendon_ea=1e9, route=np.full(len(tens), 0.3), tension=tens,
+        gj=2e-3 / 1.33,
+    )  # fmt: skip
+    u, info = solve_section(prob, np.zeros((len(tens), n, 3)))
+    assert info.converged.all()
+    tip = chain(u, 0.2 / n)[0][:, -1]
+    assert np.linalg.norm(tip - rod, axis=-1).max() < 1e-3
+    assert np.abs(u[2, :, 2]).max() > 0.5  # it does twist there (rad/m)
+    assert np.abs(u[[0, 1, 4, 5], :, 2]).max() < 1e-9  # in-plane loads: no twist
+
+
+def test_torsion_departure_over_the_workspace_depends_on_phi() -> None:
+    """The shipped sim arm (friction off, as the rod), the largest commanded bend at tilt 30 and 90 deg
+    in four bending planes: without the twist the reduced model is up to tens of mm from the rod where
+    gravity pulls across the bending plane (φ = 60°, 90°) and sub-millimetre in it (φ = 0°,
+    180°); with the twist (the default) it is within the discretisation everywhere."""
+    from tiltx_mission.kinematics.cosserat import departure
+
+    tilt = np.radians([30.0, 30.0, 30.0, 30.0, 90.0, 90.0, 90.0, 90.0])
+    phi = np.radians([0.0, 60.0, 90.0, 180.0] * 2)
+    q = MODEL.config_to_motors(tilt, 0.0, 7.5, phi)  # the largest bend (slice 4)
+    twist = PhysicalArm()
+    assert twist.mech.poisson == 0.33 and twist.components == 3
+    flat = PhysicalArm(mechanics=replace(twist.mech, poisson=None))
+    no = departure(flat, q)
+    yes = departure(twist, q)
+    across, within = [1, 2, 5, 6], [0, 3, 4, 7]
+    assert no.torsion_m[across].min() > 2e-3 and no.torsion_m[5] > 10e-3  # tilt 90, φ 60: the worst
+    assert no.torsion_m[within].max() < 1e-3
+    assert yes.torsion_m.max() < 0.6e-3
+    assert np.all(no.discretisation_m < 0.6e-3)  # the torsion-free rod: what N = 10 segments cost
