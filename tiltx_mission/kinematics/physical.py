@@ -92,11 +92,11 @@ class Mechanics:
     tendon_ea: float = 300.0  # N
     route_length: float = 0.25  # m
     gravity_u: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    poisson: float | None = 0.33
-    """Poisson's ratio ν of the backbone: the segments twist, GJ = EI/(1 + ν) (3 unknowns per
-    segment, the rod's torsion; docs/kinematics.md). None: no torsion (2 unknowns per segment, the
-    model before #18's torsion item). Not a profile field (``SimArm`` has none): an isotropic
-    backbone's 0.33, the Cosserat reference's."""
+    poisson: float | None = None
+    """Poisson's ratio ν of the backbone: with a value the segments twist, GJ = EI/(1 + ν) (3
+    unknowns per segment, the rod's torsion; 0.33, an isotropic backbone's, is the Cosserat
+    reference's). None (the default, and what ``SimArm`` gives: it has no field for it yet): no
+    torsion, 2 unknowns per segment. docs/kinematics.md has the comparison and why it is not on."""
 
 
 @dataclass(frozen=True)
@@ -392,7 +392,8 @@ def _newton(prob: SectionProblem, u0: F64, *, max_iter: int, tol: float) -> tupl
 def solve_section(
     prob: SectionProblem, u0: F64, *, max_iter: int = 40, tol: float = 1e-9, ramp: bool = True
 ) -> tuple[F64, SolveInfo]:
-    """Equilibrium curvatures u (B, N, 2) from the guess ``u0``; a load ramp for stragglers."""
+    """Equilibrium curvatures u (B, N, 2) (or (B, N, 3) with the twist) from the guess ``u0``;
+    stragglers: a load ramp, then (with the twist) a torsion homotopy."""
     u, conv, its = _newton(prob, u0, max_iter=max_iter, tol=tol)
     info = SolveInfo(iterations=its, converged=conv)
     if ramp and not conv.all():
@@ -408,7 +409,40 @@ def solve_section(
         u[bad] = ub
         conv[bad] = ok
         info.ramped = len(bad)
+    if ramp and prob.gj is not None and not conv.all():
+        bad = np.flatnonzero(~conv)
+        ub, ok, k = _twist_homotopy(prob.take(bad), np.zeros_like(u[bad]), max_iter=max_iter, tol=tol)
+        info.iterations += k
+        u[bad[ok]] = ub[ok]
+        conv[bad] = ok
     return u, info
+
+
+TWIST_STEPS = (100.0, 30.0, 10.0, 5.0, 3.0, 2.0, 1.5, 1.3, 1.2, 1.15, 1.1, 1.07, 1.05, 1.03, 1.02, 1.01, 1.0)
+"""GJ multiples of the torsion homotopy: near a lateral-torsional fold (a large bend held up against
+gravity at tilt 90°, the arm rolls over: tens of degrees of twist) the twist grows steeply as GJ
+comes down, and Newton from straight misses the equilibrium; from a stiffer one it does not."""
+
+
+def _twist_homotopy(prob: SectionProblem, u0: F64, *, max_iter: int, tol: float) -> tuple[F64, NDArray[np.bool_], int]:
+    """From torsion 100× stiffer (under a load ramp) down to the problem's GJ in steps."""
+    assert prob.gj is not None
+    gj = prob.gj
+    ub = u0
+    its = 0
+    sub = replace(prob, gj=gj * TWIST_STEPS[0])
+    for lam in (0.1, 0.25, 0.5, 0.75, 1.0):
+        sub.load_scale = np.full(len(ub), lam)
+        ub, c, k = _newton(sub, ub, max_iter=max_iter, tol=tol)
+        its += k
+    ok = c.copy()
+    for f in TWIST_STEPS[1:]:
+        step = replace(prob, gj=gj * f)
+        un, c, k = _newton(step, ub, max_iter=max_iter, tol=tol)
+        its += k
+        ub = np.where(c[:, None, None], un, ub)
+        ok &= c
+    return ub, ok, its
 
 
 # ---------------------------------------------------------------------------- the arm

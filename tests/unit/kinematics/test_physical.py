@@ -168,15 +168,16 @@ def test_torsion_departure_over_the_workspace_depends_on_phi() -> None:
     """The shipped sim arm (friction off, as the rod), the largest commanded bend at tilt 30 and 90 deg
     in four bending planes: without the twist the reduced model is up to tens of mm from the rod where
     gravity pulls across the bending plane (φ = 60°, 90°) and sub-millimetre in it (φ = 0°,
-    180°); with the twist (the default) it is within the discretisation everywhere."""
+    180°); with the twist (``Mechanics.poisson``) it is within the discretisation everywhere."""
     from tiltx_mission.kinematics.cosserat import departure
 
     tilt = np.radians([30.0, 30.0, 30.0, 30.0, 90.0, 90.0, 90.0, 90.0])
     phi = np.radians([0.0, 60.0, 90.0, 180.0] * 2)
     q = MODEL.config_to_motors(tilt, 0.0, 7.5, phi)  # the largest bend (slice 4)
-    twist = PhysicalArm()
-    assert twist.mech.poisson == 0.33 and twist.components == 3
-    flat = PhysicalArm(mechanics=replace(twist.mech, poisson=None))
+    flat = PhysicalArm()
+    assert flat.mech.poisson is None and flat.components == 2  # the shipped model: no twist
+    twist = PhysicalArm(mechanics=replace(flat.mech, poisson=0.33))
+    assert twist.components == 3
     no = departure(flat, q)
     yes = departure(twist, q)
     across, within = [1, 2, 5, 6], [0, 3, 4, 7]
@@ -184,3 +185,22 @@ def test_torsion_departure_over_the_workspace_depends_on_phi() -> None:
     assert no.torsion_m[within].max() < 1e-3
     assert yes.torsion_m.max() < 0.6e-3
     assert np.all(no.discretisation_m < 0.6e-3)  # the torsion-free rod: what N = 10 segments cost
+
+
+def test_a_bend_held_up_at_tilt_90_rolls_over_with_the_twist_and_the_homotopy_finds_it() -> None:
+    """κ 7.5 1/m towards φ = ±30° at tilt 90 (the bend lifts the arm against gravity, a little to
+    the side), the nominal geometry: with the twist the arm rolls over (tens of degrees of twist);
+    Newton from the constant-curvature start does not converge, the torsion homotopy (GJ from 100×
+    down) finds it."""
+    flat = PhysicalArm(tolerances=Tolerances())
+    twist = PhysicalArm(mechanics=replace(flat.mech, poisson=0.33), tolerances=Tolerances())
+    prob, _, _, b = twist.problem(MODEL.config_to_motors(math.radians(90), 0.0, 7.5, np.radians([30.0, -30.0])))
+    _, direct = solve_section(prob, twist.guess(b), ramp=False)
+    assert not direct.converged.any()
+    q = MODEL.config_to_motors(math.radians(90), 0.0, 7.5, np.radians([30.0, -30.0]))
+    st = twist.solve(q)
+    assert st.converged.all()
+    assert np.abs(prob.residual(st.curvature)).max() < 1e-9
+    roll = np.abs(st.curvature[..., 2]).sum(axis=-1) * twist.length / twist.mech.links
+    assert np.all(roll > math.radians(30))
+    assert np.linalg.norm(st.tip_u - flat.solve(q).tip_u, axis=-1).min() > 0.01  # it matters: > 10 mm
