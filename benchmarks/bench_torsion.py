@@ -30,8 +30,8 @@ PHIS = tuple(range(0, 360, 30))
 
 def main() -> None:
     model = ArmModel()
-    twist = PhysicalArm()
-    flat = PhysicalArm(mechanics=replace(twist.mech, poisson=None))
+    flat = PhysicalArm()  # the shipped model: no twist
+    twist = PhysicalArm(mechanics=replace(flat.mech, poisson=0.33))
     a, p, k = np.meshgrid(np.radians(TILTS), np.radians(PHIS), KAPPAS, indexing="ij")
     q = model.config_to_motors(a.ravel(), 0.0, k.ravel(), p.ravel())
     for name, arm in (("without twist", flat), ("with twist", twist)):
