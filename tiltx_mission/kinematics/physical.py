@@ -9,10 +9,10 @@ measure (profile section ``sim_arm``) and the model that ``tiltx-mission calibra
 
 Reduced model (what is solved)
 ------------------------------
-The section (true length L, N segments of length h = L/N) is a chain of N helices: segment j
-has a constant curvature vector u_j = (u_x, u_y, u_z) in its body frame (piecewise constant
-curvature and twist u_z, inextensible and unshearable backbone; ``Mechanics.poisson = None``
-drops the twist: circular arcs, u_z = 0). Body frames have **z along the
+The section (true length L, N segments of length h = L/N) is a chain of N circular arcs: segment j
+has a constant curvature vector u_j = (u_x, u_y, 0) in its body frame (piecewise constant
+curvature, inextensible and unshearable backbone). With ``Mechanics.poisson`` set (off by
+default, see below) the segments are helices, u_j = (u_x, u_y, u_z): the twist u_z too. Body frames have **z along the
 backbone tangent**; the base body frame {S} is {T} turned by D = diag(1, −1, −1) (the paper's {E}
 at the straight pose), so a point p_S is D p_S in {T}, and the tip disc frame in {T} is D R_S.
 Cable i sits at r_i = d (cos θ_i, −sin θ_i, 0) in every body frame (θ_i its angle about {T}'s +z).
@@ -23,7 +23,8 @@ single arc ℓ_i = L − L κ d cos(φ − θ_i), the paper's eq continuum_tendo
 length σ sees the distal part pulled by each cable's tension T_i(σ) along the tangent at the
 eyelet, whose moment about the backbone is −T_i(σ) R (r_i × e_z): the same in every body frame.
 
-Equilibrium (one 3-vector equation per segment, at its midpoint σ_j, body components x, y, z):
+Equilibrium (one 2-vector equation per segment, at its midpoint σ_j, body components x, y; the z
+row with the twist):
 
     EI u_j,xy = [R(σ_j)ᵀ Σ_{discs k distal of σ_j} (p_k − p(σ_j)) × m_k g]_xy − Σ_i T_i(σ_j) (r_iy, −r_ix)
     GJ u_j,z  = [R(σ_j)ᵀ Σ_{discs k distal of σ_j} (p_k − p(σ_j)) × m_k g]_z
@@ -52,10 +53,12 @@ against weight with slack tendons → the section hangs along gravity.
 
 Solved by damped Newton (finite-difference Jacobian over all 2N unknowns at once, batched over
 configurations, backtracking on the residual, a load ramp for any configuration that does not
-converge). Where it departs from the Cosserat rod of Rucker & Webster (``.cosserat``): lumped
-weight and piecewise-constant curvature and twist, under 0.5 mm over the workspace at N = 10;
-without the twist up to 20 mm where gravity pulls across the bending plane
-(:func:`.cosserat.departure`, figures in docs/kinematics.md).
+converge; with the twist, then a torsion homotopy). Where it departs from the Cosserat rod of
+Rucker & Webster (``.cosserat``, :func:`.cosserat.departure`, figures in docs/kinematics.md): as
+shipped (no twist) up to 20 mm over the workspace where gravity pulls across the bending plane
+(tilt 90°), none at tilt 0 or in the vertical bending planes; with the twist under 0.5 mm at N = 10
+(lumped weight, piecewise-constant curvature). The twist is not on by default: on, it changed the
+emulated bench under tests that were not re-measured (docs/kinematics.md).
 """
 
 from __future__ import annotations
