@@ -144,7 +144,26 @@ def plan_insertion(
     max_corrections: int = 6,
 ) -> InsertionLine:
     """The insertion line of the calibrated model from configuration ``start`` (see the module
-    doc). ``solver.physical`` must be set (a calibrated profile, or ``use_physical=True``)."""
+    doc). ``solver.physical`` must be set (a calibrated profile, or ``use_physical=True``). A
+    numerical failure of the model is a reason too (the caller falls back), not an exception."""
+    try:
+        return _plan(solver, start, distance_m, direction_u, spacing_m, tolerance_m, max_corrections)
+    except (np.linalg.LinAlgError, FloatingPointError, ValueError, RuntimeError) as exc:
+        s0 = np.asarray(start, dtype=float).reshape(4)
+        nan3 = np.full(3, np.nan)
+        return InsertionLine(nan3, nan3, nan3, float(distance_m), s0[None].copy(), nan3[None].copy(), nan3,
+                             reason=f"the calibrated model failed ({type(exc).__name__}: {exc})")  # fmt: skip
+
+
+def _plan(
+    solver: TipSolver,
+    start: Config | ArrayLike,
+    distance_m: float,
+    direction_u: ArrayLike | None,
+    spacing_m: float,
+    tolerance_m: float,
+    max_corrections: int,
+) -> InsertionLine:
     assert solver.physical is not None, "plan_insertion needs the physical model"
     s0 = np.asarray(start, dtype=float).reshape(4)
     tilt = float(s0[0])

@@ -1528,7 +1528,10 @@ class ManipulatorController:
                 raise MoveLockedOut(f"cannot start 'insert': {self._lockout}")
             if self._move is not None or self._cmd is None or not np.array_equal(self._cmd, start):
                 raise ManipulatorBusy("cannot start 'insert': the arm moved while its line was planned")
-            self._calibrated.remember(start, line.start_point_u, line.start_tangent_u)
+            if np.all(np.isfinite(line.start_point_u)) and np.all(np.isfinite(line.start_tangent_u)):
+                self._calibrated.remember(start, line.start_point_u, line.start_tangent_u)
+            else:  # the model failed there: the failsafe's lookup must still not solve statics
+                self._calibrated.remember(start, *self._cc_tip_frame(start))
             if line.ok:
                 path = _ModelLinePath(line)
                 self._calibrated.remember(path.start, line.start_point_u, line.start_tangent_u)

@@ -45,7 +45,9 @@ async def measure_tip(ex: Any, tap: Any) -> np.ndarray | None:
     while True:
         t, p = tap.since(t0)
         if len(t) and t.max() >= t1 - 1e-9:
-            sel = t <= t1
+            # no frame inside the window (a loaded machine: the emulated bench's frames came with a
+            # gap) but later ones: the first frame after the window's start
+            sel = t <= max(t1, float(t.min()))
             return np.asarray(p[sel].mean(axis=0), dtype=float)
         if time.monotonic() > deadline:
             return np.asarray(p.mean(axis=0), dtype=float) if len(t) else None
