@@ -8,7 +8,7 @@ one-repeat Exp 1 of that arm.
 The bound, 1 mm off the asked line: the calibrated model's held-out tip error on such an arm is
 ~0.3 mm (benchmarks/bench_calibration.py, docs/analysis.md) and part of it is common to the start
 and the rest of the line; the knots are solved to 0.1 mm on the model, and between knots the
-tip leaves the line by under 1 µm (tests/unit/kinematics/test_insertion.py). Constant curvature
+tip leaves the line by under a micrometre (0.04-0.8 µm measured; tests/unit/kinematics/test_insertion.py). Constant curvature
 strays 9-31 mm on the same lines (asserted above 5 mm here, so the bound tells the two apart)."""
 
 from __future__ import annotations
