@@ -230,6 +230,8 @@ class FakeController:
         self.locked: str | None = None
         self.is_stowed = True
         self.insertions = 0
+        self.insert_directions: list[Any] = []
+        self.last_insertion_model: tuple[str | None, str | None] = (None, None)
 
     def lockout(self, reason: str) -> None:
         self.locked = reason
@@ -258,8 +260,9 @@ class FakeController:
     async def move_to(self, goal: Any, speed_factor: float = 1.0) -> ArmConfig:
         return await self._move("move_to")
 
-    async def insert(self, distance_m: float) -> ArmConfig:
+    async def insert(self, distance_m: float, direction_u: Any = None) -> ArmConfig:
         self.insertions += 1
+        self.insert_directions.append(direction_u)
         return await self._move("insert")
 
     async def retract(self) -> ArmConfig:
@@ -641,3 +644,34 @@ async def test_preflight_names_the_controllers_fault(tmp_path: Path) -> None:
     assert "the arm is not ready: tracking error of servo tilt" in sup.latch.decision.reason
     assert [s.status.value for s in sup.steps] == ["failed", "pending", "pending"]
     assert sup.controller.moves == [] and link.commands == []
+
+
+async def test_insert_goes_along_the_targets_direction_and_the_log_names_its_model(tmp_path: Path) -> None:
+    """An insert into a target goes along the target's direction in {U} (the plan's), and on a
+    calibrated profile the log says which model the line followed and why it fell back."""
+    text = ALL_FLIGHT_KINDS.replace("  - do: insert\n    distance_mm: 45\n", "  - do: insert\n    target: conduit\n")
+    text = text.replace("extension_mm: 20", "extension_mm: 5")  # the target's 65 mm fit the telescope
+    assert "target: conduit\n  - do: dwell" in text
+    plan = _plan(tmp_path, text)
+    step = next(s for s in plan.steps if s.kind == "insert")
+    assert step.insert_direction_u is not None and step.insert_direction_u[0] == pytest.approx(1.0)  # ahead: +x of {U}
+    points = Points(None)
+    sup = Supervisor(plan, RunOptions(progress=False, link=False, auto_confirm=True))
+    clock = FakeClock(points)
+    sup.clock = clock  # type: ignore[assignment]
+    ctl = sup.controller = FakeController(points, clock)
+    ctl.last_insertion_model = ("constant_curvature", "outside its reach")
+    sup.vehicle = GatedVehicle(FakeLink(points, clock), sup.latch, sup.event)
+
+    async def sleep_unless_paused(seconds: float) -> None:
+        clock.t += seconds
+        await points.hit("sup.sleep_unless_paused")
+
+    sup.sleep_unless_paused = sleep_unless_paused  # type: ignore[method-assign]
+    task = asyncio.ensure_future(sup._run_executor())
+    sup._exec_task = task
+    await asyncio.wait_for(task, 10.0)
+    assert ctl.insert_directions == [step.insert_direction_u]
+    ev = next(e for e in sup.events if e.kind == "insertion_model")
+    assert ev.level == EventLevel.warning and ev.data["model"] == "constant_curvature"
+    assert "could not follow it: outside its reach" in ev.message

@@ -332,9 +332,23 @@ class Executor:
     do_stow = _move_to_goal
 
     async def do_insert(self, step: PlanStep) -> None:
+        """Along the target's direction (the plan's, in {U}) or the tip's tangent; on a calibrated
+        profile along the calibrated model's line, and the log says which model the line
+        followed and, for a fallback to constant curvature, why."""
         assert step.insert_distance_m is not None
         await self.gate_arm_motion(step)
-        await self.sup.controller.insert(step.insert_distance_m)
+        c = self.sup.controller
+        await c.insert(step.insert_distance_m, direction_u=step.insert_direction_u)
+        model, reason = getattr(c, "last_insertion_model", (None, None))
+        if model is not None:
+            self.sup.event(
+                "manipulator",
+                "insertion_model",
+                f"insertion along the {'calibrated' if model == 'physical' else 'constant-curvature'} model"
+                + (f" (the calibrated model could not follow it: {reason})" if reason else ""),
+                level=EventLevel.info if reason is None else EventLevel.warning,
+                data={"step": step.index, "model": model, "reason": reason},
+            )
 
     async def do_retract(self, step: PlanStep) -> None:
         await self.gate_arm_motion(step)
