@@ -309,3 +309,50 @@ async def test_px4_watches_the_ground_stations_link_not_the_companions() -> None
         await v.close()
         sim.stop()
         qgc.close()
+
+
+# ------------------------------------------------------- the origin when the armed state comes late
+
+
+async def test_our_origin_is_where_the_vehicle_armed_however_late_its_armed_state_comes() -> None:
+    """PX4's armed state comes with its heartbeat (1 Hz on PX4): after our arm's ack the takeoff
+    goes out at once and the vehicle is climbing when the armed state arrives. The origin was
+    latched there, in the air, so every position was off by the climb (0.25 m seen in a CI run:
+    wall_inspection's "settle after takeoff" then never settled). Now it is latched at the arm's
+    ack, where the vehicle stood: with a heartbeat slow enough that the armed state surely comes
+    during the climb, our altitude is the simulator's true one."""
+    from vehicle_rig import free_port
+
+    from tiltx_mission.clock import ScaledClock
+    from tiltx_mission.vehicle import Vehicle
+
+    scale = 4.0
+    port = free_port()
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{port}"],
+        system_id=next_system_id(),
+        time_scale=scale,
+        params={"COM_DISARM_PRFLT": 30.0},
+        heartbeat_hz=0.5,  # as PX4: the armed state comes with the next heartbeat, up to 2 s (wall) later
+        heartbeat_on_change=False,
+    )
+    sim.start()
+    try:
+        v = await Vehicle.connect(f"udpin://127.0.0.1:{port}", timeout_s=15.0, clock=ScaledClock(scale))
+        try:
+            await v.wait_ready(timeout_s=20.0)
+            await v.set_takeoff_altitude(2.0)
+            await v.arm()
+            await v.takeoff()
+            st = await v.wait_for(
+                lambda s: s.armed and s.in_air and s.position_ned_m is not None and sim.position_ned_m[2] < -1.9,
+                30.0,
+                "the climb to 2 m",
+            )
+            assert st.position_ned_m is not None
+            truth = sim.position_ned_m
+            assert abs(st.position_ned_m[2] - truth[2]) < 0.05, (st.position_ned_m, truth)
+        finally:
+            await v.close()
+    finally:
+        sim.stop()

@@ -116,6 +116,7 @@ handled in the event loop."""
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
 # Mode chains a command leads to (see the module docstring).
+GROUND_STILL_M_S = 0.2  # a disarmed vehicle slower than this on each axis stands where it will arm
 CHAIN_TAKEOFF = (FlightMode.takeoff, FlightMode.hold)
 CHAIN_HOLD = (FlightMode.hold,)
 CHAIN_LAND = (FlightMode.land,)
@@ -190,6 +191,11 @@ class Vehicle:
         self._px4_home_local = (0.0, 0.0, 0.0)
         self._home_latched = False
         self._raw_local: tuple[float, float, float] | None = None  # PX4's local position, last
+        # PX4's local position, last seen with the vehicle disarmed and standing still: where the
+        # next arming latches our origin. (PX4's armed state comes with its heartbeat, up to a
+        # second late: by then our takeoff may have lifted the vehicle.)
+        self._ground_local: tuple[float, float, float] | None = None
+        self._latched_this_arming = False  # by arm()'s ack, before the armed state came
         self._direct_subs: list[Any] = []
         self._current_mode: tuple[float, FlightMode, FlightMode] | None = None  # wall, mode, intended
         self._mode_seen: collections.deque[tuple[float, FlightMode]] = collections.deque(maxlen=64)
@@ -682,8 +688,10 @@ class Vehicle:
         self._s["armed"] = bool(armed)
         if old is not None and old != armed:
             if armed:
-                self._latch_home()
+                if not self._latched_this_arming:  # armed by someone else (RC, a ground station)
+                    self._latch_home()
             else:
+                self._latched_this_arming = False
                 self._disarmed_wall = time.monotonic()
             self._emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
             if not armed and self._pending_mode is not None:
@@ -710,6 +718,12 @@ class Vehicle:
         p, v = pv.position, pv.velocity
         if all(math.isfinite(x) for x in (p.north_m, p.east_m, p.down_m)):
             self._raw_local = (p.north_m, p.east_m, p.down_m)
+            if (
+                not self._s.get("armed")
+                and not self._latched_this_arming
+                and all(math.isfinite(x) and abs(x) < GROUND_STILL_M_S for x in (v.north_m_s, v.east_m_s, v.down_m_s))
+            ):
+                self._ground_local = self._raw_local
             h = self._home_local
             self._s["position_ned_m"] = (p.north_m - h[0], p.east_m - h[1], p.down_m - h[2])
             self._s["velocity_ned_m_s"] = (v.north_m_s, v.east_m_s, v.down_m_s)
@@ -760,7 +774,7 @@ class Vehicle:
         the last HOME_POSITION (whose global and local coordinates agree in PX4's frame), so a
         HOME_POSITION that arrives after the armed state cannot leave a stale origin."""
         self._home_latched = True
-        raw, home = self._raw_local, self._px4_home
+        raw, home = self._ground_local or self._raw_local, self._px4_home
         if raw is not None and home is not None:
             hl = self._px4_home_local
             self._home = ned_to_global(*home, raw[0] - hl[0], raw[1] - hl[1], raw[2] - hl[2])
@@ -953,7 +967,13 @@ class Vehicle:
         self._takeoff_alt_m = float(alt_m)
 
     async def arm(self, timeout_s: float = 10.0) -> None:
+        """Arm. Once PX4 accepted, our origin is latched where the vehicle stands (its armed
+        state, which comes with PX4's heartbeat, can arrive after our takeoff has begun)."""
+        was_armed = self._s.get("armed")
         await self._call("arm", self._action.arm_async, timeout_s)
+        if not was_armed and not self._latched_this_arming:
+            self._latch_home()
+            self._latched_this_arming = True
 
     async def disarm(self, timeout_s: float = 10.0) -> None:
         """Disarm; PX4 refuses in the air (:class:`VehicleCommandDenied`)."""

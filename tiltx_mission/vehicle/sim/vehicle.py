@@ -189,6 +189,9 @@ class SimVehicle:
     ``params``: PX4 parameter overrides (see :data:`DEFAULT_PARAMS`).
     ``heartbeat_hz``: PX4 sends 1 Hz; MAVSDK discovers a vehicle and reports health on
     heartbeats, so tests use a few Hz to connect and get ready faster.
+    ``heartbeat_on_change``: also send a heartbeat at once when the mode or the arming state
+    changes (so that short modes are seen at high time scales). PX4 does not: its armed state
+    and mode reach MAVSDK only with the next 1 Hz heartbeat (False copies that).
     """
 
     def __init__(
@@ -203,6 +206,7 @@ class SimVehicle:
         faults: Iterable[VehicleFault | str] = (),
         params: dict[str, float] | None = None,
         heartbeat_hz: float = 1.0,
+        heartbeat_on_change: bool = True,
         stream_rate_scale: float = 1.0,
         home_alt_corrections: Sequence[tuple[float, float]] = DEFAULT_HOME_ALT_CORRECTIONS,
     ) -> None:
@@ -215,6 +219,7 @@ class SimVehicle:
         if not 0.2 <= heartbeat_hz <= 50:
             raise ValueError("heartbeat_hz must be 0.2..50")
         self._heartbeat_period_s = 1.0 / heartbeat_hz
+        self._heartbeat_on_change = heartbeat_on_change
         self.urls = [parse_link_url(u) for u in outputs]
         self.system_id = system_id
         self.time_scale = float(time_scale)
@@ -1116,7 +1121,7 @@ class SimVehicle:
             return
         # PX4 sends HEARTBEAT at 1 Hz; we also send one at once when the mode or the arming
         # state changes, so that short modes (a takeoff at a high time scale) are seen.
-        key = (self._mode, self._armed)
+        key = (self._mode, self._armed) if self._heartbeat_on_change else self._hb_key
         if now >= self._next_heartbeat or key != self._hb_key:
             self._next_heartbeat = now + self._heartbeat_period_s
             self._hb_key = key
