@@ -115,19 +115,41 @@ def _quiet_after_writes(bus: Any, at: tuple[int, ...], hold_s: float) -> list[in
     return held
 
 
+def _quiet_before_writes(bus: Any, at: tuple[int, ...], hold_s: float) -> list[int]:
+    """Hold the bus thread up right before the ``at``-th goal writes: the write finds the line
+    quiet past the watchdog and re-arms the servos first, so no read sees the trip itself."""
+    orig = bus._write_goals
+    held: list[int] = []
+    count = [0]
+
+    def write(ticks: dict[int, int]) -> None:
+        count[0] += 1
+        if count[0] in at and threading.current_thread() is not threading.main_thread():
+            held.append(count[0])
+            time.sleep(hold_s)
+        orig(ticks)
+
+    bus._write_goals = write
+    return held
+
+
+@pytest.mark.parametrize("where", ["after_write", "before_write"])
 @pytest.mark.parametrize("scale", [10.0, 50.0])
-async def test_a_bus_watchdog_trip_under_a_time_scale_is_not_a_tracking_error(scale: float) -> None:
+async def test_a_bus_watchdog_trip_under_a_time_scale_is_not_a_tracking_error(scale: float, where: str) -> None:
     """The bus thread is held up for longer than the servos' bus watchdog (100 ms) twice during a
     tilt: the servos stop at the trip and refuse goals until the bus re-arms them. Judged against
     "the previous goal" the tilt servo then read a tick of motion off (35° at scale 10, over the
     profile's 25°: the failure of ``run missions/wall_inspection.yaml --time-scale 10`` on a
     loaded machine, 4 runs in 8); at scale 1 the same stall costs a tenth of that. The servos
-    did trip, the move completes, and no error above the limit is reported."""
+    did trip, the move completes, and no error above the limit is reported. Held up after a
+    goal write, the read shows the trip; held up before one, the write re-arms the servos first
+    and the bus reports the trip with the next read."""
     rig = await make_rig(time_scale=scale, rate_hz=100.0)
     ctl = rig.ctl
     wd_s = rig.profile.servos.bus_watchdog_ms / 1000.0
     try:
-        held = _quiet_after_writes(rig.bus, at=(8, 20), hold_s=1.6 * wd_s)
+        quiet = _quiet_after_writes if where == "after_write" else _quiet_before_writes
+        held = quiet(rig.bus, at=(8, 20), hold_s=1.6 * wd_s)
         start = len(rig.rec.records)
         await asyncio.wait_for(ctl.tilt(math.radians(90)), TIMEOUT)
         await asyncio.wait_for(ctl.stow(), TIMEOUT)

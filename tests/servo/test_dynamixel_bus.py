@@ -232,6 +232,22 @@ async def test_watchdog_trip_is_cleared_before_the_next_goal(bus: EmulatedBus, p
     assert st[1].position_rad == pytest.approx(1.0, abs=2 * ct.RAD_PER_TICK)
 
 
+async def test_a_trip_rearmed_at_a_write_is_reported_by_the_next_read(bus: EmulatedBus) -> None:
+    """The line was quiet past the watchdog; the goal write re-arms the tripped servos before it
+    writes (no read saw the trip). The next read still reports them as tripped — they stood still
+    meanwhile, and a controller judging their tracking must know it — and the one after does not."""
+    await bus.set_torque(True)
+    emu = bus.emulator
+    assert emu.wait_for(lambda: all(emu.servo(i).watchdog_tripped for i in bus.ids), 10.0)
+    await bus.write_goals({i: 0.0 for i in bus.ids})
+    assert bus.stats["watchdog_rearm"] == len(bus.ids) and not any(emu.servo(i).watchdog_tripped for i in bus.ids)
+    first = await bus.read_states()
+    assert all(r.watchdog_tripped for r in first.values())
+    second = await bus.read_states()
+    assert not any(r.watchdog_tripped for r in second.values())
+    assert bus.stats["watchdog_rearm"] == len(bus.ids)  # the report did not re-arm them again
+
+
 async def test_a_trip_the_host_did_not_time_is_seen_in_the_state_and_rearmed(bus: EmulatedBus, poll_states) -> None:  # type: ignore[no-untyped-def]
     # The host kept talking, but the servo tripped anyway (on hardware: a write held up in the
     # USB adapter). The state read shows it; the next goal write re-arms it first.

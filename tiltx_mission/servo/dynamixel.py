@@ -49,7 +49,8 @@ Bus watchdog
     sees a trip (``ServoReading.watchdog_tripped``) even when the host's own clock says it was not
     quiet (USB latency, a late write); and a ``write_goals`` after a gap of more than half the
     watchdog reads 98 itself. Either way the tripped servos are re-armed (write 0, then the value)
-    before the goals are written.
+    before the goals are written; servos re-armed that way are reported as tripped by the next
+    read (``watchdog_tripped`` means "tripped since the last read": they stood still meanwhile).
 """
 
 from __future__ import annotations
@@ -299,6 +300,9 @@ class DynamixelBus(ServoBus):
         self._ping_corrupt = False
         self._mapped: set[int] = set()  # servos whose indirect addresses hold our state map
         self._tripped: set[int] = set()  # bus watchdog tripped in the last state read
+        # re-armed after a trip no state read has shown (found at a write after a quiet line):
+        # the next read reports them as tripped, so the caller knows they stood still meanwhile
+        self._rearmed_unread: set[int] = set()
 
     # ---- plumbing -------------------------------------------------------------------------
     async def _call(self, fn: Callable[..., T], *args: Any) -> T:
@@ -671,6 +675,8 @@ class DynamixelBus(ServoBus):
             except BusError:
                 continue  # a missing servo shows up in the next read
         if rearmed:
+            if not known_tripped:
+                self._rearmed_unread.update(rearmed)
             self.stats["watchdog_rearm"] += len(rearmed)
             log.warning("bus watchdog had tripped on %s; re-armed", rearmed)
         return rearmed
@@ -982,6 +988,9 @@ class DynamixelBus(ServoBus):
         tripped = watchdog < 0
         if tripped:
             self._tripped.add(dxl_id)
+        if dxl_id in self._rearmed_unread:  # tripped since the last read, re-armed before this one
+            self._rearmed_unread.discard(dxl_id)
+            tripped = True
         return ServoReading(
             id=dxl_id,
             position_rad=ct.ticks_to_rad(raw_pos + self.offset_ticks.get(dxl_id, 0)),
