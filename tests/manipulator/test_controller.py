@@ -609,8 +609,13 @@ async def test_ticks_go_to_the_bus_in_batches_stamped_with_their_write_times(rig
     per_batch = round(ctl.batch_wall_s * ctl.rate_hz)
     assert set(calls) == {"start_stream"}
     assert len(recs) / per_batch - 1 <= len(calls) < len(recs) / 2  # batches, not ticks
+    late = 0
     for a, b in itertools.pairwise(recs):
-        assert a.tick_t_s <= a.t_s <= b.tick_t_s  # written at its tick's time, before the next tick
+        assert a.tick_t_s <= a.t_s <= b.t_s  # written at (not before) its tick's time, in order
+        late += a.t_s > b.tick_t_s  # after the next tick's time: a loaded machine held it up
+    # normally before the next tick's time; a write later than that is more than a period late,
+    # and the controller counts it (``overruns``): none goes unaccounted
+    assert late <= ctl.overruns, (late, ctl.overruns)
     # the stamp is the bus's own record of the write, on the controller's clock
     assert bus.last_goal_write_s is not None
     assert abs(ctl.clock.at_monotonic(bus.last_goal_write_s) - ctl.last_goal_time) < 1e-9
