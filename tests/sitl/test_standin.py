@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from px4sitl import Px4Sitl, group_alive, px4_rig, px4_sitl
+from px4sitl import ENV_SPEED, Px4Sitl, group_alive, px4_rig, px4_sitl, speed_factor
 from test_sitl_mission import link_loss_scenario, pilot_takeover_scenario
 from udp_relay import wait_until
 
@@ -23,7 +23,7 @@ from tiltx_mission.messages import FlightMode
 
 pytestmark = pytest.mark.slow
 
-STANDIN_SPEED = 3.0
+STANDIN_SPEED = 4.0  # the stand-in and the mission clock both at this speed (as TILTX_SITL_SPEED does on SITL)
 
 
 class StandInPx4(Px4Sitl):
@@ -57,11 +57,21 @@ async def test_rig_through_the_relay_with_px4_faults(tmp_path: Path) -> None:
     wait_until(lambda: not group_alive(pgid), 10.0, "the stand-in's process group gone")
 
 
+@pytest.fixture
+def mission_at_standin_speed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole missions run as with ``TILTX_SITL_SPEED``: the stand-in at that speed and
+    ``run --sitl-speed-factor`` matching the mission clock and the servo emulator to it."""
+    monkeypatch.setenv(ENV_SPEED, f"{STANDIN_SPEED:g}")
+    assert speed_factor() == STANDIN_SPEED
+
+
+@pytest.mark.usefixtures("mission_at_standin_speed")
 def test_pilot_takeover_scenario_on_the_stand_in(tmp_path: Path) -> None:
     with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
         pilot_takeover_scenario(px4, tmp_path / "run")
 
 
+@pytest.mark.usefixtures("mission_at_standin_speed")
 def test_link_loss_scenario_on_the_stand_in(tmp_path: Path) -> None:
     with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
         link_loss_scenario(px4, tmp_path / "run")
