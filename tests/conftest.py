@@ -5,8 +5,13 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
+from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "supervisor"))
+from supervisor_helpers import WALL, WALL_RUN_SCALE, RunResult, run_mission
 
 
 def free_udp_port() -> int:
@@ -32,6 +37,15 @@ def _no_real_hardware_env(monkeypatch: pytest.MonkeyPatch) -> None:
     # Tests never pick up a user's hardware settings by accident.
     for var in ("TILTX_VEHICLE_URL", "TILTX_SERVO_PORT_FOR_RUN"):
         monkeypatch.delenv(var, raising=False)
+
+
+@pytest.fixture(scope="session")
+def wall_inspection_run(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    """``missions/wall_inspection.yaml`` flown once for the whole session on the simulators, at
+    ``--time-scale`` :data:`WALL_RUN_SCALE` (``run_mission`` audits its log: no violation), for
+    the tests that only read its log and its output (the flight review, the Foxglove channels,
+    the audit of a clean run). A test that writes must write a copy."""
+    return run_mission(tmp_path_factory.mktemp("wall_inspection_run"), WALL, "--time-scale", f"{WALL_RUN_SCALE:g}")
 
 
 def pytest_report_header(config: pytest.Config) -> str:

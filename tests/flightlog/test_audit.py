@@ -12,6 +12,9 @@ from typing import Any
 
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "supervisor"))
+from supervisor_helpers import RunResult
+
 from tiltx_mission.cli import main
 from tiltx_mission.flightlog import FlightLogWriter, LogRecord, read_typed, run_info
 from tiltx_mission.flightlog.audit import STATE_GAP_LIMIT_S, AuditReport, audit, audit_file
@@ -537,15 +540,11 @@ def test_typed_records_audit_the_same() -> None:
     assert [(v.rule, v.t_s) for v in typed.violations] == [(v.rule, v.t_s) for v in raw.violations]
 
 
-def test_a_clean_simulator_run_passes(tmp_path: Path) -> None:
-    log = tmp_path / "run.mcap"
-    mission = ROOT / "tests" / "supervisor" / "missions" / "short_flight.yaml"
-    r = subprocess.run(
-        [sys.executable, "-m", "tiltx_mission", "run", str(mission), "--log", str(log), "--no-link",
-         "--auto-confirm", "--time-scale", "5", "-q"],
-        capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
+def test_a_clean_simulator_run_passes(wall_inspection_run: RunResult) -> None:
+    """The session's wall_inspection run (tests/conftest.py: a completed flight on the simulators
+    with every arm move, the stow and the landing)."""
+    assert wall_inspection_run.code == 0, wall_inspection_run.stdout + wall_inspection_run.stderr
+    log = wall_inspection_run.log
     report = audit_file(log)
     assert report.clean, report.format()
     for rule in ("arm_gate", "stowed_before_vehicle_action", "no_disarm_in_air", "state_gaps", "log_complete"):

@@ -17,7 +17,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "supervisor"))
 
-from supervisor_helpers import run_mission
+from supervisor_helpers import RunResult
 
 from tiltx_mission.flightlog import FlightLogWriter, read_log, read_typed
 from tiltx_mission.flightlog import foxglove as fx
@@ -57,11 +57,11 @@ def compose(transforms: list[dict], frm: str, to: str) -> np.ndarray:
     return out
 
 
-@pytest.fixture(scope="module")
-def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    r = run_mission(tmp_path_factory.mktemp("foxglove_run"), WALL, "--time-scale", "4")
-    assert r.log.exists(), r.stderr
-    return r.log
+@pytest.fixture
+def sim_log(wall_inspection_run: RunResult) -> Path:
+    """The session's one wall_inspection run on the simulators (tests/conftest.py): read only."""
+    assert wall_inspection_run.log.exists(), wall_inspection_run.stderr
+    return wall_inspection_run.log
 
 
 @pytest.mark.slow

@@ -17,7 +17,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "supervisor"))
 
-from supervisor_helpers import run_mission
+from supervisor_helpers import RunResult
 
 from tiltx_mission import cli
 from tiltx_mission.flightlog import read_log, read_typed
@@ -42,12 +42,11 @@ WALL = ROOT / "missions" / "wall_inspection.yaml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.fixture(scope="module")
-def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    tmp = tmp_path_factory.mktemp("report_run")
-    r = run_mission(tmp, WALL, "--time-scale", "4")
-    assert r.log.exists(), r.stderr
-    return r.log
+@pytest.fixture
+def sim_log(wall_inspection_run: RunResult) -> Path:
+    """The session's one wall_inspection run on the simulators (tests/conftest.py): read only."""
+    assert wall_inspection_run.log.exists(), wall_inspection_run.stderr
+    return wall_inspection_run.log
 
 
 def typed(log: Path, topic: str) -> list:

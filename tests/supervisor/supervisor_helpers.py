@@ -18,6 +18,12 @@ from tiltx_mission.flightlog.audit import AuditReport, audit_file
 HERE = Path(__file__).parent
 SHORT = HERE / "missions" / "short_flight.yaml"
 ROOT = HERE.parents[1]
+WALL = ROOT / "missions" / "wall_inspection.yaml"
+# The time scale of the one wall_inspection run the flight-log tests share (the
+# ``wall_inspection_run`` fixture of tests/conftest.py). test_run_e2e.py flies its own at 6, where
+# the publisher's wall-clock cap sets the state period; at 6 the run is too short in wall time
+# for the Foxglove test's 50 scenes.
+WALL_RUN_SCALE = 4.0
 
 
 @dataclass
