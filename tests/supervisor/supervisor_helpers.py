@@ -6,8 +6,10 @@ servo emulator. Assertions read the MCAP flight log, and every log goes through 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -76,3 +78,31 @@ def audit_log(log: Path, allow: frozenset[str] | set[str] = frozenset()) -> Audi
         print(text)
         raise AssertionError(f"log audit found violations:\n{text}")
     return report
+
+
+class RunPool:
+    """Mission runs of one test module started ahead, ``jobs`` at a time (the fault campaign's
+    way, ``benchmarks/fault_campaign.py``, which runs 3): each test then waits for its own run and
+    asserts on it. Every run is :func:`run_mission` (its log audited); an error of a run (the
+    audit's, a timeout) is raised in the test that asks for that run, and only there."""
+
+    def __init__(self, tmp_path: Path, jobs: int = 2) -> None:
+        self.tmp_path = tmp_path
+        self._pool = ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="mission-run")
+        self._runs: dict[str, Future[RunResult]] = {}
+
+    def submit(self, name: str, mission: Path, *extra: str, timeout: float = 240.0, auto_confirm: bool = True) -> None:
+        assert name not in self._runs, f"two runs named {name!r}"
+        folder = self.tmp_path / re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+        folder.mkdir()
+        self._runs[name] = self._pool.submit(
+            run_mission, folder, mission, *extra, timeout=timeout, auto_confirm=auto_confirm
+        )
+
+    def result(self, name: str) -> RunResult:
+        return self._runs[name].result()
+
+    def close(self) -> None:
+        """Runs not started yet are dropped; the ones under way are waited for (each has its
+        timeout)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)

@@ -4,12 +4,12 @@ commanded after it."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from supervisor_helpers import HERE, ROOT, SHORT, RunResult, run_mission
+from supervisor_helpers import HERE, ROOT, SHORT, RunPool
 
 SHORT_GOTO = HERE / "missions" / "short_goto.yaml"
 
@@ -29,11 +29,49 @@ CASES = [
 ]
 
 
+# The failsafe decided while a step ends: the issue #16 reproduction (battery low while the
+# operator leaves the confirm unanswered), a decision during a goto, and one as a move ends.
+# Before the latch the first ran on into tilt, extend, insert after the decision.
+WALL = ROOT / "missions" / "wall_inspection.yaml"
+RACES = [
+    ("battery_at_unanswered_confirm", WALL, "battery:0.2@step=confirm+1", False, "battery_low", 4),
+    ("abort_during_goto", SHORT_GOTO, "operator-abort@step=goto+0.3", True, "operator_abort", 3),
+    ("abort_as_tilt_ends", SHORT, "operator-abort@step=extend", True, "operator_abort", 3),
+]
+ABORT_AT_CONFIRM = "operator-abort@step=confirm+0.5"
+
+
+def _run_of(item: pytest.Item) -> str | None:
+    """The run a test of this module reads (named by its fault, or by its race)."""
+    params = item.callspec.params if isinstance(item, pytest.Function) and hasattr(item, "callspec") else {}
+    if "name" in params:
+        return str(params["name"])
+    if "fault" in params:
+        return str(params["fault"])
+    return ABORT_AT_CONFIRM if item.name == "test_abort_during_a_confirm" else None
+
+
+@pytest.fixture(scope="module")
+def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunPool]:
+    """The runs of this module's selected tests, two at a time, in the order of the tests."""
+    specs = {c[1]: (SHORT, ("--time-scale", "5", "--fault", c[1]), True) for c in CASES}
+    specs.update({r[0]: (r[1], ("--time-scale", "4", "--fault", r[2]), r[3]) for r in RACES})
+    specs[ABORT_AT_CONFIRM] = (WALL, ("--time-scale", "4", "--fault", ABORT_AT_CONFIRM), False)
+    pool = RunPool(tmp_path_factory.mktemp("failsafes"), jobs=2)
+    try:
+        for item in request.session.items:
+            name = _run_of(item) if item.path == request.path else None
+            if name is not None:
+                mission, extra, auto = specs[name]
+                pool.submit(name, mission, *extra, auto_confirm=auto)
+        yield pool
+    finally:
+        pool.close()
+
+
 @pytest.mark.parametrize(("rule", "fault", "code", "action", "retract"), CASES, ids=[c[1].split("@")[0] for c in CASES])
-def test_failsafe_rule(
-    run: Callable[..., RunResult], rule: str, fault: str, code: int, action: str | None, retract: str
-) -> None:
-    r = run(SHORT, "--time-scale", "5", "--fault", fault)
+def test_failsafe_rule(runs: RunPool, rule: str, fault: str, code: int, action: str | None, retract: str) -> None:
+    r = runs.result(fault)  # SHORT at --time-scale 5 with --fault FAULT
     assert r.code == code, r.stdout + r.stderr
     decisions = [x.msg for x in r.records("/safety/decisions")]
     assert decisions, "no safety decision logged"
@@ -69,22 +107,11 @@ def test_failsafe_rule(
     assert np.median(gaps) < 0.2, np.round(gaps, 2)  # 0.1 s: the publisher's own period
 
 
-# The failsafe decided while a step ends: the issue #16 reproduction (battery low while the
-# operator leaves the confirm unanswered), a decision during a goto, and one as a move ends.
-# Before the latch the first ran on into tilt, extend, insert after the decision.
-WALL = ROOT / "missions" / "wall_inspection.yaml"
-RACES = [
-    ("battery_at_unanswered_confirm", WALL, "battery:0.2@step=confirm+1", False, "battery_low", 4),
-    ("abort_during_goto", SHORT_GOTO, "operator-abort@step=goto+0.3", True, "operator_abort", 3),
-    ("abort_as_tilt_ends", SHORT, "operator-abort@step=extend", True, "operator_abort", 3),
-]
-
-
 @pytest.mark.parametrize(("name", "mission", "fault", "auto", "rule", "code"), RACES, ids=[r[0] for r in RACES])
 def test_nothing_after_the_decision(
-    tmp_path: Path, name: str, mission: Path, fault: str, auto: bool, rule: str, code: int
+    runs: RunPool, name: str, mission: Path, fault: str, auto: bool, rule: str, code: int
 ) -> None:
-    r = run_mission(tmp_path, mission, "--time-scale", "4", "--fault", fault, auto_confirm=auto)
+    r = runs.result(name)  # MISSION at --time-scale 4 with --fault FAULT, auto-confirm if AUTO
     assert r.code == code, r.stdout + r.stderr
     first = next(x.msg for x in r.records("/safety/decisions"))
     assert first.rule == rule
@@ -101,13 +128,11 @@ def test_nothing_after_the_decision(
     # run_mission has put the log through `log audit` (no violation)
 
 
-def test_abort_during_a_confirm(tmp_path: Path) -> None:
+def test_abort_during_a_confirm(runs: RunPool) -> None:
     """The operator aborts while a confirm waits: the wait ends, the confirm step is aborted, the
     arm never leaves stow, the vehicle holds (the mission's abort policy) and the run ends as an
     abort."""
-    r = run_mission(
-        tmp_path, WALL, "--time-scale", "4", "--fault", "operator-abort@step=confirm+0.5", auto_confirm=False
-    )
+    r = runs.result(ABORT_AT_CONFIRM)  # wall_inspection at --time-scale 4, no auto-confirm
     assert r.code == 3, r.stdout + r.stderr
     events = r.events()
     confirm_end = [e for e in events if e.kind.startswith("step_") and e.data.get("kind") == "confirm"]
