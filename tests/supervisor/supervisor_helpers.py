@@ -9,10 +9,13 @@ import os
 import re
 import subprocess
 import sys
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import pytest
 
 from tiltx_mission.flightlog import read_typed
 from tiltx_mission.flightlog.audit import AuditReport, audit_file
@@ -99,6 +102,9 @@ class RunPool:
             run_mission, folder, mission, *extra, timeout=timeout, auto_confirm=auto_confirm
         )
 
+    def __contains__(self, name: str) -> bool:
+        return name in self._runs
+
     def result(self, name: str) -> RunResult:
         return self._runs[name].result()
 
@@ -106,3 +112,29 @@ class RunPool:
         """Runs not started yet are dropped; the ones under way are waited for (each has its
         timeout)."""
         self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+# A run a test module's tests read: mission, extra arguments of `run`, auto-confirm.
+RunSpec = tuple[Path, tuple[str, ...], bool]
+
+
+def module_runs(
+    request: pytest.FixtureRequest,
+    tmp_path: Path,
+    specs: Mapping[str, RunSpec],
+    run_of: Callable[[pytest.Item], str | None],
+    jobs: int = 2,
+) -> Iterator[RunPool]:
+    """For a module-scoped fixture: a :class:`RunPool` with the runs the module's *selected*
+    tests read (``run_of`` names a test's run, or None), in the order of the tests; closed after
+    the module."""
+    pool = RunPool(tmp_path, jobs=jobs)
+    try:
+        for item in request.session.items:
+            name = run_of(item) if item.path == request.path else None
+            if name is not None and name not in pool:
+                mission, extra, auto = specs[name]
+                pool.submit(name, mission, *extra, auto_confirm=auto)
+        yield pool
+    finally:
+        pool.close()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from supervisor_helpers import HERE, ROOT, SHORT, RunPool
+from supervisor_helpers import HERE, ROOT, SHORT, RunPool, RunSpec, module_runs
 
 SHORT_GOTO = HERE / "missions" / "short_goto.yaml"
 
@@ -54,19 +54,10 @@ def _run_of(item: pytest.Item) -> str | None:
 @pytest.fixture(scope="module")
 def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunPool]:
     """The runs of this module's selected tests, two at a time, in the order of the tests."""
-    specs = {c[1]: (SHORT, ("--time-scale", "5", "--fault", c[1]), True) for c in CASES}
+    specs: dict[str, RunSpec] = {c[1]: (SHORT, ("--time-scale", "5", "--fault", c[1]), True) for c in CASES}
     specs.update({r[0]: (r[1], ("--time-scale", "4", "--fault", r[2]), r[3]) for r in RACES})
     specs[ABORT_AT_CONFIRM] = (WALL, ("--time-scale", "4", "--fault", ABORT_AT_CONFIRM), False)
-    pool = RunPool(tmp_path_factory.mktemp("failsafes"), jobs=2)
-    try:
-        for item in request.session.items:
-            name = _run_of(item) if item.path == request.path else None
-            if name is not None:
-                mission, extra, auto = specs[name]
-                pool.submit(name, mission, *extra, auto_confirm=auto)
-        yield pool
-    finally:
-        pool.close()
+    yield from module_runs(request, tmp_path_factory.mktemp("failsafes"), specs, _run_of)
 
 
 @pytest.mark.parametrize(("rule", "fault", "code", "action", "retract"), CASES, ids=[c[1].split("@")[0] for c in CASES])

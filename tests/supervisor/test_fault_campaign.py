@@ -9,11 +9,12 @@ import collections
 import importlib.util
 import re
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
 import pytest
-from supervisor_helpers import HERE, ROOT, SHORT, run_mission
+from supervisor_helpers import HERE, ROOT, SHORT, RunPool, RunSpec, module_runs
 
 from tiltx_mission.mission.plan import load_mission
 from tiltx_mission.supervisor.faults import parse_one
@@ -129,14 +130,40 @@ def test_fixed_seed_sample(tmp_path: Path) -> None:
 
 # ============================================================================ findings
 
+# The findings' runs, read by the test of the same name; run two at a time (as the campaign does).
+FINDINGS: dict[str, RunSpec] = {
+    "test_watchdog_loop_stall_latches_before_the_executor_runs": (
+        GOTO, ("--time-scale", "4", "--fault", "loop-stall:2.2@step=hold+1.4"), True,
+    ),
+    "test_short_loop_block_is_logged": (
+        SHORT, ("--time-scale", "4", "--fault", "loop-stall:0.8@step=extend+1.8"), True,
+    ),
+    "test_short_loop_block_at_the_end_of_a_failsafe_is_logged": (
+        GOTO,
+        ("--time-scale", "4",
+         "--fault", "allow-arm@step=goto+1.7",
+         "--fault", "loop-stall:0.7@step=takeoff+4.9",
+         "--fault", "low_voltage@step=hold+1.1"),
+        True,
+    ),
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def findings(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunPool]:
+    def run_of(item: pytest.Item) -> str | None:
+        return item.name if item.name in FINDINGS else None
+
+    yield from module_runs(request, tmp_path_factory.mktemp("findings"), FINDINGS, run_of)
+
 
 @pytest.mark.slow
-def test_watchdog_loop_stall_latches_before_the_executor_runs(tmp_path: Path) -> None:
+def test_watchdog_loop_stall_latches_before_the_executor_runs(findings: RunPool) -> None:
     """Campaign finding (seed 1600, run 5; fixed by d9f6d62, close_from_thread): the loop-stall
     decision taken in the watchdog thread while the loop was blocked did not latch; when the loop
     ran again the executor ran first, ended the hold and started the goto (``goto_ned`` sent by the
     mission) before the safety loop carried the decision out (2 of 3 runs before the fix)."""
-    r = run_mission(tmp_path, GOTO, "--time-scale", "4", "--fault", "loop-stall:2.2@step=hold+1.4")
+    r = findings.result("test_watchdog_loop_stall_latches_before_the_executor_runs")  # loop-stall:2.2@step=hold+1.4
     assert r.code == 4, r.stdout + r.stderr
     recs = r.records()
     first = next(i for i, x in enumerate(recs) if x.topic == "/safety/decisions")
@@ -148,29 +175,22 @@ def test_watchdog_loop_stall_latches_before_the_executor_runs(tmp_path: Path) ->
 
 
 @pytest.mark.slow
-def test_short_loop_block_is_logged(tmp_path: Path) -> None:
+def test_short_loop_block_is_logged(findings: RunPool) -> None:
     """Campaign finding (seed 16, run 19): a loop block shorter than loop_stall_timeout_s (0.8 s <
     1 s) stopped the state records for longer than the audit's gap limit with nothing in the log
     to say why. The publisher now logs such a block (loop_stall_below_limit); no failsafe."""
     # run_mission audits the log: state_gaps on /vehicle/state and /manipulator/state
-    r = run_mission(tmp_path, SHORT, "--time-scale", "4", "--fault", "loop-stall:0.8@step=extend+1.8")
+    r = findings.result("test_short_loop_block_is_logged")  # loop-stall:0.8@step=extend+1.8
     assert r.code == 0, r.stdout + r.stderr
     blocks = [e for e in r.events() if e.kind == "loop_stall_below_limit"]
     assert blocks and 0.6 < blocks[0].data["blocked_s"] < 1.0, [e.message for e in blocks]
 
 
 @pytest.mark.slow
-def test_short_loop_block_at_the_end_of_a_failsafe_is_logged(tmp_path: Path) -> None:
+def test_short_loop_block_at_the_end_of_a_failsafe_is_logged(findings: RunPool) -> None:
     """Campaign finding (seed 1600, runs 29 and 89): the block came as the failsafe finished, the
     run ended before the publisher looked again, and the gap went unexplained. The publisher now
     judges its lateness right after each sleep."""
-    r = run_mission(
-        tmp_path,
-        HERE / "missions" / "short_goto.yaml",
-        "--time-scale", "4",
-        "--fault", "allow-arm@step=goto+1.7",
-        "--fault", "loop-stall:0.7@step=takeoff+4.9",
-        "--fault", "low_voltage@step=hold+1.1",
-    )  # fmt: skip
+    r = findings.result("test_short_loop_block_at_the_end_of_a_failsafe_is_logged")  # short_goto, 3 faults
     assert r.code == 4, r.stdout + r.stderr
     assert "loop_stall_below_limit" in r.kinds()
