@@ -87,10 +87,13 @@ class RunPool:
     """Mission runs of one test module started ahead, ``jobs`` at a time (the fault campaign's
     way, ``benchmarks/fault_campaign.py``, which runs 3): each test then waits for its own run and
     asserts on it. Every run is :func:`run_mission` (its log audited); an error of a run (the
-    audit's, a timeout) is raised in the test that asks for that run, and only there."""
+    audit's, a timeout) is raised in the test that asks for that run, and only there. Under
+    pytest-xdist (``-n``: the workers already run side by side) one at a time."""
 
     def __init__(self, tmp_path: Path, jobs: int = 2) -> None:
         self.tmp_path = tmp_path
+        if os.environ.get("PYTEST_XDIST_WORKER"):
+            jobs = 1
         self._pool = ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="mission-run")
         self._runs: dict[str, Future[RunResult]] = {}
 
