@@ -83,42 +83,44 @@ def audit_log(log: Path, allow: frozenset[str] | set[str] = frozenset()) -> Audi
     return report
 
 
+# A run a test module's tests read: mission, extra arguments of `run`, auto-confirm.
+RunSpec = tuple[Path, tuple[str, ...], bool]
+
+
 class RunPool:
     """Mission runs of one test module started ahead, ``jobs`` at a time (the fault campaign's
     way, ``benchmarks/fault_campaign.py``, which runs 3): each test then waits for its own run and
     asserts on it. Every run is :func:`run_mission` (its log audited); an error of a run (the
-    audit's, a timeout) is raised in the test that asks for that run, and only there. Under
-    pytest-xdist (``-n``: the workers already run side by side) one at a time."""
+    audit's, a timeout) is raised in the test that asks for that run, and only there.
 
-    def __init__(self, tmp_path: Path, jobs: int = 2) -> None:
+    Under pytest-xdist (``-n``) nothing is started ahead: a worker does not know which of the
+    module's tests it will be given, and its neighbour already runs beside it; a run starts when
+    its test asks for it."""
+
+    def __init__(self, tmp_path: Path, specs: Mapping[str, RunSpec], jobs: int = 2) -> None:
         self.tmp_path = tmp_path
-        if os.environ.get("PYTEST_XDIST_WORKER"):
-            jobs = 1
-        self._pool = ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="mission-run")
+        self.specs = specs
+        self.ahead = not os.environ.get("PYTEST_XDIST_WORKER")
+        self._pool = ThreadPoolExecutor(max_workers=jobs if self.ahead else 1, thread_name_prefix="mission-run")
         self._runs: dict[str, Future[RunResult]] = {}
 
-    def submit(self, name: str, mission: Path, *extra: str, timeout: float = 240.0, auto_confirm: bool = True) -> None:
-        assert name not in self._runs, f"two runs named {name!r}"
+    def submit(self, name: str, *, timeout: float = 240.0) -> None:
+        """Start the run ``name`` of :attr:`specs` (once)."""
+        if name in self._runs:
+            return
+        mission, extra, auto = self.specs[name]
         folder = self.tmp_path / re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
         folder.mkdir()
-        self._runs[name] = self._pool.submit(
-            run_mission, folder, mission, *extra, timeout=timeout, auto_confirm=auto_confirm
-        )
-
-    def __contains__(self, name: str) -> bool:
-        return name in self._runs
+        self._runs[name] = self._pool.submit(run_mission, folder, mission, *extra, timeout=timeout, auto_confirm=auto)
 
     def result(self, name: str) -> RunResult:
+        self.submit(name)
         return self._runs[name].result()
 
     def close(self) -> None:
         """Runs not started yet are dropped; the ones under way are waited for (each has its
         timeout)."""
         self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-# A run a test module's tests read: mission, extra arguments of `run`, auto-confirm.
-RunSpec = tuple[Path, tuple[str, ...], bool]
 
 
 def module_runs(
@@ -128,16 +130,16 @@ def module_runs(
     run_of: Callable[[pytest.Item], str | None],
     jobs: int = 2,
 ) -> Iterator[RunPool]:
-    """For a module-scoped fixture: a :class:`RunPool` with the runs the module's *selected*
-    tests read (``run_of`` names a test's run, or None), in the order of the tests; closed after
-    the module."""
-    pool = RunPool(tmp_path, jobs=jobs)
+    """For a module-scoped fixture: a :class:`RunPool` that starts the runs the module's
+    *selected* tests read (``run_of`` names a test's run, or None) ahead, in the order of the
+    tests; closed after the module."""
+    pool = RunPool(tmp_path, specs, jobs=jobs)
     try:
-        for item in request.session.items:
-            name = run_of(item) if item.path == request.path else None
-            if name is not None and name not in pool:
-                mission, extra, auto = specs[name]
-                pool.submit(name, mission, *extra, auto_confirm=auto)
+        if pool.ahead:
+            for item in request.session.items:
+                name = run_of(item) if item.path == request.path else None
+                if name is not None:
+                    pool.submit(name)
         yield pool
     finally:
         pool.close()
