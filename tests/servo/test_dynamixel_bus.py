@@ -657,3 +657,32 @@ async def test_a_late_reply_to_the_indirect_address_write_is_retried(bus: Emulat
     assert calls == [2, 2] and bus.stats["retries"] == retries + 1
     states = await bus.read_states()
     assert set(states) == {1, 2, 3, 4, 5}
+
+
+async def test_a_ping_skips_a_late_status_packet_of_another_instruction(bus: EmulatedBus) -> None:
+    """A REBOOT's status packet (no parameters) still on the line when the next ping is read (a
+    reboot whose reply came after its timeout, on a loaded machine): the ping skips it and
+    answers with the servo's model. Before, it took that packet for the ping's reply and failed
+    with IndexError, which the failsafe logged as "servo recovery failed" in a run."""
+    import time
+
+    from dynamixel_sdk import protocol2_packet_handler as p2
+
+    def late_reboot_then_ping() -> object:
+        port = bus.port_handler
+        port.is_using = False
+        tx = [0] * 10
+        tx[p2.PKT_ID] = 1
+        tx[5], tx[6], tx[7] = 3, 0, 0x08  # REBOOT
+        assert bus._ph.txPacket(port, tx) == 0
+        # the pings go out at once, as _reboot's do: the SDK clears the line before it sends, but
+        # the REBOOT's status comes after that (the emulator's thread answers a moment later, as
+        # a USB adapter would); the servo is off the bus while it boots
+        for _ in range(20):
+            info = bus._ping(1, bus.scan_timeout_ms())
+            if info is not None:
+                return info
+        return None
+
+    info = await bus._call(late_reboot_then_ping)
+    assert info is not None and info.model_number == 1200  # type: ignore[attr-defined]

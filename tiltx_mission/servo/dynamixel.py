@@ -90,6 +90,7 @@ from tiltx_mission.servo.bus import (
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+PING_STATUS_LEN = 14  # a ping's status packet: header 4, id, length 2, 0x55, error, 3 parameters, CRC 2
 CONFIGURE_PING_RETRIES = 2  # pings again of a servo silent at configure before it counts as missing
 GOAL_RESEND_S = 0.2  # goals equal to the last ones written go out again at least this often
 FAST_FALLBACK_LIMIT = 3  # auto mode: fast reads that failed where a sync retry worked, before sync for good
@@ -485,7 +486,10 @@ class DynamixelBus(ServoBus):
             port.setPacketTimeoutMillis(timeout_ms)
         while True:
             rx, result = self._ph.rxPacket(port, False)
-            if result != sdk.COMM_SUCCESS or rx[4] == dxl_id:
+            # the ping's own status packet: that servo's, with the model and firmware (3 bytes of
+            # parameters). Another packet of that servo — a late reply to an earlier instruction,
+            # a REBOOT's status without parameters — is skipped.
+            if result != sdk.COMM_SUCCESS or (rx[4] == dxl_id and len(rx) >= PING_STATUS_LEN):
                 break
         self._last_tx = time.monotonic()
         if result != sdk.COMM_SUCCESS:
@@ -1021,7 +1025,7 @@ class DynamixelBus(ServoBus):
         self._sent_goals = None  # its Goal Position is gone with the reboot
         result, _error = self._ph.reboot(self.port_handler, dxl_id)
         self._last_tx = time.monotonic()
-        if result not in (sdk.COMM_SUCCESS, sdk.COMM_RX_TIMEOUT):
+        if result != sdk.COMM_SUCCESS:  # a late or garbled REBOOT status must not meet the pings
             self._drain()
         deadline = time.monotonic() + 3.0
         while self._ping(dxl_id, self.scan_timeout_ms()) is None:
