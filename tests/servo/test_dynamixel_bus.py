@@ -664,7 +664,6 @@ async def test_a_ping_skips_a_late_status_packet_of_another_instruction(bus: Emu
     reboot whose reply came after its timeout, on a loaded machine): the ping skips it and
     answers with the servo's model. Before, it took that packet for the ping's reply and failed
     with IndexError, which the failsafe logged as "servo recovery failed" in a run."""
-    import time
 
     from dynamixel_sdk import protocol2_packet_handler as p2
 
