@@ -12,13 +12,23 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from px4sitl import start_process_group, stop_process_group, tail
+from failsafe_checks import check_failsafe_log, check_states_continue
+from mavgcs import MavlinkGcs
+from px4sitl import Px4Sitl, start_process_group, stop_process_group, tail
 
 from tiltx_mission.flightlog import read_typed
+from tiltx_mission.messages import FlightMode
+
+if TYPE_CHECKING:
+    from tiltx_mission.profile import HardwareProfile
+    from tiltx_mission.servo.emulator.faults import Fault
+    from tiltx_mission.servo.emulator.server import Emulator
 
 HERE = Path(__file__).parent
 ROOT = HERE.parents[1]
@@ -34,7 +44,9 @@ def mission_command(mission: Path, vehicle_url: str, log: Path, *extra: str) -> 
     from px4sitl import speed_factor
 
     speed = speed_factor()
-    if speed != 1.0:
+    # with --servos (a servo emulator of the test's) the mission clock is the wall clock: `run`
+    # matches it to PX4's speed only with its built-in emulator
+    if speed != 1.0 and "--servos" not in extra:
         extra = ("--sitl-speed-factor", f"{speed:g}", *extra)
     return [
         sys.executable,
@@ -150,21 +162,58 @@ def start_mission(mission: Path, vehicle_url: str, workdir: Path, *extra: str) -
     return MissionRun(proc, log, workdir / "run.stdout.log", workdir / "run.stderr.log")
 
 
-def check_failsafe(run: MissionRun, rule: str) -> tuple[Any, list[Any]]:
-    """Assert what every failsafe of ``rule`` without a vehicle action must show in our log: the
-    first decision is ``rule``; the arm retract started and finished; no vehicle command and no
-    arm move started after the decision. Returns (decision, events)."""
-    decisions = run.decisions()
-    assert decisions, "no safety decision logged\n" + run.output()
-    first = decisions[0]
-    assert first.rule == rule, [(d.rule, d.reason) for d in decisions]
+def check_failsafe(
+    run: MissionRun, rule: str, action: str | None = None, retract: str = "done"
+) -> tuple[Any, list[Any]]:
+    """The simulator suite's assertions on our log (tests/failsafe_checks.py, shared with
+    tests/supervisor/test_failsafes.py): the first decision is ``rule``; the retract started and
+    ended as ``retract``; the vehicle commands after the decision are exactly ``[action]`` (None:
+    none), after the retract; no arm move after the decision; the state records go on while the
+    failsafe runs. Returns (decision, events)."""
     events = run.events()
-    kinds = [e.kind for e in events]
-    assert "failsafe_retract_started" in kinds, kinds
-    i = kinds.index("failsafe_retract_started")
-    assert "failsafe_retract_done" in kinds[i:], kinds[i:]
-    after = [e for e in events if e.t_s >= first.t_s]
-    cmds = [e for e in after if e.kind == "vehicle_command"]
-    assert not cmds, [e.message for e in cmds]
-    assert not [e for e in after if e.kind == "manipulator_move_started"]
+    assert run.decisions(), "no safety decision logged\n" + run.output()
+    first = check_failsafe_log(run.decisions(), events, rule, action, retract)
+    check_states_continue([r.msg.t_s for r in run.records("/manipulator/state")], events, first.t_s, rule)
     return first, events
+
+
+def gcs_client(px4: Px4Sitl, *, heartbeat: bool = True) -> MavlinkGcs:
+    """The test's one client on PX4's ground-station port. PX4's UDP link sends only to the
+    first client it hears from (for its whole run), so a test must not open a second one there."""
+    host, port = px4.gcs_address
+    gcs = MavlinkGcs(f"udpout:{host}:{port}", px4.ports.system_id, heartbeat=heartbeat).start()
+    gcs.wait_heartbeat(30.0)
+    return gcs
+
+
+def land_with(gcs: MavlinkGcs, timeout_s: float = 120.0) -> None:
+    """End the flight from the second client (after our supervisor has stopped commanding)."""
+    if gcs.armed:
+        gcs.set_mode(FlightMode.land)
+        gcs.wait_disarmed(timeout_s)
+
+
+@contextmanager
+def servo_emulator(profile: HardwareProfile | None = None) -> Iterator[Emulator]:
+    """The XL330 emulator of ``run``'s built-in bus (the profile's ids and baud, the arm stowed at
+    the profile's zero offsets), started here on a pty for ``run --servos PORT``, so a test can
+    apply a servo fault at the moment it chooses (``Emulator.apply``) while PX4 SITL flies:
+    ``run --fault`` refuses every fault with ``--vehicle`` (docs/sitl.md)."""
+    from tiltx_mission.profile import default_profile
+    from tiltx_mission.servo.sim import EmulatedBus
+
+    emu = EmulatedBus(profile or default_profile(), wire_model=True).emulator
+    emu.start()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+
+
+def servo_fault(spec: str, profile: HardwareProfile | None = None) -> Fault:
+    """``KIND:ROLE_OR_ID`` as ``run --fault`` takes it, with the profile's ids for the roles."""
+    from tiltx_mission.profile import SERVO_ROLES, default_profile
+    from tiltx_mission.servo.emulator.faults import parse_fault
+
+    servos = (profile or default_profile()).servos
+    return parse_fault(spec, {r: servos.axis(r).id for r in SERVO_ROLES})

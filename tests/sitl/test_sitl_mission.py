@@ -25,11 +25,10 @@ import time
 from pathlib import Path
 
 import pytest
-from mavgcs import MavlinkGcs
 from px4faults import allow_mavlink_sticks, pilot_switch
 from px4sitl import Px4Sitl
 from pymavlink.dialects.v20 import common as mav
-from sitl_mission import BENCH, DWELL, SLICE, WALL, check_failsafe, start_mission
+from sitl_mission import BENCH, DWELL, SLICE, WALL, check_failsafe, gcs_client, land_with, start_mission
 from udp_relay import UdpRelay, free_udp_port
 
 from tiltx_mission.messages import FlightMode
@@ -39,22 +38,6 @@ pytestmark = pytest.mark.sitl
 EXIT_FAILSAFE = 4
 PX4_DLL_REACTIONS = {FlightMode.return_to_launch, FlightMode.land}
 DLL_LOSS_T_S = 5.0
-
-
-def gcs_client(px4: Px4Sitl, *, heartbeat: bool = True) -> MavlinkGcs:
-    """The test's one client on PX4's ground-station port. PX4's UDP link sends only to the
-    first client it hears from (for its whole run), so a test must not open a second one there."""
-    host, port = px4.gcs_address
-    gcs = MavlinkGcs(f"udpout:{host}:{port}", px4.ports.system_id, heartbeat=heartbeat).start()
-    gcs.wait_heartbeat(30.0)
-    return gcs
-
-
-def land_with(gcs: MavlinkGcs, timeout_s: float = 120.0) -> None:
-    """End the flight from the second client (after our supervisor has stopped commanding)."""
-    if gcs.armed:
-        gcs.set_mode(FlightMode.land)
-        gcs.wait_disarmed(timeout_s)
 
 
 def wall_inspection_scenario(px4: Px4Sitl, tmp_path: Path) -> None:

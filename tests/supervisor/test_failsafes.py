@@ -7,8 +7,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
 import pytest
+from failsafe_checks import check_failsafe_log, check_states_continue
 from supervisor_helpers import HERE, ROOT, SHORT, RunPool, RunSpec, module_runs
 
 SHORT_GOTO = HERE / "missions" / "short_goto.yaml"
@@ -64,38 +64,9 @@ def runs(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
 def test_failsafe_rule(runs: RunPool, rule: str, fault: str, code: int, action: str | None, retract: str) -> None:
     r = runs.result(fault)  # SHORT at --time-scale 5 with --fault FAULT
     assert r.code == code, r.stdout + r.stderr
-    decisions = [x.msg for x in r.records("/safety/decisions")]
-    assert decisions, "no safety decision logged"
-    first = decisions[0]
-    assert first.rule == rule, decisions
     events = r.events()
-    kinds = [e.kind for e in events]
-    t_decision = first.t_s
-    # the arm retracted (or, where it could not, said why) before any vehicle command
-    assert "failsafe_retract_started" in kinds
-    i_retract = kinds.index("failsafe_retract_started")
-    retract_end = next(
-        i for i, k in enumerate(kinds) if k in ("failsafe_retract_done", "failsafe_retract_failed") and i > i_retract
-    )
-    assert kinds[retract_end] == f"failsafe_retract_{retract}", [e.message for e in events[i_retract:]]
-    vehicle_cmds_after = [(i, e) for i, e in enumerate(events) if e.kind == "vehicle_command" and e.t_s >= t_decision]
-    if action is None:
-        assert not vehicle_cmds_after, [e.message for _, e in vehicle_cmds_after]
-    else:
-        assert [e.data["command"] for _, e in vehicle_cmds_after] == [action]
-        assert vehicle_cmds_after[0][0] > retract_end
-    # nothing else was commanded: no arm move started after the decision
-    assert not [e for e in events if e.kind == "manipulator_move_started" and e.t_s >= t_decision]
-    # The state records go on at the publish period while the failsafe runs (the safety loop is
-    # busy with it, the publisher loop publishes: PUBLISH_FALLBACK_S = 0.75 s of mission time at
-    # scale 5 after the last record at most). A loop stall is decided while the loop is blocked:
-    # no record until the stall ends.
-    t_states = [x.msg.t_s for x in r.records("/manipulator/state") if x.msg.t_s >= t_decision]
-    t_end = next(e.t_s for e in reversed(events) if e.kind == "mission_ended")
-    assert len(t_states) > 10 and t_end - t_decision > 2.0
-    gaps = np.diff([*([] if rule == "loop_stall" else [t_decision]), *t_states, t_end])
-    assert np.max(gaps) < 1.5, np.round(gaps, 2)
-    assert np.median(gaps) < 0.2, np.round(gaps, 2)  # 0.1 s: the publisher's own period
+    first = check_failsafe_log([x.msg for x in r.records("/safety/decisions")], events, rule, action, retract)
+    check_states_continue([x.msg.t_s for x in r.records("/manipulator/state")], events, first.t_s, rule)
 
 
 @pytest.mark.parametrize(("name", "mission", "fault", "auto", "rule", "code"), RACES, ids=[r[0] for r in RACES])
