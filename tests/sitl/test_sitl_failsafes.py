@@ -12,8 +12,10 @@ out at tilt 45°, extended 30 mm), as the simulator suite's ``@step=dwell``:
   return). Ours: retract, then return to launch.
 * **drift** — SIH has no wind and no external force (simulator_sih/sih.cpp: the forces are
   thrust, weight and drag ``-SIH_KDV * v``; docs/sitl.md), but it reads ``SIH_MASS`` in flight
-  (``parameters_updated``): halving the mass is a sudden upward force of half the weight, and the
-  vehicle climbs off its hold before PX4's altitude controller catches it. Ours: retract, hold.
+  (``parameters_updated``): a lighter vehicle is an upward force on it. Halved, PX4 held it
+  within 0.6 m (under the 1.5 m drift tolerance of a GPS vehicle); at 0.2 of the mass PX4's least
+  thrust (``MPC_THR_MIN``) lifts it, and it climbs until the test gives the weight back, once
+  our log shows the decision. Ours: retract, hold.
 * **servo faults** — the servo emulator (run's own, started by the test on a pty for ``run
   --servos``, since ``run --fault`` refuses faults with ``--vehicle``): an overload of tendon 1
   (rebooted, turns restored, stowed) and the telescope unplugged (the arm holds its last safe
@@ -45,10 +47,10 @@ BAT_DRAIN_S = {20: 20.0, 6: 60.0}
 
 
 def dwell_failsafe(
-    px4: Px4Sitl, tmp_path: Path, inject: Callable[[MavlinkGcs], None], *extra: str
+    px4: Px4Sitl, tmp_path: Path, inject: Callable[[MavlinkGcs, MissionRun], None], *extra: str
 ) -> tuple[MissionRun, MavlinkGcs, float]:
     """Fly ``sitl_dwell`` on PX4 with QGC (the test's client on PX4's ground-station port)
-    connected all along; when the dwell starts, ``inject(qgc)``; the run must end in a failsafe.
+    connected all along; when the dwell starts, ``inject(qgc, run)``; the run must end in a failsafe.
     Returns (run, qgc, monotonic time of the injection); the caller closes ``qgc``."""
     asyncio.run(px4.wait_ready())
     qgc = gcs_client(px4)
@@ -57,7 +59,7 @@ def dwell_failsafe(
         try:
             run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
             t_inject = time.monotonic()
-            inject(qgc)
+            inject(qgc, run)
             code = run.wait_exit(180.0)
         finally:
             run.stop()
@@ -79,7 +81,7 @@ def step_start(events: list[Any], kind: str) -> float:
 
 @pytest.mark.parametrize("level_pct", [20, 6], ids=["below_ours", "below_px4_critical"])
 def test_low_battery_retracts_then_returns(px4: Px4Sitl, tmp_path: Path, level_pct: int) -> None:
-    def drain(qgc: MavlinkGcs) -> None:
+    def drain(qgc: MavlinkGcs, _run: MissionRun) -> None:
         assert qgc.param_set("SIM_BAT_DRAIN", BAT_DRAIN_S[level_pct]) == BAT_DRAIN_S[level_pct]
         assert qgc.param_set("SIM_BAT_MIN_PCT", level_pct) == level_pct
 
@@ -92,14 +94,39 @@ def test_low_battery_retracts_then_returns(px4: Px4Sitl, tmp_path: Path, level_p
         ours = [e for e in events if e.kind == "mode_changed" and e.data.get("to") == "RETURN_TO_LAUNCH"]
         assert ours, [e.message for e in events if e.kind.startswith("mode_changed")]
         qgc.wait_disarmed(120.0 / px4.speed)
-        print("PX4 modes after the drain:", [(round(t - t_inject, 1), m.value) for t, m in qgc.modes if t >= t_inject])
-        print("PX4 texts in our log:", px4_texts(run))
+        qgc.wait_mode({FlightMode.hold}, 10.0, since=t_inject)  # PX4's after-disarm HOLD
+        # what PX4 did of its own: nothing but its return and its after-disarm Hold. Down to 20 %
+        # it never warned (BAT_LOW_THR 15 %); down to 6 % its critical level (BAT_CRIT_THR 7 %)
+        # came while our return was under way, and its failsafe (COM_LOW_BAT_ACT 3: return) had
+        # nothing to change: no "Hold for 5 seconds", no mode of its own
+        assert [m for t, m in qgc.modes if t >= t_inject] == [FlightMode.return_to_launch, FlightMode.hold]
+        px4_own = [
+            e.message
+            for e in events
+            if e.kind == "mode_changed_externally"
+            or (e.kind == "mode_changed_by_vehicle" and e.data.get("reason") != "after_disarm")
+        ]
+        assert not px4_own, px4_own
+        in_air = [s.battery_remaining for s in run.vehicle_states() if s.in_air and s.battery_remaining is not None]
+        if level_pct < 7:
+            assert min(in_air) < 0.07, min(in_air)  # PX4's critical level, in the air
+        else:
+            assert min(in_air) > 0.15, min(in_air)  # never PX4's low level
 
 
 def test_drift_under_a_weight_change_retracts_then_holds(px4: Px4Sitl, tmp_path: Path) -> None:
-    def lighten(qgc: MavlinkGcs) -> None:
+    def lighten(qgc: MavlinkGcs, run: MissionRun) -> None:
         mass = qgc.param_value("SIH_MASS")
-        assert qgc.param_set("SIH_MASS", mass * 0.5) == pytest.approx(mass * 0.5)
+        # PX4's least collective thrust (MPC_THR_MIN of SIH's 4 * SIH_T_MAX) must outweigh the
+        # lighter vehicle, so that it climbs until the weight is back: halving the mass (a step
+        # PX4 can hold against) moved it 0.6 m, under the 1.5 m drift tolerance
+        least_thrust_n = qgc.param_value("MPC_THR_MIN") * 4 * qgc.param_value("SIH_T_MAX")
+        assert MASS_FACTOR * mass * 9.81 < 0.9 * least_thrust_n, (mass, least_thrust_n)
+        assert qgc.param_set("SIH_MASS", MASS_FACTOR * mass) == pytest.approx(MASS_FACTOR * mass)
+        try:
+            run.wait_event("failsafe_latched", 30.0 / px4.speed)
+        finally:
+            assert qgc.param_set("SIH_MASS", mass) == pytest.approx(mass)
 
     run, qgc, t_inject = dwell_failsafe(px4, tmp_path, lighten)
     with qgc:
@@ -114,6 +141,8 @@ def test_drift_under_a_weight_change_retracts_then_holds(px4: Px4Sitl, tmp_path:
         assert qgc.modes_since(t_inject) in ([], [FlightMode.hold]), qgc.modes_since(t_inject)
 
 
+MASS_FACTOR = 0.2  # SIH_MASS during the push (a lift of 0.8 of the weight)
+
 SERVO_CASES = [("overload:tendon1", "done"), ("unplug:telescope", "failed")]
 
 
@@ -121,7 +150,7 @@ SERVO_CASES = [("overload:tendon1", "done"), ("unplug:telescope", "failed")]
 def test_servo_fault_retracts_then_holds(px4: Px4Sitl, tmp_path: Path, spec: str, retract: str) -> None:
     fault = servo_fault(spec)
     with servo_emulator() as emu:
-        run, qgc, t_inject = dwell_failsafe(px4, tmp_path, lambda _qgc: emu.apply(fault), "--servos", emu.port)
+        run, qgc, t_inject = dwell_failsafe(px4, tmp_path, lambda _qgc, _run: emu.apply(fault), "--servos", emu.port)
     with qgc:
         check_failsafe(run, "servo_fault", "hold", retract)
         assert qgc.modes_since(t_inject) in ([], [FlightMode.hold]), qgc.modes_since(t_inject)
