@@ -32,6 +32,10 @@ from tiltx_mission.messages import FlightMode
 pytestmark = pytest.mark.sitl
 
 
+def told_lost(texts: list[str]) -> bool:
+    return any("mission computer lost" in t.lower() for t in list(texts))
+
+
 async def test_px4_watches_qgcs_link_not_ours(sitl_rig: SitlRig) -> None:
     v, faults, px4 = sitl_rig.vehicle, sitl_rig.faults, sitl_rig.px4
     qgc = faults.gcs  # a heartbeating ground station on PX4's GCS port, as QGC
@@ -44,15 +48,22 @@ async def test_px4_watches_qgcs_link_not_ours(sitl_rig: SitlRig) -> None:
     speed = px4.speed
 
     # 1. our link lost for longer than both timeouts, QGC's alive: PX4 keeps holding
+    # PX4 reports the loss COM_OBC_LOSS_T after the last telemetry_status (1 Hz) that still
+    # counted our heartbeat (for HEARTBEAT_TIMEOUT_US, 2.5 s, after it; Commander.cpp), so up to
+    # COM_OBC_LOSS_T + 3.5 s of PX4 time after the cut: the cut lasts until QGC has the text (or
+    # 6 s more), and at least 4 s past both timeouts
     t_cut = time.monotonic()
     faults.relay.cut()
     await asyncio.sleep((max(5.0, obc_loss_s) + 4.0) / speed)
+    deadline = t_cut + (obc_loss_s + 3.5 + 6.0) / speed
+    while px4.ports.system_id == 1 and not told_lost(qgc.status_texts) and time.monotonic() < deadline:
+        await asyncio.sleep(0.1)
     modes = qgc.modes_since(t_cut)
     texts = list(qgc.status_texts)
     faults.relay.restore()
     assert modes in ([], [FlightMode.hold]), modes
     if px4.ports.system_id == 1:  # PX4 counts our heartbeats as its onboard controller's
-        assert any("mission computer lost" in t.lower() for t in texts), texts
+        assert told_lost(texts), texts
     await v.wait_for(lambda s: s.connected and s.flight_mode == FlightMode.hold, 20.0, "our link back")
 
     # 2. QGC's link lost (its heartbeats stop), ours alive: PX4's data-link-loss failsafe

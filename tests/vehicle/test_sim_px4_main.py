@@ -223,6 +223,40 @@ async def test_motor_test_uses_actuator_test_and_outlasts_px4s_3_s_cap(sim_rig: 
     assert sim.motor_test_throttle == {}
 
 
+# ---------------------------------------------------------------------- STATUSTEXT only to a GCS
+
+
+def test_px4_sends_statustext_only_to_a_link_with_a_ground_station() -> None:
+    """PX4 sends STATUSTEXT on a MAVLink link only while it hears a ground station's heartbeats
+    there (streams/STATUSTEXT.hpp: ``is_gcs_connected()``; seen on SITL: our MAVSDK, a companion
+    computer, got none of PX4's texts in a whole mission). A companion's link gets none, until
+    it heartbeats as a GCS."""
+    gcs, companion = Client(), Client(mav_type=mav.MAV_TYPE_ONBOARD_CONTROLLER)
+    sim = SimVehicle(
+        [f"udpout://127.0.0.1:{gcs.port}", f"udpout://127.0.0.1:{companion.port}"],
+        system_id=next_system_id(),
+        time_scale=8.0,
+        params={"COM_DISARM_PRFLT": 60.0},
+    )
+    gcs.target = companion.target = sim.system_id
+    try:
+        with sim:
+            gcs.wait("HEARTBEAT")
+            companion.wait("HEARTBEAT")
+            assert gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+            assert gcs.wait("STATUSTEXT", where=lambda m: "Armed" in m.text)
+            assert not [m.text for m in companion.messages(1.0) if m.get_type() == "STATUSTEXT"]
+            assert gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
+            companion.mav_type = mav.MAV_TYPE_GCS
+            companion.beat(now=True)
+            companion.wait("HEARTBEAT")
+            assert companion.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+            assert companion.wait("STATUSTEXT", where=lambda m: "Armed" in m.text)
+    finally:
+        gcs.close()
+        companion.close()
+
+
 # ---------------------------------------------------------------------- arming without GNSS
 
 
@@ -287,6 +321,21 @@ async def test_px4_watches_the_ground_stations_link_not_the_companions() -> None
                 qgc.sendto(hb.pack(qgc_mav), ("127.0.0.1", gcs_port))
             stop.wait(0.2)
 
+    def qgc_hears(text: str, timeout_s: float) -> bool:
+        parser = mav.MAVLink(None)
+        parser.robust_parsing = True
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            qgc.settimeout(left)
+            try:
+                data = qgc.recv(65536)
+            except TimeoutError:
+                break
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == "STATUSTEXT" and text in m.text.lower():
+                    return True
+        return False
+
     threading.Thread(target=heartbeats, daemon=True).start()
     v = await Vehicle.connect(f"udpin://127.0.0.1:{api}", timeout_s=15.0, clock=ScaledClock(8.0))
     try:
@@ -296,7 +345,9 @@ async def test_px4_watches_the_ground_stations_link_not_the_companions() -> None
         with sim._lock:
             sim._obc_heartbeat_wall = time.monotonic() - 10.0  # as if our heartbeats stopped 10 s ago
         await v.wait_for(lambda s: True, 0.5, "a tick")
-        await log.wait("status_text", text="mission computer lost", timeout_s=5.0)
+        # PX4 tells the ground station (its STATUSTEXT goes to a link with a GCS only), not us
+        assert await asyncio.to_thread(qgc_hears, "mission computer lost", 5.0)
+        assert "status_text" not in log.kinds(), [e.message for e in log.of("status_text")]
         assert sim.mode == FlightMode.hold
         # QGC silent: PX4's data-link-loss failsafe (after COM_FAIL_ACT_T in Hold: RTL)
         n = len(log.events)

@@ -21,9 +21,10 @@ register_px4_messages()  # CURRENT_MODE
 
 
 class Client:
-    """A ground station on a UDP port the vehicle sends to (what QGC / MAVSDK do)."""
+    """A ground station on a UDP port the vehicle sends to (what QGC does): it heartbeats as a
+    GCS (once a second while it listens or commands), without which PX4 sends it no STATUSTEXT."""
 
-    def __init__(self, port: int | None = None, sysid: int = 245) -> None:
+    def __init__(self, port: int | None = None, sysid: int = 245, mav_type: int | None = mav.MAV_TYPE_GCS) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port or 0))
         self.port = self.sock.getsockname()[1]
@@ -31,6 +32,16 @@ class Client:
         self.mav = mav.MAVLink(self, srcSystem=sysid, srcComponent=190)
         self.mav.robust_parsing = True
         self.target = 1
+        self._last_beat = -math.inf
+        self.mav_type = mav_type  # the heartbeat's MAV_TYPE (None: no heartbeats)
+
+    def beat(self, now: bool = False) -> None:
+        """A heartbeat (a GCS's by default), at most one a second unless ``now`` (PX4 counts a
+        GCS for 2.5 s after one)."""
+        due = now or time.monotonic() - self._last_beat >= 1.0
+        if self.mav_type is not None and self.peer is not None and due:
+            self._last_beat = time.monotonic()
+            self.mav.send(mav.MAVLink_heartbeat_message(self.mav_type, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
 
     def write(self, buf: bytes) -> None:
         assert self.peer is not None, "nothing heard from the vehicle yet"
@@ -45,6 +56,7 @@ class Client:
             except TimeoutError:
                 return
             self.peer = addr
+            self.beat()
             yield from self.mav.parse_buffer(data) or []
 
     def wait(self, kind: str, timeout_s: float = 5.0, where: Callable[[Any], bool] = lambda m: True) -> Any:
@@ -55,6 +67,7 @@ class Client:
 
     def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
         p = [*params, *([0.0] * (7 - len(params)))]
+        self.beat()
         self.mav.send(mav.MAVLink_command_long_message(self.target, 1, cmd, 0, *p))
         return int(self.wait("COMMAND_ACK", timeout_s, lambda m: m.command == cmd).result)
 
@@ -69,6 +82,7 @@ class Client:
     ) -> list[int]:
         """Send a command and collect up to ``n`` COMMAND_ACKs for it within ``timeout_s``."""
         p = [*params, *([0.0] * (7 - len(params)))]
+        self.beat()
         if is_int:
             self.mav.send(
                 mav.MAVLink_command_int_message(self.target, 1, frame, cmd, 0, 0, *p[:4], int(p[4]), int(p[5]), p[6])

@@ -120,7 +120,10 @@ async def test_arm_denied_carries_px4_answer(rig: Rig) -> None:
         await v.arm()
     assert ei.value.result == "COMMAND_DENIED"
     assert "denied" in str(ei.value).lower()
-    await log.wait("status_text")
+    # PX4's reason ("Arming denied: ...") is a STATUSTEXT, which PX4 sends to a ground station's
+    # link only (streams/STATUSTEXT.hpp): our Vehicle, a companion computer, hears the ack, not it
+    await asyncio.sleep(0.5)  # time for a STATUSTEXT to arrive, were one sent to us
+    assert "status_text" not in log.kinds(), [e.message for e in log.of("status_text")]
     assert not v.state.armed
     rig.faults.deny_arm(False)
     await v.wait_for(lambda s: s.health_armable, 10.0, "armable again")

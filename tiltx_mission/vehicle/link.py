@@ -40,7 +40,8 @@ Conventions
   ``takeoff_complete`` (TAKEOFF → HOLD), ``after_disarm`` (PX4 leaves LAND / RTL / TAKEOFF for
   the last mode the user chose when it disarms, UserModeIntention::onDisarm) and ``failsafe``
   (PX4's CURRENT_MODE shows the new mode with a different *intended* mode — its failsafe state
-  machine chose it — or PX4 said "Failsafe activated"). A change nothing explains within
+  machine chose it — or PX4 said "Failsafe activated", which PX4 main sends to a ground
+  station's link only, not to our companion link). A change nothing explains within
   ``mode_classify_s`` (0.6 s, usually much less: CURRENT_MODE is asked for at 5 Hz, and one
   showing the user's intention settles it at once) is the safety pilot's RC or a ground station:
   ``mode_changed_externally``, which clears the chain.
@@ -868,6 +869,8 @@ class Vehicle:
         if rname in ("NO_SYSTEM", "CONNECTION_ERROR"):
             raise VehicleLinkError(f"{name}: no vehicle on the link (MAVSDK: {rname})", command=name, result=rname)
         # PX4 explains a refusal in a STATUSTEXT sent with the ack; give it a moment to arrive.
+        # (PX4 main sends STATUSTEXT only on a link where it hears a ground station's heartbeats,
+        # streams/STATUSTEXT.hpp: our companion link hears none, so on PX4 the ack is all we get)
         text = await self._status_since(t_sent - 0.05, wait_s=0.3)
         why = f": {text}" if text else ""
         raise VehicleCommandDenied(f"{name} refused by the vehicle ({rname}){why}", command=name, result=rname)

@@ -91,6 +91,7 @@ MAV_RESULT_UNSUPPORTED_MAV_FRAME = 9  # PX4 VEHICLE_CMD_RESULT_UNSUPPORTED_MAV_F
 MAV_CMD_ACTUATOR_TEST = 310
 ACTUATOR_TEST_MAX_S = 3.0  # Commander::handleCommandActuatorTest caps the timeout at 3000 ms
 COMP_ID_MISSIONPLANNER = 190  # PX4 prints a mode refusal only to a command from this component
+GCS_HEARTBEAT_TIMEOUT_S = 2.5  # telemetry_status HEARTBEAT_TIMEOUT_US: STATUSTEXT only to a link with a GCS
 
 # name → (value, MAV_PARAM_TYPE)
 DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
@@ -269,6 +270,7 @@ class SimVehicle:
         self._delayed: list[tuple[float, mav.MAVLink_message]] = []
         self._cmd_src_component = 0
         self._gcs_heartbeat_wall: float | None = None  # last GCS heartbeat (None: never one)
+        self._gcs_heartbeat_on: dict[int, float] = {}  # id(link) → wall time of its last GCS heartbeat
         self._gcs_lost = True  # PX4 starts with no GCS connection
         self._obc_heartbeat_wall: float | None = None
         self._obc_lost = False
@@ -814,6 +816,7 @@ class SimVehicle:
                 # failsafe, an onboard controller only from the vehicle's own system
                 if m.type == mav.MAV_TYPE_GCS:
                     self._gcs_heartbeat_wall = time.monotonic()
+                    self._gcs_heartbeat_on[id(link)] = self._gcs_heartbeat_wall
                 elif m.type == mav.MAV_TYPE_ONBOARD_CONTROLLER and m.get_srcSystem() == self.system_id:
                     self._obc_heartbeat_wall = time.monotonic()
 
@@ -1126,8 +1129,16 @@ class SimVehicle:
             self._next_heartbeat = now + self._heartbeat_period_s
             self._hb_key = key
             self._send_all(self._heartbeat())
+        # PX4 sends STATUSTEXT on a link only while it hears a ground station's heartbeats there
+        # (streams/STATUSTEXT.hpp: is_gcs_connected(), telemetry_status.heartbeat_type_gcs,
+        # HEARTBEAT_TIMEOUT_US 2.5 s): a companion computer's link (ours) gets none
+        wall = time.monotonic()
+        gcs_links = [
+            lk for lk in self._links if wall - self._gcs_heartbeat_on.get(id(lk), -math.inf) <= GCS_HEARTBEAT_TIMEOUT_S
+        ]
         for sev, text in self._status_texts:
-            self._send_all(mav.MAVLink_statustext_message(sev, text.encode()))
+            for lk in gcs_links:
+                self._send_link(lk, mav.MAVLink_statustext_message(sev, text.encode()))
         self._status_texts.clear()
         for msg_id in list(self._pending_requests):
             msg = self._build(msg_id)
