@@ -70,11 +70,6 @@ def dwell_failsafe(
     return run, qgc, t_inject
 
 
-def px4_texts(run: MissionRun) -> list[str]:
-    """PX4's STATUSTEXTs as our log has them."""
-    return [e.message for e in run.events() if e.kind == "status_text"]
-
-
 def step_start(events: list[Any], kind: str) -> float:
     return float(next(e.t_s for e in events if e.kind == "step_started" and e.data["kind"] == kind))
 
