@@ -207,7 +207,10 @@ def test_real_sitl_run_with_its_ulog(tmp_path: Path) -> None:
     from tiltx_mission.flightlog.report import timeline_items, write_report
 
     if not os.environ.get("PX4_SITL_DIR"):
-        pytest.skip("needs a PX4 SITL run: set PX4_SITL_DIR and run tests/sitl/run_sitl_tests.sh -k wall first")
+        pytest.skip(
+            "needs a PX4 SITL run at speed 1 (the alignment assumes PX4's clock runs at wall speed): "
+            "set PX4_SITL_DIR and run TILTX_SITL_SPEED=1 tests/sitl/run_sitl_tests.sh -k wall first"
+        )
     pair = _sitl_pair()
     if pair is None:
         pytest.skip("no SITL wall-inspection run with its ULog found (set TILTX_SITL_RUN_DIR to the test's folder)")
