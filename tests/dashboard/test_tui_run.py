@@ -62,12 +62,14 @@ def drain_until_exit(fd: int, proc: subprocess.Popen[bytes], limit_s: float) -> 
 
 @pytest.mark.slow
 def test_run_tui_shows_the_end_and_q_quits(tmp_path: Path) -> None:
+    """At --time-scale 10 (issue #17: a dry run with the dashboard watching completes as it does
+    without it: every step done, exit 0)."""
     log = tmp_path / "run.mcap"
     master, slave = pty.openpty()
     os.set_inheritable(slave, True)
     env = dict(os.environ, TERM="xterm-256color", COLUMNS="100", LINES="30")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tiltx_mission", "run", str(SHORT), "--tui", "--auto-confirm", "--time-scale", "4",
+        [sys.executable, "-m", "tiltx_mission", "run", str(SHORT), "--tui", "--auto-confirm", "--time-scale", "10",
          "--log", str(log), "--link-port", "0"],
         stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True, start_new_session=True,
     )  # fmt: skip
@@ -92,3 +94,10 @@ def test_run_tui_shows_the_end_and_q_quits(tmp_path: Path) -> None:
     s = summarize(log)
     assert s["complete"] and s["ended"] == "completed" and s["exit_code"] == 0
     assert s["counts"].get("/foxglove/frames", 0) > 0
+    from tiltx_mission.flightlog import read_log
+    from tiltx_mission.mission.plan import load_mission
+
+    done = [
+        r.data["data"]["step"] for r in read_log(log) if r.topic == "/mission/events" and r.data["kind"] == "step_done"
+    ]
+    assert done == list(range(len(load_mission(SHORT).steps)))  # every step of the plan, in order
