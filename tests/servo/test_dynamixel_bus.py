@@ -142,7 +142,9 @@ async def test_reboot_restores_the_multiturn_position(bus: EmulatedBus, poll_sta
     # and goals keep their meaning: move on by a quarter turn
     await bus.set_torque(True, [1])
     await bus.write_goals({1: goal + TURN / 4})
-    st = await poll_states(bus, lambda st: abs(st[1].position_rad - (goal + TURN / 4)) < 0.01)
+    # settled at the new goal (within 0.01 rad it may still be creeping in: a CI run under load
+    # read it 6 ticks short)
+    st = await poll_states(bus, lambda st: abs(st[1].position_rad - (goal + TURN / 4)) <= ct.RAD_PER_TICK)
     assert st[1].position_rad == pytest.approx(goal + TURN / 4, abs=2 * ct.RAD_PER_TICK)
 
 
