@@ -12,11 +12,9 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from failsafe_checks import check_failsafe_log, check_states_continue
 from mavgcs import MavlinkGcs
@@ -24,11 +22,6 @@ from px4sitl import Px4Sitl, start_process_group, stop_process_group, tail
 
 from tiltx_mission.flightlog import read_typed
 from tiltx_mission.messages import FlightMode
-
-if TYPE_CHECKING:
-    from tiltx_mission.profile import HardwareProfile
-    from tiltx_mission.servo.emulator.faults import Fault
-    from tiltx_mission.servo.emulator.server import Emulator
 
 HERE = Path(__file__).parent
 ROOT = HERE.parents[1]
@@ -191,29 +184,3 @@ def land_with(gcs: MavlinkGcs, timeout_s: float = 120.0) -> None:
     if gcs.armed:
         gcs.set_mode(FlightMode.land)
         gcs.wait_disarmed(timeout_s)
-
-
-@contextmanager
-def servo_emulator(profile: HardwareProfile | None = None) -> Iterator[Emulator]:
-    """The XL330 emulator of ``run``'s built-in bus (the profile's ids and baud, the arm stowed at
-    the profile's zero offsets), started here on a pty for ``run --servos PORT``, so a test can
-    apply a servo fault at the moment it chooses (``Emulator.apply``) while PX4 SITL flies:
-    ``run --fault`` refuses every fault with ``--vehicle`` (docs/sitl.md)."""
-    from tiltx_mission.profile import default_profile
-    from tiltx_mission.servo.sim import EmulatedBus
-
-    emu = EmulatedBus(profile or default_profile(), wire_model=True).emulator
-    emu.start()
-    try:
-        yield emu
-    finally:
-        emu.stop()
-
-
-def servo_fault(spec: str, profile: HardwareProfile | None = None) -> Fault:
-    """``KIND:ROLE_OR_ID`` as ``run --fault`` takes it, with the profile's ids for the roles."""
-    from tiltx_mission.profile import SERVO_ROLES, default_profile
-    from tiltx_mission.servo.emulator.faults import parse_fault
-
-    servos = (profile or default_profile()).servos
-    return parse_fault(spec, {r: servos.axis(r).id for r in SERVO_ROLES})

@@ -16,10 +16,10 @@ out at tilt 45°, extended 30 mm), as the simulator suite's ``@step=dwell``:
   within 0.6 m (under the 1.5 m drift tolerance of a GPS vehicle); at 0.2 of the mass PX4's least
   thrust (``MPC_THR_MIN``) lifts it, and it climbs until the test gives the weight back, once
   our log shows the decision. Ours: retract, hold.
-* **servo faults** — the servo emulator (run's own, started by the test on a pty for ``run
-  --servos``, since ``run --fault`` refuses faults with ``--vehicle``): an overload of tendon 1
+* **servo faults** — ``run --fault KIND:ROLE@step=dwell`` into run's built-in servo emulator
+  (at PX4's speed) with ``--vehicle``, as the simulator suite does: an overload of tendon 1
   (rebooted, turns restored, stowed) and the telescope unplugged (the arm holds its last safe
-  goal). Ours: retract, hold; PX4 holds.
+  goal). Ours: retract, hold; PX4 holds. The stand-in runs the overload too (test_standin.py).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from typing import Any
 import pytest
 from mavgcs import MavlinkGcs
 from px4sitl import Px4Sitl
-from sitl_mission import DWELL, MissionRun, check_failsafe, gcs_client, servo_emulator, servo_fault, start_mission
+from sitl_mission import DWELL, MissionRun, check_failsafe, gcs_client, start_mission
 
 from tiltx_mission.messages import FlightMode
 
@@ -141,11 +141,17 @@ MASS_FACTOR = 0.2  # SIH_MASS during the push (a lift of 0.8 of the weight)
 SERVO_CASES = [("overload:tendon1", "done"), ("unplug:telescope", "failed")]
 
 
+def servo_fault_scenario(px4: Px4Sitl, workdir: Path, spec: str, retract: str) -> None:
+    """``run --fault SPEC@step=dwell`` with ``--vehicle`` (PX4, or the stand-in) and the built-in
+    servo emulator, at PX4's speed, as the simulator suite injects it: retract, hold; PX4 holds."""
+    run, qgc, t_inject = dwell_failsafe(px4, workdir, lambda _qgc, _run: None, "--fault", f"{spec}@step=dwell")
+    with qgc:
+        _, events = check_failsafe(run, "servo_fault", "hold", retract)
+        injected = [e for e in events if e.kind == "fault_injected"]
+        assert [e.data for e in injected] == [{"spec": f"{spec}@step=dwell", "target": "servo"}], injected
+        assert qgc.modes_since(t_inject) in ([], [FlightMode.hold]), qgc.modes_since(t_inject)
+
+
 @pytest.mark.parametrize(("spec", "retract"), SERVO_CASES, ids=[c[0].split(":")[0] for c in SERVO_CASES])
 def test_servo_fault_retracts_then_holds(px4: Px4Sitl, tmp_path: Path, spec: str, retract: str) -> None:
-    fault = servo_fault(spec)
-    with servo_emulator() as emu:
-        run, qgc, t_inject = dwell_failsafe(px4, tmp_path, lambda _qgc, _run: emu.apply(fault), "--servos", emu.port)
-    with qgc:
-        check_failsafe(run, "servo_fault", "hold", retract)
-        assert qgc.modes_since(t_inject) in ([], [FlightMode.hold]), qgc.modes_since(t_inject)
+    servo_fault_scenario(px4, tmp_path, spec, retract)

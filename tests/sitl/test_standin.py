@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from px4sitl import ENV_SPEED, Px4Sitl, group_alive, px4_rig, px4_sitl, speed_factor
+from test_sitl_failsafes import servo_fault_scenario
 from test_sitl_mission import link_loss_scenario, pilot_takeover_scenario
 from udp_relay import wait_until
 
@@ -75,6 +76,14 @@ def test_pilot_takeover_scenario_on_the_stand_in(tmp_path: Path) -> None:
 def test_link_loss_scenario_on_the_stand_in(tmp_path: Path) -> None:
     with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
         link_loss_scenario(px4, tmp_path / "run")
+
+
+@pytest.mark.usefixtures("mission_at_standin_speed")
+def test_servo_fault_scenario_on_the_stand_in(tmp_path: Path) -> None:
+    """``run --fault overload:tendon1@step=dwell`` with ``--vehicle``: the fault goes into run's
+    built-in servo emulator while the (stand-in) PX4 flies; retract, hold."""
+    with px4_sitl(tmp_path, tmp_path / "px4", speed=STANDIN_SPEED, cls=StandInPx4) as px4:
+        servo_fault_scenario(px4, tmp_path / "run", "overload:tendon1", "done")
 
 
 STANDIN_PX4 = """#!/bin/sh

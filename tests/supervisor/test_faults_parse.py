@@ -153,8 +153,24 @@ def test_loop_stall_and_the_other_targets(host: Host, plan: Plan) -> None:
 @pytest.mark.parametrize("kind", list(OPERATOR_COMMANDS))
 async def test_operator_faults_go_through_handle_command(host: Host, kind: str) -> None:
     inj = FaultInjector.parse([kind + "@step=confirm+3"], host)
-    assert not inj.needs_sim  # an operator command needs no simulator
+    # an operator command needs no simulator
+    assert inj.refusal(simulated_vehicle=False, simulated_servos=False) is None
     await inj.fire(inj.faults[0])
     assert [(c.command, c.operator) for c in host.commands] == [(OPERATOR_COMMANDS[kind], FAULT_OPERATOR)]
     assert host.logged == [("fault_injected", {"spec": kind + "@step=confirm+3", "target": "supervisor"})]
     assert inj.fired == inj.faults
+
+
+def test_each_fault_needs_only_its_own_simulator(host: Host) -> None:
+    """A servo fault needs the servo emulator, not the simulated vehicle: it runs on PX4 SITL
+    (``--vehicle``) with the built-in emulator; a vehicle fault needs the simulated vehicle."""
+    servo = FaultInjector.parse(["overload:tendon1@step=dwell"], host)
+    vehicle = FaultInjector.parse(["battery:0.2@10"], host)
+    both = FaultInjector.parse(["overload:tendon1@5", "battery:0.2@10"], host)
+    assert servo.refusal(simulated_vehicle=False, simulated_servos=True) is None
+    assert "servo emulator" in (servo.refusal(simulated_vehicle=True, simulated_servos=False) or "")
+    assert vehicle.refusal(simulated_vehicle=True, simulated_servos=False) is None
+    why = vehicle.refusal(simulated_vehicle=False, simulated_servos=True) or ""
+    assert "'battery:0.2@10'" in why and "--vehicle" in why
+    assert both.refusal(simulated_vehicle=True, simulated_servos=True) is None
+    assert "'battery:0.2@10'" in (both.refusal(simulated_vehicle=False, simulated_servos=True) or "")

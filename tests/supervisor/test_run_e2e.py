@@ -205,6 +205,12 @@ def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
         (["--fault", "overload:tendon9"], "fault"),
         (["--fault", "overload:tilt@step=conduit"], "no 'conduit' step"),
         (["--vehicle", "udpin://127.0.0.1:9"], "--confirm-real-hardware"),
+        # each fault needs its own simulator: a vehicle fault the simulated vehicle, a servo fault the emulator
+        (
+            ["--vehicle", "udpin://127.0.0.1:9", "--confirm-real-hardware", "--fault", "battery:0.2@5"],
+            "injects into the simulated vehicle",
+        ),
+        (["--servos", "/dev/ttyUSB9", "--fault", "overload:tilt@5"], "injects into the servo emulator"),
     ],
 )
 def test_setup_errors_are_one_line_and_nothing_moves(tmp_path: Path, args: list[str], message: str) -> None:

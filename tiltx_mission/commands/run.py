@@ -43,8 +43,8 @@ def run(args: argparse.Namespace) -> int:
             )
         if not 0 < args.sitl_speed_factor <= 20:
             raise UserError(f"--sitl-speed-factor {args.sitl_speed_factor}: must be within (0, 20]")
-    if args.fault and (args.vehicle or args.servos):
-        raise UserError("--fault injects faults into the simulators; it cannot be used with --vehicle/--servos")
+    # --fault with --vehicle or --servos: each fault is checked against the part it needs when the
+    # run parses them, before anything starts (FaultInjector.refusal)
     if args.vehicle:
         from tiltx_mission.vehicle import check_url
 

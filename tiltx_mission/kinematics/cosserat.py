@@ -20,6 +20,7 @@ fixed step).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -185,7 +186,8 @@ def departure(arm: PhysicalArm, q: F64, *, poisson: float | None = None, steps: 
     prob, _, _, _ = arm0.problem(qa)
     p, _, _, _ = chain(st.curvature, prob.h)
     mech = arm0.mech
-    kw = dict(
+    solve = functools.partial(
+        solve_tensions,
         length=arm0.length,
         ei=mech.ei,
         cables=arm0.cables,
@@ -195,8 +197,8 @@ def departure(arm: PhysicalArm, q: F64, *, poisson: float | None = None, steps: 
         tip_mass=mech.tip_mass + mech.payload,
         steps=steps,
     )
-    rod, _, _ = solve_tensions(poisson=poisson, **kw)  # type: ignore[arg-type]
-    rigid, _, _ = solve_tensions(poisson=-1 + 1e-9, **kw)  # type: ignore[arg-type]
+    rod, _, _ = solve(poisson=poisson)
+    rigid, _, _ = solve(poisson=-1 + 1e-9)
     return Departure(p[:, -1].copy(), rod, rigid, st.tension_n)
 
 

@@ -36,8 +36,10 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
     prof = sup.plan.profile
     # faults are parsed first: a bad --fault must stop the run before anything starts
     sup.faults = FaultInjector.parse(o.faults, sup) if o.faults else None
-    if sup.faults is not None and not (o.simulated_vehicle and o.simulated_servos) and sup.faults.needs_sim:
-        raise UserError("--fault injects into the simulators; it cannot be used with --vehicle/--servos")
+    if sup.faults is not None:
+        why = sup.faults.refusal(simulated_vehicle=o.simulated_vehicle, simulated_servos=o.simulated_servos)
+        if why:
+            raise UserError(why)
     if sup.plan.mission.flies and not o.simulated_vehicle and not o.confirm_real_hardware:
         raise UserError("this mission arms a real vehicle: add --confirm-real-hardware (after your checklist)")
 

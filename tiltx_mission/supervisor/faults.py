@@ -179,9 +179,20 @@ class FaultInjector:
     def parse(cls, specs: list[str], sup: FaultHost) -> FaultInjector:
         return cls(sup, [parse_one(s, sup) for s in specs])
 
-    @property
-    def needs_sim(self) -> bool:
-        return any(f.target in ("vehicle", "servo") for f in self.faults)
+    def refusal(self, *, simulated_vehicle: bool, simulated_servos: bool) -> str | None:
+        """Why these faults cannot run with this run's parts, or None. A vehicle fault needs the
+        simulated vehicle and a servo fault the servo emulator; each is checked on its own, so
+        servo faults on the emulator work on a run with a real vehicle (PX4 SITL), and the
+        reverse."""
+        for f in self.faults:
+            if f.target == "vehicle" and not simulated_vehicle:
+                return (
+                    f"--fault {f.spec!r} injects into the simulated vehicle; it cannot be used with --vehicle "
+                    "(on PX4 SITL use PX4's own `failure` command and parameters: docs/sitl.md)"
+                )
+            if f.target == "servo" and not simulated_servos:
+                return f"--fault {f.spec!r} injects into the servo emulator; it cannot be used with --servos"
+        return None
 
     def _due(self, f: ScheduledFault) -> bool:
         sup = self.sup
