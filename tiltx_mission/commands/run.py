@@ -137,7 +137,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run the simulators and the mission's waits X times faster (simulators only; default 1)",
     )
     sim.add_argument(
-        "--fault", action="append", metavar="SPEC", help="inject a simulator fault (repeatable; see below)"
+        "--fault",
+        action="append",
+        metavar="SPEC",
+        help="inject a fault into a simulator or the supervisor (repeatable; see below): vehicle faults need the simulated vehicle, servo faults the built-in emulator (so they work with --vehicle on PX4 SITL)",
     )
     sim.add_argument(
         "--sitl-speed-factor",
