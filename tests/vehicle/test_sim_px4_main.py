@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 from test_sim_vehicle_mavlink import Client, _take_off, set_mode
@@ -306,7 +308,6 @@ async def test_px4_watches_the_ground_stations_link_not_the_companions() -> None
         system_id=1,  # our MAVSDK's system: PX4 counts an onboard controller of its own system only
         time_scale=8.0,
         params={"NAV_DLL_ACT": 2, "COM_DL_LOSS_T": 2, "COM_OBC_LOSS_T": 2.0, "COM_DISARM_PRFLT": 60.0},
-        heartbeat_hz=4.0,
     ).start()
     qgc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     qgc_mav = mav.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -384,7 +385,7 @@ async def test_our_origin_is_where_the_vehicle_armed_however_late_its_armed_stat
         system_id=next_system_id(),
         time_scale=scale,
         params={"COM_DISARM_PRFLT": 30.0},
-        heartbeat_hz=0.5,  # as PX4: the armed state comes with the next heartbeat, up to 2 s (wall) later
+        heartbeat_hz=0.125,  # the armed state comes with the next heartbeat, up to 2 s (wall) later
         heartbeat_on_change=False,
     )
     sim.start()
@@ -407,3 +408,32 @@ async def test_our_origin_is_where_the_vehicle_armed_however_late_its_armed_stat
             await v.close()
     finally:
         sim.stop()
+
+
+# ------------------------------------------------------- heartbeats at PX4's rate, in PX4's time
+
+
+@pytest.mark.parametrize("time_scale", [2.0, 8.0])
+def test_heartbeats_come_at_1_hz_of_the_vehicles_time_and_not_on_a_change(time_scale: float) -> None:
+    """PX4's HEARTBEAT is a 1 Hz stream of its own clock (mavlink_main.cpp, streams in hrt time;
+    under PX4_SIM_SPEED_FACTOR k it beats k times a wall second), and it sends none when the mode
+    or the arming state changes: an arm shows in the next periodic heartbeat. The simulator sent
+    one at once on each change, at 1 Hz of wall time whatever its time scale."""
+    client = Client()
+    sim = SimVehicle([f"udpout://127.0.0.1:{client.port}"], system_id=next_system_id(), time_scale=time_scale)
+    client.target = sim.system_id
+    period_s = 1.0 / time_scale
+    with sim:
+        beats: list[tuple[float, bool]] = []
+        client.wait("HEARTBEAT")
+        t_prev = time.monotonic()
+        assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        for m in client.messages(6 * period_s):
+            if m.get_type() == "HEARTBEAT":
+                beats.append((time.monotonic(), bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)))
+    client.close()
+    armed_at = next(t for t, armed in beats if armed)
+    # the first armed heartbeat is the next periodic one: a period after the one before the arm
+    assert armed_at - t_prev > 0.6 * period_s, (armed_at - t_prev, period_s)
+    gaps = np.diff([t_prev] + [t for t, _ in beats])
+    assert len(beats) >= 4 and np.median(gaps) == pytest.approx(period_s, rel=0.3), (gaps, period_s)

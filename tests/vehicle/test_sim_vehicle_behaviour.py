@@ -112,9 +112,7 @@ async def test_vehicle_connects_out_to_a_listening_vehicle() -> None:
     """MAVSDK's udpout:// to a vehicle that listens (as on PX4's 14580 port): the vehicle answers
     the address MAVSDK's heartbeats come from."""
     port = free_port()
-    sim = SimVehicle(
-        [f"udpin://127.0.0.1:{port}"], system_id=next_system_id(), time_scale=8.0, heartbeat_hz=4.0
-    ).start()
+    sim = SimVehicle([f"udpin://127.0.0.1:{port}"], system_id=next_system_id(), time_scale=8.0).start()
     try:
         v = await Vehicle.connect(f"udpout://127.0.0.1:{port}", timeout_s=15.0)
         try:

@@ -34,6 +34,7 @@ class Client:
         self.target = 1
         self._last_beat = -math.inf
         self.mav_type = mav_type  # the heartbeat's MAV_TYPE (None: no heartbeats)
+        self.history: list[Any] = []  # every message read, in order
 
     def beat(self, now: bool = False) -> None:
         """A heartbeat (a GCS's by default), at most one a second unless ``now`` (PX4 counts a
@@ -57,13 +58,26 @@ class Client:
                 return
             self.peer = addr
             self.beat()
-            yield from self.mav.parse_buffer(data) or []
+            for m in self.mav.parse_buffer(data) or []:
+                self.history.append(m)
+                yield m
 
     def wait(self, kind: str, timeout_s: float = 5.0, where: Callable[[Any], bool] = lambda m: True) -> Any:
         for m in self.messages(timeout_s):
             if m.get_type() == kind and where(m):
                 return m
         raise AssertionError(f"no {kind} within {timeout_s} s")
+
+    def seen_or_wait(
+        self, kind: str, timeout_s: float = 5.0, where: Callable[[Any], bool] = lambda m: True, since: int = 0
+    ) -> Any:
+        """Like :meth:`wait`, but a message read earlier (while waiting for another; from
+        ``history[since]`` on) counts: PX4 sends a STATUSTEXT or CURRENT_MODE when it comes, the
+        mode's HEARTBEAT later."""
+        for m in self.history[since:]:
+            if m.get_type() == kind and where(m):
+                return m
+        return self.wait(kind, timeout_s, where)
 
     def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
         p = [*params, *([0.0] * (7 - len(params)))]
@@ -242,10 +256,11 @@ def test_offboard_needs_setpoints_and_falls_back_to_hold(pair: tuple[SimVehicle,
         for _ in c.messages(0.05):
             pass
     assert sim.mode == FlightMode.offboard
+    n = len(c.history)
     # The setpoints stop: PX4's failsafe holds after COM_OF_LOSS_T, the user's intention stays Offboard.
     c.wait_mode(FlightMode.hold, timeout_s=5.0)
-    assert c.wait("STATUSTEXT", where=lambda m: "failsafe activated" in m.text.lower())
-    cm = c.wait("CURRENT_MODE", where=lambda m: decode_custom_mode(m.custom_mode) == FlightMode.hold)
+    assert c.seen_or_wait("STATUSTEXT", where=lambda m: "failsafe activated" in m.text.lower(), since=n)
+    cm = c.seen_or_wait("CURRENT_MODE", where=lambda m: decode_custom_mode(m.custom_mode) == FlightMode.hold, since=n)
     assert decode_custom_mode(cm.intended_custom_mode) == FlightMode.offboard
 
 
@@ -272,8 +287,9 @@ def test_armed_without_takeoff_auto_disarms() -> None:
     with sim:
         client.wait("HEARTBEAT")
         assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        n = len(client.history)
         client.wait("HEARTBEAT", 10.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        assert client.wait("STATUSTEXT", where=lambda m: "no takeoff" in m.text.lower())
+        assert client.seen_or_wait("STATUSTEXT", where=lambda m: "no takeoff" in m.text.lower(), since=n)
     client.close()
 
 

@@ -34,9 +34,9 @@ from tiltx_mission.vehicle.sim import SimVehicle
 TIME_SCALE = 8.0
 """Simulated seconds per wall second in these tests (PX4 SITL runs at its own speed factor)."""
 
-HEARTBEAT_HZ = 4.0
-"""The simulator's heartbeat rate in these tests (PX4: 1 Hz): MAVSDK discovers the vehicle and
-reports health on heartbeats, so this saves about a second per connection."""
+HEARTBEAT_HZ = 1.0
+"""The simulator's heartbeat rate in its own time, PX4's 1 Hz (at TIME_SCALE 8: 8 a wall second,
+as PX4 at that speed factor)."""
 
 _sysids = itertools.count(2 + os.getpid() % 100)
 

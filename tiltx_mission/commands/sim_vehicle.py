@@ -24,8 +24,8 @@ def run(args: argparse.Namespace) -> int:
         parse_link_url(u)
     if not 1 <= args.system_id <= 254:
         raise UserError(f"--system-id {args.system_id}: must be 1..254")
-    if not 0.2 <= args.heartbeat_hz <= 50:
-        raise UserError(f"--heartbeat-hz {args.heartbeat_hz:g}: must be 0.2..50")
+    if not 0.05 <= args.heartbeat_hz <= 50:
+        raise UserError(f"--heartbeat-hz {args.heartbeat_hz:g}: must be 0.05..50")
     if not args.time_scale > 0:
         raise UserError(f"--time-scale {args.time_scale:g}: must be positive")
     if not -90 <= args.home_lat_deg <= 90 or not -180 <= args.home_lon_deg <= 180:
@@ -102,7 +102,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--gusts-m-s2", type=float, default=0.05, help="turbulence, std of a random acceleration (default 0.05)"
     )
-    p.add_argument("--heartbeat-hz", type=float, default=1.0, help="HEARTBEAT rate (default 1, as PX4; 0.2..50)")
+    p.add_argument(
+        "--heartbeat-hz",
+        type=float,
+        default=1.0,
+        help="HEARTBEAT rate in the vehicle's time (default 1, as PX4; 0.05..50): --time-scale K beats K times as fast, at most 50 Hz",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the turbulence")
     p.add_argument(
         "--no-home-correction",

@@ -86,8 +86,8 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
             time_scale=o.time_scale,
             gust_accel_m_s2=o.sim_gust_accel_m_s2,
             # PX4's 1 Hz heartbeat is 1 Hz of *its* time: under --time-scale it beats faster
-            # (MAVSDK updates health and mode on each heartbeat)
-            heartbeat_hz=min(20.0, 1.0 * o.time_scale),
+            # (the simulator scales it; MAVSDK updates health and mode on each heartbeat)
+            heartbeat_hz=1.0,
             stream_rate_scale=min(10.0, o.time_scale),
         )
         sup.sim_vehicle.start()

@@ -188,11 +188,14 @@ class SimVehicle:
     ``gust_accel_m_s2``: standard deviation of the default turbulence (0 for a perfect hold).
     ``faults``: specs or :class:`VehicleFault` objects to apply at their ``at_s``.
     ``params``: PX4 parameter overrides (see :data:`DEFAULT_PARAMS`).
-    ``heartbeat_hz``: PX4 sends 1 Hz; MAVSDK discovers a vehicle and reports health on
-    heartbeats, so tests use a few Hz to connect and get ready faster.
+    ``heartbeat_hz``: the HEARTBEAT rate in the vehicle's own time, 1 Hz as PX4's (its streams run
+    on PX4's clock: under ``PX4_SIM_SPEED_FACTOR`` k it beats k times a wall second). Under
+    ``time_scale`` k the wall rate is ``heartbeat_hz * k``, at most 50 Hz. MAVSDK discovers a
+    vehicle and reports health on heartbeats, so a test may ask for a few Hz to connect sooner.
     ``heartbeat_on_change``: also send a heartbeat at once when the mode or the arming state
-    changes (so that short modes are seen at high time scales). PX4 does not: its armed state
-    and mode reach MAVSDK only with the next 1 Hz heartbeat (False copies that).
+    changes. PX4 does not (its armed state and mode reach MAVSDK only with the next heartbeat),
+    and neither does this vehicle by default; True only for a test that needs to see a mode
+    shorter than a heartbeat period.
     """
 
     def __init__(
@@ -207,7 +210,7 @@ class SimVehicle:
         faults: Iterable[VehicleFault | str] = (),
         params: dict[str, float] | None = None,
         heartbeat_hz: float = 1.0,
-        heartbeat_on_change: bool = True,
+        heartbeat_on_change: bool = False,
         stream_rate_scale: float = 1.0,
         home_alt_corrections: Sequence[tuple[float, float]] = DEFAULT_HOME_ALT_CORRECTIONS,
     ) -> None:
@@ -217,9 +220,9 @@ class SimVehicle:
             raise ValueError("time_scale must be positive")
         if not outputs:
             raise ValueError("at least one MAVLink output is needed")
-        if not 0.2 <= heartbeat_hz <= 50:
-            raise ValueError("heartbeat_hz must be 0.2..50")
-        self._heartbeat_period_s = 1.0 / heartbeat_hz
+        if not 0.05 <= heartbeat_hz <= 50:
+            raise ValueError("heartbeat_hz must be 0.05..50")
+        self._heartbeat_period_s = 1.0 / min(50.0, heartbeat_hz * time_scale)  # wall seconds
         self._heartbeat_on_change = heartbeat_on_change
         self.urls = [parse_link_url(u) for u in outputs]
         self.system_id = system_id
@@ -1122,8 +1125,8 @@ class SimVehicle:
         if now < self._link_down_until:
             self._status_texts.clear()
             return
-        # PX4 sends HEARTBEAT at 1 Hz; we also send one at once when the mode or the arming
-        # state changes, so that short modes (a takeoff at a high time scale) are seen.
+        # PX4 sends HEARTBEAT at 1 Hz of its time, and nothing in between: a mode or arming
+        # change shows in the next one (unless heartbeat_on_change)
         key = (self._mode, self._armed) if self._heartbeat_on_change else self._hb_key
         if now >= self._next_heartbeat or key != self._hb_key:
             self._next_heartbeat = now + self._heartbeat_period_s
