@@ -12,7 +12,7 @@ import pytest
 
 from tiltx_mission.errors import LimitError
 from tiltx_mission.manipulator import ManipulatorFault, MoveCancelled
-from tiltx_mission.manipulator.controller import RAD_PER_TICK
+from tiltx_mission.manipulator.core import RAD_PER_TICK
 from tiltx_mission.messages import MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
 

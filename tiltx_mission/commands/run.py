@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
 
     from tiltx_mission.errors import UserError
-    from tiltx_mission.manipulator.controller import MAX_TIME_SCALE, TIME_SCALE_LIMIT_REASON
+    from tiltx_mission.manipulator.streaming import MAX_TIME_SCALE, TIME_SCALE_LIMIT_REASON
     from tiltx_mission.mission.plan import load_mission
     from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
 

@@ -1,15 +1,10 @@
 """The manipulator: configuration-space trajectories and the controller that streams them to the
-servos (see :mod:`tiltx_mission.manipulator.controller` for the tick and its conventions)."""
+servos (see :mod:`tiltx_mission.manipulator.controller` for the controller and the modules it is
+built from, :mod:`tiltx_mission.manipulator.streaming` for the tick and its conventions)."""
 
-from tiltx_mission.manipulator.controller import (
-    GoalRecorder,
-    ManipulatorBusy,
-    ManipulatorController,
-    ManipulatorFault,
-    MoveCancelled,
-    MoveLockedOut,
-    TickRecord,
-)
+from tiltx_mission.manipulator.controller import ManipulatorController
+from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled, MoveLockedOut
+from tiltx_mission.manipulator.streaming import GoalRecorder, TickRecord
 from tiltx_mission.manipulator.trajectory import AxisLimits, LinePath, SampledPath, Trajectory
 
 __all__ = [

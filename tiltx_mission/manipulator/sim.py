@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from tiltx_mission.manipulator.controller import ManipulatorController, TickRecord
+from tiltx_mission.manipulator.controller import ManipulatorController
+from tiltx_mission.manipulator.streaming import TickRecord
 from tiltx_mission.profile import HardwareProfile
 
 

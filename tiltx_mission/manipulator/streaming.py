@@ -1,0 +1,456 @@
+"""The streaming loop, its batches and the tick; the tick records and their listeners.
+
+**The streaming loop.** While active, one task ticks at ``rate_hz`` of *wall-clock* time: under
+``--time-scale X`` (simulators only) each tick covers X/rate_hz seconds of mission time, because
+the bus and the emulator cannot carry more transactions per wall second (at 1 Mbaud about 330);
+the moves then keep their mission-time duration and run X times faster (the emulated servos
+move X times faster too). The tracking limit stays the profile's, but a wall-clock hiccup
+costs X times more mission time, so there a servo is also judged against where a healthy servo
+could be (``_Follower``), and after a bus watchdog trip (the host held up for longer than the
+watchdog) against where it could have stopped. On hardware X = 1 and nothing changes. Between moves the
+loop ticks at ``idle_rate_hz`` (25 Hz: it still feeds the bus watchdog and watches the servos).
+
+**Batches.** The ticks go to the bus a batch at a time (``batch_wall_s``, 50 ms: five ticks at
+100 Hz; ``idle_batch_wall_s`` between moves): the loop samples the batch's configurations, maps
+and checks them in one vectorised call, and hands the batch to the bus as one job
+(``ServoBus.start_stream``). The bus's owner thread waits for each tick's time itself and writes
+and reads; the event loop wakes once per batch, not twice per tick (here that took the
+supervisor from about 11 % of a core to about 7 % while the arm moves). Nothing waits for a
+batch to end that must not: a
+batch ends early, before its next cycle, when its readings show something to act on (a hardware
+error or alert, torque off, a tripped bus watchdog, a servo farther from its goal than the
+tracking limit: ``_stop_check``, run on the bus thread), when a cycle fails, when the bus
+thread finds a cycle's time gone by more than half a period (after a stall: sending the late
+ticks back to back would make the goals run ahead of the servos; the next batch is planned from
+then, the move time advancing by at most ``max_step_periods``), and when the
+controller is told something new (``_interrupt``: a move starts, ``pause``/``resume``/``cancel``,
+``emergency_retract``, which first waits for the batch under way to end so that it brakes from
+the goals that really went out). A batch also ends with the tick at its segment's end, so a
+move ends — and the next segment starts — on time. Then each tick that went out is finished in
+order, as if it had been streamed alone. Each tick, in this order:
+
+1. sample the active move's trajectory at the trajectory time → the commanded configuration
+   ``(tilt, extension, κ, φ)``. The trajectory time is the clock's time, except that one tick
+   never advances it by more than ``max_step_periods`` (2) periods: a late tick (a loaded
+   machine, a slow bus transaction) slows the move down instead of making the goal jump;
+2. check it against the profile limits and 3. map it to all five motor angles through the
+   actuator map, both from one evaluation of the tendon map (``ArmModel.motors_within_limits``:
+   ``within_limits`` and ``config_to_motors`` in one). A configuration outside the limits is
+   never sent — the move faults (naming the limit, ``limit_violations``) and the last safe goal
+   is held. The actuator map runs on every tick, so a tilt or extension move compensates the
+   three tendons **on every tick**; apply each axis' zero
+   offset and direction (profile ``servos.<role>``): ``bus_rad = direction·q + zero_offset_ticks·2π/4096``;
+4. ONE sync write of the goals of all five servos (the goal recorder / listeners see exactly
+   this), at the tick's time, and
+5. ONE state read right after it, both on the bus's owner thread (part of the batch's job);
+   compute the measured
+   configuration (``motors_to_config``), the tip pose (FK of the measured angles, when a state is
+   asked for) and the tracking error per motor: the goal of the *previous* tick minus the angle
+   read back (the goal written a moment ago cannot have been reached within the
+   same transaction; the previous one had a whole period — after a tick that came early, the
+   goal before it: ``_tracking_reference``);
+6. faults: a servo hardware error or alert bit, a missing servo, a bus error that persists for
+   ``bus_error_ticks`` ticks in a row, or a tracking error above ``limits.tracking_error_deg``
+   stops the move, holds the last safe goal (it keeps being written, which also keeps the servos'
+   bus watchdog fed) and records the reason. The move's awaitable raises :class:`ManipulatorFault`.
+
+The bus's side (the owner thread that paces a batch's cycles) is
+:meth:`tiltx_mission.servo.bus.ServoBus.start_stream`; the tracking judgement is in
+:mod:`~tiltx_mission.manipulator.tracking`, the fault checks in
+:mod:`~tiltx_mission.manipulator.faults`, a move's sampling in
+:mod:`~tiltx_mission.manipulator.planning`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tiltx_mission.manipulator.core import log
+from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
+from tiltx_mission.manipulator.faults import FaultHandling
+from tiltx_mission.manipulator.planning import MovePlanning
+from tiltx_mission.manipulator.tracking import TrackingJudge
+from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT, Trajectory
+from tiltx_mission.messages import MoveStatus
+from tiltx_mission.profile import SERVO_ROLES
+from tiltx_mission.servo.bus import BusError, ServoHardwareError, ServoMissing, ServoReading
+
+MAX_TIME_SCALE = 50.0
+"""The highest ``--time-scale`` supported (simulators only). Measured (``python
+benchmarks/bench_supervisor.py --only scales``): every shipped mission completes with its scale-1
+step sequence at 50, on this 2-core machine quiet and with a CPU hog beside it
+(docs/manipulator.md, "Time scale"). Above it the simulated vehicle falls behind the mission
+clock by construction (its loop integrates at most 1 s of its time per 20 ms tick), and a
+servo tick (100 Hz of wall time) would cover more than half a second of mission."""
+TIME_SCALE_LIMIT_REASON = (
+    f"the simulators hold up to {MAX_TIME_SCALE:g} (measured, docs/manipulator.md 'Time scale'); above it the "
+    "simulated vehicle falls behind the mission clock"
+)
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """What one tick did. ``goals_rad`` are the five bus goals (motor radians with zero offsets,
+    bus order ``SERVO_ROLES``) exactly as written; ``t_s`` is the clock time at which they went out
+    on the bus (``ServoBus.last_goal_write_s``; the tick's start when the bus or clock cannot tell);
+    ``move`` the move they were sampled from (None while holding)."""
+
+    index: int
+    t_s: float  # clock time at which the goals went out (tick start if the write failed)
+    tick_t_s: float  # clock time at the start of the tick
+    move_t_s: float  # the trajectory time the commanded configuration was sampled at
+    goals_rad: tuple[float, ...]
+    commanded: tuple[float, float, float, float]
+    motors_commanded: tuple[float, ...]  # axis frame (before offsets/directions)
+    motors_measured: tuple[float, ...] | None
+    tracking_error_rad: float | None
+    status: MoveStatus
+    move: str | None
+    fault: str | None
+
+
+class GoalRecorder:
+    """A listener that keeps every tick's written goals: ``records`` is a list of TickRecord.
+    Attach with ``controller.add_listener(recorder)``."""
+
+    def __init__(self) -> None:
+        self.records: list[TickRecord] = []
+
+    def __call__(self, tick: TickRecord) -> None:
+        self.records.append(tick)
+
+    def times(self) -> np.ndarray:
+        return np.array([r.t_s for r in self.records])
+
+    def goals(self) -> np.ndarray:
+        return np.array([r.goals_rad for r in self.records])
+
+
+@dataclass
+class _Tick:
+    """One planned tick of a batch (see ``ManipulatorController._plan_batch``)."""
+
+    t_clock: float  # when its goals go out (clock time)
+    t_move: float  # the trajectory time they were sampled at
+    move: str | None  # the move they come from (None: holding)
+    cmd: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (configuration, motors, bus goals)
+    done: bool = False  # the move's last goal
+    stopped_for_end: bool = False  # a cancelled move came to rest
+    paused_at_rest: bool = False
+    progress: float | None = None
+    violation: str | None = None  # the goal would leave the limits: hold, and fault
+    undo: tuple[int, Trajectory | None] | None = None  # (segment index, next segment's trajectory) before
+
+
+class Streaming(MovePlanning, TrackingJudge, FaultHandling):
+    """The controller's streaming loop and tick (see the module docstring)."""
+
+    # ------------------------------------------------------------------ listeners, tick waiters
+
+    def add_listener(self, callback: Callable[[TickRecord], None]) -> Callable[[], None]:
+        """Call ``callback(tick)`` after every tick (in the streaming task: keep it short).
+        Returns a function that removes the listener."""
+        self._listeners.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._listeners.remove(callback)
+
+        return remove
+
+    async def wait_ticks(self, n: int = 1) -> None:
+        """Wait until ``n`` more ticks have run."""
+        if not self._active:
+            raise ManipulatorBusy("controller is not active")
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._tick_waiters.append((self._tick_index + n, fut))
+        await fut
+
+    # ------------------------------------------------------------------ streaming
+
+    async def _run(self) -> None:
+        next_t = self.clock.now()
+        while not self._stop:
+            stopped_early = False
+            try:
+                stopped_early = await self._stream_batch(next_t)
+            except Exception as e:  # never let the streaming task die silently
+                log.exception("manipulator tick failed")
+                self._set_fault("internal", f"controller tick failed: {type(e).__name__}: {e}")
+                if self._move is not None:
+                    self._end_move(self._move, ManipulatorFault(self._fault or "internal error"))
+                await asyncio.sleep(self.idle_period_s / self._scale)  # a batch that fails at once must not spin
+            if self._boundary_waiters:  # an emergency retract waits to plan from the ticks that went out
+                for fut in self._boundary_waiters:
+                    if not fut.done():
+                        fut.set_result(None)
+                self._boundary_waiters.clear()
+                await asyncio.sleep(0)
+            now = self.clock.now()
+            if stopped_early or self._preempt_pending:
+                self._preempt_pending = False
+                next_t = now  # a move started, was preempted, paused...: its next goal now
+                continue
+            last = self.last_tick_time if self.last_tick_time is not None else now
+            next_t = last + (self.period_s if self._move is not None else self.idle_period_s)
+            next_t = max(next_t, now)
+
+    def _interrupt(self) -> None:
+        """Something changed what the next goals must be (a move started or was preempted, a
+        pause, resume or cancel): the batch under way stops before its next cycle, and the next
+        one is planned at once."""
+        self._preempt_pending = True
+        self._stop_batch.set()
+
+    def _segment_end_clock(self, last_now: float, move_t: float) -> float | None:
+        """When the running segment's trajectory ends, on the clock (None if unknown or past):
+        the loop ticks then, so a move ends — and the next segment starts — on time instead of
+        up to one period late (under --time-scale 10 a period is 0.1 s of mission)."""
+        move = self._move
+        traj = move.current.traj if move is not None else None
+        if traj is None:
+            return None
+        end = last_now + (traj.t_end - move_t)  # move time → clock time
+        return end if last_now < end else None
+
+    def _step_time_base(self, last_now: float | None, move_t: float, now: float) -> tuple[float, float]:
+        """The trajectory time base after a tick at clock time ``now``: clock time, except that
+        one tick never advances it by more than ``max_step_periods`` periods (a late tick must
+        not make the goal jump). Returns the new (last tick time, move time)."""
+        if last_now is None:
+            return now, now
+        step = now - last_now
+        return now, move_t + min(max(step, 0.0), self.max_step_periods * self.period_s)
+
+    def move_time(self) -> float:
+        """Time on the trajectory time base at the last tick that went out."""
+        return self._move_t if self._last_now is not None else self.clock.now()
+
+    def _plan_batch(self, t0: float) -> list[_Tick]:
+        """The next ticks from clock time ``t0``: up to ``batch_wall_s`` of wall time of them
+        (``idle_batch_wall_s`` between moves), sampled and mapped to goals in one go. A batch
+        ends with the tick at its segment's end (the next segment starts from the next batch),
+        the move's last tick, or a tick that would leave the limits (which holds, and faults)."""
+        assert self._goals is not None and self._cmd_motors is not None and self._cmd is not None
+        move = self._move if self._status != MoveStatus.fault else None
+        period = self.period_s if self._move is not None else self.idle_period_s
+        wall = self.batch_wall_s if self._move is not None else self.idle_batch_wall_s
+        n_max = max(1, round(wall * self._scale / period))
+        last_now, move_t = self._last_now, self._move_t
+        ticks: list[_Tick] = []
+        qs: list[np.ndarray] = []
+        t = t0
+        for k in range(n_max):
+            if k:
+                t = ticks[-1].t_clock + period
+            seg_end = self._segment_end_clock(last_now, move_t) if move is not None and last_now is not None else None
+            if seg_end is not None and t > seg_end:
+                t = seg_end
+            last_now, move_t = self._step_time_base(last_now, move_t, t)
+            tick = _Tick(t_clock=t, t_move=move_t, move=self._move.name if self._move is not None else None)
+            ticks.append(tick)
+            if move is None:
+                continue
+            tick.undo = (
+                move.index,
+                move.segments[move.index + 1].traj if move.index + 1 < len(move.segments) else None,
+            )
+            index = move.index
+            try:
+                q, tick.done, tick.stopped_for_end, tick.paused_at_rest, tick.progress = self._sample_move(move, move_t)
+            except Exception as e:  # an IK sample that fails mid-path, a bad configuration...
+                log.exception("move %s: sampling failed", move.name)
+                tick.violation = f"could not compute the next configuration ({type(e).__name__}: {e})"
+                break
+            qs.append(q)
+            if tick.done or tick.stopped_for_end or move.index != index or (seg_end is not None and t >= seg_end):
+                break
+        if qs:  # the batch's configurations through the actuator map and the limits in one call
+            qa = np.array(qs)
+            motors, ok = self.model.motors_within_limits(qa[:, TILT], qa[:, EXT], qa[:, KAPPA], qa[:, PHI])
+            motors = np.asarray(motors, dtype=float)
+            bus = self._to_bus(motors)
+            for k, q in enumerate(qs):
+                if not ok[k]:
+                    ticks[k].violation = self._first_violation(q[None, :]) or "outside the limits"
+                    del ticks[k + 1 :]
+                    break
+                ticks[k].cmd = (q, motors[k], bus[k])
+        return ticks
+
+    async def _stream_batch(self, t0: float) -> bool:
+        """Plan a batch of ticks, stream it as one bus job (the bus thread paces the cycles), then
+        finish each tick that went out. True when it was stopped before its end (``_interrupt``)."""
+        ticks = self._plan_batch(t0)
+        assert self._goals is not None
+        cycles: list[dict[int, float]] = []
+        refs: list[np.ndarray] = []  # each cycle's previous goals, for _stop_check
+        refs2: list[np.ndarray] = []  # and the goals before those
+        prev = self._goals
+        prev2 = self._prev_goals if self._prev_goals is not None else prev
+        for tk in ticks:
+            g = tk.cmd[2] if tk.cmd is not None else prev  # a tick without new goals holds the last ones
+            cycles.append(dict(zip(self.ids, g.tolist(), strict=True)))
+            refs.append(prev)
+            refs2.append(prev2)
+            prev2, prev = prev, g
+        replies: list[float] = []  # when each cycle's reply came in (bus thread, monotonic)
+        monotonic_at = getattr(self.clock, "monotonic_at", None)
+        now_c, now_m = self.clock.now(), time.monotonic()
+        due = [
+            float(monotonic_at(tk.t_clock)) if monotonic_at is not None else now_m + (tk.t_clock - now_c) / self._scale
+            for tk in ticks
+        ]
+        self._stop_batch.clear()
+        late_s = 0.5 * (self.period_s if self._move is not None else self.idle_period_s) / self._scale
+        self._batch = self.bus.start_stream(
+            cycles, due, self._stop_batch, self._stop_check(refs, refs2, replies), late_s
+        )
+        try:
+            results = await self._batch
+        finally:
+            self._batch = None
+        for k, (tk, (written, res)) in enumerate(zip(ticks, results, strict=False)):
+            before = self._last_reply_m if k == 0 else (replies[k - 1] if k - 1 < len(replies) else None)
+            self._finish_tick(tk, written, res, replies[k] if k < len(replies) else None, before)
+        if replies:
+            self._last_reply_m = replies[-1]
+        if len(results) < len(ticks):
+            self._undo(ticks[len(results)])
+            return self._stop_batch.is_set()
+        return False
+
+    def _undo(self, tick: _Tick) -> None:
+        """A batch stopped before ``tick``: put back a segment change sampled for it."""
+        move = self._move
+        if tick.undo is None or move is None:
+            return
+        index, next_traj = tick.undo
+        if move.index != index:
+            move.index = index
+            if index + 1 < len(move.segments):
+                move.segments[index + 1].traj = next_traj
+
+    def _finish_tick(
+        self,
+        tk: _Tick,
+        written: float | None,
+        res: dict[int, ServoReading] | BusError,
+        replied: float | None = None,
+        before: float | None = None,
+    ) -> None:
+        """What a tick does once its cycle ran: adopt its goals, take in the readings (faults,
+        tracking), end a move that ended, and tell the listeners. ``replied``: when the reply of
+        its read came in, ``before``: when the one before it did (monotonic), if known."""
+        self._last_now, self._move_t = tk.t_clock, tk.t_move
+        self.last_tick_time = tk.t_clock
+        move = self._move
+        if tk.violation is not None and move is not None:
+            self._set_fault("limit", f"move '{move.name}' would leave the limits: {tk.violation}")
+        self._prev_goals = self._goals
+        if tk.cmd is not None:
+            self._cmd, self._cmd_motors, self._goals = tk.cmd
+            self._move_progress = tk.progress
+            if tk.paused_at_rest and self._status == MoveStatus.moving:
+                self._status = MoveStatus.paused
+        assert self._cmd is not None and self._goals is not None and self._cmd_motors is not None
+        goals = self._goals
+        t_written = tk.t_clock
+        readings: dict[int, ServoReading] | None = None
+        if isinstance(res, ServoMissing):
+            for i in res.ids:
+                self._online[i] = False
+            self._set_fault("missing", f"servo(s) {self._roles(res.ids)} not answering")
+        elif isinstance(res, ServoHardwareError):
+            self._set_fault("hardware", self._hw_reason(res.id, res.bits))
+        elif isinstance(res, BusError):
+            self._bus_error(res)
+        else:
+            readings = res
+        fresh_write = written is not None and written != self._last_written  # this tick's goals went out
+        if fresh_write:
+            self._last_written = written
+            at_monotonic = getattr(self.clock, "at_monotonic", None)
+            if at_monotonic is not None:
+                t_written = self.last_goal_time = float(at_monotonic(written))
+            if tk.move is not None and t_written - tk.t_clock > self.period_s:
+                self.overruns += 1  # went out more than a period after its time
+            if self.scaled_tracking and not self._follower_stale:
+                lead = t_written - float(at_monotonic(before)) if at_monotonic is not None and before else 0.0
+                self._follower.write(t_written, self._cmd_motors, lead)
+        went_out = readings is not None or fresh_write
+        if readings is not None:
+            self._bus_errors = 0
+            self._readings = readings
+            for i in self.ids:
+                self._online[i] = i in readings
+            tripped = self.scaled_tracking and any(r.watchdog_tripped for r in readings.values())
+            if tripped:
+                self._follower_stale = True  # the servos stopped at the trip: follow from what is read
+            if self._check_readings(readings):
+                self._meas_motors = self._axis_motors(readings)
+                abs_err = np.abs(self._tracking_reference(t_written) - self._meas_motors)
+                if self.scaled_tracking:
+                    abs_err = self._scaled_tracking_error(readings, replied, abs_err, tripped)
+                worst = int(np.argmax(abs_err))
+                err = self._tracking_max = float(abs_err[worst])
+                if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
+                    self._set_fault(
+                        "tracking",
+                        f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
+                        f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
+                    )
+            else:
+                self._follower_stale = True
+        if went_out:
+            self._goal_history.append((t_written, self._cmd_motors))
+        # end of move bookkeeping
+        move = self._move
+        if move is not None:
+            if self._status == MoveStatus.fault:
+                self._end_move(move, ManipulatorFault(self._fault or "fault"))
+            elif tk.done:
+                self._end_move(move, None)
+            elif tk.stopped_for_end:
+                self._end_move(move, MoveCancelled(move.cancel_reason))
+        self._tick_index += 1
+        if self._listeners:  # (the supervisor has none: no record 100 times a second for nobody)
+            self._tell_listeners(tk, t_written, goals)
+        if self._tick_waiters:
+            keep = []
+            for target, fut in self._tick_waiters:
+                if self._tick_index >= target:
+                    if not fut.done():
+                        fut.set_result(None)
+                else:
+                    keep.append((target, fut))
+            self._tick_waiters = keep
+
+    def _tell_listeners(self, tk: _Tick, t_written: float, goals: np.ndarray) -> None:
+        assert self._cmd is not None and self._cmd_motors is not None
+        rec = TickRecord(
+            index=self._tick_index,
+            t_s=t_written,
+            tick_t_s=tk.t_clock,
+            move_t_s=tk.t_move,
+            goals_rad=tuple(goals.tolist()),
+            commanded=tuple(self._cmd.tolist()),
+            motors_commanded=tuple(self._cmd_motors.tolist()),
+            motors_measured=None if self._meas_motors is None else tuple(self._meas_motors.tolist()),
+            tracking_error_rad=self._tracking_max,
+            status=self._status,
+            move=tk.move,
+            fault=self._fault,
+        )
+        for cb in list(self._listeners):
+            try:
+                cb(rec)
+            except Exception:
+                log.exception("manipulator tick listener %r failed", cb)
