@@ -474,10 +474,12 @@ class Px4Sitl:
 
     async def connect_ready(self, url: str | None = None, timeout_s: float = 60.0, **connect_kwargs: Any) -> Any:
         """A :class:`~tiltx_mission.vehicle.Vehicle` connected on ``url`` (default: PX4's API
-        link) once PX4 reports ready (health good, home set)."""
+        link) once PX4 reports ready (health good, home set), as PX4's companion computer (our
+        system id is this instance's, N+1)."""
         from tiltx_mission.vehicle import Vehicle
 
         url = url or self.api_url
+        connect_kwargs.setdefault("system_id", self.ports.system_id)
         t_end = time.monotonic() + timeout_s
 
         async def connect_and_wait() -> Any:

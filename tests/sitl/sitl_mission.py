@@ -142,11 +142,14 @@ class MissionRun:
             tick.wait(0.25)
 
 
-def start_mission(mission: Path, vehicle_url: str, workdir: Path, *extra: str) -> MissionRun:
+def start_mission(mission: Path, px4: Px4Sitl, workdir: Path, *extra: str, url: str | None = None) -> MissionRun:
+    """``run MISSION --vehicle URL`` (default PX4's API link) as the companion computer of PX4's
+    system (``--system-id``: instance N is N+1)."""
     workdir.mkdir(parents=True, exist_ok=True)
     log = workdir / "run.mcap"
+    vehicle_url = url or px4.api_url
     proc = start_process_group(
-        mission_command(mission, vehicle_url, log, *extra),
+        mission_command(mission, vehicle_url, log, "--system-id", str(px4.ports.system_id), *extra),
         cwd=ROOT,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
         stdout_path=workdir / "run.stdout.log",

@@ -55,7 +55,7 @@ def dwell_failsafe(
     asyncio.run(px4.wait_ready())
     qgc = gcs_client(px4)
     try:
-        run = start_mission(DWELL, px4.api_url, tmp_path, *extra)
+        run = start_mission(DWELL, px4, tmp_path, *extra)
         try:
             run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
             t_inject = time.monotonic()

@@ -42,7 +42,7 @@ DLL_LOSS_T_S = 5.0
 
 def wall_inspection_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
     asyncio.run(px4.wait_ready())
-    run = start_mission(WALL, px4.api_url, tmp_path)
+    run = start_mission(WALL, px4, tmp_path)
     code = run.wait_exit(900.0 / px4.speed)
     assert code == 0, run.output()
     events = run.events()
@@ -94,7 +94,7 @@ def link_loss_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
                 # (it must not fire: our link is the companion computer's, not a ground station's)
                 assert observer.param_set("NAV_DLL_ACT", 2) == 2
                 assert observer.param_set("COM_DL_LOSS_T", DLL_LOSS_T_S) == DLL_LOSS_T_S
-            run = start_mission(DWELL, url, tmp_path)
+            run = start_mission(DWELL, px4, tmp_path, url=url)
             try:
                 run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
                 assert observer.mode == FlightMode.hold
@@ -136,7 +136,7 @@ def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
     with gcs_client(px4) as pilot:
         if px4.has_px4_params:
             allow_mavlink_sticks(pilot)  # a joystick through QGC, for POSCTL without an RC
-        run = start_mission(DWELL, px4.api_url, tmp_path)
+        run = start_mission(DWELL, px4, tmp_path)
         try:
             run.wait_event("step_started", 300.0 / px4.speed, kind="dwell")
             t_switch = time.monotonic()
@@ -155,7 +155,7 @@ def pilot_takeover_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
 
 def bench_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
     asyncio.run(px4.wait_ready())
-    run = start_mission(BENCH, px4.api_url, tmp_path)
+    run = start_mission(BENCH, px4, tmp_path)
     code = run.wait_exit(300.0 / px4.speed)
     assert code == 0, run.output()
     events = run.events()
@@ -171,7 +171,7 @@ def bench_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
 
 def slice_cycle_scenario(px4: Px4Sitl, tmp_path: Path) -> None:
     asyncio.run(px4.wait_ready())
-    run = start_mission(SLICE, px4.api_url, tmp_path)
+    run = start_mission(SLICE, px4, tmp_path)
     code = run.wait_exit(900.0 / px4.speed)
     assert code == 0, run.output()
     events = run.events()

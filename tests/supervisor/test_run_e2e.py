@@ -211,6 +211,8 @@ def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
             "injects into the simulated vehicle",
         ),
         (["--servos", "/dev/ttyUSB9", "--fault", "overload:tilt@5"], "injects into the servo emulator"),
+        (["--vehicle", "udpin://127.0.0.1:9", "--system-id", "0"], "--system-id 0: must be 1..254"),
+        (["--system-id", "3"], "--system-id is for --vehicle"),
     ],
 )
 def test_setup_errors_are_one_line_and_nothing_moves(tmp_path: Path, args: list[str], message: str) -> None:

@@ -437,3 +437,40 @@ def test_heartbeats_come_at_1_hz_of_the_vehicles_time_and_not_on_a_change(time_s
     assert armed_at - t_prev > 0.6 * period_s, (armed_at - t_prev, period_s)
     gaps = np.diff([t_prev] + [t for t, _ in beats])
     assert len(beats) >= 4 and np.median(gaps) == pytest.approx(period_s, rel=0.3), (gaps, period_s)
+
+
+# ------------------------------------------------------- our system id is the vehicle's
+
+
+@pytest.mark.parametrize("ours", [3, 1], ids=["matched", "mismatched"])
+async def test_px4_counts_our_heartbeats_only_with_its_own_system_id(ours: int) -> None:
+    """PX4 (mavlink_receiver.cpp handle_message_heartbeat) takes an onboard controller's
+    heartbeats only from its own system (MAV_SYS_ID; SITL instance N is N+1). A vehicle of
+    system 3: with ``system_id=3`` our heartbeats count; with MAVSDK's default 1 they do not, and
+    the Vehicle says so (``system_id_mismatch``)."""
+    from vehicle_rig import free_port
+
+    from tiltx_mission.clock import ScaledClock
+    from tiltx_mission.vehicle import Vehicle
+
+    port = free_port()
+    sim = SimVehicle([f"udpout://127.0.0.1:{port}"], system_id=3, time_scale=8.0).start()
+    try:
+        v = await Vehicle.connect(f"udpin://127.0.0.1:{port}", timeout_s=15.0, clock=ScaledClock(8.0), system_id=ours)
+        try:
+            await asyncio.sleep(1.5)  # MAVSDK heartbeats at 1 Hz (wall)
+            with sim._lock:
+                counted = sim._obc_heartbeat_wall is not None
+            assert v.system_id == 3
+            events = [v.events.get_nowait() for _ in range(v.events.qsize())]  # those of the connect
+            mismatch = [e for e in events if e.kind == "system_id_mismatch"]
+            if ours == 3:
+                assert counted and not mismatch, [e.message for e in events]
+            else:
+                assert not counted
+                assert [e.data for e in mismatch] == [{"vehicle": 3, "ours": 1}], [e.message for e in events]
+                assert "--system-id 3" in mismatch[0].message
+        finally:
+            await v.close()
+    finally:
+        sim.stop()

@@ -45,6 +45,10 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--sitl-speed-factor {args.sitl_speed_factor}: must be within (0, 20]")
     # --fault with --vehicle or --servos: each fault is checked against the part it needs when the
     # run parses them, before anything starts (FaultInjector.refusal)
+    if not 1 <= args.system_id <= 254:
+        raise UserError(f"--system-id {args.system_id}: must be 1..254 (the vehicle's MAV_SYS_ID)")
+    if args.system_id != 1 and not args.vehicle:
+        raise UserError("--system-id is for --vehicle (the built-in simulated vehicle is system 1)")
     if args.vehicle:
         from tiltx_mission.vehicle import check_url
 
@@ -61,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     plan = load_mission(args.mission, profile=args.profile)
     opts = RunOptions(
         vehicle_url=args.vehicle,
+        system_id=args.system_id,
         servo_port=args.servos,
         confirm_real_hardware=args.confirm_real_hardware,
         time_scale=args.sitl_speed_factor if args.sitl_speed_factor is not None else args.time_scale,
@@ -122,6 +127,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", metavar="FILE", help="hardware profile (default: the one the mission names)")
     hw = p.add_argument_group("real hardware (default: the built-in simulators)")
     hw.add_argument("--vehicle", metavar="URL", help="MAVLink URL of PX4 (serial://..., udpin://...)")
+    hw.add_argument(
+        "--system-id",
+        type=int,
+        default=1,
+        metavar="N",
+        help="our MAVLink system id with --vehicle: the vehicle's MAV_SYS_ID (default 1, PX4's; PX4 SITL "
+        "instance N is N+1). PX4 counts a companion computer's heartbeats only from its own system",
+    )
     hw.add_argument("--servos", metavar="PORT", help="serial port of the U2D2 (e.g. /dev/ttyUSB0)")
     hw.add_argument(
         "--confirm-real-hardware",

@@ -97,7 +97,11 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         assert o.vehicle_url is not None
         url = o.vehicle_url
     sup._print(f"vehicle: {'built-in simulated PX4 vehicle' if o.simulated_vehicle else url}")
-    sup.vehicle = GatedVehicle(await Vehicle.connect(url, timeout_s=15.0, clock=sup.clock), sup.latch, sup.event)
+    # our MAVLink system id is the vehicle's (a companion computer is part of its system)
+    system_id = o.sim_system_id if o.simulated_vehicle else o.system_id
+    sup.vehicle = GatedVehicle(
+        await Vehicle.connect(url, timeout_s=15.0, clock=sup.clock, system_id=system_id), sup.latch, sup.event
+    )
     stack.push_async_callback(sup.vehicle.close)
     sup.failsafe = FailsafeSequence(sup, sup.vehicle.for_failsafe())
 

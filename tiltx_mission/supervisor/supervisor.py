@@ -84,6 +84,7 @@ class ExitCode(enum.IntEnum):
 @dataclass
 class RunOptions:
     vehicle_url: str | None = None  # None: the built-in simulated vehicle
+    system_id: int = 1  # our MAVLink system id on --vehicle: the vehicle's MAV_SYS_ID
     servo_port: str | None = None  # None: the built-in servo emulator
     confirm_real_hardware: bool = False
     time_scale: float = 1.0

@@ -125,10 +125,14 @@ class Vehicle(Telemetry):
         mode_window_s: float = 5.0,
         event_queue_size: int = 1000,
         stale_after_s: float = 1.5,
+        system_id: int = 1,
     ) -> Vehicle:
         """Listen/connect on ``url`` (MAVSDK syntax: ``udpin://0.0.0.0:14540``,
         ``udpout://host:port``, ``tcpout://host:port``, ``serial:///dev/ttyAMA0:921600``) and
-        wait for the first autopilot. Raises :class:`UserError` for a malformed URL,
+        wait for the first autopilot. ``system_id``: ours, the vehicle's own MAVLink system id
+        (its ``MAV_SYS_ID``; PX4 SITL instance N is N+1): PX4 counts an onboard controller's
+        heartbeats only from its own system; a mismatch is reported as a ``system_id_mismatch``
+        warning. Raises :class:`UserError` for a malformed URL or system id,
         :class:`VehicleLinkError` if the link cannot be opened, :class:`VehicleTimeout` if no
         autopilot is heard within ``timeout_s``."""
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -137,6 +141,8 @@ class Vehicle(Telemetry):
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
 
         url = check_url(url)
+        if not 1 <= system_id <= 254:
+            raise UserError(f"MAVLink system id {system_id}: must be 1..254 (the vehicle's MAV_SYS_ID)")
         self = cls(url, clock=clock or ScaledClock(1.0), mode_window_s=mode_window_s, event_queue_size=event_queue_size)
         self.stale_after_s = stale_after_s
         self._loop = asyncio.get_running_loop()
@@ -144,6 +150,7 @@ class Vehicle(Telemetry):
         # MAV_TYPE_ONBOARD_CONTROLLER), not a ground station: PX4 then does not count our link
         # as its GCS link (the data-link-loss failsafe watches QGC's), see docs/sitl.md.
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        config.system_id = system_id
         self._mavsdk = Mavsdk(config)
         try:
             try:
@@ -179,6 +186,16 @@ class Vehicle(Telemetry):
         await self._set_rates()
         self._start_streams()
         self._emit("connected", f"vehicle (system {self.system_id}) connected on {url}")
+        if self.system_id != system_id:
+            self._emit(
+                "system_id_mismatch",
+                f"the vehicle is MAVLink system {self.system_id} but we are system {system_id}: PX4 does not "
+                f"count us as its onboard controller (it reports no 'mission computer lost'); "
+                f"use --system-id {self.system_id}",
+                EventLevel.warning,
+                vehicle=self.system_id,
+                ours=system_id,
+            )
         return self
 
     async def close(self) -> None:
