@@ -12,6 +12,17 @@ finely, and the real arm is solved at every sample. The asked line starts at the
 along the asked direction; printed: the real tip's largest distance from that segment and its end
 point's distance from the asked end.
 
+Then wall_inspection's conduit (missions/wall_inspection.yaml: standoff 20 mm, depth 45 mm) on
+the calibrated profile, approach planned on constant curvature (what the plan did before: the
+straight arm at tilt 90, extend 20 mm, insert 45 mm along the tip tangent, which the calibrated
+model cannot follow, so the controller falls back to the constant-curvature line) and on the
+calibrated model (:func:`~tiltx_mission.mission.approach_calibrated.plan_calibrated_hover`: the
+hover pose's bend, then the extend and the insert along the calibrated line into the conduit):
+the real tip's distance from the conduit's axis at the end of the insertion and its depth past
+the mouth, in the frame of the planned hover point (the vehicle exactly there), on two arms: the
+one above (parameters unknown to the calibration) and the shipped sim arm with its own model as
+the calibrated profile (what ``run --sim-mocap`` measures against a calibrated profile).
+
     nice .venv/bin/python benchmarks/bench_insertion.py
 """
 
@@ -21,6 +32,7 @@ import math
 import re
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +41,9 @@ from tiltx_mission.kinematics import ArmModel
 from tiltx_mission.kinematics.insertion import InsertionLine, plan_insertion
 from tiltx_mission.kinematics.physical import PhysicalArm, mechanics_from_sim, tolerances_from_sim
 from tiltx_mission.kinematics.tip import TipSolver
+from tiltx_mission.mission.approach import HoverPlan, plan_hover
+from tiltx_mission.mission.approach_calibrated import direction_u, plan_calibrated_hover
+from tiltx_mission.mission.plan import load_mission
 from tiltx_mission.profile import HardwareProfile, default_profile
 
 SAMPLES = 120
@@ -131,6 +146,44 @@ def run_case(case: Case, truth: PhysicalArm, shipped: HardwareProfile, cal: Hard
     return row
 
 
+WALL = Path(__file__).resolve().parents[1] / "missions" / "wall_inspection.yaml"
+
+
+def conduit_insertion(
+    truth: PhysicalArm, cal: HardwareProfile, calibrated_approach: bool
+) -> tuple[float, float, HoverPlan]:
+    """(the real tip's distance from the conduit axis, its depth past the mouth (m), the hover
+    plan) at the end of wall_inspection's insertion on the calibrated profile ``cal``."""
+    tgt = load_mission(WALL).mission.targets["conduit"]  # (the shipped profile: the file's own check)
+    d_u, _ = direction_u(tgt)
+    standoff, depth = tgt.standoff_mm * 1e-3, tgt.depth_mm * 1e-3
+    solver = TipSolver(cal)
+    model = solver.model
+    if calibrated_approach:
+        hp = plan_calibrated_hover(tgt, cal, solver)
+        assert hp.model == "physical", hp.reason
+        mouth = np.asarray(hp.tip_at_hover_u_m) + standoff * d_u
+        q = np.asarray(hp.arm_config)
+        for dist in (standoff, depth):  # the extend, then the insert: the calibrated lines
+            line = plan_insertion(solver, q, dist, d_u)
+            assert line.ok, line.reason
+            q = line.goal
+    else:
+        hp = plan_hover(tgt, cal, model)
+        mouth = np.asarray(model.tip_position_u(hp.tilt_rad, hp.extension_at_hover_m, 0.0, 0.0)) + standoff * d_u
+        q = np.array([hp.tilt_rad, hp.extension_at_hover_m + standoff, 0.0, 0.0])  # the extend: straight
+        line = plan_insertion(solver, q, depth, None)  # the insert along the calibrated tip tangent
+        if line.ok:
+            q = line.goal
+        else:  # the controller's fallback: the constant-curvature line along its tangent
+            q_cc, _ = cc_line(model, tuple(q), depth, None)
+            q = q_cc[-1]
+    real = truth.solve(model.config_to_motors(*q)[None]).tip_u[0]
+    v = real - mouth
+    along = float(v @ d_u)
+    return float(np.linalg.norm(v - along * d_u)), along, hp
+
+
 def main() -> None:
     shipped = default_profile()
     truth = make_truth(shipped)
@@ -162,6 +215,28 @@ def main() -> None:
         )
     print()
     print(f"worst calibrated deviation {worst_cal * 1e3:.2f} mm")
+    print()
+    print("wall_inspection's conduit on the calibrated profile: the real tip at the end of the insertion, off the")
+    print("conduit's axis / depth past the mouth (45 mm asked), mm, in the planned hover frame")
+    print(
+        "| arm (calibrated profile) | approach on constant curvature | approach on the calibrated model "
+        "| propeller-to-wall CC / calibrated | tip tangent at hover | planning (hover, both lines) |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    own = shipped.model_copy(update={"name": "shipped-arm-model", "calibrated": True})
+    for label, arm, prof in (
+        ("parameters unknown to the calibration (fit on Exp 1)", truth, cal),
+        ("the shipped sim arm (its own model)", PhysicalArm(shipped), own),
+    ):
+        off_cc, along_cc, hp_cc = conduit_insertion(arm, prof, calibrated_approach=False)
+        t = time.perf_counter()
+        off_cal, along_cal, hp = conduit_insertion(arm, prof, calibrated_approach=True)
+        dt = time.perf_counter() - t
+        print(
+            f"| {label} | {off_cc * 1e3:.1f} / {along_cc * 1e3:.1f} | {off_cal * 1e3:.2f} / {along_cal * 1e3:.2f} "
+            f"| {hp_cc.clearance_m * 1e3:.0f} / {hp.clearance_m * 1e3:.0f} mm "
+            f"| {math.degrees(hp.tangent_error_rad or 0.0):.1f} deg off (kappa {hp.kappa_per_m:.2f} 1/m) | {dt:.1f} s |"
+        )
 
 
 if __name__ == "__main__":

@@ -104,6 +104,14 @@ def run(args: argparse.Namespace) -> int:
                         f"  hover N {n:.2f} E {e:.2f} D {d:.2f} m, yaw {math.degrees(h.yaw_rad):.0f} deg, "
                         f"propeller-to-wall {h.clearance_m * 1000:.0f} mm, extension spare {h.extension_spare_m * 1000:.0f} mm"
                     )
+                    if h.model == "physical":
+                        extra += (
+                            f", planned on the calibrated model (arm at hover: tilt {math.degrees(h.tilt_rad):.0f} deg, "
+                            f"kappa {h.kappa_per_m:.2f} 1/m, phi {math.degrees(h.phi_rad):.0f} deg; tip tangent "
+                            f"{math.degrees(h.tangent_error_rad or 0.0):.1f} deg off the target's direction)"
+                        )
+                    elif h.reason is not None:
+                        extra += f", planned on constant curvature (the calibrated model's fallback: {h.reason})"
                 elif s.goal is not None:
                     g = s.goal
                     extra = (
@@ -113,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
                 if s.samples:
                     extra += f", {len(s.samples)} sample points"
                 print(f"  {s.index + 1:3d}. {s.label:<40s} ~{_duration(s.estimate_s):>9s}{extra}")
+                if s.hover is not None and s.hover.bend_note is not None:
+                    print(f"       note: {s.hover.bend_note}")
     return 1 if bad else 0
 
 

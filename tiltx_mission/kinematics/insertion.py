@@ -142,12 +142,16 @@ def plan_insertion(
     spacing_m: float = KNOT_SPACING_M,
     tolerance_m: float = TIP_TOLERANCE_M,
     max_corrections: int = 6,
+    start_guess: ArrayLike | None = None,
 ) -> InsertionLine:
     """The insertion line of the calibrated model from configuration ``start`` (see the module
     doc). ``solver.physical`` must be set (a calibrated profile, or ``use_physical=True``). A
-    numerical failure of the model is a reason too (the caller falls back), not an exception."""
+    numerical failure of the model is a reason too (the caller falls back), not an exception.
+    ``start_guess``: section curvatures (N, components) to start the start's statics from (a
+    solution nearby; without, or when it does not converge there, a cold solve with the load
+    ramp, which on a sagging arm costs ~100× more)."""
     try:
-        return _plan(solver, start, distance_m, direction_u, spacing_m, tolerance_m, max_corrections)
+        return _plan(solver, start, distance_m, direction_u, spacing_m, tolerance_m, max_corrections, start_guess)
     except (np.linalg.LinAlgError, FloatingPointError, ValueError, RuntimeError) as exc:
         s0 = np.asarray(start, dtype=float).reshape(4)
         nan3 = np.full(3, np.nan)
@@ -163,6 +167,7 @@ def _plan(
     spacing_m: float,
     tolerance_m: float,
     max_corrections: int,
+    start_guess: ArrayLike | None = None,
 ) -> InsertionLine:
     assert solver.physical is not None, "plan_insertion needs the physical model"
     s0 = np.asarray(start, dtype=float).reshape(4)
@@ -205,8 +210,17 @@ def _plan(
 
     # the start: the model's tip and tangent (a cold solve: the load ramp if it needs one)
     solver._guess = None
-    st = solver.physical.solve(solver.model.config_to_motors(*s0)[None])
-    evals += 1
+    q0 = solver.model.config_to_motors(*s0)[None]
+    st = None
+    if start_guess is not None:
+        g0 = np.asarray(start_guess, dtype=float).reshape(1, -1, solver.physical.components)
+        st = solver.physical.solve(q0, guess=g0)
+        evals += 1
+        if not bool(st.converged[0]):
+            st = None
+    if st is None:
+        st = solver.physical.solve(q0)
+        evals += 1
     p0 = st.tip_u[0].copy()
     tangent = st.disc_r_u[0][:, 2].copy()
     d = tangent if direction_u is None else np.asarray(direction_u, dtype=float).reshape(3)

@@ -12,6 +12,11 @@ Clearance: the wall is the plane through ``p`` with normal ``-d``. The propeller
 ``airframe.propeller_forward_extent_m`` ahead of the hub (X frame: r_wb·cos 45° + r_prop), so
 the propeller-tip-to-wall clearance at the hover point is ``(p - hover)·d - forward_extent``; a
 mission whose clearance is below ``airframe.min_wall_clearance_mm`` is rejected.
+
+This is the constant-curvature plan (:func:`plan_hover`). On a calibrated profile the plan
+compiler uses :func:`tiltx_mission.mission.approach_calibrated.plan_calibrated_hover` instead:
+the arm pose at hover (tilt and a bend against the sag) and the hover point come from the
+calibrated model's tip, and this plan is its fallback (:attr:`HoverPlan.model`, ``reason``).
 """
 
 from __future__ import annotations
@@ -40,19 +45,48 @@ class HoverPlan:
     extension_spare_m: float
     clearance_m: float
     tip_at_hover_ned_m: tuple[float, float, float]
+    kappa_per_m: float = 0.0
+    """the bend of the arm pose at hover (0: the straight arm of the constant-curvature plan)"""
+    phi_rad: float = 0.0
+    model: str = "constant_curvature"
+    """the model that planned the pose and the hover: ``constant_curvature`` or ``physical``
+    (the calibrated model)"""
+    reason: str | None = None
+    """on a calibrated profile, why the calibrated model did not plan it (the fallback)"""
+    tip_at_hover_u_m: tuple[float, float, float] | None = None
+    """the planning model's tip in {U} at the hover pose (set by the calibrated plan)"""
+    tangent_error_rad: float | None = None
+    """calibrated plan: the angle between the model's tip tangent at hover and the direction"""
+    bend_note: str | None = None
+    """calibrated plan: why the bend does not line the tangent up with the direction"""
+
+    @property
+    def arm_config(self) -> tuple[float, float, float, float]:
+        """(tilt, extension, κ, φ) of the arm at the hover point, before the insertion."""
+        return (self.tilt_rad, self.extension_at_hover_m, self.kappa_per_m, self.phi_rad)
 
     def problems(self, profile: HardwareProfile) -> list[str]:
         out = []
         need = profile.airframe.min_wall_clearance_m
         if self.clearance_m < need:
+            how = ""
+            if self.model == "physical" and self.tip_at_hover_u_m is not None:
+                how = (
+                    f" (planned on the calibrated model: its tip at hover is {self.tip_at_hover_u_m[0] * 1000:.0f} mm "
+                    "ahead of the hub, the sagging arm reaches less far than constant curvature)"
+                )
             out.append(
-                f"propeller tips would be {self.clearance_m * 1000:.0f} mm from the wall at the hover point, "
-                f"below the minimum clearance of {need * 1000:.0f} mm (reduce standoff_mm or use a longer arm)"
+                f"propeller tips would be {self.clearance_m * 1000:.0f} mm from the wall at the hover point{how}, "
+                f"below the minimum clearance of {need * 1000:.0f} mm (increase standoff_mm, which the insertion "
+                "then needs in extension, or use a longer arm)"
             )
         if self.extension_spare_m < EXTENSION_MARGIN_M:
             ext_max = profile.geometry.extension_range_m[1]
+            need = self.insert_distance_m
+            if self.model == "physical":  # the calibrated model's line: extension and bend change together
+                need = self.extension_after_insert_m - self.extension_at_hover_m
             out.append(
-                f"insertion needs {self.insert_distance_m * 1000:.0f} mm of extension from "
+                f"insertion needs {need * 1000:.0f} mm of extension from "
                 f"{self.extension_at_hover_m * 1000:.0f} mm but the telescope stops at {ext_max * 1000:.0f} mm "
                 f"(keep {EXTENSION_MARGIN_M * 1000:.0f} mm to spare: reduce standoff_mm + depth_mm)"
             )

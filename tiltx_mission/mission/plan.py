@@ -23,6 +23,7 @@ from tiltx_mission.messages import ArmConfig
 from tiltx_mission.mission import schema as S
 from tiltx_mission.mission.approach import HoverPlan, plan_hover, yaw_rotation
 from tiltx_mission.mission.ground import lowest, sweep
+from tiltx_mission.mission.plan_calibrated import CalibratedPlanning
 from tiltx_mission.profile import HardwareProfile, load_profile
 from tiltx_mission.yamlio import format_loc, position_of, read_yaml, validate_data
 
@@ -156,6 +157,7 @@ class _Compiler:
         self.holding = False  # a hold step since the last position change
         self.position = np.zeros(3)
         self.last_hover: HoverPlan | None = None
+        self.cal = CalibratedPlanning(self)  # hover plans; the calibrated model's side
 
     # -- reporting
     def where(self, loc: tuple[int | str, ...]) -> str:
@@ -245,7 +247,7 @@ class _Compiler:
         if self.m.bench is not None and self.m.flies:
             self.problem(("flies",), "a bench mission must set flies: false (the vehicle is locked on the bench)")
         for name, tgt in self.m.targets.items():
-            hp = plan_hover(tgt, self.profile, self.model)
+            hp = self.cal.hover(name, tgt)
             for p in hp.problems(self.profile):
                 self.problem(("targets", name), f"target '{name}' cannot be reached from a safe distance: {p}")
         self.walk(self.m.steps, ("steps",), ())
@@ -310,6 +312,7 @@ class _Compiler:
             if kind == "goto":
                 target = np.array([step.north_m, step.east_m, step.down_m])
                 yaw = math.radians(step.yaw_deg)
+                self.cal.left()
                 if -step.down_m < v.min_altitude_m:
                     self.problem(
                         (*loc, "down_m"),
@@ -323,7 +326,8 @@ class _Compiler:
                         f"unknown target '{step.target}' (defined: {sorted(self.m.targets) or 'none'})",
                     )
                     return
-                hp = plan_hover(tgt, p, self.model)
+                hp = self.cal.hover(step.target, tgt)
+                self.cal.approached(step.target, hp)
                 self.last_hover = hp
                 extra["hover"] = hp
                 target = np.array(hp.position_ned_m)
@@ -357,10 +361,18 @@ class _Compiler:
             new = self.arm
             if kind == "tilt":
                 new = replace(self.arm, tilt_rad=math.radians(step.tilt_deg))
+                new = self.cal.tilt_goal(self.arm, new.tilt_rad) or new  # the hover pose
                 where = (*loc, "tilt_deg")
             elif kind == "extend":
                 new = replace(self.arm, extension_m=step.extension_mm / 1000.0)
                 where = (*loc, "extension_mm")
+                on_line = self.cal.extend_line(where, self.arm, new.extension_m)
+                if on_line is not None:  # along the calibrated approach line (run as an insertion)
+                    dist_e, d_line, line_e = on_line
+                    new = self.arm if line_e is None else ArmGoal(*(float(x) for x in line_e.goal))
+                    if line_e is not None:
+                        self.check_ground(where, line_e.configs, "'extend' (the calibrated model's line)")
+                        extra["insert_distance_m"], extra["insert_direction_u"] = dist_e, d_line
             elif kind == "bend":
                 new = replace(self.arm, kappa_per_m=step.kappa_per_m, phi_rad=math.radians(step.phi_deg))
                 where = (*loc, "kappa_per_m")
@@ -377,7 +389,10 @@ class _Compiler:
                 where = loc
             elif kind == "retract":
                 where = loc
-                if self.before_insert:
+                back = self.cal.retract_goal(self.arm, self.before_insert)
+                if back is not None:
+                    new = back
+                elif self.before_insert:
                     new = self.before_insert.pop()
                 else:
                     new = replace(self.arm, kappa_per_m=0.0, extension_m=p.geometry.extension_range_m[0])
@@ -397,24 +412,28 @@ class _Compiler:
                     d_u = FRD_FROM_U @ (yaw_rotation(plan_hover(tgt, p, self.model).yaw_rad).T @ d_ned)
                     d_u = d_u / np.linalg.norm(d_u)
                     direction_u = (float(d_u[0]), float(d_u[1]), float(d_u[2]))
+                direction_u = self.cal.line_direction(self.arm, step.target) or direction_u
+                if direction_u is not None:
                     extra["insert_direction_u"] = direction_u
                 if dist is None:
                     if self.last_hover is None:
                         self.problem(loc, "'insert' needs distance_mm (or a target, or an earlier approach)")
                         return
                     dist = self.last_hover.insert_distance_m
-                if abs(self.arm.kappa_per_m) > 1e-9:
+                line = self.calibrated_insertion(where, dist, direction_u)
+                if line is None and abs(self.arm.kappa_per_m) > 1e-9:
                     self.problem(
                         loc,
                         "'insert' needs a straight arm (kappa 0): the insertion extends the telescope along the tip axis",
                     )
                 new = replace(self.arm, extension_m=self.arm.extension_m + dist)
-                line = self.calibrated_insertion(where, dist, direction_u)
                 if line is not None:
                     new = ArmGoal(*(float(x) for x in line.goal))
                     self.check_ground(where, line.configs, "'insert' (the calibrated model's line)")
+                self.cal.inserted(dist, line)
                 extra["insert_distance_m"] = dist
                 self.before_insert.append(self.arm)
+            self.cal.after(new)
             if not self.check_goal(where, new, f"'{kind}'"):
                 return
             est = self.arm.distance_time_s(new, p) + 0.5
@@ -459,6 +478,7 @@ class _Compiler:
                 self.problem((*loc, "slices"), "no sample points selected")
                 return
             prev = replace(self.arm, tilt_rad=tilt, extension_m=ext)
+            self.cal.after(prev)  # off the approach line
             est = self.arm.distance_time_s(prev, p)
             for pt in pts:
                 est += prev.distance_time_s(pt.goal, p) + step.hold_point_s
@@ -507,26 +527,9 @@ class _Compiler:
     def calibrated_insertion(
         self, where: tuple[int | str, ...], dist: float, direction_u: tuple[float, float, float] | None = None
     ) -> Any:
-        """On a calibrated profile, the insertion the controller will run from the arm's goal now:
-        the calibrated model's line (:func:`~tiltx_mission.kinematics.insertion.plan_insertion`,
-        the same planner), or None (not calibrated, or that model cannot follow the line: the
-        controller then takes the constant-curvature line, an extension of the straight arm; the
-        reason is logged as a warning)."""
-        from tiltx_mission.kinematics.tip import TipSolver, is_calibrated
-
-        if not is_calibrated(self.profile):
-            return None
-        import logging
-
-        from tiltx_mission.kinematics.insertion import plan_insertion
-
-        line = plan_insertion(TipSolver(self.profile), self.arm_vec(), dist, direction_u)
-        if line.ok:
-            return line
-        logging.getLogger(__name__).warning(
-            "%s: insert: the constant-curvature line will be used (the fallback): %s", self.where(where), line.reason
-        )
-        return None
+        """The calibrated model's insertion line from the arm's goal now, or None (see
+        :meth:`CalibratedPlanning.insertion`)."""
+        return self.cal.insertion(where, dist, direction_u)
 
     def resolve_tip_target(self, step: S.TipTarget, where: tuple[int | str, ...]) -> ArmGoal | None:
         if step.point_u_mm is not None:
@@ -542,27 +545,11 @@ class _Compiler:
             hp = self.last_hover
             ext = hp.extension_at_hover_m
             point_u = np.asarray(self.model.tip_position_u(hp.tilt_rad, ext, 0.0, 0.0), dtype=float).reshape(3)
+            if hp.tip_at_hover_u_m is not None:  # planned on the calibrated model: its tip at hover
+                point_u = np.asarray(hp.tip_at_hover_u_m, dtype=float)
         tilt = math.radians(step.tilt_deg) if step.tilt_deg is not None else None
-        import logging
-
-        from tiltx_mission.kinematics.tip import TipSolver, is_calibrated
-
-        if is_calibrated(self.profile):
-            # the calibrated physical model lands the tip; constant curvature is the start and fallback
-            try:
-                tip = TipSolver(self.profile).solve(point_u, tilt_rad=tilt)
-            except LimitError as exc:
-                self.problem(where, f"tip target unreachable: {exc}")
-                return None
-            if tip.reason is not None:
-                logging.getLogger(__name__).warning(
-                    "%s: tip target: constant-curvature solution used (the calibrated model's tip would miss "
-                    "by %.1f mm): %s",
-                    self.where(where),
-                    1e3 * (tip.cc_physical_error_m or 0.0),
-                    tip.reason,
-                )
-            return ArmGoal(*tip.config)
+        if self.cal.on:  # the calibrated physical model lands the tip; constant curvature the start and fallback
+            return self.cal.tip_target(point_u, tilt, where)
         try:
             sol = self.model.ik(point_u, frame="U", tilt_rad=tilt)
         except LimitError as exc:

@@ -224,9 +224,11 @@ class Executor:
             "mission",
             "approach_planned",
             f"hover at N {hp.position_ned_m[0]:.2f} E {hp.position_ned_m[1]:.2f} D {hp.position_ned_m[2]:.2f}, "
-            f"yaw {math.degrees(hp.yaw_rad):.0f} deg, propeller-to-wall {hp.clearance_m * 1000:.0f} mm",
-            data={"hover_ned_m": list(hp.position_ned_m), "yaw_rad": hp.yaw_rad, "clearance_m": hp.clearance_m},
-        )
+            f"yaw {math.degrees(hp.yaw_rad):.0f} deg, propeller-to-wall {hp.clearance_m * 1000:.0f} mm"
+            + (", planned on the calibrated model" if hp.model == "physical" else ""),
+            data={"hover_ned_m": list(hp.position_ned_m), "yaw_rad": hp.yaw_rad, "clearance_m": hp.clearance_m,
+                  "model": hp.model, "arm_config": list(hp.arm_config), "reason": hp.reason},
+        )  # fmt: skip
         await self._fly_to(step)
 
     async def do_hold(self, step: PlanStep) -> None:
@@ -319,8 +321,15 @@ class Executor:
         await self.sup.controller.move_to(step.goal.msg())
 
     do_tilt = _move_to_goal
-    do_extend = _move_to_goal
     do_bend = _move_to_goal
+
+    async def do_extend(self, step: PlanStep) -> None:
+        """To the plan's goal; after an approach planned on the calibrated model, along that
+        model's line into the target (the plan gives the distance and direction): an insertion."""
+        if step.insert_distance_m is not None:
+            await self.do_insert(step)
+        else:
+            await self._move_to_goal(step)
 
     async def do_tip_target(self, step: PlanStep) -> None:
         await self._move_to_goal(step)
