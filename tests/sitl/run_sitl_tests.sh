@@ -5,6 +5,7 @@
 # Options through the environment:
 #   TILTX_SITL_SPEED=2        PX4_SIM_SPEED_FACTOR (default 1)
 #   TILTX_SITL_TIMEOUT_S=600  per-test limit in seconds (default 600 / speed)
+#   TILTX_SITL_JOBS=2         PX4 instances side by side (pytest-xdist workers; default 1)
 #   PYTEST=/work/venv/bin/pytest
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -32,4 +33,18 @@ for a in "$@"; do
     *) if [ -e "${a%%::*}" ]; then paths=(); fi ;;
   esac
 done
-exec "$pytest" -m sitl -p sitl_timeout --sitl-timeout-s "$timeout_s" -ra "${paths[@]}" "$@"
+jobs="${TILTX_SITL_JOBS:-1}"
+case "$jobs" in
+  ''|*[!0-9]*|0) echo "TILTX_SITL_JOBS=$jobs: must be a whole number >= 1" >&2; exit 2 ;;
+esac
+xdist=()
+if [ "$jobs" -gt 1 ]; then
+  if ! "$pytest" --version -p xdist >/dev/null 2>&1; then
+    echo "TILTX_SITL_JOBS=$jobs needs pytest-xdist (pip install -e '.[test]')" >&2
+    exit 2
+  fi
+  # each worker's PX4 takes the first free instance (its lock file); tests are handed out one
+  # at a time, longest first being the order of the files
+  xdist=(-n "$jobs" --dist load)
+fi
+exec "$pytest" "${xdist[@]}" -m sitl -p sitl_timeout --sitl-timeout-s "$timeout_s" -ra "${paths[@]}" "$@"
