@@ -84,6 +84,7 @@ import asyncio
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import UserError
+from tiltx_mission.messages import EventLevel
 from tiltx_mission.vehicle.core import log
 from tiltx_mission.vehicle.errors import VehicleLinkError, VehicleTimeout
 from tiltx_mission.vehicle.telemetry import Telemetry
