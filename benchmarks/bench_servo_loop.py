@@ -41,8 +41,9 @@ import dynamixel_sdk as sdk
 from tiltx_mission.profile import default_profile
 from tiltx_mission.servo import control_table as ct
 from tiltx_mission.servo import timing
-from tiltx_mission.servo.dynamixel import DynamixelBus, SelectPortHandler
+from tiltx_mission.servo.dynamixel import DynamixelBus
 from tiltx_mission.servo.emulator import EmulatorProcess
+from tiltx_mission.servo.port import SelectPortHandler
 
 PACED_HZ = 100.0
 PACED = ("paced", "thread100", "stream")  # rows paced at PACED_HZ

@@ -222,13 +222,13 @@ def test_emulator_process_helper() -> None:
 def test_check_reads_the_usb_latency_timer(
     emu: Emulator, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from tiltx_mission.servo import dynamixel
+    from tiltx_mission.servo import port
 
     # a sysfs tree as Linux has it for a U2D2 on this port name (the emulator's pty stands in)
     tty = Path(os.path.realpath(emu.port)).name
     (tmp_path / tty).mkdir()
     (tmp_path / tty / "latency_timer").write_text("16\n")
-    monkeypatch.setattr(dynamixel, "SYSFS_USB_SERIAL", tmp_path)
+    monkeypatch.setattr(port, "SYSFS_USB_SERIAL", tmp_path)
     assert main(["servo", "setup", "--port", emu.port]) == 0
     capsys.readouterr()
     assert main(["servo", "check", "--port", emu.port, "--measure-cycles", "0"]) == 0

@@ -545,7 +545,7 @@ async def test_an_explicit_fast_read_mode_is_not_probed_away(profile: HardwarePr
 async def test_auto_mode_goes_to_sync_when_fast_reads_keep_failing_where_sync_works(
     profile: HardwareProfile, caplog: pytest.LogCaptureFixture
 ) -> None:
-    from tiltx_mission.servo.dynamixel import FAST_FALLBACK_LIMIT
+    from tiltx_mission.servo.dynamixel_reads import FAST_FALLBACK_LIMIT
 
     b = start_emulated_bus(profile, wire_model=False)
     async with b:
@@ -582,7 +582,7 @@ async def test_a_garbled_segment_of_a_fast_reply_is_caught_by_its_own_crc(profil
 async def test_the_same_goals_at_rest_go_out_only_every_resend_period(profile: HardwareProfile) -> None:
     import time
 
-    from tiltx_mission.servo.dynamixel import GOAL_RESEND_S
+    from tiltx_mission.servo.dynamixel_writes import GOAL_RESEND_S
 
     b = start_emulated_bus(profile, wire_model=False)
     async with b:

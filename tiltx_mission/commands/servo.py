@@ -145,7 +145,7 @@ async def check(args: argparse.Namespace) -> int:
     from tiltx_mission.servo import control_table as ct
     from tiltx_mission.servo import timing
     from tiltx_mission.servo.bus import BusError
-    from tiltx_mission.servo.dynamixel import latency_timer_path, read_latency_timer_ms
+    from tiltx_mission.servo.port import latency_timer_path, read_latency_timer_ms
 
     profile = _profile(args)
     problems: list[str] = []
