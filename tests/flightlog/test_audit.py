@@ -17,7 +17,9 @@ from supervisor_helpers import RunResult
 
 from tiltx_mission.cli import main
 from tiltx_mission.flightlog import FlightLogWriter, LogRecord, read_typed, run_info
-from tiltx_mission.flightlog.audit import STATE_GAP_LIMIT_S, AuditReport, audit, audit_file
+from tiltx_mission.flightlog.audit import audit, audit_file
+from tiltx_mission.flightlog.audit_log import STATE_GAP_LIMIT_S
+from tiltx_mission.flightlog.audit_results import AuditReport
 from tiltx_mission.messages import ManipulatorState, VehicleState
 
 DATA = Path(__file__).parent / "data"

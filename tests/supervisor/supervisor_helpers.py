@@ -18,7 +18,8 @@ from typing import Any
 import pytest
 
 from tiltx_mission.flightlog import read_typed
-from tiltx_mission.flightlog.audit import AuditReport, audit_file
+from tiltx_mission.flightlog.audit import audit_file
+from tiltx_mission.flightlog.audit_results import AuditReport
 
 HERE = Path(__file__).parent
 SHORT = HERE / "missions" / "short_flight.yaml"

@@ -39,7 +39,7 @@ from tiltx_mission.profile import SERVO_ROLES
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from tiltx_mission.flightlog.audit import AuditReport
+    from tiltx_mission.flightlog.audit_results import AuditReport
     from tiltx_mission.flightlog.ulog import Px4Overlay
 
 FIGURES = ("track", "altitude", "hold_distance", "arm", "tip", "servos", "battery", "timeline")

@@ -1,0 +1,202 @@
+"""The rules of the flight itself: the arm leaves stow in the air only from a stable hold
+(``arm_gate``), no disarm in the air (``no_disarm_in_air``), the deployed arm's tip above the
+ground (``ground_clearance``). What each rule checks: the module docstring of
+:mod:`tiltx_mission.flightlog.audit`."""
+
+from __future__ import annotations
+
+import bisect
+
+from tiltx_mission.flightlog.audit_core import FAILSAFE_MOVES, _AuditCore
+from tiltx_mission.flightlog.audit_records import _at, _height, _num, _num_text, _Rec, _vec
+
+GROUND_CLEARANCE_MIN_M = 0.05
+"""Least height of the deployed arm's tip above the home level (D = 0), metres."""
+DISARM_COMMANDS = ("disarm", "kill", "terminate")
+
+
+class FlightRules(_AuditCore):
+    """``arm_gate``, ``no_disarm_in_air``, ``ground_clearance`` (see the module docstring)."""
+
+    def arm_gate(self) -> None:
+        rule = "arm_gate"
+        moves = [r for r in self.events if r.kind == "manipulator_move_started" and not r.did_not_happen()]
+        if not moves and not self.mstates:
+            self.status(rule, "cannot_check", "no manipulator_move_started events and no manipulator states")
+            return
+        res = self.rules[rule]
+        ground = unjudged = 0
+        for e in moves:
+            d = e.ddata
+            in_air = d.get("in_air")
+            if in_air is False:
+                ground += 1
+                continue
+            stable, dist, tol = d.get("stable"), _num(d.get("hold_distance_m")), _num(d.get("hold_tolerance_m"))
+            if in_air is None or stable is None:
+                unjudged += 1
+                continue
+            res.checked += 1
+            if stable is not True:
+                self.violate(rule, e.t_s, f"arm move '{d.get('kind')}' started in the air without a stable hold", e)
+            elif dist is None or tol is None:
+                self.violate(rule, e.t_s, f"arm move '{d.get('kind')}' started in the air with no hold target", e)
+            elif dist > tol:
+                self.violate(
+                    rule,
+                    e.t_s,
+                    f"arm move '{d.get('kind')}' started {dist:.3f} m from the hold target (tolerance {tol:.3f} m)",
+                    e,
+                )
+        # every departure from stow in the air must be a gated move (or the failsafe's retract)
+        vehicle: _Rec | None = None
+        was_out: bool | None = None
+        last_stowed_i = -1
+        departures = 0
+        for r in self.recs:
+            if r.topic == "/vehicle/state":
+                vehicle = r
+                continue
+            if r.topic != "/manipulator/state":
+                continue
+            out = self.out_of_stow(r)
+            if out is None:
+                continue
+            if r.data.get("stowed") is True:
+                last_stowed_i = r.i
+            if out and was_out is False and vehicle is not None and vehicle.data.get("in_air") is True:
+                departures += 1
+                if r.data.get("move") in FAILSAFE_MOVES:
+                    pass
+                elif not [e for e in moves if last_stowed_i < e.i < r.i]:
+                    self.violate(
+                        rule,
+                        r.t_s,
+                        "the arm left stow in the air with no manipulator_move_started (no hold check) before it",
+                        *([vehicle, r] if vehicle is not None else [r]),
+                    )
+            was_out = out
+        res.checked += departures
+        if ground:
+            self.note(
+                rule,
+                f"{ground} arm move(s) started on the ground: allowed where the mission allows it "
+                "(manipulate_on_ground, bench missions), which the log does not say; not judged",
+            )
+        if unjudged:
+            self.note(rule, f"{unjudged} arm move(s) without in_air/stable in their event (older log): not judged")
+        if res.checked == 0 and res.status != "violated":
+            self.status(rule, "cannot_check" if unjudged else "not_applicable", "no arm move in the air")
+
+    def no_disarm_in_air(self) -> None:
+        rule = "no_disarm_in_air"
+        res = self.rules[rule]
+        if not self.vstates:
+            self.status(rule, "cannot_check", "no vehicle states")
+            return
+        vehicle: _Rec | None = None
+        for r in self.recs:
+            if r.topic == "/vehicle/state":
+                prev = vehicle
+                vehicle = r
+                res.checked += 1
+                if (
+                    prev is not None
+                    and prev.data.get("armed") is True
+                    and prev.data.get("in_air") is True
+                    and r.data.get("armed") is False
+                    and r.data.get("in_air") is True
+                ):
+                    self.violate(rule, r.t_s, "the vehicle was disarmed in the air", prev, r)
+            elif r.topic == "/mission/events" and r.kind == "vehicle_command" and not r.did_not_happen():
+                cmd = self.command(r)
+                if cmd in DISARM_COMMANDS and vehicle is not None and vehicle.data.get("in_air") is not False:
+                    self.violate(rule, r.t_s, f"vehicle command '{cmd}' sent in the air", vehicle, r)
+
+    def ground_clearance(self) -> None:
+        rule = "ground_clearance"
+        res = self.rules[rule]
+        gear = _num_text(self.metadata.get("run", {}).get("gear_height_m"))
+        vehicle: _Rec | None = None
+        have_tip = False
+        stowed_low: tuple[float, _Rec] | None = None
+        low: tuple[float, _Rec, _Rec] | None = None  # the lowest point of the excursion under way
+        first: _Rec | None = None  # the excursion's first record
+        where = "ground" if gear is not None else "home level (D = 0)"
+
+        def report(x: tuple[float, _Rec, _Rec], first: _Rec) -> None:
+            self.violate(
+                rule,
+                x[2].t_s,
+                f"the deployed arm's tip came down to {_height(x[0], where)} (limit: {GROUND_CLEARANCE_MIN_M:g} m "
+                f"above), from {_at(first.t_s)}; lowest point shown",
+                *([first] if first is not x[2] else []),
+                x[1],
+                x[2],
+            )
+
+        # The ground: where the vehicle stood on its gear. The estimator's altitude wanders (a GPS
+        # vehicle's by tenths of a metre over a flight, PX4 SITL included), so a record is judged
+        # against the D of the landed vehicle state nearest in time (its own, on the ground),
+        # not against home's D = 0 alone, and the hub is at least the gear height above it.
+        landed = [
+            (r.wall_s, p[2])
+            for r in self.recs
+            if r.topic == "/vehicle/state"
+            and r.data.get("in_air") is False
+            and (p := _vec(r.data.get("position_ned_m"))) is not None
+        ]
+        landed.sort()
+        landed_t = [t for t, _ in landed]
+
+        def ground_d(wall_s: float) -> float:
+            if not landed:
+                return 0.0
+            k = bisect.bisect_left(landed_t, wall_s)
+            near = [landed[j] for j in (k - 1, k) if 0 <= j < len(landed)]
+            return min(near, key=lambda x: abs(x[0] - wall_s))[1]
+
+        for r in self.recs:
+            if r.topic == "/vehicle/state":
+                vehicle = r
+                continue
+            if r.topic != "/manipulator/state" or vehicle is None:
+                continue
+            tip = _vec(r.data.get("tip_position_ned_m"))
+            if tip is None or _vec(vehicle.data.get("position_ned_m")) is None:
+                continue
+            have_tip = True
+            flying = vehicle.data.get("armed") is True or vehicle.data.get("in_air") is True
+            # the hub is never lower than it stands on its gear (the gear would be in the ground): an
+            # estimate below that is the estimator's error, e.g. at liftoff
+            d_v = _vec(vehicle.data.get("position_ned_m"))[2]  # type: ignore[index]
+            hub = (gear or 0.0) + max(0.0, ground_d(vehicle.wall_s) - d_v)
+            height = hub - (tip[2] - d_v)
+            judged = flying and (gear is not None or self.out_of_stow(r) is not False)
+            if flying and not judged and (stowed_low is None or height < stowed_low[0]):
+                stowed_low = (height, r)
+            if judged:
+                res.checked += 1
+            if judged and height < GROUND_CLEARANCE_MIN_M:
+                first = first or r
+                if low is None or height < low[0]:
+                    low = (height, vehicle, r)
+            elif low is not None and first is not None:
+                report(low, first)
+                low = first = None
+        if low is not None and first is not None:
+            report(low, first)
+        if not have_tip:
+            self.status(rule, "cannot_check", "no manipulator state with tip_position_ned_m and vehicle position")
+            return
+        if gear is None:
+            lowest = "" if stowed_low is None else f"; at lowest the stowed tip was {_height(stowed_low[0], where)}"
+            self.note(
+                rule,
+                "the stowed arm at takeoff and landing: the log has no landing-gear height (the ground lies that "
+                f"far below the home level), cannot check{lowest}",
+            )
+        if res.checked == 0 and res.status != "violated":
+            self.status(
+                rule, "cannot_check" if gear is None else "not_applicable", "the arm was never out of stow while armed"
+            )
