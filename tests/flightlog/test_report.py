@@ -21,18 +21,18 @@ from supervisor_helpers import RunResult
 
 from tiltx_mission import cli
 from tiltx_mission.flightlog import read_log, read_typed
-from tiltx_mission.flightlog.report import (
-    FIGURES,
+from tiltx_mission.flightlog.report import write_report
+from tiltx_mission.flightlog.report_data import collect
+from tiltx_mission.flightlog.report_figures import FIGURES
+from tiltx_mission.flightlog.report_series import (
     altitude_series,
     arm_series,
     battery_series,
-    collect,
     hold_distance_series,
     servo_series,
     timeline_items,
     tip_series,
     track_series,
-    write_report,
 )
 from tiltx_mission.mission.plan import load_mission
 from tiltx_mission.profile import SERVO_ROLES

@@ -204,7 +204,8 @@ def _sitl_pair() -> tuple[Path, Path] | None:
 
 @pytest.mark.sitl
 def test_real_sitl_run_with_its_ulog(tmp_path: Path) -> None:
-    from tiltx_mission.flightlog.report import timeline_items, write_report
+    from tiltx_mission.flightlog.report import write_report
+    from tiltx_mission.flightlog.report_series import timeline_items
 
     if not os.environ.get("PX4_SITL_DIR"):
         pytest.skip(
