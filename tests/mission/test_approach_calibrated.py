@@ -210,3 +210,29 @@ def test_validate_says_which_model_planned_the_approach(cal_path: Path) -> None:
         [sys.executable, "-m", "tiltx_mission", "validate", str(WALL)], capture_output=True, text=True, timeout=60
     )
     assert plain.returncode == 0 and "planned on" not in plain.stdout
+
+
+def test_ground_checks_judge_the_calibrated_models_tip_too(tmp_path: Path) -> None:
+    """On a calibrated profile the plan's ground checks take the lower of the two tips: landing
+    gear on which constant curvature's stowed tip clears the ground but the calibrated model's
+    (sagging) tip does not is refused, naming the calibrated model and a stow tilt that clears
+    on both."""
+    prof = calibrated()
+    model = ArmModel(prof)
+    stow = np.array([[0.0, 0.0, 0.0, 0.0]])
+    cc_below = -float(model.tip_position_u(*stow.T)[0, 2])
+    phys_below = -float(TipSolver(prof).physical_tip(stow)[0, 2])
+    assert phys_below > cc_below + 0.004, (cc_below, phys_below)  # the calibrated tip hangs lower
+    need = prof.airframe.min_ground_clearance_m
+    gear_mm = round((cc_below + need + (phys_below - cc_below) / 2) * 1000, 1)  # clears on CC only
+    af = prof.airframe.model_copy(update={"gear_height_mm": gear_mm})
+    cc_profile = prof.model_copy(update={"calibrated": False, "airframe": af})
+    load_mission(WALL, write_profile(cc_profile, tmp_path / "cc.yaml"))  # constant curvature: clears
+    geo = prof.geometry.model_copy(update={"stow_tilt_deg": 0.0})
+    path = write_profile(prof.model_copy(update={"airframe": af, "geometry": geo}), tmp_path / "cal.yaml")
+    with pytest.raises(MissionError) as e:
+        load_mission(WALL, path)
+    text = str(e.value)
+    assert "on the calibrated model" in text and "on the ground" in text, text
+    t = ArmModel(prof).clearing_tilt_rad(gear_mm / 1000, need, TipSolver(prof).physical_tip)
+    assert t is not None and t > 0 and f"a stow at tilt {math.degrees(t):.0f} deg" in text, text

@@ -45,8 +45,8 @@ def test_sweep_and_lowest() -> None:
     model = ArmModel(load_profile(None))
     path = sweep([math.pi / 2, 0.075, 0.0, 0.0], [0.0, 0.075, 0.0, 0.0], 13)
     assert path.shape == (13, 4) and path[0, 0] == pytest.approx(math.pi / 2) and path[-1, 0] == 0.0
-    h, cfg = lowest(model, path, 1.0)
-    assert cfg[0] == 0.0  # straight down is the lowest
+    h, cfg, by = lowest(model, path, 1.0)
+    assert cfg[0] == 0.0 and by == "constant_curvature"  # straight down is the lowest
     assert h == pytest.approx(1.0 - 0.371 - 0.075)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -99,17 +100,23 @@ class ArmModel:
             self._stowed = StowedConfig(tilt_rad=tilt, extension_m=self._bounds.extension[0])
         return self._stowed
 
-    def clearing_tilt_rad(self, hub_height_m: float, clearance_m: float) -> float | None:
+    def clearing_tilt_rad(
+        self, hub_height_m: float, clearance_m: float, tips_u: Callable[[F64], F64] | None = None
+    ) -> float | None:
         """The smallest tilt (telescope in, straight) whose tip clears the ground by
         ``clearance_m`` with the hub ``hub_height_m`` above it (vehicle level), in whole degrees
         from ``tilt_min_deg`` (which is returned when it clears), within the tilt range; None
-        when no tilt does."""
+        when no tilt does. ``tips_u``: another model's tips (N, 3) in {U} of configurations
+        (N, 4) (the calibrated model's), judged too: the lower of the two tips must clear."""
         lo, hi = self._bounds.tilt
         ext = self._bounds.extension[0]
         first = math.ceil(math.degrees(lo) - 1e-9)
         tilts = np.radians(np.arange(first, math.degrees(hi) + 1e-9, 1.0))
         tilts = np.concatenate([[lo], tilts[tilts > lo]])
         z = self.tip_position_u(tilts, ext, 0.0, 0.0)[:, 2]
+        if tips_u is not None:
+            cfg = np.stack([tilts, np.full_like(tilts, ext), np.zeros_like(tilts), np.zeros_like(tilts)], axis=1)
+            z = np.minimum(z, np.asarray(tips_u(cfg), dtype=float).reshape(-1, 3)[:, 2])
         ok = hub_height_m + z >= clearance_m
         return float(tilts[int(np.argmax(ok))]) if ok.any() else None
 

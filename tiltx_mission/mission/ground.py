@@ -8,6 +8,11 @@ the tip, the arm's lowest point while its tangent points downwards (a constant-c
 bent by at most 90° from a downward tilt); a pose whose section curls back up is judged by its
 tip too, which is then a little optimistic — it is the documented limit of this check.
 
+On a calibrated profile the plan judges each pose by the lower of two tips: constant curvature's
+and the calibrated model's (:meth:`~tiltx_mission.kinematics.tip.TipSolver.physical_tip`, the
+tip the real arm sags to; at tilt 90° with a bend up it hangs ~200 mm below constant
+curvature's on the shipped arm's model), so neither model's optimism passes a pose.
+
 A path between two poses is judged on samples of the straight line in configuration space
 (:func:`sweep`): the controller's moves and the failsafe retract to stow follow such lines (the
 retract backs out of an insertion first, along the same straight line in extension).
@@ -15,7 +20,7 @@ retract backs out of an insertion first, along the same straight line in extensi
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,8 +46,18 @@ def sweep(a: Sequence[float], b: Sequence[float], n: int = SWEEP_SAMPLES) -> F64
     return np.asarray(a, dtype=float)[None, :] * (1.0 - t) + np.asarray(b, dtype=float)[None, :] * t
 
 
-def lowest(model: ArmModel, configs: F64, hub_height_m: float) -> tuple[float, F64]:
-    """The lowest tip height above the ground among ``configs`` and the configuration there."""
-    h = tip_heights_above_ground_m(model, configs, hub_height_m)
+def lowest(
+    model: ArmModel, configs: F64, hub_height_m: float, physical_tip_u: Callable[[F64], F64] | None = None
+) -> tuple[float, F64, str]:
+    """The lowest tip height above the ground among ``configs``, the configuration there and
+    the model that put it lowest (``constant_curvature`` or ``physical``). ``physical_tip_u``:
+    the calibrated model's tips (N, 3) in {U} of configurations (N, 4), judged too."""
+    c = np.asarray(configs, dtype=float).reshape(-1, 4)
+    h = tip_heights_above_ground_m(model, c, hub_height_m)
+    which = np.zeros(len(c), dtype=bool)
+    if physical_tip_u is not None:
+        hp = np.asarray(hub_height_m, dtype=float) + np.asarray(physical_tip_u(c), dtype=float).reshape(-1, 3)[:, 2]
+        which = hp < h
+        h = np.minimum(h, hp)
     i = int(np.argmin(h))
-    return float(h[i]), np.asarray(configs, dtype=float).reshape(-1, 4)[i]
+    return float(h[i]), c[i], "physical" if which[i] else "constant_curvature"

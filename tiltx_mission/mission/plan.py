@@ -189,20 +189,26 @@ class _Compiler:
             return
         af = self.profile.airframe
         hub = self.hub_height_m()
-        h, cfg = lowest(self.model, configs, hub)
+        physical = self.cal.solver.physical_tip if self.cal.on else None
+        h, cfg, by = lowest(self.model, configs, hub, physical)
         if h >= af.min_ground_clearance_m:
             return
         where = "on the ground" if not self.in_air else f"at {hub:.2f} m of hub height (drift included)"
+        model = " on the calibrated model (the sagging arm)" if by == "physical" else ""
         msg = (
-            f"{what}: the arm's tip would come to {h * 1000:.0f} mm above the ground {where} "
+            f"{what}: the arm's tip would come to {h * 1000:.0f} mm above the ground{model} {where} "
             f"(tilt {math.degrees(cfg[0]):.0f} deg, extension {cfg[1] * 1000:.0f} mm; airframe.gear_height_mm "
             f"{af.gear_height_mm:g}, min_ground_clearance_mm {af.min_ground_clearance_mm:g})"
         )
         if not self.in_air:
-            t = self.model.clearing_tilt_rad(af.gear_height_m, af.min_ground_clearance_m)
+            t = self.model.clearing_tilt_rad(af.gear_height_m, af.min_ground_clearance_m, physical)
+            how = (
+                "geometry.stow_tilt_deg: the automatic stow is chosen on constant curvature"
+                if physical is not None
+                else "geometry.stow_tilt_deg, or leave it unset: the stow is then chosen to clear the ground"
+            )
             msg += (
-                f"; a stow at tilt {math.degrees(t):.0f} deg or more would clear it (geometry.stow_tilt_deg, "
-                "or leave it unset: the stow is then chosen to clear the ground)"
+                f"; a stow at tilt {math.degrees(t):.0f} deg or more would clear it ({how})"
                 if t is not None
                 else "; no tilt clears it: the landing gear is too short for the arm"
             )
