@@ -215,8 +215,8 @@ def test_validate_says_which_model_planned_the_approach(cal_path: Path) -> None:
 def test_ground_checks_judge_the_calibrated_models_tip_too(tmp_path: Path) -> None:
     """On a calibrated profile the plan's ground checks take the lower of the two tips: landing
     gear on which constant curvature's stowed tip clears the ground but the calibrated model's
-    (sagging) tip does not is refused, naming the calibrated model and a stow tilt that clears
-    on both."""
+    (sagging) tip does not is refused when the stow is set straight down, naming the calibrated
+    model and a stow tilt that clears on both; the automatic stow is that tilt."""
     prof = calibrated()
     model = ArmModel(prof)
     stow = np.array([[0.0, 0.0, 0.0, 0.0]])
@@ -236,3 +236,8 @@ def test_ground_checks_judge_the_calibrated_models_tip_too(tmp_path: Path) -> No
     assert "on the calibrated model" in text and "on the ground" in text, text
     t = ArmModel(prof).clearing_tilt_rad(gear_mm / 1000, need, TipSolver(prof).physical_tip)
     assert t is not None and t > 0 and f"a stow at tilt {math.degrees(t):.0f} deg" in text, text
+    # unset, the stow is chosen to clear on both models: that tilt, and the plan passes
+    auto = prof.model_copy(update={"airframe": af})
+    assert ArmModel(auto).stowed.tilt_rad == pytest.approx(t)
+    assert ArmModel(cc_profile).stowed.tilt_rad == 0.0  # constant curvature alone: straight down
+    load_mission(WALL, write_profile(auto, tmp_path / "auto.yaml"))

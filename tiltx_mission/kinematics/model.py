@@ -89,16 +89,35 @@ class ArmModel:
         then clears the ground by ``airframe.min_ground_clearance_mm`` with the vehicle on its
         landing gear, else the smallest tilt that does (whole degrees, rounded up): the failsafe
         retracts to this stow before the vehicle lands, so it must clear the ground. When no tilt
-        clears it, ``tilt_min_deg`` (``validate`` refuses every flying mission then)."""
+        clears it, ``tilt_min_deg`` (``validate`` refuses every flying mission then). On a
+        calibrated profile the tip must clear on the calibrated model too (the lower tip)."""
         if self._stowed is None:
             g, af = self.profile.geometry, self.profile.airframe
             tilt = self._bounds.tilt[0]
             if g.stow_tilt_deg is not None:
                 tilt = math.radians(g.stow_tilt_deg)
-            elif (t := self.clearing_tilt_rad(af.gear_height_m, af.min_ground_clearance_m)) is not None:
+            elif (
+                t := self.clearing_tilt_rad(af.gear_height_m, af.min_ground_clearance_m, self._calibrated_tips())
+            ) is not None:
                 tilt = t
             self._stowed = StowedConfig(tilt_rad=tilt, extension_m=self._bounds.extension[0])
         return self._stowed
+
+    def _calibrated_tips(self) -> Callable[[F64], F64] | None:
+        """The calibrated model's tips (N, 3) in {U} of configurations (N, 4), on a calibrated
+        profile (None otherwise)."""
+        from tiltx_mission.kinematics.physical import PhysicalArm
+        from tiltx_mission.kinematics.tip import is_calibrated
+
+        if not is_calibrated(self.profile):
+            return None
+        arm = PhysicalArm(self.profile)
+
+        def tips(c: F64) -> F64:
+            q = self.config_to_motors(c[:, 0], c[:, 1], c[:, 2], c[:, 3]).reshape(-1, 5)
+            return np.asarray(arm.solve(q).tip_u, dtype=float)
+
+        return tips
 
     def clearing_tilt_rad(
         self, hub_height_m: float, clearance_m: float, tips_u: Callable[[F64], F64] | None = None

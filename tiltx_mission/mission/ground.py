@@ -11,7 +11,8 @@ tip too, which is then a little optimistic — it is the documented limit of thi
 On a calibrated profile the plan judges each pose by the lower of two tips: constant curvature's
 and the calibrated model's (:meth:`~tiltx_mission.kinematics.tip.TipSolver.physical_tip`, the
 tip the real arm sags to; at tilt 90° with a bend up it hangs ~200 mm below constant
-curvature's on the shipped arm's model), so neither model's optimism passes a pose.
+curvature's on the shipped arm's model), so neither model's optimism passes a pose; the
+automatic stow (:attr:`~tiltx_mission.kinematics.ArmModel.stowed`) clears on both too.
 
 A path between two poses is judged on samples of the straight line in configuration space
 (:func:`sweep`): the controller's moves and the failsafe retract to stow follow such lines (the

@@ -202,13 +202,9 @@ class _Compiler:
         )
         if not self.in_air:
             t = self.model.clearing_tilt_rad(af.gear_height_m, af.min_ground_clearance_m, physical)
-            how = (
-                "geometry.stow_tilt_deg: the automatic stow is chosen on constant curvature"
-                if physical is not None
-                else "geometry.stow_tilt_deg, or leave it unset: the stow is then chosen to clear the ground"
-            )
             msg += (
-                f"; a stow at tilt {math.degrees(t):.0f} deg or more would clear it ({how})"
+                f"; a stow at tilt {math.degrees(t):.0f} deg or more would clear it (geometry.stow_tilt_deg, "
+                "or leave it unset: the stow is then chosen to clear the ground)"
                 if t is not None
                 else "; no tilt clears it: the landing gear is too short for the arm"
             )
