@@ -5,7 +5,7 @@
 # Options through the environment:
 #   TILTX_SITL_SPEED=2        PX4_SIM_SPEED_FACTOR (default 1)
 #   TILTX_SITL_TIMEOUT_S=600  per-test limit in seconds (default 600 / speed)
-#   TILTX_SITL_JOBS=2         PX4 instances side by side (pytest-xdist workers; default 1)
+#   TILTX_SITL_JOBS=1         PX4 instances side by side (pytest-xdist workers; default 2)
 #   PYTEST=/work/venv/bin/pytest
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -33,7 +33,7 @@ for a in "$@"; do
     *) if [ -e "${a%%::*}" ]; then paths=(); fi ;;
   esac
 done
-jobs="${TILTX_SITL_JOBS:-1}"
+jobs="${TILTX_SITL_JOBS:-2}"
 case "$jobs" in
   ''|*[!0-9]*|0) echo "TILTX_SITL_JOBS=$jobs: must be a whole number >= 1" >&2; exit 2 ;;
 esac

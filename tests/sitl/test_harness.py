@@ -475,3 +475,15 @@ def test_runner_script_refuses_to_run_without_a_px4_build(tmp_path: Path) -> Non
         timeout=30,
     )
     assert r.returncode == 2 and "expected bin/px4 and etc/" in r.stderr
+
+
+@pytest.mark.parametrize("jobs", ["0", "two", "-1"])
+def test_runner_script_refuses_a_bad_number_of_jobs(tmp_path: Path, jobs: str) -> None:
+    build = tmp_path / "build"
+    (build / "bin").mkdir(parents=True)
+    (build / "etc").mkdir()
+    (build / "bin" / "px4").write_text("#!/bin/sh\n")
+    (build / "bin" / "px4").chmod(0o755)
+    env = {**os.environ, ENV_BUILD: str(build), "TILTX_SITL_JOBS": jobs}
+    r = subprocess.run([str(HERE / "run_sitl_tests.sh")], capture_output=True, text=True, env=env, timeout=30)
+    assert r.returncode == 2 and f"TILTX_SITL_JOBS={jobs}: must be a whole number >= 1" in r.stderr, r.stderr

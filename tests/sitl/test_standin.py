@@ -122,3 +122,6 @@ def test_runner_script_end_to_end_with_a_stand_in_build(tmp_path: Path) -> None:
     logs = sorted((tmp_path / "runs").rglob("px4.stdout.log"))
     assert len(logs) >= 2 and all("stand-in instance" in p.read_text() for p in logs)
     assert all("speed 2" in p.read_text() for p in logs)
+    assert "bringing up nodes" in r.stdout or "created: 2/2 workers" in r.stdout, r.stdout[
+        -3000:
+    ]  # two PX4s side by side
