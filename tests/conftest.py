@@ -9,9 +9,30 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "supervisor"))
 from supervisor_helpers import WALL, WALL_RUN_SCALE, RunResult, run_mission
+
+# No wall-clock deadline on hypothesis examples (its default is 200 ms): the unit tests assert no
+# wall-clock times, and an example held up by a loaded machine (other work, or the idle-priority
+# `compute` pass of tests/run_suite.sh) would fail the test as "flaky" for no fault of the code.
+settings.register_profile("tiltx", deadline=None)
+settings.load_profile("tiltx")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # A test that reads the session's wall_inspection run is `serial`: the run is flown in the
+    # session of the first test that asks for it, and its records' timing is asserted (the
+    # publish period, the record-write residual of test_report_with_a_ulog, the audit's
+    # wall-clock rules), so it must not share the machine with other timing-sensitive tests.
+    for item in items:
+        if "wall_inspection_run" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.serial)
+        if item.get_closest_marker("serial") and item.get_closest_marker("compute"):
+            raise pytest.UsageError(
+                f"{item.nodeid}: marked both serial and compute (tests/run_suite.sh would run it twice)"
+            )
 
 
 def free_udp_port() -> int:

@@ -18,6 +18,9 @@ from tiltx_mission.mocap.config import BodyMap, MocapConfig
 from tiltx_mission.mocap.frames import body_to_frame, frame_to_body
 from tiltx_mission.mocap.motive_csv import write_motive_csv
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 OFFSET_S = 42.125  # t_log = t_mocap + OFFSET_S
 FIGURES = {
     "exp1_xyz_tilt0_ext75.png",

@@ -11,6 +11,9 @@ from analysis_synth import PH1, PH2, TH1, TH2, A, B, C, D, build
 from tiltx_mission.analysis.bench import analyze, measurements_from_track
 from tiltx_mission.analysis.metrics import mean_std, orientation_errors_rad, position_errors_m
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def test_position_errors_and_population_std() -> None:
     ref = np.array([0.1, -0.2, 0.3])

@@ -11,6 +11,9 @@ from hypothesis import strategies as st
 
 from tiltx_mission.analysis import quaternion as qt
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def rz(deg: float) -> np.ndarray:
     return qt.from_axis_angle([0, 0, 1], math.radians(deg))

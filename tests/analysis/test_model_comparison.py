@@ -16,6 +16,9 @@ from tiltx_mission.kinematics.physical import PhysicalArm
 from tiltx_mission.messages import ArmConfig, BenchSample
 from tiltx_mission.profile import default_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def _measured(tilt_deg: float, offset_fn, slices=(1, 2)) -> list[Measured]:  # type: ignore[no-untyped-def]
     model = ArmModel()

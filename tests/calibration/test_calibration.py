@@ -24,6 +24,9 @@ from tiltx_mission.kinematics.physical import PhysicalArm, mechanics_from_sim, t
 from tiltx_mission.messages import ArmConfig, BenchSample, MocapPose
 from tiltx_mission.profile import default_profile, load_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 PROFILE = default_profile()
 MODEL = ArmModel(PROFILE)
 # the truth: the shipped sim arm's tolerances, mechanics the profile does not know

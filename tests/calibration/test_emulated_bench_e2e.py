@@ -20,6 +20,10 @@ from tiltx_mission.kinematics.physical import PhysicalArm
 from tiltx_mission.mocap.align import relative_track
 from tiltx_mission.profile import default_profile, load_profile
 
+# serial: a run at --time-scale 10, where a wall-clock hiccup of a few ms is ten times longer in
+# mission time (a loaded machine lost held points here: 36 of 48 counted): it runs alone (tests/run_suite.sh).
+pytestmark = pytest.mark.serial
+
 MISSION = Path(__file__).parent / "missions" / "bench_exp1_tilt90.yaml"
 TRUTH = {"backbone_ei_n_mm2": 2600.0, "tendon_ea_n": 380.0, "friction_coefficient": 0.1}
 

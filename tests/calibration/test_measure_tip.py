@@ -7,11 +7,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from tiltx_mission.clock import FakeClock
 from tiltx_mission.messages import MocapPose
 from tiltx_mission.mocap.sim_bench import TipTap
 from tiltx_mission.mocap.tip_correction import SETTLE_S, WINDOW_S, measure_tip
+
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
 
 
 @dataclass

@@ -17,6 +17,9 @@ from tiltx_mission.dashboard.drawing import (
 from tiltx_mission.messages import ArmConfig, MissionProgress, RunState, VehicleState
 from tiltx_mission.profile import default_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 P = default_profile()
 G = P.geometry
 HX, HY, HZ = G.hinge_offset.m

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import pytest
 from dash_helpers import MutableClock, full_state, mission_state, vehicle_state
 
 from tiltx_mission.dashboard.model import DashboardModel, hardware_error_names, servo_problems
 from tiltx_mission.link import LinkStatus
 from tiltx_mission.messages import Event, EventMsg, ServoState, StateMsg
+
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
 
 
 def model() -> tuple[DashboardModel, MutableClock]:

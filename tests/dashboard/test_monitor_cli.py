@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import pytest
+
 from tiltx_mission import cli
 from tiltx_mission.commands import monitor
 from tiltx_mission.link import DEFAULT_PORT, DEFAULT_URL
+
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
 
 
 def test_default_port_is_the_links():

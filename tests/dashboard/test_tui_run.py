@@ -18,6 +18,9 @@ import pytest
 
 from tiltx_mission.flightlog.summary import summarize
 
+# serial: a whole run at --time-scale 10 under a terminal: it runs alone (tests/run_suite.sh).
+pytestmark = pytest.mark.serial
+
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "tests" / "supervisor" / "missions" / "short_flight.yaml"
 ANSI = re.compile(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][A-Z0-9]|\x1b[=>]")

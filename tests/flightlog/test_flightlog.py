@@ -20,6 +20,9 @@ from tiltx_mission.flightlog import (
 )
 from tiltx_mission.messages import TOPICS, OperatorCommand, VehicleState
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def write_samples(path: Path, samples: dict, repeat: int = 1) -> FlightLogWriter:
     w = FlightLogWriter(path, run_info(mission="wall_inspection", profile="tiltx_paper", argv=["tiltx-mission", "run"]))

@@ -12,6 +12,9 @@ from tiltx_mission.cli import main
 from tiltx_mission.flightlog import FlightLogWriter, run_info
 from tiltx_mission.messages import Event, EventLevel, ManipulatorState, MissionProgress, RunState
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def make_log(path: Path, samples: dict, close: bool = True) -> None:
     w = FlightLogWriter(

@@ -27,6 +27,9 @@ from tiltx_mission.flightlog.reader import (
     MAX_LOG_UNKNOWN_RECORDS,
 )
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 MAGIC = b"\x89MCAP0\r\n"
 
 

@@ -9,6 +9,9 @@ import pytest
 
 from tiltx_mission import cli
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 MISSION = Path(__file__).resolve().parents[2] / "missions" / "wall_inspection.yaml"
 
 

@@ -621,6 +621,9 @@ async def test_ticks_go_to_the_bus_in_batches_stamped_with_their_write_times(rig
     assert abs(ctl.clock.at_monotonic(bus.last_goal_write_s) - ctl.last_goal_time) < 1e-9
 
 
+# serial: the last goal within 5 ms of wall time of its trajectory's end: it runs alone
+# (tests/run_suite.sh).
+@pytest.mark.serial
 async def test_a_move_ends_on_time_not_at_the_next_period() -> None:
     # Coarse ticks (period 0.2 s of the clock): the loop ticks at the end of each segment's
     # trajectory, so the last goal goes out on time and the move ends then, not up to a period
@@ -652,6 +655,9 @@ async def test_a_move_ends_on_time_not_at_the_next_period() -> None:
         await ctl.close()
 
 
+# serial: the retract's first goal within a fraction of a 25 ms period of wall time: it runs alone
+# (tests/run_suite.sh).
+@pytest.mark.serial
 async def test_an_emergency_retract_goes_out_at_once_not_at_the_next_period() -> None:
     # Called right after a tick (the worst moment for a loop that just sleeps a period): its first
     # goal must still reach the bus within a fraction of a period.

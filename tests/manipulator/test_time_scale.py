@@ -27,6 +27,10 @@ from tiltx_mission.manipulator import ManipulatorController, ManipulatorFault
 from tiltx_mission.messages import MoveStatus
 from tiltx_mission.profile import default_profile
 
+# serial: controllers at --time-scale 8 and 10, where a wall-clock hiccup of a few ms is a tracking
+# error (a loaded machine tripped the 25° limit here): they run alone (tests/run_suite.sh).
+pytestmark = pytest.mark.serial
+
 TIMEOUT = 60.0
 
 

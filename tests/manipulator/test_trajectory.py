@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -19,6 +20,9 @@ from tiltx_mission.manipulator.trajectory import (
     trapezoid,
 )
 from tiltx_mission.profile import default_profile
+
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
 
 LIMITS = AxisLimits.from_profile(default_profile())
 

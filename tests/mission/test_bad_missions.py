@@ -12,6 +12,9 @@ import pytest
 from tiltx_mission.errors import ConfigError
 from tiltx_mission.mission.plan import load_mission
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 BAD = sorted((Path(__file__).parent / "bad").glob("*.yaml"))
 
 

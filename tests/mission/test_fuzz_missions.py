@@ -7,12 +7,16 @@ import io
 from pathlib import Path
 from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from ruamel.yaml import YAML
 
 from tiltx_mission.errors import ConfigError
 from tiltx_mission.mission.plan import load_mission
+
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
 
 BASE = Path(__file__).parents[2] / "missions" / "wall_inspection.yaml"
 _yaml = YAML(typ="safe")

@@ -14,6 +14,9 @@ from tiltx_mission.mission.ground import lowest, sweep, tip_heights_above_ground
 from tiltx_mission.mission.plan import MissionError, load_mission
 from tiltx_mission.profile import default_profile_path, load_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "tests/supervisor/missions/short_flight.yaml"
 

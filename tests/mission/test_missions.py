@@ -16,6 +16,9 @@ from tiltx_mission.mission.plan import load_mission
 from tiltx_mission.mission.schema import Target
 from tiltx_mission.profile import default_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 MISSIONS = sorted((Path(__file__).parents[2] / "missions").glob("*.yaml"))
 
 

@@ -8,6 +8,9 @@ import pytest
 from tiltx_mission.errors import UserError
 from tiltx_mission.mocap.align import estimate_offset_s
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def _track(t: np.ndarray) -> np.ndarray:
     # piecewise-constant holds (10 s) at pseudo-random points with 1 s linear moves between them

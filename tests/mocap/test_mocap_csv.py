@@ -12,6 +12,9 @@ from tiltx_mission.errors import UserError
 from tiltx_mission.mocap.config import BodyMap, MocapConfig
 from tiltx_mission.mocap.motive_csv import read_motive_csv, write_motive_csv
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def _file(tmp_path: Path, units: str = "Meters", scale: float = 1.0) -> Path:
     q1 = tuple(qt.normalize([0.9, 0.1, 0.2, -0.1]))

@@ -11,6 +11,9 @@ from tiltx_mission.analysis import quaternion as qt
 from tiltx_mission.mocap.config import BodyMap, MocapConfig
 from tiltx_mission.mocap.frames import body_to_frame, frame_axes_in_mocap, frame_to_body, world_to_z_up
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def test_motive_y_up_to_flu() -> None:
     cfg = MocapConfig()  # y up, nose along +x, FLU

@@ -35,6 +35,9 @@ from tiltx_mission.supervisor.safety import (
     arm_power_off_allowed,
 )
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 DT = 0.05
 HOLD_TARGET = (2.0, 1.0, -2.0)
 R, HOLD, RTL, LAND = SafetyAction.retract_arm, SafetyAction.hold, SafetyAction.return_to_launch, SafetyAction.land

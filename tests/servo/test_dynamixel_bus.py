@@ -332,6 +332,8 @@ async def test_write_and_read_is_one_cycle(bus: EmulatedBus) -> None:
     assert all(bus.emulator.servo(i).get("goal_position") == round(0.1 / ct.RAD_PER_TICK) for i in bus.ids)
 
 
+# serial: a stop within 25 ms of wall time, cycles 20 ms apart: it runs alone (tests/run_suite.sh).
+@pytest.mark.serial
 async def test_a_stream_paces_its_cycles_and_stops_when_told(bus: EmulatedBus) -> None:
     # start_stream: one owner-thread job; cycle k is written not before its time; a stop.set()
     # from the loop ends it before the next cycle; stop_after ends it after the cycle it names
@@ -369,6 +371,9 @@ async def test_a_stream_paces_its_cycles_and_stops_when_told(bus: EmulatedBus) -
     assert len(out) == 1
 
 
+# serial: the emulator thread's reply must come within a 30 ms cycle of wall time (a busy
+# neighbour made the bus wait for it): it runs alone (tests/run_suite.sh).
+@pytest.mark.serial
 async def test_a_stream_takes_each_reply_at_the_next_cycle_without_waiting(bus: EmulatedBus) -> None:
     # Pipelined: a cycle's state read is requested after its goal write and its reply taken at
     # the start of the next cycle (it came in meanwhile), so the bus thread does not block on

@@ -12,6 +12,9 @@ from hypothesis import strategies as st
 
 from tiltx_mission.servo import protocol as p
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 PH = sdk.PacketHandler(2.0)
 
 

@@ -23,6 +23,9 @@ from tiltx_mission.supervisor.faults import (
 )
 from tiltx_mission.vehicle.sim.faults import VehicleFault
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 WALL = HERE.parents[1] / "missions" / "wall_inspection.yaml"
 
 

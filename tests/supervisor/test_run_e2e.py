@@ -17,6 +17,10 @@ from supervisor_helpers import ROOT, SHORT, RunResult, audit_log, run_mission
 
 from tiltx_mission.flightlog import read_log, read_typed
 
+# serial: its runs' wall-clock timing is asserted (the publish period's 99th percentile, a SIGKILL losing
+# at most 200 ms, a retract within one servo tick): it runs alone (tests/run_suite.sh).
+pytestmark = pytest.mark.serial
+
 WALL = ROOT / "missions" / "wall_inspection.yaml"
 
 

@@ -31,6 +31,9 @@ from tiltx_mission.yamlio import (
     read_yaml,
 )
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 ROOT = Path(__file__).parents[2]
 BAD = ROOT / "tests" / "mission" / "bad"
 LAUGHS = BAD / "billion_laughs.yaml"

@@ -8,6 +8,9 @@ import pytest
 from tiltx_mission.errors import ConfigError
 from tiltx_mission.profile import SERVO_ROLES, default_profile_path, load_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 
 def test_default_profile_loads_with_paper_values() -> None:
     p = load_profile()

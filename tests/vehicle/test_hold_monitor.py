@@ -11,6 +11,9 @@ from hypothesis import strategies as st
 from tiltx_mission.clock import FakeClock
 from tiltx_mission.vehicle import HoldMonitor
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 T = (1.0, 2.0, -3.0)
 STILL = (0.0, 0.0, 0.0)
 

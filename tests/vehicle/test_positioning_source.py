@@ -14,6 +14,9 @@ from tiltx_mission.commands.validate import tolerance_warnings
 from tiltx_mission.mission.schema import Mission
 from tiltx_mission.vehicle.hold import HOLD_ACCURACY_M
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 ROOT = Path(__file__).parents[2]
 SITL_MISSIONS = sorted((ROOT / "tests" / "sitl" / "missions").glob("*.yaml"))
 

@@ -8,6 +8,9 @@ import pytest
 
 from tiltx_mission.vehicle.sim.dynamics import PointMass, Setpoint, euler_to_quaternion
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 DT = 0.01
 
 

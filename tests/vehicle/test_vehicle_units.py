@@ -16,6 +16,9 @@ from tiltx_mission.vehicle.px4_modes import MODE_TO_PX4, decode_custom_mode, dec
 from tiltx_mission.vehicle.sim import FAULT_KINDS, VehicleFault, fault_help
 from tiltx_mission.vehicle.sim.links import parse_link_url
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 HOME = (47.397742, 8.545594, 488.0)
 
 

@@ -13,6 +13,9 @@ from hypothesis import strategies as st
 from tiltx_mission.kinematics import ArmModel, paper_kappa_phi
 from tiltx_mission.profile import default_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 M = ArmModel()
 P = default_profile()
 L, D = M.length, P.geometry.cable_offset_m

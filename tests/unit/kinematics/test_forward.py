@@ -16,6 +16,9 @@ from tiltx_mission.kinematics.frames import matrix_from_quaternion, quaternion_f
 
 from .paper_oracle import paper_t_he
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 M = ArmModel()
 S, L = M.s, M.length
 

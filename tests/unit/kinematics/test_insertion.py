@@ -12,6 +12,9 @@ from tiltx_mission.kinematics.insertion import InsertionLine, knot_count, knots_
 from tiltx_mission.kinematics.tip import TIP_TOLERANCE_M, TipSolver
 from tiltx_mission.profile import default_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 SOLVER = TipSolver(default_profile(), use_physical=True)
 
 

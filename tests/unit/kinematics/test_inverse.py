@@ -12,6 +12,9 @@ from hypothesis import strategies as st
 from tiltx_mission.errors import LimitError, UserError
 from tiltx_mission.kinematics import ArmModel, IKSolution, Unreachable
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 M = ArmModel()
 HALF_PI = math.pi / 2
 TOL = 1e-8  # metres; the requirement is 1e-5 (0.01 mm)

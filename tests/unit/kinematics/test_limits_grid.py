@@ -12,6 +12,9 @@ from tiltx_mission.kinematics import ArmModel, StowedConfig, config_from_msg, co
 from tiltx_mission.messages import ArmConfig
 from tiltx_mission.profile import default_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 M = ArmModel()
 P = default_profile()
 

@@ -20,6 +20,9 @@ from tiltx_mission.kinematics.physical import (
     solve_section,
 )
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 MODEL = ArmModel()
 CASES = [(0.0, 0.0), (0.0, 0.075), (30.0, 0.0), (30.0, 0.075), (90.0, 0.0), (90.0, 0.075)]
 IDEAL = Mechanics(section_mass=0.0, tip_mass=0.0, friction=0.0, tendon_ea=1e9)

@@ -13,6 +13,9 @@ from tiltx_mission.kinematics.physical import PhysicalArm
 from tiltx_mission.kinematics.tip import TipCorrector, TipSolver, is_calibrated
 from tiltx_mission.profile import default_profile
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 CAL = default_profile().model_copy(update={"calibrated": True})
 
 

@@ -14,6 +14,9 @@ from tiltx_mission.kinematics import ArmModel
 from tiltx_mission.kinematics.workspace import plot_workspace, reach_report, sample_workspace
 from tiltx_mission.profile import default_profile, default_profile_path
 
+# CPU work only: no wall clock, real-time loop or socket (tests/run_suite.sh runs it at idle priority).
+pytestmark = pytest.mark.compute
+
 M = ArmModel()
 P = default_profile()
 
