@@ -18,6 +18,11 @@ from tiltx_mission.flightlog.audit import audit_file
 from tiltx_mission.mocap.align import relative_track
 from tiltx_mission.profile import default_profile
 
+# serial: the emulated bench's mocap frames must come without a 75 ms wall-clock gap (0.3 s of mission
+# time at --time-scale 4) at the end of the step (a busy neighbour left that window empty): it runs
+# alone (tests/run_suite.sh).
+pytestmark = pytest.mark.serial
+
 MISSION = Path(__file__).parent / "missions" / "bench_tip_closed_loop.yaml"
 TARGET = np.array([178.8, 29.3, -396.7]) / 1000
 

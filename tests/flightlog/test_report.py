@@ -231,11 +231,16 @@ def test_report_with_a_ulog_of_the_same_flight(sim_log: Path, tmp_path: Path, gp
     assert px4.alignment.offset_s == pytest.approx(boot, abs=1e-3 if gps else 0.06)
     np.testing.assert_allclose(px4.frame_offset_ned_m, off, atol=0.02)
     # Unix time → t_s is the straight line through our records (t_s runs 4x the wall clock here,
-    # and each record is written a little after its t_s was taken): its residual bounds the match
+    # and each record is written a little after its t_s was taken): each PX4 sample lands on our
+    # record of the same instant to within that record's own distance from the line (a record a
+    # loaded machine wrote late is off the line by its delay, the others are not) plus the clock
+    # shift's error (1 ms with GPS time, the 50 ms grid of the altitude's: times 4 in t_s)
     fit = np.polyval(np.polyfit(wall - wall[0], d.v_t[ok], 1), wall - wall[0])
-    residual = float(np.max(np.abs(fit - d.v_t[ok])))
-    assert residual < 0.1
-    np.testing.assert_allclose(px4.t_pos, d.v_t[ok], atol=residual + (0.01 if gps else 4 * 0.06))
+    off_line = np.abs(fit - d.v_t[ok])
+    assert np.median(off_line) < 0.05  # the records do follow the line
+    assert px4.t_pos.shape == d.v_t[ok].shape
+    miss = np.abs(px4.t_pos - d.v_t[ok]) - off_line
+    assert np.max(miss) <= (0.01 if gps else 4 * 0.06), np.sort(miss)[-5:]
     np.testing.assert_allclose(px4.pos, ned, atol=0.02)
     items = [i.text for i in timeline_items(d, px4)]
     assert "PX4 nav state AUTO_TAKEOFF" in items and "PX4 failsafe_flags.battery_warning raised" in items
