@@ -14,6 +14,14 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 py=${PYTHON:-.venv/bin/python}
 jobs=${TILTX_TEST_JOBS:-2}
+if [ ! -x "$py" ]; then
+    echo "tests/run_suite.sh: no Python at $py: make the venv (README: Install and run the tests) or set PYTHON" >&2
+    exit 2
+fi
+if ! "$py" -c "import xdist" 2>/dev/null; then
+    echo "tests/run_suite.sh: pytest-xdist is not installed for $py: pip install -e '.[test]'" >&2
+    exit 2
+fi
 tmp=$(mktemp -d)
 compute_pid=
 cleanup() {
