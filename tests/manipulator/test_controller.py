@@ -602,20 +602,22 @@ async def test_ticks_go_to_the_bus_in_batches_stamped_with_their_write_times(rig
             return _real(*a)
 
         monkeypatch.setattr(bus, name, counted)
-    start = len(rig.rec.records)
+    start, overruns = len(rig.rec.records), ctl.overruns
     await ctl.tilt(math.radians(20))
     recs = rig.rec.records[start:]
     assert len(recs) > 10
     per_batch = round(ctl.batch_wall_s * ctl.rate_hz)
     assert set(calls) == {"start_stream"}
     assert len(recs) / per_batch - 1 <= len(calls) < len(recs) / 2  # batches, not ticks
-    late = 0
     for a, b in itertools.pairwise(recs):
         assert a.tick_t_s <= a.t_s <= b.t_s  # written at (not before) its tick's time, in order
-        late += a.t_s > b.tick_t_s  # after the next tick's time: a loaded machine held it up
-    # normally before the next tick's time; a write later than that is more than a period late,
-    # and the controller counts it (``overruns``): none goes unaccounted
-    assert late <= ctl.overruns, (late, ctl.overruns)
+    # normally within a period of its tick's time; a move's write later than that (a loaded
+    # machine held it up) is an overrun, and the controller counts each (``overruns``): none goes
+    # unaccounted, none is counted that did not happen. (Not "after the next tick's time": the
+    # tick at a segment's end comes less than a period after the one before, and a tick after
+    # the move ends is no overrun; counting those failed a run on a quiet machine: 3 > 2.)
+    late = sum(r.move is not None and r.t_s - r.tick_t_s > ctl.period_s for r in recs)
+    assert late == ctl.overruns - overruns, (late, ctl.overruns - overruns)
     # the stamp is the bus's own record of the write, on the controller's clock
     assert bus.last_goal_write_s is not None
     assert abs(ctl.clock.at_monotonic(bus.last_goal_write_s) - ctl.last_goal_time) < 1e-9
