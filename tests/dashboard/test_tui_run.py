@@ -26,9 +26,10 @@ SHORT = ROOT / "tests" / "supervisor" / "missions" / "short_flight.yaml"
 ANSI = re.compile(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][A-Z0-9]|\x1b[=>]")
 
 
-def read_until(fd: int, proc: subprocess.Popen[bytes], needle: bytes, limit_s: float) -> bytes:
-    """The terminal's output (escape sequences removed) until ``needle`` shows; a guard against a
-    hang, not a measurement: the limit is generous."""
+def read_until(fd: int, proc: subprocess.Popen[bytes], needles: tuple[bytes, ...], limit_s: float) -> bytes:
+    """The terminal's output (escape sequences removed) until every one of ``needles`` shows (a
+    screen is drawn in several writes: one needle may come a chunk before the next); a guard
+    against a hang, not a measurement: the limit is generous."""
     seen = b""
     end = time.monotonic() + limit_s
     while time.monotonic() < end:
@@ -39,11 +40,12 @@ def read_until(fd: int, proc: subprocess.Popen[bytes], needle: bytes, limit_s: f
             except OSError:
                 break
             seen += chunk
-            if needle in ANSI.sub(b"", seen).replace(b"\r", b""):
+            text = ANSI.sub(b"", seen).replace(b"\r", b"")
+            if all(n in text for n in needles):
                 return ANSI.sub(b"", seen)
         elif proc.poll() is not None:
             break
-    raise AssertionError(f"{needle!r} not shown; the screen's end: {ANSI.sub(b'', seen)[-2000:]!r}")
+    raise AssertionError(f"{needles!r} not shown; the screen's end: {ANSI.sub(b'', seen)[-2000:]!r}")
 
 
 def drain_until_exit(fd: int, proc: subprocess.Popen[bytes], limit_s: float) -> int:
@@ -83,7 +85,9 @@ def test_run_tui_shows_the_end_and_q_quits(tmp_path: Path) -> None:
         import termios
 
         fcntl.ioctl(master, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
-        screen = read_until(master, proc, b"MISSION ENDED", 240)
+        # the end box and its outcome line: read on until the outcome is drawn too (a run read
+        # the box's title, then the end of the output was half a redraw without the outcome)
+        screen = read_until(master, proc, (b"MISSION ENDED", b"(exit "), 240)
         assert b"COMPLETED (exit 0)" in screen.replace(b"\r", b"")
         assert b"LINK LOST" not in screen
         os.write(master, b"q")
