@@ -34,6 +34,11 @@ from tiltx_mission.mission.approach import yaw_rotation
 from tiltx_mission.mocap.align import relative_track
 from tiltx_mission.profile import default_profile
 
+# serial: the calibrated lines are planned in a thread of the run (~1 s of wall time each) while its
+# state must still go out every 0.6 s: beside a busy neighbour a run stalled past that and failed
+# safe ('no manipulator state for 0.6 s'): it runs alone (tests/run_suite.sh).
+pytestmark = pytest.mark.serial
+
 WALL = Path(__file__).parents[2] / "missions" / "wall_inspection.yaml"
 MOUTH = np.array([4.0, 0.0, -2.0])
 NORTH = np.array([1.0, 0.0, 0.0])

@@ -174,6 +174,10 @@ async def test_missing_servo_stops_the_move(rig) -> None:
     assert not next(s for s in st.servos if s.id == 2).online
 
 
+# serial: the retract after the fault starts while the released servo is still catching up, 25° of
+# margin: beside a busy neighbour (load 5) the retract itself tripped at 25.1°: it runs alone
+# (tests/run_suite.sh).
+@pytest.mark.serial
 async def test_stalled_servo_trips_tracking_error(rig) -> None:
     ctl = rig.ctl
     rig.emulator.inject(5, "stall")
