@@ -5,10 +5,12 @@ run's code."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pty
 import re
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -93,9 +95,11 @@ def test_run_tui_shows_the_end_and_q_quits(tmp_path: Path) -> None:
         os.write(master, b"q")
         code = drain_until_exit(master, proc, 60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        # the whole session the run leads: its dashboard child too (a failed run of this test left
+        # the dashboard behind, spinning at 84 % of a core on its closed terminal for half an hour)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
         os.close(master)
     assert code == 0
     s = summarize(log)
