@@ -45,8 +45,9 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--sitl-speed-factor {args.sitl_speed_factor}: must be within (0, 20]")
     # --fault with --vehicle or --servos: each fault is checked against the part it needs when the
     # run parses them, before anything starts (FaultInjector.refusal)
-    if not 1 <= args.system_id <= 254:
-        raise UserError(f"--system-id {args.system_id}: must be 1..254 (the vehicle's MAV_SYS_ID)")
+    from tiltx_mission.vehicle import check_system_id
+
+    check_system_id(args.system_id, what="--system-id")
     if args.system_id != 1 and not args.vehicle:
         raise UserError("--system-id is for --vehicle (the built-in simulated vehicle is system 1)")
     if args.vehicle:

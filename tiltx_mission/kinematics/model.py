@@ -106,18 +106,9 @@ class ArmModel:
     def _calibrated_tips(self) -> Callable[[F64], F64] | None:
         """The calibrated model's tips (N, 3) in {U} of configurations (N, 4), on a calibrated
         profile (None otherwise)."""
-        from tiltx_mission.kinematics.physical import PhysicalArm
-        from tiltx_mission.kinematics.tip import is_calibrated
+        from tiltx_mission.kinematics.tip import TipSolver, is_calibrated
 
-        if not is_calibrated(self.profile):
-            return None
-        arm = PhysicalArm(self.profile)
-
-        def tips(c: F64) -> F64:
-            q = self.config_to_motors(c[:, 0], c[:, 1], c[:, 2], c[:, 3]).reshape(-1, 5)
-            return np.asarray(arm.solve(q).tip_u, dtype=float)
-
-        return tips
+        return TipSolver(self.profile).physical_tip if is_calibrated(self.profile) else None
 
     def clearing_tilt_rad(
         self, hub_height_m: float, clearance_m: float, tips_u: Callable[[F64], F64] | None = None

@@ -7,7 +7,7 @@ change, timeouts, events). Importing this package does not load MAVSDK; ``Vehicl
 
 from tiltx_mission.vehicle.errors import NotReady, VehicleCommandDenied, VehicleError, VehicleLinkError, VehicleTimeout
 from tiltx_mission.vehicle.hold import HoldMonitor
-from tiltx_mission.vehicle.link import Vehicle, check_url
+from tiltx_mission.vehicle.link import Vehicle, check_system_id, check_url
 
 __all__ = [
     "HoldMonitor",
@@ -17,5 +17,6 @@ __all__ = [
     "VehicleError",
     "VehicleLinkError",
     "VehicleTimeout",
+    "check_system_id",
     "check_url",
 ]

@@ -92,6 +92,13 @@ from tiltx_mission.vehicle.telemetry import Telemetry
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
 
+def check_system_id(system_id: int, what: str = "MAVLink system id") -> int:
+    """Raise :class:`UserError` unless ``system_id`` is a vehicle's MAVLink system id (1..254)."""
+    if not 1 <= system_id <= 254:
+        raise UserError(f"{what} {system_id}: must be 1..254 (the vehicle's MAV_SYS_ID)")
+    return system_id
+
+
 def check_url(url: str) -> str:
     """Raise :class:`UserError` unless ``url`` looks like a MAVSDK connection URL."""
     text = url.strip()
@@ -142,8 +149,7 @@ class Vehicle(Telemetry):
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
 
         url = check_url(url)
-        if not 1 <= system_id <= 254:
-            raise UserError(f"MAVLink system id {system_id}: must be 1..254 (the vehicle's MAV_SYS_ID)")
+        check_system_id(system_id)
         self = cls(url, clock=clock or ScaledClock(1.0), mode_window_s=mode_window_s, event_queue_size=event_queue_size)
         self.stale_after_s = stale_after_s
         self._loop = asyncio.get_running_loop()
