@@ -16,7 +16,13 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from tiltx_mission.link import LinkClient, LinkServer, write_token_file
-from tiltx_mission.link.server import MAX_BAD_MESSAGES, MAX_MESSAGE_BYTES, ClientInfo, _close_reason
+from tiltx_mission.link.server import (
+    MAX_MESSAGE_BYTES,
+    MAX_REFUSED_COMMANDS,
+    REFUSALS_REPORTED,
+    ClientInfo,
+    _close_reason,
+)
 from tiltx_mission.link.source import Outbox
 from tiltx_mission.messages import CommandKind, HelloMsg, OperatorCommand, ReplyMsg, StateMsg
 
@@ -156,14 +162,23 @@ async def test_a_stream_of_invalid_commands_is_cut_off(secured) -> None:
     sup, server, token = secured
     ws = await raw_operator(server, token)
     bad = json.dumps({"type": "command", "command": {"command": "confirm", "step": "x"}})
-    for _ in range(MAX_BAD_MESSAGES):
+    for _ in range(MAX_REFUSED_COMMANDS):
         await ws.send(bad)
         assert (await next_reply(ws))["accepted"] is False
     await ws.send(bad)
     code, text = await closed_with(ws)
-    assert (code, text) == (1008, f"more than {MAX_BAD_MESSAGES} invalid messages")
+    assert (code, text) == (1008, f"more than {MAX_REFUSED_COMMANDS} refused commands")
     assert sup.commands == []
-    assert sup.kinds().count("bad_message") == MAX_BAD_MESSAGES + 1
+    # the first few one by one, the rest in one summary as the client leaves
+    await wait_for(lambda: "client_disconnected" in sup.kinds())
+    assert sup.kinds().count("bad_message") == REFUSALS_REPORTED
+    (summary,) = [e for e in sup.events if e.kind == "refused_commands"]
+    unreported = MAX_REFUSED_COMMANDS + 1 - REFUSALS_REPORTED
+    assert summary.message.endswith(f": {unreported} more refused commands; disconnected it")
+    assert summary.data["refused"] == MAX_REFUSED_COMMANDS + 1
+    # an operator is never made to wait: it reconnects at once
+    ws = await raw_operator(server, token)
+    await ws.close()
 
 
 def test_close_reason_fits_a_close_frame() -> None:

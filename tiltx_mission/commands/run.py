@@ -56,13 +56,24 @@ def run(args: argparse.Namespace) -> int:
         check_url(args.vehicle)
     if args.tui or not args.no_link:
         # the link's address and token files, before anything is created (the flight log)
-        from tiltx_mission.link.auth import check_bind, read_token_file
+        from tiltx_mission.link.auth import check_bind, check_distinct_tokens, read_token_file, token_file_warning
 
         check_bind(args.link_host, Path(args.token_file) if args.token_file else None)
-        if args.token_file:
-            read_token_file(args.token_file, what="operator token file")
-        if args.observer_token_file:
-            read_token_file(args.observer_token_file, what="observer token file")
+        tokens: dict[str, str] = {}
+        for flag, path, what in (
+            ("--token-file", args.token_file, "operator token file"),
+            ("--observer-token-file", args.observer_token_file, "observer token file"),
+        ):
+            if path:
+                tokens[flag] = read_token_file(path, what=what)
+                warning = token_file_warning(path, what=what)
+                if warning is not None:
+                    print(f"tiltx-mission run: warning: {warning}", file=sys.stderr, flush=True)
+        check_distinct_tokens(
+            tokens.get("--token-file"),
+            tokens.get("--observer-token-file"),
+            where=f"--token-file {args.token_file} and --observer-token-file {args.observer_token_file}",
+        )
     plan = load_mission(args.mission, profile=args.profile)
     opts = RunOptions(
         vehicle_url=args.vehicle,

@@ -7,8 +7,11 @@ Rules (tested in tests/link):
   start (:class:`~tiltx_mission.errors.UserError`).
 * A token file holds one secret on its first non-empty line (whitespace around it is ignored).
   An empty file is an error, and so is one larger than :data:`MAX_TOKEN_FILE_BYTES` or not
-  UTF-8 text (it is not a token file; only that many bytes are read). A file that others than its owner can read is accepted with a
-  warning (``chmod 600`` it).
+  UTF-8 text (it is not a token file; only that many bytes are read). A file that others than
+  its owner can read is accepted with a warning (:func:`token_file_warning`; ``run`` prints it
+  with its argument checks: ``chmod 600`` the file).
+* The operator and the observer secret must differ (:func:`check_distinct_tokens`; ``run``
+  checks it with its other arguments, before anything starts).
 * With no token file at all (only possible on loopback) every client is an operator.
   As soon as a token file is configured, every client must present a valid token: the operator
   token gives the ``operator`` role (may command), the observer token the ``observer`` role
@@ -18,6 +21,8 @@ Rules (tested in tests/link):
   message is sent; the attempt is reported (server ``on_event``) and logged.
 * Requests that carry an ``Origin`` header (i.e. from a web browser) are refused, so a web page
   open on the ground station cannot drive a token-less loopback link.
+* A request with two ``Authorization`` or two ``Origin`` headers is refused (HTTP 400): which one
+  counts would be a guess.
 
 Tokens are compared in constant time (:func:`hmac.compare_digest`). On plain ``ws://`` the token
 crosses the network readable by anyone on it: off loopback, use TLS (``wss://``, see
@@ -28,7 +33,6 @@ from __future__ import annotations
 
 import hmac
 import ipaddress
-import logging
 import os
 import secrets
 import ssl
@@ -37,8 +41,6 @@ from pathlib import Path
 
 from tiltx_mission.errors import UserError
 from tiltx_mission.link.source import Role
-
-log = logging.getLogger(__name__)
 
 AUTH_HEADER = "Authorization"
 BEARER = "Bearer "
@@ -57,7 +59,8 @@ def is_loopback(host: str) -> bool:
 
 
 def read_token_file(path: str | Path, *, what: str = "token file") -> str:
-    """The secret in ``path``; :class:`UserError` naming the file if it is missing or empty."""
+    """The secret in ``path``; :class:`UserError` naming the file if it is missing or empty.
+    (Whether others can read it: :func:`token_file_warning`.)"""
     p = Path(path)
     try:
         with p.open("rb") as f:
@@ -80,13 +83,31 @@ def read_token_file(path: str | Path, *, what: str = "token file") -> str:
     token = next((line.strip() for line in text.splitlines() if line.strip()), "")
     if not token:
         raise UserError(f"{what} {p}: the file is empty; put the secret on its first line")
+    return token
+
+
+def token_file_warning(path: str | Path, *, what: str = "token file") -> str | None:
+    """What to tell the user about a token file that users other than its owner may read (its
+    group or everyone), or None. The secret is still used: the warning is for the person who
+    starts the run, to be printed where they see it (``run`` does, with its argument checks)."""
+    p = Path(path)
     try:
         mode = p.stat().st_mode
-    except OSError:  # pragma: no cover - raced with a delete
-        mode = 0
-    if mode & (stat.S_IRGRP | stat.S_IROTH):
-        log.warning("%s %s is readable by other users; run chmod 600 %s", what, p, p)
-    return token
+    except OSError:
+        return None  # read_token_file says what is wrong with it
+    if not mode & (stat.S_IRGRP | stat.S_IROTH):
+        return None
+    who = "everyone" if mode & stat.S_IROTH else "its group"
+    return f"{what} {p} can be read by {who} (mode {stat.S_IMODE(mode):o}); run chmod 600 {p}"
+
+
+def check_distinct_tokens(
+    operator_token: str | None, observer_token: str | None, where: str = "the operator and observer token files"
+) -> None:
+    """:class:`UserError` if the operator and the observer secret are the same (then every
+    observer could command)."""
+    if operator_token is not None and observer_token is not None and operator_token == observer_token:
+        raise UserError(f"{where} hold the same secret; use two different secrets")
 
 
 def write_token_file(path: str | Path, token: str | None = None) -> str:
@@ -104,8 +125,7 @@ class Authenticator:
     """Decides the role of a client from the ``Authorization`` header value (or None)."""
 
     def __init__(self, operator_token: str | None, observer_token: str | None) -> None:
-        if operator_token is not None and observer_token is not None and operator_token == observer_token:
-            raise UserError("the operator and observer token files hold the same secret; use two different secrets")
+        check_distinct_tokens(operator_token, observer_token)
         self._operator = operator_token
         self._observer = observer_token
 

@@ -17,10 +17,27 @@ Bad input from a client (authenticated or not, it is never trusted): a message l
 :data:`MAX_MESSAGE_BYTES` closes the connection (1009, message too big); a message that is not
 JSON, is nested too deeply (pydantic's JSON parser stops at its recursion limit), is not a link
 message or is not a command, or names an unknown command closes it with 1008 (policy violation)
-and the reason; a ``command`` of a known kind with a wrong field gets a refusal ``reply`` saying
-what is wrong, and after :data:`MAX_BAD_MESSAGES` of those the connection is closed. Each is
-reported once as a ``bad_message`` event; none reaches ``on_command``, and the other clients are
-not disturbed.
+and the reason, reported as a ``bad_message`` event. The link refuses two kinds of commands with
+a ``reply``: a ``command`` of a known kind with a wrong field (``bad_message``), and any command of
+an observer (``command_refused``). Each client has a budget of :data:`MAX_REFUSED_COMMANDS` such
+refusals: the first :data:`REFUSALS_REPORTED` are reported one by one, the rest are counted, and
+the one past the budget closes the connection (1008) with one summary event
+(``refused_commands``: "observer@HOST:PORT#N: 18 more refused commands"). An observer the link
+disconnected for misbehaving (the budget, or a message that closes) makes its host wait
+:data:`OBSERVER_COOLDOWN_S` before an observer may connect from there again: meanwhile its
+attempts get HTTP 429 and are counted, not reported one by one (one event when the wait is over).
+Operators are never made to wait (they must be able to abort). None of this reaches
+``on_command``, and the other clients are not disturbed.
+
+Text a client chose (field names and type tags quoted in a refusal, the ``operator`` name of a
+command, an ``Origin`` header, a malformed request's error) is escaped where it enters
+(:func:`tiltx_mission.link.untrusted.printable`): no control character, bidirectional override
+or line separator of a client reaches an event, a log line, the supervisor's console or a
+dashboard. The opening handshake: a request with two ``Authorization`` or two ``Origin`` headers
+gets 400, a browser's (one ``Origin``) 403, a missing or wrong token 401, a malformed request (a
+folded header line, a bad header name, ...) 400, a header line over 8 KiB or over 128 headers 431
+(websockets' limits); each is an ``auth_refused`` event (rate-limited: :data:`AUTH_EVENT_BURST`,
+then one per :data:`AUTH_EVENT_PERIOD_S` with the count of the others) and none a traceback.
 
 Guarantees towards the supervisor: :meth:`LinkServer.publish` is synchronous and never waits (it
 must be called from the event loop's thread); a slow client gets coalesced state (see
@@ -38,6 +55,7 @@ import http
 import itertools
 import json
 import logging
+import math
 import ssl
 import time
 import weakref
@@ -50,12 +68,19 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidMessage, RequestLineTooLong, SecurityError
 from websockets.http11 import Request, Response
 
 from tiltx_mission import __version__
 from tiltx_mission.link.auth import AUTH_HEADER, Authenticator, check_bind, read_token_file
 from tiltx_mission.link.source import LinkStatus, LocalSource, Outbox, Role, merge_state
+from tiltx_mission.link.untrusted import (
+    HEADER_VALUE_CHARS,
+    OPERATOR_NAME_CHARS,
+    PROBLEM_CHARS,
+    escaping_logger,
+    printable,
+)
 from tiltx_mission.messages import (
     CommandKind,
     CommandMsg,
@@ -89,8 +114,15 @@ _LINK_ADAPTER: TypeAdapter[Any] = TypeAdapter(LinkMessage)
 MAX_COMMANDS_IN_FLIGHT = 8
 MAX_MESSAGE_BYTES = 2**16
 """Longest message a client may send (clients only send small commands, < 200 bytes)."""
-MAX_BAD_MESSAGES = 10
-"""Invalid commands answered with a refusal before the connection is closed."""
+MAX_REFUSED_COMMANDS = 20
+"""Commands the link refuses one client (an observer's, or a known command with a wrong field),
+each with a reply, before it closes the connection at the next one."""
+REFUSALS_REPORTED = 3
+"""Of a client's refused commands, how many are reported one by one (an event and a console
+line each); the others are counted in one ``refused_commands`` event when it leaves."""
+OBSERVER_COOLDOWN_S = 30.0
+"""After the link disconnected an observer for misbehaving, how long observers from its host are
+refused (HTTP 429)."""
 RUN_ENDED_CLOSE_CODE = 4000
 """WebSocket close code of a link the supervisor closed because the run is over (4000-4999: the
 application's own codes); the close reason is ``mission ended: OUTCOME``."""
@@ -115,7 +147,9 @@ class ClientInfo:
     connected_at: float
     outbox: Outbox = field(repr=False)
     commands_in_flight: int = 0
-    bad_messages: int = 0
+    refused: int = 0
+    """Commands the link refused this client (see :data:`MAX_REFUSED_COMMANDS`)."""
+    host: str = ""
 
     @property
     def dropped(self) -> int:
@@ -202,6 +236,8 @@ class LinkServer:
         """At a run's end, how long :meth:`stop` waits for a first WebSocket client when none has
         connected yet (``run --tui`` sets it: its dashboard process may still be starting)."""
         self._client_seen = asyncio.Event()
+        self._cooldowns: dict[str, _Cooldown] = {}
+        """Hosts whose observers must wait, after one was disconnected for misbehaving."""
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> int:
@@ -219,6 +255,8 @@ class LinkServer:
             max_size=MAX_MESSAGE_BYTES,  # clients only send small commands
             compression=None,
             ssl=self.ssl_context,
+            create_connection=_connection_class(self),
+            logger=escaping_logger(logging.getLogger("websockets.server")),
         )
         self._loop = asyncio.get_running_loop()
         self._port = int(self._server.sockets[0].getsockname()[1])
@@ -401,7 +439,7 @@ class LinkServer:
     def _remove_local(self, src: LocalSource) -> None:
         self._subscribers.pop(src, None)
 
-    def _refused(self, peer: str, reason: str, message: str) -> None:
+    def _refused(self, peer: str, reason: str, message: str, status: int) -> None:
         """Report a refused attempt: each one while they are rare; under a flood at most
         ``AUTH_EVENT_BURST`` and then one per ``AUTH_EVENT_PERIOD_S`` with the count suppressed
         meanwhile (so an attacker cannot fill the flight log)."""
@@ -417,24 +455,113 @@ class LinkServer:
             message += f" (and {self._auth_suppressed} more refused attempts not reported one by one)"
             extra["suppressed"] = self._auth_suppressed
             self._auth_suppressed = 0
-        self._emit(EventLevel.warning, "auth_refused", message, peer=peer, reason=reason, **extra)
+        self._emit(EventLevel.warning, "auth_refused", message, peer=peer, reason=reason, status=status, **extra)
 
     def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
+        """Decide a client's role from its handshake, or refuse it (see the module's docstring).
+        Reads each header with ``get_all``: a repeated header is a refusal, never an exception."""
         peer = _peer(conn)
         headers: Headers = request.headers
-        if "Origin" in headers:
+        origins = headers.get_all("Origin")
+        authorizations = headers.get_all(AUTH_HEADER)
+        for name, values in (("Origin", origins), (AUTH_HEADER, authorizations)):
+            if len(values) > 1:
+                self._refused(
+                    peer,
+                    f"more than one {name} header",
+                    f"refused a link connection from {peer}: {len(values)} {name} headers (which one counts "
+                    "would be a guess)",
+                    400,
+                )
+                return conn.respond(http.HTTPStatus.BAD_REQUEST, f"more than one {name} header\n")
+        if origins:
+            origin = printable(origins[0], HEADER_VALUE_CHARS)
             self._refused(
                 peer,
                 "browser origin",
-                f"refused a link connection from {peer}: browser request (Origin {headers['Origin']!r})",
+                f"refused a link connection from {peer}: browser request (Origin '{origin}')",
+                403,
             )
             return conn.respond(http.HTTPStatus.FORBIDDEN, "browser connections are not allowed\n")
-        role, reason = self._auth.role_for(headers.get(AUTH_HEADER))
+        role, reason = self._auth.role_for(authorizations[0] if authorizations else None)
         if role is None:
-            self._refused(peer, reason, f"refused a link connection from {peer}: {reason}")
+            self._refused(peer, reason, f"refused a link connection from {peer}: {reason}", 401)
             return conn.respond(http.HTTPStatus.UNAUTHORIZED, "unauthorized\n")
+        if role == "observer":
+            wait = self._cooldown_wait(_host(conn))
+            if wait is not None:
+                seconds = max(1, math.ceil(wait))
+                response = conn.respond(
+                    http.HTTPStatus.TOO_MANY_REQUESTS,
+                    f"an observer from this host was disconnected for misbehaving; try again in {seconds} s\n",
+                )
+                response.headers["Retry-After"] = str(seconds)
+                return response
         self._roles[conn] = role
         return None
+
+    def _handshake_failed(self, conn: ServerConnection, exc: Exception) -> bytes | None:
+        """A handshake websockets refused before (or after) :meth:`_process_request` — a request
+        it cannot parse, one too large, a broken WebSocket handshake: report it like any refused
+        attempt. Returns the bytes to answer a malformed request with (websockets closes such a
+        connection without an answer; HTTP wants a 400, RFC 9112 section 5.2), or None."""
+        peer = _peer(conn)
+        cause = exc.__cause__
+        if isinstance(exc, InvalidMessage):
+            if cause is None or isinstance(cause, EOFError):
+                return None  # the client closed before it sent a request: nothing to refuse
+            problem = _what_failed(cause)
+            self._refused(
+                peer,
+                "malformed HTTP request",
+                f"refused a link connection from {peer}: malformed HTTP request ({problem})",
+                400,
+            )
+            body = "malformed HTTP request (a header line folded onto the next, a bad header name, ...)\n"
+            return conn.protocol.reject(http.HTTPStatus.BAD_REQUEST, body).serialize()
+        problem = _what_failed(exc)
+        if conn.response is not None:  # refused by websockets after process_request
+            status = conn.response.status_code
+            self._refused(
+                peer,
+                "invalid WebSocket handshake",
+                f"refused a link connection from {peer}: invalid WebSocket handshake ({problem})",
+                status,
+            )
+        else:  # too long a request line (414), header line or too many headers (431)
+            status = 414 if isinstance(exc, RequestLineTooLong) else 431
+            what = "request too large" if isinstance(exc, SecurityError) else "malformed HTTP request"
+            self._refused(peer, what, f"refused a link connection from {peer}: {what} ({problem})", status)
+        return None
+
+    def _cooldown_wait(self, host: str) -> float | None:
+        """Seconds observers from ``host`` must still wait (and count this attempt), or None."""
+        cooldown = self._cooldowns.get(host)
+        if cooldown is None:
+            return None
+        now = self._rate_clock()
+        if now < cooldown.until:
+            cooldown.refused += 1
+            return cooldown.until - now
+        self._end_cooldown(host)
+        return None
+
+    def _start_cooldown(self, host: str) -> None:
+        self._cooldowns[host] = _Cooldown(until=self._rate_clock() + OBSERVER_COOLDOWN_S)
+
+    def _end_cooldown(self, host: str) -> None:
+        """Forget ``host``'s wait; one event for the attempts refused meanwhile, if any."""
+        cooldown = self._cooldowns.pop(host, None)
+        if cooldown is not None and cooldown.refused:
+            self._emit(
+                EventLevel.warning,
+                "auth_refused",
+                f"refused {cooldown.refused} observer connection attempts from {host} (HTTP 429) while it waited "
+                f"{OBSERVER_COOLDOWN_S:g} s after an observer from it was disconnected for misbehaving",
+                peer=host,
+                reason="observer cooldown",
+                suppressed=cooldown.refused,
+            )
 
     async def _handle_connection(self, ws: ServerConnection) -> None:
         role = self._roles.pop(ws, None)
@@ -448,6 +575,7 @@ class LinkServer:
             peer=peer,
             connected_at=self._clock(),
             outbox=Outbox(self.max_queue),
+            host=_host(ws),
         )
         self._subscribe(ws, info)
         self._client_seen.set()
@@ -457,16 +585,19 @@ class LinkServer:
         sender = asyncio.create_task(self._send_loop(ws, info), name=f"link-send-{info.name}")
         self._senders[ws] = sender
         reason = "closed"
+        misbehaved = False
         try:
             async for raw in ws:
                 refusal = self._on_client_message(info, raw)
                 if refusal is not None:
                     reason = f"closed by the link: {refusal}"
+                    misbehaved = True
                     await ws.close(1008, _close_reason(refusal))
                     break
         except ConnectionClosed as exc:
             if exc.rcvd is None and exc.sent is not None and exc.sent.code == 1009:
                 reason = f"closed by the link: message larger than {MAX_MESSAGE_BYTES} bytes"
+                misbehaved = True
                 self._emit(
                     EventLevel.warning,
                     "bad_message",
@@ -482,6 +613,21 @@ class LinkServer:
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
+            cooldown = misbehaved and info.role == "observer"
+            if cooldown:
+                self._start_cooldown(info.host)
+                reason += f"; observers from {info.host} must wait {OBSERVER_COOLDOWN_S:g} s"
+            if info.refused > REFUSALS_REPORTED:
+                self._emit(
+                    EventLevel.warning,
+                    "refused_commands",
+                    f"{info.name}: {info.refused - REFUSALS_REPORTED} more refused commands"
+                    + ("; disconnected it" if info.refused > MAX_REFUSED_COMMANDS else "")
+                    + (f"; observers from {info.host} must wait {OBSERVER_COOLDOWN_S:g} s" if cooldown else ""),
+                    client=info.name,
+                    refused=info.refused,
+                    unreported=info.refused - REFUSALS_REPORTED,
+                )
             self._emit(
                 EventLevel.info,
                 "client_disconnected",
@@ -523,21 +669,13 @@ class LinkServer:
             problem = _first_problem(exc)
             kind = _command_kind(raw)
             if kind is not None:
-                info.bad_messages += 1
-                too_many = info.bad_messages > MAX_BAD_MESSAGES
-                self._emit(
-                    EventLevel.warning,
+                return self._refuse_command(
+                    info,
+                    kind,
+                    f"invalid command: {problem}",
                     "bad_message",
-                    f"link client {info.name} sent an invalid {kind.value} command ({problem}); "
-                    + ("too many invalid messages, disconnected it" if too_many else "refused"),
-                    client=info.name,
+                    f"link client {info.name} sent an invalid {kind.value} command ({problem}); refused",
                 )
-                if too_many:
-                    return f"more than {MAX_BAD_MESSAGES} invalid messages"
-                info.outbox.put(
-                    ReplyMsg(reply=CommandReply(command=kind, accepted=False, reason=f"invalid command: {problem}"))
-                )
-                return None
             self._emit(
                 EventLevel.warning,
                 "bad_message",
@@ -553,19 +691,44 @@ class LinkServer:
                 client=info.name,
             )
             return f"clients may only send commands, not {msg.type!r} messages"
+        cmd = _from_client(msg.command)
+        if info.role != "operator":
+            return self._refuse_command(
+                info,
+                cmd.command,
+                OBSERVER_REFUSAL,
+                "command_refused",
+                f"refused {cmd.command.value} from {info.name}: {OBSERVER_REFUSAL}",
+                command=cmd.command.value,
+            )
         if info.commands_in_flight >= MAX_COMMANDS_IN_FLIGHT:
             info.outbox.put(
                 ReplyMsg(
                     reply=CommandReply(
-                        command=msg.command.command, accepted=False, reason="too many commands waiting for a reply"
+                        command=cmd.command, accepted=False, reason="too many commands waiting for a reply"
                     )
                 )
             )
             return None
         info.commands_in_flight += 1
-        task = asyncio.create_task(self._command_task(info, msg.command))
+        task = asyncio.create_task(self._command_task(info, cmd))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        return None
+
+    def _refuse_command(
+        self, info: ClientInfo, kind: CommandKind, reason: str, event_kind: str, message: str, **data: Any
+    ) -> str | None:
+        """One command the link refuses ``info`` (see :data:`MAX_REFUSED_COMMANDS`): a reply, and
+        an event while few; past the budget, why to close the connection."""
+        info.refused += 1
+        if info.refused > MAX_REFUSED_COMMANDS:
+            return f"more than {MAX_REFUSED_COMMANDS} refused commands"
+        if info.refused <= REFUSALS_REPORTED:
+            if info.refused == REFUSALS_REPORTED:
+                message += " (its further refused commands are counted, not reported one by one)"
+            self._emit(EventLevel.warning, event_kind, message, client=info.name, **data)
+        info.outbox.put(ReplyMsg(reply=CommandReply(command=kind, accepted=False, reason=reason)))
         return None
 
     async def _command_task(self, info: ClientInfo, cmd: OperatorCommand) -> None:
@@ -576,16 +739,15 @@ class LinkServer:
         info.outbox.put(ReplyMsg(reply=reply))
 
     async def _run_command(self, info: ClientInfo, cmd: OperatorCommand) -> CommandReply:
-        if info.role != "operator":
-            reason = "observers cannot command (connect with the operator token)"
+        if info.role != "operator":  # a local observer source (a WebSocket observer's are refused before)
             self._emit(
                 EventLevel.warning,
                 "command_refused",
-                f"refused {cmd.command.value} from {info.name}: {reason}",
+                f"refused {cmd.command.value} from {info.name}: {OBSERVER_REFUSAL}",
                 client=info.name,
                 command=cmd.command.value,
             )
-            return CommandReply(command=cmd.command, accepted=False, reason=reason)
+            return CommandReply(command=cmd.command, accepted=False, reason=OBSERVER_REFUSAL)
         if self.on_command is None:
             return CommandReply(command=cmd.command, accepted=False, reason="this link takes no commands")
         try:
@@ -593,6 +755,49 @@ class LinkServer:
         except Exception as exc:
             log.exception("link command handler failed for %s", cmd.command.value)
             return CommandReply(command=cmd.command, accepted=False, reason=f"supervisor error: {exc}")
+
+
+OBSERVER_REFUSAL = "observers cannot command (connect with the operator token)"
+
+
+@dataclass
+class _Cooldown:
+    until: float
+    """:attr:`LinkServer._rate_clock` time when observers from the host may connect again."""
+    refused: int = 0
+    """Observer connections from the host refused meanwhile."""
+
+
+def _connection_class(link: LinkServer) -> type[ServerConnection]:
+    """websockets' server connection, reporting the handshakes it refuses on its own to ``link``
+    (:meth:`LinkServer._handshake_failed`): the connection sets ``handshake_exc`` and queues its
+    answer (or only the end of the stream) just before it sends them, in :meth:`send_data`."""
+
+    class LinkConnection(ServerConnection):
+        _handshake_reported = False
+
+        def send_data(self) -> None:
+            exc = self.protocol.handshake_exc
+            if exc is not None and not self._handshake_reported:
+                self._handshake_reported = True
+                answer = link._handshake_failed(self, exc)
+                if answer is not None:
+                    self.transport.write(answer)  # before the end of the stream queued after it
+            super().send_data()
+
+    return LinkConnection
+
+
+def _what_failed(exc: BaseException) -> str:
+    """What websockets found wrong with a request, without the part of the request it quotes
+    (``invalid HTTP header line: <the line>``: the line may hold a token), escaped."""
+    return printable(str(exc).split(":", 1)[0], HEADER_VALUE_CHARS)
+
+
+def _from_client(cmd: OperatorCommand) -> OperatorCommand:
+    """A client's command with its free text (the ``operator`` name) :func:`printable`."""
+    name = printable(cmd.operator, OPERATOR_NAME_CHARS)
+    return cmd if name == cmd.operator else cmd.model_copy(update={"operator": name})
 
 
 _LOG_LEVELS = {
@@ -639,7 +844,8 @@ def _first_problem(exc: ValidationError) -> str:
     loc = ".".join(str(p) for p in parts)
     msg = str(err.get("msg", "invalid"))
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return (f"{loc}: {msg}" if loc else msg)[:200] + more
+    # the location holds the client's own keys, and some messages quote its values (a union's tag)
+    return printable(f"{loc}: {msg}" if loc else msg, PROBLEM_CHARS) + more
 
 
 def _command_kind(raw: str | bytes) -> CommandKind | None:
@@ -664,6 +870,12 @@ def _close_reason(text: str) -> str:
     if len(data) <= 123:
         return text
     return data[:120].decode("utf-8", "ignore") + "..."
+
+
+def _host(conn: ServerConnection) -> str:
+    """The client's address without its port (the key of an observer's wait)."""
+    addr = conn.remote_address
+    return str(addr[0]) if isinstance(addr, tuple) and addr else str(addr)
 
 
 def _peer(conn: ServerConnection) -> str:
