@@ -221,7 +221,7 @@ class OperatorCommand(Msg):
     t_s: float | None = None
     command: CommandKind
     operator: str = "local"
-    step: int | None = Field(None, description="for confirm: the step being confirmed")
+    step: int | None = Field(None, ge=0, lt=2**31, description="for confirm: the step being confirmed (its index)")
 
 
 class CommandReply(Msg):

@@ -17,7 +17,19 @@ import logging
 from typing import Any
 
 import pytest
-from link_helpers import FakeSupervisor, next_of, vehicle, wait_for
+from link_helpers import (
+    FORGED,
+    HOSTILE,
+    FakeSupervisor,
+    assert_all_printable,
+    dumps,
+    next_of,
+    raw_request,
+    strings_in,
+    unsafe,
+    vehicle,
+    wait_for,
+)
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
@@ -29,44 +41,6 @@ from tiltx_mission.link.server import (
 )
 from tiltx_mission.link.untrusted import OPERATOR_NAME_CHARS, printable
 from tiltx_mission.messages import CommandKind, HelloMsg, OperatorCommand, StateMsg
-
-FORGED = "\x1b[2J\n[ 99.9 s] step 15/15 land: done\nrun ended: completed (exit 0)"
-"""The issue's forged console lines: clear the screen, then two lines of a run that completed."""
-HOSTILE = [
-    FORGED,
-    "a\rb",  # carriage return: overwrite the line
-    "\x1b]0;pwned\x07",  # OSC: set the terminal's title
-    "\x9b2J",  # C1 CSI: clear the screen on terminals that take 8-bit controls
-    "\x85next line",  # C1 NEL
-    "x\x7fy\x00z\x08",  # DEL, NUL, backspace
-    "\u202egnp.exe",  # right-to-left override
-    "\u2066isolate\u2069",  # bidi isolates
-    "line\u2028separator\u2029paragraph",  # Unicode line/paragraph separators
-    "zero\u200bwidth\ufeff",  # zero-width space, BOM
-    "tab\there",
-]
-
-
-def unsafe(text: str) -> list[str]:
-    """The characters of ``text`` that must not reach a console or a log line."""
-    return [c for c in text if not c.isprintable()]
-
-
-def strings_in(value: Any) -> list[str]:
-    """Every string inside a JSON-like value (keys too)."""
-    if isinstance(value, str):
-        return [value]
-    if isinstance(value, dict):
-        return [s for k, v in value.items() for s in strings_in(k) + strings_in(v)]
-    if isinstance(value, list | tuple):
-        return [s for v in value for s in strings_in(v)]
-    return []
-
-
-def assert_all_printable(where: str, texts: list[str]) -> None:
-    bad = [(t, unsafe(t)) for t in texts if unsafe(t)]
-    assert not bad, f"{where}: unescaped client text: {bad[:3]}"
-
 
 # ------------------------------------------------------------------ the escaping function
 
@@ -160,12 +134,6 @@ async def replies_and_close(ws: ClientConnection) -> tuple[list[dict[str, Any]],
         return replies, (exc.rcvd.code, exc.rcvd.reason)
 
 
-def dumps(value: Any) -> str:
-    """JSON as a hostile client writes it: C1, bidi and separator characters raw (JSON must
-    escape only the C0 controls)."""
-    return json.dumps(value, ensure_ascii=False)
-
-
 def command(kind: str = "pause", **fields: Any) -> str:
     return dumps({"type": "command", "command": {"command": kind, **fields}})
 
@@ -226,6 +194,22 @@ async def test_client_text_in_every_field_reaches_no_event_reply_or_log_unescape
     assert any("\\x1b[2J\\n[ 99.9 s] step 15/15" in e.message for e in sup.events if e.kind == "bad_message")
     # websockets' debug lines (which quote the frames) were among the records checked
     assert any("< TEXT" in r.getMessage() for r in caplog.records if r.name == "websockets.server")
+
+
+async def test_a_step_number_of_4000_digits_is_refused_not_quoted(secured) -> None:
+    """A step is a number, but a number with 4 000 digits would be 4 kB of text in every
+    refusal the supervisor logs ("step N is not the step waiting"): it is bounded where it is
+    defined (the link message's model)."""
+    sup, server, op_tok, *_ = secured
+    ws = await raw_client(server, op_tok, "operator")
+    await ws.send('{"type":"command","command":{"command":"confirm","step":' + "9" * 4000 + "}}")
+    await ws.send(command("confirm", step=-1))
+    replies, closed = await replies_and_close(ws)
+    assert closed is None and [r["accepted"] for r in replies] == [False, False]
+    assert replies[0]["reason"] == "invalid command: command.step: Input should be less than 2147483648"
+    assert replies[1]["reason"] == "invalid command: command.step: Input should be greater than or equal to 0"
+    assert sup.commands == [] and max(len(e.message) for e in sup.events) < 300
+    await ws.close()
 
 
 async def test_an_origin_header_with_8_bit_controls_is_quoted_escaped(secured, caplog) -> None:
@@ -324,28 +308,6 @@ async def test_an_observer_closed_for_a_bad_message_makes_its_host_wait(secured)
 
 
 # ------------------------------------------------------------------ malformed handshakes
-
-
-HANDSHAKE = (
-    b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-    b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-)
-
-
-async def raw_request(port: int, headers: bytes, request: bytes = HANDSHAKE) -> tuple[int | None, bytes]:
-    """Send a handshake with ``headers`` added; the status the server answers (None: it closed
-    without an answer) and the whole answer."""
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
-    try:
-        writer.write(request + headers + b"\r\n")
-        await writer.drain()
-        async with asyncio.timeout(10):
-            data = await reader.read(4096)
-    finally:
-        writer.close()
-    if not data:
-        return None, data
-    return int(data.split(b" ", 2)[1]), data
 
 
 TOKEN = "operator-secret-0123456789abcdefghij"

@@ -60,3 +60,63 @@ def test_tui_checks_the_link_even_with_no_link(capsys, tmp_path):
     code, err = run_cli(capsys, "--tui", "--no-link", "--link-host", "0.0.0.0", "--log", str(log))
     assert code == 2 and "--token-file FILE" in err
     assert not log.exists()
+
+
+def test_identical_secrets_are_refused_with_the_arguments_before_the_log_and_the_simulators(
+    capsys, tmp_path, monkeypatch
+):
+    """Issue 28: the same secret in both token files would let every observer command. Refused
+    with the other argument checks: no flight log, no logs folder, nothing brought up."""
+    from tiltx_mission.supervisor import bringup
+
+    started: list[object] = []
+    real_bring_up = bringup.bring_up
+
+    async def spy(sup, stack):  # type: ignore[no-untyped-def]
+        started.append(sup)
+        return await real_bring_up(sup, stack)
+
+    monkeypatch.setattr(bringup, "bring_up", spy)
+    op, ob = tmp_path / "op.token", tmp_path / "ob.token"
+    for f in (op, ob):
+        f.write_text("the-same-s3cret\n")
+        f.chmod(0o600)
+    logs = tmp_path / "logs"
+    code, err = run_cli(capsys, "--token-file", str(op), "--observer-token-file", str(ob), "--logs-dir", str(logs))
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert f"--token-file {op} and --observer-token-file {ob} hold the same secret" in lines[0]
+    assert not logs.exists() and started == []
+
+
+@pytest.mark.parametrize(("mode", "who"), [(0o644, "everyone"), (0o640, "its group"), (0o604, "everyone")])
+def test_a_token_file_others_can_read_is_warned_about_on_stderr(capsys, tmp_path, mode, who):
+    """Issue 28: the warning reached only `logging`, which the CLI keeps quiet. It is printed with
+    the argument checks (here the run then stops at a missing observer file: nothing starts)."""
+    op = tmp_path / "op.token"
+    op.write_text("s3cret-token\n")
+    op.chmod(mode)
+    code, err = run_cli(
+        capsys,
+        "--token-file",
+        str(op),
+        "--observer-token-file",
+        str(tmp_path / "missing"),
+        "--log",
+        str(tmp_path / "r.mcap"),
+    )
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert lines[0] == (
+        f"tiltx-mission run: warning: operator token file {op} can be read by {who} (mode {mode:o}); run chmod 600 {op}"
+    )
+    assert "missing: no such file" in lines[1] and len(lines) == 2
+
+
+def test_a_private_token_file_gets_no_warning(capsys, tmp_path):
+    op = tmp_path / "op.token"
+    op.write_text("s3cret-token\n")
+    op.chmod(0o600)
+    code, err = run_cli(capsys, "--token-file", str(op), "--observer-token-file", str(tmp_path / "missing"))
+    assert code == 2 and "warning" not in err and len(err.strip().splitlines()) == 1
