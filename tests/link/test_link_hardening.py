@@ -237,7 +237,7 @@ async def test_an_observer_flood_gets_a_budget_one_summary_a_disconnect_and_a_wa
             for _ in range(flood):
                 await ws.send(command("pause"))
             for _ in range(10 * flood):
-                await ws.recv()
+                await asyncio.wait_for(ws.recv(), 10)
         assert ws.close_code == 1008 and ws.close_reason == f"more than {MAX_REFUSED_COMMANDS} refused commands"
         await wait_for(lambda: "client_disconnected" in sup.kinds()[2:])
         refused = [e for e in sup.events if e.kind == "command_refused"]
@@ -305,6 +305,24 @@ async def test_an_observer_closed_for_a_bad_message_makes_its_host_wait(secured)
     with pytest.raises(InvalidStatus) as err:
         await raw_client(server, ob_tok, "observer")
     assert err.value.response.status_code == 429
+
+
+async def test_a_ninth_command_in_flight_is_refused(secured) -> None:
+    """Commands waiting for their replies: 8 per client (MAX_COMMANDS_IN_FLIGHT); the 9th gets a
+    refusal at once, and the 8 go through when the supervisor answers."""
+    from tiltx_mission.link.server import MAX_COMMANDS_IN_FLIGHT
+
+    sup, server, op_tok, *_ = secured
+    sup.gates["confirm"] = asyncio.Event()
+    ws = await raw_client(server, op_tok, "operator")
+    for _ in range(MAX_COMMANDS_IN_FLIGHT + 1):
+        await ws.send(command("confirm"))
+    replies, _ = await replies_and_close(ws)
+    assert replies == [{"command": "confirm", "accepted": False, "reason": "too many commands waiting for a reply"}]
+    sup.gates["confirm"].set()
+    replies, closed = await replies_and_close(ws)
+    assert closed is None and [r["accepted"] for r in replies] == [True] * MAX_COMMANDS_IN_FLIGHT
+    await ws.close()
 
 
 # ------------------------------------------------------------------ malformed handshakes

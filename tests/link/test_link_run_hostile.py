@@ -274,11 +274,6 @@ async def test_an_observer_flood_during_a_run_costs_a_few_lines_and_no_period(tm
             f"{max(w['took']) * 1e3:.0f} ms"
         )
     assert code == 3
-    # the attacker did flood: it was cut off after its budget, then refused at the door (429) for
-    # the rest of the window, however often it came back
-    assert attacker["connections"] >= 1 and attacker["sent"] > MAX_REFUSED_COMMANDS, attacker
-    assert sum(attacker["refused"].values()) >= 100, attacker
-    assert set(attacker["refused"]) <= {"429"}, attacker  # (JSON keys)
     # the console: the reported refusals and one summary
     lines = flood["lines"]
     assert len(lines) <= REFUSALS_REPORTED + 1, lines
@@ -298,4 +293,9 @@ async def test_an_observer_flood_during_a_run_costs_a_few_lines_and_no_period(tm
     assert flood["states"] >= 0.8 * base["states"], (flood["states"], base["states"])
     # the operator's commands: each one answered (and accepted: asserted as they went), as many as before
     assert len(flood["took"]) >= 0.8 * len(base["took"])
+    # the attacker did flood: it was cut off after its budget, then refused at the door (429) for
+    # the rest of the window, however often it came back
+    assert attacker["connections"] >= 1 and attacker["sent"] > MAX_REFUSED_COMMANDS, attacker
+    assert sum(attacker["refused"].values()) >= 100, attacker
+    assert set(attacker["refused"]) <= {"429"}, attacker  # (JSON keys)
     audit_log(log)

@@ -5,8 +5,9 @@
 * :class:`LinkClient` — the ground station's connection (reconnects with backoff).
 * :class:`LocalSource` — an in-process subscriber for ``run --tui`` (``LinkServer.local_source()``).
 
-Messages are :data:`tiltx_mission.messages.LinkMessage`; rules of access: :mod:`.auth`;
-flow control: :mod:`.source`.
+Messages are :data:`tiltx_mission.messages.LinkMessage`; rules of access: :mod:`.auth`; flow
+control: :mod:`.source`; text a client chose, made safe to print: :mod:`.untrusted`. The threat
+model (who can connect, each refusal, each bound): ``docs/link_threat_model.md``.
 """
 
 from tiltx_mission.link.auth import (
