@@ -325,6 +325,24 @@ async def test_a_ninth_command_in_flight_is_refused(secured) -> None:
     await ws.close()
 
 
+async def test_attempts_refused_during_a_wait_still_running_are_counted_when_the_link_stops(tokens) -> None:
+    op_file, _, ob_file, ob_tok = tokens
+    sup = FakeSupervisor()
+    server = LinkServer(token_file=op_file, observer_token_file=ob_file, on_event=sup.on_event)
+    await server.start()
+    ws = await raw_client(server, ob_tok, "observer")
+    await ws.send("[]")  # not a link message: closed, and its host waits
+    await replies_and_close(ws)
+    await wait_for(lambda: "client_disconnected" in sup.kinds())
+    for _ in range(2):
+        with pytest.raises(InvalidStatus):
+            await raw_client(server, ob_tok, "observer")
+    assert "auth_refused" not in sup.kinds()
+    await server.stop()
+    (event,) = [e for e in sup.events if e.kind == "auth_refused"]
+    assert event.data["suppressed"] == 2 and event.data["reason"] == "observer cooldown"
+
+
 # ------------------------------------------------------------------ malformed handshakes
 
 

@@ -25,7 +25,8 @@ the one past the budget closes the connection (1008) with one summary event
 (``refused_commands``: "observer@HOST:PORT#N: 18 more refused commands"). An observer the link
 disconnected for misbehaving (the budget, or a message that closes) makes its host wait
 :data:`OBSERVER_COOLDOWN_S` before an observer may connect from there again: meanwhile its
-attempts get HTTP 429 and are counted, not reported one by one (one event when the wait is over).
+attempts get HTTP 429 and are counted, not reported one by one (one event when the wait is over,
+or when the link stops).
 Operators are never made to wait (they must be able to abort). None of this reaches
 ``on_command``, and the other clients are not disturbed.
 
@@ -321,6 +322,8 @@ class LinkServer:
             self._server.close(close_connections=True)
             await self._server.wait_closed()
             self._server = None
+        for host in list(self._cooldowns):  # the count of attempts refused during a wait not over yet
+            self._end_cooldown(host)
         for task in list(self._tasks):
             task.cancel()
         for task in list(self._tasks):
