@@ -5,7 +5,8 @@ but never waiting for them, and reconnecting at once whenever the link closes it
 
     python flood_observer.py URL TOKEN_FILE COUNT SECONDS
 
-prints one JSON object: commands sent, replies read, connections made, refusals by HTTP status,
+prints ``ready`` once it is set up, starts when it reads a line on stdin, and at the end prints
+one JSON object: commands sent, replies read, connections made, refusals by HTTP status,
 closes by code and reason."""
 
 from __future__ import annotations
@@ -48,11 +49,9 @@ async def flood(url: str, token: str, count: int, seconds: float) -> dict[str, o
         connections += 1
 
         async def read() -> int:
-            n = 0
             with_replies = 0
             try:
                 async for raw in ws:  # noqa: B023
-                    n += 1
                     with_replies += '"type":"reply"' in str(raw)
             except ConnectionClosed:
                 pass
@@ -85,4 +84,6 @@ async def flood(url: str, token: str, count: int, seconds: float) -> dict[str, o
 if __name__ == "__main__":
     url, token_file, count, seconds = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
     token = Path(token_file).read_text().strip()
+    print("ready", flush=True)  # imported: the flood starts at the line "go" on stdin
+    sys.stdin.readline()
     print(json.dumps(asyncio.run(flood(url, token, count, seconds))))

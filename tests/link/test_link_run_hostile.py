@@ -227,14 +227,19 @@ async def test_an_observer_flood_during_a_run_costs_a_few_lines_and_no_period(tm
         async def window(flood: bool) -> dict[str, Any]:
             """``window_s`` of operator commands (and of the flood), then ``settle_s`` for what
             the flood's end prints and writes: the same length, measured the same way, each time."""
-            t0, wall0 = time.monotonic(), time.time()
-            size0 = log.stat().st_size
             attacker = None
-            if flood:
+            if flood:  # started and imported before the window; it floods from "go"
                 attacker = await asyncio.create_subprocess_exec(
                     sys.executable, str(Path(__file__).with_name("flood_observer.py")), run.url, str(ob_file),
-                    "10000", str(window_s), stdout=subprocess.PIPE,
+                    "10000", str(window_s), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                 )  # fmt: skip
+                assert attacker.stdin is not None and attacker.stdout is not None
+                assert await asyncio.wait_for(attacker.stdout.readline(), 60) == b"ready\n"
+            t0, wall0 = time.monotonic(), time.time()
+            size0 = log.stat().st_size
+            if attacker is not None:
+                attacker.stdin.write(b"go\n")
+                await attacker.stdin.drain()
             took = await operator_commands(t0 + window_s)
             stats = None
             if attacker is not None:
