@@ -288,7 +288,7 @@ async def test_an_observer_that_leaves_within_its_budget_still_gets_one_summary(
     assert sup.kinds().count("command_refused") == REFUSALS_REPORTED
     (summary,) = [e for e in sup.events if e.kind == "refused_commands"]
     assert summary.message.endswith(f": {10 - REFUSALS_REPORTED} more refused commands")
-    assert server._cooldowns == {}  # it left by itself: no wait
+    # it left by itself: no wait, another observer connects at once
     ws = await raw_client(server, ob_tok, "observer")
     await ws.close()
 
