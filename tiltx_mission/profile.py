@@ -320,6 +320,28 @@ class SimArm(_Model):
     mocap_noise_mm: float = Field(0.2, ge=0, description="emulated motion capture: position noise (1 sigma)")
 
 
+class BuildTolerances(_Model):
+    """How far the built arm may be from the nominal geometry and mechanics above: ± true minus
+    nominal (stiffnesses: a ratio either way). ``tiltx-mission calibrate`` keeps every identified
+    value within these bounds (a value that ends on one is reported "at bound"); state your
+    build's tolerances here (measured parts, print tolerances, the spool's winding)."""
+
+    section_length_mm: float = Field(10.0, gt=0, description="± section length L")
+    cable_offset_mm: float = Field(3.0, gt=0, description="± cable offset d from the backbone")
+    spool_radius_mm: float = Field(1.0, gt=0, description="± each spool's radius (with the cable's winding)")
+    cable_length_mm: float = Field(5.0, gt=0, description="± each cable's length at the zero (slack or preload)")
+    tilt_offset_deg: float = Field(3.0, gt=0, description="± the tilt at the servo's zero")
+    telescope_offset_mm: float = Field(5.0, gt=0, description="± the telescope's fixed length s")
+    hinge_offset_mm: float = Field(5.0, gt=0, description="± each component of the hinge offset")
+    backbone_ei_ratio: float = Field(
+        5.0, gt=1, description="the backbone's E*I within [sim_arm value / ratio, sim_arm value * ratio]"
+    )
+    tendon_ea_ratio: float = Field(5.0, gt=1, description="the tendons' E*A within [value / ratio, value * ratio]")
+    friction_coefficient_max: float = Field(
+        1.0, gt=0, le=2, description="the tendon-eyelet friction coefficient within [0, this]"
+    )
+
+
 class HardwareProfile(_Model):
     name: str
     description: str = ""
@@ -329,10 +351,34 @@ class HardwareProfile(_Model):
     limits: Limits
     airframe: Airframe
     sim_arm: SimArm = Field(default_factory=SimArm)
+    tolerances: BuildTolerances = Field(
+        default_factory=BuildTolerances, description="the build's tolerances: the bounds of `tiltx-mission calibrate`"
+    )
     calibrated: bool = Field(
         False,
         description="written by `tiltx-mission calibrate`: sim_arm is the model identified from this arm's bench logs",
     )
+
+
+    @model_validator(mode="after")
+    def _check_tolerances(self) -> HardwareProfile:
+        t, g = self.tolerances, self.geometry
+        if t.section_length_mm >= g.section_length_mm:
+            raise ValueError(
+                f"tolerances.section_length_mm ({t.section_length_mm:g}) must be below geometry.section_length_mm "
+                f"({g.section_length_mm:g})"
+            )
+        if t.cable_offset_mm >= g.cable_offset_mm:
+            raise ValueError(
+                f"tolerances.cable_offset_mm ({t.cable_offset_mm:g}) must be below geometry.cable_offset_mm "
+                f"({g.cable_offset_mm:g})"
+            )
+        if t.spool_radius_mm >= min(self.drives.spool_radius_mm):
+            raise ValueError(
+                f"tolerances.spool_radius_mm ({t.spool_radius_mm:g}) must be below the smallest "
+                f"drives.spool_radius_mm ({min(self.drives.spool_radius_mm):g})"
+            )
+        return self
 
 
 def default_profile_path() -> Path:

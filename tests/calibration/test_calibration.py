@@ -84,7 +84,7 @@ def _write_log(path: Path, data: object) -> None:
             a, b, k, ph = MODEL.motors_to_config(data.q[i])  # type: ignore[attr-defined]
             cfg = ArmConfig(tilt_rad=float(a), extension_m=float(b), kappa_per_m=float(k), phi_rad=float(ph))
             tip = data.measured_u[i]  # type: ignore[attr-defined]
-            for dt in (0.2, 0.4):
+            for dt in (0.1, 0.2, 0.3, 0.4):
                 w.write(
                     "/mocap/poses", MocapPose(t_s=t + dt, frame="U", position_m=(0, 0, 0), q=(1, 0, 0, 0)), flush=False
                 )

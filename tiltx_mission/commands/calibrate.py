@@ -5,6 +5,28 @@ from __future__ import annotations
 import argparse
 
 
+def _settle(text: str) -> float | None:
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--settle-s must be 'auto' or seconds, not {text!r}") from None
+    if not v >= 0.0:
+        raise argparse.ArgumentTypeError(f"--settle-s must be >= 0 (got {text})")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--max-iter must be a whole number, not {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"--max-iter must be at least 1 (got {v})")
+    return v
+
+
 def run(args: argparse.Namespace) -> int:
     import time
 
@@ -15,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
         cross_validate,
         fit,
         load_bench_logs,
+        parameter_bounds,
+        profile_header,
         write_profile,
     )
     from tiltx_mission.errors import UserError
@@ -38,22 +62,34 @@ def run(args: argparse.Namespace) -> int:
     data = load_bench_logs(args.log, profile, settle_s=args.settle_s)
     cases = ", ".join(f"tilt {a:g} deg ext {b:g} mm" for a, b in data.cases)
     say(f"{len(data)} held points from {len(args.log)} log(s); cases: {cases}")
-    say(f"fitting {len(free)} parameters on all data")
-    result = fit(data, profile, free, noise_m=args.noise_mm * 1e-3, progress=say)
+    if data.settle is not None:
+        print(data.settle.summary(), flush=True)
+    bounds = parameter_bounds(profile)
+    say(f"fitting {len(free)} parameters on all data (within the profile's tolerances)")
+    result = fit(data, profile, free, noise_m=args.noise_mm * 1e-3, progress=say, max_iter=args.max_iter)
     print()
-    print(f"rms tip error after the fit: {result.rms_m * 1e3:.3f} mm ({result.iterations} iterations)")
-    print(f"{'parameter':24s} {'value':>12s} {'1-sigma':>10s}  unit")
+    state = "converged" if result.converged else "NOT CONVERGED"
+    print(
+        f"rms tip error after the fit: {result.rms_m * 1e3:.3f} mm ({result.iterations} iterations, {state}: "
+        f"{result.stop_reason})"
+    )
+    print(f"{'parameter':24s} {'value':>12s} {'1-sigma':>10s}  unit   bounds")
     for n in result.free:
         spec = PARAMS[n]
-        kind = "" if spec.log or n == "friction_coefficient" else " (true - nominal)"
-        print(f"{n:24s} {result.values[n]:12.4f} {result.sigma[n]:10.4f}  {spec.unit}{kind}")
+        kind = " (true - nominal)" if spec.delta else ""
+        st = result.status[n]
+        sig = f"{result.sigma[n]:10.4f}" if result.sigma[n] is not None else f"{st:>10s}"
+        lo, hi = bounds[n]
+        print(f"{n:24s} {result.values[n]:12.4f} {sig}  {spec.unit:5s}  [{lo:g}, {hi:g}]{kind}")
     print("strongest correlations:")
     for a, b, c in result.strongest_correlations(5):
         print(f"  {a} ~ {b}: {c:+.3f}")
     val = None
     if args.holdout != "none":
         say(f"cross-validation, holding out {args.holdout}")
-        val = cross_validate(data, profile, free, holdout=args.holdout, progress=None if args.quiet else say)
+        val = cross_validate(
+            data, profile, free, holdout=args.holdout, progress=None if args.quiet else say, max_iter=args.max_iter
+        )
         print()
         print("held-out tip error per slice (mean Euclidean, mm): constant curvature -> calibrated model")
         print(f"{'slice':>5s} {'holds':>6s} {'before':>9s} {'after':>9s}")
@@ -61,19 +97,24 @@ def run(args: argparse.Namespace) -> int:
             print(f"{r.slice:5d} {r.n:6d} {r.before_mm:9.2f} {r.after_mm:9.2f}")
         print(f"{'all':>5s} {sum(r.n for r in val.rows):6d} {val.before_mm:9.2f} {val.after_mm:9.2f}"
               f"   (ratio {val.after_mm / val.before_mm:.3f})")  # fmt: skip
+        if val.unconverged:
+            print(f"({val.unconverged} of {len(val.folds)} folds stopped at the iteration cap: not converged)")
+    if not result.converged and not args.accept_unconverged:
+        print()
+        raise UserError(
+            f"the fit did not converge ({result.stop_reason}); no profile written. Raise --max-iter "
+            f"(now {args.max_iter}), or write it anyway with --accept-unconverged"
+        )
     out = calibrated_profile(profile, result)
-    header = f"Calibrated by tiltx-mission calibrate from {', '.join(str(p) for p in args.log)}\n"
-    header += f"rms tip error {result.rms_m * 1e3:.3f} mm"
-    if val is not None:
-        header += f"; held-out ({args.holdout}) {val.before_mm:.2f} mm (constant curvature) -> {val.after_mm:.2f} mm"
-    write_profile(out, args.out, header)
+    write_profile(out, args.out, profile_header(result, args.log, val, args.holdout))
     print()
-    print(f"wrote {args.out} ({time.perf_counter() - t0:.1f} s)")
+    note = "" if result.converged else " (NOT CONVERGED: --accept-unconverged)"
+    print(f"wrote {args.out}{note} ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from tiltx_mission.analysis.calibration import DEFAULT_FREE, PARAMS
+    from tiltx_mission.analysis.calibration import DEFAULT_FREE, DEFAULT_MAX_ITER, PARAMS
 
     p = sub.add_parser(
         "calibrate",
@@ -82,11 +123,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "the section's weight, tendon stiffness and friction, and the geometry: section length, cable offset, "
         "spool radii, cable lengths, tilt and telescope offsets, hinge offset) to the measured tips of the "
         "propellers-off holds of bench logs (mocap {E} in mocap {U}, or the log's measured tip), by "
-        "Levenberg-Marquardt. Prints each parameter with its 1-sigma uncertainty and the strongest "
-        "correlations, cross-validates (held-out slices by default: per-slice error of constant curvature "
-        "and of the calibrated model on data the fit did not see), and writes a profile with the identified "
-        "geometry and, in sim_arm, the mechanics. Refuses, naming the parameter, data that cannot identify "
-        "one (e.g. a single tilt cannot tell the telescope offset from the hinge offset).",
+        "Levenberg-Marquardt within the profile's tolerances (section `tolerances`). Each hold's settled part "
+        "is found from the tip's motion (--settle-s auto). Prints each parameter with its 1-sigma uncertainty "
+        "(or 'at bound', or 'not identified') and the strongest correlations, cross-validates (held-out slices "
+        "by default: per-slice error of constant curvature and of the calibrated model on data the fit did not "
+        "see), and writes a profile with the identified geometry and, in sim_arm, the mechanics, each "
+        "parameter's uncertainty in its comments. Refuses data that cannot identify a parameter, naming the "
+        "fewest parameters to fix and the holds that would identify them; writes no profile from a fit that "
+        "did not converge (--max-iter, --accept-unconverged).",
         epilog="parameters: " + ", ".join(PARAMS) + f". Default: all ({len(DEFAULT_FREE)}).",
     )
     p.add_argument("log", metavar="LOG", nargs="+", help="bench log(s) (MCAP) with /bench/samples, Exp 1 holds")
@@ -96,6 +140,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fix", action="append", metavar="A,B", help="keep these at the profile's values")
     p.add_argument("--holdout", choices=["slices", "points", "none"], default="slices", help="cross-validation folds")
     p.add_argument("--noise-mm", type=float, default=0.5, help="assumed tip noise for the check before fitting")
-    p.add_argument("--settle-s", type=float, default=0.0, metavar="S", help="skip the first S s of each hold")
+    p.add_argument(
+        "--settle-s",
+        type=_settle,
+        default=None,
+        metavar="S|auto",
+        help="skip the first S s of each hold; auto (default): from the tip's motion, per hold (reported)",
+    )
+    p.add_argument(
+        "--max-iter",
+        type=_positive_int,
+        default=DEFAULT_MAX_ITER,
+        metavar="N",
+        help=f"iteration cap of the fit (default {DEFAULT_MAX_ITER}); a fit that reaches it has not converged",
+    )
+    p.add_argument(
+        "--accept-unconverged",
+        action="store_true",
+        help="write the profile even if the fit stopped at --max-iter (its comments say so)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)

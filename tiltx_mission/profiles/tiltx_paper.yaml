@@ -86,6 +86,21 @@ airframe:
                                         #   (the stock X500 V2 gear is not): `validate` checks every pose.
   min_ground_clearance_mm: 50           # the tip above the ground, at the least
 
+# The build's tolerances: how far the real arm may be from the nominal values above (± true minus
+# nominal; stiffnesses a ratio either way of sim_arm's). `tiltx-mission calibrate` keeps every
+# identified value within them and reports a value that ends on one as "at bound".
+tolerances:                             # PLACEHOLDER: state your build's
+  section_length_mm: 10                 # ± L
+  cable_offset_mm: 3                    # ± d
+  spool_radius_mm: 1                    # ± each spool radius, with the cable's winding
+  cable_length_mm: 5                    # ± each cable's length at the zero (slack or preload)
+  tilt_offset_deg: 3                    # ± the tilt at the servo's zero
+  telescope_offset_mm: 5                # ± s
+  hinge_offset_mm: 5                    # ± each of x, y, z
+  backbone_ei_ratio: 5                  # E*I within [EI/5, EI*5] of sim_arm's
+  tendon_ea_ratio: 5                    # E*A likewise
+  friction_coefficient_max: 1.0         # friction within [0, 1]
+
 # Simulator only: the physical arm that the emulated bench measures (statics of the section with
 # backbone stiffness, self-weight, tendon stiffness and friction; tiltx_mission.kinematics.physical).
 # Tolerances are true minus nominal. These values make the constant-curvature model miss the
