@@ -31,7 +31,23 @@ def main() -> None:
     t_fit = time.perf_counter() - t
     val = cross_validate(data, profile)
     t_all = time.perf_counter() - t
-    print(f"fit on all data: rms {res.rms_m * 1e3:.3f} mm, {res.iterations} iterations, {t_fit:.1f} s")
+    state = "converged" if res.converged else "NOT converged"
+    print(f"fit on all data: rms {res.rms_m * 1e3:.3f} mm, {res.iterations} iterations ({state}: {res.stop_reason}), "
+          f"{t_fit:.1f} s")  # fmt: skip
+    true = {
+        "section_length_mm": 5.0, "cable_offset_mm": -2.0, "spool_radius_1_mm": 0.5, "spool_radius_2_mm": -0.3,
+        "spool_radius_3_mm": 0.2, "cable_length_1_mm": 1.5, "cable_length_2_mm": 1.0, "cable_length_3_mm": 1.2,
+        "tilt_offset_deg": 1.0, "telescope_offset_mm": 2.0, "hinge_x_mm": 2.0, "hinge_y_mm": -1.0, "hinge_z_mm": 3.0,
+        "backbone_ei_n_mm2": 2600.0, "tendon_ea_n": 380.0, "friction_coefficient": 0.1,
+    }  # fmt: skip
+    print("| parameter | fitted (1-sigma, or at bound / not identified) | true | |fitted - true| / sigma |")
+    print("| --- | --- | ---: | ---: |")
+    for n in res.free:
+        sig = res.sigma[n]
+        z = f"{abs(res.values[n] - true[n]) / sig:.2f}" if sig else ""
+        print(f"| {n} | {res.describe(n)} | {true[n]:g} | {z} |")
+    if val.unconverged:
+        print(f"{val.unconverged} of {len(val.folds)} cross-validation folds stopped at the iteration cap")
     print()
     print("held-out tip error per slice (each slice predicted by the model fitted on the other three), mm")
     print("| slice | holds | constant curvature | calibrated | ratio |")

@@ -308,6 +308,13 @@ class SimArm(_Model):
     tendon_ea_n: float = Field(300.0, gt=0, description="tendon axial stiffness E*A (with its routing and spool)")
     tendon_route_length_mm: float = Field(250.0, ge=0, description="spool to section base at zero extension")
     gravity_u_m_s2: tuple[float, float, float] = Field((0.0, 0.0, -9.81), description="gravity in {U}")
+    poisson_ratio: float | None = Field(
+        None,
+        ge=0,
+        le=0.5,
+        description="the backbone's Poisson ratio: set, the model twists (GJ = EI/(1 + nu), docs/kinematics.md); "
+        "unset (default): no torsion",
+    )
     section_length_error_mm: float = 5.0
     cable_offset_error_mm: float = -2.0
     spool_radius_error_mm: tuple[float, float, float] = (0.5, -0.3, 0.2)
@@ -358,7 +365,6 @@ class HardwareProfile(_Model):
         False,
         description="written by `tiltx-mission calibrate`: sim_arm is the model identified from this arm's bench logs",
     )
-
 
     @model_validator(mode="after")
     def _check_tolerances(self) -> HardwareProfile:

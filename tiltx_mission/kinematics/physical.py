@@ -98,8 +98,8 @@ class Mechanics:
     poisson: float | None = None
     """Poisson's ratio ν of the backbone: with a value the segments twist, GJ = EI/(1 + ν) (3
     unknowns per segment, the rod's torsion; 0.33, an isotropic backbone's, is the Cosserat
-    reference's). None (the default, and what ``SimArm`` gives: it has no field for it yet): no
-    torsion, 2 unknowns per segment. docs/kinematics.md has the comparison and why it is not on."""
+    reference's). None (the default, and ``SimArm.poisson_ratio``'s): no torsion, 2 unknowns per
+    segment. docs/kinematics.md has the comparison and why it is not on by default."""
 
 
 @dataclass(frozen=True)
@@ -126,6 +126,7 @@ def mechanics_from_sim(sim: SimArm) -> Mechanics:
         tendon_ea=sim.tendon_ea_n,
         route_length=sim.tendon_route_length_mm * 1e-3,
         gravity_u=sim.gravity_u_m_s2,
+        poisson=sim.poisson_ratio,
     )
 
 
@@ -515,6 +516,32 @@ class PhysicalArm:
         b[..., 0] -= self.nominal.tilt_path_length(alpha) - self.nominal.c_tilt_zero
         b = b + np.array(self.tol.cable_length)
         return alpha, beta, b
+
+    def motors_for(self, alpha: ArrayLike, beta: ArrayLike, lengths: ArrayLike, tensions: ArrayLike) -> F64:
+        """Motor angles q (..., 5) for which this arm, **frictionless**, holds its section's cables
+        ``lengths`` (..., 3) long [m] at the base tensions ``tensions`` (..., 3) [N], at the true
+        tilt ``alpha`` and extension ``beta`` — the inverse of the displacement-control law (the
+        cable paid out ℓ̄_i = ℓ_i − e_i(T_i), e_i the stretch of the softplus tendon law, then
+        :meth:`bending_payout`): to drive this model with the shape of another rod model (a
+        cross-check) or a measured one. A tension ≤ 0 means a slack cable: 1 mm of slack."""
+        a = np.asarray(alpha, dtype=np.float64)
+        bt = np.asarray(beta, dtype=np.float64)
+        ell = np.asarray(lengths, dtype=np.float64)
+        t = np.asarray(tensions, dtype=np.float64)
+        a, bt = np.broadcast_arrays(a, bt)
+        compliance = (self.mech.route_length + self.s + bt[..., None] + self.length) / self.mech.tendon_ea
+        width = np.maximum(SLACK_WIDTH_N * compliance, SLACK_WIDTH_MIN_M)
+        x = np.maximum(t, 1e-300) * compliance / width
+        # e = width · log(expm1(T c / width)), the softplus inverted (its large-x form above 30)
+        stretch = np.where(t > 0.0, width * np.where(x > 30.0, x, np.log(np.expm1(np.minimum(x, 30.0)))), -1e-3)
+        b = ell - stretch - self.length - np.array(self.tol.cable_length)
+        b[..., 0] += self.nominal.tilt_path_length(a) - self.nominal.c_tilt_zero
+        b = b + bt[..., None]
+        q = np.empty((*b.shape[:-1], 5))
+        q[..., :3] = b / self.spool
+        q[..., 3] = self.nominal.tilt_sign * self.nominal.worm * (a - self.tol.tilt_offset)
+        q[..., 4] = self.nominal.tele_sign * bt / self.nominal.tele_m_per_rad
+        return q
 
     def problem(self, q: F64) -> tuple[SectionProblem, F64, F64, F64]:
         """The section problem for motor angles q (B, 5), with (α, β, b)."""
