@@ -287,7 +287,7 @@ def elastica_rods(
     n: int = N_ELEMENTS,
     guess_u: np.ndarray | None = None,
     t_max: float = 1.5,
-    rest_m: float = 2e-6,
+    rest_m: float = 10e-6,
 ) -> RodResult:
     """PyElastica rods at rest, one per case (tensions (C, 3), gravity g_s (3,) or (C, 3) in {S}),
     all in one simulator. ``guess_u``: the reduced model's curvatures (C, N, nc) to start from."""
@@ -405,7 +405,7 @@ def _cable_lengths(rod: object, cables: np.ndarray) -> np.ndarray:
 def arc_check(arm: PhysicalArm, n: int) -> float:
     """PyElastica (no gravity, 2 N in cable 1) against the exact arc κ = T d / EI: tip distance [m]."""
     t = 2.0
-    res = elastica_rods(arm, np.array([[t, 0.0, 0.0]]), np.zeros(3), n=n, t_max=3.0)
+    res = elastica_rods(arm, np.array([[t, 0.0, 0.0]]), np.zeros(3), n=n, t_max=3.0, rest_m=2e-6)
     k = t * arm.d / arm.mech.ei
     lk = arm.length * k
     # cable 1 at +x of {S}: its pull bends the section towards +x
@@ -449,6 +449,7 @@ def _fit_line(res: object) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 bending planes and 2 levels (a smoke run)")
+    ap.add_argument("--arc80", action="store_true", help="the arc check at 80 elements too (+4-7 min)")
     args = ap.parse_args()
     if MISSING:
         print(f"skipped: {MISSING} (the [crosscheck] extra: pip install -e '.[crosscheck]')")
@@ -470,8 +471,10 @@ def main() -> int:
     print(f"PyElastica {version}: {N_ELEMENTS} elements (and {N_ELEMENTS // 2} for the extrapolation), radius "
           f"{RADIUS_M * 1e3:g} mm, nu {NU}; {len(tens)} cases per tilt", flush=True)  # fmt: skip
     t = time.perf_counter()
-    errs = {n: arc_check(arm, n) for n in (N_ELEMENTS // 2, N_ELEMENTS, 2 * N_ELEMENTS)}
-    order = math.log2(errs[N_ELEMENTS] / errs[2 * N_ELEMENTS])
+    sizes = (N_ELEMENTS // 2, N_ELEMENTS, 2 * N_ELEMENTS) if args.arc80 else (N_ELEMENTS // 2, N_ELEMENTS)
+    errs = {n: arc_check(arm, n) for n in sizes}
+    # the order of the 20/40 pair: the one the sweeps below are extrapolated with
+    order = math.log2(errs[N_ELEMENTS // 2] / errs[N_ELEMENTS])
     print("PyElastica against the exact arc (2 N in cable 1, no gravity): "
           + ", ".join(f"{e * 1e3:.3f} mm at {n} elements" for n, e in errs.items())
           + f"; order {order:.2f} ({time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip

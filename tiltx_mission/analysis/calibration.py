@@ -780,9 +780,10 @@ def _why(model: CalibModel, z: F64, a: Assessment, i: int) -> str:
     return f"{name}: uncertainty ±{a.sigma_z[i] * scale:.3g}{unit} above the {need:.3g}{unit} needed{with_}"
 
 
-def refusal(model: CalibModel, z: F64, a: Assessment, where: str) -> NotIdentifiable:
+def refusal(model: CalibModel, z: F64, a: Assessment, where: str, holds: int = 0) -> NotIdentifiable:
     """The :class:`NotIdentifiable` for an assessment with unidentified parameters: each one and
-    why, the smallest set to fix, and the data that would identify them."""
+    why, the smallest set to fix, and the data that would identify them (an added Exp 1 case, or,
+    when none does, the logged ``holds`` repeated: σ falls as 1/√n)."""
     bad = a.not_identified
     lines = [_why(model, z, a, model.free.index(n)) for n in bad]
     targets = [model.free.index(n) for n in bad]
@@ -793,11 +794,20 @@ def refusal(model: CalibModel, z: F64, a: Assessment, where: str) -> NotIdentifi
             f"\nfix the fewest: {', '.join(a.fix)} (measure {'it' if len(a.fix) == 1 else 'them'} on the build and "
             f"set the profile, then --fix {','.join(a.fix)}): the others are then identified"
         )
-    if sugg:
-        msg += "\nor add holds that identify them all, e.g.:\n  " + "\n  ".join(s.text() for s in sugg)
+    texts = [s.text() for s in sugg]
+    if not sugg and holds:
+        worst = float(np.max(a.sigma_z[targets])) if targets else math.inf
+        if math.isfinite(worst):
+            k = max(1, math.ceil(worst**2 - 1.0 + 1e-9))
+            texts.append(
+                f"the logged holds repeated {k} more time(s) ({k * holds} holds, the same cases): "
+                f"no added Exp 1 case (tilts 0-90 deg, extensions min/mid/max, up to 6 repeats) identifies them alone"
+            )
+    if texts:
+        msg += "\nor add holds that identify them all, e.g.:\n  " + "\n  ".join(texts)
     else:
         msg += "\nno added Exp 1 case (tilts 0-90 deg, extensions min/mid/max, up to 6 repeats) identifies them all"
-    return NotIdentifiable(msg, bad, a.fix, [s.text() for s in sugg])
+    return NotIdentifiable(msg, bad, a.fix, texts)
 
 
 # ---------------------------------------------------------------------------- fit
@@ -893,7 +903,7 @@ def fit(
     if check:
         a0 = assess(model, z, jac, noise_m**2, np.zeros(p, dtype=bool))
         if a0.not_identified:
-            raise refusal(model, z, a0, f"before fitting, assuming a noise of {noise_m * 1e3:g} mm")
+            raise refusal(model, z, a0, f"before fitting, assuming a noise of {noise_m * 1e3:g} mm", len(data))
     lam = 1e-3
     it = 0
     converged = False
@@ -942,7 +952,7 @@ def fit(
     s2 = cost / max(m - int((~at_bound).sum()), 1)
     a = assess(model, z, jac, s2, at_bound)
     if check and a.not_identified:
-        raise refusal(model, z, a, "at the solution")
+        raise refusal(model, z, a, "at the solution", len(data))
     return FitResult(
         model.free,
         z,

@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from tiltx_mission.analysis.calibration import (
         DEFAULT_FREE,
         PARAMS,
+        NotConverged,
         calibrated_profile,
         cross_validate,
         fit,
@@ -101,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"({val.unconverged} of {len(val.folds)} folds stopped at the iteration cap: not converged)")
     if not result.converged and not args.accept_unconverged:
         print()
-        raise UserError(
+        raise NotConverged(
             f"the fit did not converge ({result.stop_reason}); no profile written. Raise --max-iter "
             f"(now {args.max_iter}), or write it anyway with --accept-unconverged"
         )
