@@ -27,10 +27,12 @@ def main() -> None:
     data = synthesize_exp1(truth, model, repeats=3, noise_m=0.2e-3, seed=7)
     print(f"data: {len(data)} holds (6 cases x 48 points x 3 repeats), made in {time.perf_counter() - t:.1f} s")
     t = time.perf_counter()
+    cpu = time.process_time()
     res = fit(data, profile)
     t_fit = time.perf_counter() - t
     val = cross_validate(data, profile)
     t_all = time.perf_counter() - t
+    cpu_all = time.process_time() - cpu
     state = "converged" if res.converged else "NOT converged"
     print(f"fit on all data: rms {res.rms_m * 1e3:.3f} mm, {res.iterations} iterations ({state}: {res.stop_reason}), "
           f"{t_fit:.1f} s")  # fmt: skip
@@ -58,7 +60,8 @@ def main() -> None:
     print(f"| all | {sum(r.n for r in val.rows)} | {val.before_mm:.2f} | {val.after_mm:.2f} | {ratio:.4f} |")
     print()
     print(f"ratio calibrated / constant curvature: {ratio:.4f} (target <= 0.2: {'met' if ratio <= 0.2 else 'NOT met'})")
-    print(f"calibration time (fit + 4 folds): {t_all:.1f} s (target < 60 s: {'met' if t_all < 60 else 'NOT met'})")
+    print(f"calibration time (fit + 4 folds): {t_all:.1f} s wall, {cpu_all:.1f} s CPU (target < 60 s: "
+          f"{'met' if t_all < 60 else 'NOT met'}; on a loaded machine the CPU time is the figure to compare)")  # fmt: skip
 
 
 if __name__ == "__main__":
