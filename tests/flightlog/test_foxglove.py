@@ -1,8 +1,9 @@
 """The arm in 3-D for Foxglove (tiltx_mission/flightlog/foxglove.py): every record of the
-`/foxglove/*` channels of a real simulator run validated against Foxglove's published JSON
-schemas (vendored from foxglove/foxglove-sdk, validated with jsonschema), the frame tree
-against the arm model's forward kinematics and the vehicle's state, the closed forms against
-the model's matrices, and the writer's rate bound and failure handling."""
+`/foxglove/*` channels of a real simulator run decoded with the protobuf schema foxglove-sdk
+publishes (the descriptor the log carries, parsed by the `protobuf` package, nothing left over),
+the frame tree against the arm model's forward kinematics and the vehicle's state, the closed
+forms against the model's matrices, the writer's rate bound and failure handling, and a log of
+the earlier JSON channels still read by every command."""
 
 from __future__ import annotations
 
@@ -11,12 +12,13 @@ import math
 import sys
 from pathlib import Path
 
-import jsonschema
 import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "supervisor"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from foxglove_helpers import foxglove_records, message_class
 from supervisor_helpers import RunResult
 
 from tiltx_mission.flightlog import FlightLogWriter, read_log, read_typed
@@ -30,11 +32,11 @@ ROOT = Path(__file__).resolve().parents[2]
 WALL = ROOT / "missions" / "wall_inspection.yaml"
 
 
-def validator(topic: str) -> jsonschema.protocols.Validator:
-    schema = json.loads(fx.schema_bytes(topic))
-    cls = jsonschema.validators.validator_for(schema, default=jsonschema.Draft202012Validator)
-    cls.check_schema(schema)
-    return cls(schema)
+def exact_parse(topic: str, data: bytes) -> None:
+    """``data`` parses as the topic's message with no byte left over or unknown."""
+    msg = message_class(fx.SCHEMAS[topic], fx.schema_bytes(topic))()
+    msg.ParseFromString(data)
+    assert msg.ByteSize() == len(data), f"{topic}: {len(data) - msg.ByteSize()} bytes not in the schema"
 
 
 def matrix(xyz: dict, q: dict) -> np.ndarray:
@@ -65,10 +67,13 @@ def sim_log(wall_inspection_run: RunResult) -> Path:
 
 
 @pytest.mark.slow
-def test_every_foxglove_record_of_a_run_is_valid_against_the_published_schemas(sim_log: Path) -> None:
+def test_every_foxglove_record_of_a_run_decodes_with_the_sdks_schemas(sim_log: Path) -> None:
     stream = read_log(sim_log)
     records = list(stream)
-    fox = [r for r in records if r.topic in fx.SCHEMAS]
+    assert stream.bad_records == 0  # the protobuf channels are not "unreadable" to our reader
+    assert all(r.data == {} for r in records if r.topic in fx.SCHEMAS)
+    fox = list(foxglove_records(sim_log))
+    assert [r.topic for r in fox] == [r.topic for r in records if r.topic in fx.SCHEMAS]
     states = sum(1 for r in records if r.topic == "/vehicle/state")
     frames = [r for r in fox if r.topic == fx.FRAMES_TOPIC]
     scenes = [r for r in fox if r.topic == fx.SCENE_TOPIC]
@@ -87,17 +92,25 @@ def test_every_foxglove_record_of_a_run_is_valid_against_the_published_schemas(s
     for lg, ev in zip(logs, mirrored, strict=True):
         assert lg.data["message"] == ev.data["message"] and lg.data["name"] == f"{ev.data['source']}/{ev.data['kind']}"
         assert lg.data["level"] == fx.LOG_LEVELS[ev.data["level"]] and lg.log_time_ns == ev.log_time_ns
-    for topic, recs in ((fx.FRAMES_TOPIC, frames), (fx.SCENE_TOPIC, scenes), (fx.LOG_TOPIC, logs)):
-        v = validator(topic)
-        for r in recs:
-            errors = sorted(v.iter_errors(r.data), key=str)
-            assert not errors, f"{topic} at {r.log_time_ns}: {errors[0].message} at {list(errors[0].absolute_path)}"
-    # the channels carry Foxglove's schema names and the published schemas themselves
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
     chans = {c.topic: c for c in stream.channels.values()}
+    ids = {chans[t].id: t for t in fx.SCHEMAS}
+    with open(sim_log, "rb") as f:
+        raw = [
+            (ids[m.channel_id], m.data)
+            for m in StreamReader(f).records
+            if isinstance(m, Message) and m.channel_id in ids
+        ]
+    assert len(raw) == len(fox)
+    for topic, data in raw:
+        exact_parse(topic, data)
+    # the channels carry Foxglove's schema names and the SDK's protobuf descriptors themselves
     for topic, name in fx.SCHEMAS.items():
         c = chans[topic]
         schema = stream.schemas[c.schema_id]
-        assert c.message_encoding == "json" and schema.encoding == "jsonschema" and schema.name == name
+        assert c.message_encoding == "protobuf" and schema.encoding == "protobuf" and schema.name == name
         assert schema.data == fx.schema_bytes(topic)
     # timestamps are the records' log times
     for r in frames[:50]:
@@ -119,7 +132,8 @@ def test_every_foxglove_record_of_a_run_is_valid_against_the_published_schemas(s
 def test_frames_put_the_vehicle_and_the_tip_where_the_state_says(sim_log: Path) -> None:
     """Each scene record is written just before its state group: the next /vehicle/state and
     /manipulator/state are the state it was made from."""
-    recs = list(read_log(sim_log))
+    fox = iter(foxglove_records(sim_log))
+    recs = [r._replace(data=next(fox).data) if r.topic in fx.SCHEMAS else r for r in read_log(sim_log)]
     model = ArmModel(load_mission(WALL).profile)
     checked = 0
     for i, r in enumerate(recs[:-3]):
@@ -230,9 +244,11 @@ def test_writer_bounds_the_rate_and_survives_a_bad_state(tmp_path: Path, caplog:
         "/vehicle/state",
     ]
     assert [r.topic for r in read_typed(tmp_path / "a.mcap")] == ["/vehicle/state"]  # our readers skip them
-    v = validator(fx.SCENE_TOPIC)
-    for r in recs[1:4:2]:
-        v.validate(r.data)
+    scenes = [r.data for r in foxglove_records(tmp_path / "a.mcap") if r.topic == fx.SCENE_TOPIC]
+    assert [sorted(e["id"] for e in sc["entities"]) for sc in scenes] == [
+        ["arm", "arm_commanded", "vehicle"],
+        ["arm", "arm_commanded", "target", "vehicle"],
+    ]
 
 
 def _fields(model: type, path: list[str]) -> bool:
@@ -280,3 +296,33 @@ def test_the_layout_names_topics_and_fields_the_log_has(sim_log: Path) -> None:
     # every panel in the configuration is placed in the layout tree, and only those
     placed = re.findall(r'"((?:3D|Plot|RosOut)![a-z]+)"', json.dumps(layout["layout"]))
     assert sorted(placed) == sorted(panels)
+
+
+OLD_LOG = Path(__file__).parent / "data" / "wall_inspection_json_foxglove_v0.mcap"
+"""A wall_inspection run (--time-scale 20) written by commit 4cf4c8a, before the protobuf
+channels: its /foxglove/* channels are JSON with Foxglove's JSON schemas."""
+
+
+@pytest.mark.slow
+def test_a_log_of_the_json_channels_is_still_read_by_every_command(tmp_path: Path) -> None:
+    import subprocess
+
+    fox = list(foxglove_records(OLD_LOG))
+    assert {(r.topic, r.message_encoding, r.schema_encoding) for r in fox} == {
+        (t, "json", "jsonschema") for t in fx.SCHEMAS
+    }
+    assert fox[0].data["transforms"][0]["parent_frame_id"] == fx.WORLD
+    stream = read_log(OLD_LOG)
+    assert sum(1 for r in stream if r.topic == fx.FRAMES_TOPIC) == 19 and stream.bad_records == 0
+    exe = [sys.executable, "-m", "tiltx_mission"]
+    for args, want in (
+        (["log", "info", str(OLD_LOG)], "/foxglove/frames             19"),
+        (["log", "audit", str(OLD_LOG)], ""),
+        (["log", "report", str(OLD_LOG), "--out", str(tmp_path / "report")], ""),
+        (["log", "export", str(OLD_LOG), "--csv", str(tmp_path / "csv")], ""),
+    ):
+        done = subprocess.run([*exe, *args], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, (args, done.stdout, done.stderr)
+        assert want in done.stdout, (args, done.stdout)
+    assert (tmp_path / "report" / "report.html").exists()
+    assert (tmp_path / "csv" / "vehicle_state.csv").exists()

@@ -124,6 +124,8 @@ def export_csv(
     columns: dict[str, dict[str, None]] = {}
     schemas: dict[str, dict[str, Any] | None] = {}
     for rec in read_log(path, topics):  # pass 1: the union of the columns, in order of appearance
+        if not rec.data and rec.topic not in TOPICS:  # a protobuf channel (Foxglove's): not for CSV
+            continue
         if rec.topic not in schemas:
             schemas[rec.topic] = topic_schema(rec.topic)
         cols = columns.setdefault(rec.topic, {"log_time_unix_s": None})
@@ -141,6 +143,8 @@ def export_csv(
             writers[topic] = csv.DictWriter(fh, fieldnames=list(cols), restval="")
             writers[topic].writeheader()
         for rec in read_log(path, topics):  # pass 2: the rows
+            if rec.topic not in writers:
+                continue
             row = flatten(rec.data, schemas[rec.topic])
             row["log_time_unix_s"] = f"{rec.log_time_ns / 1e9:.6f}"
             writers[rec.topic].writerow({k: ("" if v is None else v) for k, v in row.items()})

@@ -1,7 +1,11 @@
 """The arm in 3-D for Foxglove: the flight log's state records as Foxglove's well-known schemas.
 
-Two channels, JSON encoded, with Foxglove's own published JSON schemas (vendored unchanged in
-``foxglove_schemas/``, MIT, see its README) so that Foxglove's 3D panel recognises them:
+Three channels in Foxglove's own schemas, built with foxglove-sdk's typed messages
+(:mod:`foxglove.messages`) and protobuf-encoded by it, with the schema it publishes (the
+``FileDescriptorSet`` of each message, :func:`schema_bytes`), so that Foxglove's 3D and Log
+panels recognise them. Logs of earlier versions carry the same messages JSON-encoded with
+Foxglove's JSON schemas; they open in Foxglove as before and our readers skip both
+(docs/flightlog.md, "The arm in 3-D"). Why protobuf and the SDK's types: docs/foxglove_live.md.
 
 * ``/foxglove/frames`` — ``foxglove.FrameTransforms``: the frame tree
   ``world → ned → U → H → B → T → E``. ``world`` is x north, y west, z up (Foxglove draws its
@@ -22,11 +26,12 @@ Two channels, JSON encoded, with Foxglove's own published JSON schemas (vendored
   ``name`` is ``source/kind`` (``safety/RULE`` for decisions).
 
 Everything is computed by pure, batched numpy functions over arrays of states
-(:func:`vehicle_poses_ned`, :func:`arm_factors`, :func:`frame_transforms_messages`,
-:func:`scene_update_messages`); :class:`FoxgloveScene` keeps the profile's arm model and encodes
-one state record (measured and commanded configurations in one batch of two), and
-:meth:`tiltx_mission.flightlog.writer.FlightLogWriter.write_foxglove` writes it with the state
-group. Times: each message's ``timestamp`` is the record's MCAP log time (Unix).
+(:func:`vehicle_poses_ned`, :func:`arm_factors`, :func:`arm_links`), then assembled into the
+SDK's messages (:func:`frame_transforms`, :func:`scene_updates`); :class:`FoxgloveScene` keeps
+the profile's arm model and encodes one state record (measured and commanded configurations in
+one batch of two); :meth:`tiltx_mission.flightlog.writer.FlightLogWriter.write_foxglove` writes
+it with the state group, and the live server (:mod:`tiltx_mission.foxglove_live`) sends the same
+bytes. Times: each message's ``timestamp`` is the record's MCAP log time (Unix).
 
 Cost: ``python -m tiltx_mission.flightlog.foxglove`` (docs/flightlog.md, "Foxglove").
 """
@@ -34,7 +39,6 @@ Cost: ``python -m tiltx_mission.flightlog.foxglove`` (docs/flightlog.md, "Foxglo
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -43,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from foxglove import messages as fm
 from numpy.typing import NDArray
 
 from tiltx_mission.kinematics.forward import bend_terms, chain_transforms
@@ -57,7 +62,6 @@ SCENE_TOPIC = "/foxglove/scene"
 WORLD = "world"
 NED = "ned"
 ARM_FRAMES = ("U", "H", "B", "T", "E")
-SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 LOG_TOPIC = "/foxglove/log"
 SCHEMAS = {FRAMES_TOPIC: "foxglove.FrameTransforms", SCENE_TOPIC: "foxglove.SceneUpdate", LOG_TOPIC: "foxglove.Log"}
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "critical": 5}
@@ -77,10 +81,18 @@ CONDUIT = {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}
 WALL = {"r": 0.7, "g": 0.7, "b": 0.7, "a": 0.3}
 
 
+MESSAGE_ENCODING = "protobuf"
+SCHEMA_ENCODING = "protobuf"
+_SCHEMA_TYPES: dict[str, Any] = {FRAMES_TOPIC: fm.FrameTransforms, SCENE_TOPIC: fm.SceneUpdate, LOG_TOPIC: fm.Log}
+
+
 @cache
 def schema_bytes(topic: str) -> bytes:
-    """The published Foxglove JSON schema of ``topic`` (``FrameTransforms.json``, ``SceneUpdate.json``)."""
-    return (SCHEMA_DIR / (SCHEMAS[topic].removeprefix("foxglove.") + ".json")).read_bytes()
+    """The schema of ``topic`` as foxglove-sdk publishes it: the serialised protobuf
+    ``FileDescriptorSet`` of ``foxglove.FrameTransforms`` / ``SceneUpdate`` / ``Log``."""
+    schema = _SCHEMA_TYPES[topic].get_schema()
+    assert schema.name == SCHEMAS[topic] and schema.encoding == SCHEMA_ENCODING
+    return bytes(schema.data)
 
 
 # ---------------------------------------------------------------- batched geometry
@@ -188,27 +200,33 @@ def arm_links(model: Any, config: F64) -> tuple[F64, F64]:
     return t, q
 
 
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
+def _stamp(ns: int) -> fm.Timestamp:
+    return fm.Timestamp(int(ns // 1_000_000_000), int(ns % 1_000_000_000))
 
 
-def _tf(stamp: dict[str, int], parent: str, child: str, xyz: Sequence[float], q: Sequence[float]) -> dict[str, Any]:
-    return {
-        "timestamp": stamp,
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": {"x": xyz[0], "y": xyz[1], "z": xyz[2]},
-        "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
-    }
+def _v3(x: float, y: float, z: float) -> fm.Vector3:
+    return fm.Vector3(x=x, y=y, z=z)
 
 
-def frame_transforms_messages(
+def _q(x: float, y: float, z: float, w: float) -> fm.Quaternion:
+    return fm.Quaternion(x=x, y=y, z=z, w=w)
+
+
+def _colour(c: Mapping[str, float]) -> fm.Color:
+    return fm.Color(r=c["r"], g=c["g"], b=c["b"], a=c["a"])
+
+
+def _pose(xyz: Sequence[float] = (0.0, 0.0, 0.0), q: Sequence[float] = (0.0, 0.0, 0.0, 1.0)) -> fm.Pose:
+    return fm.Pose(position=_v3(*xyz), orientation=_q(*q))
+
+
+def frame_transforms(
     t_ns: Sequence[int],
     vehicle_xyz: F64 | None,
     vehicle_q: F64 | None,
     link_xyz: F64 | None,
     link_q: F64 | None,
-) -> list[dict[str, Any]]:
+) -> list[fm.FrameTransforms]:
     """One ``foxglove.FrameTransforms`` per time: world → ned always; ned → U where the vehicle
     has a position (``vehicle_xyz`` (n, 3) in NED, ``vehicle_q`` (n, 4) (w, x, y, z) of
     :func:`quaternion_u_in_ned`); U → H → B → T → E where the links are finite (``link_xyz``
@@ -217,14 +235,12 @@ def frame_transforms_messages(
     links: list[tuple[str, str, list[list[float]], list[list[float]], list[bool]]] = []
     if vehicle_xyz is not None and vehicle_q is not None:
         ok = np.all(np.isfinite(vehicle_xyz), axis=1) & np.all(np.isfinite(vehicle_q), axis=1)
-        links.append(
-            (NED, "U", vehicle_xyz.round(5).tolist(), vehicle_q[:, [1, 2, 3, 0]].round(6).tolist(), ok.tolist())
-        )
+        links.append((NED, "U", vehicle_xyz.tolist(), vehicle_q[:, [1, 2, 3, 0]].tolist(), ok.tolist()))
     if link_xyz is not None and link_q is not None:
         ok = np.all(np.isfinite(link_xyz), axis=(0, 2)) & np.all(np.isfinite(link_q), axis=(0, 2))
         okl = ok.tolist()
-        xyz = link_xyz.round(5).tolist()  # 10 µm and 1e-6: shorter JSON, far below what is drawn
-        q = link_q[..., [1, 2, 3, 0]].round(6).tolist()
+        xyz = link_xyz.tolist()
+        q = link_q[..., [1, 2, 3, 0]].tolist()
         for j, (parent, child) in enumerate(itertools.pairwise(ARM_FRAMES)):
             links.append((parent, child, xyz[j], q[j], okl))
     out = []
@@ -232,42 +248,31 @@ def frame_transforms_messages(
         stamp = _stamp(ns)
         tfs = [_tf(stamp, WORLD, NED, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]  # 180° about x
         tfs += [_tf(stamp, pa, ch, xyz_[i], q_[i]) for pa, ch, xyz_, q_, ok_ in links if ok_[i]]
-        out.append({"transforms": tfs})
+        out.append(fm.FrameTransforms(transforms=tfs))
     return out
 
 
-def _pose(xyz: Sequence[float] = (0.0, 0.0, 0.0), q: Sequence[float] = (0.0, 0.0, 0.0, 1.0)) -> dict[str, Any]:
-    return {
-        "position": {"x": xyz[0], "y": xyz[1], "z": xyz[2]},
-        "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]},
-    }
+def _tf(stamp: fm.Timestamp, parent: str, child: str, xyz: Sequence[float], q: Sequence[float]) -> fm.FrameTransform:
+    return fm.FrameTransform(
+        timestamp=stamp, parent_frame_id=parent, child_frame_id=child, translation=_v3(*xyz), rotation=_q(*q)
+    )
 
 
-def _entity(stamp: dict[str, int], frame: str, id_: str, **primitives: list[dict[str, Any]]) -> dict[str, Any]:
-    e: dict[str, Any] = {
-        "timestamp": stamp,
-        "frame_id": frame,
-        "id": id_,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": True,
-        "metadata": [],
-    }
-    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
-        e[kind] = primitives.get(kind, [])
-    return e
+_FOREVER = fm.Duration(0, 0)
 
 
-def _line(points: Sequence[Sequence[float]], colour: dict[str, float], thickness: float) -> dict[str, Any]:
-    return {
-        "type": 0,  # LINE_STRIP
-        "pose": _pose(),
-        "thickness": thickness,
-        "scale_invariant": False,
-        "points": [{"x": p[0], "y": p[1], "z": p[2]} for p in points],
-        "color": colour,
-        "colors": [],
-        "indices": [],
-    }
+def _entity(stamp: fm.Timestamp, frame: str, id_: str, **primitives: Any) -> fm.SceneEntity:
+    return fm.SceneEntity(timestamp=stamp, frame_id=frame, id=id_, lifetime=_FOREVER, frame_locked=True, **primitives)
+
+
+def _line(points: Sequence[Sequence[float]], colour: fm.Color, thickness: float) -> fm.LinePrimitive:
+    return fm.LinePrimitive(
+        type=fm.LinePrimitiveLineType.LineStrip,
+        pose=_pose(),
+        thickness=thickness,
+        points=[fm.Point3(x=p[0], y=p[1], z=p[2]) for p in points],
+        color=colour,
+    )
 
 
 def _z_to(direction: F64) -> list[float]:
@@ -280,15 +285,15 @@ def _z_to(direction: F64) -> list[float]:
     return [float(q[1]), float(q[2]), float(q[3]), float(q[0])]
 
 
-def vehicle_entity(stamp: dict[str, int], profile: HardwareProfile) -> dict[str, Any]:
+def vehicle_entity(stamp: fm.Timestamp, profile: HardwareProfile) -> fm.SceneEntity:
     """The vehicle, schematic: a body box and the four propeller discs (X frame) of the airframe."""
     return _entity(stamp, "U", "vehicle", **_vehicle_primitives(profile))
 
 
-_VEHICLE_CACHE: dict[int, tuple[HardwareProfile, dict[str, list[dict[str, Any]]]]] = {}
+_VEHICLE_CACHE: dict[int, tuple[HardwareProfile, dict[str, list[Any]]]] = {}
 
 
-def _vehicle_primitives(profile: HardwareProfile) -> dict[str, list[dict[str, Any]]]:
+def _vehicle_primitives(profile: HardwareProfile) -> dict[str, list[Any]]:
     hit = _VEHICLE_CACHE.get(id(profile))
     if hit is not None and hit[0] is profile:
         return hit[1]
@@ -297,23 +302,23 @@ def _vehicle_primitives(profile: HardwareProfile) -> dict[str, list[dict[str, An
     d = 2 * af.propeller_radius_mm / 1000.0
     arm = math.radians(af.motor_arm_angle_deg)
     props = [
-        {
-            "pose": _pose((sx * r * math.cos(arm), sy * r * math.sin(arm), 0.05)),
-            "size": {"x": d, "y": d, "z": 0.005},
-            "bottom_scale": 1.0,
-            "top_scale": 1.0,
-            "color": PROPELLER,
-        }
+        fm.CylinderPrimitive(
+            pose=_pose((sx * r * math.cos(arm), sy * r * math.sin(arm), 0.05)),
+            size=_v3(d, d, 0.005),
+            bottom_scale=1.0,
+            top_scale=1.0,
+            color=_colour(PROPELLER),
+        )
         for sx in (1, -1)
         for sy in (1, -1)
     ]
-    body = {"pose": _pose(), "size": {"x": 0.2, "y": 0.2, "z": 0.08}, "color": BODY}
-    prims: dict[str, list[dict[str, Any]]] = {"cubes": [body], "cylinders": props}
+    body = fm.CubePrimitive(pose=_pose(), size=_v3(0.2, 0.2, 0.08), color=_colour(BODY))
+    prims: dict[str, list[Any]] = {"cubes": [body], "cylinders": props}
     _VEHICLE_CACHE[id(profile)] = (profile, prims)
     return prims
 
 
-def target_entity(stamp: dict[str, int], wall: Mapping[str, Any]) -> dict[str, Any] | None:
+def target_entity(stamp: fm.Timestamp, wall: Mapping[str, Any]) -> fm.SceneEntity | None:
     """The mission's target in ``ned``: the conduit (mouth and axis) and the wall through it; None
     when ``wall`` (``MissionProgress.wall``) has no target."""
     try:
@@ -325,7 +330,7 @@ def target_entity(stamp: dict[str, int], wall: Mapping[str, Any]) -> dict[str, A
 
 
 @cache
-def _target_primitives(key: tuple[tuple[float, ...], tuple[float, ...]]) -> dict[str, list[dict[str, Any]]] | None:
+def _target_primitives(key: tuple[tuple[float, ...], tuple[float, ...]]) -> dict[str, list[Any]] | None:
     p = np.asarray(key[0], dtype=float)
     d = np.asarray(key[1], dtype=float)
     if p.shape != (3,) or d.shape != (3,):
@@ -335,65 +340,66 @@ def _target_primitives(key: tuple[tuple[float, ...], tuple[float, ...]]) -> dict
     d = d / np.linalg.norm(d)
     q = _z_to(d)
     plate = p + d * (WALL_SIZE_M[2] / 2)
+    conduit = _colour(CONDUIT)
     return dict(
-        spheres=[{"pose": _pose(p.tolist()), "size": {"x": 0.02, "y": 0.02, "z": 0.02}, "color": CONDUIT}],
-        lines=[_line([p.tolist(), (p + CONDUIT_AXIS_M * d).tolist()], CONDUIT, 0.01)],
-        cubes=[
-            {
-                "pose": _pose(plate.tolist(), q),
-                "size": {"x": WALL_SIZE_M[0], "y": WALL_SIZE_M[1], "z": WALL_SIZE_M[2]},
-                "color": WALL,
-            }
-        ],
+        spheres=[fm.SpherePrimitive(pose=_pose(p.tolist()), size=_v3(0.02, 0.02, 0.02), color=conduit)],
+        lines=[_line([p.tolist(), (p + CONDUIT_AXIS_M * d).tolist()], conduit, 0.01)],
+        cubes=[fm.CubePrimitive(pose=_pose(plate.tolist(), q), size=_v3(*WALL_SIZE_M), color=_colour(WALL))],
     )
 
 
-def scene_update_messages(
+_ARM_STYLES = (("arm", MEASURED, 0.012), ("arm_commanded", COMMANDED, 0.006))
+
+
+def scene_updates(
     t_ns: Sequence[int],
     measured_backbone: F64 | None,
     commanded_backbone: F64 | None,
     profile: HardwareProfile,
     walls: Sequence[Mapping[str, Any] | None] | None = None,
     keyframes: Sequence[bool] | None = None,
-) -> list[dict[str, Any]]:
+) -> list[fm.SceneUpdate]:
     """One ``foxglove.SceneUpdate`` per time: the backbones (n, k, 3) in ``U`` (rows of NaN: not
     drawn) and, in the *keyframes* (all of them when ``keyframes`` is None), the vehicle and the
     target of ``walls[i]`` when there is one. An entity stays in Foxglove's scene until one of
     the same id replaces it (lifetime 0), so the ones that do not move need not be in every
     update: :class:`FoxgloveScene` sends them once a second and when the target changes."""
     out = []
-    meas = measured_backbone.round(5).tolist() if measured_backbone is not None else None
-    cmd = commanded_backbone.round(5).tolist() if commanded_backbone is not None else None
+    meas = measured_backbone.tolist() if measured_backbone is not None else None
+    cmd = commanded_backbone.tolist() if commanded_backbone is not None else None
     for i, ns in enumerate(t_ns):
         stamp = _stamp(ns)
         key = keyframes is None or keyframes[i]
         entities = [vehicle_entity(stamp, profile)] if key else []
-        for pts, name, colour, thick in ((meas, "arm", MEASURED, 0.012), (cmd, "arm_commanded", COMMANDED, 0.006)):
+        for pts, (name, colour, thick) in zip((meas, cmd), _ARM_STYLES, strict=True):
             if pts is not None and all(math.isfinite(v) for v in pts[i][0]):
-                entities.append(_entity(stamp, "U", name, lines=[_line(pts[i], colour, thick)]))
+                entities.append(_entity(stamp, "U", name, lines=[_line(pts[i], _colour(colour), thick)]))
         wall = walls[i] if walls is not None else None
         if wall and key:
             target = target_entity(stamp, wall)
             if target is not None:
                 entities.append(target)
-        out.append({"deletions": [], "entities": entities})
+        out.append(fm.SceneUpdate(entities=entities))
     return out
 
 
-def log_message(t_ns: int, level: str, name: str, message: str) -> dict[str, Any]:
+_LOG_LEVEL_ENUM = (
+    fm.LogLevel.Unknown,
+    fm.LogLevel.Debug,
+    fm.LogLevel.Info,
+    fm.LogLevel.Warning,
+    fm.LogLevel.Error,
+    fm.LogLevel.Fatal,
+)
+
+
+def log_message(t_ns: int, level: str, name: str, message: str) -> fm.Log:
     """A ``foxglove.Log`` of one of our events or safety decisions."""
-    return {
-        "timestamp": _stamp(t_ns),
-        "level": LOG_LEVELS.get(level, 0),
-        "message": message,
-        "name": name,
-        "file": "",
-        "line": 0,
-    }
+    return fm.Log(timestamp=_stamp(t_ns), level=_LOG_LEVEL_ENUM[LOG_LEVELS.get(level, 0)], message=message, name=name)
 
 
 def log_record(topic: str, data: Mapping[str, Any], t_ns: int) -> bytes | None:
-    """The ``/foxglove/log`` record (JSON) mirroring a record of ``/mission/events`` or
+    """The ``/foxglove/log`` record (protobuf) mirroring a record of ``/mission/events`` or
     ``/safety/decisions`` (model dumps), or None for other topics."""
     if topic == "/mission/events":
         msg = log_message(
@@ -407,7 +413,7 @@ def log_record(topic: str, data: Mapping[str, Any], t_ns: int) -> bytes | None:
         msg = log_message(t_ns, "critical", f"safety/{data.get('rule')}", f"{data.get('reason')} -> {acts}")
     else:
         return None
-    return json.dumps(msg, separators=(",", ":")).encode()
+    return msg.encode()
 
 
 # ---------------------------------------------------------------- one state record
@@ -439,7 +445,7 @@ class FoxgloveScene:
         arms: Sequence[ManipulatorState],
         t_ns: Sequence[int],
         walls: Sequence[Mapping[str, Any] | None] | None = None,
-    ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    ) -> tuple[list[fm.FrameTransforms], list[fm.SceneUpdate]]:
         """FrameTransforms and SceneUpdate messages of n records (batched over them)."""
         n = len(t_ns)
         pos = np.array([v.position_ned_m or (math.nan,) * 3 for v in vehicles], dtype=float).reshape(n, 3)
@@ -452,23 +458,22 @@ class FoxgloveScene:
         safe = np.where(ok[:, None], cfg, 0.0)
         bb = self.model.backbone_points_u(safe[:, 0], safe[:, 1], safe[:, 2], safe[:, 3], n=BACKBONE_POINTS)
         bb[~ok] = math.nan
-        frames = frame_transforms_messages(t_ns, pos, q_u, link_xyz, link_q)
+        frames = frame_transforms(t_ns, pos, q_u, link_xyz, link_q)
         keys = []
         for i in range(n):
             wall = walls[i] if walls is not None else None
             keys.append(self._count % self.KEYFRAME_EVERY == 0 or wall != self._last_wall)
             self._last_wall = wall
             self._count += 1
-        scene = scene_update_messages(t_ns, bb[:n], bb[n:], self.profile, walls, keys)
+        scene = scene_updates(t_ns, bb[:n], bb[n:], self.profile, walls, keys)
         return frames, scene
 
     def encode(
         self, vehicle: VehicleState, arm: ManipulatorState, t_ns: int, wall: Mapping[str, Any] | None = None
     ) -> tuple[bytes, bytes]:
-        """The two records of one state (JSON bytes): frames, scene."""
+        """The two records of one state (protobuf bytes): frames, scene."""
         frames, scene = self.messages([vehicle], [arm], [t_ns], [wall])
-        dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
-        return dumps(frames[0]).encode(), dumps(scene[0]).encode()
+        return frames[0].encode(), scene[0].encode()
 
 
 def bench(n: int = 2000) -> dict[str, float]:

@@ -69,6 +69,8 @@ class LogRecord(NamedTuple):
     t_s: float | None
     """Supervisor time of the record (``data['t_s']``, or ``t_end_s`` for bench samples)."""
     data: dict[str, Any]
+    """The JSON message; empty for a channel of another encoding (the protobuf ``/foxglove/*``
+    channels, whose schema is the protobuf descriptor in the log; tests/foxglove_helpers.py decodes them)."""
 
 
 class TypedRecord(NamedTuple):
@@ -276,6 +278,9 @@ class LogStream(Iterator[LogRecord]):
                         self.bad_records += 1
                         continue
                     if self._topics is not None and channel.topic not in self._topics:
+                        continue
+                    if channel.message_encoding != "json":  # Foxglove's protobuf channels
+                        yield LogRecord(channel.topic, record.log_time, None, {})
                         continue
                     try:
                         data = json.loads(record.data)

@@ -218,7 +218,7 @@ class FlightLogWriter:
         """The 3-D scene of one state record for Foxglove: ``/foxglove/frames``
         (``foxglove.FrameTransforms``: world, ned, the vehicle {U} and the arm's {H}, {B}, {T},
         {E}) and ``/foxglove/scene`` (``foxglove.SceneUpdate``: backbone, vehicle, the target),
-        with Foxglove's published JSON schemas (:mod:`tiltx_mission.flightlog.foxglove`).
+        protobuf-encoded with foxglove-sdk's schemas (:mod:`tiltx_mission.flightlog.foxglove`).
 
         The channels are registered at the first call (a log without it has none); from then on
         every ``/mission/events`` and ``/safety/decisions`` record :meth:`write` writes is also
@@ -228,12 +228,8 @@ class FlightLogWriter:
         (the flight log's own records go on); RuntimeError after :meth:`close` as for
         :meth:`write`. At most one scene per :data:`FOXGLOVE_MIN_INTERVAL_S` of wall time: calls
         in between write nothing."""
-        if self._foxglove_failed:
+        if self._foxglove_failed or not self.foxglove_due():
             return
-        mono = time.monotonic()
-        if mono - self._foxglove_last < self.foxglove_min_interval_s - 1e-3:
-            return
-        self._foxglove_last = mono
         now_ns = time.time_ns()  # the scene's time: when the state was handed over, before encoding it
         from tiltx_mission.flightlog import foxglove as fx
 
@@ -245,23 +241,40 @@ class FlightLogWriter:
             self._foxglove_failed = True
             log.exception("the Foxglove scene could not be made; the flight log goes on without it")
             return
+        self.write_foxglove_encoded(now_ns, frames, scene, flush=flush)
+
+    def foxglove_due(self) -> bool:
+        """Whether a scene given now would be written (:data:`FOXGLOVE_MIN_INTERVAL_S` since the
+        last one); a caller that encodes the scene itself asks before it does."""
+        return time.monotonic() - self._foxglove_last >= self.foxglove_min_interval_s - 1e-3
+
+    def write_foxglove_encoded(self, t_ns: int, frames: bytes, scene: bytes, *, flush: bool = False) -> None:
+        """Write one scene already encoded (``/foxglove/frames`` and ``/foxglove/scene`` records of
+        :meth:`tiltx_mission.flightlog.foxglove.FoxgloveScene.encode`, made at ``t_ns``): what
+        :meth:`write_foxglove` does after encoding, for a caller that shares one encoding between
+        the log and the live Foxglove server. It writes whether or not :meth:`foxglove_due`."""
+        from tiltx_mission.flightlog import foxglove as fx
+
+        self._foxglove_last = time.monotonic()
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"flight log {self.path} is closed")
             if not self._foxglove_channels:
                 for topic, name in fx.SCHEMAS.items():
-                    sid = self._writer.register_schema(name=name, encoding="jsonschema", data=fx.schema_bytes(topic))
+                    sid = self._writer.register_schema(
+                        name=name, encoding=fx.SCHEMA_ENCODING, data=fx.schema_bytes(topic)
+                    )
                     self._foxglove_channels[topic] = self._writer.register_channel(
-                        topic=topic, message_encoding="json", schema_id=sid
+                        topic=topic, message_encoding=fx.MESSAGE_ENCODING, schema_id=sid
                     )
             for topic, data in ((fx.FRAMES_TOPIC, frames), (fx.SCENE_TOPIC, scene)):
                 self._writer.add_message(
-                    channel_id=self._foxglove_channels[topic], log_time=now_ns, data=data, publish_time=now_ns
+                    channel_id=self._foxglove_channels[topic], log_time=t_ns, data=data, publish_time=t_ns
                 )
             if flush:
                 self._file.flush()
             self.records_written += 2
-            self.last_log_time_ns = now_ns
+            self.last_log_time_ns = t_ns
 
     def _mirror_log(self, topic: str, msg: BaseModel, now_ns: int) -> None:
         """``/foxglove/log``: an event or decision for Foxglove's Log panel (under the lock)."""
