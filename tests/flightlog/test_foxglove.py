@@ -165,10 +165,11 @@ def test_frames_put_the_vehicle_and_the_tip_where_the_state_says(sim_log: Path) 
     mouth = target["spheres"][0]["pose"]["position"]
     np.testing.assert_allclose([mouth["x"], mouth["y"], mouth["z"]], conduit.point_ned_m, atol=1e-9)
     assert target["frame_id"] == "ned"
-    assert (
-        sum(1 for r in scene for e in r.data["entities"] if e["id"] == "vehicle")
-        >= len(scene) // fx.FoxgloveScene.KEYFRAME_EVERY
-    )
+    # the vehicle (and the target) about once per KEYFRAME_PERIOD_S of wall time, not in every record
+    keys = [r.log_time_ns for r in scene if any(e["id"] == "vehicle" for e in r.data["entities"])]
+    span_s = (scene[-1].log_time_ns - scene[0].log_time_ns) / 1e9
+    assert span_s / fx.FoxgloveScene.KEYFRAME_PERIOD_S - 2 <= len(keys) < len(scene) / 2
+    assert np.diff(keys).max() / 1e9 < fx.FoxgloveScene.KEYFRAME_PERIOD_S + 2 * FOXGLOVE_MIN_INTERVAL_S + 0.5
 
 
 @pytest.mark.parametrize("seed", range(3))

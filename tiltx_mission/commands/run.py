@@ -63,6 +63,18 @@ def run(args: argparse.Namespace) -> int:
             read_token_file(args.token_file, what="operator token file")
         if args.observer_token_file:
             read_token_file(args.observer_token_file, what="observer token file")
+    foxglove = None
+    if args.foxglove is not None:
+        from tiltx_mission.foxglove_live.server import parse_address
+        from tiltx_mission.link.auth import check_bind, read_token_file
+
+        try:
+            foxglove = parse_address(args.foxglove)
+        except ValueError as exc:
+            raise UserError(f"--foxglove {exc}") from None
+        check_bind(foxglove[0], Path(args.token_file) if args.token_file else None)
+        if args.token_file:
+            read_token_file(args.token_file, what="operator token file")
     plan = load_mission(args.mission, profile=args.profile)
     opts = RunOptions(
         vehicle_url=args.vehicle,
@@ -80,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         link_port=args.link_port,
         token_file=Path(args.token_file) if args.token_file else None,
         observer_token_file=Path(args.observer_token_file) if args.observer_token_file else None,
+        foxglove=foxglove,
         auto_confirm=args.auto_confirm,
         progress=not args.quiet,
         rate_hz=args.rate_hz,
@@ -192,6 +205,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     link.add_argument(
         "--link-port", type=int, metavar="PORT", help="port of the dashboard link (default 8765, or a free one)"
+    )
+    link.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        help="serve the flight log's Foxglove channels live (the 3-D arm, plots, events) on PORT for the "
+        "Foxglove app (default host 127.0.0.1; others need --token-file, as the link); docs/foxglove_live.md",
     )
     link.add_argument("--token-file", metavar="FILE", help="secret file: operator token for the link")
     link.add_argument("--observer-token-file", metavar="FILE", help="secret file: observer (read-only) token")

@@ -39,9 +39,11 @@ Cost: ``python -m tiltx_mission.flightlog.foxglove`` (docs/flightlog.md, "Foxglo
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -56,6 +58,7 @@ from tiltx_mission.messages import ManipulatorState, VehicleState
 from tiltx_mission.profile import HardwareProfile
 
 F64 = NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 FRAMES_TOPIC = "/foxglove/frames"
 SCENE_TOPIC = "/foxglove/scene"
@@ -428,16 +431,20 @@ def _cfg(c: Any) -> list[float]:
 class FoxgloveScene:
     """Encodes state records for the two Foxglove channels, with the profile's arm model."""
 
-    KEYFRAME_EVERY = 10
-    """Records between two that carry the vehicle and the target (1 s at the 10 Hz state rate)."""
+    KEYFRAME_PERIOD_S = 1.0
+    """Wall seconds between two records that carry the vehicle and the target (and whenever the
+    target changes)."""
 
-    def __init__(self, profile: HardwareProfile) -> None:
+    def __init__(self, profile: HardwareProfile, clock: Callable[[], float] = time.monotonic) -> None:
         from tiltx_mission.kinematics import ArmModel
 
         self.profile = profile
         self.model = ArmModel(profile)
-        self._count = 0
+        self._clock = clock
+        self._last_key = -math.inf
         self._last_wall: Any = None
+        self.last_keyframe = False
+        """Whether the last record :meth:`messages` made carries the vehicle and the target."""
 
     def messages(
         self,
@@ -460,13 +467,21 @@ class FoxgloveScene:
         bb[~ok] = math.nan
         frames = frame_transforms(t_ns, pos, q_u, link_xyz, link_q)
         keys = []
+        now = self._clock()
         for i in range(n):
             wall = walls[i] if walls is not None else None
-            keys.append(self._count % self.KEYFRAME_EVERY == 0 or wall != self._last_wall)
+            key = now - self._last_key >= self.KEYFRAME_PERIOD_S - 1e-3 or wall != self._last_wall
+            if key:
+                self._last_key = now
+            keys.append(key)
             self._last_wall = wall
-            self._count += 1
+        self.last_keyframe = bool(keys[-1]) if keys else False
         scene = scene_updates(t_ns, bb[:n], bb[n:], self.profile, walls, keys)
         return frames, scene
+
+    def force_keyframe(self) -> None:
+        """The next record carries the vehicle and the target."""
+        self._last_key = -math.inf
 
     def encode(
         self, vehicle: VehicleState, arm: ManipulatorState, t_ns: int, wall: Mapping[str, Any] | None = None
@@ -474,6 +489,57 @@ class FoxgloveScene:
         """The two records of one state (protobuf bytes): frames, scene."""
         frames, scene = self.messages([vehicle], [arm], [t_ns], [wall])
         return frames[0].encode(), scene[0].encode()
+
+
+@dataclass(frozen=True)
+class EncodedScene:
+    """One state's two records, made at ``t_ns`` (Unix ns): for the flight log and the live server."""
+
+    t_ns: int
+    frames: bytes
+    scene: bytes
+    keyframe: bool
+    """The scene carries the vehicle and the target (a live client that joins gets it first)."""
+
+
+class SceneEncoder:
+    """:class:`FoxgloveScene` for one consumer or several sharing each encoding (the flight log
+    and the live server): never raises for a bad state; a failure is logged once and the scene is
+    left out from then on (:attr:`failed`), whatever else goes on."""
+
+    def __init__(self, profile: HardwareProfile, clock: Callable[[], float] = time.monotonic) -> None:
+        self.profile = profile
+        self._clock = clock
+        self._scene: FoxgloveScene | None = None
+        self.failed = False
+
+    def encode(
+        self,
+        vehicle: Any,
+        manipulator: Any,
+        wall: Mapping[str, Any] | None = None,
+        profile: Any = None,
+        *,
+        keyframe: bool = False,
+    ) -> EncodedScene | None:
+        """The scene of a state now (its time: when it was handed over, before encoding), or None;
+        ``keyframe``: with the vehicle and the target whatever the period."""
+        if self.failed:
+            return None
+        now_ns = time.time_ns()
+        try:
+            if profile is not None and profile is not self.profile:
+                self.profile, self._scene = profile, None
+            if self._scene is None:
+                self._scene = FoxgloveScene(self.profile, self._clock)
+            if keyframe:
+                self._scene.force_keyframe()
+            frames, scene = self._scene.encode(vehicle, manipulator, now_ns, wall)
+        except Exception:
+            self.failed = True
+            log.exception("the Foxglove scene could not be made; the flight log goes on without it")
+            return None
+        return EncodedScene(now_ns, frames, scene, self._scene.last_keyframe)
 
 
 def bench(n: int = 2000) -> dict[str, float]:

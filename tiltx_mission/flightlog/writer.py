@@ -158,9 +158,8 @@ class FlightLogWriter:
         self._closed = False
         self.records_written = 0
         self.last_log_time_ns: int | None = None
-        self._foxglove: Any = None  # the 3-D scene's encoder and channels, made at the first write_foxglove
+        self._foxglove: Any = None  # the 3-D scene's encoder (SceneEncoder), made at the first write_foxglove
         self._foxglove_channels: dict[str, int] = {}
-        self._foxglove_failed = False
         self._foxglove_last = -float("inf")  # time.monotonic() of the last scene record
         self.foxglove_min_interval_s = FOXGLOVE_MIN_INTERVAL_S
 
@@ -228,20 +227,15 @@ class FlightLogWriter:
         (the flight log's own records go on); RuntimeError after :meth:`close` as for
         :meth:`write`. At most one scene per :data:`FOXGLOVE_MIN_INTERVAL_S` of wall time: calls
         in between write nothing."""
-        if self._foxglove_failed or not self.foxglove_due():
+        if not self.foxglove_due():
             return
-        now_ns = time.time_ns()  # the scene's time: when the state was handed over, before encoding it
         from tiltx_mission.flightlog import foxglove as fx
 
-        try:
-            if self._foxglove is None or self._foxglove.profile is not profile:
-                self._foxglove = fx.FoxgloveScene(profile)
-            frames, scene = self._foxglove.encode(vehicle, manipulator, now_ns, wall)
-        except Exception:
-            self._foxglove_failed = True
-            log.exception("the Foxglove scene could not be made; the flight log goes on without it")
-            return
-        self.write_foxglove_encoded(now_ns, frames, scene, flush=flush)
+        if self._foxglove is None:
+            self._foxglove = fx.SceneEncoder(profile)
+        enc = self._foxglove.encode(vehicle, manipulator, wall, profile)
+        if enc is not None:
+            self.write_foxglove_encoded(enc.t_ns, enc.frames, enc.scene, flush=flush)
 
     def foxglove_due(self) -> bool:
         """Whether a scene given now would be written (:data:`FOXGLOVE_MIN_INTERVAL_S` since the

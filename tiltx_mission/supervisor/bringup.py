@@ -141,6 +141,8 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
     # link for the dashboard
     if o.link:
         await _start_link(sup, stack)
+    if o.foxglove is not None:
+        await _start_foxglove(sup, stack)
 
 
 def _sim_mocap_wanted(sup: Supervisor) -> bool:
@@ -212,6 +214,41 @@ async def _start_link(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None
     sup.link = server
     stack.push_async_callback(server.stop)
     sup._print(f"dashboard link: ws://{o.link_host}:{bound}  (tiltx-mission monitor ws://{o.link_host}:{bound})")
+
+
+async def _start_foxglove(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
+    """The live Foxglove server (``run --foxglove``, docs/foxglove_live.md): the link's token files,
+    its events into the run's events (the flight log)."""
+    from tiltx_mission.foxglove_live import FoxgloveLiveServer, LiveFeed
+    from tiltx_mission.messages import Event, EventLevel
+
+    o = sup.opts
+    assert o.foxglove is not None
+    host, port = o.foxglove
+
+    def on_event(level: str, kind: str, message: str, data: dict[str, Any]) -> None:
+        sup._on_link_event(
+            Event(
+                t_s=sup.clock.now(), level=EventLevel(level), source="foxglove", kind=kind, message=message, data=data
+            )
+        )
+
+    server = FoxgloveLiveServer(
+        host,
+        port,
+        token_file=o.token_file,
+        observer_token_file=o.observer_token_file,
+        name=f"tiltx-mission {sup.plan.mission.mission}",
+        on_event=on_event,
+    )
+    try:
+        bound = await server.start()
+    except OSError as exc:
+        raise UserError(f"--foxglove {host}:{port}: cannot listen there ({exc.strerror or exc})") from None
+    stack.push_async_callback(server.stop)
+    sup.foxglove = LiveFeed(server, sup.plan.profile)
+    shown = f"[{host}]" if ":" in host else host
+    sup._print(f"Foxglove live: ws://{shown}:{bound}  (Foxglove: Open connection → Foxglove WebSocket)")
 
 
 async def _shutdown_controller(sup: Supervisor) -> None:

@@ -97,6 +97,7 @@ class RunOptions:
     link_port: int | None = None  # None: the default port, or a free one if it is taken
     token_file: Path | None = None
     observer_token_file: Path | None = None
+    foxglove: tuple[str, int] | None = None  # (host, port) of the live Foxglove server (run --foxglove)
     auto_confirm: bool = False
     progress: bool = True  # print step progress on stdout
     stdin_commands: bool = True  # read Enter/p/r/a from a terminal (off under --tui: Textual owns it)
@@ -177,6 +178,9 @@ class Supervisor:
         self._stable = False
         self.log: Any = None
         self.link: Any = None
+        self.foxglove: Any = None  # the live Foxglove feed (foxglove_live.LiveFeed), with --foxglove
+        self._scene: Any = None  # the 3-D scene's encoder, shared by the flight log and the live feed
+        self._live_deferred: list[Any] = []  # live records held back while a decision is written
         self.vehicle: Any = None
         self.controller: Any = None
         self.sim_vehicle: Any = None
@@ -871,19 +875,52 @@ class Supervisor:
         if self._progress_dirty or self._publish_count % PROGRESS_EVERY == 0 or self.outcome is not None:
             prog = self.progress()
             self._progress_dirty = False
+        live = self.foxglove if self.foxglove is not None and self.foxglove.due() else None
+        scene, to_log = self._scene_record(vs, ms, live)
         if self.log is not None:  # one flush for the group, after its last record
-            self.log.write_foxglove(vs, ms, self.plan.profile, self.wall)  # 3-D scene (docs/flightlog.md)
+            if scene is not None and to_log:
+                self.log.write_foxglove_encoded(scene.t_ns, scene.frames, scene.scene)  # docs/flightlog.md
             self.log.write("/vehicle/state", vs, t_s=now, flush=False)
             self.log.write("/manipulator/state", ms, t_s=now, flush=False)
             servos = ServoStates(t_s=now, servos=ms.servos)
             self.log.write("/servo/states", servos, t_s=now, flush=prog is None)
             if prog is not None:
                 self.log.write("/mission/progress", prog, t_s=now)
+        if live is not None:
+            live.state(vs, ms, prog, scene if scene is not None and live.wants_scene() else None)
         self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog))
+
+    def _scene_record(self, vs: VehicleState, ms: ManipulatorState, live: Any) -> tuple[Any, bool]:
+        """The 3-D scene of this state record, encoded once for the flight log (when its interval
+        has passed: ``FlightLogWriter.foxglove_due``) and the live feed (when a client watches the
+        scene); a scene made for the live feed goes to the log too when it carries the vehicle and
+        the target (once a second), so that the log keeps those whatever the live rate. Returns
+        (the scene or None, whether the log takes it)."""
+        log_due = self.log is not None and self.log.foxglove_due()
+        if not (log_due or (live is not None and live.wants_scene())):
+            return None, False
+        if self._scene is None:
+            from tiltx_mission.flightlog.foxglove import SceneEncoder
+
+            self._scene = SceneEncoder(self.plan.profile)
+        keyframe = live is not None and live.new_scene_subscriber()
+        scene = self._scene.encode(vs, ms, self.wall, keyframe=keyframe)
+        return scene, scene is not None and self.log is not None and (log_due or scene.keyframe)
 
     def _emit(self, msg: Any) -> None:
         if self.link is not None:
             self.link.publish(msg)
+        if self.foxglove is not None and isinstance(msg, EventMsg | SafetyMsg):
+            if self._defer_flush:  # a decision is being written: the failsafe's first action comes first
+                self._live_deferred.append(msg)
+            else:
+                self._live_record(msg)
+
+    def _live_record(self, msg: EventMsg | SafetyMsg) -> None:
+        if isinstance(msg, EventMsg):
+            self.foxglove.record("/mission/events", msg.event)
+        else:
+            self.foxglove.record("/safety/decisions", msg.decision)
 
     # ================================================================== misc
     def _t(self) -> float:
@@ -906,6 +943,9 @@ class Supervisor:
             print(text, file=sys.stderr if err else sys.stdout, flush=True)
         if self.log is not None and not self.log.closed:
             self.log.flush()
+        live, self._live_deferred = self._live_deferred, []
+        for msg in live:
+            self._live_record(msg)
 
 
 async def _first(*aws: Awaitable[Any]) -> None:
