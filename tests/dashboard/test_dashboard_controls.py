@@ -198,6 +198,31 @@ async def test_observer_dashboard_cannot_command(tmp_path):
             assert not isinstance(app.screen, ConfirmAbort)
             assert app.commands_sent == [] and sup.commands == []
             assert "observer" in screen_text(app)
+            # each key said why it did nothing (the log), in the order pressed
+            notes = [line.text for line in app.model.log if "refused: this is an observer view" in line.text]
+            assert [n.split()[0] for n in notes] == ["pause", "resume", "confirm", "abort"]
+
+
+async def test_read_only_view_refuses_commands_even_with_the_operators_token(tmp_path):
+    """``monitor --read-only`` (the web dashboard's observer view): the link grants an operator,
+    the view shows an observer and refuses every command itself; nothing reaches the supervisor."""
+    from tiltx_mission.dashboard.sources import READ_ONLY_REASON, ReadOnlySource
+    from tiltx_mission.link import LinkClient
+    from tiltx_mission.messages import CommandKind, OperatorCommand
+
+    sup = FakeSupervisor()
+    async with LinkServer(on_command=sup.on_command) as server:  # loopback, no token: everyone is an operator
+        server.publish(full_state(10.0))
+        source = ReadOnlySource(LinkClient(server.url))
+        app = DashboardApp(source, tick_s=0)
+        async with app.run_test() as pilot:
+            await connected(app)
+            assert app.model.role == "observer"
+            await pilot.press("c")
+            await pilot.pause()
+            reply = await source.send_command(OperatorCommand(command=CommandKind.confirm, operator="x"))
+            assert not reply.accepted and reply.reason == READ_ONLY_REASON
+            assert sup.commands == []
 
 
 async def test_wrong_token_shows_refusal_in_banner(tmp_path):

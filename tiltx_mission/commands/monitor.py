@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import getpass
 import socket
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from tiltx_mission.link.source import DashboardSource
 
 DEFAULT_PORT = 8765  # the same as tiltx_mission.link.DEFAULT_PORT (checked by a test); no import for a fast --help
 
@@ -24,19 +29,80 @@ def run(args: argparse.Namespace) -> int:
     tls = client_tls_context(args.ca_file) if url.startswith("wss://") else None
     if args.ca_file and tls is None:
         raise UserError("--ca-file needs a wss:// URL")
-    client = LinkClient(url, token_file=args.token_file, ssl_context=tls)
+    web_address = _address(args.web, "--web") if args.web is not None else None
+    fox_address = _address(args.foxglove, "--foxglove") if args.foxglove is not None else None
+    if args.observer_token_file and web_address is None and fox_address is None:
+        raise UserError("--observer-token-file is for --web and --foxglove (the secrets their viewers present)")
     profile = load_profile(args.profile)
+    if web_address is not None:
+        if fox_address is not None:
+            raise UserError("--web and --foxglove: run them as two monitors (each browser tab runs its own dashboard)")
+        from tiltx_mission.dashboard.web import serve_web
+
+        return serve_web(
+            url,
+            web_address,
+            token_file=args.token_file,
+            observer_token_file=args.observer_token_file,
+            ca_file=args.ca_file,
+            profile_file=args.profile,
+            stale_after_s=args.stale_after_s,
+        )
+    client = LinkClient(url, token_file=args.token_file, ssl_context=tls)
+    source: DashboardSource = client
+    if args.read_only:
+        from tiltx_mission.dashboard.sources import ReadOnlySource
+
+        source = ReadOnlySource(source)
     operator = args.operator or f"{getpass.getuser()}@{socket.gethostname()}"
+    server = None
+    if fox_address is not None:
+        from tiltx_mission.dashboard.sources import TeeSource
+        from tiltx_mission.foxglove_live import FoxgloveLiveServer, LiveFeed
+
+        server = FoxgloveLiveServer(
+            *fox_address, token_file=args.token_file, observer_token_file=args.observer_token_file
+        )
+        source = TeeSource(source, LiveFeed(server, profile).link_item)
     app = DashboardApp(
-        client,
+        source,
         profile=profile,
         url=url,
         operator=operator,
         stale_after_s=args.stale_after_s,
         render_interval_s=RENDER_INTERVAL_S,
     )
-    app.run()
+    if server is None:
+        app.run()
+        return 0
+    asyncio.run(_with_foxglove(app, server))
     return 0
+
+
+async def _with_foxglove(app: Any, server: Any) -> None:
+    """The dashboard with the live Foxglove server in its event loop (``monitor --foxglove``)."""
+    from tiltx_mission.errors import UserError
+
+    try:
+        await server.start()
+    except OSError as exc:
+        raise UserError(
+            f"--foxglove {server.host}:{server.requested_port}: cannot listen there ({exc.strerror or exc})"
+        ) from None
+    try:
+        await app.run_async()
+    finally:
+        await server.stop()
+
+
+def _address(text: str, option: str) -> tuple[str, int]:
+    from tiltx_mission.errors import UserError
+    from tiltx_mission.foxglove_live.server import parse_address
+
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        raise UserError(f"{option} {exc}") from None
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,6 +127,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--profile", metavar="FILE", help="hardware profile for the arm drawing (default: the shipped one)")
     p.add_argument("--operator", metavar="NAME", help="name sent with commands (default: user@host)")
+    p.add_argument(
+        "--read-only",
+        action="store_true",
+        help="watch only: the command keys are disabled and any command is refused here, whatever the token",
+    )
+    p.add_argument(
+        "--web",
+        metavar="[HOST:]PORT",
+        help="serve the dashboard to web browsers on PORT instead (default host 127.0.0.1; others need "
+        "--token-file): a read-only observer view for anyone, the operator's with ?token=OPERATOR_TOKEN",
+    )
+    p.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        help="also serve the run live to the Foxglove app on PORT (the flight log's Foxglove channels, "
+        "made here from the link: nothing more runs on the Pi); docs/foxglove_live.md",
+    )
+    p.add_argument(
+        "--observer-token-file",
+        metavar="FILE",
+        help="with --web/--foxglove: the link's observer secret (the web observer view connects with it; "
+        "Foxglove viewers may present it)",
+    )
     p.add_argument(
         "--stale-after-s",
         type=float,

@@ -38,7 +38,7 @@ from rich.text import Text
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.events import Resize
+from textual.events import Key, Resize
 from textual.screen import ModalScreen
 from textual.timer import Timer
 from textual.widget import Widget
@@ -63,6 +63,7 @@ from tiltx_mission.profile import HardwareProfile, default_profile
 RENDER_INTERVAL_S = 0.2
 """Shortest time between two redraws for states in the operator's dashboards (``monitor``,
 ``run --tui``): the in-process dashboard shares the supervisor's event loop and CPU."""
+OBSERVER_KEYS = {"p": "pause", "r": "resume", "c": "confirm", "a": "abort"}
 TALL_ROWS = 32
 WIDE_COLS = 120
 
@@ -353,6 +354,18 @@ class DashboardApp(App[None]):
             if self.model.role == "observer":
                 return None  # shown disabled: observers cannot command
         return True
+
+    def on_key(self, event: Key) -> None:
+        """A command key pressed in an observer's view: its binding is disabled, so say why in the
+        log rather than doing nothing (the web dashboard's default view is an observer's)."""
+        kind = OBSERVER_KEYS.get(event.key)
+        if kind is None or self.model.role != "observer" or self.model.ended:
+            return
+        self.model.note(
+            f"{kind} refused: this is an observer view (read-only); commands need the operator token",
+            EventLevel.warning,
+        )
+        self.render_all()
 
     def action_command(self, kind: str) -> None:
         self._send(CommandKind(kind))
