@@ -17,7 +17,8 @@ rules are in mission time, except the vehicle link's heartbeat age, which MAVSDK
 wall clock.
 
 Wake-ups (each costs the Pi CPU): the safety loop runs every ``SAFETY_PERIOD_S`` (wall) and
-publishes the state record every ``PUBLISH_PERIOD_S`` of mission time (at most 50 Hz of wall time)
+publishes the state record every ``PUBLISH_PERIOD_S`` of mission time (at most 50 Hz of wall time; on a
+grid of that period, so that late wake-ups on a loaded machine do not lower the rate)
 from the same snapshot it judged, waking for whichever is due first; the publisher loop beats the
 loop watchdog and publishes only while the safety loop is busy with a decision (or late); the
 executor waits on events, not polls — a vehicle condition is re-checked at the vehicle's next
@@ -198,6 +199,7 @@ class Supervisor:
         self._publish_count = 0
         self._progress_dirty = True
         self._published_wall = -math.inf  # time.monotonic() of the last state record
+        self._publish_due = -math.inf  # when the next one is due: on a grid of the period (see _publish_state)
         self._publish_period_wall = max(PUBLISH_MIN_WALL_S, PUBLISH_PERIOD_S / self.clock.scale)
         self._safety_publishes = True  # False while the safety loop handles a decision
         self.failsafe_outcome: ExitCode | None = None
@@ -629,14 +631,14 @@ class Supervisor:
                 await self._handle_decisions(self._thread_decisions, logged=True)
             inputs = self._safety_inputs(self.clock.now())
             decisions = collections.deque(self.monitor.evaluate(inputs))
-            if time.monotonic() - self._published_wall >= self._publish_period_wall * 0.99:
+            if time.monotonic() >= self._publish_due - 0.01 * self._publish_period_wall:
                 self._publish_state(inputs.vehicle, inputs.manipulator)
             if decisions:
                 await self._handle_decisions(decisions)
             if self.failsafe_active and self._failsafe_done():
                 self._finished.set()
                 return
-            to_publish = self._published_wall + self._publish_period_wall - time.monotonic()
+            to_publish = self._publish_due - time.monotonic()
             # (not less than half the shortest publish period: a record that could not be written
             # must not make this loop spin)
             await self._safety_wake.sleep(max(0.5 * PUBLISH_MIN_WALL_S, min(SAFETY_PERIOD_S, to_publish)))
@@ -861,7 +863,11 @@ class Supervisor:
         snapshot), else of the states now."""
         if self.vehicle is None or self.controller is None:
             return
-        self._published_wall = time.monotonic()
+        self._published_wall = wall = time.monotonic()
+        # the next record is due one period after this one was: on a grid, so that a late wake-up
+        # (a loaded machine) does not lower the rate (10 Hz at --time-scale 1, the live Foxglove
+        # view's rate too); a record later than a whole period skips the missed slots (no burst)
+        self._publish_due = max(self._publish_due + self._publish_period_wall, wall - 0.5 * self._publish_period_wall)
         now = self.clock.now()
         vs = vs if vs is not None else self.vehicle.state
         ms = ms if ms is not None else self.controller.state()
