@@ -18,7 +18,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "supervisor"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from foxglove_helpers import foxglove_records, message_class
+from foxglove_helpers import decode, foxglove_records, message_class
 from supervisor_helpers import RunResult
 
 from tiltx_mission.flightlog import FlightLogWriter, read_log, read_typed
@@ -327,3 +327,47 @@ def test_a_log_of_the_json_channels_is_still_read_by_every_command(tmp_path: Pat
         assert want in done.stdout, (args, done.stdout)
     assert (tmp_path / "report" / "report.html").exists()
     assert (tmp_path / "csv" / "vehicle_state.csv").exists()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_one_record_encoding_is_the_batched_one(seed: int) -> None:
+    """FoxgloveScene.encode (scalar math for one record) against FoxgloveScene.messages (numpy,
+    batched, itself tested against the model's matrices): the same frames and scene, to 1e-12."""
+    from tiltx_mission.flightlog.bench import sample
+    from tiltx_mission.messages import ArmConfig, VehicleState
+
+    rng = np.random.default_rng(seed)
+    prof = default_profile()
+    base = sample()
+    clock = [0.0]
+    one, batch = fx.FoxgloveScene(prof, lambda: clock[0]), fx.FoxgloveScene(prof, lambda: clock[0])
+    wall = {"target_ned_m": [2.0, 0.5, -2.0], "direction_ned": [1.0, 0.2, 0.0]}
+    for i in range(40):
+        q = rng.normal(size=4)
+        vs = VehicleState(
+            t_s=float(i),
+            position_ned_m=None if i % 7 == 3 else tuple(rng.normal(size=3)),
+            attitude_q=None if i % 3 == 0 else tuple(q),
+            yaw_rad=None if i % 5 == 0 else float(rng.uniform(-3, 3)),
+        )
+        cfg = ArmConfig(
+            tilt_rad=float(rng.uniform(0, 1.6)),
+            extension_m=float(rng.uniform(0, 0.1)),
+            kappa_per_m=0.0 if i % 4 == 0 else float(rng.uniform(-8, 8)),
+            phi_rad=float(rng.uniform(-3, 3)),
+        )
+        ms = base.model_copy(update={"measured": None if i % 6 == 5 else cfg, "commanded": cfg})
+        clock[0] += 0.35
+        w = wall if i > 10 else None
+        frames_1, scene_1 = one.encode(vs, ms, 10**18 + i, w)
+        f, s = batch.messages([vs], [ms], [10**18 + i], [w])
+        assert one.last_keyframe == batch.last_keyframe
+        d1 = decode("foxglove.FrameTransforms", fx.schema_bytes(fx.FRAMES_TOPIC), frames_1)
+        d2 = decode("foxglove.FrameTransforms", fx.schema_bytes(fx.FRAMES_TOPIC), f[0].encode())
+        assert [(t["parent_frame_id"], t["child_frame_id"]) for t in d1["transforms"]] == [
+            (t["parent_frame_id"], t["child_frame_id"]) for t in d2["transforms"]
+        ]
+        for a, b in zip(d1["transforms"], d2["transforms"], strict=True):
+            for part in ("translation", "rotation"):
+                np.testing.assert_allclose(list(a[part].values()), list(b[part].values()), atol=1e-12)
+        assert scene_1 == s[0].encode()

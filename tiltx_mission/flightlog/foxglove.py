@@ -203,6 +203,36 @@ def arm_links(model: Any, config: F64) -> tuple[F64, F64]:
     return t, q
 
 
+def links_one(model: Any, tilt: float, ext: float, kappa: float, phi: float) -> list[tuple[list[float], list[float]]]:
+    """:func:`arm_links` of one configuration with ``math`` instead of numpy (a state record's
+    scene: numpy's per-call cost on arrays of one dominated it): the four links U→H, H→B, B→T,
+    T→E as (translation, Foxglove quaternion (x, y, z, w)); tested equal to :func:`arm_links`."""
+    h = kappa * model.length / 2
+    sh, ch = math.sin(h), math.cos(h)
+    sinc = sh / h if h != 0 else 1.0
+    u, w = model.length * sh * sinc, model.length * sinc * ch
+    off = model.hinge_offset
+    cz, sz = math.cos(phi / 2), math.sin(phi / 2)
+    cy, sy = math.cos(-h), math.sin(-h)
+    return [
+        ([off[0], off[1], -off[2]], [0.0, 0.0, 0.0, 1.0]),
+        ([0.0, 0.0, 0.0], [0.0, math.sin(-tilt / 2), 0.0, math.cos(-tilt / 2)]),
+        ([0.0, 0.0, -(model.s + ext)], [0.0, 0.0, 0.0, 1.0]),
+        ([u * math.cos(phi), u * math.sin(phi), -w], [cz * cy, sz * cy, -cz * sy, sz * sy]),
+    ]
+
+
+def vehicle_quaternion_one(attitude_q: Sequence[float] | None, yaw_rad: float | None) -> list[float]:
+    """:func:`quaternion_u_in_ned` of one state with ``math``, as a Foxglove quaternion (x, y, z, w)."""
+    if attitude_q is not None and all(math.isfinite(v) for v in attitude_q):
+        n = math.sqrt(sum(v * v for v in attitude_q))
+        w, x, y, z = (v / n for v in attitude_q)
+    else:
+        half = 0.5 * (yaw_rad if yaw_rad is not None and math.isfinite(yaw_rad) else 0.0)
+        w, x, y, z = math.cos(half), 0.0, 0.0, math.sin(half)
+    return [w, z, -y, -x]  # (w', x', y', z') = (−x, w, z, −y), in (x, y, z, w) order
+
+
 def _stamp(ns: int) -> fm.Timestamp:
     return fm.Timestamp(int(ns // 1_000_000_000), int(ns % 1_000_000_000))
 
@@ -486,9 +516,33 @@ class FoxgloveScene:
     def encode(
         self, vehicle: VehicleState, arm: ManipulatorState, t_ns: int, wall: Mapping[str, Any] | None = None
     ) -> tuple[bytes, bytes]:
-        """The two records of one state (protobuf bytes): frames, scene."""
-        frames, scene = self.messages([vehicle], [arm], [t_ns], [wall])
-        return frames[0].encode(), scene[0].encode()
+        """The two records of one state (protobuf bytes): frames, scene — what :meth:`messages`
+        makes of one record, with the scalar forms (:func:`links_one`, :func:`vehicle_quaternion_one`)
+        where numpy's per-call cost on one record dominated."""
+        stamp = _stamp(t_ns)
+        tfs = [_tf(stamp, WORLD, NED, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]
+        pos = vehicle.position_ned_m
+        if pos is not None and all(math.isfinite(v) for v in pos):
+            q = vehicle_quaternion_one(vehicle.attitude_q, vehicle.yaw_rad)
+            tfs.append(_tf(stamp, NED, "U", pos, q))
+        cfgs = [_cfg(arm.measured), _cfg(arm.commanded)]
+        ok = [all(math.isfinite(v) for v in c) for c in cfgs]
+        if ok[0]:
+            for (parent, child), (xyz, q) in zip(
+                itertools.pairwise(ARM_FRAMES), links_one(self.model, *cfgs[0]), strict=True
+            ):
+                tfs.append(_tf(stamp, parent, child, xyz, q))
+        safe = np.array([c if good else [0.0] * 4 for c, good in zip(cfgs, ok, strict=True)])
+        bb = self.model.backbone_points_u(safe[:, 0], safe[:, 1], safe[:, 2], safe[:, 3], n=BACKBONE_POINTS)
+        bb[[not good for good in ok]] = math.nan
+        now = self._clock()
+        key = now - self._last_key >= self.KEYFRAME_PERIOD_S - 1e-3 or wall != self._last_wall
+        if key:
+            self._last_key = now
+        self._last_wall = wall
+        self.last_keyframe = key
+        scene = scene_updates([t_ns], bb[:1], bb[1:], self.profile, [wall], [key])[0]
+        return fm.FrameTransforms(transforms=tfs).encode(), scene.encode()
 
 
 @dataclass(frozen=True)

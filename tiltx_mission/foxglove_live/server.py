@@ -179,6 +179,9 @@ class LiveClient:
     """channel id → subscription id"""
     bad_messages: int = 0
     sent: int = 0
+    sending_since: float | None = None
+    """time.monotonic() when the send under way began (None: none); the server's watchdog
+    disconnects a client whose send has waited longer than ``send_timeout_s``."""
 
 
 class FoxgloveLiveServer:
@@ -224,6 +227,7 @@ class FoxgloveLiveServer:
         """channel id → number of subscriptions to it (0 or absent: publish does nothing)"""
         self._roles: dict[ServerConnection, str] = {}
         self._server: Server | None = None
+        self._watch_task: asyncio.Task[None] | None = None
         self._port: int | None = None
         self._session = str(time.time_ns())
         self._refusals = 0
@@ -309,6 +313,7 @@ class FoxgloveLiveServer:
             close_timeout=1.0,
         )
         self._port = int(self._server.sockets[0].getsockname()[1])
+        self._watch_task = asyncio.create_task(self._watchdog(), name="foxglove-live-watchdog")
         log.info("Foxglove live server on ws://%s:%d", self.host, self._port)
         return self._port
 
@@ -328,6 +333,11 @@ class FoxgloveLiveServer:
         return list(self._clients.values())
 
     async def stop(self) -> None:
+        if self._watch_task is not None:
+            self._watch_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._watch_task
+            self._watch_task = None
         for client in self._clients.values():
             client.outbox.close()
         if self._server is not None:
@@ -445,21 +455,31 @@ class FoxgloveLiveServer:
             if item is None:
                 return
             sub, t_ns, data = item
+            client.sending_since = time.monotonic()  # (no timeout per send: the watchdog's check is cheaper)
             try:
-                async with asyncio.timeout(self.send_timeout_s):
-                    await ws.send(_DATA_HEADER.pack(0x01, sub, t_ns) + data)
-            except TimeoutError:
-                self._emit(
-                    "warning",
-                    "foxglove_client_stalled",
-                    f"Foxglove client {client.name} took no data for {self.send_timeout_s:g} s; disconnecting it",
-                    client=client.name,
-                )
-                ws.transport.abort()
-                return
+                await ws.send(_DATA_HEADER.pack(0x01, sub, t_ns) + data)
             except ConnectionClosed:
                 return
+            client.sending_since = None
             client.sent += 1
+
+    async def _watchdog(self) -> None:
+        """Once a second: a client whose send has waited more than ``send_timeout_s`` (it stopped
+        reading and the socket's buffers are full) is disconnected."""
+        while True:
+            await asyncio.sleep(min(1.0, self.send_timeout_s / 2))
+            now = time.monotonic()
+            for ws, client in list(self._clients.items()):
+                since = client.sending_since
+                if since is not None and now - since > self.send_timeout_s:
+                    client.sending_since = None
+                    self._emit(
+                        "warning",
+                        "foxglove_client_stalled",
+                        f"Foxglove client {client.name} took no data for {self.send_timeout_s:g} s; disconnecting it",
+                        client=client.name,
+                    )
+                    ws.transport.abort()
 
     def _send_text_soon(self, ws: ServerConnection, text: str) -> None:
         async def send() -> None:
