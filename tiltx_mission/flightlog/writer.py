@@ -158,6 +158,8 @@ class FlightLogWriter:
         self._closed = False
         self.records_written = 0
         self.last_log_time_ns: int | None = None
+        self.last_data = b""
+        """The JSON of the last record :meth:`write` wrote (the live Foxglove feed sends the same bytes)."""
         self._foxglove: Any = None  # the 3-D scene's encoder (SceneEncoder), made at the first write_foxglove
         self._foxglove_channels: dict[str, int] = {}
         self._foxglove_last = -float("inf")  # time.monotonic() of the last scene record
@@ -185,6 +187,7 @@ class FlightLogWriter:
         if t_s is not None and "t_s" in type(msg).model_fields and getattr(msg, "t_s", None) != t_s:
             msg = msg.model_copy(update={"t_s": float(t_s)})
         data = msg.model_dump_json().encode()
+        self.last_data = data
         channel = self._channels[topic]
         with self._lock:
             if self._closed:

@@ -114,23 +114,29 @@ class LiveFeed:
         progress: MissionProgress | None = None,
         scene: fx.EncodedScene | None = None,
         t_ns: int | None = None,
+        encoded: Mapping[str, bytes] | None = None,
     ) -> None:
-        """Send one state record (the caller asked :meth:`due`); ``scene``: its encoded scene."""
+        """Send one state record (the caller asked :meth:`due`); ``scene``: its encoded scene;
+        ``encoded``: the records' JSON already made (topic → bytes: the flight log's own)."""
         self._last = self._clock()
         t = t_ns if t_ns is not None else (scene.t_ns if scene is not None else time.time_ns())
         pub, want = self.server.publish, self.server.wants
-        if vehicle is not None and want(self.ids["/vehicle/state"]):
-            pub(self.ids["/vehicle/state"], t, vehicle.model_dump_json().encode())
+        done = encoded or {}
+
+        def send(topic: str, msg: Callable[[], BaseModel]) -> None:
+            cid = self.ids[topic]
+            if want(cid):
+                data = done.get(topic)
+                pub(cid, t, data if data is not None else msg().model_dump_json().encode())
+
+        if vehicle is not None:
+            send("/vehicle/state", lambda: vehicle)
         if manipulator is not None:
-            if want(self.ids["/manipulator/state"]):
-                pub(self.ids["/manipulator/state"], t, manipulator.model_dump_json().encode())
-            if want(self.ids["/servo/states"]):
-                servos = ServoStates(t_s=manipulator.t_s, servos=manipulator.servos)
-                pub(self.ids["/servo/states"], t, servos.model_dump_json().encode())
+            send("/manipulator/state", lambda: manipulator)
+            send("/servo/states", lambda: ServoStates(t_s=manipulator.t_s, servos=manipulator.servos))
         if progress is not None:
             self._wall = progress.wall
-            if want(self.ids["/mission/progress"]):
-                pub(self.ids["/mission/progress"], t, progress.model_dump_json().encode())
+            send("/mission/progress", lambda: progress)
         if scene is not None:
             pub(self._scene_ids[0], scene.t_ns, scene.frames)
             pub(self._scene_ids[1], scene.t_ns, scene.scene, greet=scene.keyframe)

@@ -883,17 +883,22 @@ class Supervisor:
             self._progress_dirty = False
         live = self.foxglove if self.foxglove is not None and self.foxglove.due() else None
         scene, to_log = self._scene_record(vs, ms, live)
+        records: dict[str, bytes] = {}  # the log's JSON of each record, for the live feed
         if self.log is not None:  # one flush for the group, after its last record
             if scene is not None and to_log:
                 self.log.write_foxglove_encoded(scene.t_ns, scene.frames, scene.scene)  # docs/flightlog.md
             self.log.write("/vehicle/state", vs, t_s=now, flush=False)
+            records["/vehicle/state"] = self.log.last_data
             self.log.write("/manipulator/state", ms, t_s=now, flush=False)
+            records["/manipulator/state"] = self.log.last_data
             servos = ServoStates(t_s=now, servos=ms.servos)
             self.log.write("/servo/states", servos, t_s=now, flush=prog is None)
+            records["/servo/states"] = self.log.last_data
             if prog is not None:
                 self.log.write("/mission/progress", prog, t_s=now)
+                records["/mission/progress"] = self.log.last_data
         if live is not None:
-            live.state(vs, ms, prog, scene if scene is not None and live.wants_scene() else None)
+            live.state(vs, ms, prog, scene if scene is not None and live.wants_scene() else None, encoded=records)
         self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog))
 
     def _scene_record(self, vs: VehicleState, ms: ManipulatorState, live: Any) -> tuple[Any, bool]:
