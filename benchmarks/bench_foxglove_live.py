@@ -162,19 +162,25 @@ def bench_sdk(n: int) -> None:
     def sdk_arm(i: int) -> None:
         scene.encode(vs, ms, t0 + i, wall_)
 
+    def sdk_one_full(i: int) -> None:
+        scene.force_keyframe()
+        scene.encode(vs, ms, t0 + i, wall_)
+
     old = _old_json_scene(prof)
     geo = _per_call_us(geometry, n)
     full_us = _per_call_us(sdk_full, n)
+    one_full_us = _per_call_us(sdk_one_full, n)
     arm_us = _per_call_us(sdk_arm, n)
     js = _per_call_us(lambda i: (dumps(as_json[0]).encode(), dumps(as_json[1]).encode()), n)
     sizes_json = (len(dumps(as_json[0])), len(dumps(as_json[1])))
     print("2. one state record's 3-D scene, CPU of this thread per record (best of 3)")
-    print(f"   geometry (numpy, shared by both encodings)        {geo:7.1f} µs")
+    print(f"   batched numpy geometry of one record              {geo:7.1f} µs")
     print(
-        f"   geometry + SDK messages + protobuf, full scene    {full_us:7.1f} µs  (the assembly and encoding: {full_us - geo:.0f} µs)"
+        f"   that + SDK messages + protobuf, full scene        {full_us:7.1f} µs  (the assembly and encoding: {full_us - geo:.0f} µs)"
     )
+    print(f"   FoxgloveScene.encode (one-record form), full      {one_full_us:7.1f} µs  (what a run does)")
     print(
-        f"   geometry + SDK messages + protobuf, arm only      {arm_us:7.1f} µs  (the usual record: vehicle and target once a second)"
+        f"   FoxgloveScene.encode (one-record form), arm only  {arm_us:7.1f} µs  (the usual record: vehicle and target once a second)"
     )
     print(f"   JSON encoding of the same full scene alone        {js:7.1f} µs  (+ building its dicts, not counted)")
     if old is not None:
