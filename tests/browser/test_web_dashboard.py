@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -111,6 +112,11 @@ def test_the_web_dashboard_in_chromium_shows_the_live_mission_and_refuses_the_ob
             r"web dashboard: http://",
         )
         base = f"http://127.0.0.1:{web_port}"
+        for _ in range(100):  # the line is printed as the server starts, a moment before it listens
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", web_port)) == 0:
+                    break
+            time.sleep(0.1)
         # the web server's own rules, over plain HTTP
         assert http_status(f"{base}/?token=wrong")[0] == 401
         status, headers = http_status(f"{base}/?token={op_token}")
