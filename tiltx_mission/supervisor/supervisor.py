@@ -17,7 +17,8 @@ rules are in mission time, except the vehicle link's heartbeat age, which MAVSDK
 wall clock.
 
 Wake-ups (each costs the Pi CPU): the safety loop runs every ``SAFETY_PERIOD_S`` (wall) and
-publishes the state record every ``PUBLISH_PERIOD_S`` of mission time (at most 50 Hz of wall time)
+publishes the state record every ``PUBLISH_PERIOD_S`` of mission time (at most 50 Hz of wall time; on a
+grid of that period, so that late wake-ups on a loaded machine do not lower the rate)
 from the same snapshot it judged, waking for whichever is due first; the publisher loop beats the
 loop watchdog and publishes only while the safety loop is busy with a decision (or late); the
 executor waits on events, not polls — a vehicle condition is re-checked at the vehicle's next
@@ -97,6 +98,7 @@ class RunOptions:
     link_port: int | None = None  # None: the default port, or a free one if it is taken
     token_file: Path | None = None
     observer_token_file: Path | None = None
+    foxglove: tuple[str, int] | None = None  # (host, port) of the live Foxglove server (run --foxglove)
     auto_confirm: bool = False
     progress: bool = True  # print step progress on stdout
     stdin_commands: bool = True  # read Enter/p/r/a from a terminal (off under --tui: Textual owns it)
@@ -177,6 +179,9 @@ class Supervisor:
         self._stable = False
         self.log: Any = None
         self.link: Any = None
+        self.foxglove: Any = None  # the live Foxglove feed (foxglove_live.LiveFeed), with --foxglove
+        self._scene: Any = None  # the 3-D scene's encoder, shared by the flight log and the live feed
+        self._live_deferred: list[Any] = []  # live records held back while a decision is written
         self.vehicle: Any = None
         self.controller: Any = None
         self.sim_vehicle: Any = None
@@ -194,6 +199,7 @@ class Supervisor:
         self._publish_count = 0
         self._progress_dirty = True
         self._published_wall = -math.inf  # time.monotonic() of the last state record
+        self._publish_due = -math.inf  # when the next one is due: on a grid of the period (see _publish_state)
         self._publish_period_wall = max(PUBLISH_MIN_WALL_S, PUBLISH_PERIOD_S / self.clock.scale)
         self._safety_publishes = True  # False while the safety loop handles a decision
         self.failsafe_outcome: ExitCode | None = None
@@ -625,14 +631,14 @@ class Supervisor:
                 await self._handle_decisions(self._thread_decisions, logged=True)
             inputs = self._safety_inputs(self.clock.now())
             decisions = collections.deque(self.monitor.evaluate(inputs))
-            if time.monotonic() - self._published_wall >= self._publish_period_wall * 0.99:
+            if time.monotonic() >= self._publish_due - 0.01 * self._publish_period_wall:
                 self._publish_state(inputs.vehicle, inputs.manipulator)
             if decisions:
                 await self._handle_decisions(decisions)
             if self.failsafe_active and self._failsafe_done():
                 self._finished.set()
                 return
-            to_publish = self._published_wall + self._publish_period_wall - time.monotonic()
+            to_publish = self._publish_due - time.monotonic()
             # (not less than half the shortest publish period: a record that could not be written
             # must not make this loop spin)
             await self._safety_wake.sleep(max(0.5 * PUBLISH_MIN_WALL_S, min(SAFETY_PERIOD_S, to_publish)))
@@ -857,7 +863,11 @@ class Supervisor:
         snapshot), else of the states now."""
         if self.vehicle is None or self.controller is None:
             return
-        self._published_wall = time.monotonic()
+        self._published_wall = wall = time.monotonic()
+        # the next record is due one period after this one was: on a grid, so that a late wake-up
+        # (a loaded machine) does not lower the rate (10 Hz at --time-scale 1, the live Foxglove
+        # view's rate too); a record later than a whole period skips the missed slots (no burst)
+        self._publish_due = max(self._publish_due + self._publish_period_wall, wall - 0.5 * self._publish_period_wall)
         now = self.clock.now()
         vs = vs if vs is not None else self.vehicle.state
         ms = ms if ms is not None else self.controller.state()
@@ -871,19 +881,57 @@ class Supervisor:
         if self._progress_dirty or self._publish_count % PROGRESS_EVERY == 0 or self.outcome is not None:
             prog = self.progress()
             self._progress_dirty = False
+        live = self.foxglove if self.foxglove is not None and self.foxglove.due() else None
+        scene, to_log = self._scene_record(vs, ms, live)
+        records: dict[str, bytes] = {}  # the log's JSON of each record, for the live feed
         if self.log is not None:  # one flush for the group, after its last record
-            self.log.write_foxglove(vs, ms, self.plan.profile, self.wall)  # 3-D scene (docs/flightlog.md)
+            if scene is not None and to_log:
+                self.log.write_foxglove_encoded(scene.t_ns, scene.frames, scene.scene)  # docs/flightlog.md
             self.log.write("/vehicle/state", vs, t_s=now, flush=False)
+            records["/vehicle/state"] = self.log.last_data
             self.log.write("/manipulator/state", ms, t_s=now, flush=False)
+            records["/manipulator/state"] = self.log.last_data
             servos = ServoStates(t_s=now, servos=ms.servos)
             self.log.write("/servo/states", servos, t_s=now, flush=prog is None)
+            records["/servo/states"] = self.log.last_data
             if prog is not None:
                 self.log.write("/mission/progress", prog, t_s=now)
+                records["/mission/progress"] = self.log.last_data
+        if live is not None:
+            live.state(vs, ms, prog, scene if scene is not None and live.wants_scene() else None, encoded=records)
         self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog))
+
+    def _scene_record(self, vs: VehicleState, ms: ManipulatorState, live: Any) -> tuple[Any, bool]:
+        """The 3-D scene of this state record, encoded once for the flight log (when its interval
+        has passed: ``FlightLogWriter.foxglove_due``) and the live feed (when a client watches the
+        scene); a scene made for the live feed goes to the log too when it carries the vehicle and
+        the target (once a second), so that the log keeps those whatever the live rate. Returns
+        (the scene or None, whether the log takes it)."""
+        log_due = self.log is not None and self.log.foxglove_due()
+        if not (log_due or (live is not None and live.wants_scene())):
+            return None, False
+        if self._scene is None:
+            from tiltx_mission.flightlog.foxglove import SceneEncoder
+
+            self._scene = SceneEncoder(self.plan.profile)
+        keyframe = live is not None and live.new_scene_subscriber()
+        scene = self._scene.encode(vs, ms, self.wall, keyframe=keyframe)
+        return scene, scene is not None and self.log is not None and (log_due or scene.keyframe)
 
     def _emit(self, msg: Any) -> None:
         if self.link is not None:
             self.link.publish(msg)
+        if self.foxglove is not None and isinstance(msg, EventMsg | SafetyMsg):
+            if self._defer_flush:  # a decision is being written: the failsafe's first action comes first
+                self._live_deferred.append(msg)
+            else:
+                self._live_record(msg)
+
+    def _live_record(self, msg: EventMsg | SafetyMsg) -> None:
+        if isinstance(msg, EventMsg):
+            self.foxglove.record("/mission/events", msg.event)
+        else:
+            self.foxglove.record("/safety/decisions", msg.decision)
 
     # ================================================================== misc
     def _t(self) -> float:
@@ -906,6 +954,9 @@ class Supervisor:
             print(text, file=sys.stderr if err else sys.stdout, flush=True)
         if self.log is not None and not self.log.closed:
             self.log.flush()
+        live, self._live_deferred = self._live_deferred, []
+        for msg in live:
+            self._live_record(msg)
 
 
 async def _first(*aws: Awaitable[Any]) -> None:
