@@ -30,7 +30,8 @@ from tiltx_mission.vehicle.errors import (
     VehicleTimeout,
 )
 from tiltx_mission.vehicle.geo import ned_to_global
-from tiltx_mission.vehicle.mode_changes import CHAIN_HOLD, CHAIN_LAND, CHAIN_RTL, CHAIN_TAKEOFF, ModeChanges, _Expect
+from tiltx_mission.vehicle.mode_changes import ModeChanges
+from tiltx_mission.vehicle.mode_judge import CHAIN_HOLD, CHAIN_LAND, CHAIN_RTL, CHAIN_TAKEOFF
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_REPOSITION = 192
@@ -135,9 +136,8 @@ class Commands(ModeChanges):
         """Send a mode-changing command and return once PX4 shows the mode (see
         :meth:`_confirm_mode`). ``start`` is a MAVSDK action call, or ``send`` our own sender;
         ``command`` the MAV_CMD that PX4 acks twice (DO_SET_MODE: a later ack may still refuse it)."""
-        previous = self._expect
-        t_sent = time.monotonic()
-        self._expect = _Expect(chain, t_sent, name)
+        previous = self._judge.expected
+        t_sent = self._judge.expect(name, chain, time.monotonic()).t_s
         try:
             if send is not None:
                 await send()
@@ -146,7 +146,7 @@ class Commands(ModeChanges):
                 await self._call(name, start, timeout_s)
             await self._confirm_mode(name, chain, command, t_sent, time.monotonic(), timeout_s)
         except VehicleError:
-            self._expect = previous if previous is not None and previous.command != name else None
+            self._judge.withdraw(name, previous)
             raise
 
     mode_confirm_s = 3.0
@@ -167,24 +167,18 @@ class Commands(ModeChanges):
         X is currently not available"). So a mode command is done only when PX4 shows the mode
         (a heartbeat or CURRENT_MODE after the command); a later refusal raises
         :class:`VehicleCommandDenied` with PX4's answer and its text."""
-        accept = set(chain[:1])
-        if chain and chain[0] == FlightMode.takeoff:
-            accept.add(FlightMode.hold)  # a short climb can be over before the next heartbeat
         deadline = time.monotonic() + min(timeout_s, self.mode_confirm_s)
         while True:
-            for t, cmd, result in list(self._late_acks):
-                if t >= t_acked - 0.005 and cmd == command and result != 0:
-                    rname = MAV_RESULT_NAMES.get(result, f"MAV_RESULT {result}")
-                    text = await self._status_since(t_sent - 0.05, wait_s=0.3)
-                    raise VehicleCommandDenied(
-                        f"{name} refused by the vehicle after its first ack ({rname})" + (f": {text}" if text else ""),
-                        command=name,
-                        result=rname,
-                    )
-            seen = [m for t, m in list(self._mode_seen) if t >= t_sent]
-            if any(m in accept for m in seen) and (
-                chain[:1] != (FlightMode.takeoff,) or FlightMode.takeoff in seen or self._s.get("in_air")
-            ):
+            result = self._judge.refusal(command, t_acked)
+            if result is not None:
+                rname = MAV_RESULT_NAMES.get(result, f"MAV_RESULT {result}")
+                text = await self._status_since(t_sent - 0.05, wait_s=0.3)
+                raise VehicleCommandDenied(
+                    f"{name} refused by the vehicle after its first ack ({rname})" + (f": {text}" if text else ""),
+                    command=name,
+                    result=rname,
+                )
+            if self._judge.shows(chain, t_sent):
                 return
             if time.monotonic() >= deadline:
                 mode = self._s.get("flight_mode")

@@ -16,18 +16,15 @@ top; the link's module docstring has the conventions."""
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import logging
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from tiltx_mission.clock import Clock, Wakeup
-from tiltx_mission.messages import Event, EventLevel, FlightMode
-
-if TYPE_CHECKING:
-    from tiltx_mission.vehicle.mode_changes import _Expect
+from tiltx_mission.messages import Event, EventLevel
+from tiltx_mission.vehicle.mode_judge import ModeJudge
 
 log = logging.getLogger("tiltx_mission.vehicle.link")
 """The link's one logger, for all its modules (named as before the split)."""
@@ -42,7 +39,7 @@ class VehicleCore:
     def __init__(self, url: str, *, clock: Clock, mode_window_s: float, event_queue_size: int) -> None:
         self.url = url
         self.clock = clock
-        self.mode_window_s = mode_window_s
+        self._judge = ModeJudge(mode_window_s=mode_window_s)
         self.stale_after_s = 1.5
         self.events: asyncio.Queue[Event] = asyncio.Queue(maxsize=event_queue_size)
         self._listeners: list[Listener] = []
@@ -55,7 +52,6 @@ class VehicleCore:
         self._thread_subscriptions: list[tuple[Callable[[Any], None], Any]] = []  # (unsubscribe, handle)
         self._update = Wakeup()  # see wait_update
         self._closed = False
-        self._expect: _Expect | None = None
         self._s: dict[str, Any] = {}
         # The origin of our positions: PX4's home latched at arming (before the first arming,
         # PX4's current home); PX4's later moves of its home are events, not applied.
@@ -71,12 +67,6 @@ class VehicleCore:
         self._ground_local: tuple[float, float, float] | None = None
         self._latched_this_arming = False  # by arm()'s ack, before the armed state came
         self._direct_subs: list[Any] = []
-        self._current_mode: tuple[float, FlightMode, FlightMode] | None = None  # wall, mode, intended
-        self._mode_seen: collections.deque[tuple[float, FlightMode]] = collections.deque(maxlen=64)
-        self._late_acks: collections.deque[tuple[float, int, int]] = collections.deque(maxlen=64)  # wall, cmd, result
-        self._pending_mode: dict[str, Any] | None = None
-        self._disarmed_wall = -math.inf
-        self._failsafe_text_wall = -math.inf
         self._motor_task: asyncio.Task[None] | None = None
         self._last_mode_wall: float | None = None
         self._last_status: tuple[float, str] | None = None
@@ -86,6 +76,11 @@ class VehicleCore:
         self._global_wall = -math.inf
         self.system_id: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+
+    @property
+    def mode_window_s(self) -> float:
+        """Wall seconds after a mode command within which a mode of its chain is ours."""
+        return self._judge.mode_window_s
 
     # ------------------------------------------------------------------ events
 

@@ -275,7 +275,7 @@ class Telemetry(Commands):
         def on_ack(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
             try:
                 f = json.loads(msg.fields_json)
-                self._late_acks.append((time.monotonic(), int(f["command"]), int(f["result"])))
+                self._judge.on_command_ack(int(f["command"]), int(f["result"]), time.monotonic())
             except (ValueError, TypeError, KeyError, AttributeError):
                 return
 
@@ -294,14 +294,13 @@ class Telemetry(Commands):
                     self._latch_home()
             else:
                 self._latched_this_arming = False
-                self._disarmed_wall = time.monotonic()
             self._emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
-            if not armed and self._pending_mode is not None:
-                self._resolve_pending_mode(final=False)
+        self._report_modes(self._judge.on_armed(bool(armed), time.monotonic()))
 
     def _on_in_air(self, in_air: bool) -> None:
         old = self._s.get("in_air")
         self._s["in_air"] = bool(in_air)
+        self._judge.on_in_air(bool(in_air))
         if old is not None and old != in_air:
             self._emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
 
@@ -414,8 +413,5 @@ class Telemetry(Commands):
         text = st.text
         self._s["last_status_text"] = text
         self._last_status = (time.monotonic(), text)
-        if "failsafe" in text.lower() and "warning" not in text.lower():
-            self._failsafe_text_wall = time.monotonic()
-            if self._pending_mode is not None:
-                self._resolve_pending_mode(final=False)
+        self._report_modes(self._judge.on_status_text(text, time.monotonic()))
         self._emit("status_text", text, _STATUS_LEVEL.get(st.type.name, EventLevel.info), severity=st.type.name)
