@@ -309,7 +309,7 @@ async def test_wait_update_wakes_on_telemetry_and_times_out_without_it(rig: Rig)
     else:
         raise AssertionError("wait_update kept waking with the link down")
     assert 0.25 <= loop.time() - t1 < 1.0
-    assert not v._update.sleepers  # a timed-out waiter is gone
+    assert not v.telemetry.updates.sleepers  # a timed-out waiter is gone
 
 
 async def test_value_streams_are_handled_off_the_loop_and_stop_at_close(rig: Rig) -> None:
@@ -326,7 +326,7 @@ async def test_value_streams_are_handled_off_the_loop_and_stop_at_close(rig: Rig
             writes.append((key, threading.get_ident()))
             super().__setitem__(key, value)
 
-    v._s = Recording(v._s)
+    v.telemetry._s = Recording(v.telemetry._s)
     loop_thread = threading.get_ident()
     await asyncio.sleep(1.5)  # flight mode comes with each heartbeat (1 Hz)
     threads = {key: {t for k, t in writes if k == key} for key in ("position_ned_m", "attitude_q", "flight_mode")}

@@ -19,17 +19,15 @@ import json
 import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from tiltx_mission.messages import EventLevel, FlightMode
 from tiltx_mission.vehicle.errors import (
-    NotReady,
     VehicleCommandDenied,
     VehicleError,
     VehicleLinkError,
     VehicleTimeout,
 )
-from tiltx_mission.vehicle.geo import ned_to_global
 from tiltx_mission.vehicle.mode_changes import ModeChanges
 from tiltx_mission.vehicle.mode_judge import CHAIN_HOLD, CHAIN_LAND, CHAIN_RTL, CHAIN_TAKEOFF
 
@@ -59,10 +57,6 @@ MAV_RESULT_NAMES = {
 
 class Commands(ModeChanges):
     """The link's commands (see the module docstring)."""
-
-    if TYPE_CHECKING:  # the telemetry layer's (telemetry.py)
-
-        def _latch_home(self) -> None: ...
 
     # ------------------------------------------------------------------ commands
 
@@ -109,19 +103,9 @@ class Commands(ModeChanges):
         # PX4 explains a refusal in a STATUSTEXT sent with the ack; give it a moment to arrive.
         # (PX4 main sends STATUSTEXT only on a link where it hears a ground station's heartbeats,
         # streams/STATUSTEXT.hpp: our companion link hears none, so on PX4 the ack is all we get)
-        text = await self._status_since(t_sent - 0.05, wait_s=0.3)
+        text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
         why = f": {text}" if text else ""
         raise VehicleCommandDenied(f"{name} refused by the vehicle ({rname}){why}", command=name, result=rname)
-
-    async def _status_since(self, t: float, wait_s: float) -> str | None:
-        deadline = time.monotonic() + wait_s
-        while True:
-            last = self._last_status
-            if last is not None and last[0] >= t:
-                return last[1]
-            if time.monotonic() >= deadline:
-                return None
-            await asyncio.sleep(0.02)
 
     async def _mode_call(
         self,
@@ -172,7 +156,7 @@ class Commands(ModeChanges):
             result = self._judge.refusal(command, t_acked)
             if result is not None:
                 rname = MAV_RESULT_NAMES.get(result, f"MAV_RESULT {result}")
-                text = await self._status_since(t_sent - 0.05, wait_s=0.3)
+                text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
                 raise VehicleCommandDenied(
                     f"{name} refused by the vehicle after its first ack ({rname})" + (f": {text}" if text else ""),
                     command=name,
@@ -181,8 +165,8 @@ class Commands(ModeChanges):
             if self._judge.shows(chain, t_sent):
                 return
             if time.monotonic() >= deadline:
-                mode = self._s.get("flight_mode")
-                text = await self._status_since(t_sent - 0.05, wait_s=0.0)
+                mode = self.telemetry.flight_mode
+                text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.0)
                 raise VehicleCommandDenied(
                     f"{name}: PX4 acknowledged it but stays in {getattr(mode, 'value', mode)}"
                     + (f": {text}" if text else ""),
@@ -203,11 +187,10 @@ class Commands(ModeChanges):
     async def arm(self, timeout_s: float = 10.0) -> None:
         """Arm. Once PX4 accepted, our origin is latched where the vehicle stands (its armed
         state, which comes with PX4's heartbeat, can arrive after our takeoff has begun)."""
-        was_armed = self._s.get("armed")
+        was_armed = self.telemetry.armed
         await self._call("arm", self._action.arm_async, timeout_s)
-        if not was_armed and not self._latched_this_arming:
-            self._latch_home()
-            self._latched_this_arming = True
+        if not was_armed:
+            self.telemetry.origin.on_our_arming()
 
     async def disarm(self, timeout_s: float = 10.0) -> None:
         """Disarm; PX4 refuses in the air (:class:`VehicleCommandDenied`)."""
@@ -239,9 +222,7 @@ class Commands(ModeChanges):
 
     def ned_to_global(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
         """Local NED relative to home → (latitude_deg, longitude_deg, altitude_amsl_m)."""
-        if self._home is None:
-            raise NotReady("home position not known yet", ["home position"])
-        return ned_to_global(*self._home, north_m, east_m, down_m)
+        return self.telemetry.origin.ned_to_global(north_m, east_m, down_m)
 
     async def goto_ned(
         self, north_m: float, east_m: float, down_m: float, yaw_rad: float | None = None, timeout_s: float = 10.0
@@ -258,7 +239,7 @@ class Commands(ModeChanges):
                 raise ValueError(f"goto_ned: {name} must be finite, got {x!r}")
         lat, lon, alt = self.ned_to_global(north_m, east_m, down_m)
         if yaw_rad is None:
-            yaw_rad = self._s.get("yaw_rad", 0.0)
+            yaw_rad = self.telemetry.yaw_rad
         yaw = float(yaw_rad if yaw_rad is not None else 0.0)
         fields = {
             "frame": MAV_FRAME_GLOBAL_INT,
@@ -344,7 +325,7 @@ class Commands(ModeChanges):
         if mav_result == 0:
             return
         rname = MAV_RESULT_NAMES.get(mav_result, f"MAV_RESULT {mav_result}")
-        text = await self._status_since(t_sent - 0.05, wait_s=0.3)
+        text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
         raise VehicleCommandDenied(
             f"{name} refused by the vehicle ({rname})" + (f": {text}" if text else ""), command=name, result=rname
         )

@@ -81,13 +81,19 @@ events), :mod:`~tiltx_mission.vehicle.telemetry` (the streams, the state, the or
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import json
+import time
+from collections.abc import AsyncIterator, Callable
+from typing import Any
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import UserError
-from tiltx_mission.messages import EventLevel
+from tiltx_mission.messages import EventLevel, VehicleState
+from tiltx_mission.vehicle.commands import MAV_CMD_SET_MESSAGE_INTERVAL, MAVLINK_MSG_ID_CURRENT_MODE, Commands
 from tiltx_mission.vehicle.core import log
-from tiltx_mission.vehicle.errors import VehicleLinkError, VehicleTimeout
-from tiltx_mission.vehicle.telemetry import Telemetry
+from tiltx_mission.vehicle.errors import VehicleError, VehicleLinkError, VehicleTimeout
+from tiltx_mission.vehicle.telemetry import CURRENT_MODE_HZ, TELEMETRY_RATES_HZ, THREAD_STREAMS, WAKING_STREAMS
 
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
@@ -117,7 +123,7 @@ def check_url(url: str) -> str:
     return text
 
 
-class Vehicle(Telemetry):
+class Vehicle(Commands):
     """A connected vehicle. Create with ``await Vehicle.connect(url)``; close with
     ``await v.close()`` (or ``async with``)."""
 
@@ -150,9 +156,14 @@ class Vehicle(Telemetry):
 
         url = check_url(url)
         check_system_id(system_id)
-        self = cls(url, clock=clock or ScaledClock(1.0), mode_window_s=mode_window_s, event_queue_size=event_queue_size)
-        self.stale_after_s = stale_after_s
-        self._loop = asyncio.get_running_loop()
+        self = cls(
+            url,
+            clock=clock or ScaledClock(1.0),
+            mode_window_s=mode_window_s,
+            event_queue_size=event_queue_size,
+            stale_after_s=stale_after_s,
+            loop=asyncio.get_running_loop(),
+        )
         # The companion computer it is (MAVSDK: system 1, component 195, heartbeats of type
         # MAV_TYPE_ONBOARD_CONTROLLER), not a ground station: PX4 then does not count our link
         # as its GCS link (the data-link-loss failsafe watches QGC's), see docs/sitl.md.
@@ -189,7 +200,7 @@ class Vehicle(Telemetry):
         except BaseException:
             await self._destroy()
             raise
-        self._s["connected"] = True
+        self.telemetry.set_connected()
         await self._set_rates()
         self._start_streams()
         self._emit("connected", f"vehicle (system {self.system_id}) connected on {url}")
@@ -204,6 +215,169 @@ class Vehicle(Telemetry):
                 ours=system_id,
             )
         return self
+
+    def _on_flight_mode(self, mode: Any) -> None:
+        self._report_modes(self._judge.on_flight_mode(self.telemetry.on_flight_mode(mode), time.monotonic()))
+
+    def _on_armed(self, armed: bool) -> None:
+        self.telemetry.on_armed(armed)
+        self._report_modes(self._judge.on_armed(bool(armed), time.monotonic()))
+
+    def _on_in_air(self, in_air: bool) -> None:
+        self.telemetry.on_in_air(in_air)
+        self._judge.on_in_air(bool(in_air))
+
+    def _on_status_text(self, st: Any) -> None:
+        self._report_modes(self._judge.on_status_text(st.text, time.monotonic()))
+        self.telemetry.on_status_text(st)
+
+    # ------------------------------------------------------------------ telemetry
+
+    @property
+    def state(self) -> VehicleState:
+        """The telemetry now (:attr:`Telemetry.state <tiltx_mission.vehicle.telemetry.Telemetry.state>`)."""
+        return self.telemetry.state
+
+    @property
+    def home(self) -> tuple[float, float, float] | None:
+        """The origin of our positions and goto targets as (latitude_deg, longitude_deg,
+        altitude_amsl_m): PX4's home as it was when the vehicle armed (before the first arming,
+        PX4's current home), once PX4 has sent one. PX4's later corrections of its home (its
+        altitude after takeoff) are ``home_changed`` events and do not move it."""
+        return self.telemetry.origin.home
+
+    @property
+    def px4_home(self) -> tuple[float, float, float] | None:
+        """PX4's home position as PX4 reports it now (it moves after takeoff)."""
+        return self.telemetry.origin.px4_home
+
+    @property
+    def stale_after_s(self) -> float:
+        return self.telemetry.stale_after_s
+
+    async def wait_update(self, timeout_s: float) -> bool:
+        return await self.telemetry.wait_update(timeout_s)
+
+    async def wait_for(
+        self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
+    ) -> VehicleState:
+        return await self.telemetry.wait_for(predicate, timeout_s, what, poll_s)
+
+    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
+        return await self.telemetry.wait_ready(min_battery, timeout_s)
+
+    # ------------------------------------------------------------------ streams
+
+    async def _set_rates(self) -> None:
+        """Ask PX4 for the telemetry rates above (SET_MESSAGE_INTERVAL through MAVSDK); best
+        effort — a vehicle that refuses keeps its own rates."""
+        for name, hz in TELEMETRY_RATES_HZ.items():
+            try:
+                await asyncio.wait_for(getattr(self._telemetry, name)(hz), 2.0)
+            except Exception as exc:  # a refusal or a timeout is not a reason to fail the connection
+                log.debug("telemetry %s(%s) not accepted: %s", name, hz, exc)
+        # CURRENT_MODE (PX4 streams it at 0.5 Hz): the mode and the user's intended mode, to tell
+        # PX4's failsafe modes from a pilot's switch soon after the heartbeat shows the change
+        with contextlib.suppress(VehicleError, ValueError):
+            await self.command_long(
+                "set_message_interval",
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                (MAVLINK_MSG_ID_CURRENT_MODE, 1e6 / CURRENT_MODE_HZ),
+                timeout_s=2.0,
+            )
+
+    def _start_streams(self) -> None:
+        tel, t = self._telemetry, self.telemetry
+        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
+            ("connection", self._system.is_connected_state, t.on_connected),
+            ("flight_mode", tel.subscribe_flight_mode, self._on_flight_mode),
+            ("armed", tel.subscribe_armed, self._on_armed),
+            ("in_air", tel.subscribe_in_air, self._on_in_air),
+            ("landed_state", tel.subscribe_landed_state, t.on_landed_state),
+            ("position", tel.subscribe_position, t.on_position),
+            ("position_velocity_ned", tel.subscribe_position_velocity_ned, t.on_position_velocity_ned),
+            ("attitude_quaternion", tel.subscribe_attitude_quaternion, t.on_attitude_quaternion),
+            ("home", tel.subscribe_home, t.on_home),
+            ("battery", tel.subscribe_battery, t.on_battery),
+            ("gps_info", tel.subscribe_gps_info, t.on_gps_info),
+            ("health", tel.subscribe_health, t.on_health),
+            ("status_text", tel.subscribe_status_text, self._on_status_text),
+        ]
+        for name, subscribe, handler in streams:
+            if name in THREAD_STREAMS:
+                self._subscribe_in_thread(name, handler)
+            else:
+                self._tasks.append(
+                    asyncio.create_task(self._run_stream(name, subscribe, handler), name=f"vehicle-{name}")
+                )
+
+    def _subscribe_in_thread(self, name: str, handler: Callable[[Any], None]) -> None:
+        """Subscribe ``handler`` to a stream of :data:`THREAD_STREAMS` on the synchronous plugin
+        under MAVSDK's asyncio wrapper: it runs in MAVSDK's callback thread."""
+        assert self._telemetry is not None
+        plugin = self._telemetry._plugin  # the wrapper's own plugin: a second one would parse every message twice
+        loop = asyncio.get_running_loop()
+        update = self.telemetry.updates if name in WAKING_STREAMS else None
+
+        def callback(item: Any, _user_data: Any) -> None:
+            if self._closed:
+                return
+            try:
+                handler(item)
+            except Exception:
+                log.exception("vehicle: handling %s update failed", name)
+            if update is not None and update.sleepers:  # (a sleeper that came just now: the next one)
+                with contextlib.suppress(RuntimeError):  # the loop is closing
+                    loop.call_soon_threadsafe(update.wake)
+
+        handle = getattr(plugin, f"subscribe_{name}")(callback)
+        self._thread_subscriptions.append((getattr(plugin, f"unsubscribe_{name}"), handle))
+
+    async def _run_stream(
+        self, name: str, subscribe: Callable[[], AsyncIterator[Any]], handler: Callable[[Any], None]
+    ) -> None:
+        while not self._closed:
+            try:
+                wakes = name in WAKING_STREAMS
+                async for item in subscribe():
+                    try:
+                        handler(item)
+                    except Exception:
+                        log.exception("vehicle: handling %s update failed", name)
+                    if wakes:
+                        self.telemetry.updates.wake()
+                await asyncio.sleep(0.5)  # the stream ended (it should not): subscribe again
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("vehicle: stream %s failed; resubscribing", name)
+                await asyncio.sleep(0.5)
+
+    def _subscribe_direct(self) -> None:
+        """CURRENT_MODE and COMMAND_ACK through MAVSDK's MavlinkDirect, handled in the loop."""
+        loop = asyncio.get_running_loop()
+
+        def on_current_mode(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
+            try:
+                f = json.loads(msg.fields_json)
+                args = (int(f.get("custom_mode", 0)), int(f.get("intended_custom_mode", 0)))
+            except (ValueError, TypeError, AttributeError):
+                return
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._on_current_mode, *args)
+
+        def on_ack(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
+            try:
+                f = json.loads(msg.fields_json)
+                self._judge.on_command_ack(int(f["command"]), int(f["result"]), time.monotonic())
+            except (ValueError, TypeError, KeyError, AttributeError):
+                return
+
+        for name, cb in (("CURRENT_MODE", on_current_mode), ("COMMAND_ACK", on_ack)):
+            try:
+                self._direct_subs.append(self._direct.subscribe_message(name, cb))
+            except Exception as exc:  # an old MAVSDK without the message: judge by heartbeats only
+                log.debug("vehicle: cannot subscribe to %s: %s", name, exc)
 
     async def close(self) -> None:
         """Stop the telemetry tasks and release MAVSDK (idempotent)."""

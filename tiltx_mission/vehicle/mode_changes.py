@@ -1,13 +1,12 @@
-"""The link's side of the mode judgement: MAVSDK's flight-mode stream and PX4's CURRENT_MODE
-into :class:`~tiltx_mission.vehicle.mode_judge.ModeJudge` (which decides whose change it was),
-its verdicts out as events, and the judge's wait for PX4's word on a change it cannot explain
-yet (``classify_s``) as a timer on the loop."""
+"""The link's side of the mode judgement: the mode facts into
+:class:`~tiltx_mission.vehicle.mode_judge.ModeJudge` (which decides whose change it was), its
+verdicts out as events, and the judge's wait for PX4's word on a change it cannot explain yet
+(``classify_s``) as a timer on the loop."""
 
 from __future__ import annotations
 
 import asyncio
 import time
-from typing import Any
 
 from tiltx_mission.messages import FlightMode
 from tiltx_mission.vehicle.core import VehicleCore
@@ -17,16 +16,6 @@ from tiltx_mission.vehicle.px4_modes import decode_custom_mode
 
 class ModeChanges(VehicleCore):
     """The link's side of the mode judgement (see the module docstring)."""
-
-    def _on_flight_mode(self, mode: Any) -> None:
-        now = time.monotonic()
-        self._last_mode_wall = now
-        try:
-            new = FlightMode(mode.name)
-        except ValueError:
-            new = FlightMode.unknown
-        self._s["flight_mode"] = new
-        self._report_modes(self._judge.on_flight_mode(new, now))
 
     def _report_modes(self, j: Judgement) -> None:
         for v in j.verdicts:

@@ -1,45 +1,75 @@
-"""The vehicle link's telemetry: the streams, their handlers, the state, and our origin.
+"""The vehicle link's telemetry: the state store, the origin of our positions, and freshness.
 
-One asyncio task per MAVSDK stream that emits events (connection, flight mode, armed, in air,
-health, status text); the streams that only store values (:data:`_THREAD_STREAMS`) are handled
-in MAVSDK's callback thread and wake the loop only for :meth:`~Telemetry.wait_update`. The rates
-asked of PX4 (``TELEMETRY_RATES_HZ``, CURRENT_MODE at ``CURRENT_MODE_HZ``), CURRENT_MODE and
-COMMAND_ACK through MavlinkDirect (``_subscribe_direct``). :attr:`~Telemetry.state` is the
-telemetry now, positions older than ``stale_after_s`` dropped; :meth:`~Telemetry.wait_for` and
-:meth:`~Telemetry.wait_ready` wait on it. The origin of our positions is PX4's home latched at
-arming (``_latch_home``, from where the vehicle last stood still disarmed); PX4's later moves of
-its home are ``home_changed`` events (``_on_home``). The conventions are in
-:mod:`tiltx_mission.vehicle.link`'s docstring."""
+:class:`Telemetry` owns what PX4 last reported (the store behind :attr:`Telemetry.state`), when
+the positions and the flight mode last came (freshness: positions older than ``stale_after_s``
+read as None; ``heartbeat_age_s``), PX4's last STATUSTEXT, whether the global position is lost,
+and the wake-up of code waiting for the next message (:attr:`Telemetry.updates`,
+:meth:`Telemetry.wait_update`). It does no I/O: its ``on_*`` handlers take MAVSDK's telemetry
+items (the link subscribes them: the stream table in :mod:`tiltx_mission.vehicle.link`), update
+the store and emit the telemetry events (``link_lost``, ``armed``, ``in_air``, ``home_changed``,
+``position_lost``, ``status_text`` ...) through the
+:class:`~tiltx_mission.vehicle.connection.VehicleEvents` it is given. The handlers of
+:data:`THREAD_STREAMS` run in MAVSDK's callback thread and only store values; the others run in
+the event loop.
+
+:class:`Origin` (owned by the telemetry, :attr:`Telemetry.origin`) is the origin of our
+positions and goto targets: PX4's home latched at arming, from where the vehicle last stood
+still disarmed (:meth:`Origin.latch`; by our ``arm`` when PX4 accepts it, else when PX4's armed
+state comes); PX4's later moves of its home are ``home_changed`` events, not applied. The
+conventions are in :mod:`tiltx_mission.vehicle.link`'s docstring.
+
+A new telemetry value: a field of :class:`~tiltx_mission.messages.VehicleState`, a handler here
+that stores it, and its stream in the link's table (with its rate in :data:`TELEMETRY_RATES_HZ`
+if PX4 should send it at another rate)."""
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import json
 import math
 import time
-from collections.abc import AsyncIterator, Callable
-from typing import Any, ClassVar
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
-from tiltx_mission.messages import EventLevel, VehicleState
-from tiltx_mission.vehicle.commands import MAV_CMD_SET_MESSAGE_INTERVAL, MAVLINK_MSG_ID_CURRENT_MODE, Commands
-from tiltx_mission.vehicle.core import log
-from tiltx_mission.vehicle.errors import NotReady, VehicleError, VehicleTimeout
+from tiltx_mission.clock import Clock, Wakeup
+from tiltx_mission.messages import EventLevel, FlightMode, VehicleState
+from tiltx_mission.vehicle.connection import VehicleEvents
+from tiltx_mission.vehicle.errors import NotReady, VehicleTimeout
 from tiltx_mission.vehicle.geo import ned_to_global
 
-_WAKING_STREAMS = frozenset(("position", "position_velocity_ned", "armed", "in_air", "landed_state"))
-"""The telemetry streams whose messages wake :meth:`Vehicle.wait_update`."""
+Vec3 = tuple[float, float, float]
 
-_THREAD_STREAMS = frozenset(
+WAKING_STREAMS = frozenset(("position", "position_velocity_ned", "armed", "in_air", "landed_state"))
+"""The telemetry streams whose messages wake :meth:`Telemetry.wait_update`."""
+
+THREAD_STREAMS = frozenset(
     ("position", "position_velocity_ned", "attitude_quaternion", "home", "battery", "gps_info", "landed_state")
 )
 """The telemetry streams whose handlers only store values. They run in MAVSDK's callback thread
-and do not wake the event loop, unless something waits in :meth:`Vehicle.wait_update` (and the
+and do not wake the event loop, unless something waits in :meth:`Telemetry.wait_update` (and the
 stream is one that wakes it). These are most of the messages: 25 a second that would otherwise
-each wake the loop. :attr:`Vehicle.state` copies the values in one step (``dict(...)``). The
+each wake the loop. :attr:`Telemetry.state` copies the values in one step (``dict(...)``). The
 streams that emit events (connection, flight mode, armed, in air, health, status text) are
 handled in the event loop."""
 
+TELEMETRY_RATES_HZ: dict[str, float] = {
+    "set_rate_position": 2.0,
+    "set_rate_position_velocity_ned": 10.0,
+    "set_rate_attitude_quaternion": 10.0,
+    "set_rate_attitude_euler": 10.0,
+}
+"""What the supervisor needs (hold checks, the log, the dashboard): PX4's onboard link sends
+attitude and position far faster, and every message costs a Python callback (in MAVSDK's
+thread for :data:`THREAD_STREAMS`, in the event loop for the others).
+The local position and velocity (hold checks, takeoff altitude, the tip in NED) and the
+attitude come at 10 Hz; the global position (``position``: latitude, longitude, altitudes;
+for the log and the dashboard) at 2 Hz.
+(ATTITUDE, MAVSDK's attitude_euler, is not subscribed — the yaw comes from the quaternion —
+but its rate is set too, so PX4 does not send it at the onboard link's full rate.)"""
+
+CURRENT_MODE_HZ = 5.0
+"""PX4's CURRENT_MODE (streamed at 0.5 Hz): asked for at this rate, to tell PX4's failsafe modes
+from a pilot's switch soon after the heartbeat shows the change."""
 
 GROUND_STILL_M_S = 0.2  # a disarmed vehicle slower than this on each axis stands where it will arm
 
@@ -60,10 +90,124 @@ def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-class Telemetry(Commands):
+@dataclass(frozen=True)
+class HomeMove:
+    """PX4 moved its home: by ``d_ned_m`` (its local frame) and ``d_alt_m`` (AMSL); ``applied``
+    when our origin moved with it (not yet latched)."""
+
+    d_ned_m: Vec3
+    d_alt_m: float
+    applied: bool
+    px4_home: Vec3
+    px4_home_local_ned_m: Vec3
+
+
+class Origin:
+    """The origin of our positions (see the module docstring). Fed PX4's home and local
+    position by the telemetry, the armed state's changes by the telemetry, and our own arming
+    by the commands."""
+
+    def __init__(self) -> None:
+        self._home: Vec3 | None = None  # origin: lat, lon, alt AMSL
+        self._home_local: Vec3 = (0.0, 0.0, 0.0)  # origin in PX4's local frame
+        self._px4_home: Vec3 | None = None
+        self._px4_home_local: Vec3 = (0.0, 0.0, 0.0)
+        self._latched = False
+        self._raw_local: Vec3 | None = None  # PX4's local position, last
+        # PX4's local position, last seen with the vehicle disarmed and standing still: where the
+        # next arming latches our origin. (PX4's armed state comes with its heartbeat, up to a
+        # second late: by then our takeoff may have lifted the vehicle.)
+        self._ground_local: Vec3 | None = None
+        self._latched_this_arming = False  # by arm()'s ack, before the armed state came
+
+    @property
+    def home(self) -> Vec3 | None:
+        """The origin as (latitude_deg, longitude_deg, altitude_amsl_m), once PX4 sent a home."""
+        return self._home
+
+    @property
+    def px4_home(self) -> Vec3 | None:
+        """PX4's home position as PX4 reports it now."""
+        return self._px4_home
+
+    def ned_to_global(self, north_m: float, east_m: float, down_m: float) -> Vec3:
+        """Local NED relative to the origin → (latitude_deg, longitude_deg, altitude_amsl_m)."""
+        if self._home is None:
+            raise NotReady("home position not known yet", ["home position"])
+        return ned_to_global(*self._home, north_m, east_m, down_m)
+
+    def on_local(self, raw: Vec3, velocity: Vec3, armed: bool) -> Vec3:
+        """PX4's local position (its EKF frame) and velocity: the position relative to the origin."""
+        self._raw_local = raw
+        if (
+            not armed
+            and not self._latched_this_arming
+            and all(math.isfinite(x) and abs(x) < GROUND_STILL_M_S for x in velocity)
+        ):
+            self._ground_local = raw
+        h = self._home_local
+        return (raw[0] - h[0], raw[1] - h[1], raw[2] - h[2])
+
+    def on_home(self, home: Vec3, local: Vec3) -> HomeMove | None:
+        """PX4's HOME_POSITION (global, and in its local frame); the move if it moved."""
+        old, old_local = self._px4_home, self._px4_home_local
+        self._px4_home, self._px4_home_local = home, local
+        if not self._latched:
+            self._home, self._home_local = home, local
+        if old is None or (old == home and old_local == local):
+            return None
+        d_ned = (local[0] - old_local[0], local[1] - old_local[1], local[2] - old_local[2])
+        return HomeMove(d_ned, home[2] - old[2], not self._latched, home, local)
+
+    def on_armed_changed(self, armed: bool) -> None:
+        """PX4's armed state changed: an arming we did not latch for (RC, a ground station)
+        latches now; a disarm ends this arming."""
+        if armed:
+            if not self._latched_this_arming:
+                self.latch()
+        else:
+            self._latched_this_arming = False
+
+    def on_our_arming(self) -> None:
+        """PX4 accepted our arm command: latch now, before its armed state comes."""
+        if not self._latched_this_arming:
+            self.latch()
+            self._latched_this_arming = True
+
+    def latch(self) -> None:
+        """At arming: our origin becomes where the vehicle stands (PX4 sets its home there too,
+        Commander::arm), until the next arming. Its latitude/longitude/altitude come through
+        the last HOME_POSITION (whose global and local coordinates agree in PX4's frame), so a
+        HOME_POSITION that arrives after the armed state cannot leave a stale origin."""
+        self._latched = True
+        raw, home = self._ground_local or self._raw_local, self._px4_home
+        if raw is not None and home is not None:
+            hl = self._px4_home_local
+            self._home = ned_to_global(*home, raw[0] - hl[0], raw[1] - hl[1], raw[2] - hl[2])
+            self._home_local = raw
+        elif home is not None:
+            self._home, self._home_local = home, self._px4_home_local
+
+
+class Telemetry:
     """The link's telemetry and state (see the module docstring)."""
 
-    # ------------------------------------------------------------------ state
+    def __init__(self, clock: Clock, events: VehicleEvents, *, stale_after_s: float = 1.5) -> None:
+        self.clock = clock
+        self.stale_after_s = stale_after_s
+        """Positions and velocities older than this (wall seconds) read as None."""
+        self.origin = Origin()
+        self.updates = Wakeup()
+        """Woken by the link after each message of :data:`WAKING_STREAMS` (see :meth:`wait_update`)."""
+        self._events = events
+        self._s: dict[str, Any] = {}
+        self._pos_wall = -math.inf  # when the last local / global position arrived
+        self._global_wall = -math.inf
+        self._last_mode_wall: float | None = None
+        self._last_status: tuple[float, str] | None = None
+        self._position_lost = False
+
+    # ------------------------------------------------------------------ queries
 
     @property
     def state(self) -> VehicleState:
@@ -79,20 +223,42 @@ class Telemetry(Commands):
             for k in ("latitude_deg", "longitude_deg", "absolute_altitude_m", "relative_altitude_m"):
                 s.pop(k, None)
         hb_age = None if self._last_mode_wall is None else now - self._last_mode_wall
-        return VehicleState(t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self._home is not None, **s)
+        return VehicleState(t_s=self.clock.now(), heartbeat_age_s=hb_age, home_set=self.origin.home is not None, **s)
 
     @property
-    def home(self) -> tuple[float, float, float] | None:
-        """The origin of our positions and goto targets as (latitude_deg, longitude_deg,
-        altitude_amsl_m): PX4's home as it was when the vehicle armed (before the first arming,
-        PX4's current home), once PX4 has sent one. PX4's later corrections of its home (its
-        altitude after takeoff) are ``home_changed`` events and do not move it."""
-        return self._home
+    def armed(self) -> bool | None:
+        """PX4's armed state as last reported (None before the first report)."""
+        armed: bool | None = self._s.get("armed")
+        return armed
 
     @property
-    def px4_home(self) -> tuple[float, float, float] | None:
-        """PX4's home position as PX4 reports it now (it moves after takeoff)."""
-        return self._px4_home
+    def flight_mode(self) -> FlightMode | None:
+        mode: FlightMode | None = self._s.get("flight_mode")
+        return mode
+
+    @property
+    def yaw_rad(self) -> float | None:
+        yaw: float | None = self._s.get("yaw_rad")
+        return yaw
+
+    async def status_text_since(self, t: float, wait_s: float) -> str | None:
+        """PX4's last STATUSTEXT if it came at or after ``t`` (``time.monotonic()``), waiting up
+        to ``wait_s`` for one; else None."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            last = self._last_status
+            if last is not None and last[0] >= t:
+                return last[1]
+            if time.monotonic() >= deadline:
+                return None
+            await asyncio.sleep(0.02)
+
+    async def wait_update(self, timeout_s: float) -> bool:
+        """Wait until the next position, velocity, armed, in-air or landed-state message, or
+        ``timeout_s`` wall seconds; True when one came. For code that waits on a condition of the
+        vehicle state: it re-checks when the state changed, not on a timer of its own (under
+        ``--time-scale`` a wall-clock poll would see the simulated vehicle late)."""
+        return await self.updates.sleep(timeout_s)
 
     async def wait_for(
         self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
@@ -140,174 +306,47 @@ class Telemetry(Commands):
                 raise NotReady(", ".join(missing), missing)
             await asyncio.sleep(0.05)
 
-    # ------------------------------------------------------------------ streams
+    # ------------------------------------------------------------------ handlers
 
-    TELEMETRY_RATES_HZ: ClassVar[dict[str, float]] = {
-        "set_rate_position": 2.0,
-        "set_rate_position_velocity_ned": 10.0,
-        "set_rate_attitude_quaternion": 10.0,
-        "set_rate_attitude_euler": 10.0,
-    }
-    """What the supervisor needs (hold checks, the log, the dashboard): PX4's onboard link sends
-    attitude and position far faster, and every message costs a Python callback (in MAVSDK's
-    thread for :data:`_THREAD_STREAMS`, in the event loop for the others).
-    The local position and velocity (hold checks, takeoff altitude, the tip in NED) and the
-    attitude come at 10 Hz; the global position (``position``: latitude, longitude, altitudes;
-    for the log and the dashboard) at 2 Hz.
-    (ATTITUDE, MAVSDK's attitude_euler, is not subscribed — the yaw comes from the quaternion —
-    but its rate is set too, so PX4 does not send it at the onboard link's full rate.)"""
+    def set_connected(self) -> None:
+        """The link found the vehicle (no event: ``connected`` is the link's)."""
+        self._s["connected"] = True
 
-    CURRENT_MODE_HZ = 5.0
-
-    async def _set_rates(self) -> None:
-        """Ask PX4 for the telemetry rates above (SET_MESSAGE_INTERVAL through MAVSDK); best
-        effort — a vehicle that refuses keeps its own rates."""
-        for name, hz in self.TELEMETRY_RATES_HZ.items():
-            try:
-                await asyncio.wait_for(getattr(self._telemetry, name)(hz), 2.0)
-            except Exception as exc:  # a refusal or a timeout is not a reason to fail the connection
-                log.debug("telemetry %s(%s) not accepted: %s", name, hz, exc)
-        # CURRENT_MODE (PX4 streams it at 0.5 Hz): the mode and the user's intended mode, to tell
-        # PX4's failsafe modes from a pilot's switch soon after the heartbeat shows the change
-        with contextlib.suppress(VehicleError, ValueError):
-            await self.command_long(
-                "set_message_interval",
-                MAV_CMD_SET_MESSAGE_INTERVAL,
-                (MAVLINK_MSG_ID_CURRENT_MODE, 1e6 / self.CURRENT_MODE_HZ),
-                timeout_s=2.0,
-            )
-
-    def _start_streams(self) -> None:
-        tel = self._telemetry
-        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
-            ("connection", self._system.is_connected_state, self._on_connected),
-            ("flight_mode", tel.subscribe_flight_mode, self._on_flight_mode),
-            ("armed", tel.subscribe_armed, self._on_armed),
-            ("in_air", tel.subscribe_in_air, self._on_in_air),
-            ("landed_state", tel.subscribe_landed_state, self._on_landed_state),
-            ("position", tel.subscribe_position, self._on_position),
-            ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_pos_vel_ned),
-            ("attitude_quaternion", tel.subscribe_attitude_quaternion, self._on_quaternion),
-            ("home", tel.subscribe_home, self._on_home),
-            ("battery", tel.subscribe_battery, self._on_battery),
-            ("gps_info", tel.subscribe_gps_info, self._on_gps),
-            ("health", tel.subscribe_health, self._on_health),
-            ("status_text", tel.subscribe_status_text, self._on_status_text),
-        ]
-        for name, subscribe, handler in streams:
-            if name in _THREAD_STREAMS:
-                self._subscribe_in_thread(name, handler)
-            else:
-                self._tasks.append(
-                    asyncio.create_task(self._run_stream(name, subscribe, handler), name=f"vehicle-{name}")
-                )
-
-    def _subscribe_in_thread(self, name: str, handler: Callable[[Any], None]) -> None:
-        """Subscribe ``handler`` to a stream of :data:`_THREAD_STREAMS` on the synchronous plugin
-        under MAVSDK's asyncio wrapper: it runs in MAVSDK's callback thread."""
-        assert self._telemetry is not None
-        plugin = self._telemetry._plugin  # the wrapper's own plugin: a second one would parse every message twice
-        loop = asyncio.get_running_loop()
-        update = self._update if name in _WAKING_STREAMS else None
-
-        def callback(item: Any, _user_data: Any) -> None:
-            if self._closed:
-                return
-            try:
-                handler(item)
-            except Exception:
-                log.exception("vehicle: handling %s update failed", name)
-            if update is not None and update.sleepers:  # (a sleeper that came just now: the next one)
-                with contextlib.suppress(RuntimeError):  # the loop is closing
-                    loop.call_soon_threadsafe(update.wake)
-
-        handle = getattr(plugin, f"subscribe_{name}")(callback)
-        self._thread_subscriptions.append((getattr(plugin, f"unsubscribe_{name}"), handle))
-
-    async def _run_stream(
-        self, name: str, subscribe: Callable[[], AsyncIterator[Any]], handler: Callable[[Any], None]
-    ) -> None:
-        while not self._closed:
-            try:
-                wakes = name in _WAKING_STREAMS
-                async for item in subscribe():
-                    try:
-                        handler(item)
-                    except Exception:
-                        log.exception("vehicle: handling %s update failed", name)
-                    if wakes:
-                        self._update.wake()
-                await asyncio.sleep(0.5)  # the stream ended (it should not): subscribe again
-            except asyncio.CancelledError:
-                raise
-            except Exception:
-                log.exception("vehicle: stream %s failed; resubscribing", name)
-                await asyncio.sleep(0.5)
-
-    async def wait_update(self, timeout_s: float) -> bool:
-        """Wait until the next position, velocity, armed, in-air or landed-state message, or
-        ``timeout_s`` wall seconds; True when one came. For code that waits on a condition of the
-        vehicle state: it re-checks when the state changed, not on a timer of its own (under
-        ``--time-scale`` a wall-clock poll would see the simulated vehicle late)."""
-        return await self._update.sleep(timeout_s)
-
-    def _on_connected(self, connected: bool) -> None:
+    def on_connected(self, connected: bool) -> None:
         was = self._s.get("connected", False)
         self._s["connected"] = bool(connected)
         if was and not connected:
-            self._emit("link_lost", "no heartbeat from the vehicle (MAVSDK: disconnected)", EventLevel.critical)
+            self._events.emit("link_lost", "no heartbeat from the vehicle (MAVSDK: disconnected)", EventLevel.critical)
         elif connected and not was:
-            self._emit("link_restored", "heartbeats from the vehicle again", EventLevel.warning)
+            self._events.emit("link_restored", "heartbeats from the vehicle again", EventLevel.warning)
 
-    def _subscribe_direct(self) -> None:
-        """CURRENT_MODE and COMMAND_ACK through MAVSDK's MavlinkDirect, handled in the loop."""
-        loop = asyncio.get_running_loop()
+    def on_flight_mode(self, mode: Any) -> FlightMode:
+        """MAVSDK's flight mode (with every HEARTBEAT): stored, and returned as ours."""
+        self._last_mode_wall = time.monotonic()
+        try:
+            new = FlightMode(mode.name)
+        except ValueError:
+            new = FlightMode.unknown
+        self._s["flight_mode"] = new
+        return new
 
-        def on_current_mode(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
-            try:
-                f = json.loads(msg.fields_json)
-                args = (int(f.get("custom_mode", 0)), int(f.get("intended_custom_mode", 0)))
-            except (ValueError, TypeError, AttributeError):
-                return
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(self._on_current_mode, *args)
-
-        def on_ack(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
-            try:
-                f = json.loads(msg.fields_json)
-                self._judge.on_command_ack(int(f["command"]), int(f["result"]), time.monotonic())
-            except (ValueError, TypeError, KeyError, AttributeError):
-                return
-
-        for name, cb in (("CURRENT_MODE", on_current_mode), ("COMMAND_ACK", on_ack)):
-            try:
-                self._direct_subs.append(self._direct.subscribe_message(name, cb))
-            except Exception as exc:  # an old MAVSDK without the message: judge by heartbeats only
-                log.debug("vehicle: cannot subscribe to %s: %s", name, exc)
-
-    def _on_armed(self, armed: bool) -> None:
+    def on_armed(self, armed: bool) -> None:
         old = self._s.get("armed")
         self._s["armed"] = bool(armed)
         if old is not None and old != armed:
-            if armed:
-                if not self._latched_this_arming:  # armed by someone else (RC, a ground station)
-                    self._latch_home()
-            else:
-                self._latched_this_arming = False
-            self._emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
-        self._report_modes(self._judge.on_armed(bool(armed), time.monotonic()))
+            self.origin.on_armed_changed(bool(armed))
+            self._events.emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
 
-    def _on_in_air(self, in_air: bool) -> None:
+    def on_in_air(self, in_air: bool) -> None:
         old = self._s.get("in_air")
         self._s["in_air"] = bool(in_air)
-        self._judge.on_in_air(bool(in_air))
         if old is not None and old != in_air:
-            self._emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
+            self._events.emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
 
-    def _on_landed_state(self, ls: Any) -> None:
+    def on_landed_state(self, ls: Any) -> None:
         self._s["landed_state"] = ls.name
 
-    def _on_position(self, p: Any) -> None:
+    def on_position(self, p: Any) -> None:
         if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg):
             self._s["latitude_deg"] = p.latitude_deg
             self._s["longitude_deg"] = p.longitude_deg
@@ -315,22 +354,16 @@ class Telemetry(Commands):
             self._s["relative_altitude_m"] = _finite(p.relative_altitude_m)
             self._global_wall = time.monotonic()
 
-    def _on_pos_vel_ned(self, pv: Any) -> None:
+    def on_position_velocity_ned(self, pv: Any) -> None:
         p, v = pv.position, pv.velocity
         if all(math.isfinite(x) for x in (p.north_m, p.east_m, p.down_m)):
-            self._raw_local = (p.north_m, p.east_m, p.down_m)
-            if (
-                not self._s.get("armed")
-                and not self._latched_this_arming
-                and all(math.isfinite(x) and abs(x) < GROUND_STILL_M_S for x in (v.north_m_s, v.east_m_s, v.down_m_s))
-            ):
-                self._ground_local = self._raw_local
-            h = self._home_local
-            self._s["position_ned_m"] = (p.north_m - h[0], p.east_m - h[1], p.down_m - h[2])
+            self._s["position_ned_m"] = self.origin.on_local(
+                (p.north_m, p.east_m, p.down_m), (v.north_m_s, v.east_m_s, v.down_m_s), bool(self._s.get("armed"))
+            )
             self._s["velocity_ned_m_s"] = (v.north_m_s, v.east_m_s, v.down_m_s)
             self._pos_wall = time.monotonic()
 
-    def _on_quaternion(self, q: Any) -> None:
+    def on_attitude_quaternion(self, q: Any) -> None:
         w, x, y, z = q.w, q.x, q.y, q.z
         if all(math.isfinite(v) for v in (w, x, y, z)):
             self._s["attitude_q"] = (w, x, y, z)
@@ -338,63 +371,41 @@ class Telemetry(Commands):
             # less to call back into the event loop than subscribing to attitude_euler as well
             self._s["yaw_rad"] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
-    def _on_home(self, h: Any) -> None:  # MAVSDK's callback thread
+    def on_home(self, h: Any) -> None:  # MAVSDK's callback thread
         if math.isfinite(h.latitude_deg) and math.isfinite(h.longitude_deg) and math.isfinite(h.absolute_altitude_m):
-            home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
             local = (h.local_north_m, h.local_east_m, h.local_down_m)
             local = local if all(math.isfinite(x) for x in local) else (0.0, 0.0, 0.0)
-            old, old_local = self._px4_home, self._px4_home_local
-            self._px4_home, self._px4_home_local = home, local
-            if not self._home_latched:
-                self._home, self._home_local = home, local
-            if old is None or (old == home and old_local == local):
+            move = self.origin.on_home((h.latitude_deg, h.longitude_deg, h.absolute_altitude_m), local)
+            if move is None:
                 return
-            d_alt = home[2] - old[2]
-            d_ned = tuple(b - a for a, b in zip(old_local, local, strict=True))
-            text = (
-                f"PX4 moved its home by {d_ned[0]:+.2f} N {d_ned[1]:+.2f} E {d_ned[2]:+.2f} D m"
-                f" (altitude {d_alt:+.2f} m)"
-            )
-            if self._home_latched:
+            d = move.d_ned_m
+            text = f"PX4 moved its home by {d[0]:+.2f} N {d[1]:+.2f} E {d[2]:+.2f} D m (altitude {move.d_alt_m:+.2f} m)"
+            if not move.applied:
                 text += "; our origin stays where the vehicle armed"
-            self._emit_threadsafe(
+            self._events.emit_threadsafe(
                 "home_changed",
                 text,
-                d_north_m=d_ned[0],
-                d_east_m=d_ned[1],
-                d_down_m=d_ned[2],
-                d_alt_m=d_alt,
-                applied=not self._home_latched,
-                px4_home=list(home),
-                px4_home_local_ned_m=list(local),
+                d_north_m=d[0],
+                d_east_m=d[1],
+                d_down_m=d[2],
+                d_alt_m=move.d_alt_m,
+                applied=move.applied,
+                px4_home=list(move.px4_home),
+                px4_home_local_ned_m=list(move.px4_home_local_ned_m),
             )
 
-    def _latch_home(self) -> None:
-        """At arming: our origin becomes where the vehicle stands (PX4 sets its home there too,
-        Commander::arm), until the next arming. Its latitude/longitude/altitude come through
-        the last HOME_POSITION (whose global and local coordinates agree in PX4's frame), so a
-        HOME_POSITION that arrives after the armed state cannot leave a stale origin."""
-        self._home_latched = True
-        raw, home = self._ground_local or self._raw_local, self._px4_home
-        if raw is not None and home is not None:
-            hl = self._px4_home_local
-            self._home = ned_to_global(*home, raw[0] - hl[0], raw[1] - hl[1], raw[2] - hl[2])
-            self._home_local = raw
-        elif home is not None:
-            self._home, self._home_local = home, self._px4_home_local
-
-    def _on_battery(self, b: Any) -> None:
+    def on_battery(self, b: Any) -> None:
         if math.isfinite(b.remaining_percent):
             # MAVSDK 4 reports percent (0..100); older versions 0..1.
             self._s["battery_remaining"] = max(0.0, min(1.0, b.remaining_percent / 100.0))
         if math.isfinite(b.voltage_v):
             self._s["battery_voltage_v"] = b.voltage_v
 
-    def _on_gps(self, g: Any) -> None:
+    def on_gps_info(self, g: Any) -> None:
         self._s["gps_fix_type"] = g.fix_type.name
         self._s["gps_satellites"] = int(g.num_satellites)
 
-    def _on_health(self, h: Any) -> None:
+    def on_health(self, h: Any) -> None:
         old = self._s.get("health_global_position_ok")
         self._s["health_global_position_ok"] = bool(h.is_global_position_ok)
         self._s["health_local_position_ok"] = bool(h.is_local_position_ok)
@@ -404,14 +415,13 @@ class Telemetry(Commands):
         # a good position is an event, and only a return after such a loss.
         if old is True and not h.is_global_position_ok:
             self._position_lost = True
-            self._emit("position_lost", "PX4 reports no global position (GPS)", EventLevel.critical)
+            self._events.emit("position_lost", "PX4 reports no global position (GPS)", EventLevel.critical)
         elif self._position_lost and h.is_global_position_ok:
             self._position_lost = False
-            self._emit("position_restored", "PX4 reports a global position again", EventLevel.warning)
+            self._events.emit("position_restored", "PX4 reports a global position again", EventLevel.warning)
 
-    def _on_status_text(self, st: Any) -> None:
+    def on_status_text(self, st: Any) -> None:
         text = st.text
         self._s["last_status_text"] = text
         self._last_status = (time.monotonic(), text)
-        self._report_modes(self._judge.on_status_text(text, time.monotonic()))
-        self._emit("status_text", text, _STATUS_LEVEL.get(st.type.name, EventLevel.info), severity=st.type.name)
+        self._events.emit("status_text", text, _STATUS_LEVEL.get(st.type.name, EventLevel.info), severity=st.type.name)
