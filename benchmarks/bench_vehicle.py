@@ -110,7 +110,7 @@ async def main() -> None:
 
     async def count_mavsdk() -> None:
         nonlocal seen
-        async for _ in v._telemetry.subscribe_position_velocity_ned():
+        async for _ in v.connection.telemetry.subscribe_position_velocity_ned():
             seen += 1
 
     task = asyncio.create_task(count_mavsdk())

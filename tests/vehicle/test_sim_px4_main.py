@@ -122,7 +122,9 @@ async def test_mavsdk_goto_location_is_refused_and_goto_ned_is_not() -> None:
             if not fut.done():
                 fut.set_result(r)
 
-        v._action.goto_location_async(lat, lon, alt, 0.0, lambda r, _u=None: loop.call_soon_threadsafe(done, r))
+        v.connection.action.goto_location_async(
+            lat, lon, alt, 0.0, lambda r, _u=None: loop.call_soon_threadsafe(done, r)
+        )
         assert await asyncio.wait_for(fut, 10.0) != ActionResult.SUCCESS
         frames = sim.commands_received(mav.MAV_CMD_DO_REPOSITION)
         assert frames and all(c.result == 9 for c in frames)

@@ -319,21 +319,19 @@ async def test_value_streams_are_handled_off_the_loop_and_stop_at_close(rig: Rig
 
     v = rig.vehicle
     await v.wait_ready(timeout_s=20.0)
-    writes: list[tuple[str, int]] = []
-
-    class Recording(dict):  # type: ignore[type-arg]
-        def __setitem__(self, key: str, value: object) -> None:
-            writes.append((key, threading.get_ident()))
-            super().__setitem__(key, value)
-
-    v.telemetry._s = Recording(v.telemetry._s)
     loop_thread = threading.get_ident()
+    before = v.connection.stream_stats
     await asyncio.sleep(1.5)  # flight mode comes with each heartbeat (1 Hz)
-    threads = {key: {t for k, t in writes if k == key} for key in ("position_ned_m", "attitude_q", "flight_mode")}
-    assert threads["position_ned_m"] and loop_thread not in threads["position_ned_m"]
-    assert threads["attitude_q"] and loop_thread not in threads["attitude_q"]
-    assert threads["flight_mode"] == {loop_thread}
+    after = v.connection.stream_stats
+    for name in ("position_velocity_ned", "attitude_quaternion", "flight_mode"):
+        assert after[name].items > before[name].items, name
+    assert (
+        after["position_velocity_ned"].where == "thread"
+        and loop_thread not in after["position_velocity_ned"].thread_ids
+    )
+    assert after["attitude_quaternion"].where == "thread" and loop_thread not in after["attitude_quaternion"].thread_ids
+    assert after["flight_mode"].where == "loop" and after["flight_mode"].thread_ids == {loop_thread}
     await v.close()
-    n = len(writes)
+    n = {name: s.items for name, s in v.connection.stream_stats.items()}
     await asyncio.sleep(0.5)  # 5 position messages at 10 Hz, had anything stayed subscribed
-    assert len(writes) == n
+    assert {name: s.items for name, s in v.connection.stream_stats.items()} == n

@@ -14,8 +14,6 @@ altitude of the NED offset from our origin. The conventions are in
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import json
 import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
@@ -61,34 +59,10 @@ class Commands(ModeChanges):
     # ------------------------------------------------------------------ commands
 
     async def _call(self, name: str, start: Callable[[Callable[..., None]], None], timeout_s: float) -> None:
-        if self._closed or self._action is None:
-            raise VehicleLinkError(f"{name}: the vehicle link is closed", command=name, result="CLOSED")
         from mavsdk.plugins.action import ActionResult
 
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future[Any] = loop.create_future()
-
-        def deliver(result: Any) -> None:
-            if not fut.done():
-                fut.set_result(result)
-
-        def callback(result: Any, _user_data: Any = None) -> None:  # MAVSDK's callback thread
-            with contextlib.suppress(RuntimeError):  # the loop may be gone after a timeout
-                loop.call_soon_threadsafe(deliver, result)
-
         t_sent = time.monotonic()
-        try:
-            start(callback)
-        except Exception as exc:  # e.g. MAVSDK already destroyed
-            raise VehicleLinkError(
-                f"{name}: MAVSDK could not send it ({exc})", command=name, result="CONNECTION_ERROR"
-            ) from exc
-        try:
-            result = await asyncio.wait_for(fut, timeout_s)
-        except TimeoutError:
-            raise VehicleTimeout(
-                f"{name}: no answer from the vehicle within {timeout_s:g} s", command=name, result="TIMEOUT"
-            ) from None
+        result = await self.connection.call(name, start, timeout_s)
         if result == ActionResult.SUCCESS:
             return
         rname = result.name
@@ -180,7 +154,9 @@ class Commands(ModeChanges):
         if not (math.isfinite(alt_m) and alt_m > 0):
             raise ValueError(f"takeoff altitude must be a positive number of metres, got {alt_m!r}")
         await self._call(
-            "set_takeoff_altitude", lambda cb: self._action.set_takeoff_altitude_async(float(alt_m), cb), timeout_s
+            "set_takeoff_altitude",
+            lambda cb: self.connection.action.set_takeoff_altitude_async(float(alt_m), cb),
+            timeout_s,
         )
         self._takeoff_alt_m = float(alt_m)
 
@@ -188,13 +164,13 @@ class Commands(ModeChanges):
         """Arm. Once PX4 accepted, our origin is latched where the vehicle stands (its armed
         state, which comes with PX4's heartbeat, can arrive after our takeoff has begun)."""
         was_armed = self.telemetry.armed
-        await self._call("arm", self._action.arm_async, timeout_s)
+        await self._call("arm", self.connection.action.arm_async, timeout_s)
         if not was_armed:
             self.telemetry.origin.on_our_arming()
 
     async def disarm(self, timeout_s: float = 10.0) -> None:
         """Disarm; PX4 refuses in the air (:class:`VehicleCommandDenied`)."""
-        await self._call("disarm", self._action.disarm_async, timeout_s)
+        await self._call("disarm", self.connection.action.disarm_async, timeout_s)
 
     async def takeoff(self, alt_m: float | None = None, timeout_s: float = 10.0) -> None:
         """Take off to ``alt_m`` above home (sets MIS_TAKEOFF_ALT first unless it is the value
@@ -202,20 +178,22 @@ class Commands(ModeChanges):
         :meth:`wait_for` if needed."""
         if alt_m is not None and self._takeoff_alt_m != float(alt_m):
             await self.set_takeoff_altitude(alt_m, timeout_s)
-        await self._mode_call("takeoff", CHAIN_TAKEOFF, self._action.takeoff_async, timeout_s)
+        await self._mode_call("takeoff", CHAIN_TAKEOFF, self.connection.action.takeoff_async, timeout_s)
 
     async def hold(self, timeout_s: float = 10.0) -> None:
         """PX4 Hold: brake and hold the current position."""
-        await self._mode_call("hold", CHAIN_HOLD, self._action.hold_async, timeout_s, command=MAV_CMD_DO_SET_MODE)
+        await self._mode_call(
+            "hold", CHAIN_HOLD, self.connection.action.hold_async, timeout_s, command=MAV_CMD_DO_SET_MODE
+        )
 
     async def land(self, timeout_s: float = 10.0) -> None:
-        await self._mode_call("land", CHAIN_LAND, self._action.land_async, timeout_s)
+        await self._mode_call("land", CHAIN_LAND, self.connection.action.land_async, timeout_s)
 
     async def return_to_launch(self, timeout_s: float = 10.0) -> None:
         await self._mode_call(
             "return_to_launch",
             CHAIN_RTL,
-            self._action.return_to_launch_async,
+            self.connection.action.return_to_launch_async,
             timeout_s,
             command=MAV_CMD_DO_SET_MODE,
         )
@@ -274,54 +252,8 @@ class Commands(ModeChanges):
         self, name: str, message: str, command: int, fields: dict[str, Any], timeout_s: float
     ) -> None:
         """COMMAND_LONG / COMMAND_INT through MAVSDK's MavlinkDirect (retries, final ack)."""
-        if self._closed or self._direct is None:
-            raise VehicleLinkError(f"{name}: the vehicle link is closed", command=name, result="CLOSED")
-        from mavsdk.plugins.mavlink_direct import MavlinkDirectResult, MavlinkMessage
-
-        body: dict[str, Any] = {"target_system": self.system_id, "target_component": 1, "command": int(command)}
-        body.update(fields)
-        for k, v in body.items():
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"{name}: {k} must be finite, got {v!r}")
-        msg = MavlinkMessage(message, 0, 0, self.system_id, 1, json.dumps(body))
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future[Any] = loop.create_future()
-
-        def deliver(value: Any) -> None:
-            if not fut.done():
-                fut.set_result(value)
-
-        def callback(result: Any, ack: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(deliver, (result, ack.fields_json))
-
         t_sent = time.monotonic()
-        try:
-            self._direct.send_command_async(msg, callback)
-        except Exception as exc:
-            raise VehicleLinkError(
-                f"{name}: MAVSDK could not send it ({exc})", command=name, result="CONNECTION_ERROR"
-            ) from exc
-        try:
-            result, ack_json = await asyncio.wait_for(fut, timeout_s)
-        except TimeoutError:
-            raise VehicleTimeout(
-                f"{name}: no answer from the vehicle within {timeout_s:g} s", command=name, result="TIMEOUT"
-            ) from None
-        if result == MavlinkDirectResult.TIMEOUT:
-            raise VehicleTimeout(
-                f"{name}: the vehicle did not acknowledge (MAVSDK: TIMEOUT after its retries)",
-                command=name,
-                result="TIMEOUT",
-            )
-        if result != MavlinkDirectResult.SUCCESS:
-            raise VehicleLinkError(
-                f"{name}: MAVSDK could not send it ({result.name})", command=name, result=result.name
-            )
-        try:
-            mav_result = int(json.loads(ack_json).get("result", -1))
-        except (ValueError, TypeError, AttributeError):
-            mav_result = -1
+        mav_result = await self.connection.send_command(name, message, command, fields, timeout_s)
         if mav_result == 0:
             return
         rname = MAV_RESULT_NAMES.get(mav_result, f"MAV_RESULT {mav_result}")

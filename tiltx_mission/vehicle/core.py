@@ -15,7 +15,7 @@ from typing import Any
 
 from tiltx_mission.clock import Clock
 from tiltx_mission.messages import Event, EventLevel
-from tiltx_mission.vehicle.connection import Listener, VehicleEvents, log
+from tiltx_mission.vehicle.connection import Connection, Listener, VehicleEvents, log
 from tiltx_mission.vehicle.mode_judge import ModeJudge
 from tiltx_mission.vehicle.telemetry import Telemetry
 
@@ -27,32 +27,29 @@ class VehicleCore:
 
     def __init__(
         self,
-        url: str,
+        connection: Connection,
         *,
         clock: Clock,
         mode_window_s: float,
         event_queue_size: int,
         stale_after_s: float = 1.5,
-        loop: asyncio.AbstractEventLoop | None = None,
     ) -> None:
-        self.url = url
+        self.connection = connection
         self.clock = clock
         self._judge = ModeJudge(mode_window_s=mode_window_s)
-        self._events = VehicleEvents(clock, event_queue_size, loop)
+        self._events = VehicleEvents(clock, event_queue_size, connection.loop)
         self.telemetry = Telemetry(clock, self._events, stale_after_s=stale_after_s)
-        self._mavsdk: Any = None
-        self._system: Any = None
-        self._telemetry: Any = None
-        self._action: Any = None
-        self._direct: Any = None
-        self._tasks: list[asyncio.Task[None]] = []
-        self._thread_subscriptions: list[tuple[Callable[[Any], None], Any]] = []  # (unsubscribe, handle)
-        self._closed = False
-        self._direct_subs: list[Any] = []
         self._motor_task: asyncio.Task[None] | None = None
         self._takeoff_alt_m: float | None = None
-        self.system_id: int | None = None
-        self._loop = loop
+
+    @property
+    def url(self) -> str:
+        return self.connection.url
+
+    @property
+    def system_id(self) -> int:
+        """The vehicle's MAVLink system id."""
+        return self.connection.system_id
 
     @property
     def mode_window_s(self) -> float:

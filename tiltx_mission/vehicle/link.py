@@ -84,15 +84,15 @@ import asyncio
 import contextlib
 import json
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Callable
 from typing import Any
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import UserError
 from tiltx_mission.messages import EventLevel, VehicleState
 from tiltx_mission.vehicle.commands import MAV_CMD_SET_MESSAGE_INTERVAL, MAVLINK_MSG_ID_CURRENT_MODE, Commands
-from tiltx_mission.vehicle.core import log
-from tiltx_mission.vehicle.errors import VehicleError, VehicleLinkError, VehicleTimeout
+from tiltx_mission.vehicle.connection import Connection
+from tiltx_mission.vehicle.errors import VehicleError
 from tiltx_mission.vehicle.telemetry import CURRENT_MODE_HZ, TELEMETRY_RATES_HZ, THREAD_STREAMS, WAKING_STREAMS
 
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
@@ -149,60 +149,24 @@ class Vehicle(Commands):
         warning. Raises :class:`UserError` for a malformed URL or system id,
         :class:`VehicleLinkError` if the link cannot be opened, :class:`VehicleTimeout` if no
         autopilot is heard within ``timeout_s``."""
-        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-        from mavsdk.plugins.action import Action
-        from mavsdk.plugins.mavlink_direct import MavlinkDirect
-
         url = check_url(url)
         check_system_id(system_id)
-        self = cls(
-            url,
-            clock=clock or ScaledClock(1.0),
-            mode_window_s=mode_window_s,
-            event_queue_size=event_queue_size,
-            stale_after_s=stale_after_s,
-            loop=asyncio.get_running_loop(),
-        )
-        # The companion computer it is (MAVSDK: system 1, component 195, heartbeats of type
-        # MAV_TYPE_ONBOARD_CONTROLLER), not a ground station: PX4 then does not count our link
-        # as its GCS link (the data-link-loss failsafe watches QGC's), see docs/sitl.md.
-        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
-        config.system_id = system_id
-        self._mavsdk = Mavsdk(config)
+        conn = await Connection.open(url, timeout_s, system_id=system_id)
         try:
-            try:
-                await asyncio.wait_for(self._mavsdk.add_any_connection(url), timeout=max(1.0, timeout_s))
-            except TimeoutError:
-                raise VehicleTimeout(
-                    f"opening {url} took longer than {timeout_s:g} s", command="connect", result="TIMEOUT"
-                ) from None
-            except Exception as exc:
-                text = str(exc)
-                if "URL_INVALID" in text:
-                    raise UserError(f"vehicle URL {url!r}: MAVSDK rejects it ({text})") from None
-                raise VehicleLinkError(f"cannot open {url}: {text}", command="connect", result=text) from None
-            try:
-                system = await asyncio.wait_for(self._mavsdk.first_autopilot(timeout_s), timeout=timeout_s + 2.0)
-            except TimeoutError:
-                system = None
-            if system is None:
-                raise VehicleTimeout(
-                    f"no autopilot heard on {url} within {timeout_s:g} s", command="connect", result="TIMEOUT"
-                )
-            self._system = system
-            # Plugins right after discovery (one created late was seen to report stale state).
-            self._telemetry = TelemetryAsync(system)
-            self._action = Action(system._system)
-            self._direct = MavlinkDirect(system._system)
-            self.system_id = await system.get_system_id()
+            self = cls(
+                conn,
+                clock=clock or ScaledClock(1.0),
+                mode_window_s=mode_window_s,
+                event_queue_size=event_queue_size,
+                stale_after_s=stale_after_s,
+            )
             self._subscribe_direct()
+            self.telemetry.set_connected()
+            await self._set_rates()
+            self._start_streams()
         except BaseException:
-            await self._destroy()
+            await conn.close()
             raise
-        self.telemetry.set_connected()
-        await self._set_rates()
-        self._start_streams()
         self._emit("connected", f"vehicle (system {self.system_id}) connected on {url}")
         if self.system_id != system_id:
             self._emit(
@@ -219,17 +183,14 @@ class Vehicle(Commands):
     def _on_flight_mode(self, mode: Any) -> None:
         self._report_modes(self._judge.on_flight_mode(self.telemetry.on_flight_mode(mode), time.monotonic()))
 
-    def _on_armed(self, armed: bool) -> None:
-        self.telemetry.on_armed(armed)
+    def _judge_armed(self, armed: bool) -> None:
         self._report_modes(self._judge.on_armed(bool(armed), time.monotonic()))
 
-    def _on_in_air(self, in_air: bool) -> None:
-        self.telemetry.on_in_air(in_air)
+    def _judge_in_air(self, in_air: bool) -> None:
         self._judge.on_in_air(bool(in_air))
 
-    def _on_status_text(self, st: Any) -> None:
+    def _judge_status_text(self, st: Any) -> None:
         self._report_modes(self._judge.on_status_text(st.text, time.monotonic()))
-        self.telemetry.on_status_text(st)
 
     # ------------------------------------------------------------------ telemetry
 
@@ -271,11 +232,7 @@ class Vehicle(Commands):
     async def _set_rates(self) -> None:
         """Ask PX4 for the telemetry rates above (SET_MESSAGE_INTERVAL through MAVSDK); best
         effort — a vehicle that refuses keeps its own rates."""
-        for name, hz in TELEMETRY_RATES_HZ.items():
-            try:
-                await asyncio.wait_for(getattr(self._telemetry, name)(hz), 2.0)
-            except Exception as exc:  # a refusal or a timeout is not a reason to fail the connection
-                log.debug("telemetry %s(%s) not accepted: %s", name, hz, exc)
+        await self.connection.set_rates(TELEMETRY_RATES_HZ)
         # CURRENT_MODE (PX4 streams it at 0.5 Hz): the mode and the user's intended mode, to tell
         # PX4's failsafe modes from a pilot's switch soon after the heartbeat shows the change
         with contextlib.suppress(VehicleError, ValueError):
@@ -287,77 +244,38 @@ class Vehicle(Commands):
             )
 
     def _start_streams(self) -> None:
-        tel, t = self._telemetry, self.telemetry
-        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
-            ("connection", self._system.is_connected_state, t.on_connected),
-            ("flight_mode", tel.subscribe_flight_mode, self._on_flight_mode),
-            ("armed", tel.subscribe_armed, self._on_armed),
-            ("in_air", tel.subscribe_in_air, self._on_in_air),
-            ("landed_state", tel.subscribe_landed_state, t.on_landed_state),
-            ("position", tel.subscribe_position, t.on_position),
-            ("position_velocity_ned", tel.subscribe_position_velocity_ned, t.on_position_velocity_ned),
-            ("attitude_quaternion", tel.subscribe_attitude_quaternion, t.on_attitude_quaternion),
-            ("home", tel.subscribe_home, t.on_home),
-            ("battery", tel.subscribe_battery, t.on_battery),
-            ("gps_info", tel.subscribe_gps_info, t.on_gps_info),
-            ("health", tel.subscribe_health, t.on_health),
-            ("status_text", tel.subscribe_status_text, self._on_status_text),
+        t = self.telemetry
+        # Each stream's handlers, in order: the telemetry stores a value before the mode judge
+        # hears of it (a listener of the judge's event sees the new state), except STATUSTEXT,
+        # whose "Failsafe" is judged before the text's own event.
+        streams: list[tuple[str, tuple[Callable[[Any], None], ...]]] = [
+            ("connection", (t.on_connected,)),
+            ("flight_mode", (self._on_flight_mode,)),
+            ("armed", (t.on_armed, self._judge_armed)),
+            ("in_air", (t.on_in_air, self._judge_in_air)),
+            ("landed_state", (t.on_landed_state,)),
+            ("position", (t.on_position,)),
+            ("position_velocity_ned", (t.on_position_velocity_ned,)),
+            ("attitude_quaternion", (t.on_attitude_quaternion,)),
+            ("home", (t.on_home,)),
+            ("battery", (t.on_battery,)),
+            ("gps_info", (t.on_gps_info,)),
+            ("health", (t.on_health,)),
+            ("status_text", (self._judge_status_text, t.on_status_text)),
         ]
-        for name, subscribe, handler in streams:
-            if name in THREAD_STREAMS:
-                self._subscribe_in_thread(name, handler)
-            else:
-                self._tasks.append(
-                    asyncio.create_task(self._run_stream(name, subscribe, handler), name=f"vehicle-{name}")
-                )
-
-    def _subscribe_in_thread(self, name: str, handler: Callable[[Any], None]) -> None:
-        """Subscribe ``handler`` to a stream of :data:`THREAD_STREAMS` on the synchronous plugin
-        under MAVSDK's asyncio wrapper: it runs in MAVSDK's callback thread."""
-        assert self._telemetry is not None
-        plugin = self._telemetry._plugin  # the wrapper's own plugin: a second one would parse every message twice
-        loop = asyncio.get_running_loop()
-        update = self.telemetry.updates if name in WAKING_STREAMS else None
-
-        def callback(item: Any, _user_data: Any) -> None:
-            if self._closed:
-                return
-            try:
-                handler(item)
-            except Exception:
-                log.exception("vehicle: handling %s update failed", name)
-            if update is not None and update.sleepers:  # (a sleeper that came just now: the next one)
-                with contextlib.suppress(RuntimeError):  # the loop is closing
-                    loop.call_soon_threadsafe(update.wake)
-
-        handle = getattr(plugin, f"subscribe_{name}")(callback)
-        self._thread_subscriptions.append((getattr(plugin, f"unsubscribe_{name}"), handle))
-
-    async def _run_stream(
-        self, name: str, subscribe: Callable[[], AsyncIterator[Any]], handler: Callable[[Any], None]
-    ) -> None:
-        while not self._closed:
-            try:
-                wakes = name in WAKING_STREAMS
-                async for item in subscribe():
-                    try:
-                        handler(item)
-                    except Exception:
-                        log.exception("vehicle: handling %s update failed", name)
-                    if wakes:
-                        self.telemetry.updates.wake()
-                await asyncio.sleep(0.5)  # the stream ended (it should not): subscribe again
-            except asyncio.CancelledError:
-                raise
-            except Exception:
-                log.exception("vehicle: stream %s failed; resubscribing", name)
-                await asyncio.sleep(0.5)
+        for name, handlers in streams:
+            self.connection.subscribe(
+                name,
+                *handlers,
+                in_thread=name in THREAD_STREAMS,
+                wake=t.updates if name in WAKING_STREAMS else None,
+            )
 
     def _subscribe_direct(self) -> None:
         """CURRENT_MODE and COMMAND_ACK through MAVSDK's MavlinkDirect, handled in the loop."""
         loop = asyncio.get_running_loop()
 
-        def on_current_mode(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
+        def on_current_mode(msg: Any) -> None:  # MAVSDK's thread
             try:
                 f = json.loads(msg.fields_json)
                 args = (int(f.get("custom_mode", 0)), int(f.get("intended_custom_mode", 0)))
@@ -366,47 +284,23 @@ class Vehicle(Commands):
             with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(self._on_current_mode, *args)
 
-        def on_ack(msg: Any, _user_data: Any = None) -> None:  # MAVSDK's thread
+        def on_ack(msg: Any) -> None:  # MAVSDK's thread
             try:
                 f = json.loads(msg.fields_json)
                 self._judge.on_command_ack(int(f["command"]), int(f["result"]), time.monotonic())
             except (ValueError, TypeError, KeyError, AttributeError):
                 return
 
-        for name, cb in (("CURRENT_MODE", on_current_mode), ("COMMAND_ACK", on_ack)):
-            try:
-                self._direct_subs.append(self._direct.subscribe_message(name, cb))
-            except Exception as exc:  # an old MAVSDK without the message: judge by heartbeats only
-                log.debug("vehicle: cannot subscribe to %s: %s", name, exc)
+        self.connection.subscribe_message("CURRENT_MODE", on_current_mode)
+        self.connection.subscribe_message("COMMAND_ACK", on_ack)
 
     async def close(self) -> None:
         """Stop the telemetry tasks and release MAVSDK (idempotent)."""
-        if self._closed:
+        if self.connection.closed:
             return
-        self._closed = True
         if self._motor_task is not None:
             self._motor_task.cancel()
-        for t in self._tasks:
-            t.cancel()
-        if self._tasks:
-            await asyncio.gather(*self._tasks, return_exceptions=True)
-        self._tasks = []
-        subs, self._thread_subscriptions = self._thread_subscriptions, []
-        if self._direct is not None:
-            subs += [(self._direct.unsubscribe_message, h) for h in self._direct_subs]
-        self._direct_subs = []
-        for unsubscribe, handle in subs:
-            try:
-                unsubscribe(handle)
-            except Exception:  # the plugin is gone with the link: nothing left to stop
-                log.debug("vehicle: unsubscribing failed", exc_info=True)
-        await self._destroy()
-
-    async def _destroy(self) -> None:
-        m, self._mavsdk = self._mavsdk, None
-        if m is not None:
-            # destroy() joins MAVSDK's threads: keep the loop free meanwhile.
-            await asyncio.get_running_loop().run_in_executor(None, m.destroy)
+        await self.connection.close()
 
     async def __aenter__(self) -> Vehicle:
         return self
