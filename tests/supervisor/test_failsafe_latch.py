@@ -428,6 +428,23 @@ async def test_gated_vehicle_mission_refused_failsafe_passes_pilot_blocks_all() 
     assert [d["failsafe"] for d in sent] == [False, True]
 
 
+async def test_gated_vehicle_gives_out_no_part_of_the_link() -> None:
+    """The link's parts (Vehicle.commands, .connection ...) would command around the gate."""
+    from tiltx_mission.supervisor.failsafe import VEHICLE_PARTS, FailsafeLatch
+    from tiltx_mission.vehicle import Vehicle
+
+    points = Points(None)
+    link = FakeLink(points, FakeClock(points))
+    for part in VEHICLE_PARTS:
+        assert isinstance(getattr(Vehicle, part), property)  # a part the real link has
+    gated = GatedVehicle(link, FailsafeLatch(lambda *a, **k: None), lambda *a, **k: None)  # type: ignore[arg-type,return-value]
+    for part in VEHICLE_PARTS:
+        with pytest.raises(AttributeError, match=f"part '{part}'"):
+            getattr(gated, part)
+    await gated.for_failsafe().hold()  # the gated methods still pass
+    assert [c[1] for c in link.commands] == ["hold"]
+
+
 # ---------------------------------------------------------------- operator races (defined outcomes)
 CONFIRM_ONLY = """
 mission: confirm_only

@@ -51,6 +51,11 @@ VEHICLE_COMMANDS = (
 )
 """The vehicle link's methods that command the vehicle (everything else only reads)."""
 
+VEHICLE_PARTS = ("connection", "telemetry", "mode_judge", "commands")
+"""The vehicle link's parts (``Vehicle.connection`` ...): each can change the vehicle or the
+link's judgement around the gate (``commands.land()``, ``connection.action``), so the gate does
+not hand them out; the supervisor reads through the Vehicle's own properties."""
+
 
 class FailsafeLatched(TiltxError):
     """An action was refused because a failsafe has been decided (or a pilot has the vehicle)."""
@@ -206,6 +211,11 @@ class GatedVehicle:
         await self._v.close()
 
     def __getattr__(self, name: str) -> Any:
+        if name in VEHICLE_PARTS:
+            raise AttributeError(
+                f"the gated vehicle does not give out the link's part {name!r}: command through its methods "
+                f"({', '.join(VEHICLE_COMMANDS)}), read through state, events, wait_update ..."
+            )
         attr = getattr(self._v, name)
         if name not in VEHICLE_COMMANDS:
             return attr

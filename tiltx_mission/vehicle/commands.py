@@ -1,15 +1,26 @@
 """The vehicle link's commands: arm, disarm, take off, hold, land, return to launch, go to a
 local NED position, COMMAND_LONG, and the bench motor test.
 
-Each waits at most ``timeout_s`` (wall clock) for PX4's answer through MAVSDK's callback API
-(``_call``: a MAVSDK action; ``_direct_command``: our own COMMAND_LONG / COMMAND_INT through
-MavlinkDirect) and raises a typed error (:mod:`tiltx_mission.vehicle.errors`) with PX4's answer
-and its STATUSTEXT if any. A mode command (``_mode_call``) records the chain of modes it leads
-to (:mod:`~tiltx_mission.vehicle.mode_changes`) and returns only once PX4 shows the mode
-(``_confirm_mode``: PX4 main acks DO_SET_MODE twice, and the second may refuse). ``goto_ned``
-sends DO_REPOSITION as a COMMAND_INT in MAV_FRAME_GLOBAL_INT at the latitude, longitude and AMSL
-altitude of the NED offset from our origin. The conventions are in
-:mod:`tiltx_mission.vehicle.link`'s docstring."""
+:class:`Commands` owns what only the commands keep: the takeoff altitude last set and the bench
+motor test's renewal task. It works over the other parts, through their methods: it sends
+through the :class:`~tiltx_mission.vehicle.connection.Connection` (``call``: a MAVSDK action;
+``send_command``: our own COMMAND_LONG / COMMAND_INT through MavlinkDirect), reads the
+:class:`~tiltx_mission.vehicle.telemetry.Telemetry` (the armed state, the yaw, PX4's STATUSTEXT)
+and its :class:`~tiltx_mission.vehicle.telemetry.Origin` (latched at our arming; goto targets
+from it), and tells the :class:`~tiltx_mission.vehicle.mode_judge.ModeJudge` which chain of
+modes a mode command leads to (and asks it whether PX4 shows the mode).
+
+Each command waits at most ``timeout_s`` (wall clock) for PX4's answer and raises a typed error
+(:mod:`tiltx_mission.vehicle.errors`) with PX4's answer and its STATUSTEXT if any. A mode
+command (``_mode_call``) returns only once PX4 shows the mode (``_confirm_mode``: PX4 main acks
+DO_SET_MODE twice, and the second may refuse). ``goto_ned`` sends DO_REPOSITION as a COMMAND_INT
+in MAV_FRAME_GLOBAL_INT at the latitude, longitude and AMSL altitude of the NED offset from our
+origin. The conventions are in :mod:`tiltx_mission.vehicle.link`'s docstring.
+
+A new command: a method here (through ``_run_action``, ``_direct_command`` or, if it changes the
+flight mode, ``_mode_call`` with its chain in :mod:`~tiltx_mission.vehicle.mode_judge`), its
+delegate on :class:`~tiltx_mission.vehicle.link.Vehicle`, and its name in the supervisor's
+``VEHICLE_COMMANDS`` (supervisor/failsafe.py) so that the gate logs and latches it."""
 
 from __future__ import annotations
 
@@ -19,15 +30,17 @@ import time
 from collections.abc import Awaitable, Callable, Sequence
 from typing import Any
 
+from tiltx_mission.clock import Clock
 from tiltx_mission.messages import EventLevel, FlightMode
+from tiltx_mission.vehicle.connection import Connection, VehicleEvents
 from tiltx_mission.vehicle.errors import (
     VehicleCommandDenied,
     VehicleError,
     VehicleLinkError,
     VehicleTimeout,
 )
-from tiltx_mission.vehicle.mode_changes import ModeChanges
-from tiltx_mission.vehicle.mode_judge import CHAIN_HOLD, CHAIN_LAND, CHAIN_RTL, CHAIN_TAKEOFF
+from tiltx_mission.vehicle.mode_judge import CHAIN_HOLD, CHAIN_LAND, CHAIN_RTL, CHAIN_TAKEOFF, ModeJudge
+from tiltx_mission.vehicle.telemetry import Origin, Telemetry
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_REPOSITION = 192
@@ -53,16 +66,43 @@ MAV_RESULT_NAMES = {
 }
 
 
-class Commands(ModeChanges):
+class Commands:
     """The link's commands (see the module docstring)."""
 
-    # ------------------------------------------------------------------ commands
+    mode_confirm_s = 3.0
+    """Wall seconds a mode command waits, after PX4's ack, for PX4 to show the mode (heartbeats
+    come at 1 Hz; CURRENT_MODE, asked for at 5 Hz, usually first)."""
 
-    async def _call(self, name: str, start: Callable[[Callable[..., None]], None], timeout_s: float) -> None:
+    def __init__(
+        self,
+        connection: Connection,
+        telemetry: Telemetry,
+        origin: Origin,
+        judge: ModeJudge,
+        events: VehicleEvents,
+        clock: Clock,
+    ) -> None:
+        self._link = connection
+        self._telemetry = telemetry
+        self._origin = origin
+        self._judge = judge
+        self._events = events
+        self._clock = clock
+        self._takeoff_alt_m: float | None = None
+        self._motor_task: asyncio.Task[None] | None = None
+
+    def stop(self) -> None:
+        """Stop the bench motor test's renewals (the link closes)."""
+        if self._motor_task is not None:
+            self._motor_task.cancel()
+
+    # ------------------------------------------------------------------ sending
+
+    async def _run_action(self, name: str, start: Callable[[Callable[..., None]], None], timeout_s: float) -> None:
         from mavsdk.plugins.action import ActionResult
 
         t_sent = time.monotonic()
-        result = await self.connection.call(name, start, timeout_s)
+        result = await self._link.call(name, start, timeout_s)
         if result == ActionResult.SUCCESS:
             return
         rname = result.name
@@ -77,7 +117,7 @@ class Commands(ModeChanges):
         # PX4 explains a refusal in a STATUSTEXT sent with the ack; give it a moment to arrive.
         # (PX4 main sends STATUSTEXT only on a link where it hears a ground station's heartbeats,
         # streams/STATUSTEXT.hpp: our companion link hears none, so on PX4 the ack is all we get)
-        text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
+        text = await self._telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
         why = f": {text}" if text else ""
         raise VehicleCommandDenied(f"{name} refused by the vehicle ({rname}){why}", command=name, result=rname)
 
@@ -101,15 +141,11 @@ class Commands(ModeChanges):
                 await send()
             else:
                 assert start is not None
-                await self._call(name, start, timeout_s)
+                await self._run_action(name, start, timeout_s)
             await self._confirm_mode(name, chain, command, t_sent, time.monotonic(), timeout_s)
         except VehicleError:
             self._judge.withdraw(name, previous)
             raise
-
-    mode_confirm_s = 3.0
-    """Wall seconds a mode command waits, after PX4's ack, for PX4 to show the mode (heartbeats
-    come at 1 Hz; CURRENT_MODE, asked for at 5 Hz, usually first)."""
 
     async def _confirm_mode(
         self,
@@ -130,7 +166,7 @@ class Commands(ModeChanges):
             result = self._judge.refusal(command, t_acked)
             if result is not None:
                 rname = MAV_RESULT_NAMES.get(result, f"MAV_RESULT {result}")
-                text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
+                text = await self._telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
                 raise VehicleCommandDenied(
                     f"{name} refused by the vehicle after its first ack ({rname})" + (f": {text}" if text else ""),
                     command=name,
@@ -139,8 +175,8 @@ class Commands(ModeChanges):
             if self._judge.shows(chain, t_sent):
                 return
             if time.monotonic() >= deadline:
-                mode = self.telemetry.flight_mode
-                text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.0)
+                mode = self._telemetry.flight_mode
+                text = await self._telemetry.status_text_since(t_sent - 0.05, wait_s=0.0)
                 raise VehicleCommandDenied(
                     f"{name}: PX4 acknowledged it but stays in {getattr(mode, 'value', mode)}"
                     + (f": {text}" if text else ""),
@@ -149,13 +185,15 @@ class Commands(ModeChanges):
                 )
             await asyncio.sleep(0.02)
 
+    # ------------------------------------------------------------------ commands
+
     async def set_takeoff_altitude(self, alt_m: float, timeout_s: float = 10.0) -> None:
         """Set PX4's MIS_TAKEOFF_ALT (m above home) — the altitude ``takeoff`` climbs to."""
         if not (math.isfinite(alt_m) and alt_m > 0):
             raise ValueError(f"takeoff altitude must be a positive number of metres, got {alt_m!r}")
-        await self._call(
+        await self._run_action(
             "set_takeoff_altitude",
-            lambda cb: self.connection.action.set_takeoff_altitude_async(float(alt_m), cb),
+            lambda cb: self._link.action.set_takeoff_altitude_async(float(alt_m), cb),
             timeout_s,
         )
         self._takeoff_alt_m = float(alt_m)
@@ -163,14 +201,14 @@ class Commands(ModeChanges):
     async def arm(self, timeout_s: float = 10.0) -> None:
         """Arm. Once PX4 accepted, our origin is latched where the vehicle stands (its armed
         state, which comes with PX4's heartbeat, can arrive after our takeoff has begun)."""
-        was_armed = self.telemetry.armed
-        await self._call("arm", self.connection.action.arm_async, timeout_s)
+        was_armed = self._telemetry.armed
+        await self._run_action("arm", self._link.action.arm_async, timeout_s)
         if not was_armed:
-            self.telemetry.origin.on_our_arming()
+            self._origin.on_our_arming()
 
     async def disarm(self, timeout_s: float = 10.0) -> None:
         """Disarm; PX4 refuses in the air (:class:`VehicleCommandDenied`)."""
-        await self._call("disarm", self.connection.action.disarm_async, timeout_s)
+        await self._run_action("disarm", self._link.action.disarm_async, timeout_s)
 
     async def takeoff(self, alt_m: float | None = None, timeout_s: float = 10.0) -> None:
         """Take off to ``alt_m`` above home (sets MIS_TAKEOFF_ALT first unless it is the value
@@ -178,29 +216,27 @@ class Commands(ModeChanges):
         :meth:`wait_for` if needed."""
         if alt_m is not None and self._takeoff_alt_m != float(alt_m):
             await self.set_takeoff_altitude(alt_m, timeout_s)
-        await self._mode_call("takeoff", CHAIN_TAKEOFF, self.connection.action.takeoff_async, timeout_s)
+        await self._mode_call("takeoff", CHAIN_TAKEOFF, self._link.action.takeoff_async, timeout_s)
 
     async def hold(self, timeout_s: float = 10.0) -> None:
         """PX4 Hold: brake and hold the current position."""
-        await self._mode_call(
-            "hold", CHAIN_HOLD, self.connection.action.hold_async, timeout_s, command=MAV_CMD_DO_SET_MODE
-        )
+        await self._mode_call("hold", CHAIN_HOLD, self._link.action.hold_async, timeout_s, command=MAV_CMD_DO_SET_MODE)
 
     async def land(self, timeout_s: float = 10.0) -> None:
-        await self._mode_call("land", CHAIN_LAND, self.connection.action.land_async, timeout_s)
+        await self._mode_call("land", CHAIN_LAND, self._link.action.land_async, timeout_s)
 
     async def return_to_launch(self, timeout_s: float = 10.0) -> None:
         await self._mode_call(
             "return_to_launch",
             CHAIN_RTL,
-            self.connection.action.return_to_launch_async,
+            self._link.action.return_to_launch_async,
             timeout_s,
             command=MAV_CMD_DO_SET_MODE,
         )
 
     def ned_to_global(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
         """Local NED relative to home → (latitude_deg, longitude_deg, altitude_amsl_m)."""
-        return self.telemetry.origin.ned_to_global(north_m, east_m, down_m)
+        return self._origin.ned_to_global(north_m, east_m, down_m)
 
     async def goto_ned(
         self, north_m: float, east_m: float, down_m: float, yaw_rad: float | None = None, timeout_s: float = 10.0
@@ -217,7 +253,7 @@ class Commands(ModeChanges):
                 raise ValueError(f"goto_ned: {name} must be finite, got {x!r}")
         lat, lon, alt = self.ned_to_global(north_m, east_m, down_m)
         if yaw_rad is None:
-            yaw_rad = self.telemetry.yaw_rad
+            yaw_rad = self._telemetry.yaw_rad
         yaw = float(yaw_rad if yaw_rad is not None else 0.0)
         fields = {
             "frame": MAV_FRAME_GLOBAL_INT,
@@ -253,11 +289,11 @@ class Commands(ModeChanges):
     ) -> None:
         """COMMAND_LONG / COMMAND_INT through MAVSDK's MavlinkDirect (retries, final ack)."""
         t_sent = time.monotonic()
-        mav_result = await self.connection.send_command(name, message, command, fields, timeout_s)
+        mav_result = await self._link.send_command(name, message, command, fields, timeout_s)
         if mav_result == 0:
             return
         rname = MAV_RESULT_NAMES.get(mav_result, f"MAV_RESULT {mav_result}")
-        text = await self.telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
+        text = await self._telemetry.status_text_since(t_sent - 0.05, wait_s=0.3)
         raise VehicleCommandDenied(
             f"{name} refused by the vehicle ({rname})" + (f": {text}" if text else ""), command=name, result=rname
         )
@@ -284,7 +320,7 @@ class Commands(ModeChanges):
         if throttle == 0.0:
             await self._actuator_test_all(0.0, 0.0, motor_count, timeout_s)  # timeout 0: release control
             return
-        t_end = self.clock.now() + duration_s
+        t_end = self._clock.now() + duration_s
         await self._actuator_test_all(throttle, min(duration_s, ACTUATOR_TEST_MAX_S), motor_count, timeout_s)
         if duration_s > ACTUATOR_TEST_MAX_S:
             self._motor_task = asyncio.create_task(
@@ -297,13 +333,13 @@ class Commands(ModeChanges):
             await self.command_long("motor_test", MAV_CMD_ACTUATOR_TEST, (value, test_s, 0, 0, motor, 0, 0), timeout_s)
 
     async def _keep_motors(self, throttle: float, t_end: float, motor_count: int, timeout_s: float) -> None:
-        scale = float(getattr(self.clock, "scale", 1.0)) or 1.0
+        scale = float(getattr(self._clock, "scale", 1.0)) or 1.0
         try:
             while True:
                 await asyncio.sleep(ACTUATOR_TEST_REPEAT_S / scale)
-                left = t_end - self.clock.now()
+                left = t_end - self._clock.now()
                 if left <= 0.05:
                     return
                 await self._actuator_test_all(throttle, min(left, ACTUATOR_TEST_MAX_S), motor_count, timeout_s)
         except VehicleError as exc:
-            self._emit("motor_test_stopped", f"motor test not renewed: {exc}", EventLevel.warning)
+            self._events.emit("motor_test_stopped", f"motor test not renewed: {exc}", EventLevel.warning)

@@ -49,7 +49,7 @@ class VehicleEvents:
         self.clock = clock
         self.queue: asyncio.Queue[Event] = asyncio.Queue(maxsize=queue_size)
         self._listeners: list[Listener] = []
-        self._loop = loop
+        self._event_loop = loop
 
     def add_listener(self, callback: Listener) -> Callable[[], None]:
         """Call ``callback(event)`` for every event (in the loop's thread). Returns a function
@@ -77,7 +77,7 @@ class VehicleEvents:
 
     def emit_threadsafe(self, kind: str, message: str, **data: Any) -> None:
         """:meth:`emit` (level info) from another thread: in the loop's, soon."""
-        loop = self._loop
+        loop = self._event_loop
         if loop is None:
             return
         with contextlib.suppress(RuntimeError):  # the loop is closing
@@ -128,7 +128,7 @@ class Connection:
         self.direct: Any = MavlinkDirect(system._system)
         """MAVSDK's MavlinkDirect plugin (our own MAVLink messages and commands)."""
         self._closed = False
-        self._tasks: list[asyncio.Task[None]] = []
+        self._stream_tasks: list[asyncio.Task[None]] = []
         self._thread_subscriptions: list[tuple[Callable[[Any], None], Any]] = []  # (unsubscribe, handle)
         self._direct_subs: list[Any] = []
         self._streams: dict[str, _Stream] = {}
@@ -207,7 +207,7 @@ class Connection:
             source = (
                 self.system.is_connected_state if name == "connection" else getattr(self.telemetry, f"subscribe_{name}")
             )
-            self._tasks.append(
+            self._stream_tasks.append(
                 asyncio.create_task(self._run_stream(name, source, handle, wake), name=f"vehicle-{name}")
             )
 
@@ -356,11 +356,11 @@ class Connection:
         if self._closed:
             return
         self._closed = True
-        for t in self._tasks:
+        for t in self._stream_tasks:
             t.cancel()
-        if self._tasks:
-            await asyncio.gather(*self._tasks, return_exceptions=True)
-        self._tasks = []
+        if self._stream_tasks:
+            await asyncio.gather(*self._stream_tasks, return_exceptions=True)
+        self._stream_tasks = []
         subs, self._thread_subscriptions = self._thread_subscriptions, []
         subs += [(self.direct.unsubscribe_message, h) for h in self._direct_subs]
         self._direct_subs = []

@@ -71,11 +71,19 @@ oldest is dropped when it is full) and to every :meth:`Vehicle.add_listener` cal
 ``position_restored``, ``status_text`` (PX4's STATUSTEXT; ``data.severity``),
 ``motor_test_stopped`` (a renewal of the bench motor test failed).
 
-Where things live: :class:`Vehicle` (here: connect, close) is built from layers, one concern a
-module of this package, sharing one state — :mod:`~tiltx_mission.vehicle.core` (the state, the
-events), :mod:`~tiltx_mission.vehicle.telemetry` (the streams, the state, the origin),
-:mod:`~tiltx_mission.vehicle.commands` (the commands and their confirmation),
-:mod:`~tiltx_mission.vehicle.mode_changes` (whose mode change).
+``system_id_mismatch`` (we are not the vehicle's MAVLink system).
+
+Where things live (docs/architecture.md, "Vehicle link", has the picture): :class:`Vehicle`
+(here) assembles four parts that each own their state and talk through a few methods, and
+exposes them as MAVSDK's ``System`` exposes its plugins — :attr:`Vehicle.connection`
+(:mod:`~tiltx_mission.vehicle.connection`: MAVSDK, its plugins, the streams, the system id;
+with the events, :class:`~tiltx_mission.vehicle.connection.VehicleEvents`),
+:attr:`Vehicle.telemetry` (:mod:`~tiltx_mission.vehicle.telemetry`: the state store, the
+origin, freshness), :attr:`Vehicle.mode_judge` (:mod:`~tiltx_mission.vehicle.mode_judge`:
+whose mode change, pure) and :attr:`Vehicle.commands` (:mod:`~tiltx_mission.vehicle.commands`:
+the commands over the other three). The stream table (:meth:`Vehicle._subscribe`) says which
+part hears which MAVSDK stream, in which order; the supervisor uses the :class:`Vehicle`'s own
+methods (its gate logs and latches each command by name), not the parts.
 """
 
 from __future__ import annotations
@@ -84,16 +92,24 @@ import asyncio
 import contextlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import UserError
-from tiltx_mission.messages import EventLevel, VehicleState
+from tiltx_mission.messages import Event, EventLevel, FlightMode, VehicleState
 from tiltx_mission.vehicle.commands import MAV_CMD_SET_MESSAGE_INTERVAL, MAVLINK_MSG_ID_CURRENT_MODE, Commands
-from tiltx_mission.vehicle.connection import Connection
+from tiltx_mission.vehicle.connection import Connection, Listener, VehicleEvents
 from tiltx_mission.vehicle.errors import VehicleError
-from tiltx_mission.vehicle.telemetry import CURRENT_MODE_HZ, TELEMETRY_RATES_HZ, THREAD_STREAMS, WAKING_STREAMS
+from tiltx_mission.vehicle.mode_judge import Judgement, ModeJudge
+from tiltx_mission.vehicle.px4_modes import decode_custom_mode
+from tiltx_mission.vehicle.telemetry import (
+    CURRENT_MODE_HZ,
+    TELEMETRY_RATES_HZ,
+    THREAD_STREAMS,
+    WAKING_STREAMS,
+    Telemetry,
+)
 
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
@@ -123,9 +139,27 @@ def check_url(url: str) -> str:
     return text
 
 
-class Vehicle(Commands):
+class Vehicle:
     """A connected vehicle. Create with ``await Vehicle.connect(url)``; close with
-    ``await v.close()`` (or ``async with``)."""
+    ``await v.close()`` (or ``async with``). Its parts: :attr:`connection`, :attr:`telemetry`,
+    :attr:`mode_judge`, :attr:`commands` (see the module docstring)."""
+
+    def __init__(
+        self,
+        connection: Connection,
+        *,
+        clock: Clock,
+        mode_window_s: float = 5.0,
+        event_queue_size: int = 1000,
+        stale_after_s: float = 1.5,
+    ) -> None:
+        """The parts over an open ``connection``; :meth:`connect` makes one and starts it."""
+        self.clock = clock
+        self._connection = connection
+        self._events = VehicleEvents(clock, event_queue_size, connection.loop)
+        self._telemetry = Telemetry(clock, self._events, stale_after_s=stale_after_s)
+        self._judge = ModeJudge(mode_window_s=mode_window_s)
+        self._commands = Commands(connection, self._telemetry, self._telemetry.origin, self._judge, self._events, clock)
 
     # ------------------------------------------------------------------ connect / close
 
@@ -160,97 +194,51 @@ class Vehicle(Commands):
                 event_queue_size=event_queue_size,
                 stale_after_s=stale_after_s,
             )
-            self._subscribe_direct()
-            self.telemetry.set_connected()
-            await self._set_rates()
-            self._start_streams()
+            await self._start()
         except BaseException:
             await conn.close()
             raise
-        self._emit("connected", f"vehicle (system {self.system_id}) connected on {url}")
-        if self.system_id != system_id:
-            self._emit(
+        emit, vehicle = self._events.emit, conn.system_id
+        emit("connected", f"vehicle (system {vehicle}) connected on {url}")
+        if vehicle != system_id:
+            emit(
                 "system_id_mismatch",
-                f"the vehicle is MAVLink system {self.system_id} but we are system {system_id}: PX4 does not "
+                f"the vehicle is MAVLink system {vehicle} but we are system {system_id}: PX4 does not "
                 f"count us as its onboard controller (it reports no 'mission computer lost'); "
-                f"use --system-id {self.system_id}",
+                f"use --system-id {vehicle}",
                 EventLevel.warning,
-                vehicle=self.system_id,
+                vehicle=vehicle,
                 ours=system_id,
             )
         return self
 
-    def _on_flight_mode(self, mode: Any) -> None:
-        self._report_modes(self._judge.on_flight_mode(self.telemetry.on_flight_mode(mode), time.monotonic()))
-
-    def _judge_armed(self, armed: bool) -> None:
-        self._report_modes(self._judge.on_armed(bool(armed), time.monotonic()))
-
-    def _judge_in_air(self, in_air: bool) -> None:
-        self._judge.on_in_air(bool(in_air))
-
-    def _judge_status_text(self, st: Any) -> None:
-        self._report_modes(self._judge.on_status_text(st.text, time.monotonic()))
-
-    # ------------------------------------------------------------------ telemetry
-
-    @property
-    def state(self) -> VehicleState:
-        """The telemetry now (:attr:`Telemetry.state <tiltx_mission.vehicle.telemetry.Telemetry.state>`)."""
-        return self.telemetry.state
-
-    @property
-    def home(self) -> tuple[float, float, float] | None:
-        """The origin of our positions and goto targets as (latitude_deg, longitude_deg,
-        altitude_amsl_m): PX4's home as it was when the vehicle armed (before the first arming,
-        PX4's current home), once PX4 has sent one. PX4's later corrections of its home (its
-        altitude after takeoff) are ``home_changed`` events and do not move it."""
-        return self.telemetry.origin.home
-
-    @property
-    def px4_home(self) -> tuple[float, float, float] | None:
-        """PX4's home position as PX4 reports it now (it moves after takeoff)."""
-        return self.telemetry.origin.px4_home
-
-    @property
-    def stale_after_s(self) -> float:
-        return self.telemetry.stale_after_s
-
-    async def wait_update(self, timeout_s: float) -> bool:
-        return await self.telemetry.wait_update(timeout_s)
-
-    async def wait_for(
-        self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
-    ) -> VehicleState:
-        return await self.telemetry.wait_for(predicate, timeout_s, what, poll_s)
-
-    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
-        return await self.telemetry.wait_ready(min_battery, timeout_s)
-
-    # ------------------------------------------------------------------ streams
-
-    async def _set_rates(self) -> None:
-        """Ask PX4 for the telemetry rates above (SET_MESSAGE_INTERVAL through MAVSDK); best
-        effort — a vehicle that refuses keeps its own rates."""
-        await self.connection.set_rates(TELEMETRY_RATES_HZ)
-        # CURRENT_MODE (PX4 streams it at 0.5 Hz): the mode and the user's intended mode, to tell
-        # PX4's failsafe modes from a pilot's switch soon after the heartbeat shows the change
+    async def _start(self) -> None:
+        conn = self._connection
+        conn.subscribe_message("CURRENT_MODE", self._on_current_mode_message)
+        conn.subscribe_message("COMMAND_ACK", self._on_ack_message)
+        self._telemetry.set_connected()
+        # The telemetry rates (SET_MESSAGE_INTERVAL through MAVSDK; best effort: a vehicle that
+        # refuses keeps its own), and CURRENT_MODE (PX4 streams it at 0.5 Hz): the mode and the
+        # user's intended mode, to tell PX4's failsafe modes from a pilot's switch soon after
+        # the heartbeat shows the change
+        await conn.set_rates(TELEMETRY_RATES_HZ)
         with contextlib.suppress(VehicleError, ValueError):
-            await self.command_long(
+            await self._commands.command_long(
                 "set_message_interval",
                 MAV_CMD_SET_MESSAGE_INTERVAL,
                 (MAVLINK_MSG_ID_CURRENT_MODE, 1e6 / CURRENT_MODE_HZ),
                 timeout_s=2.0,
             )
+        self._subscribe()
 
-    def _start_streams(self) -> None:
-        t = self.telemetry
-        # Each stream's handlers, in order: the telemetry stores a value before the mode judge
-        # hears of it (a listener of the judge's event sees the new state), except STATUSTEXT,
-        # whose "Failsafe" is judged before the text's own event.
+    def _subscribe(self) -> None:
+        """The stream table: which part hears each MAVSDK stream, in order. The telemetry stores
+        a value before the mode judge hears of it (a listener of the judge's event sees the new
+        state), except STATUSTEXT, whose "Failsafe" is judged before the text's own event."""
+        t = self._telemetry
         streams: list[tuple[str, tuple[Callable[[Any], None], ...]]] = [
             ("connection", (t.on_connected,)),
-            ("flight_mode", (self._on_flight_mode,)),
+            ("flight_mode", (self._judge_flight_mode,)),  # (the telemetry's first, inside)
             ("armed", (t.on_armed, self._judge_armed)),
             ("in_air", (t.on_in_air, self._judge_in_air)),
             ("landed_state", (t.on_landed_state,)),
@@ -264,46 +252,204 @@ class Vehicle(Commands):
             ("status_text", (self._judge_status_text, t.on_status_text)),
         ]
         for name, handlers in streams:
-            self.connection.subscribe(
-                name,
-                *handlers,
-                in_thread=name in THREAD_STREAMS,
-                wake=t.updates if name in WAKING_STREAMS else None,
+            self._connection.subscribe(
+                name, *handlers, in_thread=name in THREAD_STREAMS, wake=t.updates if name in WAKING_STREAMS else None
             )
-
-    def _subscribe_direct(self) -> None:
-        """CURRENT_MODE and COMMAND_ACK through MAVSDK's MavlinkDirect, handled in the loop."""
-        loop = asyncio.get_running_loop()
-
-        def on_current_mode(msg: Any) -> None:  # MAVSDK's thread
-            try:
-                f = json.loads(msg.fields_json)
-                args = (int(f.get("custom_mode", 0)), int(f.get("intended_custom_mode", 0)))
-            except (ValueError, TypeError, AttributeError):
-                return
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(self._on_current_mode, *args)
-
-        def on_ack(msg: Any) -> None:  # MAVSDK's thread
-            try:
-                f = json.loads(msg.fields_json)
-                self._judge.on_command_ack(int(f["command"]), int(f["result"]), time.monotonic())
-            except (ValueError, TypeError, KeyError, AttributeError):
-                return
-
-        self.connection.subscribe_message("CURRENT_MODE", on_current_mode)
-        self.connection.subscribe_message("COMMAND_ACK", on_ack)
 
     async def close(self) -> None:
         """Stop the telemetry tasks and release MAVSDK (idempotent)."""
-        if self.connection.closed:
+        if self._connection.closed:
             return
-        if self._motor_task is not None:
-            self._motor_task.cancel()
-        await self.connection.close()
+        self._commands.stop()
+        await self._connection.close()
 
     async def __aenter__(self) -> Vehicle:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
         await self.close()
+
+    # ------------------------------------------------------------------ the parts
+
+    @property
+    def connection(self) -> Connection:
+        """MAVSDK: its plugins, the streams, the vehicle's system id."""
+        return self._connection
+
+    @property
+    def telemetry(self) -> Telemetry:
+        """The state store, the origin (``telemetry.origin``), freshness."""
+        return self._telemetry
+
+    @property
+    def mode_judge(self) -> ModeJudge:
+        """Whose mode change (pure)."""
+        return self._judge
+
+    @property
+    def commands(self) -> Commands:
+        """The commands (the supervisor sends them through the Vehicle's own methods)."""
+        return self._commands
+
+    # ------------------------------------------------------------------ the mode judgement
+
+    def _judge_flight_mode(self, mode: Any) -> None:
+        self._report(self._judge.on_flight_mode(self._telemetry.on_flight_mode(mode), time.monotonic()))
+
+    def _judge_armed(self, armed: bool) -> None:
+        self._report(self._judge.on_armed(bool(armed), time.monotonic()))
+
+    def _judge_in_air(self, in_air: bool) -> None:
+        self._judge.on_in_air(bool(in_air))
+
+    def _judge_status_text(self, st: Any) -> None:
+        self._report(self._judge.on_status_text(st.text, time.monotonic()))
+
+    def _on_current_mode_message(self, msg: Any) -> None:  # MAVSDK's thread
+        """PX4's CURRENT_MODE (MAVLink 436): the mode and the user's intended mode, judged in the loop."""
+        try:
+            f = json.loads(msg.fields_json)
+            custom, intended = int(f.get("custom_mode", 0)), int(f.get("intended_custom_mode", 0))
+        except (ValueError, TypeError, AttributeError):
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is closing
+            self._connection.loop.call_soon_threadsafe(self._judge_current_mode, custom, intended)
+
+    def _judge_current_mode(self, custom_mode: int, intended_custom_mode: int) -> None:
+        mode = decode_custom_mode(custom_mode)
+        intended = decode_custom_mode(intended_custom_mode) if intended_custom_mode else FlightMode.unknown
+        self._report(self._judge.on_current_mode(mode, intended, time.monotonic()))
+
+    def _on_ack_message(self, msg: Any) -> None:  # MAVSDK's thread
+        try:
+            f = json.loads(msg.fields_json)
+            self._judge.on_command_ack(int(f["command"]), int(f["result"]), time.monotonic())
+        except (ValueError, TypeError, KeyError, AttributeError):
+            return
+
+    def _report(self, j: Judgement) -> None:
+        """The judge's verdicts as events; a change it cannot explain yet back to it
+        ``classify_s`` later (a timer on the loop)."""
+        for v in j.verdicts:
+            self._events.emit(v.kind, v.message, v.level, **v.data)
+        waiting = j.waiting
+        if waiting is not None:
+            asyncio.get_running_loop().call_later(
+                self._judge.classify_s, lambda: self._report(self._judge.expire(waiting, time.monotonic()))
+            )
+
+    # ------------------------------------------------------------------ link, events
+
+    @property
+    def url(self) -> str:
+        return self._connection.url
+
+    @property
+    def system_id(self) -> int:
+        """The vehicle's MAVLink system id."""
+        return self._connection.system_id
+
+    @property
+    def mode_window_s(self) -> float:
+        """Wall seconds after a mode command within which a mode of its chain is ours."""
+        return self._judge.mode_window_s
+
+    @property
+    def stale_after_s(self) -> float:
+        """Positions and velocities older than this (wall seconds) read as None."""
+        return self._telemetry.stale_after_s
+
+    @property
+    def events(self) -> asyncio.Queue[Event]:
+        """The link's events (``Event.source == "vehicle"``; the oldest dropped when full)."""
+        return self._events.queue
+
+    def add_listener(self, callback: Listener) -> Callable[[], None]:
+        """Call ``callback(event)`` for every event (in the loop's thread). Returns a function
+        that removes it."""
+        return self._events.add_listener(callback)
+
+    # ------------------------------------------------------------------ telemetry
+
+    @property
+    def state(self) -> VehicleState:
+        """The telemetry now (:attr:`Telemetry.state <tiltx_mission.vehicle.telemetry.Telemetry.state>`:
+        positions older than ``stale_after_s`` are None)."""
+        return self._telemetry.state
+
+    @property
+    def home(self) -> tuple[float, float, float] | None:
+        """The origin of our positions and goto targets as (latitude_deg, longitude_deg,
+        altitude_amsl_m): PX4's home as it was when the vehicle armed (before the first arming,
+        PX4's current home), once PX4 has sent one. PX4's later corrections of its home (its
+        altitude after takeoff) are ``home_changed`` events and do not move it."""
+        return self._telemetry.origin.home
+
+    @property
+    def px4_home(self) -> tuple[float, float, float] | None:
+        """PX4's home position as PX4 reports it now (it moves after takeoff)."""
+        return self._telemetry.origin.px4_home
+
+    def ned_to_global(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        """Local NED relative to our origin → (latitude_deg, longitude_deg, altitude_amsl_m)."""
+        return self._telemetry.origin.ned_to_global(north_m, east_m, down_m)
+
+    async def wait_update(self, timeout_s: float) -> bool:
+        """:meth:`Telemetry.wait_update <tiltx_mission.vehicle.telemetry.Telemetry.wait_update>`."""
+        return await self._telemetry.wait_update(timeout_s)
+
+    async def wait_for(
+        self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
+    ) -> VehicleState:
+        """:meth:`Telemetry.wait_for <tiltx_mission.vehicle.telemetry.Telemetry.wait_for>`."""
+        return await self._telemetry.wait_for(predicate, timeout_s, what, poll_s)
+
+    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
+        """:meth:`Telemetry.wait_ready <tiltx_mission.vehicle.telemetry.Telemetry.wait_ready>`."""
+        return await self._telemetry.wait_ready(min_battery, timeout_s)
+
+    # ------------------------------------------------------------------ commands (Commands')
+
+    async def set_takeoff_altitude(self, alt_m: float, timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.set_takeoff_altitude <tiltx_mission.vehicle.commands.Commands.set_takeoff_altitude>`."""
+        await self._commands.set_takeoff_altitude(alt_m, timeout_s)
+
+    async def arm(self, timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.arm <tiltx_mission.vehicle.commands.Commands.arm>`."""
+        await self._commands.arm(timeout_s)
+
+    async def disarm(self, timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.disarm <tiltx_mission.vehicle.commands.Commands.disarm>`."""
+        await self._commands.disarm(timeout_s)
+
+    async def takeoff(self, alt_m: float | None = None, timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.takeoff <tiltx_mission.vehicle.commands.Commands.takeoff>`."""
+        await self._commands.takeoff(alt_m, timeout_s)
+
+    async def hold(self, timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.hold <tiltx_mission.vehicle.commands.Commands.hold>`."""
+        await self._commands.hold(timeout_s)
+
+    async def land(self, timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.land <tiltx_mission.vehicle.commands.Commands.land>`."""
+        await self._commands.land(timeout_s)
+
+    async def return_to_launch(self, timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.return_to_launch <tiltx_mission.vehicle.commands.Commands.return_to_launch>`."""
+        await self._commands.return_to_launch(timeout_s)
+
+    async def goto_ned(
+        self, north_m: float, east_m: float, down_m: float, yaw_rad: float | None = None, timeout_s: float = 10.0
+    ) -> None:
+        """:meth:`Commands.goto_ned <tiltx_mission.vehicle.commands.Commands.goto_ned>`."""
+        await self._commands.goto_ned(north_m, east_m, down_m, yaw_rad, timeout_s)
+
+    async def command_long(self, name: str, command: int, params: Sequence[float], timeout_s: float = 10.0) -> None:
+        """:meth:`Commands.command_long <tiltx_mission.vehicle.commands.Commands.command_long>`."""
+        await self._commands.command_long(name, command, params, timeout_s)
+
+    async def motor_test(
+        self, throttle: float, duration_s: float, motor_count: int = 4, timeout_s: float = 10.0
+    ) -> None:
+        """:meth:`Commands.motor_test <tiltx_mission.vehicle.commands.Commands.motor_test>`."""
+        await self._commands.motor_test(throttle, duration_s, motor_count, timeout_s)

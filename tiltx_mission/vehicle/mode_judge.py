@@ -150,7 +150,7 @@ class ModeJudge:
         self._in_air: bool | None = None
         self._expect: Expectation | None = None
         self._pending: PendingChange | None = None
-        self._current: tuple[float, FlightMode, FlightMode] | None = None  # t, mode, intended
+        self._current_mode: tuple[float, FlightMode, FlightMode] | None = None  # t, mode, intended
         self._seen: collections.deque[tuple[float, FlightMode]] = collections.deque(maxlen=history)
         self._acks: collections.deque[tuple[float, int, int]] = collections.deque(maxlen=history)  # t, cmd, result
         self._disarmed_s = -math.inf
@@ -234,7 +234,7 @@ class ModeJudge:
 
     def on_current_mode(self, mode: FlightMode, intended: FlightMode, now_s: float) -> Judgement:
         """PX4's CURRENT_MODE: the mode and the user's intended mode (``unknown`` if none)."""
-        self._current = (now_s, mode, intended)
+        self._current_mode = (now_s, mode, intended)
         self._seen.append((now_s, mode))
         return self._settle(now_s)
 
@@ -290,7 +290,7 @@ class ModeJudge:
             return "takeoff_complete"
         if old in self.AFTER_DISARM_FROM and (not self._armed or now_s - self._disarmed_s < self.RECENT_S):
             return "after_disarm"
-        cm = self._current
+        cm = self._current_mode
         if (
             cm is not None
             and cm[1] == new
@@ -304,7 +304,7 @@ class ModeJudge:
 
     def _user_intended(self, p: PendingChange) -> bool:
         """PX4's CURRENT_MODE says the user (a pilot, a ground station) asked for the new mode."""
-        cm = self._current
+        cm = self._current_mode
         return cm is not None and cm[1] == p.new and cm[2] == p.new and cm[0] >= p.t_s - self.CURRENT_MODE_MATCH_S
 
     def _resolve(self, now_s: float, *, final: bool) -> list[ModeVerdict]:
@@ -318,7 +318,7 @@ class ModeJudge:
             return []
         self._pending = None
         if reason is not None:
-            cm = self._current
+            cm = self._current_mode
             return [
                 ModeVerdict(
                     "mode_changed_by_vehicle",
