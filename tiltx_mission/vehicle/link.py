@@ -42,21 +42,22 @@ Conventions
   (PX4's CURRENT_MODE shows the new mode with a different *intended* mode — its failsafe state
   machine chose it — or PX4 said "Failsafe activated", which PX4 main sends to a ground
   station's link only, not to our companion link). A change nothing explains within
-  ``mode_classify_s`` (0.6 s, usually much less: CURRENT_MODE is asked for at 5 Hz, and one
+  the judge's ``classify_s`` (0.6 s, usually much less: CURRENT_MODE is asked for at 5 Hz, and one
   showing the user's intention settles it at once) is the safety pilot's RC or a ground station:
   ``mode_changed_externally``, which clears the chain.
 * **Mode commands complete when PX4 shows the mode.** PX4 main acks DO_SET_MODE twice
   (mavlink_receiver ACCEPTED at once, then commander, which may refuse with
   TEMPORARILY_REJECTED and, to a ground station only, "Switching to X is currently not
   available"): hold, land, RTL, takeoff and goto return only once a heartbeat or CURRENT_MODE
-  after the command shows the mode (within ``mode_confirm_s``); a late refusal or a mode that
+  after the command shows the mode (within ``Commands.mode_confirm_s``); a late refusal or a mode that
   never shows raises :class:`VehicleCommandDenied` with PX4's answer and its text if any.
 * **Companion computer.** MAVSDK is configured as an onboard computer (system 1, component 195),
   so PX4 counts QGC's heartbeats, not ours, for its data-link-loss failsafe (docs/sitl.md).
 * **Timeouts.** Each call waits at most ``timeout_s`` (wall clock) for PX4's acknowledgement
   via MAVSDK's callback API, so no executor thread is held; MAVSDK itself gives up after its
   retries (~2 s without an ack) with TIMEOUT. Both become :class:`VehicleTimeout`.
-* **Telemetry.** One asyncio task per MAVSDK stream keeps the state current. MAVSDK reports
+* **Telemetry.** MAVSDK's streams keep the state current (those that only store values in
+  MAVSDK's callback thread, the others by one asyncio task each). MAVSDK reports
   the flight mode on every HEARTBEAT, so ``heartbeat_age_s`` is the wall-clock time since the
   last flight-mode report. Positions and velocities not refreshed for ``stale_after_s``
   (1.5 s wall) read as None — an old position must never look like a good hold. ``t_s`` of the
