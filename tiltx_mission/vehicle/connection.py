@@ -140,6 +140,11 @@ class Connection:
         <tiltx_mission.vehicle.link.Vehicle.connect>` for the errors)."""
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
+        # (and the plugins' modules now, so that nothing comes between discovery and the plugins)
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: F401
+        from mavsdk.plugins.action import Action  # noqa: F401
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect  # noqa: F401
+
         # The companion computer it is (MAVSDK: system 1, component 195, heartbeats of type
         # MAV_TYPE_ONBOARD_CONTROLLER), not a ground station: PX4 then does not count our link
         # as its GCS link (the data-link-loss failsafe watches QGC's), see docs/sitl.md.
