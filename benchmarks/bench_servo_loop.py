@@ -95,7 +95,8 @@ async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: st
                         if d > 0:
                             time.sleep(d)
                         tick = round(0.2 * (k % 200) / 200.0 / ct.RAD_PER_TICK)
-                        bus._write_and_read({i: tick for i in goals})
+                        bus.goals.write({i: tick for i in goals})  # one cycle, as write_and_read's job
+                        bus.reader.read()
                         stamps.append(time.perf_counter())
 
                 bus.call_sync(paced_loop, timeout=seconds + 30)
@@ -114,7 +115,8 @@ async def run_case(rdt_us: int, latency_ms: float, seconds: float, read_mode: st
                     while time.perf_counter() < t_end:
                         k += 1
                         tick = round(0.2 * (k % 200) / 200.0 / ct.RAD_PER_TICK)
-                        bus._write_and_read({i: tick for i in goals})
+                        bus.goals.write({i: tick for i in goals})  # one cycle, as write_and_read's job
+                        bus.reader.read()
                         stamps.append(time.perf_counter())
 
                 bus.call_sync(loop, timeout=seconds + 30)

@@ -43,7 +43,7 @@ async def test_configure_pings_a_silent_servo_again_before_calling_it_missing(pr
     b = start_emulated_bus(profile, wire_model=False, configure=False)
     async with b:
         b.emulator.inject(4, "noreply")
-        real = b._ping
+        real = b.transport.ping
         pinged: list[int] = []
 
         def ping(dxl_id: int, timeout_ms: float | None = None):  # type: ignore[no-untyped-def]
@@ -54,7 +54,7 @@ async def test_configure_pings_a_silent_servo_again_before_calling_it_missing(pr
                 return out
             return real(dxl_id, timeout_ms)
 
-        b._ping = ping  # type: ignore[method-assign]
+        b.transport.ping = ping  # type: ignore[method-assign]
         await b.configure()
         assert pinged.count(4) == 2 and all(pinged.count(i) == 1 for i in (1, 2, 3, 5))
 
@@ -406,7 +406,7 @@ async def test_a_stream_takes_each_reply_at_the_next_cycle_without_waiting(bus: 
 
 async def test_a_stream_reads_a_bad_pipelined_reply_again(bus: EmulatedBus, monkeypatch: pytest.MonkeyPatch) -> None:
     await bus.set_torque(True)
-    real = bus._group_read_reply
+    real = bus.transport.group_read_reply
     calls = {"n": 0}
 
     def flaky(*a, **kw):  # type: ignore[no-untyped-def]
@@ -415,7 +415,7 @@ async def test_a_stream_reads_a_bad_pipelined_reply_again(bus: EmulatedBus, monk
             raise BusCorrupt("garbled on the line")
         return real(*a, **kw)
 
-    monkeypatch.setattr(bus, "_group_read_reply", flaky)
+    monkeypatch.setattr(bus.transport, "group_read_reply", flaky)
     reads, retries = bus.emulator.stats["group_reads"], bus.stats["retries"]
     cycles = [{i: 0.01 * k for i in bus.ids} for k in range(6)]
     out = await bus.start_stream(cycles, [0.0] * 6, threading.Event())
@@ -576,7 +576,7 @@ async def test_a_garbled_segment_of_a_fast_reply_is_caught_by_its_own_crc(profil
         b.emulator.inject(3, "corrupt", 1.0)
         corrupted = b.emulator.stats["corrupted"]
         with pytest.raises(BusCorrupt, match=r"segment of servo 3 \(tendon3\) fails its CRC"):
-            b.call_sync(b._read_blocks, list(profile.servos.ids))
+            b.call_sync(b.reader.read_blocks, list(profile.servos.ids))
         assert b.emulator.stats["corrupted"] == corrupted + 1
         assert b.stats.get("ram_lost", 0) == 0  # not taken for a servo that lost its RAM
 
@@ -642,7 +642,7 @@ async def test_a_late_reply_to_the_indirect_address_write_is_retried(bus: Emulat
 
     from tiltx_mission.servo import control_table as ct
 
-    ph = bus._ph
+    ph = bus.transport.packet_handler
     real = ph.writeTxRx
     calls: list[int] = []
 
@@ -651,14 +651,14 @@ async def test_a_late_reply_to_the_indirect_address_write_is_retried(bus: Emulat
             calls.append(dxl_id)
             if len(calls) == 1:
                 real(port, dxl_id, address, length, data)  # the servo takes it, its reply is lost
-                bus._drain()
+                bus.transport.drain()
                 return sdk.COMM_RX_TIMEOUT, 0
         return real(port, dxl_id, address, length, data)
 
     ph.writeTxRx = late_once
     try:
         retries = bus.stats["retries"]
-        await bus._call(lambda: bus._ensure_map([2]))
+        await bus.transport.call(bus.configurator.map_state, [2])
     finally:
         ph.writeTxRx = real
     assert calls == [2, 2] and bus.stats["retries"] == retries + 1
@@ -680,15 +680,15 @@ async def test_a_ping_skips_a_late_status_packet_of_another_instruction(bus: Emu
         tx = [0] * 10
         tx[p2.PKT_ID] = 1
         tx[5], tx[6], tx[7] = 3, 0, 0x08  # REBOOT
-        assert bus._ph.txPacket(port, tx) == 0
+        assert bus.transport.packet_handler.txPacket(port, tx) == 0
         # the pings go out at once, as _reboot's do: the SDK clears the line before it sends, but
         # the REBOOT's status comes after that (the emulator's thread answers a moment later, as
         # a USB adapter would); the servo is off the bus while it boots
         for _ in range(20):
-            info = bus._ping(1, bus.scan_timeout_ms())
+            info = bus.transport.ping(1, bus.scan_timeout_ms())
             if info is not None:
                 return info
         return None
 
-    info = await bus._call(late_reboot_then_ping)
+    info = await bus.transport.call(late_reboot_then_ping)
     assert info is not None and info.model_number == 1200  # type: ignore[attr-defined]

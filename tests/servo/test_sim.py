@@ -47,7 +47,7 @@ async def test_start_stop_without_context_manager(profile: HardwareProfile) -> N
         assert len(await b.scan(profile.servos.ids)) == 5
     finally:
         await b.stop()
-    assert b._owner is None
+    assert not b.is_open
 
 
 async def test_the_interface_default_write_and_read() -> None:

@@ -77,7 +77,11 @@ def _start_emulator(args: argparse.Namespace, profile: HardwareProfile, stack: A
 
 
 async def _open_bus(
-    args: argparse.Namespace, profile: HardwareProfile, stack: AsyncExitStack, baud: int | None = None
+    args: argparse.Namespace,
+    profile: HardwareProfile,
+    stack: AsyncExitStack,
+    baud: int | None = None,
+    scan_timeout_ms: float | None = None,
 ) -> DynamixelBus:
     """The bus on ``--port`` (or an in-process emulator with ``--emulate``), opened."""
     from tiltx_mission.errors import UserError
@@ -93,7 +97,13 @@ async def _open_bus(
         port = args.port
     else:
         raise UserError(NO_PORT)
-    bus = DynamixelBus(port, profile.servos, baud or args.baud or profile.servos.baud, latency_timer_ms=latency)
+    bus = DynamixelBus(
+        port,
+        profile.servos,
+        baud or args.baud or profile.servos.baud,
+        latency_timer_ms=latency,
+        scan_timeout_ms=scan_timeout_ms,
+    )
     try:
         await bus.open()
     except BusError as exc:
@@ -115,9 +125,7 @@ def _role_of(profile: HardwareProfile, dxl_id: int) -> str:
 async def scan(args: argparse.Namespace) -> int:
     profile = _profile(args)
     async with AsyncExitStack() as stack:
-        bus = await _open_bus(args, profile, stack)
-        if args.timeout_ms is not None:
-            bus._scan_timeout_ms = args.timeout_ms
+        bus = await _open_bus(args, profile, stack, scan_timeout_ms=args.timeout_ms)
         ids = args.ids if args.ids else list(range(0, 253))
         if len(ids) > 20:
             print(f"pinging {len(ids)} ids at {bus.baud} baud, {bus.scan_timeout_ms():.0f} ms each (--ids to narrow)")

@@ -95,9 +95,11 @@ StopAfter = Callable[[int, "dict[int, ServoReading]"], bool]
 class ServoBus(abc.ABC):
     """Five servos on one bus. Lifecycle: open → configure → torque on → (write/read)* → close."""
 
-    last_goal_write_s: float | None = None
-    """Monotonic time (``time.monotonic()``) at which the last goals went out on the wire; set by
-    the backend, None before the first write or when the backend does not know."""
+    @property
+    def last_goal_write_s(self) -> float | None:
+        """Monotonic time (``time.monotonic()``) at which the last goals went out on the wire; kept
+        by the backend, None before the first write or when the backend does not know."""
+        return None
 
     @abc.abstractmethod
     async def open(self) -> None: ...

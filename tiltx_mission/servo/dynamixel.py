@@ -11,10 +11,10 @@ Threading
 
 Reads
     One transaction per cycle (pipelined in a stream: the reply is taken at the next cycle,
-    see :meth:`DynamixelBus._stream_cycles`): a sync read or a fast sync read (``read_mode``,
+    see :meth:`DynamixelBus.start_stream`): a sync read or a fast sync read (``read_mode``,
     default from the profile: ``auto`` probes the fast one at :meth:`~DynamixelBus.configure`
     and keeps it if every servo answers it well, else falls back to sync; see
-    :meth:`DynamixelBus._choose_read_mode`) of a 18-byte block at Indirect Data (208).
+    :meth:`StateReader.choose_read_mode`) of a 18-byte block at Indirect Data (208).
     ``configure`` points the servo's Indirect Addresses at Hardware Error Status (70), Torque
     Enable (64), Moving (122), Present Current, Velocity, Position, Input Voltage, Temperature,
     and a canary (:data:`control_table.STATE_MAP`), so
@@ -53,89 +53,164 @@ Bus watchdog
     read (``watchdog_tripped`` means "tripped since the last read": they stood still meanwhile).
 
 Where things live
-    :class:`DynamixelBus` (here: the lifecycle — open, close, baud — and the cycles: one
-    write-and-read, the pipelined stream) is built from layers, one concern a module of this
-    package, sharing one state:
+    :class:`DynamixelBus` (here) assembles parts that each own their state and hold references
+    to the ones they call, as python-can's bus, notifier and cyclic tasks do; the bus itself
+    owns only the order of the steps that span parts (``configure``, one cycle, the pipelined
+    stream) and the ``ServoBus`` interface. Each part is a public attribute:
 
-    - :mod:`~tiltx_mission.servo.dynamixel_core` — the state (``__init__``), the jobs to the owner
-      thread, single transactions with their retries and status checks, pings;
-    - :mod:`~tiltx_mission.servo.dynamixel_reads` — the state read: indirect map, sync and fast
-      sync read, the read mode, decoding, a servo that lost its RAM;
-    - :mod:`~tiltx_mission.servo.dynamixel_writes` — torque, the goal sync write, the bus
-      watchdog's re-arming;
-    - :mod:`~tiltx_mission.servo.dynamixel_setup` — scan, configure, reboot (multi-turn restore),
-      single-item register access;
+    - ``bus.transport`` — :class:`~tiltx_mission.servo.dynamixel_transport.Transport`
+      (:mod:`~tiltx_mission.servo.dynamixel_transport`): the port, the owner thread
+      (:mod:`~tiltx_mission.servo.owner`), every transaction with its retries and status
+      checks, pings, the statistics. All bus I/O goes through it;
+    - ``bus.reader`` — :class:`~tiltx_mission.servo.dynamixel_reads.StateReader`: the state read
+      (sync and fast sync, pipelined in a stream), the read mode, decoding;
+    - ``bus.goals`` — :class:`~tiltx_mission.servo.dynamixel_writes.GoalWriter`: torque, goals
+      to ticks, the goal sync write of each cycle (the seam a test wraps to hold the bus thread
+      up at a write);
+    - ``bus.watchdog`` — :class:`~tiltx_mission.servo.dynamixel_writes.Watchdog`: Bus Watchdog
+      (98), its trips and re-arming;
+    - ``bus.configurator`` — :class:`~tiltx_mission.servo.dynamixel_setup.Configurator`: scan,
+      the settings and configure steps, the state map, reboot, lost-RAM recovery;
+    - ``bus.offsets`` — :class:`~tiltx_mission.servo.dynamixel_setup.Offsets`: the multi-turn
+      offsets and the last raw positions;
     - :mod:`~tiltx_mission.servo.port` — :class:`~tiltx_mission.servo.port.SelectPortHandler`
-      and the FTDI latency timer;
-    - :mod:`~tiltx_mission.servo.owner` — the owner thread.
+      and the FTDI latency timer.
+
+    docs/architecture.md, "Servo bus", draws them; ``python tests/arch_coupling.py --details
+    "servo bus"`` measures that no part writes another's state.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any, Literal, TypeVar
 
-from dynamixel_sdk import port_handler as sdk_port_handler
+import dynamixel_sdk as sdk
 
-from tiltx_mission.servo.bus import BusError, CycleResult, ServoReading, StopAfter
-from tiltx_mission.servo.dynamixel_setup import Setup
-from tiltx_mission.servo.dynamixel_writes import GoalWrites
-from tiltx_mission.servo.owner import _Owner
-from tiltx_mission.servo.port import SelectPortHandler, read_latency_timer_ms
+from tiltx_mission.profile import SERVO_ROLES, ReadMode, Servos
+from tiltx_mission.servo.bus import BusError, CycleResult, ServoBus, ServoInfo, ServoReading, StopAfter
+from tiltx_mission.servo.dynamixel_reads import StateReader
+from tiltx_mission.servo.dynamixel_setup import Configurator, Offsets
+from tiltx_mission.servo.dynamixel_transport import Transport
+from tiltx_mission.servo.dynamixel_writes import GoalWriter, Watchdog
+
+T = TypeVar("T")
 
 
-class DynamixelBus(Setup, GoalWrites):
+class DynamixelBus(ServoBus):
     """Five XL330-M288-T on one Protocol 2.0 port (see the module docstring)."""
 
-    # ---- lifecycle ------------------------------------------------------------------------
-    async def open(self) -> None:
-        if self._owner is not None:
-            return
-        self._owner = _Owner(f"dxl-bus:{self.port_name}")
-        try:
-            await self._call(self._open)
-        except BaseException:
-            self._owner.stop()
-            self._owner = None
-            raise
+    def __init__(
+        self,
+        port: str,
+        servos: Servos,
+        baud: int | None = None,
+        *,
+        latency_timer_ms: float | None = None,
+        read_mode: ReadMode | None = None,
+        retries: int = 2,
+        scan_timeout_ms: float | None = None,
+        port_class: type[sdk.PortHandler] | None = None,
+    ) -> None:
+        self.servos = servos
+        self.ids: tuple[int, ...] = servos.ids
+        self.roles: dict[int, str] = {servos.axis(r).id: r for r in SERVO_ROLES}
+        self.transport = Transport(
+            port,
+            int(baud if baud is not None else servos.baud),
+            self.ids,
+            self.roles,
+            latency_timer_ms=latency_timer_ms,
+            retries=retries,
+            scan_timeout_ms=scan_timeout_ms,
+            port_class=port_class,
+        )
+        self.offsets = Offsets(self.ids)
+        self.watchdog = Watchdog(self.transport, servos)
+        self.configurator = Configurator(self.transport, servos, self.offsets)
+        self.reader = StateReader(
+            self.transport, servos, read_mode or servos.read_mode, self.configurator, self.offsets, self.watchdog
+        )
+        self.goals = GoalWriter(self.transport, self.watchdog, self.offsets)
 
-    def _open(self) -> None:
-        lat = self._latency_arg
-        if lat is None:
-            lat = read_latency_timer_ms(self.port_name)
-        self.latency_timer_ms = float(lat if lat is not None else sdk_port_handler.LATENCY_TIMER)
-        if self._port_class is None or self._port_class is SelectPortHandler:
-            port = SelectPortHandler(self.port_name, self.latency_timer_ms)
-        else:
-            port = self._port_class(self.port_name)
-        port.extra_timeout_ms = len(self.ids) * 0.5  # up to 500 µs return delay per status packet
-        port.baudrate = self.baud
-        try:
-            ok = port.openPort()
-        except Exception as exc:
-            raise BusError(f"cannot open servo port {self.port_name}: {exc}") from exc
-        if not ok:
-            raise BusError(f"cannot open servo port {self.port_name} at {self.baud} baud")
-        self._port = port
-        self._last_tx = time.monotonic()
+    # ---- queries --------------------------------------------------------------------------------
+    @property
+    def port_name(self) -> str:
+        return self.transport.port_name
+
+    @property
+    def baud(self) -> int:
+        return self.transport.baud
+
+    @property
+    def retries(self) -> int:
+        return self.transport.retries
+
+    @property
+    def latency_timer_ms(self) -> float:
+        return self.transport.latency_timer_ms
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters: transactions, retries, timeouts, corrupt replies, watchdog re-arms, goal
+        writes skipped at rest, servos that lost their RAM."""
+        return self.transport.stats
+
+    @property
+    def read_mode(self) -> Literal["sync", "fast"]:
+        """The state read in use (``auto`` in the profile: sync until ``configure`` found the
+        fast one works)."""
+        return self.reader.read_mode
+
+    @property
+    def read_mode_requested(self) -> ReadMode:
+        return self.reader.read_mode_requested
+
+    @property
+    def offset_ticks(self) -> dict[int, int]:
+        """The multi-turn software offset of each servo, ticks (a copy)."""
+        return self.offsets.as_dict()
+
+    @property
+    def port_handler(self) -> Any:
+        """The open port (:class:`~tiltx_mission.servo.port.SelectPortHandler`); BusError if closed."""
+        return self.transport.port_handler
+
+    @property
+    def is_open(self) -> bool:
+        return self.transport.is_open
+
+    @property
+    def last_goal_write_s(self) -> float | None:
+        return self.goals.last_write_s
+
+    def role(self, dxl_id: int) -> str:
+        return self.transport.role(dxl_id)
+
+    def scan_timeout_ms(self) -> float:
+        return self.transport.scan_timeout_ms()
+
+    def desired_settings(self) -> dict[int, list[tuple[str, int]]]:
+        """What ``configure`` writes to each servo: (item name, raw value), EEPROM first."""
+        return self.configurator.desired_settings()
+
+    def call_sync(self, fn: Callable[..., T], *args: Any, timeout: float = 10.0) -> T:
+        """Run ``fn`` on the owner thread from non-async code and wait for it."""
+        return self.transport.call_sync(fn, *args, timeout=timeout)
+
+    # ---- lifecycle ------------------------------------------------------------------------
+    def use_port(self, port: str) -> None:
+        """The port to open, when it is known only after construction (an emulator's pty)."""
+        self.transport.use_port(port)
+
+    async def open(self) -> None:
+        await self.transport.open()
 
     async def close(self) -> None:
-        if self._owner is None:
-            return
-        try:
-            await self._call(self._close)
-        finally:
-            self._owner.stop()
-            self._owner = None
-
-    def _close(self) -> None:
-        if self._port is not None:
-            with contextlib.suppress(Exception):
-                self._port.closePort()
-        self._port = None
+        await self.transport.close()
 
     async def __aenter__(self) -> DynamixelBus:
         await self.open()
@@ -146,18 +221,64 @@ class DynamixelBus(Setup, GoalWrites):
 
     async def set_baud(self, baud: int) -> None:
         """Reopen the port at another baud (after writing the servos' Baud Rate)."""
-        await self._call(self._set_baud, int(baud))
+        await self.transport.call(self.transport.set_baud, int(baud))
 
-    def _set_baud(self, baud: int) -> None:
-        if not self.port_handler.setBaudRate(baud):
-            raise BusError(f"{self.port_name}: cannot set {baud} baud")
-        self.baud = baud
+    # ---- setup ------------------------------------------------------------------------------------
+    async def scan(self, ids: Iterable[int] | None = None) -> list[ServoInfo]:
+        targets = list(range(0, 253) if ids is None else ids)
+        return await self.transport.call(self.configurator.scan, targets)
+
+    async def configure(self) -> None:
+        await self.transport.call(self._configure)
+
+    def _configure(self) -> None:
+        self.configurator.check_present()
+        # Watchdogs off while we work through the servos one by one (a servo that hears nothing
+        # for 100 ms while the others are configured would trip), on again at the end.
+        self.watchdog.disarm()
+        self.configurator.write_settings()
+        self.reader.choose_read_mode()
+        self.watchdog.arm()
+
+    async def reboot(self, id: int, restore_multiturn: bool = True) -> None:
+        await self.transport.call(self.configurator.reboot, int(id), bool(restore_multiturn))
+
+    async def probe_fast_read(self) -> str | None:
+        """Do the servos answer a fast sync read? None if they do, else why not
+        (:meth:`StateReader.probe_fast`)."""
+        return await self.transport.call(self.reader.probe_fast)
+
+    async def read_item(self, dxl_id: int, name: str) -> int:
+        """One control-table item by name (signed where the item is)."""
+        return await self.transport.call(self.transport.read_item, dxl_id, name)
+
+    async def write_item(self, dxl_id: int, name: str, value: int) -> int:
+        """Write one item; returns the status error byte (alert bit included)."""
+        return await self.transport.call(self.transport.write_item, dxl_id, name, value)
+
+    async def clear_watchdog(self, ids: Iterable[int] | None = None) -> list[int]:
+        """Re-arm servos whose bus watchdog tripped; returns their ids."""
+        return await self.transport.call(self.watchdog.rearm, list(self.ids if ids is None else ids))
+
+    # ---- torque, goals, states ----------------------------------------------------------------------
+    async def set_torque(self, enabled: bool, ids: Iterable[int] | None = None) -> None:
+        await self.transport.call(self.goals.set_torque, bool(enabled), list(self.ids if ids is None else ids))
+
+    async def write_goals(self, goals_rad: Mapping[int, float]) -> None:
+        ticks = self.goals.ticks(goals_rad)
+        await self.transport.call(self._write_goals, ticks)
+
+    def _write_goals(self, ticks: dict[int, int]) -> None:
+        self.goals.write(ticks)
+
+    async def read_states(self) -> dict[int, ServoReading]:
+        return await self.transport.call(self.reader.read)
 
     # ---- cycles -------------------------------------------------------------------------------
     async def write_and_read(self, goals_rad: Mapping[int, float]) -> dict[int, ServoReading]:
         """One cycle in one owner-thread job: sync write of goals, then the state read."""
-        ticks = {i: self._goal_ticks(i, r) for i, r in goals_rad.items()}
-        return await self._call(self._write_and_read, ticks)
+        ticks = self.goals.ticks(goals_rad)
+        return await self.transport.call(self._write_and_read, ticks)
 
     def start_stream(
         self,
@@ -170,10 +291,10 @@ class DynamixelBus(Setup, GoalWrites):
         """The whole stream as one owner-thread job (see :meth:`ServoBus.start_stream`): the
         thread waits for each cycle's time on ``stop``, so the event loop wakes once per stream,
         and a ``stop.set()`` ends the wait at once."""
-        if self._owner is None:
+        if not self.transport.is_open:
             raise BusError(f"bus on {self.port_name} is not open")
-        ticks = [{i: self._goal_ticks(i, r) for i, r in goals.items()} for goals in cycles]
-        return self._owner.submit_async(self._stream_cycles, ticks, list(due_s), stop, stop_after, late_s)
+        ticks = [self.goals.ticks(goals) for goals in cycles]
+        return self.transport.submit(self._stream_cycles, ticks, list(due_s), stop, stop_after, late_s)
 
     def _stream_cycles(
         self,
@@ -192,6 +313,7 @@ class DynamixelBus(Setup, GoalWrites):
         the line is quiet for the next job. ``stop_after`` is asked about a cycle's readings
         before the next cycle's goals go out, as before; the readings' ``t_s`` is the time of
         their request (when the servos sampled them)."""
+        reader = self.reader
         out: list[CycleResult] = []
         pending: tuple[float | None, bool, float] | None = None  # (goals written at, fast read?, request time)
 
@@ -202,7 +324,7 @@ class DynamixelBus(Setup, GoalWrites):
             written, fast, t_request = pending
             pending = None
             try:
-                readings = self._take_states(fast, t_request)
+                readings = reader.take(fast, t_request)
             except BusError as exc:
                 out.append((written, exc))
                 return True
@@ -219,10 +341,10 @@ class DynamixelBus(Setup, GoalWrites):
                 break
             try:
                 self._write_goals(cycle)
-                written = self.last_goal_write_s
-                fast, t_request = self._request_states()
+                written = self.goals.last_write_s
+                fast, t_request = reader.request()
             except BusError as exc:
-                out.append((self.last_goal_write_s, exc))
+                out.append((self.goals.last_write_s, exc))
                 break
             pending = (written, fast, t_request)
         if pending is not None:
@@ -231,4 +353,4 @@ class DynamixelBus(Setup, GoalWrites):
 
     def _write_and_read(self, ticks: dict[int, int]) -> dict[int, ServoReading]:
         self._write_goals(ticks)
-        return self._read_states()
+        return self.reader.read()

@@ -69,11 +69,11 @@ class EmulatedBus(DynamixelBus):
         )
 
     async def open(self) -> None:
-        if self._owner is not None:
+        if self.is_open:
             return
         if not self.emulator.port:
             self.emulator.start()
-            self.port_name = self.emulator.port
+            self.use_port(self.emulator.port)
         try:
             await super().open()
             if self._configure_on_open:
