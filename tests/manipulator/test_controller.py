@@ -528,7 +528,7 @@ async def test_a_stalled_bus_thread_does_not_burst_the_late_ticks(rig, monkeypat
     import time
 
     ctl, bus = rig.ctl, rig.bus
-    real = bus._write_goals
+    real = bus.goals.write
     calls = {"n": 0}
 
     def slow(ticks):  # type: ignore[no-untyped-def]  # the bus thread's goal write of each cycle
@@ -537,7 +537,7 @@ async def test_a_stalled_bus_thread_does_not_burst_the_late_ticks(rig, monkeypat
             time.sleep(20 * ctl.period_s / ctl.clock.scale)
         return real(ticks)
 
-    monkeypatch.setattr(bus, "_write_goals", slow)
+    monkeypatch.setattr(bus.goals, "write", slow)
     start = len(rig.rec.records)
     await ctl.tilt(math.radians(30))
     recs = [r for r in rig.rec.records[start:] if r.move == "tilt"]

@@ -43,7 +43,7 @@ def test_the_tracking_limit_is_the_profiles_at_every_scale(scale: float) -> None
 
 def _late_writes(bus: Any, every: int, hold_s: float) -> list[int]:
     """Hold the bus thread up before every ``every``-th goal write (as a loaded machine does)."""
-    orig = bus._write_goals
+    orig = bus.goals.write
     held: list[int] = []
     count = [0]
 
@@ -54,7 +54,7 @@ def _late_writes(bus: Any, every: int, hold_s: float) -> list[int]:
             time.sleep(hold_s)
         orig(ticks)
 
-    bus._write_goals = write
+    bus.goals.write = write
     return held
 
 
@@ -104,7 +104,7 @@ async def test_a_stall_is_still_a_tracking_error_under_a_time_scale(scale: float
 def _quiet_after_writes(bus: Any, at: tuple[int, ...], hold_s: float) -> list[int]:
     """Hold the bus thread up right after the ``at``-th goal writes, before their state read: the
     line is quiet for ``hold_s`` (a loaded machine holding the process up)."""
-    orig = bus._write_goals
+    orig = bus.goals.write
     held: list[int] = []
     count = [0]
 
@@ -115,14 +115,14 @@ def _quiet_after_writes(bus: Any, at: tuple[int, ...], hold_s: float) -> list[in
             held.append(count[0])
             time.sleep(hold_s)
 
-    bus._write_goals = write
+    bus.goals.write = write
     return held
 
 
 def _quiet_before_writes(bus: Any, at: tuple[int, ...], hold_s: float) -> list[int]:
     """Hold the bus thread up right before the ``at``-th goal writes: the write finds the line
     quiet past the watchdog and re-arms the servos first, so no read sees the trip itself."""
-    orig = bus._write_goals
+    orig = bus.goals.write
     held: list[int] = []
     count = [0]
 
@@ -133,7 +133,7 @@ def _quiet_before_writes(bus: Any, at: tuple[int, ...], hold_s: float) -> list[i
             time.sleep(hold_s)
         orig(ticks)
 
-    bus._write_goals = write
+    bus.goals.write = write
     return held
 
 
