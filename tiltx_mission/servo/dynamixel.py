@@ -266,10 +266,7 @@ class DynamixelBus(ServoBus):
 
     async def write_goals(self, goals_rad: Mapping[int, float]) -> None:
         ticks = self.goals.ticks(goals_rad)
-        await self.transport.call(self._write_goals, ticks)
-
-    def _write_goals(self, ticks: dict[int, int]) -> None:
-        self.goals.write(ticks)
+        await self.transport.call(self.goals.write, ticks)
 
     async def read_states(self) -> dict[int, ServoReading]:
         return await self.transport.call(self.reader.read)
@@ -340,7 +337,7 @@ class DynamixelBus(ServoBus):
             if pending is not None and take():
                 break
             try:
-                self._write_goals(cycle)
+                self.goals.write(cycle)  # looked up each cycle: the seam a test may wrap
                 written = self.goals.last_write_s
                 fast, t_request = reader.request()
             except BusError as exc:
@@ -352,5 +349,5 @@ class DynamixelBus(ServoBus):
         return out
 
     def _write_and_read(self, ticks: dict[int, int]) -> dict[int, ServoReading]:
-        self._write_goals(ticks)
+        self.goals.write(ticks)
         return self.reader.read()
