@@ -1,30 +1,39 @@
 """The rules of the flight itself: the arm leaves stow in the air only from a stable hold
-(``arm_gate``), no disarm in the air (``no_disarm_in_air``), the deployed arm's tip above the
-ground (``ground_clearance``). What each rule checks: the module docstring of
-:mod:`tiltx_mission.flightlog.audit`."""
+(:class:`ArmGate`), no disarm in the air (:class:`NoDisarmInAir`), the deployed arm's tip above
+the ground (:class:`GroundClearance`). Each is a :class:`~.audit_context.Rule` over the
+:class:`~.audit_context.AuditContext`; its docstring says what it checks."""
 
 from __future__ import annotations
 
 import bisect
+from dataclasses import dataclass
 
-from tiltx_mission.flightlog.audit_core import FAILSAFE_MOVES, _AuditCore
+from tiltx_mission.flightlog.audit_context import FAILSAFE_MOVES, AuditContext
 from tiltx_mission.flightlog.audit_records import _at, _height, _num, _num_text, _Rec, _vec
+from tiltx_mission.flightlog.audit_results import RuleResult
 
 GROUND_CLEARANCE_MIN_M = 0.05
 """Least height of the deployed arm's tip above the home level (D = 0), metres."""
 DISARM_COMMANDS = ("disarm", "kill", "terminate")
 
 
-class FlightRules(_AuditCore):
-    """``arm_gate``, ``no_disarm_in_air``, ``ground_clearance`` (see the module docstring)."""
+class ArmGate:
+    """The arm leaves stow only while the vehicle holds stable. Each ``manipulator_move_started``
+    event in the air must say ``stable`` and a hold distance within its ``hold_tolerance_m``; and
+    every manipulator state that starts moving out of stow in the air must be preceded (since
+    the arm was last stowed) by such an event or belong to the failsafe's own retract. Moves on
+    the ground are allowed where the mission allows them (``manipulate_on_ground``, bench
+    missions), which the log does not record: they are counted in a note, not judged."""
 
-    def arm_gate(self) -> None:
-        rule = "arm_gate"
-        moves = [r for r in self.events if r.kind == "manipulator_move_started" and not r.did_not_happen()]
-        if not moves and not self.mstates:
-            self.status(rule, "cannot_check", "no manipulator_move_started events and no manipulator states")
-            return
-        res = self.rules[rule]
+    name = "arm_gate"
+    summary = "the arm leaves stow only while the vehicle holds stable (or on the ground where allowed)"
+
+    def check(self, ctx: AuditContext) -> RuleResult:
+        res = RuleResult(self.name, "pass")
+        moves = [r for r in ctx.events if r.kind == "manipulator_move_started" and not r.did_not_happen()]
+        if not moves and not ctx.mstates:
+            res.conclude("cannot_check", "no manipulator_move_started events and no manipulator states")
+            return res
         ground = unjudged = 0
         for e in moves:
             d = e.ddata
@@ -38,12 +47,11 @@ class FlightRules(_AuditCore):
                 continue
             res.checked += 1
             if stable is not True:
-                self.violate(rule, e.t_s, f"arm move '{d.get('kind')}' started in the air without a stable hold", e)
+                res.violate(e.t_s, f"arm move '{d.get('kind')}' started in the air without a stable hold", e)
             elif dist is None or tol is None:
-                self.violate(rule, e.t_s, f"arm move '{d.get('kind')}' started in the air with no hold target", e)
+                res.violate(e.t_s, f"arm move '{d.get('kind')}' started in the air with no hold target", e)
             elif dist > tol:
-                self.violate(
-                    rule,
+                res.violate(
                     e.t_s,
                     f"arm move '{d.get('kind')}' started {dist:.3f} m from the hold target (tolerance {tol:.3f} m)",
                     e,
@@ -53,13 +61,13 @@ class FlightRules(_AuditCore):
         was_out: bool | None = None
         last_stowed_i = -1
         departures = 0
-        for r in self.recs:
+        for r in ctx.recs:
             if r.topic == "/vehicle/state":
                 vehicle = r
                 continue
             if r.topic != "/manipulator/state":
                 continue
-            out = self.out_of_stow(r)
+            out = ctx.out_of_stow(r)
             if out is None:
                 continue
             if r.data.get("stowed") is True:
@@ -69,8 +77,7 @@ class FlightRules(_AuditCore):
                 if r.data.get("move") in FAILSAFE_MOVES:
                     pass
                 elif not [e for e in moves if last_stowed_i < e.i < r.i]:
-                    self.violate(
-                        rule,
+                    res.violate(
                         r.t_s,
                         "the arm left stow in the air with no manipulator_move_started (no hold check) before it",
                         *([vehicle, r] if vehicle is not None else [r]),
@@ -78,24 +85,31 @@ class FlightRules(_AuditCore):
             was_out = out
         res.checked += departures
         if ground:
-            self.note(
-                rule,
+            res.note(
                 f"{ground} arm move(s) started on the ground: allowed where the mission allows it "
                 "(manipulate_on_ground, bench missions), which the log does not say; not judged",
             )
         if unjudged:
-            self.note(rule, f"{unjudged} arm move(s) without in_air/stable in their event (older log): not judged")
+            res.note(f"{unjudged} arm move(s) without in_air/stable in their event (older log): not judged")
         if res.checked == 0 and res.status != "violated":
-            self.status(rule, "cannot_check" if unjudged else "not_applicable", "no arm move in the air")
+            res.conclude("cannot_check" if unjudged else "not_applicable", "no arm move in the air")
+        return res
 
-    def no_disarm_in_air(self) -> None:
-        rule = "no_disarm_in_air"
-        res = self.rules[rule]
-        if not self.vstates:
-            self.status(rule, "cannot_check", "no vehicle states")
-            return
+
+class NoDisarmInAir:
+    """No ``disarm`` (nor ``kill``/``terminate``) command while the latest vehicle state is in
+    the air, and no vehicle state that goes from armed to disarmed while in the air."""
+
+    name = "no_disarm_in_air"
+    summary = "we never disarm in the air"
+
+    def check(self, ctx: AuditContext) -> RuleResult:
+        res = RuleResult(self.name, "pass")
+        if not ctx.vstates:
+            res.conclude("cannot_check", "no vehicle states")
+            return res
         vehicle: _Rec | None = None
-        for r in self.recs:
+        for r in ctx.recs:
             if r.topic == "/vehicle/state":
                 prev = vehicle
                 vehicle = r
@@ -107,16 +121,32 @@ class FlightRules(_AuditCore):
                     and r.data.get("armed") is False
                     and r.data.get("in_air") is True
                 ):
-                    self.violate(rule, r.t_s, "the vehicle was disarmed in the air", prev, r)
+                    res.violate(r.t_s, "the vehicle was disarmed in the air", prev, r)
             elif r.topic == "/mission/events" and r.kind == "vehicle_command" and not r.did_not_happen():
-                cmd = self.command(r)
+                cmd = ctx.command(r)
                 if cmd in DISARM_COMMANDS and vehicle is not None and vehicle.data.get("in_air") is not False:
-                    self.violate(rule, r.t_s, f"vehicle command '{cmd}' sent in the air", vehicle, r)
+                    res.violate(r.t_s, f"vehicle command '{cmd}' sent in the air", vehicle, r)
+        return res
 
-    def ground_clearance(self) -> None:
-        rule = "ground_clearance"
-        res = self.rules[rule]
-        gear = _num_text(self.metadata.get("run", {}).get("gear_height_m"))
+
+@dataclass(frozen=True)
+class GroundClearance:
+    """While the vehicle is armed or in the air and the arm is out of stow, the tip
+    (``tip_position_ned_m``, forward kinematics of the measured angles placed at the vehicle's
+    pose) is at least ``min_m`` (``GROUND_CLEARANCE_MIN_M``) above the home level (D = 0, where
+    the hub sat on the ground: the ground itself is a landing-gear height lower, so this is
+    conservative). The stowed arm hangs below the hub by a fixed amount the landing gear must
+    clear; the log does not hold a gear height (unless the run metadata has ``gear_height_m``),
+    so the stowed arm at takeoff and landing is "cannot check"."""
+
+    name = "ground_clearance"
+    summary = "the deployed arm's tip stays above the ground"
+    min_m: float = GROUND_CLEARANCE_MIN_M
+
+    def check(self, ctx: AuditContext) -> RuleResult:
+        res = RuleResult(self.name, "pass")
+        min_m = self.min_m
+        gear = _num_text(ctx.metadata.get("run", {}).get("gear_height_m"))
         vehicle: _Rec | None = None
         have_tip = False
         stowed_low: tuple[float, _Rec] | None = None
@@ -125,10 +155,9 @@ class FlightRules(_AuditCore):
         where = "ground" if gear is not None else "home level (D = 0)"
 
         def report(x: tuple[float, _Rec, _Rec], first: _Rec) -> None:
-            self.violate(
-                rule,
+            res.violate(
                 x[2].t_s,
-                f"the deployed arm's tip came down to {_height(x[0], where)} (limit: {GROUND_CLEARANCE_MIN_M:g} m "
+                f"the deployed arm's tip came down to {_height(x[0], where)} (limit: {min_m:g} m "
                 f"above), from {_at(first.t_s)}; lowest point shown",
                 *([first] if first is not x[2] else []),
                 x[1],
@@ -141,7 +170,7 @@ class FlightRules(_AuditCore):
         # not against home's D = 0 alone, and the hub is at least the gear height above it.
         landed = [
             (r.wall_s, p[2])
-            for r in self.recs
+            for r in ctx.recs
             if r.topic == "/vehicle/state"
             and r.data.get("in_air") is False
             and (p := _vec(r.data.get("position_ned_m"))) is not None
@@ -156,7 +185,7 @@ class FlightRules(_AuditCore):
             near = [landed[j] for j in (k - 1, k) if 0 <= j < len(landed)]
             return min(near, key=lambda x: abs(x[0] - wall_s))[1]
 
-        for r in self.recs:
+        for r in ctx.recs:
             if r.topic == "/vehicle/state":
                 vehicle = r
                 continue
@@ -172,12 +201,12 @@ class FlightRules(_AuditCore):
             d_v = _vec(vehicle.data.get("position_ned_m"))[2]  # type: ignore[index]
             hub = (gear or 0.0) + max(0.0, ground_d(vehicle.wall_s) - d_v)
             height = hub - (tip[2] - d_v)
-            judged = flying and (gear is not None or self.out_of_stow(r) is not False)
+            judged = flying and (gear is not None or ctx.out_of_stow(r) is not False)
             if flying and not judged and (stowed_low is None or height < stowed_low[0]):
                 stowed_low = (height, r)
             if judged:
                 res.checked += 1
-            if judged and height < GROUND_CLEARANCE_MIN_M:
+            if judged and height < min_m:
                 first = first or r
                 if low is None or height < low[0]:
                     low = (height, vehicle, r)
@@ -187,16 +216,16 @@ class FlightRules(_AuditCore):
         if low is not None and first is not None:
             report(low, first)
         if not have_tip:
-            self.status(rule, "cannot_check", "no manipulator state with tip_position_ned_m and vehicle position")
-            return
+            res.conclude("cannot_check", "no manipulator state with tip_position_ned_m and vehicle position")
+            return res
         if gear is None:
             lowest = "" if stowed_low is None else f"; at lowest the stowed tip was {_height(stowed_low[0], where)}"
-            self.note(
-                rule,
+            res.note(
                 "the stowed arm at takeoff and landing: the log has no landing-gear height (the ground lies that "
                 f"far below the home level), cannot check{lowest}",
             )
         if res.checked == 0 and res.status != "violated":
-            self.status(
-                rule, "cannot_check" if gear is None else "not_applicable", "the arm was never out of stow while armed"
+            res.conclude(
+                "cannot_check" if gear is None else "not_applicable", "the arm was never out of stow while armed"
             )
+        return res

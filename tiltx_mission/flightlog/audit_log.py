@@ -1,14 +1,17 @@
 """The rules of the log itself: no gap in the state records longer than the publish limit except
 during a logged loop stall (``state_gaps``), and a complete log, or one that says where it was
-torn (``log_complete``). What each rule checks: the module docstring of
-:mod:`tiltx_mission.flightlog.audit`."""
+torn (``log_complete``): :class:`StateGaps`, :class:`LogComplete`. Each is a
+:class:`~.audit_context.Rule` over the :class:`~.audit_context.AuditContext`; its docstring says
+what it checks."""
 
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
 
-from tiltx_mission.flightlog.audit_core import _AuditCore
+from tiltx_mission.flightlog.audit_context import AuditContext
 from tiltx_mission.flightlog.audit_records import _at
+from tiltx_mission.flightlog.audit_results import RuleResult
 
 STATE_TOPICS = ("/vehicle/state", "/manipulator/state")
 STATE_GAP_LIMIT_S = 0.5
@@ -22,64 +25,79 @@ LOOP_STALL_GRACE_S = 1.0
 within this many wall seconds after it (the event is written when the loop runs again)."""
 
 
-class LogRules(_AuditCore):
-    """``state_gaps``, ``log_complete`` (see the module docstring)."""
+@dataclass(frozen=True)
+class StateGaps:
+    """Consecutive ``/vehicle/state`` and consecutive ``/manipulator/state`` records are at most
+    ``limit_s`` (``STATE_GAP_LIMIT_S``) apart (wall clock, log times), except across a logged
+    loop stall."""
 
-    def state_gaps(self) -> None:
-        rule = "state_gaps"
-        res = self.rules[rule]
+    name = "state_gaps"
+    summary = "state records have no gap longer than the publish limit except during a logged loop stall"
+    limit_s: float = STATE_GAP_LIMIT_S
+
+    def check(self, ctx: AuditContext) -> RuleResult:
+        res = RuleResult(self.name, "pass")
+        limit_s = self.limit_s
         stalls = [
             r
-            for r in self.recs
+            for r in ctx.recs
             if (r.topic == "/safety/decisions" and r.data.get("rule") == "loop_stall")
             or (r.topic == "/mission/events" and "loop_stall" in r.kind)
         ]
-        if not self.vstates and not self.mstates:
-            self.status(rule, "cannot_check", "no state records")
-            return
+        if not ctx.vstates and not ctx.mstates:
+            res.conclude("cannot_check", "no state records")
+            return res
         excused = 0
         for topic in STATE_TOPICS:
-            recs = [r for r in self.recs if r.topic == topic]
+            recs = [r for r in ctx.recs if r.topic == topic]
             if len(recs) < 2:
-                self.status(rule, "cannot_check", f"fewer than two {topic} records")
+                res.conclude("cannot_check", f"fewer than two {topic} records")
                 continue
             for a, b in itertools.pairwise(recs):
                 res.checked += 1
                 gap = b.wall_s - a.wall_s
-                if gap <= STATE_GAP_LIMIT_S:
+                if gap <= limit_s:
                     continue
                 if any(a.wall_s <= s.wall_s <= b.wall_s + LOOP_STALL_GRACE_S for s in stalls):
                     excused += 1
                     continue
-                self.violate(
-                    rule,
+                res.violate(
                     a.t_s,
-                    f"{topic}: {gap:.2f} s (wall) without a record, limit {STATE_GAP_LIMIT_S:g} s, no loop stall logged",
+                    f"{topic}: {gap:.2f} s (wall) without a record, limit {limit_s:g} s, no loop stall logged",
                     a,
                     b,
                 )
         if excused:
-            self.note(rule, f"{excused} gap(s) during a logged loop stall")
+            res.note(f"{excused} gap(s) during a logged loop stall")
+        return res
 
-    def log_complete(self) -> None:
-        rule = "log_complete"
-        last = self.recs[-1] if self.recs else None
+
+class LogComplete:
+    """The log has its footer and its ``run_end`` record and no unreadable record; a torn log is
+    a violation that says where it was torn (the last complete record, its byte offset)."""
+
+    name = "log_complete"
+    summary = "the log is complete, or says where it was torn"
+
+    def check(self, ctx: AuditContext) -> RuleResult:
+        res = RuleResult(self.name, "pass")
+        last = ctx.recs[-1] if ctx.recs else None
         where = (
             "no complete record"
             if last is None
             else f"the last complete record is #{last.i} ({last.topic}, {_at(last.t_s)})"
-        ) + ("" if self.end_offset is None else f", at byte {self.end_offset}")
-        if self.torn:
-            self.violate(
-                rule,
+        ) + ("" if ctx.end_offset is None else f", at byte {ctx.end_offset}")
+        if ctx.torn:
+            res.violate(
                 last.t_s if last else None,
                 f"the log is torn (no footer: the writer was killed or is still running); {where}; "
                 "what came after is lost and cannot be audited",
                 *([last] if last else []),
             )
-        elif "run_end" not in self.metadata:
-            self.violate(rule, last.t_s if last else None, f"the log has no run_end record; {where}")
-        if self.bad_records:
-            self.violate(rule, None, f"{self.bad_records} record(s) could not be read (bad JSON or unknown channel)")
-        if last is not None and not any(e.kind == "mission_ended" for e in self.events):
-            self.note(rule, "no mission_ended event")
+        elif "run_end" not in ctx.metadata:
+            res.violate(last.t_s if last else None, f"the log has no run_end record; {where}")
+        if ctx.bad_records:
+            res.violate(None, f"{ctx.bad_records} record(s) could not be read (bad JSON or unknown channel)")
+        if last is not None and not any(e.kind == "mission_ended" for e in ctx.events):
+            res.note("no mission_ended event")
+        return res

@@ -1,7 +1,8 @@
 """The audit's view of a log record (:class:`_Rec`: index, topic, log time, supervisor time,
 data), made from any record the readers return (:func:`_as_rec`); the one-line summary of a
-record and the :class:`~tiltx_mission.flightlog.audit_results.Evidence` made of it; and the small
-helpers that read numbers and vectors out of record data and print times and heights."""
+record and the :class:`~tiltx_mission.flightlog.audit_results.Evidence` made of it
+(:meth:`_Rec.evidence`); and the small helpers that read numbers and vectors out of record data
+and print times and heights."""
 
 from __future__ import annotations
 
@@ -39,6 +40,12 @@ class _Rec:
     def did_not_happen(self) -> bool:
         d = self.ddata
         return d.get("refused") is True or d.get("accepted") is False
+
+    def evidence(self) -> Evidence:
+        """This record as the evidence of a violation: its place, summary and data (without the
+        bulky fields)."""
+        data = {k: v for k, v in self.data.items() if k not in SKIP_DATA_KEYS}
+        return Evidence(self.i, self.topic, self.t_s, self.log_time_ns, _summary(self), data)
 
 
 def _as_rec(i: int, r: Any) -> _Rec:
@@ -110,11 +117,6 @@ def _summary(r: _Rec) -> str:
 def _fmt(x: Any) -> str:
     v = _num(x)
     return "?" if v is None else f"{v:.3f}"
-
-
-def _ev(r: _Rec) -> Evidence:
-    data = {k: v for k, v in r.data.items() if k not in SKIP_DATA_KEYS}
-    return Evidence(r.i, r.topic, r.t_s, r.log_time_ns, _summary(r), data)
 
 
 def _num_text(x: Any) -> float | None:

@@ -1,24 +1,13 @@
-"""What `log audit` says: the rules (:data:`RULES`), each rule's status, the violations with the
-records that show them (:class:`Evidence`), and the report of one log (:class:`AuditReport`:
-its text for the terminal, its dict for ``--json``). The audit itself is
-:func:`tiltx_mission.flightlog.audit.audit`."""
+"""What `log audit` says: each rule's status, the violations with the records that show them
+(:class:`Evidence`), each rule's result (:class:`RuleResult`: what a rule's ``check`` returns),
+and the report of one log (:class:`AuditReport`: its text for the terminal, its dict for
+``--json``). The audit itself is :func:`tiltx_mission.flightlog.audit.audit`; the rules are
+``tiltx_mission.flightlog.audit.RULES``."""
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
-
-RULES: dict[str, str] = {
-    "arm_gate": "the arm leaves stow only while the vehicle holds stable (or on the ground where allowed)",
-    "after_failsafe": "after a failsafe decision nothing but the failsafe acts",
-    "retract_latency": "the failsafe retract starts within one servo tick of the decision, or the log says why not",
-    "stowed_before_vehicle_action": "the arm is stowed before the failsafe's vehicle action, a land and a return",
-    "no_disarm_in_air": "we never disarm in the air",
-    "no_command_after_takeover": "after a pilot takeover we send no vehicle command",
-    "state_gaps": "state records have no gap longer than the publish limit except during a logged loop stall",
-    "log_complete": "the log is complete, or says where it was torn",
-    "ground_clearance": "the deployed arm's tip stays above the ground",
-}
+from typing import Any, Literal, Protocol
 
 Status = Literal["pass", "violated", "not_applicable", "cannot_check"]
 
@@ -49,12 +38,41 @@ class Violation:
         return f"t={'?' if self.t_s is None else f'{self.t_s:.2f}'} s  {self.rule}  {self.message}"
 
 
+class ShowsEvidence(Protocol):
+    """A record that can stand as evidence of a violation (the audit's view of a record)."""
+
+    def evidence(self) -> Evidence: ...
+
+
 @dataclass
 class RuleResult:
+    """One rule's verdict on one log: built by the rule's ``check`` and returned. Its status
+    starts as ``pass``; :meth:`violate` makes it ``violated`` for good, :meth:`conclude` sets
+    another status unless a violation was found."""
+
     rule: str
     status: Status
     notes: list[str] = field(default_factory=list)
     checked: int = 0  # how many records or situations were judged
+    violations: list[Violation] = field(default_factory=list)  # in the order the rule found them
+
+    def violate(self, t_s: float | None, message: str, *evidence: ShowsEvidence) -> None:
+        self.violations.append(Violation(t_s, self.rule, message, tuple(e.evidence() for e in evidence)))
+        self.status = "violated"
+
+    def conclude(self, status: Status, note: str | None = None) -> None:
+        """The rule's status (unless it is violated already), and a note saying why."""
+        if self.status != "violated":
+            self.status = status
+        if note:
+            self.notes.append(note)
+
+    def note(self, note: str) -> None:
+        self.notes.append(note)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The rule's entry in ``--json`` (its violations are the report's)."""
+        return {"rule": self.rule, "status": self.status, "notes": list(self.notes), "checked": self.checked}
 
 
 @dataclass
@@ -80,7 +98,7 @@ class AuditReport:
             "clean": self.clean,
             "records": self.records,
             "violations": [asdict(v) for v in self.violations],
-            "rules": {r: asdict(res) for r, res in self.rules.items()},
+            "rules": {r: res.to_dict() for r, res in self.rules.items()},
         }
 
     def format(self, verbose: bool = True) -> str:
