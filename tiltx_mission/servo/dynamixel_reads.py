@@ -135,10 +135,9 @@ class StateReader:
         hw_error, torque, moving, current, velocity, raw_pos, voltage, temperature, watchdog, _canary = (
             ct.STATE_STRUCT.unpack(d)
         )
-        self._offsets.saw(dxl_id, raw_pos)
         return ServoReading(
             id=dxl_id,
-            position_rad=ct.ticks_to_rad(raw_pos + self._offsets.ticks(dxl_id)),
+            position_rad=ct.ticks_to_rad(self._offsets.unfold(dxl_id, raw_pos)),
             velocity_rad_s=velocity * ct.RAD_S_PER_VELOCITY_UNIT,
             current_a=current * ct.CURRENT_UNIT_A,
             temperature_c=float(temperature),

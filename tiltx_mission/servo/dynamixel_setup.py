@@ -50,6 +50,12 @@ class Offsets:
         """A raw Present Position just read."""
         self._last_raw[dxl_id] = raw
 
+    def unfold(self, dxl_id: int, raw: int) -> int:
+        """A raw Present Position just read (kept: :meth:`saw`) as the multi-turn position, ticks:
+        the raw one plus the offset (one call per servo and cycle)."""
+        self._last_raw[dxl_id] = raw
+        return raw + self._ticks.get(dxl_id, 0)
+
     def keep_turns(self, dxl_id: int, before: int, after: int) -> None:
         """The servo's position folded from ``before`` to ``after`` (raw ticks): keep the whole
         turns it lost in the offset."""

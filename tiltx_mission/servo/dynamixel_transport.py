@@ -230,8 +230,9 @@ class Transport:
         return self._worker.submit(fn, *args).result(timeout)
 
     # ---- single transactions (owner thread) ---------------------------------------------------
-    def _release(self) -> None:
-        self.port_handler.is_using = False  # arch-ok: dynamixel-sdk's API; the SDK flag can stay set after a failure
+    @staticmethod
+    def _release(port: Any) -> None:
+        port.is_using = False  # arch-ok: dynamixel-sdk's API; the SDK flag can stay set after a failure
 
     def _check(self, dxl_id: int, result: int, error: int, what: str) -> None:
         self.stats["transactions"] += 1
@@ -253,7 +254,7 @@ class Transport:
         drained of late bytes after each failure; the last failure raised."""
         last: BusError | None = None
         for attempt in range(1 + self.retries):
-            self._release()
+            self._release(self.port_handler)
             try:
                 return fn()
             except (BusTimeout, BusCorrupt) as exc:
@@ -333,9 +334,10 @@ class Transport:
     def reboot(self, dxl_id: int) -> None:
         """Send REBOOT to one servo (counted in :attr:`writes`: its goal is gone with it). A late
         or garbled status is drained, so that it does not meet the pings that follow."""
-        self._release()
+        port = self.port_handler
+        self._release(port)
         self._writes += 1
-        result, _error = self._packets.reboot(self.port_handler, dxl_id)
+        result, _error = self._packets.reboot(port, dxl_id)
         self._last_tx = time.monotonic()
         if result != sdk.COMM_SUCCESS:
             self.drain()
@@ -349,13 +351,13 @@ class Transport:
     def ping(self, dxl_id: int, timeout_ms: float | None = None) -> ServoInfo | None:
         """Ping one servo: its model and firmware, or None if no (good) reply came in time."""
         port = self.port_handler
-        self._release()
+        self._release(port)
         tx = [0] * 10
         tx[sdk.protocol2_packet_handler.PKT_ID] = dxl_id
         tx[5], tx[6], tx[7] = 3, 0, sdk.INST_PING
         result = self._packets.txPacket(port, tx)
         if result != sdk.COMM_SUCCESS:
-            self._release()
+            self._release(port)
             return None
         if timeout_ms is None:
             port.setPacketTimeout(14)
@@ -378,15 +380,18 @@ class Transport:
         return ServoInfo(id=dxl_id, model_number=model, firmware=rx[11])
 
     # ---- group transactions ------------------------------------------------------------------------
-    def sync_write(self, address: int, size: int, param: list[int], what: str) -> None:
-        """One sync write (no reply): ``param`` is each servo's id and its ``size`` bytes."""
-        self._release()
+    def sync_write(self, address: int, size: int, param: list[int], what: str) -> float:
+        """One sync write (no reply): ``param`` is each servo's id and its ``size`` bytes. The
+        ``time.monotonic()`` it went out."""
+        port = self.port_handler
+        self._release(port)
         # the SDK's sync write (what GroupSyncWrite.txPacket sends), without rebuilding its dict
-        result = self._packets.syncWriteTxOnly(self.port_handler, address, size, param, len(param))
+        result = self._packets.syncWriteTxOnly(port, address, size, param, len(param))
         self.stats["transactions"] += 1
         self._last_tx = time.monotonic()
         if result != sdk.COMM_SUCCESS:
             raise BusError(f"{self._port_name}: {what} failed: {self._packets.getTxRxResult(result)}")
+        return self._last_tx
 
     def group_read(
         self, ids: list[int], fast: bool, addr: int = ct.STATE_BLOCK_ADDRESS, n: int = ct.STATE_BLOCK_SIZE
@@ -401,12 +406,12 @@ class Transport:
     ) -> None:
         """Send a (fast) sync read's instruction packet; its packet timeout runs from now."""
         port = self.port_handler
-        self._release()
+        self._release(port)
         result = self._packets.syncReadTx(port, addr, n, ids, len(ids), fast)
         self.stats["transactions"] += 1
         self._last_tx = time.monotonic()
         if result != sdk.COMM_SUCCESS:
-            self._release()
+            self._release(port)
             raise BusError(f"{self._port_name}: sync read request failed: {self._packets.getTxRxResult(result)}")
 
     def group_read_reply(
@@ -414,22 +419,21 @@ class Transport:
     ) -> dict[int, tuple[bytes, int]]:
         """The reply to :meth:`group_read_request`: what has come in, then waiting up to the
         packet timeout that started with the request."""
-        try:
-            return self._fast_reply(ids, n) if fast else self._sync_reply(ids, n)
-        finally:
-            self._release()
-
-    def _sync_reply(self, ids: list[int], n: int) -> dict[int, tuple[bytes, int]]:
         port = self.port_handler
-        out: dict[int, tuple[bytes, int]] = {}
-        for i in ids:
-            data, result, error = self._packets.readRx(port, i, n)
-            self._raise_comm(i, result, "sync read")
-            out[i] = (bytes(data), int(error))
-        return out
+        try:
+            if fast:
+                return self._fast_reply(port, ids, n)
+            out: dict[int, tuple[bytes, int]] = {}
+            for i in ids:
+                data, result, error = self._packets.readRx(port, i, n)
+                self._raise_comm(i, result, "sync read")
+                out[i] = (bytes(data), int(error))
+            return out
+        finally:
+            self._release(port)
 
-    def _fast_reply(self, ids: list[int], n: int) -> dict[int, tuple[bytes, int]]:
-        rx, result = self._packets.rxPacket(self.port_handler, True)
+    def _fast_reply(self, port: Any, ids: list[int], n: int) -> dict[int, tuple[bytes, int]]:
+        rx, result = self._packets.rxPacket(port, True)
         self._raise_comm(ids[0], result, "fast sync read")
         # Each servo's segment ends in a CRC over the packet so far. The SDK checks the last
         # one only, which a garbled byte on the line need not break (the servos after it

@@ -169,10 +169,10 @@ class GoalWriter:
             param.append(i)
             param += ct.to_unsigned(raw, 4).to_bytes(4, "little")
         try:
-            t.sync_write(ct.ADDR_GOAL_POSITION, 4, param, "goal sync write")
+            sent = t.sync_write(ct.ADDR_GOAL_POSITION, 4, param, "goal sync write")
         except BusError:
             self._sent_goals = None
             raise
-        self._last_write_s = self._sent_at = t.last_tx
+        self._last_write_s = self._sent_at = sent
         self._sent_goals = dict(ticks)
         self._sent_writes = t.writes
