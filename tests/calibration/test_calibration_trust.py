@@ -29,6 +29,7 @@ from tiltx_mission.analysis.calibration import (
     settle_time,
     smallest_fix,
     synthesize_exp1,
+    track_noise,
     write_profile,
 )
 from tiltx_mission.flightlog import FlightLogWriter
@@ -295,6 +296,21 @@ def test_settle_time_of_a_noisy_approach() -> None:
     q[-1, 1] = 0.1
     assert servo_arrival(tq, q, np.zeros(5), 0.0, 1.0) is None
     assert math.isnan(servo_arrival(tq, q, np.zeros(5), 2.0, 3.0))  # type: ignore[arg-type]
+
+
+def test_the_noise_of_a_coarse_track_comes_from_holds_of_three_samples() -> None:
+    # a log at --time-scale 10 holds 0.5 s points with 1-3 mocap samples each (the emulated
+    # bench's e2e test): the noise must not read zero there, or every noisy sample looks like motion
+    # and no hold settles
+    rng = np.random.default_rng(1)
+    sig = 0.2e-3
+    holds = [rng.normal(scale=sig, size=(n, 3)) + rng.normal(size=3) for n in [3] * 40 + [1] * 8]
+    noise = track_noise(holds)
+    assert np.all((0.5 * sig < noise) & (noise < 2.0 * sig)), noise
+    settled = [settle_time(np.arange(len(h)) * 0.17, h, noise) for h in holds if len(h) == 3]
+    assert sum(x is not None for x in settled) >= 0.9 * len(settled)
+    # fewer than three samples in every hold: nothing to tell noise from motion with
+    assert np.all(track_noise([h[:2] for h in holds]) == 0.0)
 
 
 def test_motors_for_inverts_the_displacement_control_law() -> None:

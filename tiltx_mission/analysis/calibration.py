@@ -253,7 +253,10 @@ SETTLE_MIN_SAMPLES = 3
 def track_noise(holds: Sequence[F64]) -> F64:
     """Per-axis noise σ (3,) of a tip track, from the successive differences in the second half
     of each hold (pooled, robust: 1.4826 · MAD / √2)."""
-    diffs = [np.diff(h[len(h) // 2 :], axis=0) for h in holds if len(h) >= 4]
+    # a hold of SETTLE_MIN_SAMPLES samples (short holds, or a coarse track: the log at a high
+    # --time-scale) gives one difference; leaving such holds out took the noise for zero and every
+    # noisy sample for motion
+    diffs = [np.diff(h[len(h) // 2 :], axis=0) for h in holds if len(h) >= SETTLE_MIN_SAMPLES]
     if not diffs:
         return np.zeros(3)
     d = np.concatenate(diffs)
