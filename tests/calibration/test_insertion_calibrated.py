@@ -52,7 +52,7 @@ def calibrated() -> HardwareProfile:
 
 def real_tips(rig: Rig, records: list) -> np.ndarray:  # type: ignore[type-arg]
     """The simulated arm's tip at the motor goals the controller wrote."""
-    motors = np.array([rig.ctl._from_bus(np.asarray(r.goals_rad, dtype=float)) for r in records])
+    motors = np.array([rig.ctl.maps.from_bus(np.asarray(r.goals_rad, dtype=float)) for r in records])
     out: np.ndarray = TRUTH.solve(motors).tip_u
     return out
 

@@ -12,7 +12,7 @@ import pytest
 
 from tiltx_mission.errors import LimitError
 from tiltx_mission.manipulator import ManipulatorFault, MoveCancelled
-from tiltx_mission.manipulator.core import RAD_PER_TICK
+from tiltx_mission.manipulator.maps import RAD_PER_TICK
 from tiltx_mission.messages import MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
 
@@ -483,7 +483,7 @@ async def test_servo_profile_acceleration_slows_moves_to_keep_the_lag_in_bounds(
         ctl = rig.ctl
         amax = 1500.0 / 3600.0 * 2 * math.pi  # rev/min² → rad/s²
         assert ctl.motor_speed_cap_rad_s[4] == pytest.approx(math.sqrt(amax * ctl.tracking_limit_rad))
-        assert ctl.motor_speed_cap_rad_s[4] < 0.5 * ctl._motor_vmax[4]
+        assert ctl.motor_speed_cap_rad_s[4] < 0.5 * ctl.maps.motor_vmax_rad_s[4]
         start = len(rig.rec.records)
         await asyncio.wait_for(ctl.extend(0.004), TIMEOUT)
         errs = [r.tracking_error_rad for r in rig.rec.records[start:] if r.tracking_error_rad is not None]

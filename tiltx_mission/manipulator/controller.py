@@ -18,13 +18,16 @@ and ends the move with :class:`MoveCancelled`.
 **Where things live.** :class:`ManipulatorController` (here: the lifecycle and the state
 snapshot) is built from layers, one concern a module of this package, sharing one state:
 
-- :mod:`~tiltx_mission.manipulator.core` — construction (the configuration and the state) and
-  the maps bus angle ↔ motor angle ↔ configuration;
+- :mod:`~tiltx_mission.manipulator.core` — construction (the configuration, the parts and the
+  state);
+- :mod:`~tiltx_mission.manipulator.maps` — :class:`~tiltx_mission.manipulator.maps.ArmMaps`, the
+  maps bus angle ↔ motor angle ↔ configuration (a value, a part the layers hold as ``maps``);
 - :mod:`~tiltx_mission.manipulator.streaming` — the streaming loop, its batches and the tick
   (sample, check, map, write, read, judge: its docstring has the details), the time-scale bound,
   :class:`~tiltx_mission.manipulator.streaming.TickRecord`, the listeners;
-- :mod:`~tiltx_mission.manipulator.tracking` — the tracking error and watchdog-trip judgement
-  (the follower under ``--time-scale``), the bus thread's stop check;
+- :mod:`~tiltx_mission.manipulator.tracking` — :class:`~tiltx_mission.manipulator.tracking.TrackingJudge`
+  (a part, ``judge``): the tracking error and watchdog-trip judgement (the follower under
+  ``--time-scale``, the goals that went out), the bus thread's stop check;
 - :mod:`~tiltx_mission.manipulator.faults` — faults from the readings, the fault state,
   ``clear_fault`` and ``reset_faults`` (reboot);
 - :mod:`~tiltx_mission.manipulator.planning` — a move's segments and trajectories, its check
@@ -46,8 +49,8 @@ import math
 
 import numpy as np
 
-from tiltx_mission.manipulator.core import _arm_config, _cfg
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
+from tiltx_mission.manipulator.maps import arm_config, as_config
 from tiltx_mission.manipulator.moves import Moves
 from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT
 from tiltx_mission.messages import ArmConfig, ManipulatorState, MoveStatus, ServoState
@@ -95,13 +98,12 @@ class ManipulatorController(Moves):
             return
         readings = await self.bus.read_states()
         self._check_readings(readings, raise_now=True)
-        meas = self._axis_motors(readings)
-        cmd = self._motors_to_config(meas)
+        meas = self.maps.motors_of(readings)
+        cmd = self.maps.motors_to_config(meas)
         self._cmd = cmd
-        self._cmd_motors = self._config_to_motors(cmd)
-        self._goal_history.clear()
-        self._follower_stale = True
-        self._goals = self._to_bus(self._cmd_motors)
+        self._cmd_motors = self.maps.config_to_motors(cmd)
+        self.judge.restart()
+        self._goals = self.maps.to_bus(self._cmd_motors)
         self._prev_goals = self._goals
         # five motors, four configuration variables: the present angles must be (close to) a
         # configuration, or the first goal would pull the tendons — the zero offsets are wrong
@@ -180,13 +182,13 @@ class ManipulatorController(Moves):
 
     @property
     def commanded(self) -> ArmConfig | None:
-        return None if self._cmd is None else _arm_config(self._cmd)
+        return None if self._cmd is None else arm_config(self._cmd)
 
     @property
     def measured(self) -> ArmConfig | None:
         if self._meas_motors is None:
             return None
-        return _arm_config(self._motors_to_config(self._meas_motors))
+        return arm_config(self.maps.motors_to_config(self._meas_motors))
 
     @property
     def tick_count(self) -> int:
@@ -203,7 +205,7 @@ class ManipulatorController(Moves):
         curvature; the measured motors within the tracking limit of the commanded ones)."""
         if self._cmd is None or self._move is not None or self._status not in (MoveStatus.idle, MoveStatus.holding):
             return False
-        st = _cfg(self.model.stowed)
+        st = as_config(self.model.stowed)
         d = np.abs(self._cmd - st)
         tol = self.stow_tolerance
         if d[TILT] > tol[0] or d[EXT] > tol[1] or d[KAPPA] > tol[2]:
@@ -229,10 +231,10 @@ class ManipulatorController(Moves):
             # the arm at rest reads the same angles tick after tick: its kinematics once
             key = self._meas_motors.tobytes()
             if self._meas_cache is None or self._meas_cache[0] != key:
-                mq = self._motors_to_config(self._meas_motors)
+                mq = self.maps.motors_to_config(self._meas_motors)
                 T = np.asarray(self.model.fk(mq[TILT], mq[EXT], mq[KAPPA], mq[PHI]), dtype=float)
                 tip = (float(T[0, 3]), float(T[1, 3]), float(T[2, 3]))
-                self._meas_cache = (key, _arm_config(mq), tip, _quat_from_matrix(T[:3, :3]))
+                self._meas_cache = (key, arm_config(mq), tip, _quat_from_matrix(T[:3, :3]))
             _, meas_cfg, tip_p, tip_q = self._meas_cache
         # Validated constructors: pydantic-core validates these small models faster than
         # ``model_construct`` builds them (its Python loop over the fields), and checks them too.

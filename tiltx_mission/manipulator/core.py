@@ -1,13 +1,12 @@
-"""The manipulator controller's core: its construction and the maps between bus angles, motor
-angles and configurations.
+"""The manipulator controller's core: its construction.
 
 :class:`ControllerCore` sets everything the controller holds in ``__init__``: the configuration
-(tick and idle rates, batch lengths, motor speed and acceleration caps, the tracking limit) and
-the state of the one streaming task (commanded and measured state, goals, the move under way, the
-fault, the trajectory time base, listeners and waiters). The maps: a motor angle in the axis
-frame ``q`` is ``direction·q + zero_offset_ticks·2π/4096`` on the bus (profile
-``servos.<role>``), and the actuator map (``model.config_to_motors`` / ``motors_to_config``)
-takes a configuration ``(tilt, extension, κ, φ)`` to the five motor angles and back.
+(tick and idle rates, batch lengths, motor speed and acceleration caps, the tracking limit), its
+parts (:attr:`~ControllerCore.maps`, the bus ↔ motor ↔ configuration maps:
+:mod:`~tiltx_mission.manipulator.maps`; :attr:`~ControllerCore.judge`, the tracking judgement:
+:mod:`~tiltx_mission.manipulator.tracking`) and the state of the one streaming task (commanded and
+measured state, goals, the move under way, the fault, the trajectory time base, listeners and
+waiters).
 
 :class:`~tiltx_mission.manipulator.controller.ManipulatorController` is built from layers, one
 concern a module of this package, each a subclass of :class:`ControllerCore` sharing this one
@@ -17,51 +16,25 @@ controller's module docstring lists them."""
 from __future__ import annotations
 
 import asyncio
-import collections
-import logging
 import math
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.manipulator.errors import ManipulatorBusy
-from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT
+from tiltx_mission.manipulator.maps import ArmMaps
+from tiltx_mission.manipulator.tracking import TrackingJudge
 from tiltx_mission.messages import ArmConfig, ManipulatorState, MoveStatus
-from tiltx_mission.profile import SERVO_ROLES, HardwareProfile
+from tiltx_mission.profile import HardwareProfile
 from tiltx_mission.servo.bus import ServoBus, ServoReading
 
 if TYPE_CHECKING:
     from tiltx_mission.manipulator.insertion import _Insertion
     from tiltx_mission.manipulator.planning import _Move
     from tiltx_mission.manipulator.streaming import TickRecord
-
-log = logging.getLogger("tiltx_mission.manipulator.controller")
-"""The controller's one logger, for all its modules (named as before the split: log filters and
-tests that capture it keep working)."""
-
-
-TICKS_PER_REV = 4096
-RAD_PER_TICK = 2 * math.pi / TICKS_PER_REV
-
-
-def _cfg(c: ArmConfig | Sequence[float] | np.ndarray) -> np.ndarray:
-    if isinstance(c, ArmConfig):
-        return np.array([c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad], dtype=float)
-    if hasattr(c, "tilt_rad"):  # any object with the four fields (e.g. a kinematics config)
-        return np.array([c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad], dtype=float)  # type: ignore[union-attr]
-    a = np.asarray(c, dtype=float)
-    if a.shape != (4,):
-        raise ValueError("a configuration is (tilt_rad, extension_m, kappa_per_m, phi_rad)")
-    return a.copy()
-
-
-def _arm_config(q: np.ndarray) -> ArmConfig:
-    return ArmConfig(
-        tilt_rad=float(q[TILT]), extension_m=float(q[EXT]), kappa_per_m=float(q[KAPPA]), phi_rad=float(q[PHI])
-    )
 
 
 class ControllerCore:
@@ -83,7 +56,6 @@ class ControllerCore:
     ) -> None:
         # (imported here, not at the top: those modules build on this one)
         from tiltx_mission.manipulator.insertion import _CalibratedInsertions
-        from tiltx_mission.manipulator.tracking import _Follower
 
         if not rate_hz > 0:
             raise ValueError("rate_hz must be positive")
@@ -118,45 +90,36 @@ class ControllerCore:
         self.ik_tolerance_m = float(ik_tolerance_m)
         self.stow_tolerance = stow_tolerance
 
-        servos = profile.servos
-        self.ids: tuple[int, ...] = servos.ids
-        self._direction = np.array([servos.axis(r).direction for r in SERVO_ROLES], dtype=float)
-        self._offset = np.array([servos.axis(r).zero_offset_ticks for r in SERVO_ROLES], dtype=float) * RAD_PER_TICK
-        # motor speed caps (rad/s) from the profile velocity written to each servo
-        self._motor_vmax = np.array(
-            [servos.axis(r).profile_velocity_rev_min * 2 * math.pi / 60.0 for r in SERVO_ROLES], dtype=float
-        )
-        # profile acceleration 0 means "unlimited" on a Dynamixel
-        self._motor_amax = np.array(
-            [
-                (a.profile_acceleration_rev_min2 / 3600.0 * 2 * math.pi)
-                if a.profile_acceleration_rev_min2 > 0
-                else math.inf
-                for a in (servos.axis(r) for r in SERVO_ROLES)
-            ],
-            dtype=float,
-        )
+        self.maps = ArmMaps.from_profile(profile, model)
+        """Bus ↔ motor ↔ configuration (a value, shared by every part that maps or names a servo)."""
+        self.ids: tuple[int, ...] = self.maps.ids
+        vmax, amax = self.maps.motor_vmax_rad_s, self.maps.motor_amax_rad_s2
         self.configuration_tolerance_rad = math.radians(profile.limits.tracking_error_deg)
         """How far the present motor angles may be from a configuration at activation."""
         self.tracking_limit_rad = self.configuration_tolerance_rad
-        """The profile's tracking limit, as written, at every time scale (see ``_Follower``)."""
+        """The profile's tracking limit, as written, at every time scale (see ``TrackingJudge``)."""
         self.scaled_tracking = scale != 1.0
         """Under ``--time-scale X`` (simulators only) a tick is X times longer in mission time, so
         "the previous goal" is X times farther from where the servos may be, and a wall-clock
         hiccup of the simulation (the GIL, a loaded machine) costs X times more mission time:
-        there a servo is also judged against where a healthy servo could be (``_Follower``), and
+        there a servo is also judged against where a healthy servo could be (``Follower``), and
         the smaller of the two errors counts. At X = 1 (hardware) only the previous goal counts."""
         # the follower's speed: each servo's Profile Velocity (0 = its no-load speed, ~103 rev/min)
-        vmax_f = np.where(self._motor_vmax > 0, self._motor_vmax, 103.0 * 2 * math.pi / 60.0)
-        self._follower = _Follower(vmax_f)
-        self._follower_stale = True  # reset to the measured angles at the next good reading
-        self._last_read_t: float | None = None  # clock time of the last state read judged by the follower
+        self.judge = TrackingJudge(
+            self.ids,
+            self.tracking_limit_rad,
+            self.period_s,
+            np.where(vmax > 0, vmax, 103.0 * 2 * math.pi / 60.0),
+            scaled=self.scaled_tracking,
+            at_monotonic=getattr(self.clock, "at_monotonic", None),
+        )
+        """The tracking judgement and its memory (the follower, the goals that went out)."""
         # A servo with a Profile Acceleration A re-plans a trapezoid to every new goal, so it follows
         # a goal moving at speed v with a steady lag of v²/2A. Keep that lag within half the tracking
         # limit: v ≤ √(A · limit). (Streaming wants A = 0, "unlimited": the host shapes the motion.)
-        lag_cap = np.sqrt(self._motor_amax * self.tracking_limit_rad)
-        self.motor_speed_cap_rad_s = np.minimum(self.motor_speed_margin * self._motor_vmax, lag_cap)
-        self.motor_accel_cap_rad_s2 = self.motor_speed_margin * self._motor_amax
+        lag_cap = np.sqrt(amax * self.tracking_limit_rad)
+        self.motor_speed_cap_rad_s = np.minimum(self.motor_speed_margin * vmax, lag_cap)
+        self.motor_accel_cap_rad_s2 = self.motor_speed_margin * amax
 
         self._configured = False
         self._active = False
@@ -189,30 +152,11 @@ class ControllerCore:
         self.last_goal_time: float | None = None
         """Clock time at which the last goals went out on the bus (when the bus and clock tell)."""
         self._last_written: float | None = None
-        self._goal_history: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=4)
-        """(clock time written, motor goals) of the last ticks, for the tracking reference."""
         self.last_tick_time: float | None = None
         self.overruns = 0
         self.on_fault: Callable[[str, str], None] | None = None
         """Called with (kind, reason) when the controller enters a fault (from its tick: keep it
         short). The supervisor uses it to run its safety rules at once."""
-
-    # ------------------------------------------------------------------ maps
-
-    def _to_bus(self, motors: np.ndarray) -> np.ndarray:
-        return self._direction * motors + self._offset
-
-    def _from_bus(self, bus_rad: np.ndarray) -> np.ndarray:
-        return self._direction * (bus_rad - self._offset)
-
-    def _axis_motors(self, readings: dict[int, ServoReading]) -> np.ndarray:
-        return self._from_bus(np.array([readings[i].position_rad for i in self.ids], dtype=float))
-
-    def _config_to_motors(self, q: np.ndarray) -> np.ndarray:
-        return np.asarray(self.model.config_to_motors(q[TILT], q[EXT], q[KAPPA], q[PHI]), dtype=float)
-
-    def _motors_to_config(self, motors: np.ndarray) -> np.ndarray:
-        return _cfg(self.model.motors_to_config(motors))
 
     def _current(self) -> np.ndarray:
         if self._cmd is None:

@@ -15,8 +15,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
-from tiltx_mission.manipulator.core import ControllerCore, log
+from tiltx_mission.manipulator.core import ControllerCore
 from tiltx_mission.manipulator.errors import ManipulatorFault
+from tiltx_mission.manipulator.maps import log
 from tiltx_mission.messages import MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
 from tiltx_mission.servo.bus import BusError, ServoReading

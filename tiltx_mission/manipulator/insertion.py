@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from tiltx_mission.errors import LimitError, UserError
-from tiltx_mission.manipulator.core import log
 from tiltx_mission.manipulator.errors import ManipulatorBusy, MoveLockedOut
+from tiltx_mission.manipulator.maps import log
 from tiltx_mission.manipulator.planning import MovePlanning, _Segment
 from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT, AxisLimits, SampledPath
 from tiltx_mission.messages import ArmConfig

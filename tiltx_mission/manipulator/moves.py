@@ -18,9 +18,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from tiltx_mission.errors import LimitError
-from tiltx_mission.manipulator.core import _cfg
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
 from tiltx_mission.manipulator.insertion import Insertions, _Insertion
+from tiltx_mission.manipulator.maps import as_config
 from tiltx_mission.manipulator.planning import _Move, _Segment
 from tiltx_mission.manipulator.streaming import Streaming
 from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT, AxisLimits, shortest_phi
@@ -36,7 +36,7 @@ class Moves(Insertions, Streaming):
         """Straight line in configuration space to ``config``."""
         start = self._current()
         self._forget_insertions()
-        return await self._run_move("move_to", [self._line(start, _cfg(config), self._limits(speed_factor))])
+        return await self._run_move("move_to", [self._line(start, as_config(config), self._limits(speed_factor))])
 
     async def tilt(self, tilt_rad: float, speed_factor: float = 1.0) -> ArmConfig:
         start = self._current()
@@ -88,7 +88,7 @@ class Moves(Insertions, Streaming):
 
     def _stow_segments(self, start: np.ndarray, limits: AxisLimits) -> list[_Segment]:
         """Straighten and pull the telescope in first, then tilt to the stowed configuration."""
-        stowed = _cfg(self.model.stowed)
+        stowed = as_config(self.model.stowed)
         mid = start.copy()
         mid[KAPPA] = stowed[KAPPA]
         mid[EXT] = stowed[EXT]
@@ -134,11 +134,10 @@ class Moves(Insertions, Streaming):
                 raise ManipulatorFault(f"emergency retract refused: {problem} (fault: {self._fault})")
             if self._fault_kind == "tracking" and self._meas_motors is not None:
                 # the arm is where it was read, not where it was told to be: retract from there
-                self._cmd = self._motors_to_config(self._meas_motors)
-                self._cmd_motors = self._config_to_motors(self._cmd)
-                self._goal_history.clear()  # the held goals were never reached: not a reference
-                self._follower_stale = True
-                self._goals = self._to_bus(self._cmd_motors)
+                self._cmd = self.maps.motors_to_config(self._meas_motors)
+                self._cmd_motors = self.maps.config_to_motors(self._cmd)
+                self.judge.restart()  # the held goals were never reached: not a reference
+                self._goals = self.maps.to_bus(self._cmd_motors)
                 self._tracking_max = None
             self._status = MoveStatus.idle
             self._fault = None
@@ -152,7 +151,7 @@ class Moves(Insertions, Streaming):
         if old is not None and old.current.traj is not None:
             traj = old.current.traj
             # brake harder only where the servos can follow (no finite Profile Acceleration)
-            traj.pause(t, decel_factor=factor if bool(np.all(np.isinf(self._motor_amax))) else 1.0)
+            traj.pause(t, decel_factor=factor if bool(np.all(np.isinf(self.maps.motor_amax_rad_s2))) else 1.0)
             brake_seg = _Segment(traj.path, traj.limits, finish_on_stop=True, traj=traj)
             segs.append(brake_seg)
             start = traj.sample(traj.t_end).q

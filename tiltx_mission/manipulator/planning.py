@@ -23,13 +23,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tiltx_mission.errors import LimitError, UserError
-from tiltx_mission.manipulator.core import ControllerCore, _arm_config
+from tiltx_mission.manipulator.core import ControllerCore
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveLockedOut
+from tiltx_mission.manipulator.maps import arm_config
 from tiltx_mission.manipulator.trajectory import (
-    EXT,
     KAPPA,
     PHI,
-    TILT,
     AxisLimits,
     ExtraBounds,
     LinePath,
@@ -117,7 +116,7 @@ class MovePlanning(ControllerCore):
         if not move.future.done():
             if exc is None:
                 assert self._cmd is not None
-                move.future.set_result(_arm_config(self._cmd))
+                move.future.set_result(arm_config(self._cmd))
             else:
                 move.future.set_exception(exc)
 
@@ -161,19 +160,10 @@ class MovePlanning(ControllerCore):
                 qs[-1] = seg.path.goal
             else:
                 qs = np.array([seg.path.at(float(s)) for s in ss])
-            v = self._first_violation(qs)
+            v = self.maps.first_violation(qs)
             if v is not None:
                 where = f" (segment {k + 1} of {len(segments)})" if len(segments) > 1 else ""
                 raise LimitError(f"move '{name}' rejected{where}: {v}")
-
-    def _first_violation(self, qs: np.ndarray) -> str | None:
-        """The first limit violated along a sequence of configurations (None when all pass)."""
-        ok = np.asarray(self.model.within_limits(qs[:, 0], qs[:, 1], qs[:, 2], qs[:, 3]), dtype=bool)
-        if ok.all():
-            return None
-        q = qs[int(np.argmin(ok))]
-        msgs = list(self.model.limit_violations(q[TILT], q[EXT], q[KAPPA], q[PHI]))
-        return msgs[0] if msgs else "outside the limits"
 
     async def _run_move(
         self,

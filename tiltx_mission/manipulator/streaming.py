@@ -6,7 +6,7 @@ the bus and the emulator cannot carry more transactions per wall second (at 1 Mb
 the moves then keep their mission-time duration and run X times faster (the emulated servos
 move X times faster too). The tracking limit stays the profile's, but a wall-clock hiccup
 costs X times more mission time, so there a servo is also judged against where a healthy servo
-could be (``_Follower``), and after a bus watchdog trip (the host held up for longer than the
+could be (``tracking.Follower``), and after a bus watchdog trip (the host held up for longer than the
 watchdog) against where it could have stopped. On hardware X = 1 and nothing changes. Between moves the
 loop ticks at ``idle_rate_hz`` (25 Hz: it still feeds the bus watchdog and watches the servos).
 
@@ -19,7 +19,7 @@ supervisor from about 11 % of a core to about 7 % while the arm moves). Nothing 
 batch to end that must not: a
 batch ends early, before its next cycle, when its readings show something to act on (a hardware
 error or alert, torque off, a tripped bus watchdog, a servo farther from its goal than the
-tracking limit: ``_stop_check``, run on the bus thread), when a cycle fails, when the bus
+tracking limit: ``TrackingJudge.stop_check``, run on the bus thread), when a cycle fails, when the bus
 thread finds a cycle's time gone by more than half a period (after a stall: sending the late
 ticks back to back would make the goals run ahead of the servos; the next batch is planned from
 then, the move time advancing by at most ``max_step_periods``), and when the
@@ -48,7 +48,7 @@ order, as if it had been streamed alone. Each tick, in this order:
    asked for) and the tracking error per motor: the goal of the *previous* tick minus the angle
    read back (the goal written a moment ago cannot have been reached within the
    same transaction; the previous one had a whole period — after a tick that came early, the
-   goal before it: ``_tracking_reference``);
+   goal before it: ``tracking.tracking_reference``);
 6. faults: a servo hardware error or alert bit, a missing servo, a bus error that persists for
    ``bus_error_ticks`` ticks in a row, or a tracking error above ``limits.tracking_error_deg``
    stops the move, holds the last safe goal (it keeps being written, which also keeps the servos'
@@ -72,12 +72,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiltx_mission.manipulator.core import log
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
 from tiltx_mission.manipulator.faults import FaultHandling
+from tiltx_mission.manipulator.maps import log
 from tiltx_mission.manipulator.planning import MovePlanning
-from tiltx_mission.manipulator.tracking import TrackingJudge
-from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT, Trajectory
+from tiltx_mission.manipulator.trajectory import Trajectory
 from tiltx_mission.messages import MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
 from tiltx_mission.servo.bus import BusError, ServoHardwareError, ServoMissing, ServoReading
@@ -149,7 +148,7 @@ class _Tick:
     undo: tuple[int, Trajectory | None] | None = None  # (segment index, next segment's trajectory) before
 
 
-class Streaming(MovePlanning, TrackingJudge, FaultHandling):
+class Streaming(MovePlanning, FaultHandling):
     """The controller's streaming loop and tick (see the module docstring)."""
 
     # ------------------------------------------------------------------ listeners, tick waiters
@@ -274,12 +273,11 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
                 break
         if qs:  # the batch's configurations through the actuator map and the limits in one call
             qa = np.array(qs)
-            motors, ok = self.model.motors_within_limits(qa[:, TILT], qa[:, EXT], qa[:, KAPPA], qa[:, PHI])
-            motors = np.asarray(motors, dtype=float)
-            bus = self._to_bus(motors)
+            motors, ok = self.maps.motors_within_limits(qa)
+            bus = self.maps.to_bus(motors)
             for k, q in enumerate(qs):
                 if not ok[k]:
-                    ticks[k].violation = self._first_violation(q[None, :]) or "outside the limits"
+                    ticks[k].violation = self.maps.first_violation(q[None, :]) or "outside the limits"
                     del ticks[k + 1 :]
                     break
                 ticks[k].cmd = (q, motors[k], bus[k])
@@ -311,7 +309,7 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         self._stop_batch.clear()
         late_s = 0.5 * (self.period_s if self._move is not None else self.idle_period_s) / self._scale
         self._batch = self.bus.start_stream(
-            cycles, due, self._stop_batch, self._stop_check(refs, refs2, replies), late_s
+            cycles, due, self._stop_batch, self.judge.stop_check(refs, refs2, replies), late_s
         )
         try:
             results = await self._batch
@@ -382,23 +380,17 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
                 t_written = self.last_goal_time = float(at_monotonic(written))
             if tk.move is not None and t_written - tk.t_clock > self.period_s:
                 self.overruns += 1  # went out more than a period after its time
-            if self.scaled_tracking and not self._follower_stale:
-                lead = t_written - float(at_monotonic(before)) if at_monotonic is not None and before else 0.0
-                self._follower.write(t_written, self._cmd_motors, lead)
+            self.judge.wrote(t_written, self._cmd_motors, before)
         went_out = readings is not None or fresh_write
         if readings is not None:
             self._bus_errors = 0
             self._readings = readings
             for i in self.ids:
                 self._online[i] = i in readings
-            tripped = self.scaled_tracking and any(r.watchdog_tripped for r in readings.values())
-            if tripped:
-                self._follower_stale = True  # the servos stopped at the trip: follow from what is read
+            tripped = self.judge.tripped(readings)  # the servos stopped at the trip: follow from what is read
             if self._check_readings(readings):
-                self._meas_motors = self._axis_motors(readings)
-                abs_err = np.abs(self._tracking_reference(t_written) - self._meas_motors)
-                if self.scaled_tracking:
-                    abs_err = self._scaled_tracking_error(readings, replied, abs_err, tripped)
+                self._meas_motors = self.maps.motors_of(readings)
+                abs_err = self.judge.error(readings, self._meas_motors, self._cmd_motors, t_written, replied, tripped)
                 worst = int(np.argmax(abs_err))
                 err = self._tracking_max = float(abs_err[worst])
                 if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
@@ -408,9 +400,9 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
                         f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
                     )
             else:
-                self._follower_stale = True
+                self.judge.lost()
         if went_out:
-            self._goal_history.append((t_written, self._cmd_motors))
+            self.judge.went_out(t_written, self._cmd_motors)
         # end of move bookkeeping
         move = self._move
         if move is not None:

@@ -1,14 +1,21 @@
 """Tracking judgement: how far each servo is from where it should be, and when that stops a batch.
 
-The reference is the goal the servos have had a period to reach (``_tracking_reference``:
-normally the previous tick's goal; after a tick that came early, the one before it). Under
-``--time-scale X`` (simulators only) a servo is also judged against where a healthy servo could
-be (:class:`_Follower`), and after a bus watchdog trip (the host held up for longer than the
-watchdog) against every angle it could have stopped at since the previous read
-(``_scaled_tracking_error``); the smaller error counts. ``_stop_check`` is the predicate the bus
-thread runs after each cycle of a batch, to end the batch at once when a reading needs acting on.
-The tick that takes the readings in and raises the tracking fault is in
-:mod:`~tiltx_mission.manipulator.streaming`."""
+:class:`TrackingJudge` owns what the judgement remembers between readings: the goals that went
+out (the reference: the goal the servos have had a period to reach, :func:`tracking_reference`:
+normally the previous tick's goal; after a tick that came early, the one before it) and, under
+``--time-scale X`` (simulators only), the :class:`Follower` — where healthy servos could be — and
+whether it is stale (after a bus watchdog trip or a reading that failed, it starts again from the
+angles read). The smaller of the error against the reference and the distance from the follower
+counts; after a watchdog trip (the host held up for longer than the watchdog) a servo is judged
+against every angle it could have stopped at since the previous read. At X = 1 only the
+reference counts.
+
+The streamer tells the judge what went out (:meth:`~TrackingJudge.wrote`,
+:meth:`~TrackingJudge.went_out`) and asks it to judge each reading
+(:meth:`~TrackingJudge.error`); the judge does no I/O and changes nothing but its own state.
+:func:`stop_check` is the predicate the bus thread runs after each cycle of a batch, to end the
+batch at once when a reading needs acting on. The tick that takes the readings in and raises the
+tracking fault is :class:`~tiltx_mission.manipulator.streaming.Streamer`'s."""
 
 from __future__ import annotations
 
@@ -19,11 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from tiltx_mission.manipulator.core import ControllerCore
 from tiltx_mission.servo.bus import ServoReading
 
 
-class _Follower:
+class Follower:
     """Where healthy servos can be, under ``--time-scale X`` (the tracking reference there).
 
     An ideal servo heads for its goal at its speed cap from the moment the goal is written (the
@@ -88,44 +94,149 @@ class _Follower:
         return np.asarray(np.maximum(lo - measured, 0.0) + np.maximum(measured - hi, 0.0))
 
 
-class TrackingJudge(ControllerCore):
-    """The controller's tracking judgement (see the module docstring)."""
+def tracking_reference(
+    history: collections.deque[tuple[float, np.ndarray]], t_read: float, period_s: float, fallback: np.ndarray
+) -> np.ndarray:
+    """The goal the servos have had a period to reach by ``t_read``: the newest of ``history``
+    ((clock time written, motor goals), oldest first) written at least 3/4 of a period before
+    (normally the previous tick's; after a tick that came early — a segment's end, a preempting
+    retract — the one before it), else the oldest one kept; ``fallback`` when there is none."""
+    if not history:
+        return fallback
+    for t, motors in reversed(history):
+        if t_read - t >= 0.75 * period_s:
+            return motors
+    return history[0][1]
 
-    def _stop_check(
+
+def stop_check(
+    ids: tuple[int, ...],
+    limit_rad: float,
+    scaled: bool,
+    refs: list[np.ndarray],
+    refs2: list[np.ndarray],
+    replies: list[float],
+) -> Callable[[int, dict[int, ServoReading]], bool]:
+    """For the bus thread: end the stream after a cycle whose readings the controller must act
+    on at once — a hardware error or alert, torque off, a tripped watchdog, or a servo farther
+    from the previous goal (``refs[k]``, bus angles) than the tracking limit (the tick's own check
+    decides; this only makes sure it comes right after that cycle). Under ``--time-scale``
+    (``scaled``) a servo between the previous goal and the one before it (``refs2[k]``) is not
+    stopped for: a late goal may still be on its way there. Also notes when each cycle's reply
+    came in (``replies``, monotonic)."""
+
+    def stop_after(k: int, readings: dict[int, ServoReading]) -> bool:
+        replies.append(time.monotonic())
+        ref, ref2 = refs[k], refs2[k]
+        for j, i in enumerate(ids):
+            r = readings.get(i)
+            if r is None or r.hardware_error or r.alert or r.torque_enabled is False or r.watchdog_tripped:
+                return True
+            x = r.position_rad
+            if scaled:
+                lo, hi = min(ref[j], ref2[j]), max(ref[j], ref2[j])
+                if lo - x > limit_rad or x - hi > limit_rad:
+                    return True
+            elif abs(ref[j] - x) > limit_rad:
+                return True
+        return False
+
+    return stop_after
+
+
+class TrackingJudge:
+    """The tracking judgement and what it remembers (see the module docstring).
+
+    ``limit_rad``: the profile's tracking limit, as written, at every time scale; ``scaled``:
+    the clock runs at a scale other than 1 (then the follower counts too); ``vmax_rad_s``: each
+    motor's speed for the follower; ``at_monotonic``: the clock's map from ``time.monotonic()``
+    to clock time (None when the clock has none: then only the reference counts)."""
+
+    def __init__(
+        self,
+        ids: tuple[int, ...],
+        limit_rad: float,
+        period_s: float,
+        vmax_rad_s: np.ndarray,
+        *,
+        scaled: bool,
+        at_monotonic: Callable[[float], float] | None,
+    ) -> None:
+        self.ids = ids
+        self.limit_rad = float(limit_rad)
+        self.period_s = float(period_s)
+        self.scaled = bool(scaled)
+        self._at_monotonic = at_monotonic
+        self._follower = Follower(vmax_rad_s)
+        self._stale = True  # reset to the measured angles at the next good reading
+        self._last_read_t: float | None = None  # clock time of the last state read judged by the follower
+        self._history: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=4)
+        """(clock time written, motor goals) of the last ticks, for the tracking reference."""
+
+    def restart(self) -> None:
+        """Forget the goals that went out and follow from the next reading (at activation; when
+        the commanded state is reset to the measured one)."""
+        self._history.clear()
+        self._stale = True
+
+    def stop_check(
         self, refs: list[np.ndarray], refs2: list[np.ndarray], replies: list[float]
     ) -> Callable[[int, dict[int, ServoReading]], bool]:
-        """For the bus thread: end the stream after a cycle whose readings the controller must act
-        on at once — a hardware error or alert, torque off, a tripped watchdog, or a servo farther
-        from the previous goal than the tracking limit (the tick's own check decides; this only
-        makes sure it comes right after that cycle). Under ``--time-scale`` a servo between the
-        previous goal and the one before it is not stopped for: a late goal may still be on its
-        way there. Also notes when each cycle's reply came in (``replies``, monotonic)."""
-        ids, limit = self.ids, self.tracking_limit_rad
-        scaled = self.scaled_tracking
+        """:func:`stop_check` with this judge's servos, limit and scale."""
+        return stop_check(self.ids, self.limit_rad, self.scaled, refs, refs2, replies)
 
-        def stop_after(k: int, readings: dict[int, ServoReading]) -> bool:
-            replies.append(time.monotonic())
-            ref, ref2 = refs[k], refs2[k]
-            for j, i in enumerate(ids):
-                r = readings.get(i)
-                if r is None or r.hardware_error or r.alert or r.torque_enabled is False or r.watchdog_tripped:
-                    return True
-                x = r.position_rad
-                if scaled:
-                    lo, hi = min(ref[j], ref2[j]), max(ref[j], ref2[j])
-                    if lo - x > limit or x - hi > limit:
-                        return True
-                elif abs(ref[j] - x) > limit:
-                    return True
-            return False
+    def wrote(self, t_written: float, motors: np.ndarray, before_m: float | None) -> None:
+        """A tick's goals (``motors``, axis frame) went out at clock time ``t_written``;
+        ``before_m``: when the reply before that write came in (monotonic), if known."""
+        if self.scaled and not self._stale:
+            at = self._at_monotonic
+            lead = t_written - float(at(before_m)) if at is not None and before_m else 0.0
+            self._follower.write(t_written, motors, lead)
 
-        return stop_after
+    def went_out(self, t_written: float, motors: np.ndarray) -> None:
+        """A tick went out (its goals written or its reading taken): its goals are a reference."""
+        self._history.append((t_written, motors))
 
-    def _scaled_tracking_error(
-        self, readings: dict[int, ServoReading], replied: float | None, ref_err: np.ndarray, tripped: bool = False
+    def tripped(self, readings: dict[int, ServoReading]) -> bool:
+        """Under a time scale: does the reading show a tripped bus watchdog? Then the servos
+        stopped at the trip, and the follower starts again from what is read."""
+        if self.scaled and any(r.watchdog_tripped for r in readings.values()):
+            self._stale = True
+            return True
+        return False
+
+    def lost(self) -> None:
+        """A reading could not be judged (a servo missing or in error): follow from the next one."""
+        self._stale = True
+
+    def error(
+        self,
+        readings: dict[int, ServoReading],
+        measured: np.ndarray,
+        commanded: np.ndarray,
+        t_written: float,
+        replied: float | None,
+        tripped: bool,
+    ) -> np.ndarray:
+        """Per motor, the tracking error (rad) of a good reading whose motor angles are
+        ``measured``, of the tick whose goals (``commanded``, axis frame) went out at
+        ``t_written``; ``replied``: when its reply came in (monotonic), if known."""
+        abs_err = np.abs(tracking_reference(self._history, t_written, self.period_s, commanded) - measured)
+        if self.scaled:
+            abs_err = self._scaled_error(readings, measured, commanded, replied, abs_err, tripped)
+        return abs_err
+
+    def _scaled_error(
+        self,
+        readings: dict[int, ServoReading],
+        measured: np.ndarray,
+        commanded: np.ndarray,
+        replied: float | None,
+        ref_err: np.ndarray,
+        tripped: bool,
     ) -> np.ndarray:
         """Under ``--time-scale``: the smaller of the error against the previous goal and the
-        distance from where healthy servos could be (``_Follower``) at the read's time.
+        distance from where healthy servos could be (:class:`Follower`) at the read's time.
 
         ``tripped``: the read shows a servo whose bus watchdog tripped (the host was quiet for
         longer than the watchdog: a loaded machine held the process up). That servo stopped at
@@ -134,33 +245,20 @@ class TrackingJudge(ControllerCore):
         could have had since that read, not against a goal it was not allowed to follow — one
         tick of motion, X times more under ``--time-scale X``, than at scale 1, where the same
         stall costs a tenth of the limit. The follower then starts again from the angles read."""
-        assert self._meas_motors is not None
-        at_monotonic = getattr(self.clock, "at_monotonic", None)
+        at_monotonic = self._at_monotonic
         t_req_m = next(iter(readings.values())).t_s
         if at_monotonic is None:
             return ref_err
         t_req = float(at_monotonic(t_req_m))
         t_rx = float(at_monotonic(replied)) if replied is not None else t_req
         last_read, self._last_read_t = self._last_read_t, t_req
-        if self._follower_stale or not self._follower.ready:
+        if self._stale or not self._follower.ready:
             err = ref_err
             if tripped and self._follower.ready and last_read is not None:
                 self._follower.replied(t_rx)
-                err = np.minimum(ref_err, self._follower.distance(self._meas_motors, last_read, t_rx))
-            self._follower.reset(t_req, self._meas_motors, self._cmd_motors)
-            self._follower_stale = False
+                err = np.minimum(ref_err, self._follower.distance(measured, last_read, t_rx))
+            self._follower.reset(t_req, measured, commanded)
+            self._stale = False
             return np.asarray(err)
         self._follower.replied(t_rx)
-        return np.asarray(np.minimum(ref_err, self._follower.distance(self._meas_motors, t_req, t_rx)))
-
-    def _tracking_reference(self, t_read: float) -> np.ndarray:
-        """The goal the servos have had a period to reach by ``t_read``: the newest goal written at
-        least 3/4 of a period before (normally the previous tick's; after a tick that came early —
-        a segment's end, a preempting retract — the one before it), else the oldest one kept."""
-        assert self._cmd_motors is not None
-        if not self._goal_history:
-            return self._cmd_motors
-        for t, motors in reversed(self._goal_history):
-            if t_read - t >= 0.75 * self.period_s:
-                return motors
-        return self._goal_history[0][1]
+        return np.asarray(np.minimum(ref_err, self._follower.distance(measured, t_req, t_rx)))
