@@ -15,25 +15,29 @@ faster than ``motor_speed_margin`` × its profile velocity. Only one move runs a
 ``pause()`` brakes to a stop on the path and holds; ``resume()`` continues; ``cancel()`` brakes
 and ends the move with :class:`MoveCancelled`.
 
-**Where things live.** :class:`ManipulatorController` (here: the lifecycle and the state
-snapshot) is built from layers, one concern a module of this package, sharing one state:
+**Where things live.** :class:`ManipulatorController` (here: ``close`` and the state
+snapshot) is built from layers, one concern a module of this package, sharing one state, and
+holds its parts:
 
 - :mod:`~tiltx_mission.manipulator.core` — construction (the configuration, the parts and the
   state);
 - :mod:`~tiltx_mission.manipulator.maps` — :class:`~tiltx_mission.manipulator.maps.ArmMaps`, the
   maps bus angle ↔ motor angle ↔ configuration (a value, a part the layers hold as ``maps``);
-- :mod:`~tiltx_mission.manipulator.streaming` — the streaming loop, its batches and the tick
-  (sample, check, map, write, read, judge: its docstring has the details), the time-scale bound,
+- :mod:`~tiltx_mission.manipulator.streaming` — the lifecycle (bus I/O), the status (the one
+  writer of it and of the active move: start, end, pause/resume/cancel, leaving a fault,
+  ``reset_faults``), the streaming loop, its batches and the tick (sample, check, map, write,
+  read, judge: its docstring has the details), the time-scale bound,
   :class:`~tiltx_mission.manipulator.streaming.TickRecord`, the listeners;
 - :mod:`~tiltx_mission.manipulator.tracking` — :class:`~tiltx_mission.manipulator.tracking.TrackingJudge`
   (a part, ``judge``): the tracking error and watchdog-trip judgement (the follower under
   ``--time-scale``, the goals that went out), the bus thread's stop check;
-- :mod:`~tiltx_mission.manipulator.faults` — faults from the readings, the fault state,
-  ``clear_fault`` and ``reset_faults`` (reboot);
+- :mod:`~tiltx_mission.manipulator.faults` — :class:`~tiltx_mission.manipulator.faults.FaultMonitor`
+  (a part, ``faults``): the fault state (reason, kind, failed bus transactions in a row), and the
+  pure checks of a reading;
 - :mod:`~tiltx_mission.manipulator.planning` — a move's segments and trajectories, its check
-  before it starts, its start, sampling and end;
+  before it starts, its sampling;
 - :mod:`~tiltx_mission.manipulator.moves` — the public moves, ``emergency_retract``,
-  ``lockout``, ``pause``/``resume``/``cancel``;
+  ``lockout``;
 - :mod:`~tiltx_mission.manipulator.insertion` — ``insert``/``retract`` along straight tip lines
   (calibrated model or constant curvature), tip frames;
 - :mod:`~tiltx_mission.manipulator.errors` — the exceptions.
@@ -43,19 +47,15 @@ The servo bus and its owner thread are :mod:`tiltx_mission.servo.bus`.
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 
 import numpy as np
 
-from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
 from tiltx_mission.manipulator.maps import arm_config, as_config
 from tiltx_mission.manipulator.moves import Moves
 from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT
 from tiltx_mission.messages import ArmConfig, ManipulatorState, MoveStatus, ServoState
 from tiltx_mission.profile import SERVO_ROLES
-from tiltx_mission.servo.bus import BusError
 
 
 def _quat_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -85,74 +85,6 @@ class ManipulatorController(Moves):
 
     # ------------------------------------------------------------------ lifecycle
 
-    async def configure(self) -> None:
-        await self.bus.open()
-        await self.bus.configure()
-        self._configured = True
-
-    async def activate(self) -> None:
-        """Torque on, adopt the present state as the commanded state, start streaming."""
-        if not self._configured:
-            await self.configure()
-        if self._active:
-            return
-        readings = await self.bus.read_states()
-        self._check_readings(readings, raise_now=True)
-        meas = self.maps.motors_of(readings)
-        cmd = self.maps.motors_to_config(meas)
-        self._cmd = cmd
-        self._cmd_motors = self.maps.config_to_motors(cmd)
-        self.judge.restart()
-        self._goals = self.maps.to_bus(self._cmd_motors)
-        self._prev_goals = self._goals
-        # five motors, four configuration variables: the present angles must be (close to) a
-        # configuration, or the first goal would pull the tendons — the zero offsets are wrong
-        mismatch = np.abs(self._cmd_motors - meas)
-        worst = int(np.argmax(mismatch))
-        if mismatch[worst] > self.configuration_tolerance_rad:
-            raise ManipulatorFault(
-                f"the present motor angles are not a configuration of the arm: servo {SERVO_ROLES[worst]} "
-                f"(id {self.ids[worst]}) is {math.degrees(mismatch[worst]):.1f}° off the actuator map of the "
-                "configuration read back (check the zero offsets, re-zero the tendons)"
-            )
-        # write the adopted goal before torque goes on, so the servos do not jump to a stale goal
-        await self.bus.write_goals(dict(zip(self.ids, self._goals.tolist(), strict=True)))
-        await self.bus.set_torque(True)
-        self._meas_motors = meas
-        self._readings = readings
-        self._online = {i: i in readings for i in self.ids}  # the state shows them online from now on
-        self._fault = None
-        self._fault_kind = None
-        self._status = MoveStatus.idle
-        self._active = True
-        self._stop = False
-        self._task = asyncio.create_task(self._run(), name="manipulator-stream")
-
-    async def deactivate(self, torque_off: bool = True) -> None:
-        """Stop streaming (a running move is cancelled) and, by default, turn torque off."""
-        if self._move is not None:
-            self._end_move(self._move, MoveCancelled("controller deactivated"))
-        self._stop = True
-        self._stop_batch.set()  # the bus thread stops streaming the batch under way
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
-        if self._active and torque_off:
-            with contextlib.suppress(BusError):
-                await self.bus.set_torque(False)
-        self._active = False
-        self._status = MoveStatus.disabled
-        for _, fut in self._tick_waiters:
-            if not fut.done():
-                fut.set_exception(ManipulatorBusy("controller deactivated"))
-        self._tick_waiters.clear()
-        for boundary in self._boundary_waiters:
-            if not boundary.done():
-                boundary.set_result(None)
-        self._boundary_waiters.clear()
-
     async def close(self) -> None:
         if self._active:
             await self.deactivate()
@@ -173,12 +105,8 @@ class ManipulatorController(Moves):
         return self._active
 
     @property
-    def status(self) -> MoveStatus:
-        return self._status
-
-    @property
     def fault(self) -> str | None:
-        return self._fault
+        return self.faults.reason
 
     @property
     def commanded(self) -> ArmConfig | None:
@@ -197,13 +125,13 @@ class ManipulatorController(Moves):
     @property
     def fault_kind(self) -> str | None:
         """missing, hardware, torque, bus, tracking, limit or internal (None without a fault)."""
-        return self._fault_kind
+        return self.faults.kind
 
     @property
     def is_stowed(self) -> bool:
         """At rest at ``model.stowed`` (commanded within ``stow_tolerance`` of tilt, extension,
         curvature; the measured motors within the tracking limit of the commanded ones)."""
-        if self._cmd is None or self._move is not None or self._status not in (MoveStatus.idle, MoveStatus.holding):
+        if self._cmd is None or self._move is not None or self.status not in (MoveStatus.idle, MoveStatus.holding):
             return False
         st = as_config(self.model.stowed)
         d = np.abs(self._cmd - st)
@@ -215,7 +143,7 @@ class ManipulatorController(Moves):
     def state(self) -> ManipulatorState:
         """A snapshot for the supervisor and the dashboard (built once per tick and state change:
         the safety monitor, the log and the link all ask for it)."""
-        key = (self._tick_index, self._status, id(self._move), self._fault, self._move_progress)
+        key = (self._tick_index, self.status, id(self._move), self.faults.reason, self._move_progress)
         if self._state_cache is not None and self._state_cache[0] == key:
             return self._state_cache[1]
         st = self._build_state()
@@ -266,7 +194,7 @@ class ManipulatorController(Moves):
                 )
         return ManipulatorState(
             t_s=t,
-            status=self._status,
+            status=self.status,
             move=self._move.name if self._move is not None else None,
             move_progress=self._move_progress if self._move is not None else None,
             commanded=self.commanded,
@@ -274,8 +202,8 @@ class ManipulatorController(Moves):
             tip_position_u_m=tip_p,
             tip_q_u=tip_q,
             tracking_error_rad=self._tracking_max,
-            fault=self._fault,
-            fault_kind=self._fault_kind,
+            fault=self.faults.reason,
+            fault_kind=self.faults.kind,
             servos=servos,
             stowed=self.is_stowed,
         )

@@ -25,6 +25,7 @@ import numpy as np
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.manipulator.errors import ManipulatorBusy
+from tiltx_mission.manipulator.faults import FaultMonitor
 from tiltx_mission.manipulator.maps import ArmMaps
 from tiltx_mission.manipulator.tracking import TrackingJudge
 from tiltx_mission.messages import ArmConfig, ManipulatorState, MoveStatus
@@ -125,9 +126,9 @@ class ControllerCore:
         self._active = False
         self._task: asyncio.Task[None] | None = None
         self._stop = False
-        self._status = MoveStatus.disabled
-        self._fault: str | None = None
-        self._fault_kind: str | None = None
+        self._motion = MoveStatus.disabled  # what the stream does; the status shows a fault over it
+        self.faults = FaultMonitor(self.bus_error_ticks, self._fault_entered)
+        """The fault state (reason, kind, failed bus transactions in a row)."""
         self._cmd: np.ndarray | None = None
         self._cmd_motors: np.ndarray | None = None
         self._goals: np.ndarray | None = None
@@ -140,7 +141,6 @@ class ControllerCore:
         self._move: _Move | None = None
         self._lockout: str | None = None  # set once by a failsafe: only emergency_retract moves
         self._move_progress: float | None = None
-        self._bus_errors = 0
         self._insertions: list[_Insertion] = []
         self._calibrated = _CalibratedInsertions(profile)  # insertions along the calibrated model
         self._listeners: list[Callable[[TickRecord], None]] = []
@@ -157,6 +157,10 @@ class ControllerCore:
         self.on_fault: Callable[[str, str], None] | None = None
         """Called with (kind, reason) when the controller enters a fault (from its tick: keep it
         short). The supervisor uses it to run its safety rules at once."""
+
+    def _fault_entered(self, kind: str, reason: str) -> None:
+        if self.on_fault is not None:
+            self.on_fault(kind, reason)
 
     def _current(self) -> np.ndarray:
         if self._cmd is None:

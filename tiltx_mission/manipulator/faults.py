@@ -1,25 +1,22 @@
-"""Faults from the servos' readings, the fault state, and recovery.
+"""Faults from the servos' readings, and the fault state: :class:`FaultMonitor`.
 
 A reading must show every servo answering, without a hardware error or alert bit, with torque on
-(``_check_readings``); a bus error counts when it persists for ``bus_error_ticks`` ticks in a row
-(``_bus_error``). Entering the fault (``_set_fault``) sets the status, the reason and the kind
-(missing, hardware, torque, bus, tracking, limit or internal) once, and calls ``on_fault``.
-Recovery: :meth:`~FaultHandling.clear_fault` (refused while a servo is still missing or in
-error) and :meth:`~FaultHandling.reset_faults` (reboot the servos in error, restoring their
-multi-turn position, torque back on, then clear). Tracking errors are judged in
-:mod:`~tiltx_mission.manipulator.tracking`; the tick that raises the faults is in
-:mod:`~tiltx_mission.manipulator.streaming`."""
+(:func:`reading_fault`, pure); a bus error counts when it persists for ``bus_error_ticks`` ticks
+in a row (:meth:`FaultMonitor.bus_error`). :class:`FaultMonitor` owns the fault state: the
+reason, the kind (missing, hardware, torque, bus, tracking, limit or internal) and the run of
+failed bus transactions. Entering a fault (:meth:`FaultMonitor.enter`) sets the reason and the
+kind once and then tells its listener (the controller's ``on_fault``); :meth:`FaultMonitor.clear`
+leaves it. Whether a fault may be left is :func:`servo_problem` of the last readings (pure).
+
+The streamer (:mod:`~tiltx_mission.manipulator.streaming`) is the one that enters and clears
+faults, from its tick: the status it reports is ``fault`` while the monitor has one. Tracking
+errors are judged in :mod:`~tiltx_mission.manipulator.tracking`."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from typing import TYPE_CHECKING
+from collections.abc import Callable
 
-from tiltx_mission.manipulator.core import ControllerCore
-from tiltx_mission.manipulator.errors import ManipulatorFault
-from tiltx_mission.manipulator.maps import log
-from tiltx_mission.messages import MoveStatus
-from tiltx_mission.profile import SERVO_ROLES
+from tiltx_mission.manipulator.maps import ArmMaps, log
 from tiltx_mission.servo.bus import BusError, ServoReading
 
 HARDWARE_ERROR_BITS = {
@@ -36,107 +33,92 @@ def describe_hardware_error(bits: int) -> str:
     return ", ".join(names) if names else "unknown"
 
 
-class FaultHandling(ControllerCore):
-    """The controller's fault detection, fault state and recovery (see the module docstring)."""
+def hardware_reason(maps: ArmMaps, sid: int, bits: int) -> str:
+    return f"servo {maps.names([sid])} hardware error 0x{bits:02x} ({describe_hardware_error(bits)})"
 
-    if TYPE_CHECKING:  # the streaming layer's (streaming.py)
 
-        async def wait_ticks(self, n: int = 1) -> None: ...
+def reading_fault(maps: ArmMaps, readings: dict[int, ServoReading], torque_expected: bool) -> tuple[str, str] | None:
+    """(kind, reason) of the first fault a reading of the servos shows, None when every servo
+    answered without a hardware error or alert (and, when ``torque_expected``, with torque on)."""
+    missing = [i for i in maps.ids if i not in readings]
+    if missing:
+        return "missing", f"servo(s) {maps.names(missing)} not answering"
+    for i in maps.ids:
+        r = readings[i]
+        if r.hardware_error:
+            return "hardware", hardware_reason(maps, i, r.hardware_error)
+        if r.alert:
+            return "hardware", f"servo {maps.names([i])} raised its alert bit"
+        if r.torque_enabled is False and torque_expected:
+            return "torque", f"servo {maps.names([i])} has torque off"
+    return None
 
-    def _roles(self, ids: Iterable[int]) -> str:
-        names = []
-        for i in ids:
-            names.append(f"{SERVO_ROLES[self.ids.index(i)]} (id {i})" if i in self.ids else f"id {i}")
-        return ", ".join(names)
 
-    def _hw_reason(self, sid: int, bits: int) -> str:
-        return f"servo {self._roles([sid])} hardware error 0x{bits:02x} ({describe_hardware_error(bits)})"
+def servo_problem(
+    maps: ArmMaps, readings: dict[int, ServoReading], online: dict[int, bool], torque_expected: bool
+) -> str | None:
+    """What in the last readings still stands in the way of leaving a fault (None: nothing): a
+    servo offline or not read, in hardware error, or (``torque_expected``) with torque off."""
+    for i in maps.ids:
+        if not online.get(i, False) or i not in readings:
+            return f"servo {maps.names([i])} not answering"
+        r = readings[i]
+        if r.hardware_error:
+            return hardware_reason(maps, i, r.hardware_error)
+        if r.torque_enabled is False and torque_expected:
+            return f"servo {maps.names([i])} has torque off"
+    return None
 
-    def _check_readings(self, readings: dict[int, ServoReading], raise_now: bool = False) -> bool:
-        """True when every servo answered without a hardware error or alert; else fault."""
-        missing = [i for i in self.ids if i not in readings]
-        reason = None
-        kind = None
-        if missing:
-            kind, reason = "missing", f"servo(s) {self._roles(missing)} not answering"
-        else:
-            for i in self.ids:
-                r = readings[i]
-                if r.hardware_error:
-                    kind, reason = "hardware", self._hw_reason(i, r.hardware_error)
-                    break
-                if r.alert:
-                    kind, reason = "hardware", f"servo {self._roles([i])} raised its alert bit"
-                    break
-                if r.torque_enabled is False and self._active:
-                    kind, reason = "torque", f"servo {self._roles([i])} has torque off"
-                    break
-        if reason is None:
-            return True
-        if raise_now:
-            raise ManipulatorFault(reason)
-        assert kind is not None
-        self._set_fault(kind, reason)
-        return False
 
-    def _bus_error(self, e: BusError) -> None:
-        self._bus_errors += 1
-        if self._bus_errors >= self.bus_error_ticks and self._status != MoveStatus.fault:
-            self._set_fault("bus", f"bus error for {self._bus_errors} ticks in a row: {type(e).__name__}: {e}")
+class FaultMonitor:
+    """The fault state (see the module docstring). ``listener(kind, reason)`` is called once when
+    a fault is entered, after the state shows it (from the streaming task: keep it short)."""
 
-    def _set_fault(self, kind: str, reason: str) -> None:
-        if self._status == MoveStatus.fault:
-            return
-        self._status = MoveStatus.fault
-        self._fault = reason
-        self._fault_kind = kind
-        if self.on_fault is not None:
+    def __init__(self, bus_error_ticks: int, listener: Callable[[str, str], None] | None = None) -> None:
+        self.bus_error_ticks = int(bus_error_ticks)
+        self._listener = listener
+        self._reason: str | None = None
+        self._kind: str | None = None
+        self._bus_errors = 0
+
+    @property
+    def active(self) -> bool:
+        return self._reason is not None
+
+    @property
+    def reason(self) -> str | None:
+        return self._reason
+
+    @property
+    def kind(self) -> str | None:
+        """missing, hardware, torque, bus, tracking, limit or internal (None without a fault)."""
+        return self._kind
+
+    @property
+    def bus_errors(self) -> int:
+        """Failed bus transactions in a row (0 after a good one)."""
+        return self._bus_errors
+
+    def enter(self, kind: str, reason: str) -> bool:
+        """Enter a fault (the first one counts: False when already in one)."""
+        if self._reason is not None:
+            return False
+        self._reason, self._kind = reason, kind
+        if self._listener is not None:
             try:
-                self.on_fault(kind, reason)
+                self._listener(kind, reason)
             except Exception:
                 log.exception("manipulator on_fault callback failed")
+        return True
 
-    def clear_fault(self) -> None:
-        """Leave the fault state (after the cause is gone): the last safe goal stays commanded.
-        Refused while the last read still shows a hardware error or a missing servo."""
-        if self._status != MoveStatus.fault:
-            return
-        if not self._readings_ok():
-            raise ManipulatorFault(f"cannot clear the fault: {self._current_servo_problem()}")
-        self._status = MoveStatus.idle
-        self._fault = None
-        self._fault_kind = None
+    def clear(self) -> None:
+        self._reason = self._kind = None
 
-    async def reset_faults(self, reboot: bool = True) -> list[int]:
-        """Recover from a servo fault: reboot every servo that reports a hardware error (the bus
-        restores its multi-turn position), turn its torque back on, and leave the fault state
-        holding the last safe goal. Returns the rebooted ids. Raises ManipulatorFault if a servo
-        is still missing or still in error afterwards."""
-        rebooted: list[int] = []
-        if reboot:
-            for i in self.ids:
-                r = self._readings.get(i)
-                if r is not None and (r.hardware_error or r.alert):
-                    await self.bus.reboot(i, restore_multiturn=True)
-                    rebooted.append(i)
-            if rebooted:
-                await self.bus.set_torque(True, rebooted)
-        if self._active:
-            await self.wait_ticks(2)  # fresh readings after the reboot
-        if self._status == MoveStatus.fault:
-            self.clear_fault()
-        return rebooted
+    def bus_error(self, e: BusError) -> None:
+        """A bus transaction failed; the ``bus_error_ticks``-th in a row is a fault."""
+        self._bus_errors += 1
+        if self._bus_errors >= self.bus_error_ticks and self._reason is None:
+            self.enter("bus", f"bus error for {self._bus_errors} ticks in a row: {type(e).__name__}: {e}")
 
-    def _readings_ok(self) -> bool:
-        return self._current_servo_problem() is None
-
-    def _current_servo_problem(self) -> str | None:
-        for i in self.ids:
-            if not self._online.get(i, False) or i not in self._readings:
-                return f"servo {self._roles([i])} not answering"
-            r = self._readings[i]
-            if r.hardware_error:
-                return self._hw_reason(i, r.hardware_error)
-            if r.torque_enabled is False and self._active:
-                return f"servo {self._roles([i])} has torque off"
-        return None
+    def bus_ok(self) -> None:
+        self._bus_errors = 0

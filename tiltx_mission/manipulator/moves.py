@@ -1,4 +1,4 @@
-"""The public moves, and pause, resume, cancel and the lockout.
+"""The public moves, and the lockout.
 
 Each move is a coroutine that returns the final commanded configuration when the move ends:
 :meth:`~Moves.move_to`, :meth:`~Moves.tilt`, :meth:`~Moves.extend`, :meth:`~Moves.bend` and
@@ -6,7 +6,9 @@ Each move is a coroutine that returns the final commanded configuration when the
 :meth:`~Moves.stow` backs out of any insertion, straightens, pulls the telescope in and tilts to
 ``model.stowed``. :meth:`~Moves.emergency_retract` is the failsafe's: it preempts the move under
 way (braking on its path, from the goals that really went out), backs out of the insertions and
-stows, at the retract speed. :meth:`~Moves.lockout` refuses every move but that one from then on.
+stows, at the retract speed. :meth:`~Moves.lockout` refuses every move but that one from then on. Pause, resume and cancel are the
+streaming layer's (:mod:`~tiltx_mission.manipulator.streaming`, the one writer of the status and
+the active move).
 Insertions (``insert``, ``retract``) are in :mod:`~tiltx_mission.manipulator.insertion`, how a
 move is planned and run in :mod:`~tiltx_mission.manipulator.planning`."""
 
@@ -126,22 +128,15 @@ class Moves(Insertions, Streaming):
             current = self._move
             if current is not None and current.name == "emergency_retract":
                 return await asyncio.shield(current.future)
-        if self._status == MoveStatus.fault:
-            problem = self._current_servo_problem()
-            if problem is None and self._bus_errors:
+        if self.status == MoveStatus.fault:
+            problem = self._servo_problem()
+            if problem is None and self.faults.bus_errors:
                 problem = "the last bus transaction failed"
             if problem is not None:
-                raise ManipulatorFault(f"emergency retract refused: {problem} (fault: {self._fault})")
-            if self._fault_kind == "tracking" and self._meas_motors is not None:
-                # the arm is where it was read, not where it was told to be: retract from there
-                self._cmd = self.maps.motors_to_config(self._meas_motors)
-                self._cmd_motors = self.maps.config_to_motors(self._cmd)
-                self.judge.restart()  # the held goals were never reached: not a reference
-                self._goals = self.maps.to_bus(self._cmd_motors)
-                self._tracking_max = None
-            self._status = MoveStatus.idle
-            self._fault = None
-            self._fault_kind = None
+                raise ManipulatorFault(f"emergency retract refused: {problem} (fault: {self.faults.reason})")
+            if self.faults.kind == "tracking":
+                self._adopt_measured()  # the arm is where it was read, not where it was told to be
+            self._leave_fault()
         factor = self.profile.limits.retract_speed_factor
         limits = self._limits(factor, allow_faster=True)
         t = self.move_time()
@@ -170,10 +165,7 @@ class Moves(Insertions, Streaming):
         move = _Move(name="emergency_retract", segments=segs, future=fut, on_complete=self._forget_insertions)
         if old is not None:
             self._end_move(old, MoveCancelled("preempted by emergency_retract"))
-        self._move = move
-        self._interrupt()
-        self._move_progress = 0.0
-        self._status = MoveStatus.moving
+        self._start_move(move)
         return await fut
 
     # ------------------------------------------------------------------ lockout
@@ -187,46 +179,3 @@ class Moves(Insertions, Streaming):
     @property
     def locked_out(self) -> str | None:
         return self._lockout
-
-    # ------------------------------------------------------------------ pause / resume / cancel
-
-    def pause(self) -> bool:
-        """Brake the current move to a stop and hold it there. False when nothing is moving (or
-        the move is the emergency retract, which does not pause)."""
-        move = self._move
-        if move is None or move.paused or move.name == "emergency_retract":
-            return False  # the failsafe is not paused (cancel() stops it)
-        move.paused = True
-        seg = move.current
-        if seg.traj is not None:
-            seg.traj.pause(self.move_time())
-        self._interrupt()  # the batch under way was sampled unpaused
-        return True
-
-    def resume(self) -> bool:
-        """Continue a paused move. False when nothing is paused."""
-        move = self._move
-        if move is None or not move.paused or move.cancelling:
-            return False
-        move.paused = False
-        seg = move.current
-        if seg.traj is not None and not seg.finish_on_stop:
-            seg.traj.resume(self.move_time())
-        if self._status == MoveStatus.paused:
-            self._status = MoveStatus.moving
-        self._interrupt()
-        return True
-
-    def cancel(self, reason: str = "cancelled") -> bool:
-        """Brake to a stop and end the move with MoveCancelled. False when nothing is moving."""
-        move = self._move
-        if move is None:
-            return False
-        move.cancel_reason = reason
-        move.cancelling = True
-        seg = move.current
-        if seg.traj is not None and not seg.traj.paused:
-            seg.traj.pause(self.move_time())
-        move.paused = True
-        self._interrupt()
-        return True

@@ -25,7 +25,6 @@ import numpy as np
 from tiltx_mission.errors import LimitError, UserError
 from tiltx_mission.manipulator.core import ControllerCore
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveLockedOut
-from tiltx_mission.manipulator.maps import arm_config
 from tiltx_mission.manipulator.trajectory import (
     KAPPA,
     PHI,
@@ -70,7 +69,10 @@ class MovePlanning(ControllerCore):
 
     if TYPE_CHECKING:  # the streaming layer's (streaming.py)
 
-        def _interrupt(self) -> None: ...
+        @property
+        def status(self) -> MoveStatus: ...
+
+        def _start_move(self, move: _Move) -> None: ...
 
     # ------------------------------------------------------------------ moves: sampling
 
@@ -104,21 +106,6 @@ class MovePlanning(ControllerCore):
             nxt.traj = self._make_traj(nxt.path, nxt.limits, t)
             if move.paused:
                 nxt.traj.pause(t)
-
-    def _end_move(self, move: _Move, exc: BaseException | None) -> None:
-        if self._move is move:
-            self._move = None
-            self._move_progress = None
-        if self._status in (MoveStatus.moving, MoveStatus.paused):
-            self._status = MoveStatus.idle
-        if exc is None and move.on_complete is not None:
-            move.on_complete()
-        if not move.future.done():
-            if exc is None:
-                assert self._cmd is not None
-                move.future.set_result(arm_config(self._cmd))
-            else:
-                move.future.set_exception(exc)
 
     # ------------------------------------------------------------------ moves: planning
 
@@ -176,17 +163,14 @@ class MovePlanning(ControllerCore):
             raise MoveLockedOut(f"cannot start '{name}': {self._lockout}")
         if not self._active:
             raise ManipulatorBusy(f"cannot start '{name}': the controller is not active")
-        if self._status == MoveStatus.fault:
-            raise ManipulatorFault(f"cannot start '{name}': {self._fault}")
+        if self.status == MoveStatus.fault:
+            raise ManipulatorFault(f"cannot start '{name}': {self.faults.reason}")
         if self._move is not None:
             raise ManipulatorBusy(f"cannot start '{name}': move '{self._move.name}' is running")
         self._validate(name, segments)
         fut: asyncio.Future[ArmConfig] = asyncio.get_running_loop().create_future()
         move = _Move(name=name, segments=segments, future=fut, on_complete=on_complete)
-        self._move = move
-        self._interrupt()
-        self._move_progress = 0.0
-        self._status = MoveStatus.moving
+        self._start_move(move)
         return await fut
 
     def _line(self, start: np.ndarray, goal: np.ndarray, limits: AxisLimits) -> _Segment:

@@ -73,9 +73,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
-from tiltx_mission.manipulator.faults import FaultHandling
-from tiltx_mission.manipulator.maps import log
-from tiltx_mission.manipulator.planning import MovePlanning
+from tiltx_mission.manipulator.faults import hardware_reason, reading_fault, servo_problem
+from tiltx_mission.manipulator.maps import arm_config, log
+from tiltx_mission.manipulator.planning import MovePlanning, _Move
 from tiltx_mission.manipulator.trajectory import Trajectory
 from tiltx_mission.messages import MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
@@ -148,8 +148,203 @@ class _Tick:
     undo: tuple[int, Trajectory | None] | None = None  # (segment index, next segment's trajectory) before
 
 
-class Streaming(MovePlanning, FaultHandling):
+class Streaming(MovePlanning):
     """The controller's streaming loop and tick (see the module docstring)."""
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def configure(self) -> None:
+        await self.bus.open()
+        await self.bus.configure()
+        self._configured = True
+
+    async def activate(self) -> None:
+        """Torque on, adopt the present state as the commanded state, start streaming."""
+        if not self._configured:
+            await self.configure()
+        if self._active:
+            return
+        readings = await self.bus.read_states()
+        problem = reading_fault(self.maps, readings, torque_expected=self._active)
+        if problem is not None:
+            raise ManipulatorFault(problem[1])
+        meas = self.maps.motors_of(readings)
+        cmd = self.maps.motors_to_config(meas)
+        self._cmd = cmd
+        self._cmd_motors = self.maps.config_to_motors(cmd)
+        self.judge.restart()
+        self._goals = self.maps.to_bus(self._cmd_motors)
+        self._prev_goals = self._goals
+        # five motors, four configuration variables: the present angles must be (close to) a
+        # configuration, or the first goal would pull the tendons — the zero offsets are wrong
+        mismatch = np.abs(self._cmd_motors - meas)
+        worst = int(np.argmax(mismatch))
+        if mismatch[worst] > self.configuration_tolerance_rad:
+            raise ManipulatorFault(
+                f"the present motor angles are not a configuration of the arm: servo {SERVO_ROLES[worst]} "
+                f"(id {self.ids[worst]}) is {math.degrees(mismatch[worst]):.1f}° off the actuator map of the "
+                "configuration read back (check the zero offsets, re-zero the tendons)"
+            )
+        # write the adopted goal before torque goes on, so the servos do not jump to a stale goal
+        await self.bus.write_goals(dict(zip(self.ids, self._goals.tolist(), strict=True)))
+        await self.bus.set_torque(True)
+        self._meas_motors = meas
+        self._readings = readings
+        self._online = {i: i in readings for i in self.ids}  # the state shows them online from now on
+        self.faults.clear()
+        self._motion = MoveStatus.idle
+        self._active = True
+        self._stop = False
+        self._task = asyncio.create_task(self._run(), name="manipulator-stream")
+
+    async def deactivate(self, torque_off: bool = True) -> None:
+        """Stop streaming (a running move is cancelled) and, by default, turn torque off."""
+        if self._move is not None:
+            self._end_move(self._move, MoveCancelled("controller deactivated"))
+        self._stop = True
+        self._stop_batch.set()  # the bus thread stops streaming the batch under way
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        if self._active and torque_off:
+            with contextlib.suppress(BusError):
+                await self.bus.set_torque(False)
+        self._active = False
+        self._motion = MoveStatus.disabled
+        for _, fut in self._tick_waiters:
+            if not fut.done():
+                fut.set_exception(ManipulatorBusy("controller deactivated"))
+        self._tick_waiters.clear()
+        for boundary in self._boundary_waiters:
+            if not boundary.done():
+                boundary.set_result(None)
+        self._boundary_waiters.clear()
+
+    # ------------------------------------------------------------------ status, the active move, faults
+
+    @property
+    def status(self) -> MoveStatus:
+        """``fault`` while the fault monitor has one (and the controller is active), else what the
+        stream does: ``disabled``, ``idle``, ``moving`` or ``paused``."""
+        motion = self._motion
+        if motion is not MoveStatus.disabled and self.faults.active:
+            return MoveStatus.fault
+        return motion
+
+    def _start_move(self, move: _Move) -> None:
+        """``move`` is the active move from now on: its goals go out from the next tick."""
+        self._move = move
+        self._interrupt()
+        self._move_progress = 0.0
+        self._motion = MoveStatus.moving
+
+    def _end_move(self, move: _Move, exc: BaseException | None) -> None:
+        if self._move is move:
+            self._move = None
+            self._move_progress = None
+        if self._motion in (MoveStatus.moving, MoveStatus.paused):
+            self._motion = MoveStatus.idle
+        if exc is None and move.on_complete is not None:
+            move.on_complete()
+        if not move.future.done():
+            if exc is None:
+                assert self._cmd is not None
+                move.future.set_result(arm_config(self._cmd))
+            else:
+                move.future.set_exception(exc)
+
+    def _servo_problem(self) -> str | None:
+        return servo_problem(self.maps, self._readings, self._online, torque_expected=self._active)
+
+    def _adopt_measured(self) -> None:
+        """The commanded state becomes the measured one (after a tracking fault: the arm is where
+        it was read, not where it was told to be)."""
+        if self._meas_motors is None:
+            return
+        self._cmd = self.maps.motors_to_config(self._meas_motors)
+        self._cmd_motors = self.maps.config_to_motors(self._cmd)
+        self.judge.restart()  # the held goals were never reached: not a reference
+        self._goals = self.maps.to_bus(self._cmd_motors)
+        self._tracking_max = None
+
+    def _leave_fault(self) -> None:
+        self.faults.clear()
+        self._motion = MoveStatus.idle
+
+    def clear_fault(self) -> None:
+        """Leave the fault state (after the cause is gone): the last safe goal stays commanded.
+        Refused while the last read still shows a hardware error or a missing servo."""
+        if self.status != MoveStatus.fault:
+            return
+        problem = self._servo_problem()
+        if problem is not None:
+            raise ManipulatorFault(f"cannot clear the fault: {problem}")
+        self._leave_fault()
+
+    async def reset_faults(self, reboot: bool = True) -> list[int]:
+        """Recover from a servo fault: reboot every servo that reports a hardware error (the bus
+        restores its multi-turn position), turn its torque back on, and leave the fault state
+        holding the last safe goal. Returns the rebooted ids. Raises ManipulatorFault if a servo
+        is still missing or still in error afterwards."""
+        rebooted: list[int] = []
+        if reboot:
+            for i in self.ids:
+                r = self._readings.get(i)
+                if r is not None and (r.hardware_error or r.alert):
+                    await self.bus.reboot(i, restore_multiturn=True)
+                    rebooted.append(i)
+            if rebooted:
+                await self.bus.set_torque(True, rebooted)
+        if self._active:
+            await self.wait_ticks(2)  # fresh readings after the reboot
+        if self.status == MoveStatus.fault:
+            self.clear_fault()
+        return rebooted
+
+    # ------------------------------------------------------------------ pause / resume / cancel
+
+    def pause(self) -> bool:
+        """Brake the current move to a stop and hold it there. False when nothing is moving (or
+        the move is the emergency retract, which does not pause)."""
+        move = self._move
+        if move is None or move.paused or move.name == "emergency_retract":
+            return False  # the failsafe is not paused (cancel() stops it)
+        move.paused = True
+        seg = move.current
+        if seg.traj is not None:
+            seg.traj.pause(self.move_time())
+        self._interrupt()  # the batch under way was sampled unpaused
+        return True
+
+    def resume(self) -> bool:
+        """Continue a paused move. False when nothing is paused."""
+        move = self._move
+        if move is None or not move.paused or move.cancelling:
+            return False
+        move.paused = False
+        seg = move.current
+        if seg.traj is not None and not seg.finish_on_stop:
+            seg.traj.resume(self.move_time())
+        if self._motion == MoveStatus.paused:
+            self._motion = MoveStatus.moving
+        self._interrupt()
+        return True
+
+    def cancel(self, reason: str = "cancelled") -> bool:
+        """Brake to a stop and end the move with MoveCancelled. False when nothing is moving."""
+        move = self._move
+        if move is None:
+            return False
+        move.cancel_reason = reason
+        move.cancelling = True
+        seg = move.current
+        if seg.traj is not None and not seg.traj.paused:
+            seg.traj.pause(self.move_time())
+        move.paused = True
+        self._interrupt()
+        return True
 
     # ------------------------------------------------------------------ listeners, tick waiters
 
@@ -182,9 +377,9 @@ class Streaming(MovePlanning, FaultHandling):
                 stopped_early = await self._stream_batch(next_t)
             except Exception as e:  # never let the streaming task die silently
                 log.exception("manipulator tick failed")
-                self._set_fault("internal", f"controller tick failed: {type(e).__name__}: {e}")
+                self.faults.enter("internal", f"controller tick failed: {type(e).__name__}: {e}")
                 if self._move is not None:
-                    self._end_move(self._move, ManipulatorFault(self._fault or "internal error"))
+                    self._end_move(self._move, ManipulatorFault(self.faults.reason or "internal error"))
                 await asyncio.sleep(self.idle_period_s / self._scale)  # a batch that fails at once must not spin
             if self._boundary_waiters:  # an emergency retract waits to plan from the ticks that went out
                 for fut in self._boundary_waiters:
@@ -238,7 +433,7 @@ class Streaming(MovePlanning, FaultHandling):
         ends with the tick at its segment's end (the next segment starts from the next batch),
         the move's last tick, or a tick that would leave the limits (which holds, and faults)."""
         assert self._goals is not None and self._cmd_motors is not None and self._cmd is not None
-        move = self._move if self._status != MoveStatus.fault else None
+        move = self._move if self.status != MoveStatus.fault else None
         period = self.period_s if self._move is not None else self.idle_period_s
         wall = self.batch_wall_s if self._move is not None else self.idle_batch_wall_s
         n_max = max(1, round(wall * self._scale / period))
@@ -351,13 +546,13 @@ class Streaming(MovePlanning, FaultHandling):
         self.last_tick_time = tk.t_clock
         move = self._move
         if tk.violation is not None and move is not None:
-            self._set_fault("limit", f"move '{move.name}' would leave the limits: {tk.violation}")
+            self.faults.enter("limit", f"move '{move.name}' would leave the limits: {tk.violation}")
         self._prev_goals = self._goals
         if tk.cmd is not None:
             self._cmd, self._cmd_motors, self._goals = tk.cmd
             self._move_progress = tk.progress
-            if tk.paused_at_rest and self._status == MoveStatus.moving:
-                self._status = MoveStatus.paused
+            if tk.paused_at_rest and self._motion == MoveStatus.moving:
+                self._motion = MoveStatus.paused
         assert self._cmd is not None and self._goals is not None and self._cmd_motors is not None
         goals = self._goals
         t_written = tk.t_clock
@@ -365,11 +560,11 @@ class Streaming(MovePlanning, FaultHandling):
         if isinstance(res, ServoMissing):
             for i in res.ids:
                 self._online[i] = False
-            self._set_fault("missing", f"servo(s) {self._roles(res.ids)} not answering")
+            self.faults.enter("missing", f"servo(s) {self.maps.names(res.ids)} not answering")
         elif isinstance(res, ServoHardwareError):
-            self._set_fault("hardware", self._hw_reason(res.id, res.bits))
+            self.faults.enter("hardware", hardware_reason(self.maps, res.id, res.bits))
         elif isinstance(res, BusError):
-            self._bus_error(res)
+            self.faults.bus_error(res)
         else:
             readings = res
         fresh_write = written is not None and written != self._last_written  # this tick's goals went out
@@ -383,31 +578,33 @@ class Streaming(MovePlanning, FaultHandling):
             self.judge.wrote(t_written, self._cmd_motors, before)
         went_out = readings is not None or fresh_write
         if readings is not None:
-            self._bus_errors = 0
+            self.faults.bus_ok()
             self._readings = readings
             for i in self.ids:
                 self._online[i] = i in readings
             tripped = self.judge.tripped(readings)  # the servos stopped at the trip: follow from what is read
-            if self._check_readings(readings):
+            problem = reading_fault(self.maps, readings, torque_expected=self._active)
+            if problem is None:
                 self._meas_motors = self.maps.motors_of(readings)
                 abs_err = self.judge.error(readings, self._meas_motors, self._cmd_motors, t_written, replied, tripped)
                 worst = int(np.argmax(abs_err))
                 err = self._tracking_max = float(abs_err[worst])
-                if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
-                    self._set_fault(
+                if err > self.tracking_limit_rad and self.status != MoveStatus.fault:
+                    self.faults.enter(
                         "tracking",
                         f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
                         f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
                     )
             else:
+                self.faults.enter(*problem)
                 self.judge.lost()
         if went_out:
             self.judge.went_out(t_written, self._cmd_motors)
         # end of move bookkeeping
         move = self._move
         if move is not None:
-            if self._status == MoveStatus.fault:
-                self._end_move(move, ManipulatorFault(self._fault or "fault"))
+            if self.status == MoveStatus.fault:
+                self._end_move(move, ManipulatorFault(self.faults.reason or "fault"))
             elif tk.done:
                 self._end_move(move, None)
             elif tk.stopped_for_end:
@@ -437,9 +634,9 @@ class Streaming(MovePlanning, FaultHandling):
             motors_commanded=tuple(self._cmd_motors.tolist()),
             motors_measured=None if self._meas_motors is None else tuple(self._meas_motors.tolist()),
             tracking_error_rad=self._tracking_max,
-            status=self._status,
+            status=self.status,
             move=tk.move,
-            fault=self._fault,
+            fault=self.faults.reason,
         )
         for cb in list(self._listeners):
             try:
