@@ -28,6 +28,7 @@ from tiltx_mission.errors import LimitError
 from tiltx_mission.kinematics import ArmModel
 from tiltx_mission.kinematics.physical import PhysicalArm, mechanics_from_sim, tolerances_from_sim
 from tiltx_mission.manipulator import MoveCancelled
+from tiltx_mission.manipulator.maps import as_config
 from tiltx_mission.profile import HardwareProfile, default_profile
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "manipulator"))
@@ -146,7 +147,7 @@ async def test_the_failsafe_backs_out_of_a_calibrated_insertion_without_solving_
         await asyncio.wait_for(ctl.move_to(start), TIMEOUT)
         a = real_tips(rig, rig.rec.records[-1:])[0]
         b = a + dist * np.asarray(direction)
-        solver = ctl._calibrated.solver
+        solver = ctl.planner.calibrated_solver
         task = asyncio.create_task(ctl.insert(dist, direction))
         n = len(rig.rec.records)
         while not any(r.move == "insert" for r in rig.rec.records[n:]) or ctl.commanded.extension_m < 0.035:
@@ -181,7 +182,7 @@ async def test_a_line_the_calibrated_model_cannot_follow_falls_back_to_constant_
     ctl = rig.ctl
     try:
         await asyncio.wait_for(ctl.move_to((0.0, 0.01, 0.0, 0.0)), TIMEOUT)
-        p0, _ = ctl._cc_tip_frame(ctl._current())
+        p0, _ = ctl.planner.cc_tip_frame(as_config(ctl.commanded))
         with caplog.at_level(logging.WARNING, logger="tiltx_mission.manipulator.controller"):
             final = await asyncio.wait_for(ctl.insert(0.04, (0.0, 0.0, -1.0)), TIMEOUT)
         model, reason = ctl.last_insertion_model

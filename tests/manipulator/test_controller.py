@@ -556,19 +556,19 @@ async def test_a_stalled_bus_thread_does_not_burst_the_late_ticks(rig, monkeypat
 
 
 async def test_a_tick_that_fails_faults_the_move_and_the_loop_goes_on(rig, monkeypatch) -> None:
-    # a bug in planning a batch must not kill the streaming task nor spin the event loop
+    # a bug in planning a batch must not kill the streaming task nor spin the event loop: here the
+    # model's actuator map (the batch's one call into it, per batch of a move) raises, once the
+    # move has been checked and started
     ctl = rig.ctl
-    real = ctl._plan_batch
     calls = {"n": 0}
 
-    def broken(t0):  # type: ignore[no-untyped-def]
-        if ctl._move is not None:
-            calls["n"] += 1
-            raise RuntimeError("planning bug")
-        return real(t0)
+    def broken(*_a, **_kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        raise RuntimeError("planning bug")
 
-    monkeypatch.setattr(ctl, "_plan_batch", broken)
     task = asyncio.create_task(ctl.tilt(math.radians(20)))
+    await wait_for(lambda: ctl.status == MoveStatus.moving)
+    monkeypatch.setattr(rig.model, "motors_within_limits", broken)
     with pytest.raises(ManipulatorFault, match="controller tick failed: RuntimeError: planning bug"):
         await asyncio.wait_for(task, TIMEOUT)
     assert ctl.status == MoveStatus.fault and ctl.fault_kind == "internal" and calls["n"] == 1
@@ -641,9 +641,9 @@ async def test_a_move_ends_on_time_not_at_the_next_period() -> None:
     ends: list[float] = []
 
     def note_end(_r) -> None:  # type: ignore[no-untyped-def]
-        traj = ctl._move.current.traj if ctl._move is not None else None
-        if traj is not None and (not ends or ends[-1] != traj.t_end):
-            ends.append(traj.t_end)
+        t_end = ctl.segment_end_s
+        if t_end is not None and (not ends or ends[-1] != t_end):
+            ends.append(t_end)
 
     ctl.add_listener(note_end)
     try:

@@ -34,12 +34,14 @@ holds its parts:
 - :mod:`~tiltx_mission.manipulator.faults` — :class:`~tiltx_mission.manipulator.faults.FaultMonitor`
   (a part, ``faults``): the fault state (reason, kind, failed bus transactions in a row), and the
   pure checks of a reading;
-- :mod:`~tiltx_mission.manipulator.planning` — a move's segments and trajectories, its check
-  before it starts, its sampling;
-- :mod:`~tiltx_mission.manipulator.moves` — the public moves, ``emergency_retract``,
-  ``lockout``;
-- :mod:`~tiltx_mission.manipulator.insertion` — ``insert``/``retract`` along straight tip lines
-  (calibrated model or constant curvature), tip frames;
+- :mod:`~tiltx_mission.manipulator.planning` — :class:`~tiltx_mission.manipulator.planning.MovePlanner`
+  (a part, ``planner``, pure): every move's segments, checked against the limits and timed
+  before it starts (a :class:`~tiltx_mission.manipulator.planning.MovePlan`);
+- :mod:`~tiltx_mission.manipulator.moves` — the public moves, ``insert``/``retract``,
+  ``emergency_retract``, ``lockout``, tip frames;
+- :mod:`~tiltx_mission.manipulator.insertion` — the insertion paths (calibrated model or constant
+  curvature) and :class:`~tiltx_mission.manipulator.insertion.Insertions` (a part: the insertions
+  made, the calibrated tip frames remembered);
 - :mod:`~tiltx_mission.manipulator.errors` — the exceptions.
 
 The servo bus and its owner thread are :mod:`tiltx_mission.servo.bus`.
@@ -101,10 +103,6 @@ class ManipulatorController(Moves):
     # ------------------------------------------------------------------ state
 
     @property
-    def active(self) -> bool:
-        return self._active
-
-    @property
     def fault(self) -> str | None:
         return self.faults.reason
 
@@ -131,7 +129,7 @@ class ManipulatorController(Moves):
     def is_stowed(self) -> bool:
         """At rest at ``model.stowed`` (commanded within ``stow_tolerance`` of tilt, extension,
         curvature; the measured motors within the tracking limit of the commanded ones)."""
-        if self._cmd is None or self._move is not None or self.status not in (MoveStatus.idle, MoveStatus.holding):
+        if self._cmd is None or self.move_name is not None or self.status not in (MoveStatus.idle, MoveStatus.holding):
             return False
         st = as_config(self.model.stowed)
         d = np.abs(self._cmd - st)
@@ -143,7 +141,7 @@ class ManipulatorController(Moves):
     def state(self) -> ManipulatorState:
         """A snapshot for the supervisor and the dashboard (built once per tick and state change:
         the safety monitor, the log and the link all ask for it)."""
-        key = (self._tick_index, self.status, id(self._move), self.faults.reason, self._move_progress)
+        key = (self._tick_index, self.status, self.move_name, self.faults.reason, self.move_progress)
         if self._state_cache is not None and self._state_cache[0] == key:
             return self._state_cache[1]
         st = self._build_state()
@@ -195,8 +193,8 @@ class ManipulatorController(Moves):
         return ManipulatorState(
             t_s=t,
             status=self.status,
-            move=self._move.name if self._move is not None else None,
-            move_progress=self._move_progress if self._move is not None else None,
+            move=self.move_name,
+            move_progress=self.move_progress,
             commanded=self.commanded,
             measured=meas_cfg,
             tip_position_u_m=tip_p,

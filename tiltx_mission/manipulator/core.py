@@ -24,18 +24,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from tiltx_mission.clock import Clock, ScaledClock
-from tiltx_mission.manipulator.errors import ManipulatorBusy
 from tiltx_mission.manipulator.faults import FaultMonitor
+from tiltx_mission.manipulator.insertion import Insertions
 from tiltx_mission.manipulator.maps import ArmMaps
+from tiltx_mission.manipulator.planning import MovePlanner
 from tiltx_mission.manipulator.tracking import TrackingJudge
 from tiltx_mission.messages import ArmConfig, ManipulatorState, MoveStatus
 from tiltx_mission.profile import HardwareProfile
 from tiltx_mission.servo.bus import ServoBus, ServoReading
 
 if TYPE_CHECKING:
-    from tiltx_mission.manipulator.insertion import _Insertion
-    from tiltx_mission.manipulator.planning import _Move
-    from tiltx_mission.manipulator.streaming import TickRecord
+    from tiltx_mission.manipulator.streaming import ActiveMove, TickRecord
 
 
 class ControllerCore:
@@ -55,9 +54,6 @@ class ControllerCore:
         ik_tolerance_m: float = 1e-3,
         stow_tolerance: tuple[float, float, float] = (math.radians(1.0), 1e-3, 0.05),
     ) -> None:
-        # (imported here, not at the top: those modules build on this one)
-        from tiltx_mission.manipulator.insertion import _CalibratedInsertions
-
         if not rate_hz > 0:
             raise ValueError("rate_hz must be positive")
         self.bus = bus
@@ -121,6 +117,15 @@ class ControllerCore:
         lag_cap = np.sqrt(amax * self.tracking_limit_rad)
         self.motor_speed_cap_rad_s = np.minimum(self.motor_speed_margin * vmax, lag_cap)
         self.motor_accel_cap_rad_s2 = self.motor_speed_margin * amax
+        self.planner = MovePlanner(
+            self.maps,
+            profile,
+            period_s=self.period_s,
+            motor_speed_cap_rad_s=self.motor_speed_cap_rad_s,
+            motor_accel_cap_rad_s2=self.motor_accel_cap_rad_s2,
+            ik_tolerance_m=self.ik_tolerance_m,
+        )
+        """Plans and checks moves (pure: it returns them)."""
 
         self._configured = False
         self._active = False
@@ -138,11 +143,10 @@ class ControllerCore:
         self._readings: dict[int, ServoReading] = {}
         self._online: dict[int, bool] = {i: False for i in self.ids}
         self._tracking_max: float | None = None  # the largest |goal − measured| of the last read (rad)
-        self._move: _Move | None = None
+        self._move: ActiveMove | None = None
         self._lockout: str | None = None  # set once by a failsafe: only emergency_retract moves
         self._move_progress: float | None = None
-        self._insertions: list[_Insertion] = []
-        self._calibrated = _CalibratedInsertions(profile)  # insertions along the calibrated model
+        self._insertions = Insertions()  # the insertions made, the calibrated tip frames remembered
         self._listeners: list[Callable[[TickRecord], None]] = []
         self._tick_index = 0
         self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
@@ -161,8 +165,3 @@ class ControllerCore:
     def _fault_entered(self, kind: str, reason: str) -> None:
         if self.on_fault is not None:
             self.on_fault(kind, reason)
-
-    def _current(self) -> np.ndarray:
-        if self._cmd is None:
-            raise ManipulatorBusy("the controller is not active")
-        return self._cmd.copy()

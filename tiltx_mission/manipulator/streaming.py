@@ -72,12 +72,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltx_mission.manipulator.core import ControllerCore
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
 from tiltx_mission.manipulator.faults import hardware_reason, reading_fault, servo_problem
 from tiltx_mission.manipulator.maps import arm_config, log
-from tiltx_mission.manipulator.planning import MovePlanning, _Move
+from tiltx_mission.manipulator.planning import MovePlan, Segment
 from tiltx_mission.manipulator.trajectory import Trajectory
-from tiltx_mission.messages import MoveStatus
+from tiltx_mission.messages import ArmConfig, MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
 from tiltx_mission.servo.bus import BusError, ServoHardwareError, ServoMissing, ServoReading
 
@@ -148,7 +149,111 @@ class _Tick:
     undo: tuple[int, Trajectory | None] | None = None  # (segment index, next segment's trajectory) before
 
 
-class Streaming(MovePlanning):
+class ActiveMove:
+    """A :class:`~tiltx_mission.manipulator.planning.MovePlan` as it runs: the segment under way,
+    each segment's trajectory (timed when it starts), pause and cancel, and the awaitable the
+    move's caller waits on. The streamer owns the one active move; the move changes only itself."""
+
+    def __init__(
+        self,
+        plan: MovePlan,
+        future: asyncio.Future[ArmConfig],
+        on_complete: Callable[[], None] | None = None,
+        first: Trajectory | None = None,
+    ) -> None:
+        self.name = plan.name
+        self.segments = plan.segments
+        self.future = future
+        self.on_complete = on_complete
+        self.trajs: list[Trajectory | None] = [None] * len(plan.segments)
+        """Each segment's trajectory once it has started (``first``: the first one's, already
+        running: the braking of a preempted move)."""
+        if first is not None:
+            self.trajs[0] = first
+        self.index = 0
+        self.paused = False
+        self.cancelling = False
+        self.cancel_reason = "cancelled"
+        self._total = sum(s.duration_est for s in plan.segments) or 1.0
+
+    @property
+    def segment(self) -> Segment:
+        return self.segments[self.index]
+
+    @property
+    def trajectory(self) -> Trajectory | None:
+        """The running segment's trajectory (None before it starts)."""
+        return self.trajs[self.index]
+
+    def sample(self, t: float) -> tuple[np.ndarray, bool, bool, bool, float]:
+        """Commanded configuration at t: (q, move finished, stopped because of a cancel, at rest
+        because paused, progress 0..1). A segment that ends at t hands over to the next one."""
+        while True:
+            seg = self.segments[self.index]
+            traj = self.trajs[self.index]
+            if traj is None:
+                traj = self.trajs[self.index] = seg.trajectory(t)
+            if self.paused and not traj.paused:
+                traj.pause(t)
+            smp = traj.sample(t)
+            seg_done = smp.done or (seg.finish_on_stop and smp.stopped)
+            before = sum(s.duration_est for s in self.segments[: self.index])
+            progress = min(1.0, (before + smp.s * seg.duration_est) / self._total)
+            if self.cancelling and smp.stopped:
+                return smp.q, False, True, False, progress
+            if not seg_done or self.paused:
+                return smp.q, False, False, bool(self.paused and smp.stopped), progress
+            if self.index + 1 >= len(self.segments):
+                return smp.q, True, False, False, 1.0
+            # next segment starts from here, now
+            self.index += 1
+            nxt = self.trajs[self.index] = self.segments[self.index].trajectory(t)
+            if self.paused:
+                nxt.pause(t)
+
+    def checkpoint(self) -> tuple[int, Trajectory | None]:
+        """What sampling a tick may change: (segment index, the next segment's trajectory)."""
+        i = self.index
+        return i, self.trajs[i + 1] if i + 1 < len(self.segments) else None
+
+    def restore(self, checkpoint: tuple[int, Trajectory | None]) -> None:
+        """Put back a segment change sampled for a tick that did not go out."""
+        index, next_traj = checkpoint
+        if self.index != index:
+            self.index = index
+            if index + 1 < len(self.segments):
+                self.trajs[index + 1] = next_traj
+
+    def pause(self, t: float) -> None:
+        self.paused = True
+        traj = self.trajs[self.index]
+        if traj is not None:
+            traj.pause(t)
+
+    def resume(self, t: float) -> None:
+        self.paused = False
+        traj = self.trajs[self.index]
+        if traj is not None and not self.segments[self.index].finish_on_stop:
+            traj.resume(t)
+
+    def cancel(self, reason: str, t: float) -> None:
+        self.cancel_reason = reason
+        self.cancelling = True
+        traj = self.trajs[self.index]
+        if traj is not None and not traj.paused:
+            traj.pause(t)
+        self.paused = True
+
+    def brake(self, t: float, decel_factor: float) -> Trajectory | None:
+        """Brake the running segment to a stop on its path from ``t`` (at its acceleration bound ×
+        ``decel_factor``); returns its trajectory, None when it has not started."""
+        traj = self.trajs[self.index]
+        if traj is not None:
+            traj.pause(t, decel_factor=decel_factor)
+        return traj
+
+
+class Streaming(ControllerCore):
     """The controller's streaming loop and tick (see the module docstring)."""
 
     # ------------------------------------------------------------------ lifecycle
@@ -225,6 +330,10 @@ class Streaming(MovePlanning):
     # ------------------------------------------------------------------ status, the active move, faults
 
     @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
     def status(self) -> MoveStatus:
         """``fault`` while the fault monitor has one (and the controller is active), else what the
         stream does: ``disabled``, ``idle``, ``moving`` or ``paused``."""
@@ -233,14 +342,98 @@ class Streaming(MovePlanning):
             return MoveStatus.fault
         return motion
 
-    def _start_move(self, move: _Move) -> None:
-        """``move`` is the active move from now on: its goals go out from the next tick."""
+    @property
+    def move_name(self) -> str | None:
+        """The active move's name (None between moves)."""
+        return self._move.name if self._move is not None else None
+
+    @property
+    def move_progress(self) -> float | None:
+        """The active move's progress 0..1 (None between moves)."""
+        return self._move_progress if self._move is not None else None
+
+    @property
+    def move_future(self) -> asyncio.Future[ArmConfig] | None:
+        """What the active move's caller awaits (None between moves)."""
+        return self._move.future if self._move is not None else None
+
+    @property
+    def running_segment(self) -> Segment | None:
+        """The active move's segment under way (None between moves)."""
+        return self._move.segment if self._move is not None else None
+
+    @property
+    def segment_end_s(self) -> float | None:
+        """When the running segment's trajectory ends, in trajectory time (None between moves,
+        or before the segment has started)."""
+        traj = self._move.trajectory if self._move is not None else None
+        return traj.t_end if traj is not None else None
+
+    @property
+    def commanded_q(self) -> np.ndarray | None:
+        """The commanded configuration (None before activation); not to be changed."""
+        return self._cmd
+
+    def current(self) -> np.ndarray:
+        """The commanded configuration (a copy), ManipulatorBusy when inactive."""
+        if self._cmd is None:
+            raise ManipulatorBusy("the controller is not active")
+        return self._cmd.copy()
+
+    def check_start(self, name: str) -> None:
+        """Why a move named ``name`` cannot start now (raised), if anything does stop it."""
+        if not self._active:
+            raise ManipulatorBusy(f"cannot start '{name}': the controller is not active")
+        if self.status == MoveStatus.fault:
+            raise ManipulatorFault(f"cannot start '{name}': {self.faults.reason}")
+        if self._move is not None:
+            raise ManipulatorBusy(f"cannot start '{name}': move '{self._move.name}' is running")
+
+    def start(self, plan: MovePlan, on_complete: Callable[[], None] | None = None) -> asyncio.Future[ArmConfig]:
+        """Run ``plan`` from the next tick (:meth:`check_start` must pass); returns its awaitable
+        (the final commanded configuration, or the exception that ended the move)."""
+        self.check_start(plan.name)
+        return self._begin(ActiveMove(plan, asyncio.get_running_loop().create_future(), on_complete))
+
+    def preempt(
+        self,
+        plan: MovePlan,
+        on_complete: Callable[[], None] | None,
+        first: Trajectory | None,
+        reason: str,
+    ) -> asyncio.Future[ArmConfig]:
+        """End the active move (if any) with MoveCancelled(``reason``) and run ``plan`` from the
+        next tick, its first segment on ``first`` when given (the running one, braking)."""
+        move = ActiveMove(plan, asyncio.get_running_loop().create_future(), on_complete, first)
+        if self._move is not None:
+            self._end_move(self._move, MoveCancelled(reason))
+        return self._begin(move)
+
+    def brake(self, t: float, decel_factor: float) -> Trajectory | None:
+        """Brake the active move on its path from trajectory time ``t``
+        (:meth:`ActiveMove.brake`); None when nothing has started moving."""
+        return self._move.brake(t, decel_factor) if self._move is not None else None
+
+    @property
+    def batch_running(self) -> bool:
+        return self._batch is not None and not self._batch.done()
+
+    async def end_batch(self) -> None:
+        """Stop the batch under way before its next cycle and wait until it has ended (its ticks
+        finished): what went out is then the commanded state."""
+        self._stop_batch.set()
+        boundary: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._boundary_waiters.append(boundary)
+        await boundary
+
+    def _begin(self, move: ActiveMove) -> asyncio.Future[ArmConfig]:
         self._move = move
         self._interrupt()
         self._move_progress = 0.0
         self._motion = MoveStatus.moving
+        return move.future
 
-    def _end_move(self, move: _Move, exc: BaseException | None) -> None:
+    def _end_move(self, move: ActiveMove, exc: BaseException | None) -> None:
         if self._move is move:
             self._move = None
             self._move_progress = None
@@ -255,10 +448,11 @@ class Streaming(MovePlanning):
             else:
                 move.future.set_exception(exc)
 
-    def _servo_problem(self) -> str | None:
+    def servo_problem(self) -> str | None:
+        """What in the last readings stands in the way of leaving a fault (None: nothing)."""
         return servo_problem(self.maps, self._readings, self._online, torque_expected=self._active)
 
-    def _adopt_measured(self) -> None:
+    def adopt_measured(self) -> None:
         """The commanded state becomes the measured one (after a tracking fault: the arm is where
         it was read, not where it was told to be)."""
         if self._meas_motors is None:
@@ -269,19 +463,16 @@ class Streaming(MovePlanning):
         self._goals = self.maps.to_bus(self._cmd_motors)
         self._tracking_max = None
 
-    def _leave_fault(self) -> None:
-        self.faults.clear()
-        self._motion = MoveStatus.idle
-
     def clear_fault(self) -> None:
         """Leave the fault state (after the cause is gone): the last safe goal stays commanded.
         Refused while the last read still shows a hardware error or a missing servo."""
         if self.status != MoveStatus.fault:
             return
-        problem = self._servo_problem()
+        problem = self.servo_problem()
         if problem is not None:
             raise ManipulatorFault(f"cannot clear the fault: {problem}")
-        self._leave_fault()
+        self.faults.clear()
+        self._motion = MoveStatus.idle
 
     async def reset_faults(self, reboot: bool = True) -> list[int]:
         """Recover from a servo fault: reboot every servo that reports a hardware error (the bus
@@ -311,10 +502,7 @@ class Streaming(MovePlanning):
         move = self._move
         if move is None or move.paused or move.name == "emergency_retract":
             return False  # the failsafe is not paused (cancel() stops it)
-        move.paused = True
-        seg = move.current
-        if seg.traj is not None:
-            seg.traj.pause(self.move_time())
+        move.pause(self.move_time())
         self._interrupt()  # the batch under way was sampled unpaused
         return True
 
@@ -323,10 +511,7 @@ class Streaming(MovePlanning):
         move = self._move
         if move is None or not move.paused or move.cancelling:
             return False
-        move.paused = False
-        seg = move.current
-        if seg.traj is not None and not seg.finish_on_stop:
-            seg.traj.resume(self.move_time())
+        move.resume(self.move_time())
         if self._motion == MoveStatus.paused:
             self._motion = MoveStatus.moving
         self._interrupt()
@@ -337,12 +522,7 @@ class Streaming(MovePlanning):
         move = self._move
         if move is None:
             return False
-        move.cancel_reason = reason
-        move.cancelling = True
-        seg = move.current
-        if seg.traj is not None and not seg.traj.paused:
-            seg.traj.pause(self.move_time())
-        move.paused = True
+        move.cancel(reason, self.move_time())
         self._interrupt()
         return True
 
@@ -408,7 +588,7 @@ class Streaming(MovePlanning):
         the loop ticks then, so a move ends — and the next segment starts — on time instead of
         up to one period late (under --time-scale 10 a period is 0.1 s of mission)."""
         move = self._move
-        traj = move.current.traj if move is not None else None
+        traj = move.trajectory if move is not None else None
         if traj is None:
             return None
         end = last_now + (traj.t_end - move_t)  # move time → clock time
@@ -452,13 +632,10 @@ class Streaming(MovePlanning):
             ticks.append(tick)
             if move is None:
                 continue
-            tick.undo = (
-                move.index,
-                move.segments[move.index + 1].traj if move.index + 1 < len(move.segments) else None,
-            )
+            tick.undo = move.checkpoint()
             index = move.index
             try:
-                q, tick.done, tick.stopped_for_end, tick.paused_at_rest, tick.progress = self._sample_move(move, move_t)
+                q, tick.done, tick.stopped_for_end, tick.paused_at_rest, tick.progress = move.sample(move_t)
             except Exception as e:  # an IK sample that fails mid-path, a bad configuration...
                 log.exception("move %s: sampling failed", move.name)
                 tick.violation = f"could not compute the next configuration ({type(e).__name__}: {e})"
@@ -525,11 +702,7 @@ class Streaming(MovePlanning):
         move = self._move
         if tick.undo is None or move is None:
             return
-        index, next_traj = tick.undo
-        if move.index != index:
-            move.index = index
-            if index + 1 < len(move.segments):
-                move.segments[index + 1].traj = next_traj
+        move.restore(tick.undo)
 
     def _finish_tick(
         self,

@@ -30,6 +30,7 @@ Paths:
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -100,9 +101,12 @@ class _Piece:
 @dataclass
 class TimingLaw:
     """s(t) as pieces of constant acceleration; before the first piece s = s_start, after the
-    last one s stays where the last piece ended (with zero speed when the law ends at rest)."""
+    last one s stays where the last piece ended (with zero speed when the law ends at rest).
+    ``s_final``, when given, pins the value from the end on to an exact number (no rounding at
+    the goal)."""
 
     pieces: list[_Piece]
+    s_final: float | None = None
 
     @property
     def t_start(self) -> float:
@@ -115,6 +119,8 @@ class TimingLaw:
 
     def sample(self, t: float) -> tuple[float, float, float]:
         """(s, ṡ, s̈) at time t."""
+        if self.s_final is not None and t >= self.t_end:
+            return self.s_final, 0.0, 0.0
         first = self.pieces[0]
         if t <= first.t0:
             return first.s0, first.v0, 0.0
@@ -128,6 +134,8 @@ class TimingLaw:
 
     @property
     def s_end(self) -> float:
+        if self.s_final is not None:
+            return self.s_final
         return _piece_end(self.pieces[-1])[0]
 
 
@@ -145,12 +153,12 @@ def trapezoid(t0: float, s0: float, v0: float, s1: float, vmax: float, amax: flo
     v0 = min(max(v0, 0.0), vmax)
     if d <= _EPS_S:
         # at the goal (to rounding): stay there
-        return _Exact([_Piece(t0, s1, 0.0, 0.0, 0.0)], s1)
+        return TimingLaw([_Piece(t0, s1, 0.0, 0.0, 0.0)], s1)
     stop = v0 * v0 / (2 * amax)
     if stop >= d:
         # only braking fits (rounding-level excess): decelerate exactly onto s1
         dt = 2 * d / v0
-        return _Exact([_Piece(t0, s0, v0, -v0 / dt, dt)], s1)
+        return TimingLaw([_Piece(t0, s0, v0, -v0 / dt, dt)], s1)
     # peak speed of an accelerate/decelerate triangle
     vpeak = math.sqrt(amax * d + 0.5 * v0 * v0)
     pieces: list[_Piece] = []
@@ -180,7 +188,7 @@ def trapezoid(t0: float, s0: float, v0: float, s1: float, vmax: float, amax: flo
     last = pieces[-1]
     s_last_start = s1 - (last.v0 * last.dt + 0.5 * last.acc * last.dt * last.dt)
     pieces[-1] = _Piece(last.t0, s_last_start, last.v0, last.acc, last.dt)
-    return _Exact(pieces, s1)
+    return TimingLaw(pieces, s1)
 
 
 def brake(t0: float, s0: float, v0: float, amax: float) -> TimingLaw:
@@ -190,40 +198,26 @@ def brake(t0: float, s0: float, v0: float, amax: float) -> TimingLaw:
     return TimingLaw([_Piece(t0, s0, v0, -amax, v0 / amax)])
 
 
-class _Exact(TimingLaw):
-    """A law whose final value is pinned to an exact number (no rounding at the goal)."""
-
-    def __init__(self, pieces: list[_Piece], s_final: float) -> None:
-        super().__init__(pieces)
-        self._s_final = s_final
-
-    def sample(self, t: float) -> tuple[float, float, float]:
-        if t >= self.t_end:
-            return self._s_final, 0.0, 0.0
-        return super().sample(t)
-
-    @property
-    def s_end(self) -> float:
-        return self._s_final
-
-
 # --------------------------------------------------------------------------------------------
 # Paths.
 
 
-class Path:
-    """A geometric path q(s), s ∈ [0, 1], with derivative bounds D1 = max|q'| and D2 = max|q''|."""
+class Path(ABC):
+    """A geometric path q(s), s ∈ [0, 1], with derivative bounds D1 = max|q'| and D2 = max|q''|
+    (the interface: :class:`LinePath` and :class:`SampledPath` implement it)."""
 
     start: np.ndarray
     goal: np.ndarray
     d1: np.ndarray
     d2: np.ndarray
 
+    @abstractmethod
     def at(self, s: float) -> np.ndarray:
-        raise NotImplementedError
+        """q(s); exactly ``start`` at s ≤ 0 and ``goal`` at s ≥ 1."""
 
+    @abstractmethod
     def derivative(self, s: float) -> np.ndarray:
-        raise NotImplementedError
+        """q'(s)."""
 
 
 class LinePath(Path):
