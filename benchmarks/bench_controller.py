@@ -65,9 +65,10 @@ async def make(profile: HardwareProfile, rate_hz: float) -> tuple[ManipulatorCon
 
 async def loop_bench(profile: HardwareProfile, rate_hz: float, seconds: float) -> None:
     ctl, rec = await make(profile, rate_hz)
-    # the event-loop thread's CPU per tick: per batch of ticks (one bus job), over its ticks
+    # the event-loop thread's CPU per tick: per batch of ticks (one bus job, the streamer's
+    # update), over its ticks
     cpu: list[float] = []
-    orig = ctl._stream_batch
+    orig = ctl.streamer.update
 
     async def timed(t0: float) -> bool:
         c0, n0 = time.thread_time(), ctl.tick_count
@@ -76,7 +77,7 @@ async def loop_bench(profile: HardwareProfile, rate_hz: float, seconds: float) -
         cpu.extend([(time.thread_time() - c0) / n] * n if n else [])
         return stopped
 
-    ctl._stream_batch = timed  # type: ignore[method-assign]
+    ctl.streamer.update = timed  # type: ignore[method-assign]
     await ctl.wait_ticks(10)
     n0 = len(rec.records)
     p0 = time.process_time()

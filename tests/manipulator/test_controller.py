@@ -641,7 +641,7 @@ async def test_a_move_ends_on_time_not_at_the_next_period() -> None:
     ends: list[float] = []
 
     def note_end(_r) -> None:  # type: ignore[no-untyped-def]
-        t_end = ctl.segment_end_s
+        t_end = ctl.streamer.segment_end_s
         if t_end is not None and (not ends or ends[-1] != t_end):
             ends.append(t_end)
 

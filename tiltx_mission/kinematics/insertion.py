@@ -1,7 +1,7 @@
 """Insertions along the calibrated model: the tip on a straight line in {U}, the physical tip.
 
 An insertion moves the tip ``distance`` along a straight line at constant tilt. With constant
-curvature (:meth:`ManipulatorController._cartesian_line`) the line starts at the model's tip,
+curvature (:func:`tiltx_mission.manipulator.insertion.cartesian_line`) the line starts at the model's tip,
 runs along the model's tip tangent, and each tick is a closed-form IK solution; on the real arm
 (sag, friction, tolerances) the tip then follows another curve. When the profile holds a
 calibrated physical model, :func:`plan_insertion` gives the line of the **physical** tip:

@@ -1,4 +1,20 @@
-"""The streaming loop, its batches and the tick; the tick records and their listeners.
+"""The streamer: the one part with bus I/O, and the one owner of the status and the active move.
+
+:class:`Streamer` owns the lifecycle (``configure``/``activate``/``deactivate``/``close``: the
+bus opened, the present state adopted, torque), the status (what the stream does — disabled,
+idle, moving, paused — shown as ``fault`` while the :class:`~tiltx_mission.manipulator.faults.FaultMonitor`
+has one), the active move (an :class:`ActiveMove`: a :class:`~tiltx_mission.manipulator.planning.MovePlan`
+as it runs; ``start``, ``preempt``, ``pause``/``resume``/``cancel``), the commanded state (what
+went out) and the measured one (what was read), the trajectory time base, the tick listeners
+and waiters. Others ask it through queries (``status``, ``move_name``, ``commanded_q``,
+``measured_motors``, ``readings`` …) and change it only through its methods. It holds the maps,
+the tracking judge and the fault monitor and calls them; none of them calls it.
+
+As ros2_controllers' ``JointTrajectoryController::update()`` does, one step
+(:meth:`Streamer.update`, a batch of ticks) reads, samples, checks, writes: the trajectory
+sampling has no I/O (:class:`ActiveMove`, :mod:`~tiltx_mission.manipulator.trajectory`), the
+checks are the judge's and the fault monitor's (pure but for their own memory), and the bus is
+behind its own interface (:class:`~tiltx_mission.servo.bus.ServoBus`).
 
 **The streaming loop.** While active, one task ticks at ``rate_hz`` of *wall-clock* time: under
 ``--time-scale X`` (simulators only) each tick covers X/rate_hz seconds of mission time, because
@@ -23,9 +39,9 @@ tracking limit: ``TrackingJudge.stop_check``, run on the bus thread), when a cyc
 thread finds a cycle's time gone by more than half a period (after a stall: sending the late
 ticks back to back would make the goals run ahead of the servos; the next batch is planned from
 then, the move time advancing by at most ``max_step_periods``), and when the
-controller is told something new (``_interrupt``: a move starts, ``pause``/``resume``/``cancel``,
-``emergency_retract``, which first waits for the batch under way to end so that it brakes from
-the goals that really went out). A batch also ends with the tick at its segment's end, so a
+streamer is told something new (``_interrupt``: a move starts, ``pause``/``resume``/``cancel``,
+``preempt``; the controller's ``emergency_retract`` first waits for the batch under way to end,
+``end_batch``, so that it brakes from the goals that really went out). A batch also ends with the tick at its segment's end, so a
 move ends — and the next segment starts — on time. Then each tick that went out is finished in
 order, as if it had been streamed alone. Each tick, in this order:
 
@@ -57,8 +73,9 @@ order, as if it had been streamed alone. Each tick, in this order:
 The bus's side (the owner thread that paces a batch's cycles) is
 :meth:`tiltx_mission.servo.bus.ServoBus.start_stream`; the tracking judgement is in
 :mod:`~tiltx_mission.manipulator.tracking`, the fault checks in
-:mod:`~tiltx_mission.manipulator.faults`, a move's sampling in
-:mod:`~tiltx_mission.manipulator.planning`.
+:mod:`~tiltx_mission.manipulator.faults`, how a move is planned and checked in
+:mod:`~tiltx_mission.manipulator.planning`. Also here: :class:`TickRecord` (what one tick did,
+for the listeners), :class:`GoalRecorder`, and the time-scale bound (``MAX_TIME_SCALE``).
 """
 
 from __future__ import annotations
@@ -66,21 +83,24 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from tiltx_mission.manipulator.core import ControllerCore
+from tiltx_mission.clock import Clock
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
-from tiltx_mission.manipulator.faults import hardware_reason, reading_fault, servo_problem
-from tiltx_mission.manipulator.maps import arm_config, log
+from tiltx_mission.manipulator.faults import FaultMonitor, hardware_reason, reading_fault, servo_problem
+from tiltx_mission.manipulator.maps import ArmMaps, arm_config, log
 from tiltx_mission.manipulator.planning import MovePlan, Segment
+from tiltx_mission.manipulator.tracking import TrackingJudge
 from tiltx_mission.manipulator.trajectory import Trajectory
 from tiltx_mission.messages import ArmConfig, MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
-from tiltx_mission.servo.bus import BusError, ServoHardwareError, ServoMissing, ServoReading
+from tiltx_mission.servo.bus import BusError, ServoBus, ServoHardwareError, ServoMissing, ServoReading
 
 MAX_TIME_SCALE = 50.0
 """The highest ``--time-scale`` supported (simulators only). Measured (``python
@@ -135,7 +155,7 @@ class GoalRecorder:
 
 @dataclass
 class _Tick:
-    """One planned tick of a batch (see ``ManipulatorController._plan_batch``)."""
+    """One planned tick of a batch (see ``Streamer._plan_batch``)."""
 
     t_clock: float  # when its goals go out (clock time)
     t_move: float  # the trajectory time they were sampled at
@@ -253,8 +273,82 @@ class ActiveMove:
         return traj
 
 
-class Streaming(ControllerCore):
-    """The controller's streaming loop and tick (see the module docstring)."""
+class Streamer:
+    """The one part with bus I/O: the lifecycle, the streaming loop and its tick, the status and
+    the active move, the commanded and measured state (see the module docstring).
+
+    ``period_s``: clock seconds per tick while a move streams (``rate_hz`` of wall time);
+    ``idle_period_s``: between moves; ``configuration_tolerance_rad``: how far the present motor
+    angles may be from a configuration at activation."""
+
+    def __init__(
+        self,
+        bus: ServoBus,
+        clock: Clock,
+        maps: ArmMaps,
+        judge: TrackingJudge,
+        faults: FaultMonitor,
+        *,
+        rate_hz: float,
+        period_s: float,
+        idle_period_s: float,
+        configuration_tolerance_rad: float,
+    ) -> None:
+        self.bus = bus
+        self.clock = clock
+        self.maps = maps
+        self.judge = judge
+        self.faults = faults
+        self.ids = maps.ids
+        self.rate_hz = float(rate_hz)
+        self._scale = float(getattr(clock, "scale", 1.0))  # clock seconds per wall second
+        self.period_s = float(period_s)
+        self.idle_period_s = float(idle_period_s)
+        self.configuration_tolerance_rad = float(configuration_tolerance_rad)
+        self.batch_wall_s = 0.05
+        """Ticks per bus job while a move streams, in wall seconds (5 ticks at 100 Hz): the bus thread
+        paces the cycles of a batch itself, so the event loop wakes once per batch, not twice per
+        tick. A new move, a pause, a preemption stops a batch before its next cycle."""
+        self.idle_batch_wall_s = 0.12
+        """The same between moves (3 ticks at 25 Hz)."""
+        self.max_step_periods = 2.0
+        """One tick never advances the trajectory time by more than this many periods."""
+        # lifecycle
+        self._configured = False
+        self._active = False
+        self._runner: asyncio.Task[None] | None = None  # the streaming task
+        self._stop = False
+        # the status and the active move
+        self._motion = MoveStatus.disabled  # what the stream does; the status shows a fault over it
+        self._move: ActiveMove | None = None
+        self._move_progress: float | None = None
+        # the commanded state (what went out) and the measured state (what was read)
+        self._cmd: np.ndarray | None = None
+        self._cmd_motors: np.ndarray | None = None
+        self._goals: np.ndarray | None = None
+        self._prev_goals: np.ndarray | None = None  # the bus goals written before ``_goals``
+        self._meas_motors: np.ndarray | None = None
+        self._readings: dict[int, ServoReading] = {}
+        self._online: dict[int, bool] = {i: False for i in self.ids}
+        self._tracking_max: float | None = None  # the largest |goal − measured| of the last read (rad)
+        # the trajectory time base and the write times
+        self._last_now: float | None = None
+        self._move_t = 0.0
+        self._last_written: float | None = None
+        self._last_reply_m: float | None = None  # when the last reply of a batch came in (monotonic)
+        self.last_goal_time: float | None = None
+        """Clock time at which the last goals went out on the bus (when the bus and clock tell)."""
+        self.last_tick_time: float | None = None
+        self.overruns = 0
+        # batches
+        self._stop_batch = threading.Event()  # set: the batch under way ends before its next cycle
+        self._batch: asyncio.Future[Any] | None = None  # the bus job of the batch under way
+        self._preempt_pending = False  # the next batch starts now (see _interrupt)
+        self._boundary_waiters: list[asyncio.Future[None]] = []  # wait for the batch under way to end
+        # ticks: listeners and waiters
+        self._listeners: list[Callable[[TickRecord], None]] = []
+        self._tick_index = 0
+        self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -300,7 +394,7 @@ class Streaming(ControllerCore):
         self._motion = MoveStatus.idle
         self._active = True
         self._stop = False
-        self._task = asyncio.create_task(self._run(), name="manipulator-stream")
+        self._runner = asyncio.create_task(self._run(), name="manipulator-stream")
 
     async def deactivate(self, torque_off: bool = True) -> None:
         """Stop streaming (a running move is cancelled) and, by default, turn torque off."""
@@ -308,11 +402,11 @@ class Streaming(ControllerCore):
             self._end_move(self._move, MoveCancelled("controller deactivated"))
         self._stop = True
         self._stop_batch.set()  # the bus thread stops streaming the batch under way
-        if self._task is not None:
-            self._task.cancel()
+        if self._runner is not None:
+            self._runner.cancel()
             with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+                await self._runner
+            self._runner = None
         if self._active and torque_off:
             with contextlib.suppress(BusError):
                 await self.bus.set_torque(False)
@@ -326,6 +420,12 @@ class Streaming(ControllerCore):
             if not boundary.done():
                 boundary.set_result(None)
         self._boundary_waiters.clear()
+
+    async def close(self) -> None:
+        if self._active:
+            await self.deactivate()
+        await self.bus.close()
+        self._configured = False
 
     # ------------------------------------------------------------------ status, the active move, faults
 
@@ -373,6 +473,39 @@ class Streaming(ControllerCore):
     def commanded_q(self) -> np.ndarray | None:
         """The commanded configuration (None before activation); not to be changed."""
         return self._cmd
+
+    @property
+    def commanded_motors(self) -> np.ndarray | None:
+        """The commanded motor angles (axis frame)."""
+        return self._cmd_motors
+
+    @property
+    def goals(self) -> np.ndarray | None:
+        """The bus goals (rad) of the last tick that went out."""
+        return self._goals
+
+    @property
+    def measured_motors(self) -> np.ndarray | None:
+        """The motor angles (axis frame) of the last good reading."""
+        return self._meas_motors
+
+    @property
+    def readings(self) -> dict[int, ServoReading]:
+        """The last reading of each servo (by id); not to be changed."""
+        return self._readings
+
+    def online(self, sid: int) -> bool:
+        """Whether servo ``sid`` answered the last read."""
+        return self._online.get(sid, False)
+
+    @property
+    def tracking_error(self) -> float | None:
+        """The largest tracking error of the last good reading (rad)."""
+        return self._tracking_max
+
+    @property
+    def tick_count(self) -> int:
+        return self._tick_index
 
     def current(self) -> np.ndarray:
         """The commanded configuration (a copy), ManipulatorBusy when inactive."""
@@ -474,24 +607,17 @@ class Streaming(ControllerCore):
         self.faults.clear()
         self._motion = MoveStatus.idle
 
-    async def reset_faults(self, reboot: bool = True) -> list[int]:
-        """Recover from a servo fault: reboot every servo that reports a hardware error (the bus
-        restores its multi-turn position), turn its torque back on, and leave the fault state
-        holding the last safe goal. Returns the rebooted ids. Raises ManipulatorFault if a servo
-        is still missing or still in error afterwards."""
+    async def reboot_faulted(self) -> list[int]:
+        """Reboot every servo whose last reading shows a hardware error or its alert bit (the bus
+        restores its multi-turn position) and turn its torque back on; returns their ids."""
         rebooted: list[int] = []
-        if reboot:
-            for i in self.ids:
-                r = self._readings.get(i)
-                if r is not None and (r.hardware_error or r.alert):
-                    await self.bus.reboot(i, restore_multiturn=True)
-                    rebooted.append(i)
-            if rebooted:
-                await self.bus.set_torque(True, rebooted)
-        if self._active:
-            await self.wait_ticks(2)  # fresh readings after the reboot
-        if self.status == MoveStatus.fault:
-            self.clear_fault()
+        for i in self.ids:
+            r = self._readings.get(i)
+            if r is not None and (r.hardware_error or r.alert):
+                await self.bus.reboot(i, restore_multiturn=True)
+                rebooted.append(i)
+        if rebooted:
+            await self.bus.set_torque(True, rebooted)
         return rebooted
 
     # ------------------------------------------------------------------ pause / resume / cancel
@@ -554,7 +680,7 @@ class Streaming(ControllerCore):
         while not self._stop:
             stopped_early = False
             try:
-                stopped_early = await self._stream_batch(next_t)
+                stopped_early = await self.update(next_t)
             except Exception as e:  # never let the streaming task die silently
                 log.exception("manipulator tick failed")
                 self.faults.enter("internal", f"controller tick failed: {type(e).__name__}: {e}")
@@ -655,9 +781,12 @@ class Streaming(ControllerCore):
                 ticks[k].cmd = (q, motors[k], bus[k])
         return ticks
 
-    async def _stream_batch(self, t0: float) -> bool:
-        """Plan a batch of ticks, stream it as one bus job (the bus thread paces the cycles), then
-        finish each tick that went out. True when it was stopped before its end (``_interrupt``)."""
+    async def update(self, t0: float) -> bool:
+        """One step of the loop from clock time ``t0``: plan a batch of ticks (sample the active
+        move, check and map in one call: no I/O), stream it as one bus job (the bus thread paces
+        the cycles: write, read), then finish each tick that went out (judge, faults, end of the
+        move, listeners). True when it was stopped before its end (``_interrupt``). The loop calls
+        it; a benchmark may wrap it to time a step."""
         ticks = self._plan_batch(t0)
         assert self._goals is not None
         cycles: list[dict[int, float]] = []
@@ -762,11 +891,11 @@ class Streaming(ControllerCore):
                 abs_err = self.judge.error(readings, self._meas_motors, self._cmd_motors, t_written, replied, tripped)
                 worst = int(np.argmax(abs_err))
                 err = self._tracking_max = float(abs_err[worst])
-                if err > self.tracking_limit_rad and self.status != MoveStatus.fault:
+                if err > self.judge.limit_rad and self.status != MoveStatus.fault:
                     self.faults.enter(
                         "tracking",
                         f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
-                        f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
+                        f"{math.degrees(err):.1f}° (limit {math.degrees(self.judge.limit_rad):.1f}°)",
                     )
             else:
                 self.faults.enter(*problem)
