@@ -55,7 +55,7 @@ STACKS: dict[str, list[str]] = {
 """Each stack's modules, as globs under ``tiltx_mission/`` (sub-packages such as
 ``vehicle/sim`` and ``servo/emulator`` are other objects, not in the stack)."""
 
-COMPOSED: tuple[str, ...] = ()
+COMPOSED: tuple[str, ...] = ("manipulator",)
 """The stacks whose measure must be all zeros (``tests/unit/test_arch_coupling.py``)."""
 
 _NOT_LAYER_BASES = {"ABC", "Protocol", "Exception", "Enum", "IntEnum", "StrEnum", "NamedTuple", "TypedDict"}
