@@ -1,6 +1,7 @@
 """The manipulator: configuration-space trajectories and the controller that streams them to the
-servos (see :mod:`tiltx_mission.manipulator.controller` for the controller and the modules it is
-built from, :mod:`tiltx_mission.manipulator.streaming` for the tick and its conventions)."""
+servos (see :mod:`tiltx_mission.manipulator.controller` for the controller and the parts it
+composes, who owns what; :mod:`tiltx_mission.manipulator.streaming` for the tick and its
+conventions; docs/architecture.md, "Manipulator controller", for the picture)."""
 
 from tiltx_mission.manipulator.controller import ManipulatorController
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled, MoveLockedOut

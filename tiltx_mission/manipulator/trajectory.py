@@ -19,7 +19,8 @@ Pausing is a replan of the timing law, not of the path: :meth:`Trajectory.pause`
 acceleration bound to a stop on the same path, :meth:`Trajectory.resume` starts a new trapezoid
 from wherever it is (at rest or still braking) to ``s = 1``.
 
-Paths:
+Paths (:class:`Path`, an abstract interface: ``at``, ``derivative``, the ends and the
+derivative bounds):
 
 * :class:`LinePath` — a straight line in configuration space (``move_to``, ``tilt``, ``bend``...).
 * :class:`SampledPath` — any path given by a function of s (the Cartesian line of ``insert``,
