@@ -1,4 +1,20 @@
-"""The streaming loop, its batches and the tick; the tick records and their listeners.
+"""The streamer: the one part with bus I/O, and the one owner of the status and the active move.
+
+:class:`Streamer` owns the lifecycle (``configure``/``activate``/``deactivate``/``close``: the
+bus opened, the present state adopted, torque), the status (what the stream does — disabled,
+idle, moving, paused — shown as ``fault`` while the :class:`~tiltx_mission.manipulator.faults.FaultMonitor`
+has one), the active move (an :class:`ActiveMove`: a :class:`~tiltx_mission.manipulator.planning.MovePlan`
+as it runs; ``start``, ``preempt``, ``pause``/``resume``/``cancel``), the commanded state (what
+went out) and the measured one (what was read), the trajectory time base, the tick listeners
+and waiters. Others ask it through queries (``status``, ``move_name``, ``commanded_q``,
+``measured_motors``, ``readings`` …) and change it only through its methods. It holds the maps,
+the tracking judge and the fault monitor and calls them; none of them calls it.
+
+As ros2_controllers' ``JointTrajectoryController::update()`` does, one step
+(:meth:`Streamer.update`, a batch of ticks) reads, samples, checks, writes: the trajectory
+sampling has no I/O (:class:`ActiveMove`, :mod:`~tiltx_mission.manipulator.trajectory`), the
+checks are the judge's and the fault monitor's (pure but for their own memory), and the bus is
+behind its own interface (:class:`~tiltx_mission.servo.bus.ServoBus`).
 
 **The streaming loop.** While active, one task ticks at ``rate_hz`` of *wall-clock* time: under
 ``--time-scale X`` (simulators only) each tick covers X/rate_hz seconds of mission time, because
@@ -6,7 +22,7 @@ the bus and the emulator cannot carry more transactions per wall second (at 1 Mb
 the moves then keep their mission-time duration and run X times faster (the emulated servos
 move X times faster too). The tracking limit stays the profile's, but a wall-clock hiccup
 costs X times more mission time, so there a servo is also judged against where a healthy servo
-could be (``_Follower``), and after a bus watchdog trip (the host held up for longer than the
+could be (``tracking.Follower``), and after a bus watchdog trip (the host held up for longer than the
 watchdog) against where it could have stopped. On hardware X = 1 and nothing changes. Between moves the
 loop ticks at ``idle_rate_hz`` (25 Hz: it still feeds the bus watchdog and watches the servos).
 
@@ -19,13 +35,13 @@ supervisor from about 11 % of a core to about 7 % while the arm moves). Nothing 
 batch to end that must not: a
 batch ends early, before its next cycle, when its readings show something to act on (a hardware
 error or alert, torque off, a tripped bus watchdog, a servo farther from its goal than the
-tracking limit: ``_stop_check``, run on the bus thread), when a cycle fails, when the bus
+tracking limit: ``TrackingJudge.stop_check``, run on the bus thread), when a cycle fails, when the bus
 thread finds a cycle's time gone by more than half a period (after a stall: sending the late
 ticks back to back would make the goals run ahead of the servos; the next batch is planned from
 then, the move time advancing by at most ``max_step_periods``), and when the
-controller is told something new (``_interrupt``: a move starts, ``pause``/``resume``/``cancel``,
-``emergency_retract``, which first waits for the batch under way to end so that it brakes from
-the goals that really went out). A batch also ends with the tick at its segment's end, so a
+streamer is told something new (``_interrupt``: a move starts, ``pause``/``resume``/``cancel``,
+``preempt``; the controller's ``emergency_retract`` first waits for the batch under way to end,
+``end_batch``, so that it brakes from the goals that really went out). A batch also ends with the tick at its segment's end, so a
 move ends — and the next segment starts — on time. Then each tick that went out is finished in
 order, as if it had been streamed alone. Each tick, in this order:
 
@@ -48,7 +64,7 @@ order, as if it had been streamed alone. Each tick, in this order:
    asked for) and the tracking error per motor: the goal of the *previous* tick minus the angle
    read back (the goal written a moment ago cannot have been reached within the
    same transaction; the previous one had a whole period — after a tick that came early, the
-   goal before it: ``_tracking_reference``);
+   goal before it: ``tracking.tracking_reference``);
 6. faults: a servo hardware error or alert bit, a missing servo, a bus error that persists for
    ``bus_error_ticks`` ticks in a row, or a tracking error above ``limits.tracking_error_deg``
    stops the move, holds the last safe goal (it keeps being written, which also keeps the servos'
@@ -57,8 +73,9 @@ order, as if it had been streamed alone. Each tick, in this order:
 The bus's side (the owner thread that paces a batch's cycles) is
 :meth:`tiltx_mission.servo.bus.ServoBus.start_stream`; the tracking judgement is in
 :mod:`~tiltx_mission.manipulator.tracking`, the fault checks in
-:mod:`~tiltx_mission.manipulator.faults`, a move's sampling in
-:mod:`~tiltx_mission.manipulator.planning`.
+:mod:`~tiltx_mission.manipulator.faults`, how a move is planned and checked in
+:mod:`~tiltx_mission.manipulator.planning`. Also here: :class:`TickRecord` (what one tick did,
+for the listeners), :class:`GoalRecorder`, and the time-scale bound (``MAX_TIME_SCALE``).
 """
 
 from __future__ import annotations
@@ -66,21 +83,24 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from tiltx_mission.manipulator.core import log
+from tiltx_mission.clock import Clock
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
-from tiltx_mission.manipulator.faults import FaultHandling
-from tiltx_mission.manipulator.planning import MovePlanning
+from tiltx_mission.manipulator.faults import FaultMonitor, hardware_reason, reading_fault, servo_problem
+from tiltx_mission.manipulator.maps import ArmMaps, arm_config, log
+from tiltx_mission.manipulator.planning import MovePlan, Segment
 from tiltx_mission.manipulator.tracking import TrackingJudge
-from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT, Trajectory
-from tiltx_mission.messages import MoveStatus
+from tiltx_mission.manipulator.trajectory import Trajectory
+from tiltx_mission.messages import ArmConfig, MoveStatus
 from tiltx_mission.profile import SERVO_ROLES
-from tiltx_mission.servo.bus import BusError, ServoHardwareError, ServoMissing, ServoReading
+from tiltx_mission.servo.bus import BusError, ServoBus, ServoHardwareError, ServoMissing, ServoReading
 
 MAX_TIME_SCALE = 50.0
 """The highest ``--time-scale`` supported (simulators only). Measured (``python
@@ -135,7 +155,7 @@ class GoalRecorder:
 
 @dataclass
 class _Tick:
-    """One planned tick of a batch (see ``ManipulatorController._plan_batch``)."""
+    """One planned tick of a batch (see ``Streamer._plan_batch``)."""
 
     t_clock: float  # when its goals go out (clock time)
     t_move: float  # the trajectory time they were sampled at
@@ -149,8 +169,488 @@ class _Tick:
     undo: tuple[int, Trajectory | None] | None = None  # (segment index, next segment's trajectory) before
 
 
-class Streaming(MovePlanning, TrackingJudge, FaultHandling):
-    """The controller's streaming loop and tick (see the module docstring)."""
+class ActiveMove:
+    """A :class:`~tiltx_mission.manipulator.planning.MovePlan` as it runs: the segment under way,
+    each segment's trajectory (timed when it starts), pause and cancel, and the awaitable the
+    move's caller waits on. The streamer owns the one active move; the move changes only itself."""
+
+    def __init__(
+        self,
+        plan: MovePlan,
+        future: asyncio.Future[ArmConfig],
+        on_complete: Callable[[], None] | None = None,
+        first: Trajectory | None = None,
+    ) -> None:
+        self.name = plan.name
+        self.segments = plan.segments
+        self.future = future
+        self.on_complete = on_complete
+        self.trajs: list[Trajectory | None] = [None] * len(plan.segments)
+        """Each segment's trajectory once it has started (``first``: the first one's, already
+        running: the braking of a preempted move)."""
+        if first is not None:
+            self.trajs[0] = first
+        self.index = 0
+        self.paused = False
+        self.cancelling = False
+        self.cancel_reason = "cancelled"
+        self._total = sum(s.duration_est for s in plan.segments) or 1.0
+
+    @property
+    def segment(self) -> Segment:
+        return self.segments[self.index]
+
+    @property
+    def trajectory(self) -> Trajectory | None:
+        """The running segment's trajectory (None before it starts)."""
+        return self.trajs[self.index]
+
+    def sample(self, t: float) -> tuple[np.ndarray, bool, bool, bool, float]:
+        """Commanded configuration at t: (q, move finished, stopped because of a cancel, at rest
+        because paused, progress 0..1). A segment that ends at t hands over to the next one."""
+        while True:
+            seg = self.segments[self.index]
+            traj = self.trajs[self.index]
+            if traj is None:
+                traj = self.trajs[self.index] = seg.trajectory(t)
+            if self.paused and not traj.paused:
+                traj.pause(t)
+            smp = traj.sample(t)
+            seg_done = smp.done or (seg.finish_on_stop and smp.stopped)
+            before = sum(s.duration_est for s in self.segments[: self.index])
+            progress = min(1.0, (before + smp.s * seg.duration_est) / self._total)
+            if self.cancelling and smp.stopped:
+                return smp.q, False, True, False, progress
+            if not seg_done or self.paused:
+                return smp.q, False, False, bool(self.paused and smp.stopped), progress
+            if self.index + 1 >= len(self.segments):
+                return smp.q, True, False, False, 1.0
+            # next segment starts from here, now
+            self.index += 1
+            nxt = self.trajs[self.index] = self.segments[self.index].trajectory(t)
+            if self.paused:
+                nxt.pause(t)
+
+    def checkpoint(self) -> tuple[int, Trajectory | None]:
+        """What sampling a tick may change: (segment index, the next segment's trajectory)."""
+        i = self.index
+        return i, self.trajs[i + 1] if i + 1 < len(self.segments) else None
+
+    def restore(self, checkpoint: tuple[int, Trajectory | None]) -> None:
+        """Put back a segment change sampled for a tick that did not go out."""
+        index, next_traj = checkpoint
+        if self.index != index:
+            self.index = index
+            if index + 1 < len(self.segments):
+                self.trajs[index + 1] = next_traj
+
+    def pause(self, t: float) -> None:
+        self.paused = True
+        traj = self.trajs[self.index]
+        if traj is not None:
+            traj.pause(t)
+
+    def resume(self, t: float) -> None:
+        self.paused = False
+        traj = self.trajs[self.index]
+        if traj is not None and not self.segments[self.index].finish_on_stop:
+            traj.resume(t)
+
+    def cancel(self, reason: str, t: float) -> None:
+        self.cancel_reason = reason
+        self.cancelling = True
+        traj = self.trajs[self.index]
+        if traj is not None and not traj.paused:
+            traj.pause(t)
+        self.paused = True
+
+    def brake(self, t: float, decel_factor: float) -> Trajectory | None:
+        """Brake the running segment to a stop on its path from ``t`` (at its acceleration bound ×
+        ``decel_factor``); returns its trajectory, None when it has not started."""
+        traj = self.trajs[self.index]
+        if traj is not None:
+            traj.pause(t, decel_factor=decel_factor)
+        return traj
+
+
+class Streamer:
+    """The one part with bus I/O: the lifecycle, the streaming loop and its tick, the status and
+    the active move, the commanded and measured state (see the module docstring).
+
+    ``period_s``: clock seconds per tick while a move streams (``rate_hz`` of wall time);
+    ``idle_period_s``: between moves; ``configuration_tolerance_rad``: how far the present motor
+    angles may be from a configuration at activation."""
+
+    def __init__(
+        self,
+        bus: ServoBus,
+        clock: Clock,
+        maps: ArmMaps,
+        judge: TrackingJudge,
+        faults: FaultMonitor,
+        *,
+        rate_hz: float,
+        period_s: float,
+        idle_period_s: float,
+        configuration_tolerance_rad: float,
+    ) -> None:
+        self.bus = bus
+        self.clock = clock
+        self.maps = maps
+        self.judge = judge
+        self.faults = faults
+        self.ids = maps.ids
+        self.rate_hz = float(rate_hz)
+        self._scale = float(getattr(clock, "scale", 1.0))  # clock seconds per wall second
+        self.period_s = float(period_s)
+        self.idle_period_s = float(idle_period_s)
+        self.configuration_tolerance_rad = float(configuration_tolerance_rad)
+        self.batch_wall_s = 0.05
+        """Ticks per bus job while a move streams, in wall seconds (5 ticks at 100 Hz): the bus thread
+        paces the cycles of a batch itself, so the event loop wakes once per batch, not twice per
+        tick. A new move, a pause, a preemption stops a batch before its next cycle."""
+        self.idle_batch_wall_s = 0.12
+        """The same between moves (3 ticks at 25 Hz)."""
+        self.max_step_periods = 2.0
+        """One tick never advances the trajectory time by more than this many periods."""
+        # lifecycle
+        self._configured = False
+        self._active = False
+        self._runner: asyncio.Task[None] | None = None  # the streaming task
+        self._stop = False
+        # the status and the active move
+        self._motion = MoveStatus.disabled  # what the stream does; the status shows a fault over it
+        self._move: ActiveMove | None = None
+        self._move_progress: float | None = None
+        # the commanded state (what went out) and the measured state (what was read)
+        self._cmd: np.ndarray | None = None
+        self._cmd_motors: np.ndarray | None = None
+        self._goals: np.ndarray | None = None
+        self._prev_goals: np.ndarray | None = None  # the bus goals written before ``_goals``
+        self._meas_motors: np.ndarray | None = None
+        self._readings: dict[int, ServoReading] = {}
+        self._online: dict[int, bool] = {i: False for i in self.ids}
+        self._tracking_max: float | None = None  # the largest |goal − measured| of the last read (rad)
+        # the trajectory time base and the write times
+        self._last_now: float | None = None
+        self._move_t = 0.0
+        self._last_written: float | None = None
+        self._last_reply_m: float | None = None  # when the last reply of a batch came in (monotonic)
+        self.last_goal_time: float | None = None
+        """Clock time at which the last goals went out on the bus (when the bus and clock tell)."""
+        self.last_tick_time: float | None = None
+        self.overruns = 0
+        # batches
+        self._stop_batch = threading.Event()  # set: the batch under way ends before its next cycle
+        self._batch: asyncio.Future[Any] | None = None  # the bus job of the batch under way
+        self._preempt_pending = False  # the next batch starts now (see _interrupt)
+        self._boundary_waiters: list[asyncio.Future[None]] = []  # wait for the batch under way to end
+        # ticks: listeners and waiters
+        self._listeners: list[Callable[[TickRecord], None]] = []
+        self._tick_index = 0
+        self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def configure(self) -> None:
+        await self.bus.open()
+        await self.bus.configure()
+        self._configured = True
+
+    async def activate(self) -> None:
+        """Torque on, adopt the present state as the commanded state, start streaming."""
+        if not self._configured:
+            await self.configure()
+        if self._active:
+            return
+        readings = await self.bus.read_states()
+        problem = reading_fault(self.maps, readings, torque_expected=self._active)
+        if problem is not None:
+            raise ManipulatorFault(problem[1])
+        meas = self.maps.motors_of(readings)
+        cmd = self.maps.motors_to_config(meas)
+        self._cmd = cmd
+        self._cmd_motors = self.maps.config_to_motors(cmd)
+        self.judge.restart()
+        self._goals = self.maps.to_bus(self._cmd_motors)
+        self._prev_goals = self._goals
+        # five motors, four configuration variables: the present angles must be (close to) a
+        # configuration, or the first goal would pull the tendons — the zero offsets are wrong
+        mismatch = np.abs(self._cmd_motors - meas)
+        worst = int(np.argmax(mismatch))
+        if mismatch[worst] > self.configuration_tolerance_rad:
+            raise ManipulatorFault(
+                f"the present motor angles are not a configuration of the arm: servo {SERVO_ROLES[worst]} "
+                f"(id {self.ids[worst]}) is {math.degrees(mismatch[worst]):.1f}° off the actuator map of the "
+                "configuration read back (check the zero offsets, re-zero the tendons)"
+            )
+        # write the adopted goal before torque goes on, so the servos do not jump to a stale goal
+        await self.bus.write_goals(dict(zip(self.ids, self._goals.tolist(), strict=True)))
+        await self.bus.set_torque(True)
+        self._meas_motors = meas
+        self._readings = readings
+        self._online = {i: i in readings for i in self.ids}  # the state shows them online from now on
+        self.faults.clear()
+        self._motion = MoveStatus.idle
+        self._active = True
+        self._stop = False
+        self._runner = asyncio.create_task(self._run(), name="manipulator-stream")
+
+    async def deactivate(self, torque_off: bool = True) -> None:
+        """Stop streaming (a running move is cancelled) and, by default, turn torque off."""
+        if self._move is not None:
+            self._end_move(self._move, MoveCancelled("controller deactivated"))
+        self._stop = True
+        self._stop_batch.set()  # the bus thread stops streaming the batch under way
+        if self._runner is not None:
+            self._runner.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._runner
+            self._runner = None
+        if self._active and torque_off:
+            with contextlib.suppress(BusError):
+                await self.bus.set_torque(False)
+        self._active = False
+        self._motion = MoveStatus.disabled
+        for _, fut in self._tick_waiters:
+            if not fut.done():
+                fut.set_exception(ManipulatorBusy("controller deactivated"))
+        self._tick_waiters.clear()
+        for boundary in self._boundary_waiters:
+            if not boundary.done():
+                boundary.set_result(None)
+        self._boundary_waiters.clear()
+
+    async def close(self) -> None:
+        if self._active:
+            await self.deactivate()
+        await self.bus.close()
+        self._configured = False
+
+    # ------------------------------------------------------------------ status, the active move, faults
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def status(self) -> MoveStatus:
+        """``fault`` while the fault monitor has one (and the controller is active), else what the
+        stream does: ``disabled``, ``idle``, ``moving`` or ``paused``."""
+        motion = self._motion
+        if motion is not MoveStatus.disabled and self.faults.active:
+            return MoveStatus.fault
+        return motion
+
+    @property
+    def move_name(self) -> str | None:
+        """The active move's name (None between moves)."""
+        return self._move.name if self._move is not None else None
+
+    @property
+    def move_progress(self) -> float | None:
+        """The active move's progress 0..1 (None between moves)."""
+        return self._move_progress if self._move is not None else None
+
+    @property
+    def move_future(self) -> asyncio.Future[ArmConfig] | None:
+        """What the active move's caller awaits (None between moves)."""
+        return self._move.future if self._move is not None else None
+
+    @property
+    def running_segment(self) -> Segment | None:
+        """The active move's segment under way (None between moves)."""
+        return self._move.segment if self._move is not None else None
+
+    @property
+    def segment_end_s(self) -> float | None:
+        """When the running segment's trajectory ends, in trajectory time (None between moves,
+        or before the segment has started)."""
+        traj = self._move.trajectory if self._move is not None else None
+        return traj.t_end if traj is not None else None
+
+    @property
+    def commanded_q(self) -> np.ndarray | None:
+        """The commanded configuration (None before activation); not to be changed."""
+        return self._cmd
+
+    @property
+    def commanded_motors(self) -> np.ndarray | None:
+        """The commanded motor angles (axis frame)."""
+        return self._cmd_motors
+
+    @property
+    def goals(self) -> np.ndarray | None:
+        """The bus goals (rad) of the last tick that went out."""
+        return self._goals
+
+    @property
+    def measured_motors(self) -> np.ndarray | None:
+        """The motor angles (axis frame) of the last good reading."""
+        return self._meas_motors
+
+    @property
+    def readings(self) -> dict[int, ServoReading]:
+        """The last reading of each servo (by id); not to be changed."""
+        return self._readings
+
+    def online(self, sid: int) -> bool:
+        """Whether servo ``sid`` answered the last read."""
+        return self._online.get(sid, False)
+
+    @property
+    def tracking_error(self) -> float | None:
+        """The largest tracking error of the last good reading (rad)."""
+        return self._tracking_max
+
+    @property
+    def tick_count(self) -> int:
+        return self._tick_index
+
+    def current(self) -> np.ndarray:
+        """The commanded configuration (a copy), ManipulatorBusy when inactive."""
+        if self._cmd is None:
+            raise ManipulatorBusy("the controller is not active")
+        return self._cmd.copy()
+
+    def check_start(self, name: str) -> None:
+        """Why a move named ``name`` cannot start now (raised), if anything does stop it."""
+        if not self._active:
+            raise ManipulatorBusy(f"cannot start '{name}': the controller is not active")
+        if self.status == MoveStatus.fault:
+            raise ManipulatorFault(f"cannot start '{name}': {self.faults.reason}")
+        if self._move is not None:
+            raise ManipulatorBusy(f"cannot start '{name}': move '{self._move.name}' is running")
+
+    def start(self, plan: MovePlan, on_complete: Callable[[], None] | None = None) -> asyncio.Future[ArmConfig]:
+        """Run ``plan`` from the next tick (:meth:`check_start` must pass); returns its awaitable
+        (the final commanded configuration, or the exception that ended the move)."""
+        self.check_start(plan.name)
+        return self._begin(ActiveMove(plan, asyncio.get_running_loop().create_future(), on_complete))
+
+    def preempt(
+        self,
+        plan: MovePlan,
+        on_complete: Callable[[], None] | None,
+        first: Trajectory | None,
+        reason: str,
+    ) -> asyncio.Future[ArmConfig]:
+        """End the active move (if any) with MoveCancelled(``reason``) and run ``plan`` from the
+        next tick, its first segment on ``first`` when given (the running one, braking)."""
+        move = ActiveMove(plan, asyncio.get_running_loop().create_future(), on_complete, first)
+        if self._move is not None:
+            self._end_move(self._move, MoveCancelled(reason))
+        return self._begin(move)
+
+    def brake(self, t: float, decel_factor: float) -> Trajectory | None:
+        """Brake the active move on its path from trajectory time ``t``
+        (:meth:`ActiveMove.brake`); None when nothing has started moving."""
+        return self._move.brake(t, decel_factor) if self._move is not None else None
+
+    @property
+    def batch_running(self) -> bool:
+        return self._batch is not None and not self._batch.done()
+
+    async def end_batch(self) -> None:
+        """Stop the batch under way before its next cycle and wait until it has ended (its ticks
+        finished): what went out is then the commanded state."""
+        self._stop_batch.set()
+        boundary: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._boundary_waiters.append(boundary)
+        await boundary
+
+    def _begin(self, move: ActiveMove) -> asyncio.Future[ArmConfig]:
+        self._move = move
+        self._interrupt()
+        self._move_progress = 0.0
+        self._motion = MoveStatus.moving
+        return move.future
+
+    def _end_move(self, move: ActiveMove, exc: BaseException | None) -> None:
+        if self._move is move:
+            self._move = None
+            self._move_progress = None
+        if self._motion in (MoveStatus.moving, MoveStatus.paused):
+            self._motion = MoveStatus.idle
+        if exc is None and move.on_complete is not None:
+            move.on_complete()
+        if not move.future.done():
+            if exc is None:
+                assert self._cmd is not None
+                move.future.set_result(arm_config(self._cmd))
+            else:
+                move.future.set_exception(exc)
+
+    def servo_problem(self) -> str | None:
+        """What in the last readings stands in the way of leaving a fault (None: nothing)."""
+        return servo_problem(self.maps, self._readings, self._online, torque_expected=self._active)
+
+    def adopt_measured(self) -> None:
+        """The commanded state becomes the measured one (after a tracking fault: the arm is where
+        it was read, not where it was told to be)."""
+        if self._meas_motors is None:
+            return
+        self._cmd = self.maps.motors_to_config(self._meas_motors)
+        self._cmd_motors = self.maps.config_to_motors(self._cmd)
+        self.judge.restart()  # the held goals were never reached: not a reference
+        self._goals = self.maps.to_bus(self._cmd_motors)
+        self._tracking_max = None
+
+    def clear_fault(self) -> None:
+        """Leave the fault state (after the cause is gone): the last safe goal stays commanded.
+        Refused while the last read still shows a hardware error or a missing servo."""
+        if self.status != MoveStatus.fault:
+            return
+        problem = self.servo_problem()
+        if problem is not None:
+            raise ManipulatorFault(f"cannot clear the fault: {problem}")
+        self.faults.clear()
+        self._motion = MoveStatus.idle
+
+    async def reboot_faulted(self) -> list[int]:
+        """Reboot every servo whose last reading shows a hardware error or its alert bit (the bus
+        restores its multi-turn position) and turn its torque back on; returns their ids."""
+        rebooted: list[int] = []
+        for i in self.ids:
+            r = self._readings.get(i)
+            if r is not None and (r.hardware_error or r.alert):
+                await self.bus.reboot(i, restore_multiturn=True)
+                rebooted.append(i)
+        if rebooted:
+            await self.bus.set_torque(True, rebooted)
+        return rebooted
+
+    # ------------------------------------------------------------------ pause / resume / cancel
+
+    def pause(self) -> bool:
+        """Brake the current move to a stop and hold it there. False when nothing is moving (or
+        the move is the emergency retract, which does not pause)."""
+        move = self._move
+        if move is None or move.paused or move.name == "emergency_retract":
+            return False  # the failsafe is not paused (cancel() stops it)
+        move.pause(self.move_time())
+        self._interrupt()  # the batch under way was sampled unpaused
+        return True
+
+    def resume(self) -> bool:
+        """Continue a paused move. False when nothing is paused."""
+        move = self._move
+        if move is None or not move.paused or move.cancelling:
+            return False
+        move.resume(self.move_time())
+        if self._motion == MoveStatus.paused:
+            self._motion = MoveStatus.moving
+        self._interrupt()
+        return True
+
+    def cancel(self, reason: str = "cancelled") -> bool:
+        """Brake to a stop and end the move with MoveCancelled. False when nothing is moving."""
+        move = self._move
+        if move is None:
+            return False
+        move.cancel(reason, self.move_time())
+        self._interrupt()
+        return True
 
     # ------------------------------------------------------------------ listeners, tick waiters
 
@@ -180,12 +680,12 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         while not self._stop:
             stopped_early = False
             try:
-                stopped_early = await self._stream_batch(next_t)
+                stopped_early = await self.update(next_t)
             except Exception as e:  # never let the streaming task die silently
                 log.exception("manipulator tick failed")
-                self._set_fault("internal", f"controller tick failed: {type(e).__name__}: {e}")
+                self.faults.enter("internal", f"controller tick failed: {type(e).__name__}: {e}")
                 if self._move is not None:
-                    self._end_move(self._move, ManipulatorFault(self._fault or "internal error"))
+                    self._end_move(self._move, ManipulatorFault(self.faults.reason or "internal error"))
                 await asyncio.sleep(self.idle_period_s / self._scale)  # a batch that fails at once must not spin
             if self._boundary_waiters:  # an emergency retract waits to plan from the ticks that went out
                 for fut in self._boundary_waiters:
@@ -214,7 +714,7 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         the loop ticks then, so a move ends — and the next segment starts — on time instead of
         up to one period late (under --time-scale 10 a period is 0.1 s of mission)."""
         move = self._move
-        traj = move.current.traj if move is not None else None
+        traj = move.trajectory if move is not None else None
         if traj is None:
             return None
         end = last_now + (traj.t_end - move_t)  # move time → clock time
@@ -239,7 +739,7 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         ends with the tick at its segment's end (the next segment starts from the next batch),
         the move's last tick, or a tick that would leave the limits (which holds, and faults)."""
         assert self._goals is not None and self._cmd_motors is not None and self._cmd is not None
-        move = self._move if self._status != MoveStatus.fault else None
+        move = self._move if self.status != MoveStatus.fault else None
         period = self.period_s if self._move is not None else self.idle_period_s
         wall = self.batch_wall_s if self._move is not None else self.idle_batch_wall_s
         n_max = max(1, round(wall * self._scale / period))
@@ -258,13 +758,10 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
             ticks.append(tick)
             if move is None:
                 continue
-            tick.undo = (
-                move.index,
-                move.segments[move.index + 1].traj if move.index + 1 < len(move.segments) else None,
-            )
+            tick.undo = move.checkpoint()
             index = move.index
             try:
-                q, tick.done, tick.stopped_for_end, tick.paused_at_rest, tick.progress = self._sample_move(move, move_t)
+                q, tick.done, tick.stopped_for_end, tick.paused_at_rest, tick.progress = move.sample(move_t)
             except Exception as e:  # an IK sample that fails mid-path, a bad configuration...
                 log.exception("move %s: sampling failed", move.name)
                 tick.violation = f"could not compute the next configuration ({type(e).__name__}: {e})"
@@ -274,20 +771,22 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
                 break
         if qs:  # the batch's configurations through the actuator map and the limits in one call
             qa = np.array(qs)
-            motors, ok = self.model.motors_within_limits(qa[:, TILT], qa[:, EXT], qa[:, KAPPA], qa[:, PHI])
-            motors = np.asarray(motors, dtype=float)
-            bus = self._to_bus(motors)
+            motors, ok = self.maps.motors_within_limits(qa)
+            bus = self.maps.to_bus(motors)
             for k, q in enumerate(qs):
                 if not ok[k]:
-                    ticks[k].violation = self._first_violation(q[None, :]) or "outside the limits"
+                    ticks[k].violation = self.maps.first_violation(q[None, :]) or "outside the limits"
                     del ticks[k + 1 :]
                     break
                 ticks[k].cmd = (q, motors[k], bus[k])
         return ticks
 
-    async def _stream_batch(self, t0: float) -> bool:
-        """Plan a batch of ticks, stream it as one bus job (the bus thread paces the cycles), then
-        finish each tick that went out. True when it was stopped before its end (``_interrupt``)."""
+    async def update(self, t0: float) -> bool:
+        """One step of the loop from clock time ``t0``: plan a batch of ticks (sample the active
+        move, check and map in one call: no I/O), stream it as one bus job (the bus thread paces
+        the cycles: write, read), then finish each tick that went out (judge, faults, end of the
+        move, listeners). True when it was stopped before its end (``_interrupt``). The loop calls
+        it; a benchmark may wrap it to time a step."""
         ticks = self._plan_batch(t0)
         assert self._goals is not None
         cycles: list[dict[int, float]] = []
@@ -311,7 +810,7 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         self._stop_batch.clear()
         late_s = 0.5 * (self.period_s if self._move is not None else self.idle_period_s) / self._scale
         self._batch = self.bus.start_stream(
-            cycles, due, self._stop_batch, self._stop_check(refs, refs2, replies), late_s
+            cycles, due, self._stop_batch, self.judge.stop_check(refs, refs2, replies), late_s
         )
         try:
             results = await self._batch
@@ -332,11 +831,7 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         move = self._move
         if tick.undo is None or move is None:
             return
-        index, next_traj = tick.undo
-        if move.index != index:
-            move.index = index
-            if index + 1 < len(move.segments):
-                move.segments[index + 1].traj = next_traj
+        move.restore(tick.undo)
 
     def _finish_tick(
         self,
@@ -353,13 +848,13 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         self.last_tick_time = tk.t_clock
         move = self._move
         if tk.violation is not None and move is not None:
-            self._set_fault("limit", f"move '{move.name}' would leave the limits: {tk.violation}")
+            self.faults.enter("limit", f"move '{move.name}' would leave the limits: {tk.violation}")
         self._prev_goals = self._goals
         if tk.cmd is not None:
             self._cmd, self._cmd_motors, self._goals = tk.cmd
             self._move_progress = tk.progress
-            if tk.paused_at_rest and self._status == MoveStatus.moving:
-                self._status = MoveStatus.paused
+            if tk.paused_at_rest and self._motion == MoveStatus.moving:
+                self._motion = MoveStatus.paused
         assert self._cmd is not None and self._goals is not None and self._cmd_motors is not None
         goals = self._goals
         t_written = tk.t_clock
@@ -367,11 +862,11 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
         if isinstance(res, ServoMissing):
             for i in res.ids:
                 self._online[i] = False
-            self._set_fault("missing", f"servo(s) {self._roles(res.ids)} not answering")
+            self.faults.enter("missing", f"servo(s) {self.maps.names(res.ids)} not answering")
         elif isinstance(res, ServoHardwareError):
-            self._set_fault("hardware", self._hw_reason(res.id, res.bits))
+            self.faults.enter("hardware", hardware_reason(self.maps, res.id, res.bits))
         elif isinstance(res, BusError):
-            self._bus_error(res)
+            self.faults.bus_error(res)
         else:
             readings = res
         fresh_write = written is not None and written != self._last_written  # this tick's goals went out
@@ -382,40 +877,36 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
                 t_written = self.last_goal_time = float(at_monotonic(written))
             if tk.move is not None and t_written - tk.t_clock > self.period_s:
                 self.overruns += 1  # went out more than a period after its time
-            if self.scaled_tracking and not self._follower_stale:
-                lead = t_written - float(at_monotonic(before)) if at_monotonic is not None and before else 0.0
-                self._follower.write(t_written, self._cmd_motors, lead)
+            self.judge.wrote(t_written, self._cmd_motors, before)
         went_out = readings is not None or fresh_write
         if readings is not None:
-            self._bus_errors = 0
+            self.faults.bus_ok()
             self._readings = readings
             for i in self.ids:
                 self._online[i] = i in readings
-            tripped = self.scaled_tracking and any(r.watchdog_tripped for r in readings.values())
-            if tripped:
-                self._follower_stale = True  # the servos stopped at the trip: follow from what is read
-            if self._check_readings(readings):
-                self._meas_motors = self._axis_motors(readings)
-                abs_err = np.abs(self._tracking_reference(t_written) - self._meas_motors)
-                if self.scaled_tracking:
-                    abs_err = self._scaled_tracking_error(readings, replied, abs_err, tripped)
+            tripped = self.judge.tripped(readings)  # the servos stopped at the trip: follow from what is read
+            problem = reading_fault(self.maps, readings, torque_expected=self._active)
+            if problem is None:
+                self._meas_motors = self.maps.motors_of(readings)
+                abs_err = self.judge.error(readings, self._meas_motors, self._cmd_motors, t_written, replied, tripped)
                 worst = int(np.argmax(abs_err))
                 err = self._tracking_max = float(abs_err[worst])
-                if err > self.tracking_limit_rad and self._status != MoveStatus.fault:
-                    self._set_fault(
+                if err > self.judge.limit_rad and self.status != MoveStatus.fault:
+                    self.faults.enter(
                         "tracking",
                         f"tracking error of servo {SERVO_ROLES[worst]} (id {self.ids[worst]}) is "
-                        f"{math.degrees(err):.1f}° (limit {math.degrees(self.tracking_limit_rad):.1f}°)",
+                        f"{math.degrees(err):.1f}° (limit {math.degrees(self.judge.limit_rad):.1f}°)",
                     )
             else:
-                self._follower_stale = True
+                self.faults.enter(*problem)
+                self.judge.lost()
         if went_out:
-            self._goal_history.append((t_written, self._cmd_motors))
+            self.judge.went_out(t_written, self._cmd_motors)
         # end of move bookkeeping
         move = self._move
         if move is not None:
-            if self._status == MoveStatus.fault:
-                self._end_move(move, ManipulatorFault(self._fault or "fault"))
+            if self.status == MoveStatus.fault:
+                self._end_move(move, ManipulatorFault(self.faults.reason or "fault"))
             elif tk.done:
                 self._end_move(move, None)
             elif tk.stopped_for_end:
@@ -445,9 +936,9 @@ class Streaming(MovePlanning, TrackingJudge, FaultHandling):
             motors_commanded=tuple(self._cmd_motors.tolist()),
             motors_measured=None if self._meas_motors is None else tuple(self._meas_motors.tolist()),
             tracking_error_rad=self._tracking_max,
-            status=self._status,
+            status=self.status,
             move=tk.move,
-            fault=self._fault,
+            fault=self.faults.reason,
         )
         for cb in list(self._listeners):
             try:
