@@ -371,6 +371,30 @@ async def test_a_stream_paces_its_cycles_and_stops_when_told(bus: EmulatedBus) -
     assert len(out) == 1
 
 
+async def test_a_reply_that_comes_in_after_the_next_cycles_time_ends_the_stream(bus: EmulatedBus, monkeypatch) -> None:
+    # the lateness of a cycle is judged when its goals would go out, after the reply of the cycle
+    # before came in: a reply held up past the next cycle's time (a loaded machine, a slow
+    # servo) must not be followed by that cycle's stale goals, back to back with the last ones
+    import time
+
+    await bus.set_torque(True)
+    real = bus.reader.take
+    held = {"n": 0}
+
+    def slow_take(fast, t_request):  # type: ignore[no-untyped-def]
+        held["n"] += 1
+        if held["n"] == 1:
+            time.sleep(0.2)
+        return real(fast, t_request)
+
+    monkeypatch.setattr(bus.reader, "take", slow_take)
+    sent = bus.emulator.stats["sync_writes"]
+    t0 = time.monotonic() + 0.01
+    cycles = [{i: 0.01 * k for i in bus.ids} for k in range(4)]
+    out = await bus.start_stream(cycles, [t0 + 0.05 * k for k in range(4)], threading.Event(), late_s=0.025)
+    assert len(out) == 1 and bus.emulator.stats["sync_writes"] - sent == 1
+
+
 # serial: the emulator thread's reply must come within a 30 ms cycle of wall time (a busy
 # neighbour made the bus wait for it): it runs alone (tests/run_suite.sh).
 @pytest.mark.serial

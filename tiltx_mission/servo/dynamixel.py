@@ -336,6 +336,8 @@ class DynamixelBus(ServoBus):
                 break
             if pending is not None and take():
                 break
+            if k and late_s is not None and time.monotonic() - due > late_s:
+                break  # the reply before it came in so late that this cycle's time has gone too
             try:
                 self.goals.write(cycle)  # looked up each cycle: the seam a test may wrap
                 written = self.goals.last_write_s
