@@ -501,12 +501,21 @@ def _one_run(mode: str, tmp: Path) -> dict[str, Any]:
             if len(t) < 2:
                 res[topic] = "none"
                 continue
-            windows = [sum(1 for x in t if s <= x < s + 1.0) for s in [t[0] + k for k in range(int(t[-1] - t[0]))]]
+
+            # 1 s windows after the first message, starting half a record period (50 ms) after a
+            # record's time: a window that starts on a record's instant counts that record or not
+            # by its jitter of a millisecond (9 or 11 of a steady 10 Hz); starting between records
+            # it counts 10 unless a record is more than 50 ms late or missing
+            def counts(offset: float, t: list[float] = t) -> list[int]:
+                starts = [t[0] + offset + k for k in range(int(t[-1] - t[0] - offset))]
+                return [sum(1 for x in t if s <= x < s + 1.0) for s in starts]
+
+            on, between = counts(0.0), counts(0.05)
             gaps = [b - a for a, b in itertools.pairwise(t)]
             res[topic] = (
-                f"{len(t)} msgs, {len(t) / (t[-1] - t[0]):.2f} Hz mean, 1 s windows: min {min(windows)} median "
-                f"{statistics.median(windows):g} ({sum(w >= 10 for w in windows)}/{len(windows)} with >= 10), "
-                f"longest gap {max(gaps) * 1e3:.0f} ms"
+                f"{len(t)} msgs, {len(t) / (t[-1] - t[0]):.2f} Hz mean, 1 s windows between records: min "
+                f"{min(between)} ({sum(w >= 10 for w in between)}/{len(between)} with >= 10); on a record's "
+                f"instant: min {min(on)} max {max(on)}; longest gap {max(gaps) * 1e3:.0f} ms"
             )
     return res
 
