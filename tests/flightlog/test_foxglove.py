@@ -331,8 +331,9 @@ def test_a_log_of_the_json_channels_is_still_read_by_every_command(tmp_path: Pat
 
 @pytest.mark.parametrize("seed", range(3))
 def test_the_one_record_encoding_is_the_batched_one(seed: int) -> None:
-    """FoxgloveScene.encode (scalar math for one record) against FoxgloveScene.messages (numpy,
-    batched, itself tested against the model's matrices): the same frames and scene, to 1e-12."""
+    """FoxgloveScene.encode (scalar math for one record, the arm's geometry kept while the arm
+    holds) against FoxgloveScene.messages (numpy, batched, itself tested against the model's
+    matrices): the same frames and scene, to 1e-12."""
     from tiltx_mission.flightlog.bench import sample
     from tiltx_mission.messages import ArmConfig, VehicleState
 
@@ -350,12 +351,13 @@ def test_the_one_record_encoding_is_the_batched_one(seed: int) -> None:
             attitude_q=None if i % 3 == 0 else tuple(q),
             yaw_rad=None if i % 5 == 0 else float(rng.uniform(-3, 3)),
         )
-        cfg = ArmConfig(
-            tilt_rad=float(rng.uniform(0, 1.6)),
-            extension_m=float(rng.uniform(0, 0.1)),
-            kappa_per_m=0.0 if i % 4 == 0 else float(rng.uniform(-8, 8)),
-            phi_rad=float(rng.uniform(-3, 3)),
-        )
+        if i % 3 != 2:  # every third record holds the arm where it was: encode's memo of the arm
+            cfg = ArmConfig(
+                tilt_rad=float(rng.uniform(0, 1.6)),
+                extension_m=float(rng.uniform(0, 0.1)),
+                kappa_per_m=0.0 if i % 4 == 0 else float(rng.uniform(-8, 8)),
+                phi_rad=float(rng.uniform(-3, 3)),
+            )
         ms = base.model_copy(update={"measured": None if i % 6 == 5 else cfg, "commanded": cfg})
         clock[0] += 0.35
         w = wall if i > 10 else None

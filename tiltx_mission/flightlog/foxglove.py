@@ -475,6 +475,9 @@ class FoxgloveScene:
         self._last_wall: Any = None
         self.last_keyframe = False
         """Whether the last record :meth:`messages` made carries the vehicle and the target."""
+        self._arm_memo: tuple[Any, Any, Any] | None = None
+        """:meth:`encode`'s last (configurations, arm frames, backbone points): the arm holds
+        still for most of a mission, and its kinematics were half of a record's encoding"""
 
     def messages(
         self,
@@ -525,16 +528,19 @@ class FoxgloveScene:
         if pos is not None and all(math.isfinite(v) for v in pos):
             q = vehicle_quaternion_one(vehicle.attitude_q, vehicle.yaw_rad)
             tfs.append(_tf(stamp, NED, "U", pos, q))
-        cfgs = [_cfg(arm.measured), _cfg(arm.commanded)]
+        cfgs = (tuple(_cfg(arm.measured)), tuple(_cfg(arm.commanded)))
         ok = [all(math.isfinite(v) for v in c) for c in cfgs]
-        if ok[0]:
-            for (parent, child), (xyz, q) in zip(
-                itertools.pairwise(ARM_FRAMES), links_one(self.model, *cfgs[0]), strict=True
-            ):
-                tfs.append(_tf(stamp, parent, child, xyz, q))
-        safe = np.array([c if good else [0.0] * 4 for c, good in zip(cfgs, ok, strict=True)])
-        bb = self.model.backbone_points_u(safe[:, 0], safe[:, 1], safe[:, 2], safe[:, 3], n=BACKBONE_POINTS)
-        bb[[not good for good in ok]] = math.nan
+        memo = self._arm_memo
+        if memo is not None and memo[0] == cfgs:  # the same configurations: the same geometry
+            links, bb = memo[1], memo[2]
+        else:
+            links = list(links_one(self.model, *cfgs[0])) if ok[0] else []
+            safe = np.array([c if good else [0.0] * 4 for c, good in zip(cfgs, ok, strict=True)])
+            bb = self.model.backbone_points_u(safe[:, 0], safe[:, 1], safe[:, 2], safe[:, 3], n=BACKBONE_POINTS)
+            bb[[not good for good in ok]] = math.nan
+            self._arm_memo = (cfgs, links, bb)
+        for (parent, child), (xyz, q) in zip(itertools.pairwise(ARM_FRAMES), links, strict=False):
+            tfs.append(_tf(stamp, parent, child, xyz, q))
         now = self._clock()
         key = now - self._last_key >= self.KEYFRAME_PERIOD_S - 1e-3 or wall != self._last_wall
         if key:
