@@ -3,8 +3,8 @@
 Two ways in, one result — :class:`~tiltx_mission.messages.MocapPose` records (flight-log topic
 ``/mocap/poses``):
 
-* live, over NatNet from Motive's data stream (:mod:`tiltx_mission.mocap.natnet`, using the
-  ``natnet`` package from PyPI);
+* live, over NatNet from Motive's data stream (:mod:`tiltx_mission.mocap.natnet`, on the
+  project's own client :mod:`tiltx_mission.mocap.natnet_client`);
 * offline, from Motive's CSV export (:mod:`tiltx_mission.mocap.motive_csv`), aligned to the flight
   log's clock by a constant offset (:mod:`tiltx_mission.mocap.align`).
 
@@ -26,6 +26,9 @@ Frames and axes (the one place this is written down; tested in tests/mocap/test_
   offset and rotation (config). The analysis then uses ``T_UE = T_MU⁻¹ · T_ME``, which does not
   depend on how {M} itself is oriented — so the y-up world needs no conversion for the metrics;
   :func:`~tiltx_mission.mocap.frames.world_to_z_up` is there for plots in the world.
+
+The vehicle's own body also goes to PX4 as external vision: :mod:`tiltx_mission.mocap.bridge`
+(PX4's frames: local FRD earth frame with x along ``forward_axis``, body FRD; docs/mocap.md).
 
 Time: ``MocapPose.t_s`` is on the flight log's clock (the supervisor's ``t_s``). Live poses are
 stamped with the supervisor clock when the frame arrives (a few ms of network latency). CSV poses

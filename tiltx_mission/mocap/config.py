@@ -15,6 +15,14 @@ Example (``mocap.yaml``)::
 
 A body is matched by ``id`` (NatNet streams ids; the CSV has both) or by ``name`` (needs the
 NatNet data descriptions, which the client requests; always in the CSV).
+
+The ``vision:`` block sets the vision bridge (:mod:`tiltx_mission.mocap.bridge`), which sends the
+vehicle's body (frame ``vision.frame``, default U) to PX4 as external vision; every key has a
+default (see :class:`VisionSettings`)::
+
+    vision:
+      max_range_m: 20       # a pose farther than this from Motive's origin is absurd: not sent
+      lost_after_s: 0.1     # no good pose this long: tracking lost (PX4 is sent nothing)
 """
 
 from __future__ import annotations
@@ -50,6 +58,35 @@ class BodyMap(BaseModel):
         return self
 
 
+class VisionSettings(BaseModel):
+    """The vision bridge: which body is the vehicle, what is a pose PX4 may have, the covariance."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    frame: FrameName = Field("U", description="the paper frame whose rigid body is the vehicle (U: the UAV)")
+    lost_after_s: float = Field(
+        0.1, gt=0, le=2, description="no good pose of the vehicle this long (wall seconds): tracking lost"
+    )
+    max_range_m: float = Field(30.0, gt=0, le=1000, description="a position farther from Motive's origin is absurd")
+    max_speed_m_s: float = Field(
+        10.0, gt=0, le=100, description="a jump from the last sent pose faster than this is absurd (not sent)"
+    )
+    max_mean_error_m: float = Field(
+        0.02, gt=0, le=1, description="a pose whose mean marker error is above this is not sent (tracking too poor)"
+    )
+    frozen_after_s: float = Field(
+        1.0, gt=0, le=60, description="a pose bit-for-bit unchanged this long is a frozen stream: not sent"
+    )
+    position_std_min_m: float = Field(0.002, gt=0, le=1, description="position standard deviation floor (1 sigma)")
+    attitude_std_min_rad: float = Field(0.005, gt=0, le=1, description="attitude standard deviation floor")
+    marker_radius_m: float = Field(
+        0.1, gt=0, le=2, description="the markers' distance from the body's centre: attitude sigma = error / this"
+    )
+    error_for_zero_quality_m: float = Field(
+        0.01, gt=0, le=1, description="the mean marker error that gives quality 0 (100 at no error)"
+    )
+
+
 class MocapConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -71,6 +108,7 @@ class MocapConfig(BaseModel):
             BodyMap(frame="E", name="E"),
         ]
     )
+    vision: VisionSettings = Field(default_factory=VisionSettings)
 
     @model_validator(mode="after")
     def _check(self) -> MocapConfig:
@@ -93,6 +131,13 @@ class MocapConfig(BaseModel):
             for b in self.bodies:
                 if b.name is not None and b.name == name:
                     return b
+        return None
+
+    def body_of(self, frame: str) -> BodyMap | None:
+        """The rigid body mapped to a paper frame."""
+        for b in self.bodies:
+            if b.frame == frame:
+                return b
         return None
 
 

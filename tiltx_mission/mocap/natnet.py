@@ -1,36 +1,32 @@
 """Live poses from OptiTrack Motive over NatNet → :class:`~tiltx_mission.messages.MocapPose`.
 
-Uses the ``natnet`` package (PyPI, MIT, pure Python; NatNet 2.x–4.x frame parsing) for the
-protocol: it connects (``NAT_CONNECT`` → server info, which fixes the protocol version), requests
-the data descriptions (rigid body names ↔ ids) and receives frames of data on its own two threads.
+The protocol is :mod:`tiltx_mission.mocap.natnet_client` (the project's own NatNet client: it
+connects, asks for the data descriptions — rigid body names ↔ ids — and reads frames on its own
+thread; no packet can stop it, see its docstring for why it replaced the ``natnet`` package).
 This module maps each tracked rigid body to its paper frame (:class:`MocapConfig`), converts the
 body's pose to the frame's (:func:`~tiltx_mission.mocap.frames.body_to_frame`) and hands every
-pose to a ``sink`` callable, stamped with the caller's clock at arrival.
+pose to a ``sink`` callable, stamped with the caller's clock at arrival. A pose that is not finite
+(NaN or infinite position or quaternion, or a zero quaternion) is not emitted (``rejected``).
 
-The sink is called from the library's receive thread. For an asyncio program use
-:func:`asyncio_sink`, which moves each pose onto the loop's thread (``call_soon_threadsafe``);
-:func:`flight_log_sink` writes straight to a flight log's ``/mocap/poses``.
-
-Known limits of the library, checked in its source (0.3.0): it reads ``uint64`` stamps with the
-platform's native ``L`` (4 bytes on 32-bit ARM, where the frame suffix — not the rigid bodies —
-would be misread); it does not read NatNet 4.x's precision timestamp, so the suffix flags are
-wrong on 4.x streams (unused here); a malformed packet ends its receive thread. Rigid body ids,
-positions, quaternions and the tracking-valid flag are read correctly for NatNet 3.0–4.1 (tested
-against :mod:`tiltx_mission.mocap.natnet_sim`).
+The sink is called from the client's thread. For an asyncio program use :func:`asyncio_sink`,
+which moves each pose onto the loop's thread (``call_soon_threadsafe``); :func:`flight_log_sink`
+writes straight to a flight log's ``/mocap/poses``. One client can feed this source and the
+vision bridge (:mod:`tiltx_mission.mocap.bridge`) at once: pass it as ``client``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import threading
 from collections.abc import Callable
 from typing import Any
 
-from tiltx_mission.errors import UserError
 from tiltx_mission.messages import MocapPose
 from tiltx_mission.mocap.config import MocapConfig
 from tiltx_mission.mocap.frames import body_to_frame
+from tiltx_mission.mocap.natnet_client import MocapFrame, NatNetClient
 
 log = logging.getLogger(__name__)
 
@@ -62,11 +58,18 @@ class NatNetSource:
 
     ``clock()`` gives ``t_s`` (the flight log's clock, e.g. ``ScaledClock.now``). Untracked bodies
     are emitted with ``tracking_valid=False`` (their last pose, as Motive sends it) unless
-    ``drop_untracked``.
+    ``drop_untracked``. ``client``: a :class:`NatNetClient` to share (started and stopped by its
+    owner); without it the source makes and owns one.
     """
 
     def __init__(
-        self, config: MocapConfig, sink: PoseSink, clock: Callable[[], float], *, drop_untracked: bool = False
+        self,
+        config: MocapConfig,
+        sink: PoseSink,
+        clock: Callable[[], float],
+        *,
+        drop_untracked: bool = False,
+        client: NatNetClient | None = None,
     ) -> None:
         self.config = config
         self.sink = sink
@@ -74,49 +77,34 @@ class NatNetSource:
         self.drop_untracked = drop_untracked
         self.frames_received = 0
         self.poses_emitted = 0
+        self.rejected = 0
         self.callback_errors = 0
-        self.names: dict[int, str] = {}
-        self.descriptions_received = threading.Event()
-        self._client: Any = None
+        self._owns_client = client is None
+        self.client = client if client is not None else NatNetClient(config)
+        self.client.add_listener(on_frame=self._on_frame)
+
+    @property
+    def names(self) -> dict[int, str]:
+        return self.client.names
+
+    @property
+    def descriptions_received(self) -> threading.Event:
+        return self.client.descriptions_received
 
     def start(self, timeout_s: float = 5.0) -> None:
         """Connect (blocks until Motive answers, at most ``timeout_s``), request the data
-        descriptions and start receiving. Raises :class:`UserError` if Motive does not answer."""
-        from natnet import NatNetClient
-
-        c = self.config
-        client = NatNetClient(
-            server_ip_address=c.server_address,
-            local_ip_address=c.local_address,
-            multicast_address=c.multicast_address,
-            command_port=c.command_port,
-            data_port=c.data_port,
-            use_multicast=c.use_multicast,
-        )
-        client.on_data_description_received_event.handlers.append(self._on_descriptions)
-        client.on_data_frame_received_event.handlers.append(self._on_frame)
-        try:
-            client.connect(timeout=timeout_s)
-        except TimeoutError:
-            raise UserError(
-                f"no answer from Motive at {c.server_address}:{c.command_port} within {timeout_s:g} s "
-                "(is streaming enabled, and are server_address/local_address right?)"
-            ) from None
-        except OSError as exc:
-            raise UserError(f"cannot open the NatNet sockets on {c.local_address}: {exc}") from None
-        self._client = client
-        log.info("connected to %s (NatNet %s)", client.server_info.application_name, client.protocol_version)
-        client.request_modeldef()
-        client.run_async()
+        descriptions and start receiving. Raises :class:`UserError` if Motive does not answer.
+        A shared client is started by its owner: nothing to do."""
+        if self._owns_client:
+            self.client.start(timeout_s)
 
     @property
     def protocol_version(self) -> str | None:
-        return None if self._client is None else str(self._client.protocol_version)
+        return self.client.protocol_version
 
     def stop(self) -> None:
-        if self._client is not None:
-            self._client.shutdown()
-            self._client = None
+        if self._owns_client:
+            self.client.stop()
 
     def __enter__(self) -> NatNetSource:
         self.start()
@@ -125,31 +113,27 @@ class NatNetSource:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def _on_descriptions(self, desc: Any) -> None:
-        for rb in desc.rigid_bodies:
-            if rb.name is not None:
-                self.names[int(rb.id_num)] = str(rb.name)
-        self.descriptions_received.set()
-
-    def _on_frame(self, frame: Any) -> None:
+    def _on_frame(self, frame: MocapFrame) -> None:
         try:
             self.frames_received += 1
             t_s = self.clock()
-            for rb in frame.rigid_bodies or ():
-                body = self.config.body_for(body_id=int(rb.id_num), name=self.names.get(int(rb.id_num)))
+            names = self.client.names
+            for rb in frame.rigid_bodies:
+                body = self.config.body_for(body_id=rb.id, name=names.get(rb.id))
                 if body is None:
                     continue
-                valid = True if rb.tracking_valid is None else bool(rb.tracking_valid)
-                if not valid and self.drop_untracked:
+                if not rb.tracking_valid and self.drop_untracked:
                     continue
-                x, y, z, w = rb.rot
-                if w == 0.0 and x == 0.0 and y == 0.0 and z == 0.0:
+                w, x, y, z = rb.q_wxyz
+                values = (*rb.position_m, w, x, y, z)
+                if not all(math.isfinite(v) for v in values) or (w == 0.0 and x == 0.0 and y == 0.0 and z == 0.0):
+                    self.rejected += 1
                     continue
                 pose = body_to_frame(
-                    self.config, body, t_s, rb.pos, (w, x, y, z), tracking_valid=valid, source="natnet"
+                    self.config, body, t_s, rb.position_m, rb.q_wxyz, tracking_valid=rb.tracking_valid, source="natnet"
                 )
                 self.sink(pose)
                 self.poses_emitted += 1
-        except Exception:  # the library's thread dies on an exception; keep receiving
+        except Exception:  # counted; the client's thread goes on either way
             self.callback_errors += 1
             log.exception("mocap frame handling failed")

@@ -16,12 +16,14 @@ Packets (little-endian; ``uint16 message id, uint16 payload size`` then the payl
   bodies, skeletons (2.1+), assets (4.1+), labelled markers (2.3+), force plates (2.9+), devices
   (2.11+) — each a ``uint32`` count, from 4.1 followed by a ``uint32`` byte size; a rigid body is
   ``uint32`` id, ``float[3]`` position, ``float[4]`` quaternion **x, y, z, w**, ``float`` mean
-  marker error, ``int16`` params (bit 0: tracking valid). Suffix: ``uint32`` timecode and
+  marker error, ``int16`` params (bit 0: tracking valid); labelled markers are ``uint32`` id, ``float[3]``, ``float``
+  size, ``int16`` params, ``float`` residual. Suffix: ``uint32`` timecode and
   sub-timecode, ``double`` timestamp, from 3.0 three ``uint64`` high-resolution stamps, from 4.0
   ``uint32`` precision seconds and fraction (the SDK's sample reads them for major version >= 4),
-  then ``int16`` params and ``int32`` end tag 0.
+  then ``int16`` params (bit 1: tracked models changed) and ``int32`` end tag 0.
 
-Only rigid bodies are produced (that is all the project tracks).
+Rigid bodies are produced (that is all the project tracks), and on request marker sets and
+labelled markers with zero positions, for a reader to walk over.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import struct
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 NAT_CONNECT = 0
 NAT_SERVERINFO = 1
@@ -47,6 +50,7 @@ class RigidBodySample:
     q_wxyz: tuple[float, float, float, float]
     tracking_valid: bool = True
     name: str = ""
+    mean_error_m: float = 0.0001
 
 
 def _packet(message_id: int, payload: bytes) -> bytes:
@@ -81,8 +85,21 @@ def modeldef_packet(bodies: Sequence[RigidBodySample], version: tuple[int, int])
 
 
 def frame_packet(
-    frame_number: int, bodies: Sequence[RigidBodySample], version: tuple[int, int], *, timestamp_s: float = 0.0
+    frame_number: int,
+    bodies: Sequence[RigidBodySample],
+    version: tuple[int, int],
+    *,
+    timestamp_s: float = 0.0,
+    latency_s: float = 0.0,
+    marker_sets: Sequence[tuple[str, int]] = (),
+    labelled_markers: int = 0,
+    models_changed: bool = False,
 ) -> bytes:
+    """One frame. ``latency_s``: Motive's own latency, camera mid-exposure to transmit, in the
+    high-resolution stamps (NatNet 3.0+; 10 MHz clock). ``marker_sets`` (name, marker count) and
+    ``labelled_markers`` fill those sections (zero positions), so that a reader must walk them;
+    ``models_changed`` sets bit 1 of the frame's params (Motive: the tracked models changed)."""
+
     def section(count: int, data: bytes) -> bytes:
         head = struct.pack("<I", count)
         if _ge(version, 4, 1):
@@ -92,24 +109,29 @@ def frame_packet(
     rb = b""
     for b in bodies:
         w, x, y, z = b.q_wxyz
-        rb += struct.pack("<I3f4ffh", b.id, *b.position_m, x, y, z, w, 0.0001, 1 if b.tracking_valid else 0)
+        rb += struct.pack("<I3f4ffh", b.id, *b.position_m, x, y, z, w, b.mean_error_m, 1 if b.tracking_valid else 0)
+    ms = b""
+    for name, n in marker_sets:
+        ms += name.encode() + b"\0" + struct.pack("<I", n) + b"\0" * (12 * n)
     out = struct.pack("<I", frame_number)
-    out += section(0, b"")  # marker sets
+    out += section(len(marker_sets), ms)  # marker sets
     out += section(0, b"")  # legacy unlabelled markers
     out += section(len(bodies), rb)
     out += section(0, b"")  # skeletons (2.1+)
     if _ge(version, 4, 1):
         out += section(0, b"")  # assets
-    out += section(0, b"")  # labelled markers
+    # labelled markers: id, position, size, params (2.6+), residual (3.0+)
+    out += section(labelled_markers, struct.pack("<I3ffhf", 7, 0.0, 0.0, 0.0, 0.01, 0, 0.0) * labelled_markers)
     out += section(0, b"")  # force plates
     out += section(0, b"")  # devices
     out += struct.pack("<IId", 0, 0, timestamp_s)
     if _ge(version, 3, 0):
-        stamp = int(timestamp_s * 10_000_000)
-        out += struct.pack("<QQQ", stamp, stamp, stamp)
+        exposure = int(timestamp_s * 10_000_000)  # the frame's time is its cameras' mid-exposure
+        transmit = exposure + int(latency_s * 10_000_000)
+        out += struct.pack("<QQQ", exposure, transmit, transmit)
     if version[0] >= 4:  # precision timestamp: "4.1 and later" in the SDK's comments, read for major >= 4
         out += struct.pack("<II", int(timestamp_s), 0)
-    out += struct.pack("<hi", 0, 0)
+    out += struct.pack("<hi", 2 if models_changed else 0, 0)
     return _packet(NAT_FRAMEOFDATA, out)
 
 
@@ -177,11 +199,28 @@ class FakeMotiveServer:
                 self._sock.sendto(modeldef_packet(self.bodies, self.version), addr)
                 self.modeldef_requested.set()
 
-    def send_frame(self, bodies: Sequence[RigidBodySample] | None = None, *, timestamp_s: float = 0.0) -> None:
+    def send_frame(
+        self,
+        bodies: Sequence[RigidBodySample] | None = None,
+        *,
+        timestamp_s: float = 0.0,
+        frame_number: int | None = None,
+        **packet: Any,
+    ) -> int:
+        """Send the next frame (or frame ``frame_number``: a test repeats or rewinds numbers);
+        ``packet``: :func:`frame_packet`'s keywords. Returns the frame number sent."""
         if self.client is None:
             raise RuntimeError("no client has connected")
-        self._frame += 1
-        self._sock.sendto(
-            frame_packet(self._frame, self.bodies if bodies is None else bodies, self.version, timestamp_s=timestamp_s),
-            self.client if self.multicast is None else self.multicast,
+        self._frame = self._frame + 1 if frame_number is None else frame_number
+        self.send_raw(
+            frame_packet(
+                self._frame, self.bodies if bodies is None else bodies, self.version, timestamp_s=timestamp_s, **packet
+            )
         )
+        return self._frame
+
+    def send_raw(self, datagram: bytes) -> None:
+        """Send any bytes where frames go (a test's malformed packet)."""
+        if self.client is None:
+            raise RuntimeError("no client has connected")
+        self._sock.sendto(datagram, self.client if self.multicast is None else self.multicast)
