@@ -20,6 +20,11 @@ What it does, as PX4 does (see ``shared/notes/mavsdk.md``):
   RETURN_TO_LAUNCH until landed as PX4 ≥ 1.14 does; disarm is refused in the air; an armed vehicle that does not take off disarms after
   COM_DISARM_PRFLT; low battery warns, critical battery returns home, position loss in the air
   descends (reported as LAND, as PX4's Descend is);
+* EKF2's position sources (:mod:`.positioning`): GPS and external vision (ODOMETRY /
+  VISION_POSITION_ESTIMATE as PX4 fuses them, by EKF2_EV_CTRL, EKF2_GPS_CTRL, EKF2_HGT_REF), the
+  EV timeout, dead reckoning and the position loss; SET_GPS_GLOBAL_ORIGIN; the reboot
+  (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) that applies the reboot-only parameters; ESTIMATOR_STATUS;
+  HIL_STATE_QUATERNION (the ground truth) on request;
 * point-mass dynamics with a position controller (:mod:`.dynamics`), with disturbances.
 
 Time: dynamics, battery and the PX4 timers above run on simulated time, ``time_scale`` times
@@ -53,6 +58,7 @@ from tiltx_mission.vehicle.sim.dynamics import PointMass, Setpoint, euler_to_qua
 from tiltx_mission.vehicle.sim.faults import VehicleFault
 from tiltx_mission.vehicle.sim.links import UdpLink, parse_link_url
 from tiltx_mission.vehicle.sim.mavlink_extra import MAVLINK_MSG_ID_CURRENT_MODE, MAVLink_current_mode_message
+from tiltx_mission.vehicle.sim.positioning import Ekf2Positioning
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +124,23 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "NAV_DLL_ACT": (0, mav.MAV_PARAM_TYPE_INT32),
     "COM_DL_LOSS_T": (10, mav.MAV_PARAM_TYPE_INT32),
     "COM_OBC_LOSS_T": (5.0, mav.MAV_PARAM_TYPE_REAL32),
+    # EKF2's position sources (PX4's defaults: GPS, barometer height, no external vision);
+    # see :mod:`.positioning`
+    "EKF2_EV_CTRL": (0, mav.MAV_PARAM_TYPE_INT32),
+    "EKF2_GPS_CTRL": (7, mav.MAV_PARAM_TYPE_INT32),
+    "EKF2_HGT_REF": (1, mav.MAV_PARAM_TYPE_INT32),
+    "EKF2_BARO_CTRL": (1, mav.MAV_PARAM_TYPE_INT32),
+    "EKF2_MAG_TYPE": (0, mav.MAV_PARAM_TYPE_INT32),
+    "EKF2_EV_DELAY": (0.0, mav.MAV_PARAM_TYPE_REAL32),
+    "EKF2_EV_NOISE_MD": (0, mav.MAV_PARAM_TYPE_INT32),
+    "EKF2_EV_QMIN": (0, mav.MAV_PARAM_TYPE_INT32),
+    "EKF2_EVP_NOISE": (0.1, mav.MAV_PARAM_TYPE_REAL32),
+    "EKF2_EVA_NOISE": (0.1, mav.MAV_PARAM_TYPE_REAL32),
+    "EKF2_EV_POS_X": (0.0, mav.MAV_PARAM_TYPE_REAL32),
+    "EKF2_EV_POS_Y": (0.0, mav.MAV_PARAM_TYPE_REAL32),
+    "EKF2_EV_POS_Z": (0.0, mav.MAV_PARAM_TYPE_REAL32),
+    "EKF2_NOAID_TOUT": (5_000_000, mav.MAV_PARAM_TYPE_INT32),
+    "COM_POS_FS_EPH": (5.0, mav.MAV_PARAM_TYPE_REAL32),
 }
 
 # Default stream rates, Hz of wall-clock time (PX4's "onboard" link is of this order).
@@ -132,6 +155,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
     mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     MAVLINK_MSG_ID_CURRENT_MODE: 0.5,
+    mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 0.0,  # ground truth, off until asked for (SIH's display link)
 }
 _ON_REQUEST = (mav.MAVLINK_MSG_ID_HOME_POSITION, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
 
@@ -162,6 +187,7 @@ _STANDARD_MODE = {  # MAV_STANDARD_MODE of PX4's modes (mode_util::getStandardMo
 }
 
 TICK_S = 0.02  # wall-clock period of the simulation loop
+REBOOT_SILENCE_S = 1.5  # wall seconds a rebooting PX4 says nothing
 MAX_STEP_S = 0.01  # largest integration step, simulated seconds
 
 
@@ -243,6 +269,8 @@ class SimVehicle:
         for k, v in (params or {}).items():
             self.params[k] = (float(v), self.params.get(k, (0.0, mav.MAV_PARAM_TYPE_REAL32))[1])
         self.body = PointMass(gust_accel_m_s2=gust_accel_m_s2, seed=seed)
+        self.positioning = Ekf2Positioning(lambda name: self.params[name][0], seed=seed)
+        self.positioning.origin_set = self.positioning.gps_pos_enabled
         # Vehicle state (all under _lock).
         self.sim_time_s = 0.0
         self._mode = FlightMode.hold
@@ -284,7 +312,8 @@ class SimVehicle:
             raise ValueError("stream_rate_scale must be positive")
         self._stream_rate_scale = float(stream_rate_scale)
         self._intervals: dict[int, float] = {
-            k: 1.0 / min(50.0, max(v, v * stream_rate_scale)) for k, v in DEFAULT_RATES_HZ.items()
+            k: 1.0 / min(50.0, max(v, v * stream_rate_scale)) if v > 0 else math.inf
+            for k, v in DEFAULT_RATES_HZ.items()
         }
         self._next_send: dict[int, float] = {}
         self._next_heartbeat = 0.0
@@ -295,6 +324,9 @@ class SimVehicle:
         self.received_commands: collections.deque[ReceivedCommand] = collections.deque(maxlen=10_000)
         self._motor_test: dict[int, tuple[float, float]] = {}  # motor → (throttle, until sim time)
         self._t_boot_wall = time.monotonic()
+        self._reboots = 0
+        self._reboot_at: float | None = None
+        self._position_was_valid = True
         for f in faults:
             self.inject(f)
 
@@ -360,6 +392,20 @@ class SimVehicle:
             return (p[0], p[1], p[2])
 
     @property
+    def estimated_position_ned_m(self) -> tuple[float, float, float]:
+        """Where PX4's estimate puts the vehicle (the truth plus the estimate's error: the EV
+        pose's error when flying on external vision, drift while dead-reckoning)."""
+        with self._lock:
+            e = self._est_pos()
+            return (e[0], e[1], e[2])
+
+    @property
+    def position_valid(self) -> bool:
+        """PX4's local position is valid (LOCAL_POSITION_NED is sent)."""
+        with self._lock:
+            return self.positioning.position_valid
+
+    @property
     def velocity_ned_m_s(self) -> tuple[float, float, float]:
         with self._lock:
             v = self.body.velocity
@@ -407,6 +453,12 @@ class SimVehicle:
         with self._lock:
             return self.params[name][0]
 
+    @property
+    def reboots(self) -> int:
+        """How many times PX4 was rebooted (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)."""
+        with self._lock:
+            return self._reboots
+
     def commands_received(self, command: int | None = None) -> list[ReceivedCommand]:
         with self._lock:
             return [c for c in self.received_commands if command is None or c.command == command]
@@ -432,11 +484,9 @@ class SimVehicle:
         with self._lock:
             self._gps_ok = ok
             self._gps_restore_at = None if ok or for_s is None else self.sim_time_s + for_s
-            if ok:
-                self._position_lost_at = None
-            else:
-                self._position_lost_at = self.sim_time_s
+            if not ok:
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "GPS lost: no global position")
+            self._update_position(0.0)
 
     def set_battery(self, remaining: float) -> None:
         with self._lock:
@@ -567,6 +617,7 @@ class SimVehicle:
         h = dt / n
         for _ in range(n):
             self.sim_time_s += h
+            self._update_position(h)
             self._logic()
             self.body.step(h, self._setpoint())
         if self._armed:
@@ -576,6 +627,28 @@ class SimVehicle:
 
     def _p(self, name: str) -> float:
         return self.params[name][0]
+
+    def _est_pos(self) -> list[float]:
+        """PX4's estimate of the position (the truth plus the estimate's error)."""
+        p, e = self.body.position, self.positioning.error_m
+        return [p[0] + e[0], p[1] + e[1], p[2] + e[2]]
+
+    @property
+    def _pos_ok(self) -> bool:
+        return self.positioning.position_valid
+
+    def _update_position(self, dt: float) -> None:
+        """EKF2's estimate for this step (:mod:`.positioning`), and the position loss it makes."""
+        self.positioning.update(self.sim_time_s, time.monotonic(), dt, self.body.position, self._gps_ok)
+        valid = self.positioning.position_valid
+        if valid != self._position_was_valid:
+            self._position_was_valid = valid
+            if valid:
+                self._position_lost_at = None
+            else:
+                self._position_lost_at = self.sim_time_s
+                if not self._gps_ok or not self.positioning.gps_pos_enabled:
+                    self._statustext(mav.MAV_SEVERITY_CRITICAL, "Local position estimate invalid")
 
     def _set_mode(self, mode: FlightMode, source: str = "user") -> None:
         """Enter ``mode``. ``source``: "user" (a command, the pilot: PX4's user intention follows
@@ -592,7 +665,7 @@ class SimVehicle:
         self._pending_requests.add(MAVLINK_MSG_ID_CURRENT_MODE)
         if mode == self._mode and mode != FlightMode.hold:
             return
-        pos = self.body.position
+        pos = self._est_pos()
         if mode in (FlightMode.hold, FlightMode.posctl):
             # Brake and hold where the vehicle stops (PX4 plans a braking distance).
             v = self.body.velocity
@@ -651,9 +724,10 @@ class SimVehicle:
         # Mode progressions.
         if self._mode == FlightMode.takeoff and self._armed:
             tz = self._target[2]
-            if tz is not None and abs(pos[2] - tz) < 0.15 and abs(vel[2]) < 0.3:
+            est = self._est_pos()
+            if tz is not None and abs(est[2] - tz) < 0.15 and abs(vel[2]) < 0.3:
                 self._set_mode(FlightMode.hold, "px4")
-                self._target = [pos[0], pos[1], tz]
+                self._target = [est[0], est[1], tz]
                 self._statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete, holding")
         elif self._mode == FlightMode.return_to_launch and self._armed and self._in_air:
             self._rtl_logic()
@@ -662,7 +736,7 @@ class SimVehicle:
             self._statustext(mav.MAV_SEVERITY_CRITICAL, "Failsafe activated")
         # Failsafes.
         if self._armed and self._in_air:
-            lost = not self._gps_ok and self._position_lost_at is not None and t - self._position_lost_at > 1.0
+            lost = not self._pos_ok and self._position_lost_at is not None and t - self._position_lost_at > 1.0
             if lost and self._mode not in (
                 FlightMode.land,
                 FlightMode.manual,
@@ -677,7 +751,7 @@ class SimVehicle:
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "Critical battery level, return now")
                 if self._mode not in (FlightMode.return_to_launch, FlightMode.land):
                     # PX4 holds for COM_FAIL_ACT_T before the action (the pilot may take over)
-                    self._failsafe(FlightMode.return_to_launch if self._gps_ok else FlightMode.land)
+                    self._failsafe(FlightMode.return_to_launch if self._pos_ok else FlightMode.land)
             if self._failsafe_at is not None and t >= self._failsafe_at and self._failsafe_action is not None:
                 action, self._failsafe_action, self._failsafe_at = self._failsafe_action, None, None
                 self._set_mode(action, "failsafe")
@@ -686,7 +760,7 @@ class SimVehicle:
             self._statustext(mav.MAV_SEVERITY_WARNING, "Low battery level! Return advised")
 
     def _set_home_here(self) -> None:
-        pos = self.body.position
+        pos = self._est_pos()
         self._home_ned = [pos[0], pos[1], pos[2]]
         self.home_updates += 1
         self._pending_requests.add(mav.MAVLINK_MSG_ID_HOME_POSITION)
@@ -710,7 +784,7 @@ class SimVehicle:
                 self._set_home_here()
 
     def _rtl_logic(self) -> None:
-        pos = self.body.position
+        pos = self._est_pos()
         hx, hy, hz = self._home_ned
         dist = math.hypot(pos[0] - hx, pos[1] - hy)
         above_home = hz - pos[2]
@@ -733,6 +807,21 @@ class SimVehicle:
             self._target = [hx, hy, None]
 
     def _setpoint(self) -> Setpoint | None:
+        """What the position controller tracks, on the truth: PX4 holds its *estimate* on the
+        setpoint, so the setpoint moves by minus the estimate's error."""
+        sp = self._setpoint_estimate()
+        e = self.positioning.error_m
+        if sp is None or not any(e):
+            return sp
+        x, y, z = sp.position
+        sp.position = (
+            None if x is None else x - e[0],
+            None if y is None else y - e[1],
+            None if z is None else z - e[2],
+        )
+        return sp
+
+    def _setpoint_estimate(self) -> Setpoint | None:
         if not self._armed:
             return None
         pos = self.body.position
@@ -813,6 +902,18 @@ class SimVehicle:
                 return
             with self._lock:
                 self._handle_param(link, m)
+        elif t in ("ODOMETRY", "VISION_POSITION_ESTIMATE", "ATT_POS_MOCAP"):
+            with self._lock:
+                self._external_vision(m, t)
+        elif t == "SET_GPS_GLOBAL_ORIGIN":
+            if m.target_system != self.system_id:
+                return
+            with self._lock:
+                # EKF2's origin (mavlink_receiver → VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN → setEkfGlobalOrigin):
+                # the fixed local frame gets this global anchor
+                self.home = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+                self.positioning.set_origin()
+                self._pending_requests.add(mav.MAVLINK_MSG_ID_HOME_POSITION)
         elif t == "HEARTBEAT":
             with self._lock:
                 # PX4 (mavlink_receiver.cpp): a GCS from any system counts for the data-link-loss
@@ -822,6 +923,36 @@ class SimVehicle:
                     self._gcs_heartbeat_on[id(link)] = self._gcs_heartbeat_wall
                 elif m.type == mav.MAV_TYPE_ONBOARD_CONTROLLER and m.get_srcSystem() == self.system_id:
                     self._obc_heartbeat_wall = time.monotonic()
+
+    def _external_vision(self, m: Any, kind: str) -> None:
+        """EV as PX4's mavlink_receiver and EKF2 take it (:mod:`.positioning`)."""
+        wall = time.monotonic()
+        if kind == "ODOMETRY":
+            self.positioning.odometry(
+                wall, m.frame_id, m.estimator_type, (m.x, m.y, m.z), list(m.pose_covariance), m.reset_counter,
+                m.quality,
+            )  # fmt: skip
+        elif kind == "VISION_POSITION_ESTIMATE":
+            self.positioning.vision_position_estimate(wall, (m.x, m.y, m.z), list(m.covariance), m.reset_counter)
+        else:
+            self.positioning.mocap_message()
+
+    def _reboot(self) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 1: PX4 refuses while armed; otherwise it
+        goes silent for a moment and comes back with the reboot-only parameters applied."""
+        if self._armed:
+            self._statustext(mav.MAV_SEVERITY_CRITICAL, "Reboot denied: disarm first")
+            return mav.MAV_RESULT_DENIED
+        self._reboots += 1
+        self._reboot_at = time.monotonic() + 0.05  # the ack goes out before the silence
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _finish_reboot(self) -> None:
+        self._link_down_until = time.monotonic() + REBOOT_SILENCE_S
+        self.positioning.boot()
+        self.positioning.origin_set = self.positioning.gps_pos_enabled and self._gps_ok
+        self._t_boot_wall = time.monotonic() + REBOOT_SILENCE_S
+        self._set_mode(FlightMode.hold, "px4")
 
     def _handle_command(self, link: UdpLink, m: Any, is_int: bool) -> None:
         cmd = m.command
@@ -888,10 +1019,10 @@ class SimVehicle:
                 return D
             if self._mode == FlightMode.takeoff or self._in_air:
                 return A  # a retry, or already flying (PX4 accepts and keeps flying)
-            if not self._gps_ok:
+            if not self._pos_ok:
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "Takeoff denied: no position")
                 return D
-            pos = self.body.position
+            pos = self._est_pos()
             # param7 AMSL through the fixed origin of the local frame, else MIS_TAKEOFF_ALT above home
             tz = -(p[6] - self.home[2]) if math.isfinite(p[6]) else self._home_ned[2] - self._p("MIS_TAKEOFF_ALT")
             self._set_mode(FlightMode.takeoff, "user")
@@ -918,7 +1049,7 @@ class SimVehicle:
             if not (self._armed and self._in_air):
                 self._statustext(mav.MAV_SEVERITY_CRITICAL, "Reposition denied: not flying")
                 return D
-            if not self._gps_ok:
+            if not self._pos_ok or not self.positioning.origin_set:
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED
             lat, lon, alt = p[4], p[5], p[6]  # degrees, AMSL
             n, e, d = global_to_ned(*self.home, lat, lon, alt)  # through the fixed origin
@@ -929,6 +1060,8 @@ class SimVehicle:
             return A
         if cmd == MAV_CMD_ACTUATOR_TEST:
             return self._actuator_test(p)
+        if cmd == mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            return self._reboot() if _int(p[0]) == 1 else mav.MAV_RESULT_UNSUPPORTED
         # MAV_CMD_DO_MOTOR_TEST (209) was removed from PX4 in 2022: UNSUPPORTED like any unknown command
         if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
             if math.isfinite(p[1]) and p[1] > 0:
@@ -953,7 +1086,8 @@ class SimVehicle:
             if interval_us < 0:
                 self._intervals[msg_id] = math.inf
             elif interval_us == 0:
-                self._intervals[msg_id] = 1.0 / min(50.0, DEFAULT_RATES_HZ[msg_id] * max(1.0, self._stream_rate_scale))
+                rate = DEFAULT_RATES_HZ[msg_id] * max(1.0, self._stream_rate_scale)
+                self._intervals[msg_id] = 1.0 / min(50.0, rate) if rate > 0 else math.inf
             else:
                 self._intervals[msg_id] = max(interval_us * 1e-6 / self._stream_rate_scale, 0.005)
             self._next_send.pop(msg_id, None)
@@ -998,7 +1132,7 @@ class SimVehicle:
             return D  # PX4 takes off with NAV_TAKEOFF, not by mode
         cannot_run = (
             mode == FlightMode.offboard and time.monotonic() - self._offboard_sp_wall > self._p("COM_OF_LOSS_T")
-        ) or (mode in (FlightMode.hold, FlightMode.return_to_launch, FlightMode.posctl) and not self._gps_ok)
+        ) or (mode in (FlightMode.hold, FlightMode.return_to_launch, FlightMode.posctl) and not self._pos_ok)
         if cannot_run and self._armed:  # PX4 allows any mode change while disarmed
             if self._cmd_src_component == COMP_ID_MISSIONPLANNER:  # Commander::printRejectMode
                 name = PX4_MODE_NAMES.get(mode, mode.value)
@@ -1122,6 +1256,9 @@ class SimVehicle:
             self._second_acks = [a for a in self._second_acks if a[0] > now]
             for _, ack in due:
                 self._queue_ack(ack)
+        if self._reboot_at is not None and now >= self._reboot_at:
+            self._reboot_at = None
+            self._finish_reboot()
         if now < self._link_down_until:
             self._status_texts.clear()
             return
@@ -1179,12 +1316,15 @@ class SimVehicle:
         )
 
     def _build(self, msg_id: int) -> mav.MAVLink_message | None:
-        p, v = self.body.position, self.body.velocity
+        p, v = self._est_pos(), self.body.velocity
+        has_global = self._pos_ok and self.positioning.origin_set
         if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
             health = _SENSORS
             if not self._gps_ok:
-                health &= ~(mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
-            if self._deny_arm or not self._gps_ok or self._battery < self._p("BAT_LOW_THR"):
+                health &= ~mav.MAV_SYS_STATUS_SENSOR_GPS
+            if not self._pos_ok:
+                health &= ~mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            if self._deny_arm or not self._pos_ok or self._battery < self._p("BAT_LOW_THR"):
                 health &= ~mav.MAV_SYS_STATUS_PREARM_CHECK
             if self._battery < self._p("BAT_LOW_THR"):
                 health &= ~mav.MAV_SYS_STATUS_SENSOR_BATTERY
@@ -1205,7 +1345,7 @@ class SimVehicle:
                 0,
             )
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            if not self._gps_ok:
+            if not has_global:
                 return None
             lat, lon, alt = ned_to_global(*self.home, p[0], p[1], p[2])
             hdg = int(math.degrees(self.body.yaw) % 360 * 100)
@@ -1221,7 +1361,7 @@ class SimVehicle:
                 hdg,
             )
         if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if not self._gps_ok:
+            if not self._pos_ok:
                 return None
             return mav.MAVLink_local_position_ned_message(self._boot_ms(), p[0], p[1], p[2], v[0], v[1], v[2])
         if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
@@ -1259,7 +1399,25 @@ class SimVehicle:
             return MAVLink_current_mode_message(
                 _STANDARD_MODE.get(self._mode, 0), encode_custom_mode(self._mode), encode_custom_mode(self._intended)
             )
+        if msg_id == mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
+            ep = 0.01 if self.positioning.ev_active else (0.3 if self._pos_ok else 99.0)
+            return mav.MAVLink_estimator_status_message(
+                int(time.monotonic() * 1e6), self.positioning.estimator_flags(), 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, ep, 0.05,
+            )  # fmt: skip
+        if msg_id == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            # SIH's ground truth (HIL_STATE_QUATERNION.hpp: the *_groundtruth topics): the truth,
+            # not the estimate, in the fixed origin's global coordinates
+            tp = self.body.position
+            lat, lon, alt = ned_to_global(*self.home, tp[0], tp[1], tp[2])
+            q = euler_to_quaternion(*self.body.attitude())
+            return mav.MAVLink_hil_state_quaternion_message(
+                int((time.monotonic() - self._t_boot_wall) * 1e6), list(q), 0.0, 0.0, 0.0,
+                round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                round(v[0] * 100), round(v[1] * 100), round(v[2] * 100), 0, 0, 0, 0, 0,
+            )  # fmt: skip
         if msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
+            if not self.positioning.origin_set:
+                return None
             h = self._home_ned
             lat, lon, alt = ned_to_global(*self.home, h[0], h[1], h[2])
             return mav.MAVLink_home_position_message(
