@@ -160,6 +160,16 @@ RULES: list[tuple[str, str, Setter, Setter, float, list[SafetyAction]]] = [
     ("loop-beat", "loop_stall", _attr("beat_age_s", 0.9), _attr("beat_age_s", 1.2), 0.0, [R, HOLD]),
     ("loop-watchdog", "loop_stall", _inp(), _inp(loop_stalled=True), 0.0, [R, HOLD]),
     ("abort", "operator_abort", _inp(), _inp(operator_abort=True), 0.0, [R, HOLD]),
+    (
+        "mocap-lost",
+        "positioning_lost",
+        _inp(vision_tracking_lost=False),
+        _inp(vision_tracking_lost=True, vision_reason="Motive does not track the vehicle's rigid body"),
+        0.2,
+        [R, LAND],
+    ),
+    ("px4-no-position", "positioning_lost", _veh(), _veh(position_ned_m=None), 0.2, [R, LAND]),
+    ("px4-failsafe", "px4_failsafe", _inp(), _inp(px4_failsafe=True), 0.0, [R]),
 ]
 IDS = [r[0] for r in RULES]
 
@@ -197,7 +207,7 @@ def test_rule_lifecycle(
         assert s.tick() == []
         if rule in s.monitor.cleared:
             cleared_at = s.clock.now()
-    if rule == "pilot_takeover":
+    if rule in ("pilot_takeover", "px4_failsafe"):
         assert cleared_at is None and s.monitor.active == [rule], "a takeover never clears within a run"
         return
     assert cleared_at is not None and s.monitor.active == []
@@ -481,7 +491,9 @@ def test_invariants_over_random_fault_sequences(steps: list[tuple[set[str], bool
                 vehicle_actions = [a for a in d.actions if a not in (R, SafetyAction.stop_arm)]
                 if not inputs.flying or (s.monitor.pilot_has_control and d.rule != "pilot_takeover"):
                     assert vehicle_actions == [], d
-                if d.rule in ("pilot_takeover", "link_loss"):
+                if s.monitor.px4_has_control:
+                    assert vehicle_actions == [], d
+                if d.rule in ("pilot_takeover", "px4_failsafe", "link_loss"):
                     assert vehicle_actions == [], d
                 if R in d.actions and vehicle_actions:
                     assert d.actions.index(R) < d.actions.index(vehicle_actions[0]), "retract first"
@@ -495,3 +507,58 @@ def test_inputs_are_frozen() -> None:
     i = SafetyInputs(now_s=0.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         i.now_s = 1.0  # type: ignore[misc]
+
+
+# ---------------------------------------------------------------- positioning lost and PX4's own failsafe
+
+
+def test_positioning_lost_retracts_then_lands_and_px4s_descent_is_px4s() -> None:
+    s = Sim()
+    s.run(1.0)
+    s.inputs_kw = {"vision_tracking_lost": True, "vision_reason": "no frame from Motive for 0.11 s"}
+    got = s.run(1.0)
+    assert [(d.rule, d.actions) for _, d in got] == [("positioning_lost", [R, LAND])]
+    assert "motion capture lost the vehicle (no frame from Motive for 0.11 s)" in got[0][1].reason
+    # the supervisor's land was sent: LAND is expected; then PX4's estimate times out and its own
+    # failsafe descends (its CURRENT_MODE intention differs): PX4's, not a pilot's
+    s.inputs_kw["expected_modes"] = frozenset({FlightMode.hold, FlightMode.land})
+    s.vehicle_kw = {"position_ned_m": None, "flight_mode": FlightMode.land}
+    s.inputs_kw["px4_failsafe"] = True
+    later = s.run(3.0)
+    assert [(d.rule, d.actions) for _, d in later] == [("px4_failsafe", [])]
+    assert not s.monitor.is_active("pilot_takeover") and s.monitor.px4_has_control
+    assert not s.monitor.pilot_has_control
+
+
+def test_px4_failsafe_first_no_vehicle_command_and_no_takeover_from_its_mode() -> None:
+    s = Sim()
+    s.run(1.0)
+    # PX4 already descends on its own (position invalid): its mode is not the supervisor's
+    s.vehicle_kw = {"position_ned_m": None, "flight_mode": FlightMode.land}
+    s.inputs_kw = {"px4_failsafe": True}
+    got = s.run(3.0)
+    assert [d.rule for _, d in got] == ["px4_failsafe", "positioning_lost"]
+    assert got[0][1].actions == [R] and got[1][1].actions == []
+    assert "no land: PX4's own failsafe has the vehicle" in got[1][1].reason
+    assert "pilot_takeover" not in s.monitor.active
+
+
+def test_positioning_only_while_manipulating_and_not_for_a_lost_link() -> None:
+    s = Sim()
+    s.inputs_kw = {"vision_tracking_lost": True, "manipulating": False}
+    assert s.run(2.0) == []
+    s.inputs_kw = {}
+    s.vehicle_kw = {"position_ned_m": None}
+    s.vehicle_age_s = 2.5  # stale telemetry: a link loss, not PX4's estimate
+    assert [d.rule for _, d in s.run(1.0)] == ["link_loss"]
+
+
+def test_positioning_lost_policy() -> None:
+    p = FailsafePolicy.model_validate({"positioning_lost_action": "hold", "positioning_lost_debounce_s": 0.5})
+    s = Sim(p)
+    s.run(1.0)
+    s.inputs_kw = {"vision_tracking_lost": True}
+    t0 = s.clock.now()
+    got = s.run(2.0)
+    assert [(d.rule, d.actions) for _, d in got] == [("positioning_lost", [R, HOLD])]
+    assert got[0][0] >= t0 + 0.5

@@ -15,6 +15,12 @@ Rules (names as in ``SafetyDecision.rule``; the table with triggers and debounce
     The flight mode changed outside the supervisor (the safety pilot switched mode on the RC, or
     PX4's own failsafe took over). The pilot has the vehicle: retract the arm, **never** command
     the vehicle again in this run (latched for good, like PX4's user takeover).
+``px4_failsafe``
+    PX4's own failsafe changed the flight mode (its state machine chose it: CURRENT_MODE shows
+    another intended mode, or PX4 said so) — e.g. its position-loss failsafe descending after
+    the external vision stopped. PX4 has the vehicle: retract the arm, never command the vehicle
+    again in this run (latched for good, as ``pilot_takeover``), but it is PX4's and not a
+    pilot's: the mode it chose is not a takeover.
 ``link_loss``
     No vehicle telemetry for ``link_loss_timeout_s``, or MAVSDK reports the link down. The vehicle
     cannot be commanded; PX4's own data-link / offboard-loss failsafe acts. Retract only. Vehicle
@@ -37,13 +43,21 @@ Rules (names as in ``SafetyDecision.rule``; the table with triggers and debounce
     tolerance from it (default: the mission's ``vehicle.hold_tolerance_m``).
 ``battery_low``
     Battery below the minimum (default: the mission's ``vehicle.min_battery_percent``).
+``positioning_lost``
+    While manipulating: the motion capture lost the vehicle (the vision bridge's tracking is
+    lost: a rigid body occluded, the mocap PC gone) or PX4's own position estimate is gone (no
+    local position while the link is up). Retract the arm first, then ``positioning_lost_action``
+    (default ``land``: indoors a return flies to an RTL altitude, and PX4 holds on its estimate,
+    which is dead-reckoning). PX4 itself falls back to Descend once its estimate times out:
+    that is ``px4_failsafe``, and the land is then not sent.
 
 Decisions and latching:
 
 * A rule **fires** when its condition has held for its debounce time; it then stays **latched**
   (it does not fire again) until the condition has been clear for ``clear_after_s``. A latched
   rule that clears is reported in :attr:`SafetyMonitor.cleared` and may fire again later.
-  ``pilot_takeover`` never clears within a run; :meth:`SafetyMonitor.reset` starts over.
+  ``pilot_takeover`` and ``px4_failsafe`` never clear within a run; :meth:`SafetyMonitor.reset`
+  starts over.
 * A decision lists only what must be done **now**: ``retract_arm`` (or ``stop_arm`` when the
   policy says not to retract) unless the arm was already told to retract or is stowed, then the
   rule's vehicle action (``hold`` < ``return_to_launch`` < ``land``, in increasing severity) only
@@ -59,7 +73,8 @@ Decisions and latching:
   the monitor can never disarm, in the air or on the ground.
 * Arm power is never cut in the air unless ``cut_arm_power_in_air`` is set
   (:func:`arm_power_off_allowed`).
-* Several rules firing in one evaluation are ordered: ``pilot_takeover`` and ``link_loss`` first
+* Several rules firing in one evaluation are ordered: ``pilot_takeover``, ``px4_failsafe`` and
+  ``link_loss`` first
   (they decide whether the vehicle may be commanded), then by the severity of their vehicle
   action, then by the rule order above.
 
@@ -121,10 +136,12 @@ class Rule(StrEnum):
     tracking_error = "tracking_error"
     drift = "drift"
     battery_low = "battery_low"
+    positioning_lost = "positioning_lost"
+    px4_failsafe = "px4_failsafe"
 
 
 RULE_ORDER: tuple[Rule, ...] = tuple(Rule)
-BLOCKING_RULES = frozenset({Rule.pilot_takeover, Rule.link_loss})
+BLOCKING_RULES = frozenset({Rule.pilot_takeover, Rule.px4_failsafe, Rule.link_loss})
 """While one of these is latched the vehicle is not commanded."""
 
 RULE_SEVERITY: dict[Rule, EventLevel] = {
@@ -136,6 +153,8 @@ RULE_SEVERITY: dict[Rule, EventLevel] = {
     Rule.tracking_error: EventLevel.error,
     Rule.drift: EventLevel.error,
     Rule.battery_low: EventLevel.critical,
+    Rule.positioning_lost: EventLevel.critical,
+    Rule.px4_failsafe: EventLevel.warning,
 }
 
 
@@ -190,6 +209,13 @@ class FailsafePolicy(BaseModel):
     )
     loop_stall_action: VehicleAction = VehicleAction.hold
     operator_abort_action: VehicleAction = VehicleAction.hold
+    positioning_lost_debounce_s: float = Field(
+        0.2, ge=0, le=10, description="mocap tracking or PX4's position estimate lost this long while manipulating"
+    )
+    positioning_lost_action: VehicleAction = Field(
+        VehicleAction.land,
+        description="after the retract when positioning is lost (land: indoors a return would climb to the RTL altitude)",
+    )
 
     def vehicle_action(self, rule: Rule) -> VehicleAction | None:
         return {
@@ -201,6 +227,8 @@ class FailsafePolicy(BaseModel):
             Rule.tracking_error: self.tracking_error_action,
             Rule.drift: self.drift_action,
             Rule.battery_low: self.battery_action,
+            Rule.positioning_lost: self.positioning_lost_action,
+            Rule.px4_failsafe: None,
         }[rule]
 
 
@@ -228,6 +256,12 @@ class SafetyInputs:
     supervisor does not control the mode yet (before takeoff) and mismatches are ignored."""
     mode_changed_externally: bool = False
     """The vehicle layer saw a mode change it did not command (an immediate takeover)."""
+    px4_failsafe: bool = False
+    """The vehicle layer saw PX4's own failsafe change the mode (PX4 has the vehicle; not a pilot)."""
+    vision_tracking_lost: bool = False
+    """The vision bridge lost the vehicle's rigid body (it sends PX4 nothing meanwhile)."""
+    vision_reason: str = ""
+    """The bridge's reason, for the decision."""
     manipulating: bool = False
     """The arm is out of its stowed pose while flying (a manipulation phase)."""
     hold_target_ned_m: tuple[float, float, float] | None = None
@@ -300,6 +334,8 @@ class SafetyMonitor:
         self.vehicle_commanded: VehicleAction | None = None
         """The most severe vehicle action issued in this run (kept until :meth:`reset`)."""
         self.pilot_has_control = False
+        self.px4_has_control = False
+        """PX4's own failsafe took the vehicle: it is not commanded again (and no pilot did it)."""
         self.cleared: list[str] = []
         """Rules that cleared in the last evaluation."""
 
@@ -322,7 +358,9 @@ class SafetyMonitor:
         # pilot takeover: explicit flag (no debounce) or a mode mismatch (debounced)
         reason = None
         debounce = 0.0
-        if i.mode_changed_externally:
+        if i.px4_failsafe and not self._rules[Rule.pilot_takeover].latched:
+            pass  # PX4's own mode: the px4_failsafe rule's, not a pilot's
+        elif i.mode_changed_externally:
             reason = "flight mode changed outside the supervisor" + (
                 f" (now {i.vehicle.flight_mode.value})" if i.vehicle is not None else ""
             )
@@ -338,6 +376,12 @@ class SafetyMonitor:
             )
             debounce = p.takeover_debounce_s
         out[Rule.pilot_takeover] = (reason, debounce)
+
+        reason = None
+        if i.px4_failsafe:
+            mode = i.vehicle.flight_mode.value if i.vehicle is not None else "?"
+            reason = f"PX4's own failsafe took the vehicle (now {mode})"
+        out[Rule.px4_failsafe] = (reason, 0.0)
 
         # link loss
         reason = None
@@ -406,6 +450,18 @@ class SafetyMonitor:
                 reason = f"vehicle {d:.2f} m from the hold target while manipulating (tolerance {self.drift_tolerance_m:g} m)"
         out[Rule.drift] = (reason, p.drift_debounce_s)
 
+        # positioning lost while manipulating: the mocap's tracking, or PX4's estimate
+        reason = None
+        if i.manipulating:
+            lost = []
+            if i.vision_tracking_lost:
+                lost.append("motion capture lost the vehicle" + (f" ({i.vision_reason})" if i.vision_reason else ""))
+            fresh = i.vehicle_rx_s is not None and now - i.vehicle_rx_s <= p.link_loss_timeout_s
+            if v is not None and i.link_ok and fresh and v.position_ned_m is None:
+                lost.append("PX4 has no local position estimate")
+            reason = "; ".join(lost) or None
+        out[Rule.positioning_lost] = (reason, p.positioning_lost_debounce_s)
+
         # battery
         reason = None
         if v is not None and v.battery_remaining is not None and v.battery_remaining < self.battery_min_fraction:
@@ -435,7 +491,7 @@ class SafetyMonitor:
                     firing.append(rule)
             else:
                 st.pending_since_s = None
-                if st.latched and rule is not Rule.pilot_takeover:
+                if st.latched and rule not in (Rule.pilot_takeover, Rule.px4_failsafe):
                     if st.clear_since_s is None:
                         st.clear_since_s = now
                     if now - st.clear_since_s >= self.policy.clear_after_s:
@@ -462,6 +518,7 @@ class SafetyMonitor:
         return (
             i.flying
             and not self.pilot_has_control
+            and not self.px4_has_control
             and not self._rules[Rule.link_loss].latched
             and not self._rules[Rule.pilot_takeover].latched
         )
@@ -488,6 +545,8 @@ class SafetyMonitor:
         st.fired_at_s = i.now_s
         if rule is Rule.pilot_takeover:
             self.pilot_has_control = True
+        if rule is Rule.px4_failsafe:
+            self.px4_has_control = True
         st.vehicle_action = self.policy.vehicle_action(rule)
         arm = self._arm_action(i)
         vehicle = self._vehicle_action(st.vehicle_action, i)
@@ -506,6 +565,8 @@ class SafetyMonitor:
     def _why_no_vehicle_action(self, action: VehicleAction, i: SafetyInputs) -> str:
         if self.pilot_has_control:
             return f"no {action.value}: the pilot has the vehicle"
+        if self.px4_has_control:
+            return f"no {action.value}: PX4's own failsafe has the vehicle"
         if self._rules[Rule.link_loss].latched:
             return f"{action.value} deferred: vehicle link lost"
         if not i.flying:
