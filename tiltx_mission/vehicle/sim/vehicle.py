@@ -1173,6 +1173,11 @@ class SimVehicle:
         ptype = self.params[name][1]
         value = float(m.param_value)
         if ptype != mav.MAV_PARAM_TYPE_REAL32:
+            if m.param_type not in (mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_REAL64):
+                # an integer sent bytewise in the float field (MAVSDK, QGC: PX4's PARAM_ENCODE_BYTEWISE)
+                import struct
+
+                value = float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
             value = float(round(value))
         self.params[name] = (value, ptype)
         self._send_param(None, name, names.index(name))
