@@ -71,9 +71,13 @@ def test_mocap_bridge_feeds_the_vehicle(udp_port: int, tmp_path: Path, capsys: p
             url = ["--vehicle", f"udpin://127.0.0.1:{port}", "--system-id", str(sim.system_id)]
             assert main(["mocap", "bridge", "--config", str(cfg), *url, "--duration-s", "1"]) == 2
             assert "--confirm-real-hardware" in capsys.readouterr().err
+            assert main(["mocap", "bridge", "--config", str(cfg), *url, "--origin", "47.4,8.5"]) == 2
+            assert "expected LAT,LON,ALT" in capsys.readouterr().err
+            assert not sim.positioning.origin_set  # no GPS: no global origin yet
             code = main(
-                ["mocap", "bridge", "--config", str(cfg), *url, "--duration-s", "2.5", "--confirm-real-hardware"]
-            )
+                ["mocap", "bridge", "--config", str(cfg), *url, "--duration-s", "2.5", "--confirm-real-hardware",
+                 "--origin", "47.3977420,8.5455940,488"]
+            )  # fmt: skip
         finally:
             stop.set()
             t.join(timeout=5)
@@ -81,5 +85,7 @@ def test_mocap_bridge_feeds_the_vehicle(udp_port: int, tmp_path: Path, capsys: p
     out = capsys.readouterr().out
     assert code == 0, out
     assert "tracking tracking: tracking" in out and "vision bridge: NatNet 4.1" in out
+    assert "sent PX4 its global origin 47.3977420, 8.5455940, 488 m" in out
     assert sim.positioning.ev_fused > 50 and sim.position_valid
+    assert sim.positioning.origin_set and sim.home == pytest.approx((47.397742, 8.545594, 488.0)), out
     assert est[0] == pytest.approx(0.5, abs=0.01) and est[2] == pytest.approx(-0.0, abs=0.3)  # Motive y-up: z_L = -y_M

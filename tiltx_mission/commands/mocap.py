@@ -137,17 +137,30 @@ def _px4_params(args: argparse.Namespace) -> int:
         raise UserError(f"{args.vehicle}: {exc}") from None
 
 
+def _origin(text: str) -> tuple[float, float, float]:
+    from tiltx_mission.errors import UserError
+
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise UserError(f"--origin {text!r}: expected LAT,LON,ALT (degrees, degrees, metres AMSL)") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and -500 <= alt <= 10_000):
+        raise UserError(f"--origin {text!r}: latitude -90..90, longitude -180..180, altitude -500..10000 m")
+    return lat, lon, alt
+
+
 def _bridge(args: argparse.Namespace) -> int:
     import asyncio
     import time
 
     from tiltx_mission.errors import UserError
-    from tiltx_mission.mocap.bridge import MavsdkVisionSink, VisionBridge
+    from tiltx_mission.mocap.bridge import MavsdkVisionSink, VisionBridge, send_global_origin
     from tiltx_mission.mocap.config import load_mocap_config
     from tiltx_mission.mocap.natnet_client import NatNetClient
 
     if args.duration_s is not None and args.duration_s <= 0:
         raise UserError("--duration-s must be positive")
+    origin = _origin(args.origin) if args.origin else None
     if not args.confirm_real_hardware:
         raise UserError("the bridge feeds the vehicle's position estimate: add --confirm-real-hardware")
     config = load_mocap_config(args.config)
@@ -159,6 +172,9 @@ def _bridge(args: argparse.Namespace) -> int:
             bridge = VisionBridge(config, MavsdkVisionSink(system), on_state=lambda s, r: print(f"tracking {s}: {r}"))
             bridge.attach(client)
             await asyncio.to_thread(client.start, args.connect_timeout_s)
+            if origin is not None:
+                send_global_origin(system, await system.get_system_id(), origin)  # type: ignore[attr-defined]
+                print(f"sent PX4 its global origin {origin[0]:.7f}, {origin[1]:.7f}, {origin[2]:g} m")
             print(
                 f"vision bridge: NatNet {client.protocol_version} from {config.server_address} → PX4 on "
                 f"{args.vehicle} (ODOMETRY, LOCAL_FRD); Ctrl-C stops"
@@ -182,6 +198,42 @@ def _bridge(args: argparse.Namespace) -> int:
         return asyncio.run(go())
     except KeyboardInterrupt:
         return 0
+
+
+def _standin(args: argparse.Namespace) -> int:
+    import time
+
+    from tiltx_mission.errors import UserError
+    from tiltx_mission.mocap.config import load_mocap_config
+    from tiltx_mission.mocap.standin import GroundTruthMotive
+
+    for name in ("rate_hz", "noise_mm", "latency_ms"):
+        v = getattr(args, name)
+        if not (v >= 0 and (name != "rate_hz" or v > 0)):
+            raise UserError(f"--{name.replace('_', '-')} must be {'positive' if name == 'rate_hz' else '0 or more'}")
+    config = load_mocap_config(args.config)
+    try:
+        motive = GroundTruthMotive(
+            config, _origin(args.origin), truth_port=args.truth_port, rate_hz=args.rate_hz,
+            noise_m=args.noise_mm * 1e-3, latency_s=args.latency_ms * 1e-3, command_port=args.natnet_port,
+        )  # fmt: skip
+    except OSError as exc:
+        raise UserError(
+            f"cannot open the stand-in's sockets (port {args.truth_port} or {args.natnet_port}): {exc}"
+        ) from None
+    with motive:
+        print(
+            f"mocap stand-in: ground truth (HIL_STATE_QUATERNION) on UDP {motive.truth_port} → NatNet on "
+            f"127.0.0.1:{motive.command_port}; Ctrl-C stops"
+        )
+        end = None if args.duration_s is None else time.monotonic() + args.duration_s
+        try:
+            while end is None or time.monotonic() < end:
+                time.sleep(1.0)
+                print(f"truth samples {motive.truth_received}, frames sent {motive.frames_sent}")
+        except KeyboardInterrupt:
+            pass
+    return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -232,7 +284,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--config", metavar="YAML", help="mocap config (addresses, bodies, axes, vision)")
     b.add_argument("--vehicle", required=True, metavar="URL", help="MAVLink URL of PX4")
     b.add_argument("--system-id", type=int, default=1, metavar="N", help="the vehicle's MAV_SYS_ID (default 1)")
+    b.add_argument(
+        "--origin", metavar="LAT,LON,ALT",
+        help="send PX4 this global origin (SET_GPS_GLOBAL_ORIGIN) at start: without GPS PX4 has no global position "
+        "(home, repositions) until it has one",
+    )  # fmt: skip
     b.add_argument("--duration-s", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     b.add_argument("--connect-timeout-s", type=float, default=10.0, metavar="S", help="wait for PX4 and Motive")
     b.add_argument("--confirm-real-hardware", action="store_true", help="required: it feeds PX4's position estimate")
     b.set_defaults(func=_bridge)
+    si = msub.add_parser(
+        "standin",
+        help="a motion-capture stand-in for PX4 SITL (SIH) or the simulated vehicle: its ground truth as NatNet",
+        description="Listen for the simulator's ground truth (HIL_STATE_QUATERNION; PX4 SIH sends it to UDP "
+        "19410+N) and serve it as Motive would over NatNet (unicast), with mocap noise and latency. "
+        "See docs/sitl.md.",
+    )
+    si.add_argument("--config", metavar="YAML", help="mocap config (axes, the vehicle's rigid body)")
+    si.add_argument("--origin", required=True, metavar="LAT,LON,ALT", help="Motive's origin: the simulator's home")
+    si.add_argument(
+        "--truth-port", type=int, default=19410, metavar="PORT", help="UDP port of the ground truth (19410+N)"
+    )
+    si.add_argument("--natnet-port", type=int, default=1510, metavar="PORT", help="NatNet command port (default 1510)")
+    si.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ", help="ground-truth rate asked for (100)")
+    si.add_argument("--noise-mm", type=float, default=0.5, metavar="MM", help="position noise, 1 sigma (0.5)")
+    si.add_argument("--latency-ms", type=float, default=4.0, metavar="MS", help="Motive's latency (4)")
+    si.add_argument("--duration-s", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    si.set_defaults(func=_standin)

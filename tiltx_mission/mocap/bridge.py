@@ -181,6 +181,27 @@ class MavsdkVisionSink(VisionSink):
             raise VisionSinkError(str(exc)) from None
 
 
+def send_global_origin(system: Any, target_system: int, origin: tuple[float, float, float]) -> None:
+    """SET_GPS_GLOBAL_ORIGIN (MAVSDK MavlinkDirect): EKF2's global origin, which a PX4 without GPS
+    needs for a global position (and so for home and repositions in latitude/longitude):
+    ``mavlink_receiver`` → VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN → ``setEkfGlobalOrigin``.
+    ``origin``: latitude_deg, longitude_deg, altitude_m AMSL of the local frame's origin."""
+    import json
+
+    from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+
+    lat, lon, alt = origin
+    fields = {
+        "target_system": int(target_system),
+        "latitude": round(lat * 1e7),
+        "longitude": round(lon * 1e7),
+        "altitude": round(alt * 1000),
+        "time_usec": 0,
+    }
+    direct = MavlinkDirect(getattr(system, "_system", system))
+    direct.send_message(MavlinkMessage("SET_GPS_GLOBAL_ORIGIN", 0, 0, int(target_system), 0, json.dumps(fields)))
+
+
 # ---------------------------------------------------------------------------- the gate (pure)
 
 
@@ -524,4 +545,5 @@ __all__ = [
     "VisionSink",
     "VisionSinkError",
     "local_from_mocap",
+    "send_global_origin",
 ]
