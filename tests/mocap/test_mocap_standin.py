@@ -29,11 +29,13 @@ async def wait_for(cond, timeout: float = 10.0) -> None:  # type: ignore[no-unty
 
 @pytest.mark.parametrize(("up", "fwd"), [("y", "+x"), ("z", "-y")])
 async def test_ground_truth_to_px4_and_back(udp_port: int, up: str, fwd: str) -> None:
-    from conftest import free_udp_port
+    import socket
 
     from tiltx_mission.vehicle import Vehicle
 
-    truth_port = free_udp_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a second free port
+        s.bind(("127.0.0.1", 0))
+        truth_port = int(s.getsockname()[1])
     sim = SimVehicle(
         [f"udpout://127.0.0.1:{udp_port}", f"udpout://127.0.0.1:{truth_port}"], system_id=221 if up == "y" else 222,
         params=EV, heartbeat_hz=5, gust_accel_m_s2=0.0,

@@ -47,7 +47,11 @@ def test_live_mocap_goes_into_the_flight_log(run: Callable[..., RunResult], tmp_
     poses = [x.msg for x in r.records("/mocap/poses")]
     assert {p.frame for p in poses} == {"U", "E"}
     ended = next(e for e in r.events() if e.kind == "mission_ended")
-    assert all(0.0 <= p.t_s <= ended.t_s + 1.0 for p in poses)
+    assert all(0.0 <= p.t_s <= ended.t_s + 1.0 for p in poses), (
+        min(p.t_s for p in poses),
+        max(p.t_s for p in poses),
+        ended.t_s,
+    )
 
 
 def test_bad_mocap_config_stops_the_run_before_anything_starts(tmp_path: Path) -> None:
