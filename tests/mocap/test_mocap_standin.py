@@ -49,7 +49,7 @@ async def test_ground_truth_to_px4_and_back(udp_port: int, up: str, fwd: str) ->
         v = await Vehicle.connect(f"udpin://127.0.0.1:{udp_port}", system_id=sim.system_id)
         client = NatNetClient(config)
         states: list[str] = []
-        bridge = VisionBridge(config, MavsdkVisionSink(v._system), on_state=lambda s, r: states.append(s))
+        bridge = VisionBridge(config, MavsdkVisionSink(v.connection.system), on_state=lambda s, r: states.append(s))
         bridge.attach(client)
         try:
             await asyncio.to_thread(client.start, 5.0)

@@ -217,7 +217,7 @@ async def test_the_bridge_sink_feeds_it_through_mavsdk() -> None:
     with sim:
         v = await Vehicle.connect(f"udpin://127.0.0.1:{port}", system_id=sim.system_id)
         try:
-            sink = MavsdkVisionSink(v._system)
+            sink = MavsdkVisionSink(v.connection.system)
             for _ in range(25):
                 p = sim.position_ned_m
                 sink.send(

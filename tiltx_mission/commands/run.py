@@ -56,13 +56,36 @@ def run(args: argparse.Namespace) -> int:
         check_url(args.vehicle)
     if args.tui or not args.no_link:
         # the link's address and token files, before anything is created (the flight log)
-        from tiltx_mission.link.auth import check_bind, read_token_file
+        from tiltx_mission.link.auth import check_bind, check_distinct_tokens, read_token_file, token_file_warning
 
         check_bind(args.link_host, Path(args.token_file) if args.token_file else None)
+        tokens: dict[str, str] = {}
+        for flag, path, what in (
+            ("--token-file", args.token_file, "operator token file"),
+            ("--observer-token-file", args.observer_token_file, "observer token file"),
+        ):
+            if path:
+                tokens[flag] = read_token_file(path, what=what)
+                warning = token_file_warning(path, what=what)
+                if warning is not None:
+                    print(f"tiltx-mission run: warning: {warning}", file=sys.stderr, flush=True)
+        check_distinct_tokens(
+            tokens.get("--token-file"),
+            tokens.get("--observer-token-file"),
+            where=f"--token-file {args.token_file} and --observer-token-file {args.observer_token_file}",
+        )
+    foxglove = None
+    if args.foxglove is not None:
+        from tiltx_mission.foxglove_live.server import parse_address
+        from tiltx_mission.link.auth import check_bind, read_token_file
+
+        try:
+            foxglove = parse_address(args.foxglove)
+        except ValueError as exc:
+            raise UserError(f"--foxglove {exc}") from None
+        check_bind(foxglove[0], Path(args.token_file) if args.token_file else None)
         if args.token_file:
             read_token_file(args.token_file, what="operator token file")
-        if args.observer_token_file:
-            read_token_file(args.observer_token_file, what="observer token file")
     plan = load_mission(args.mission, profile=args.profile)
     opts = RunOptions(
         vehicle_url=args.vehicle,
@@ -80,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         link_port=args.link_port,
         token_file=Path(args.token_file) if args.token_file else None,
         observer_token_file=Path(args.observer_token_file) if args.observer_token_file else None,
+        foxglove=foxglove,
         auto_confirm=args.auto_confirm,
         progress=not args.quiet,
         rate_hz=args.rate_hz,
@@ -192,6 +216,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     link.add_argument(
         "--link-port", type=int, metavar="PORT", help="port of the dashboard link (default 8765, or a free one)"
+    )
+    link.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        help="serve the flight log's Foxglove channels live (the 3-D arm, plots, events) on PORT for the "
+        "Foxglove app (default host 127.0.0.1; others need --token-file, as the link); docs/foxglove_live.md",
     )
     link.add_argument("--token-file", metavar="FILE", help="secret file: operator token for the link")
     link.add_argument("--observer-token-file", metavar="FILE", help="secret file: observer (read-only) token")
