@@ -22,6 +22,7 @@ from tiltx_mission.flightlog.audit_failsafe import (
 )
 from tiltx_mission.flightlog.audit_flight import GROUND_CLEARANCE_MIN_M, ArmGate, GroundClearance, NoDisarmInAir
 from tiltx_mission.flightlog.audit_log import STATE_GAP_LIMIT_S, LogComplete, StateGaps
+from tiltx_mission.flightlog.audit_positioning import PositioningLost
 from tiltx_mission.flightlog.audit_records import _as_rec
 from tiltx_mission.flightlog.audit_results import RuleResult
 
@@ -115,7 +116,7 @@ def test_every_rule_sees_the_same_context_and_owns_its_result() -> None:
 
 def test_the_rules_have_one_interface_and_distinct_names() -> None:
     names = [r.name for r in RULES]
-    assert len(set(names)) == len(names) == 9
+    assert len(set(names)) == len(names) == 10
     ctx = Log().ctx()
     for rule in RULES:
         assert rule.summary and rule.summary == rule.summary.strip()
@@ -194,6 +195,44 @@ def test_no_command_after_takeover_alone() -> None:
     log.event("vehicle_command", command="land")
     (v,) = NoCommandAfterTakeover().check(log.ctx()).violations
     assert "vehicle command 'land' sent after the pilot took over" in v.message
+
+
+def test_positioning_lost_alone_retract_before_any_vehicle_action() -> None:
+    assert PositioningLost().check(Log().deployed().ctx()).status == "not_applicable"
+    log = Log().deployed()
+    log.decision("positioning_lost", "retract_arm", "land")
+    log.event("failsafe_retract_started")
+    log.event("vehicle_command", command="land", refused=True)  # refused: it did not happen
+    log.event("failsafe_retract_done")
+    log.arm(True)
+    log.event("vehicle_command", command="land")
+    res = PositioningLost().check(log.ctx())
+    assert res.status == "pass" and res.checked == 1
+    early = Log().deployed()
+    early.decision("positioning_lost", "retract_arm", "land")
+    early.event("failsafe_retract_started")
+    early.event("vehicle_command", command="land")  # before the retract ended
+    (v,) = PositioningLost().check(early.ctx()).violations
+    assert "vehicle command 'land' sent after positioning was lost, before the arm retracted" in v.message
+
+
+def test_positioning_lost_alone_px4s_failsafe_is_not_a_pilot() -> None:
+    log = Log().deployed()
+    log.event("mode_changed_by_vehicle", reason="failsafe", to="DESCEND")
+    log.decision("px4_failsafe", "retract_arm")
+    res = PositioningLost().check(log.ctx())
+    assert res.status == "pass"
+    log.decision("pilot_takeover")  # PX4's mode judged a pilot's
+    (v,) = PositioningLost().check(log.ctx()).violations
+    assert v.message == "PX4's own failsafe mode change was judged a pilot takeover"
+    pilot = Log().deployed()
+    pilot.event("mode_changed_by_vehicle", reason="failsafe")
+    pilot.event("mode_changed_externally")  # then a pilot did switch: a takeover is right
+    pilot.decision("pilot_takeover")
+    assert PositioningLost().check(pilot.ctx()).status == "pass"
+    pilot.event("vehicle_command", command="hold")
+    (v,) = PositioningLost().check(pilot.ctx()).violations
+    assert "sent after PX4's failsafe took the vehicle" in v.message
 
 
 def test_state_gaps_alone_and_its_limit() -> None:

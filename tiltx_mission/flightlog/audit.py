@@ -25,6 +25,7 @@ The rules are ``RULES``, in the order the report lists them (docs/flightlog.md, 
 ``state_gaps``                     :class:`~.audit_log.StateGaps`
 ``log_complete``                   :class:`~.audit_log.LogComplete`
 ``ground_clearance``               :class:`~.audit_flight.GroundClearance`
+``positioning_lost``               :class:`~.audit_positioning.PositioningLost`
 =================================  ===========================================================
 
 Tolerant of additions: unknown topics, event kinds, fields and metadata are ignored; an event
@@ -60,6 +61,7 @@ from tiltx_mission.flightlog.audit_failsafe import (
 )
 from tiltx_mission.flightlog.audit_flight import ArmGate, GroundClearance, NoDisarmInAir
 from tiltx_mission.flightlog.audit_log import LogComplete, StateGaps
+from tiltx_mission.flightlog.audit_positioning import PositioningLost
 from tiltx_mission.flightlog.audit_records import _as_rec
 from tiltx_mission.flightlog.audit_results import AuditReport
 
@@ -73,6 +75,7 @@ RULES: tuple[Rule, ...] = (
     StateGaps(),
     LogComplete(),
     GroundClearance(),
+    PositioningLost(),
 )
 """Every rule of the audit, in the order the report lists them."""
 
