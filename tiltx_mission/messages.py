@@ -46,6 +46,18 @@ class FlightMode(StrEnum):
     rattitude = "RATTITUDE"
 
 
+class VisionStatus(Msg):
+    """The mocap bridge (the vehicle's external vision to PX4, issue #24) at a state record."""
+
+    state: str = Field(description="waiting (no pose yet), tracking (sending PX4 the pose), lost (sending nothing)")
+    reason: str = ""
+    rate_hz: float = Field(0.0, description="poses sent to PX4 in the last second")
+    latency_ms_p50: float | None = Field(None, description="capture to sent (Motive's latency + ours), last second")
+    latency_ms_max: float | None = None
+    sent: int = 0
+    refused: int = Field(0, description="frames refused by the gate so far (NaN, jumps, frozen, wrong body ...)")
+
+
 class VehicleState(Msg):
     t_s: float
     connected: bool = False
@@ -72,6 +84,7 @@ class VehicleState(Msg):
     health_home_position_ok: bool = False
     health_armable: bool = False
     last_status_text: str | None = None
+    vision: VisionStatus | None = Field(None, description="the mocap bridge, when the vehicle has one")
 
 
 class ServoState(Msg):

@@ -551,6 +551,14 @@ def test_positioning_only_while_manipulating_and_not_for_a_lost_link() -> None:
     s.vehicle_kw = {"position_ned_m": None}
     s.vehicle_age_s = 2.5  # stale telemetry: a link loss, not PX4's estimate
     assert [d.rule for _, d in s.run(1.0)] == ["link_loss"]
+    # a link that just dropped: the position went stale (1.5 s) before the link-loss timeout (2 s);
+    # the heartbeat is at least as old, so it is not PX4's estimate either
+    s = Sim()
+    s.vehicle_kw = {"position_ned_m": None}
+    s.vehicle_age_s = 1.6
+    assert s.run(1.0) == []
+    s.vehicle_age_s = 0.9  # heartbeats go on, no position: PX4's estimate is gone
+    assert [d.rule for _, d in s.run(1.0)] == ["positioning_lost"]
 
 
 def test_positioning_lost_policy() -> None:

@@ -183,6 +183,12 @@ class FakeLink:
         await self.points.hit("vehicle.wait_ready")
         return self.state
 
+    async def check_positioning(self, positioning: str, timeout_s: float = 8.0, **_kw: Any) -> list[Any]:
+        return []
+
+    def vision_status(self) -> None:
+        return None
+
     async def _cmd(self, name: str) -> None:
         self.commands.append((self.points.n, name))
         await self.points.hit(f"vehicle.{name}")
@@ -524,7 +530,7 @@ async def test_abort_during_a_confirm_ends_the_wait(tmp_path: Path) -> None:
     assert not late.accepted
 
 
-async def test_px4_failsafe_mode_change_is_a_takeover_its_own_completions_are_not() -> None:
+async def test_px4_failsafe_mode_change_is_px4s_not_a_takeover_its_own_completions_neither() -> None:
     from tiltx_mission.messages import Event
     from tiltx_mission.supervisor.failsafe import FailsafeLatch
 
@@ -542,9 +548,13 @@ async def test_px4_failsafe_mode_change_is_a_takeover_its_own_completions_are_no
     await v.hold()
     for cb in link.listeners:
         cb(ev("mode_changed_by_vehicle", "failsafe"))
-    assert v.takeover_flag and latch.pilot_has_vehicle
+    # PX4 has the vehicle (no command of ours, the failsafe's neither), but no pilot took it (#24)
+    assert v.px4_failsafe_flag and not v.takeover_flag and latch.pilot_has_vehicle
     with pytest.raises(FailsafeLatched):
         await v.for_failsafe().land()
+    for cb in link.listeners:
+        cb(ev("mode_changed_externally", ""))  # and then a pilot: a takeover
+    assert v.takeover_flag
 
 
 async def test_a_bench_failsafe_stops_the_propellers_first(tmp_path: Path) -> None:

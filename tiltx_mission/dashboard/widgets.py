@@ -141,6 +141,14 @@ class VehiclePanel(Panel):
         fix = v.gps_fix_type or "—"
         t.append(fix, "" if fix.upper().startswith(("FIX_3D", "3D", "RTK")) else "yellow")
         t.append(f" {v.gps_satellites} sats" if v.gps_satellites is not None else "")
+        if v.vision is not None:  # the mocap bridge to PX4 (issue #24)
+            vis = v.vision
+            t.append("\nmocap ")
+            t.append(
+                vis.state,
+                "green" if vis.state == "tracking" else "bold white on red" if vis.state == "lost" else "yellow",
+            )
+            t.append(f" {vis.rate_hz:.0f} Hz " + _num(vis.latency_ms_p50, ".1f", " ms"))
         t.append("\nhb ")
         hb = v.heartbeat_age_s
         t.append(fmt_age(hb), "" if hb is None or hb < 1.0 else "bold red")

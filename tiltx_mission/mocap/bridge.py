@@ -139,13 +139,16 @@ class VisionSink(abc.ABC):
 
 
 class MavsdkVisionSink(VisionSink):
-    """MAVSDK's Mocap plugin on a connected ``System`` (``mavsdk.asyncio`` System or the core
-    one): ODOMETRY, frame LOCAL_FRD, estimator VISION (see the module docstring)."""
+    """MAVSDK's Mocap plugin: ODOMETRY, frame LOCAL_FRD, estimator VISION (see the module
+    docstring). ``plugin``: the plugin itself (the vehicle's ``Connection.mocap``), or a connected
+    ``System`` (``mavsdk.asyncio`` System or the core one) to make one on."""
 
-    def __init__(self, system: Any) -> None:
-        from mavsdk.plugins.mocap import Mocap
+    def __init__(self, plugin: Any) -> None:
+        if not hasattr(plugin, "set_odometry"):
+            from mavsdk.plugins.mocap import Mocap
 
-        self._plugin = Mocap(getattr(system, "_system", system))
+            plugin = Mocap(getattr(plugin, "_system", plugin))
+        self._plugin = plugin
 
     def send(self, estimate: VisionEstimate) -> None:
         from mavsdk.plugins.mocap import (
@@ -404,6 +407,7 @@ class VisionBridge:
         self._last: VisionEstimate | None = None
         self._mean_error: float | None = None
         self._state_seen = self.gate.state
+        self._closed = False
 
     # -- wiring
     def attach(self, client: NatNetClient) -> None:
@@ -415,9 +419,16 @@ class VisionBridge:
         with self._lock:
             self._listeners.append(listener)
 
+    def close(self) -> None:
+        """Send nothing more (the client's listeners stay; they are no-ops from now on)."""
+        with self._lock:
+            self._closed = True
+
     # -- input
     def on_frame(self, frame: MocapFrame) -> None:
         with self._lock:
+            if self._closed:
+                return
             est = self._gate_and_convert(frame)
         if est is not None:
             self._send(est, frame)
@@ -425,6 +436,8 @@ class VisionBridge:
 
     def on_idle(self, now: float) -> None:
         with self._lock:
+            if self._closed:
+                return
             self.gate.tick(now)
         self._notify()
 

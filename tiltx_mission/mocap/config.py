@@ -85,6 +85,19 @@ class VisionSettings(BaseModel):
     error_for_zero_quality_m: float = Field(
         0.01, gt=0, le=1, description="the mean marker error that gives quality 0 (100 at no error)"
     )
+    px4_global_origin_deg: tuple[float, float, float] | None = Field(
+        (47.397742, 8.545594, 488.0),
+        description="EKF2's global origin (latitude_deg, longitude_deg, altitude_m AMSL) sent to a PX4 with no "
+        "global position at preflight (SET_GPS_GLOBAL_ORIGIN): a GPS-less EKF2 needs one for home and repositions; "
+        "any point will do indoors (the mission's positions are local to it); default PX4 SITL's home; null: none sent",
+    )
+
+    @model_validator(mode="after")
+    def _origin(self) -> VisionSettings:
+        o = self.px4_global_origin_deg
+        if o is not None and not (-90 <= o[0] <= 90 and -180 <= o[1] <= 180 and -500 <= o[2] <= 10_000):
+            raise ValueError("px4_global_origin_deg: latitude -90..90, longitude -180..180, altitude -500..10000 m")
+        return self
 
 
 class MocapConfig(BaseModel):

@@ -62,18 +62,26 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
     stack.callback(_close_log, sup)
     sup._print(f"flight log: {sup.log_path}")
 
+    natnet = None
     if sup.mocap_cfg is not None:
         from tiltx_mission.mocap.natnet import NatNetSource, flight_log_sink
+        from tiltx_mission.mocap.natnet_client import NatNetClient
         from tiltx_mission.mocap.sim_bench import TipTap, tee_sink
 
         sup.mocap_tip = TipTap()  # the live tip track, for a closed-loop tip_target
         sink = tee_sink(flight_log_sink(sup.log), sup.mocap_tip.add)
-        sup.mocap = NatNetSource(sup.mocap_cfg, sink, sup.clock.now)
-        await asyncio.to_thread(sup.mocap.start)  # UserError if Motive does not answer
-        stack.callback(sup.mocap.stop)
+        natnet = NatNetClient(sup.mocap_cfg)  # one client: the poses into the log, the vehicle's to PX4
+        sup.mocap = NatNetSource(sup.mocap_cfg, sink, sup.clock.now, client=natnet)
+        await asyncio.to_thread(natnet.start)  # UserError if Motive does not answer
+        stack.callback(natnet.stop)
         sup._print(f"motion capture: NatNet from {sup.mocap_cfg.server_address} into /mocap/poses")
     elif _sim_mocap_wanted(sup):
         _start_sim_mocap(sup, stack)
+    # external vision for a mocap mission: the NatNet above, or on the simulators a stand-in
+    # fed from the simulated vehicle's ground truth (tiltx_mission.mocap.standin)
+    from tiltx_mission.supervisor.vision_bringup import start_vision
+
+    vision, truth_outputs, sim_params = await start_vision(sup, stack, natnet)
     _route_mavsdk_logs()
     # vehicle
     if o.simulated_vehicle:
@@ -81,7 +89,8 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
 
         port = _free_udp_port()
         sup.sim_vehicle = SimVehicle(
-            outputs=[f"udpout://127.0.0.1:{port}", *o.sim_extra_outputs],
+            outputs=[f"udpout://127.0.0.1:{port}", *o.sim_extra_outputs, *truth_outputs],
+            params=sim_params,
             system_id=o.sim_system_id,
             time_scale=o.time_scale,
             gust_accel_m_s2=o.sim_gust_accel_m_s2,
@@ -100,7 +109,9 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
     # our MAVLink system id is the vehicle's (a companion computer is part of its system)
     system_id = o.sim_system_id if o.simulated_vehicle else o.system_id
     sup.vehicle = GatedVehicle(
-        await Vehicle.connect(url, timeout_s=15.0, clock=sup.clock, system_id=system_id), sup.latch, sup.event
+        await Vehicle.connect(url, timeout_s=15.0, clock=sup.clock, system_id=system_id, vision=vision),
+        sup.latch,
+        sup.event,
     )
     stack.push_async_callback(sup.vehicle.close)
     sup.failsafe = FailsafeSequence(sup, sup.vehicle.for_failsafe())

@@ -70,6 +70,28 @@ class ExecutorHost(Protocol):
     def log_sample(self, sample: Any) -> None: ...
 
 
+async def check_positioning(sup: Any, step: PlanStep) -> None:
+    """Preflight: PX4 fuses what the mission's ``vehicle.positioning`` needs
+    (:meth:`Vehicle.check_positioning <tiltx_mission.vehicle.link.Vehicle.check_positioning>`);
+    a mismatch fails the step naming the parameter, its value and the value wanted."""
+    from tiltx_mission.vehicle.link import PositioningMismatch
+
+    positioning = sup.plan.mission.vehicle.positioning
+    try:
+        warnings = await sup.vehicle.check_positioning(
+            positioning, timeout_s=min(8.0, step.timeout_s), global_origin=sup.px4_global_origin
+        )
+    except PositioningMismatch as exc:
+        raise StepFailed(step, f"the mission's positioning is {positioning} but {exc.reason}") from None
+    for w in warnings:
+        sup.event(
+            "mission", "positioning_warning", w.message, level=EventLevel.warning, data={"parameter": w.parameter}
+        )
+    sup.event(
+        "mission", "positioning_ok", f"PX4 fuses what a {positioning} mission needs", data={"positioning": positioning}
+    )
+
+
 class StepFailed(Exception):
     def __init__(self, step: PlanStep, reason: str) -> None:
         self.step = step
@@ -151,6 +173,7 @@ class Executor:
         sup = self.sup
         m = self.plan.mission
         if m.flies:
+            await check_positioning(sup, step)  # (what PX4 fuses: within seconds, naming the parameter)
             await sup.vehicle.wait_ready(min_battery=m.vehicle.min_battery_percent / 100.0, timeout_s=step.timeout_s)
         elif not sup.vehicle_state().connected:
             raise StepFailed(step, "no heartbeat from the vehicle (a bench mission still needs PX4 connected)")

@@ -176,6 +176,8 @@ class GatedVehicle:
         self._latch = latch
         self._event = event
         self._by_failsafe = by_failsafe
+        self._pilot_seen = False
+        self._px4_failsafe = False
         if not by_failsafe:
             self._v.add_listener(self._on_event)
 
@@ -185,17 +187,26 @@ class GatedVehicle:
     def _on_event(self, ev: Event) -> None:
         # latched at once (the safety loop reads it); the events themselves come from the
         # Vehicle's own queue (``events``)
-        # PX4's own failsafe (its state machine chose the mode) is a takeover as well: PX4 has
-        # the vehicle, and we command it no more (its takeoff-done and after-disarm changes are not)
-        if ev.kind == "mode_changed_externally" or (
-            ev.kind == "mode_changed_by_vehicle" and (ev.data or {}).get("reason") == "failsafe"
-        ):
+        # PX4's own failsafe (its state machine chose the mode) has the vehicle too, and we
+        # command it no more, but it is PX4's and not a pilot's: px4_failsafe_flag, not
+        # takeover_flag (its takeoff-done and after-disarm changes are neither)
+        if ev.kind == "mode_changed_externally":
+            self._pilot_seen = True
             self._latch.note_pilot_takeover()
+        elif ev.kind == "mode_changed_by_vehicle" and (ev.data or {}).get("reason") == "failsafe":
+            self._px4_failsafe = True
+            self._latch.note_pilot_takeover()  # (no vehicle command of ours from now on)
 
     @property
     def takeover_flag(self) -> bool:
-        """A pilot (or PX4's own failsafe) took the vehicle: the latch's record of it."""
-        return self._latch.pilot_has_vehicle
+        """A pilot (or a ground station) took the vehicle: the latch's record of it, unless it
+        was PX4's own failsafe that took it (:attr:`px4_failsafe_flag`)."""
+        return self._latch.pilot_has_vehicle and (self._pilot_seen or not self._px4_failsafe)
+
+    @property
+    def px4_failsafe_flag(self) -> bool:
+        """PX4's own failsafe changed the flight mode (PX4 has the vehicle; not a pilot)."""
+        return self._px4_failsafe
 
     @property
     def events(self) -> asyncio.Queue[Event]:

@@ -58,6 +58,12 @@ SUPERVISOR_KINDS = {
     "operator-confirm": "an operator confirm, as from the dashboard (late, early or refused: as it comes)",
 }
 
+MOCAP_KINDS = {
+    "mocap-occlude": "[SECONDS]: the mocap stand-in streams the vehicle's rigid body untracked (markers hidden)",
+    "mocap-stop": "[SECONDS]: the mocap stand-in sends no frames (the mocap PC gone)",
+}
+"""Faults of the simulators' mocap stand-in (a mocap-vision mission on the simulated vehicle)."""
+
 OPERATOR_COMMANDS: dict[str, CommandKind] = {
     "operator-abort": CommandKind.abort,
     "operator-pause": CommandKind.pause,
@@ -78,6 +84,7 @@ def fault_help() -> str:
         "  vehicle: " + ", ".join(FAULT_KINDS),
         "  servos:  " + ", ".join(SERVO_KINDS) + " (KIND:ID_OR_ROLE[:VALUE], e.g. overload:tendon1)",
         "  supervisor: " + ", ".join(f"{k} ({v})" for k, v in SUPERVISOR_KINDS.items()),
+        "  mocap stand-in: " + ", ".join(f"{k} ({v})" for k, v in MOCAP_KINDS.items()),
         "  e.g. --fault link-drop:5@step=insert+1  --fault overload:tilt@40  --fault pilot-mode:POSCTL@step=tilt",
         "       --fault operator-confirm@step=confirm+20 (a late confirm; without --auto-confirm)",
     ]
@@ -151,6 +158,15 @@ def parse_one(spec: str, sup: FaultHost) -> ScheduledFault:
             raise UserError(
                 f"--fault {spec!r}: no servo {fault.id} in the profile (ids {sorted(ids)}, or a role: {', '.join(SERVO_ROLES)})"
             )
+    elif kind in MOCAP_KINDS:
+        target = "mocap"
+        try:
+            duration = float(args) if args else None
+        except ValueError:
+            raise UserError(f"--fault {spec!r}: {kind} takes SECONDS or nothing ({kind}:2)") from None
+        if duration is not None and not 0 < duration <= 600:
+            raise UserError(f"--fault {spec!r}: {kind} seconds must be within 0..600")
+        fault = (kind, duration)
     elif kind in SUPERVISOR_KINDS:
         target = "supervisor"
         value = None
@@ -190,6 +206,8 @@ class FaultInjector:
                     f"--fault {f.spec!r} injects into the simulated vehicle; it cannot be used with --vehicle "
                     "(on PX4 SITL use PX4's own `failure` command and parameters: docs/sitl.md)"
                 )
+            if f.target == "mocap" and not simulated_vehicle:
+                return f"--fault {f.spec!r} injects into the simulated vehicle's mocap stand-in; it cannot be used with --vehicle"
             if f.target == "servo" and not simulated_servos:
                 return f"--fault {f.spec!r} injects into the servo emulator; it cannot be used with --servos"
         return None
@@ -231,9 +249,24 @@ class FaultInjector:
             sup.sim_vehicle.inject(f.fault)
         elif f.target == "servo":
             sup.emulated_bus.emulator.apply(f.fault)
+        elif f.target == "mocap":
+            await self._mocap_fault(*f.fault)
         else:
             kind, value = f.fault
             if kind == "loop-stall":
                 time.sleep(value)  # the fault: block the event loop
             else:
                 await sup.handle_command(OperatorCommand(command=OPERATOR_COMMANDS[kind], operator=FAULT_OPERATOR))
+
+    async def _mocap_fault(self, kind: str, duration_s: float | None) -> None:
+        standin = getattr(self.sup, "mocap_standin", None)
+        if standin is None:
+            self.sup.event(
+                "supervisor", "fault_not_applied", f"{kind}: no mocap stand-in in this run (a mocap-vision mission on "
+                "the simulated vehicle has one)", level=EventLevel.warning,
+            )  # fmt: skip
+            return
+        toggle = standin.occlude if kind == "mocap-occlude" else standin.pause
+        toggle(True)
+        if duration_s is not None:
+            asyncio.get_running_loop().call_later(self.sup.clock.to_wall(duration_s), toggle, False)

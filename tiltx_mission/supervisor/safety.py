@@ -89,6 +89,7 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -103,6 +104,10 @@ from tiltx_mission.messages import (
 )
 
 DEFAULT_DRIFT_TOLERANCE_M = 0.3
+POSITION_LOST_HEARTBEAT_MAX_S = 1.25
+"""PX4's estimate is lost when no position comes while a heartbeat is this fresh (wall s; PX4
+beats at 1 Hz; a stale position, 1.5 s old, with an older heartbeat is the link's, not the
+estimate's)."""
 DEFAULT_MIN_BATTERY_PERCENT = 30.0
 EXPECTED_SERVO_ROLES = ("tendon1", "tendon2", "tendon3", "tilt", "telescope")
 """The servos a manipulator state must list (the profile's ``SERVO_ROLES``, q1..q5)."""
@@ -277,6 +282,23 @@ class SafetyInputs:
     def flying(self) -> bool:
         v = self.vehicle
         return not self.on_bench and v is not None and v.armed and v.in_air
+
+
+class TrackingStatus(Protocol):
+    """What the rules read of the mocap bridge's status (``tiltx_mission.mocap.bridge.BridgeStatus``)."""
+
+    @property
+    def state(self) -> str: ...
+    @property
+    def reason(self) -> str: ...
+
+
+def vision_inputs(status: TrackingStatus | None) -> dict[str, bool | str]:
+    """The mocap bridge's status (the vehicle's external-vision part; None: no bridge) as the
+    ``vision_*`` fields of :class:`SafetyInputs`: lost once it tracked the vehicle and stopped."""
+    if status is None or status.state != "lost":
+        return {"vision_tracking_lost": False, "vision_reason": ""}
+    return {"vision_tracking_lost": True, "vision_reason": status.reason}
 
 
 @dataclass
@@ -456,7 +478,9 @@ class SafetyMonitor:
             lost = []
             if i.vision_tracking_lost:
                 lost.append("motion capture lost the vehicle" + (f" ({i.vision_reason})" if i.vision_reason else ""))
-            fresh = i.vehicle_rx_s is not None and now - i.vehicle_rx_s <= p.link_loss_timeout_s
+            # PX4 stopped reporting a position while its heartbeats go on (a position goes stale
+            # 1.5 s after the last one: a link that drops makes the heartbeat at least that old)
+            fresh = i.vehicle_rx_s is not None and now - i.vehicle_rx_s < POSITION_LOST_HEARTBEAT_MAX_S
             if v is not None and i.link_ok and fresh and v.position_ned_m is None:
                 lost.append("PX4 has no local position estimate")
             reason = "; ".join(lost) or None

@@ -149,6 +149,8 @@ class Supervisor:
             self.mocap_cfg = load_mocap_config(options.mocap_config)  # a bad file stops the run here
         self.mocap: Any = None
         self.mocap_tip: Any = None  # the live tip track (TipTap) when motion capture runs
+        self.px4_global_origin: tuple[float, float, float] | None = None  # sent by preflight to a GPS-less PX4
+        self.mocap_standin: Any = None  # the simulators' mocap stand-in (a mocap mission on the simulated vehicle)
         self.outcome: ExitCode | None = None
         self.outcome_reason = ""
         self.paused = False
@@ -592,7 +594,7 @@ class Supervisor:
             self._finished.set()
 
     def _safety_inputs(self, now: float) -> Any:
-        from tiltx_mission.supervisor.safety import SafetyInputs
+        from tiltx_mission.supervisor.safety import SafetyInputs, vision_inputs
 
         vs = self.vehicle_state()
         ms: ManipulatorState = self.controller.state()
@@ -613,6 +615,8 @@ class Supervisor:
             manipulator_rx_s=now - ms_age_wall,
             expected_modes=None,  # the vehicle layer reports modes it did not command itself
             mode_changed_externally=self.vehicle.takeover_flag,
+            px4_failsafe=self.vehicle.px4_failsafe_flag,
+            **vision_inputs(self.vehicle.vision_status()),
             manipulating=bool(vs.in_air and not ms.stowed),
             hold_target_ned_m=self.hold_target,
             loop_stalled=self.watchdog.stalled if self.watchdog is not None else False,
@@ -871,6 +875,11 @@ class Supervisor:
         now = self.clock.now()
         vs = vs if vs is not None else self.vehicle.state
         ms = ms if ms is not None else self.controller.state()
+        vision = self.vehicle.vision_status()
+        if vision is not None:  # the mocap bridge's rate, latency, tracking (issue #24)
+            from tiltx_mission.vehicle.vision import describe
+
+            vs = vs.model_copy(update={"vision": describe(vision)})
         if ms.tip_position_u_m is not None and vs.position_ned_m is not None and vs.yaw_rad is not None:
             from tiltx_mission.mission.approach import u_to_ned
 

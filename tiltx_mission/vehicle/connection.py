@@ -75,13 +75,13 @@ class VehicleEvents:
             except Exception:
                 log.exception("vehicle event listener failed")
 
-    def emit_threadsafe(self, kind: str, message: str, **data: Any) -> None:
-        """:meth:`emit` (level info) from another thread: in the loop's, soon."""
+    def emit_threadsafe(self, kind: str, message: str, level: EventLevel = EventLevel.info, **data: Any) -> None:
+        """:meth:`emit` from another thread: in the loop's, soon."""
         loop = self._event_loop
         if loop is None:
             return
         with contextlib.suppress(RuntimeError):  # the loop is closing
-            loop.call_soon_threadsafe(lambda: self.emit(kind, message, EventLevel.info, **data))
+            loop.call_soon_threadsafe(lambda: self.emit(kind, message, level, **data))
 
 
 Handler = Callable[[Any], None]
@@ -109,9 +109,11 @@ class Connection:
     ``await Connection.open(url)``."""
 
     def __init__(self, url: str, mavsdk: Any, system: Any, system_id: int, loop: asyncio.AbstractEventLoop) -> None:
+        from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
+        from mavsdk.plugins.mocap import Mocap
 
         self.url = url
         self.system_id = system_id
@@ -127,6 +129,10 @@ class Connection:
         """MAVSDK's action plugin (callback API)."""
         self.direct: Any = MavlinkDirect(system._system)
         """MAVSDK's MavlinkDirect plugin (our own MAVLink messages and commands)."""
+        self.mocap: Any = Mocap(system._system)
+        """MAVSDK's Mocap plugin (callback API): external vision for PX4 (the vision part)."""
+        self.param: Any = ParamAsync(system)
+        """MAVSDK's Param plugin (asyncio): PX4's parameters (the estimator check reads EKF2's)."""
         self._closed = False
         self._stream_tasks: list[asyncio.Task[None]] = []
         self._thread_subscriptions: list[tuple[Callable[[Any], None], Any]] = []  # (unsubscribe, handle)
@@ -141,9 +147,11 @@ class Connection:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
         # (and the plugins' modules now, so that nothing comes between discovery and the plugins)
+        from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: F401
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: F401
         from mavsdk.plugins.action import Action  # noqa: F401
         from mavsdk.plugins.mavlink_direct import MavlinkDirect  # noqa: F401
+        from mavsdk.plugins.mocap import Mocap  # noqa: F401
 
         # The companion computer it is (MAVSDK: system 1, component 195, heartbeats of type
         # MAV_TYPE_ONBOARD_CONTROLLER), not a ground station: PX4 then does not count our link

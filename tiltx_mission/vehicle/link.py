@@ -94,14 +94,15 @@ import contextlib
 import json
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import UserError
 from tiltx_mission.messages import Event, EventLevel, FlightMode, VehicleState
 from tiltx_mission.vehicle.commands import MAV_CMD_SET_MESSAGE_INTERVAL, MAVLINK_MSG_ID_CURRENT_MODE, Commands
 from tiltx_mission.vehicle.connection import Connection, Listener, VehicleEvents
-from tiltx_mission.vehicle.errors import VehicleError
+from tiltx_mission.vehicle.errors import NotReady, VehicleError
+from tiltx_mission.vehicle.estimator import Estimator, Finding, judge_estimate, judge_params
 from tiltx_mission.vehicle.mode_judge import Judgement, ModeJudge
 from tiltx_mission.vehicle.px4_modes import decode_custom_mode
 from tiltx_mission.vehicle.telemetry import (
@@ -111,6 +112,24 @@ from tiltx_mission.vehicle.telemetry import (
     WAKING_STREAMS,
     Telemetry,
 )
+
+if TYPE_CHECKING:
+    from tiltx_mission.mocap.bridge import BridgeStatus
+    from tiltx_mission.mocap.config import MocapConfig
+    from tiltx_mission.mocap.natnet_client import NatNetClient
+    from tiltx_mission.vehicle.vision import ExternalVision
+
+    VisionSource = tuple[NatNetClient, MocapConfig]
+
+
+class PositioningMismatch(NotReady):
+    """PX4 does not fuse what the mission's positioning needs; ``findings`` say why (each with
+    the parameter, its value and the value wanted when a parameter is the cause)."""
+
+    def __init__(self, findings: Sequence[Finding]) -> None:
+        super().__init__("; ".join(f.message for f in findings), [f.message for f in findings])
+        self.findings = list(findings)
+
 
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 
@@ -153,14 +172,23 @@ class Vehicle:
         mode_window_s: float = 5.0,
         event_queue_size: int = 1000,
         stale_after_s: float = 1.5,
+        vision: VisionSource | None = None,
     ) -> None:
-        """The parts over an open ``connection``; :meth:`connect` makes one and starts it."""
+        """The parts over an open ``connection``; :meth:`connect` makes one and starts it.
+        ``vision``: (the NatNet client, the mocap config naming the vehicle's rigid body) for the
+        external-vision part (:mod:`.vision`), None for none."""
         self.clock = clock
         self._connection = connection
         self._events = VehicleEvents(clock, event_queue_size, connection.loop)
         self._telemetry = Telemetry(clock, self._events, stale_after_s=stale_after_s)
         self._judge = ModeJudge(mode_window_s=mode_window_s)
         self._commands = Commands(connection, self._telemetry, self._telemetry.origin, self._judge, self._events, clock)
+        self._estimator = Estimator(connection)
+        self._vision: ExternalVision | None = None
+        if vision is not None:
+            from tiltx_mission.vehicle.vision import ExternalVision
+
+            self._vision = ExternalVision(connection, vision[0], vision[1], self._events)
 
     # ------------------------------------------------------------------ connect / close
 
@@ -175,13 +203,16 @@ class Vehicle:
         event_queue_size: int = 1000,
         stale_after_s: float = 1.5,
         system_id: int = 1,
+        vision: VisionSource | None = None,
     ) -> Vehicle:
         """Listen/connect on ``url`` (MAVSDK syntax: ``udpin://0.0.0.0:14540``,
         ``udpout://host:port``, ``tcpout://host:port``, ``serial:///dev/ttyAMA0:921600``) and
         wait for the first autopilot. ``system_id``: ours, the vehicle's own MAVLink system id
         (its ``MAV_SYS_ID``; PX4 SITL instance N is N+1): PX4 counts an onboard controller's
         heartbeats only from its own system; a mismatch is reported as a ``system_id_mismatch``
-        warning. Raises :class:`UserError` for a malformed URL or system id,
+        warning. ``vision``: (NatNet client, mocap config) to feed PX4 the vehicle's rigid body as
+        external vision (:mod:`.vision`; the client is its owner's to start and stop). Raises
+        :class:`UserError` for a malformed URL or system id,
         :class:`VehicleLinkError` if the link cannot be opened, :class:`VehicleTimeout` if no
         autopilot is heard within ``timeout_s``."""
         url = check_url(url)
@@ -194,6 +225,7 @@ class Vehicle:
                 mode_window_s=mode_window_s,
                 event_queue_size=event_queue_size,
                 stale_after_s=stale_after_s,
+                vision=vision,
             )
             await self._start()
         except BaseException:
@@ -261,6 +293,8 @@ class Vehicle:
         """Stop the telemetry tasks and release MAVSDK (idempotent)."""
         if self._connection.closed:
             return
+        if self._vision is not None:
+            self._vision.stop()
         self._commands.stop()
         await self._connection.close()
 
@@ -291,6 +325,16 @@ class Vehicle:
     def commands(self) -> Commands:
         """The commands (the supervisor sends them through the Vehicle's own methods)."""
         return self._commands
+
+    @property
+    def estimator(self) -> Estimator:
+        """PX4's estimator: EKF2's parameters, ESTIMATOR_STATUS."""
+        return self._estimator
+
+    @property
+    def vision(self) -> ExternalVision | None:
+        """The external-vision part (the mocap bridge to PX4), None without a mocap source."""
+        return self._vision
 
     # ------------------------------------------------------------------ the mode judgement
 
@@ -404,6 +448,61 @@ class Vehicle:
     ) -> VehicleState:
         """:meth:`Telemetry.wait_for <tiltx_mission.vehicle.telemetry.Telemetry.wait_for>`."""
         return await self._telemetry.wait_for(predicate, timeout_s, what, poll_s)
+
+    def vision_status(self) -> BridgeStatus | None:
+        """The mocap bridge now (tracking, rate, latency; a copy), None without one."""
+        return None if self._vision is None else self._vision.status()
+
+    async def check_positioning(
+        self,
+        positioning: str,
+        timeout_s: float = 8.0,
+        *,
+        global_origin: tuple[float, float, float] | None = None,
+    ) -> list[Finding]:
+        """Check that PX4 fuses what the mission's ``positioning`` needs (:mod:`.estimator`):
+        EKF2's parameters at once, then, within ``timeout_s``, the estimate (ESTIMATOR_STATUS,
+        the GPS fix, the mocap bridge's tracking). A mocap mission on a PX4 with no global
+        position or home is given ``global_origin`` (SET_GPS_GLOBAL_ORIGIN, through the vision part)
+        once the bridge tracks, until PX4 has both. Raises :class:`PositioningMismatch` naming each refusal (a parameter:
+        its name, value and the value wanted); returns the warnings."""
+        vision = self._vision
+        st = None if vision is None else vision.status()
+        latency = None if st is None else st.latency_ms_p50
+        params = await self._estimator.read_params()
+        found = judge_params(positioning, params, latency_ms=latency)
+        refused = [f for f in found if f.refuse]
+        if refused:
+            raise PositioningMismatch(refused)
+        deadline = time.monotonic() + timeout_s
+        next_origin = 0.0
+        while True:
+            state = self._telemetry.state
+            vstate = None
+            if vision is not None:
+                vs = vision.status()
+                vstate = (vs.state, vs.reason)
+            now = time.monotonic()
+            if (
+                positioning == "mocap-vision"
+                and global_origin is not None
+                and vision is not None
+                and vstate is not None
+                and vstate[0] == "tracking"
+                and not (state.health_global_position_ok and state.home_set)
+                and not state.armed
+                and now >= next_origin
+            ):
+                vision.send_global_origin(global_origin)
+                next_origin = now + 1.0
+            problems = judge_estimate(positioning, self._estimator.flags(), gps_fix=state.gps_fix_type, vision=vstate)
+            if next_origin and not (state.health_global_position_ok and state.home_set):
+                problems.append(Finding("PX4 has no global position and home yet after its origin was sent"))
+            if not problems:
+                return [f for f in found if not f.refuse]
+            if now >= deadline:
+                raise PositioningMismatch(problems)
+            await asyncio.sleep(0.1)
 
     async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
         """:meth:`Telemetry.wait_ready <tiltx_mission.vehicle.telemetry.Telemetry.wait_ready>`."""
