@@ -293,12 +293,13 @@ class TrackingStatus(Protocol):
     def reason(self) -> str: ...
 
 
-def vision_inputs(status: TrackingStatus | None) -> dict[str, bool | str]:
-    """The mocap bridge's status (the vehicle's external-vision part; None: no bridge) as the
-    ``vision_*`` fields of :class:`SafetyInputs`: lost once it tracked the vehicle and stopped."""
+def vision_inputs(status: TrackingStatus | None) -> tuple[bool, str]:
+    """The mocap bridge's status (the vehicle's external-vision part; None: no bridge) as
+    ``(vision_tracking_lost, vision_reason)`` of :class:`SafetyInputs`: lost once it tracked the
+    vehicle and stopped."""
     if status is None or status.state != "lost":
-        return {"vision_tracking_lost": False, "vision_reason": ""}
-    return {"vision_tracking_lost": True, "vision_reason": status.reason}
+        return False, ""
+    return True, status.reason
 
 
 @dataclass

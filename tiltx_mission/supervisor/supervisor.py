@@ -606,6 +606,7 @@ class Supervisor:
         # machine running a simulation 10x faster must not look like a dead link.
         age = vs.heartbeat_age_s
         ms_age_wall = max(0.0, now - ms.t_s) / self.clock.scale
+        vision_lost, vision_reason = vision_inputs(self.vehicle.vision_status())
         return SafetyInputs(
             now_s=now,
             vehicle=vs,
@@ -616,7 +617,8 @@ class Supervisor:
             expected_modes=None,  # the vehicle layer reports modes it did not command itself
             mode_changed_externally=self.vehicle.takeover_flag,
             px4_failsafe=self.vehicle.px4_failsafe_flag,
-            **vision_inputs(self.vehicle.vision_status()),
+            vision_tracking_lost=vision_lost,
+            vision_reason=vision_reason,
             manipulating=bool(vs.in_air and not ms.stowed),
             hold_target_ned_m=self.hold_target,
             loop_stalled=self.watchdog.stalled if self.watchdog is not None else False,
