@@ -163,8 +163,19 @@ def test_tracking_is_lost_on_time_and_nothing_is_repeated_meanwhile() -> None:
     for _ in range(30):  # occluded: Motive keeps streaming the body as untracked
         r.frame(rb(valid=False))
     assert len(r.sink.sent) == 5 and r.bridge.status().refused["untracked"] == 30
-    r.frame(rb(p=(1.5, 1.0, 2.0)))  # back, 0.5 m away: no jump check after a loss, a reset for EKF2
+    r.frame(rb(p=(1.5, 1.0, 2.0)))  # back 0.42 s later, 0.5 m away: possible (10 m/s), a reset for EKF2
     assert len(r.sink.sent) == 6 and r.sink.sent[-1].reset_counter == 1 and r.sink.sent[0].reset_counter == 0
+
+
+def test_after_a_loss_a_pose_farther_than_the_vehicle_could_fly_is_still_a_jump() -> None:
+    r = Rig(cfg(lost_after_s=0.1, max_speed_m_s=10.0))
+    r.frame(rb())
+    r.idle(0.2)  # lost
+    r.frame(rb(p=(6.0, 1.0, 2.0)))  # 5 m in 0.21 s: no vehicle flies that
+    assert len(r.sink.sent) == 1 and r.bridge.status().refused["jump"] == 1
+    r.idle(0.4)
+    r.frame(rb(p=(6.0, 1.0, 2.0)))  # 5 m in 0.62 s at 10 m/s: it could have
+    assert len(r.sink.sent) == 2 and r.sink.sent[-1].reset_counter == 1
     assert [s for s, _ in r.states] == [TrackingState.tracking, TrackingState.lost, TrackingState.tracking]
 
 

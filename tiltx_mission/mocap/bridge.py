@@ -8,28 +8,32 @@ the connected MAVSDK ``System``: the bridge holds only that connection, as a MAV
 What PX4 takes, checked in its source (PX4-Autopilot main 02e73e3b6f) and with MAVSDK 4.1
 (which MAVLink each call puts on the wire, captured in tests/mocap/test_bridge_mavsdk.py):
 
-* **ODOMETRY, not ATT_POS_MOCAP nor VISION_POSITION_ESTIMATE.** PX4's ``mavlink_receiver``
-  publishes ODOMETRY with ``estimator_type`` VISION, VIO, NAIVE or UNKNOWN, and
-  VISION_POSITION_ESTIMATE, to ``vehicle_visual_odometry`` — the topic EKF2 fuses
-  (``EKF2::UpdateExtVisionSample``). ODOMETRY with estimator MOCAP, and ATT_POS_MOCAP, go to
-  ``vehicle_mocap_odometry``, which EKF2 never reads (only LPE and the Q attitude estimator do):
-  MAVSDK's ``set_attitude_position_mocap`` and its Odometry's default-looking
-  ``MavEstimatorType.MOCAP`` feed nothing on a stock PX4. So: ``set_odometry`` with
-  ``estimator_type = VISION``.
-* **frame_id LOCAL_FRD.** MAVSDK's Odometry offers ``MOCAP_NED`` (MAV_FRAME 14) and
-  ``LOCAL_FRD`` (20); PX4's receiver reads positions only in LOCAL_NED, LOCAL_ENU, LOCAL_FRD and
-  LOCAL_FLU and leaves them NaN for frame 14 (the pose would be dropped). LOCAL_FRD is also what
-  the arena is: an earth-fixed frame whose x is the arena's forward axis, not north. EKF2 fuses an
-  FRD position in the EV frame when it fuses EV yaw (``EKF2_EV_CTRL`` bit 3: PX4's heading
-  becomes the arena's) and otherwise rotates it into its own frame by the filtered
-  EKF-vs-EV attitude difference; a VISION_POSITION_ESTIMATE claims true north-aligned NED, which
-  the arena is not. The velocity is sent as NaN (not measured; MAVSDK's child frame is BODY_FRD).
+* **VISION_POSITION_ESTIMATE by default, ODOMETRY (VISION, LOCAL_FRD) on request** (``vision.message``).
+  PX4's ``mavlink_receiver`` publishes VISION_POSITION_ESTIMATE, and ODOMETRY with
+  ``estimator_type`` VISION, VIO, NAIVE or UNKNOWN, to ``vehicle_visual_odometry`` — the topic
+  EKF2 fuses (``EKF2::UpdateExtVisionSample``). ODOMETRY with estimator MOCAP, and ATT_POS_MOCAP,
+  go to ``vehicle_mocap_odometry``, which EKF2 never reads (only LPE and the Q attitude estimator
+  do): MAVSDK's ``set_attitude_position_mocap`` and its Odometry's default-looking
+  ``MavEstimatorType.MOCAP`` feed nothing on a stock PX4.
+* **Which frame: the heading.** A VISION_POSITION_ESTIMATE is a NED pose (``POSE_FRAME_NED``); an
+  ODOMETRY can say LOCAL_FRD (MAVSDK's Odometry offers only ``MOCAP_NED``, 14, whose position
+  PX4's receiver leaves NaN, and ``LOCAL_FRD``, 20). EKF2 starts EV yaw fusion on an FRD pose with
+  ``yaw_align`` *false* (``ev_yaw_control.cpp``: the frame's heading is not north's), and without
+  ``yaw_align`` it publishes no global position (``EKF2::PublishGlobalPosition``) and commander
+  refuses to arm ("heading estimate not stable", ``pre_flt_fail_innov_heading``) — seen on PX4
+  SITL main 02e73e3b6f with GNSS and the magnetometer off: a GPS-less indoor PX4 fed FRD never
+  becomes flyable. On a NED pose EKF2 resets its heading to the EV yaw and sets ``yaw_align``:
+  the arena's x (``forward_axis``) becomes PX4's north, which indoors (no GNSS, no magnetometer,
+  ``EKF2_MAG_TYPE`` 5) nothing contradicts. So the bridge sends VISION_POSITION_ESTIMATE (roll,
+  pitch, yaw of the attitude, z-y-x as PX4's ``Eulerf``); ODOMETRY/LOCAL_FRD (which carries a
+  ``quality``) is for a vehicle with another heading source, whose EKF2 rotates the FRD pose into
+  its own frame. No velocity is sent (not measured).
 * **Covariance and quality.** PX4 reads the diagonal (x, y, z, roll, pitch, yaw at indices 0,
   6, 11, 15, 18, 20 of the 21-element upper triangle) and, with ``EKF2_EV_NOISE_MD`` 0, bounds it
   below by ``EKF2_EVP_NOISE`` / ``EKF2_EVA_NOISE``. From Motive's mean marker error e of the body:
   position σ = max(``position_std_min_m``, e), attitude σ = max(``attitude_std_min_rad``,
-  e / ``marker_radius_m``). ``quality`` (0..100, for ``EKF2_EV_QMIN``) falls linearly from 100 at
-  e = 0 to 0 at ``error_for_zero_quality_m``.
+  e / ``marker_radius_m``). ``quality`` (0..100, for ``EKF2_EV_QMIN``; ODOMETRY only) falls linearly from
+  100 at e = 0 to 0 at ``error_for_zero_quality_m``.
 * **reset_counter** (EKF2 resets its EV states when it changes): counted up when tracking comes
   back after a loss and when Motive's frame numbers restart.
 * **Timestamps.** ``time_usec`` is the frame's capture time, Unix µs (arrival minus Motive's own
@@ -46,7 +50,8 @@ diag(1, −1, −1) for ``u_axes: flu``. Positions are the frame's origin, in L 
 
 The gate (:class:`PoseGate`, pure, time passed in): a frame is sent only if it carries the
 vehicle's body, tracked, finite, with a unit quaternion, within ``max_range_m`` of Motive's
-origin, not a jump faster than ``max_speed_m_s`` from the last pose sent, with a mean marker error
+origin, not a jump faster than ``max_speed_m_s`` from the last pose sent (also after a loss, over
+the time since that pose; not across a restart of Motive's stream), with a mean marker error
 at most ``max_mean_error_m``, and not bit-for-bit the same pose for ``frozen_after_s``. Each
 refusal is counted by reason. The body is found by id, or by name in Motive's data descriptions;
 a name Motive does not have, or an id whose name differs from the configured one, is refused with
@@ -143,15 +148,17 @@ class MavsdkVisionSink(VisionSink):
     docstring). ``plugin``: the plugin itself (the vehicle's ``Connection.mocap``), or a connected
     ``System`` (``mavsdk.asyncio`` System or the core one) to make one on."""
 
-    def __init__(self, plugin: Any) -> None:
+    def __init__(self, plugin: Any, message: str = "vision_position_estimate") -> None:
         if not hasattr(plugin, "set_odometry"):
             from mavsdk.plugins.mocap import Mocap
 
             plugin = Mocap(getattr(plugin, "_system", plugin))
         self._plugin = plugin
+        self.message = message
 
     def send(self, estimate: VisionEstimate) -> None:
         from mavsdk.plugins.mocap import (
+            AngleBody,
             AngularVelocityBody,
             Covariance,
             MocapError,
@@ -159,8 +166,23 @@ class MavsdkVisionSink(VisionSink):
             PositionBody,
             Quaternion,
             SpeedBody,
+            VisionPositionEstimate,
         )
 
+        if self.message == "vision_position_estimate":
+            roll, pitch, yaw = euler_zyx(estimate.q_wxyz)
+            vpe = VisionPositionEstimate(
+                time_usec=estimate.time_usec,
+                position_body=PositionBody(*estimate.position_m),
+                angle_body=AngleBody(roll, pitch, yaw),
+                pose_covariance=Covariance(estimate.pose_covariance()),
+                reset_counter=estimate.reset_counter & 0xFF,
+            )
+            try:
+                self._plugin.set_vision_position_estimate(vpe)
+            except (MocapError, RuntimeError) as exc:  # (RuntimeError: the plugin went with its system)
+                raise VisionSinkError(str(exc)) from None
+            return
         nan = math.nan
         w, x, y, z = estimate.q_wxyz
         odometry = Odometry(
@@ -182,6 +204,16 @@ class MavsdkVisionSink(VisionSink):
             raise VisionSinkError(str(exc)) from None
         except RuntimeError as exc:  # the plugin was destroyed with its system
             raise VisionSinkError(str(exc)) from None
+
+
+def euler_zyx(q_wxyz: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in radians of a unit quaternion, Tait-Bryan z-y-x as PX4's ``Eulerf``
+    (VISION_POSITION_ESTIMATE carries Euler angles; PX4 turns them back with ``Quatf(Eulerf(...))``)."""
+    w, x, y, z = q_wxyz
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
 
 
 def send_global_origin(system: Any, target_system: int, origin: tuple[float, float, float]) -> None:
@@ -290,10 +322,18 @@ class PoseGate:
                 "poor_tracking",
                 f"mean marker error {rb.mean_error_m * 1e3:.1f} mm > {s.max_mean_error_m * 1e3:g} mm",
             )
-        fresh = self.state != TrackingState.tracking or restarted
-        if not fresh and self._last_p is not None and self._last_sent_t is not None:
+        # a jump from the last pose sent, also after a loss (the vehicle cannot have gone farther
+        # than max_speed_m_s meanwhile; Motive's clock while tracking, else the arrival times),
+        # but not across a restart of Motive's stream (its world may have been recalibrated)
+        if self._last_p is not None and self._last_sent_t is not None and not restarted:
             dt = now - self._last_sent_t
-            if motive_time_s is not None and self._last_motive_t is not None and motive_time_s > self._last_motive_t:
+            same_stream = self.state == TrackingState.tracking
+            if (
+                same_stream
+                and motive_time_s is not None
+                and self._last_motive_t is not None
+                and motive_time_s > self._last_motive_t
+            ):
                 dt = motive_time_s - self._last_motive_t
             d = float(np.linalg.norm(p - self._last_p))
             if d > s.max_speed_m_s * max(dt, 0.0) + JUMP_SLACK_M:
@@ -557,6 +597,7 @@ __all__ = [
     "VisionEstimate",
     "VisionSink",
     "VisionSinkError",
+    "euler_zyx",
     "local_from_mocap",
     "send_global_origin",
 ]
