@@ -90,8 +90,10 @@ def wait_for(cond, timeout: float = 5.0) -> None:  # type: ignore[no-untyped-def
         time.sleep(0.01)
 
 
-def test_frames_reach_px4_as_odometry_that_ekf2_fuses(mavsdk_system: tuple[object, Px4Peer]) -> None:
+@pytest.mark.parametrize("message", ["vision_position_estimate", "odometry"])
+def test_frames_reach_px4_as_messages_that_ekf2_fuses(mavsdk_system: tuple[object, Px4Peer], message: str) -> None:
     system, peer = mavsdk_system
+    name = message.upper()
     bodies = [RigidBodySample(1, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0), True, "TiltX_UAV", 0.004)]
     with FakeMotiveServer(bodies, version=(4, 1)) as srv:
         config = MocapConfig(
@@ -99,7 +101,7 @@ def test_frames_reach_px4_as_odometry_that_ekf2_fuses(mavsdk_system: tuple[objec
             command_port=srv.command_port, bodies=[BodyMap(frame="U", name="TiltX_UAV")],
         )  # fmt: skip
         client = NatNetClient(config)
-        bridge = VisionBridge(config, MavsdkVisionSink(system))
+        bridge = VisionBridge(config, MavsdkVisionSink(system, message))
         bridge.attach(client)
         client.start(timeout_s=5.0)
         try:
@@ -110,13 +112,25 @@ def test_frames_reach_px4_as_odometry_that_ekf2_fuses(mavsdk_system: tuple[objec
             srv.send_frame(nan_body)
             srv.send_frame(latency_s=0.003)
             srv.send_frame(frame_number=3)  # the same number again: frozen, not sent twice
-            wait_for(lambda: len(peer.of("ODOMETRY")) >= 2)
+            wait_for(lambda: len(peer.of(name)) >= 2)
             time.sleep(0.2)
         finally:
             client.stop()
-    odo = peer.of("ODOMETRY")
-    assert len(odo) == 2 and not peer.of("VISION_POSITION_ESTIMATE") and not peer.of("ATT_POS_MOCAP")
-    o = odo[0]
+    other = "ODOMETRY" if name == "VISION_POSITION_ESTIMATE" else "VISION_POSITION_ESTIMATE"
+    got = peer.of(name)
+    assert len(got) == 2 and not peer.of(other) and not peer.of("ATT_POS_MOCAP")
+    st = bridge.status()
+    assert st.sent == 2 and st.refused == {"not_finite": 1} and client.stats.malformed["size_mismatch"] == 1
+    assert client.stats.repeated == 1
+    if name == "VISION_POSITION_ESTIMATE":  # a NED pose: EKF2 aligns its heading to it
+        v = got[0]
+        assert (v.x, v.y, v.z) == pytest.approx((1.0, 3.0, -2.0), abs=1e-6)  # y-up Motive → x fwd, z down
+        assert (v.roll, v.pitch, v.yaw) == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+        assert [v.covariance[i] for i in (0, 6, 11)] == pytest.approx([0.004**2] * 3, rel=1e-5)
+        assert [v.covariance[i] for i in (15, 18, 20)] == pytest.approx([0.04**2] * 3, rel=1e-5)
+        assert v.reset_counter == 0 and abs(v.usec / 1e6 - time.time()) < 5.0
+        return
+    o = got[0]
     # PX4's mavlink_receiver: LOCAL_FRD is read (frame 14, MOCAP_NED, would leave the position NaN);
     # estimator VISION goes to vehicle_visual_odometry, the topic EKF2 fuses (MOCAP would not)
     assert o.frame_id == mav.MAV_FRAME_LOCAL_FRD and o.child_frame_id == mav.MAV_FRAME_BODY_FRD
@@ -129,9 +143,6 @@ def test_frames_reach_px4_as_odometry_that_ekf2_fuses(mavsdk_system: tuple[objec
     assert o.quality == 60 and o.reset_counter == 0
     # MAVSDK 4.1 runs no timesync: time_usec arrives as the capture time we gave (Unix µs)
     assert abs(o.time_usec / 1e6 - time.time()) < 5.0
-    st = bridge.status()
-    assert st.sent == 2 and st.refused == {"not_finite": 1} and client.stats.malformed["size_mismatch"] == 1
-    assert client.stats.repeated == 1
 
 
 def test_mavsdk_sends_what_the_bridge_docstring_says(mavsdk_system: tuple[object, Px4Peer]) -> None:
@@ -171,3 +182,18 @@ def test_mavsdk_sends_what_the_bridge_docstring_says(mavsdk_system: tuple[object
     assert v.reset_counter == 4
     assert abs(v.usec / 1e6 - time.time()) < 5.0  # time_usec 0: "now" on the system clock, Unix µs
     assert not peer.of("TIMESYNC")  # MAVSDK 4.1 starts no timesync with the autopilot
+
+
+def test_euler_angles_turn_back_into_the_attitude_as_px4_does() -> None:
+    """VISION_POSITION_ESTIMATE carries roll, pitch, yaw; PX4 makes Quatf(Eulerf(r, p, y)) of them."""
+    from tiltx_mission.analysis import quaternion as qt
+    from tiltx_mission.mocap.bridge import euler_zyx
+
+    for axis, angle in (((0, 0, 1), 2.5), ((1, 0.3, 0), 0.4), ((0.2, 1, 0.5), -1.1), ((1, 1, 1), 3.0)):
+        q = qt.canonical(qt.from_axis_angle(axis, angle))
+        r, p, y = euler_zyx(tuple(q))  # type: ignore[arg-type]
+        back = qt.multiply(
+            qt.multiply(qt.from_axis_angle((0, 0, 1), y), qt.from_axis_angle((0, 1, 0), p)),
+            qt.from_axis_angle((1, 0, 0), r),
+        )
+        assert qt.angle_between_rad(q, back) < 1e-9

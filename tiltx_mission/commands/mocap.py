@@ -169,7 +169,11 @@ def _bridge(args: argparse.Namespace) -> int:
         md, system = await _connect(args.vehicle, args.system_id, args.connect_timeout_s)
         client = NatNetClient(config)
         try:
-            bridge = VisionBridge(config, MavsdkVisionSink(system), on_state=lambda s, r: print(f"tracking {s}: {r}"))
+            bridge = VisionBridge(
+                config,
+                MavsdkVisionSink(system, config.vision.message),
+                on_state=lambda s, r: print(f"tracking {s}: {r}"),
+            )
             bridge.attach(client)
             await asyncio.to_thread(client.start, args.connect_timeout_s)
             if origin is not None:
@@ -177,7 +181,7 @@ def _bridge(args: argparse.Namespace) -> int:
                 print(f"sent PX4 its global origin {origin[0]:.7f}, {origin[1]:.7f}, {origin[2]:g} m")
             print(
                 f"vision bridge: NatNet {client.protocol_version} from {config.server_address} → PX4 on "
-                f"{args.vehicle} (ODOMETRY, LOCAL_FRD); Ctrl-C stops"
+                f"{args.vehicle} ({config.vision.message.upper()}); Ctrl-C stops"
             )
             end = None if args.duration_s is None else time.monotonic() + args.duration_s
             while end is None or time.monotonic() < end:

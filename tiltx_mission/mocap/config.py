@@ -85,6 +85,12 @@ class VisionSettings(BaseModel):
     error_for_zero_quality_m: float = Field(
         0.01, gt=0, le=1, description="the mean marker error that gives quality 0 (100 at no error)"
     )
+    message: Literal["vision_position_estimate", "odometry"] = Field(
+        "vision_position_estimate",
+        description="what goes to PX4: VISION_POSITION_ESTIMATE (a NED frame: EKF2 aligns its heading to it, "
+        "the indoor case) or ODOMETRY in LOCAL_FRD (EKF2 leaves its heading unaligned and publishes no global "
+        "position without another heading source, e.g. GNSS; see tiltx_mission.mocap.bridge)",
+    )
     px4_global_origin_deg: tuple[float, float, float] | None = Field(
         (47.397742, 8.545594, 488.0),
         description="EKF2's global origin (latitude_deg, longitude_deg, altitude_m AMSL) sent to a PX4 with no "

@@ -48,7 +48,7 @@ async def start_vision(
     if natnet is not None:
         cfg = sup.mocap_cfg
         sup.px4_global_origin = cfg.vision.px4_global_origin_deg
-        sup._print(f"external vision: {_body(cfg)} to PX4 (MAVSDK Mocap: ODOMETRY, LOCAL_FRD)")
+        sup._print(f"external vision: {_body(cfg)} to PX4 (MAVSDK Mocap: {cfg.vision.message.upper()})")
         return (natnet, cfg), [], sim_params
     if not o.simulated_vehicle:
         sup._print(

@@ -39,7 +39,8 @@ class ExternalVision:
         self._target_system = connection.system_id
         self._events = events
         self._config = config
-        self._bridge = VisionBridge(config, MavsdkVisionSink(connection.mocap), on_state=self._on_state)
+        sink = MavsdkVisionSink(connection.mocap, config.vision.message)
+        self._bridge = VisionBridge(config, sink, on_state=self._on_state)
         self._bridge.attach(source)
         self._was_tracking = False
 
