@@ -70,6 +70,11 @@ class ExecutorHost(Protocol):
     def log_sample(self, sample: Any) -> None: ...
 
 
+POSITIONING_WAIT_S = 8.0
+"""Preflight waits this long (wall) for PX4's estimate to show the mission's positioning (a GPS
+fix, the vision fused) before it refuses; a parameter that is wrong is refused at once."""
+
+
 async def check_positioning(sup: Any, step: PlanStep) -> None:
     """Preflight: PX4 fuses what the mission's ``vehicle.positioning`` needs
     (:meth:`Vehicle.check_positioning <tiltx_mission.vehicle.link.Vehicle.check_positioning>`);
@@ -79,7 +84,9 @@ async def check_positioning(sup: Any, step: PlanStep) -> None:
     positioning = sup.plan.mission.vehicle.positioning
     try:
         warnings = await sup.vehicle.check_positioning(
-            positioning, timeout_s=min(8.0, step.timeout_s), global_origin=sup.px4_global_origin
+            positioning,
+            timeout_s=min(POSITIONING_WAIT_S, sup.clock.to_wall(step.timeout_s)),
+            global_origin=sup.px4_global_origin,
         )
     except PositioningMismatch as exc:
         raise StepFailed(step, f"the mission's positioning is {positioning} but {exc.reason}") from None
@@ -172,12 +179,12 @@ class Executor:
     async def do_preflight(self, step: PlanStep) -> None:
         sup = self.sup
         m = self.plan.mission
+        await sup.controller.wait_ticks(3)  # a fresh read of every servo (the arm's state known first)
         if m.flies:
             await check_positioning(sup, step)  # (what PX4 fuses: within seconds, naming the parameter)
             await sup.vehicle.wait_ready(min_battery=m.vehicle.min_battery_percent / 100.0, timeout_s=step.timeout_s)
         elif not sup.vehicle_state().connected:
             raise StepFailed(step, "no heartbeat from the vehicle (a bench mission still needs PX4 connected)")
-        await sup.controller.wait_ticks(3)  # a fresh read of every servo
         ms = sup.controller.state()
         bad = [s for s in ms.servos if not s.online or s.hardware_error]
         if bad:

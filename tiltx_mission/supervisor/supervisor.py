@@ -670,12 +670,14 @@ class Supervisor:
                 loop.call_soon_threadsafe(self.poke_safety)
 
     async def _own_failsafe(self, rule: str, reason: str, outcome: ExitCode) -> None:
-        """A failsafe the supervisor decides itself (a failed step, a dead task): retract, hold."""
+        """A failsafe the supervisor decides itself (a failed step, a dead task): retract (unless
+        the arm is stowed, as the safety monitor decides), hold."""
+        stowed = self.controller is not None and self.controller.is_stowed
         d = SafetyDecision(
             t_s=self.clock.now(),
             rule=rule,
             reason=reason,
-            actions=[SafetyAction.retract_arm, SafetyAction.hold],
+            actions=[SafetyAction.hold] if stowed else [SafetyAction.retract_arm, SafetyAction.hold],
             severity=EventLevel.error,
         )
         await self._handle_decision(d, outcome=outcome)
