@@ -257,3 +257,29 @@ def test_a_config_without_the_vehicle_body_is_a_clear_error() -> None:
 
     with pytest.raises(UserError, match=r"vision\.frame U has no rigid body"):
         VisionBridge(MocapConfig(bodies=[BodyMap(frame="E", id=5)]), ListSink())
+
+
+def test_the_per_frame_transform_is_the_frames_modules_one() -> None:
+    """The bridge's scalar per-frame transform against the frames module's batched one (random
+    poses, every axes setup, a pivot offset and an explicit body-to-frame rotation)."""
+    import numpy as np
+
+    from tiltx_mission.mocap.frames import body_to_frame
+
+    rng = np.random.default_rng(3)
+    for up, fwd, u_axes in (("y", "+x", "flu"), ("z", "-y", "frd"), ("y", "-z", "frd"), ("z", "+x", "flu")):
+        for q_bf in (None, tuple(qt.from_axis_angle((0.3, 1.0, 0.2), 0.7))):
+            config = MocapConfig(
+                up_axis=up, forward_axis=fwd, u_axes=u_axes,  # type: ignore[arg-type]
+                bodies=[BodyMap(frame="U", id=1, offset_m=(0.01, -0.02, 0.03), q_body_frame=q_bf)],
+            )  # fmt: skip
+            r = Rig(config)
+            for _ in range(20):
+                p = tuple(rng.uniform(-3, 3, 3))
+                q = tuple(qt.normalize(rng.normal(size=4)))
+                pose = body_to_frame(config, config.bodies[0], 0.0, p, q, source="natnet")
+                want_p = r.bridge.r_lm @ np.asarray(pose.position_m)
+                want_q = qt.canonical(qt.from_matrix(r.bridge.r_lm @ qt.to_matrix(pose.q) @ r.bridge.r_u_b))
+                e = r.bridge.estimate(rb(p=p, q=q), MocapFrame(FrameOfData(1, ()), 1.7e9, 1.0, None, False))
+                assert e.position_m == pytest.approx(tuple(want_p), abs=1e-12)
+                assert qt.angle_between_rad(e.q_wxyz, want_q) < 1e-9 and e.q_wxyz[0] >= 0

@@ -89,3 +89,32 @@ def test_mocap_standin_cli(udp_port: int, capsys: pytest.CaptureFixture[str]) ->
     last = [line for line in out.out.splitlines() if line.startswith("truth samples")][-1]
     assert int(last.split()[2].rstrip(",")) > 10  # it asked the vehicle for the stream, and got it
     assert "--rate-hz must be positive" in out.err
+
+
+def test_the_standins_body_pose_is_the_frames_modules_inverse() -> None:
+    """The stand-in's scalar transform against frames.frame_to_body (a pivot offset and an explicit
+    body-to-frame rotation, every axes setup)."""
+    import numpy as np
+
+    from tiltx_mission.analysis import quaternion as qt
+    from tiltx_mission.mocap.bridge import FRD_FROM_FLU, local_from_mocap
+    from tiltx_mission.mocap.frames import frame_to_body
+
+    rng = np.random.default_rng(5)
+    for up, fwd, u_axes in (("y", "+x", "flu"), ("z", "-y", "frd"), ("y", "-z", "frd")):
+        body = BodyMap(frame="U", id=2, name="V", offset_m=(0.02, 0.01, -0.03), q_body_frame=(0.9, 0.1, 0.3, 0.2))
+        config = MocapConfig(up_axis=up, forward_axis=fwd, u_axes=u_axes, bodies=[body])  # type: ignore[arg-type]
+        motive = GroundTruthMotive(config, (47.0, 8.0, 400.0), truth_port=0)
+        try:
+            r_lm = local_from_mocap(config)
+            r_ub = FRD_FROM_FLU if u_axes == "flu" else np.eye(3)
+            for _ in range(10):
+                ned, q_lb = rng.uniform(-4, 4, 3), qt.normalize(rng.normal(size=4))
+                pb, qb = motive.body_pose(ned, q_lb)
+                want_p, want_q = frame_to_body(
+                    config, body, r_lm.T @ ned, qt.from_matrix(r_lm.T @ qt.to_matrix(q_lb) @ r_ub.T)
+                )
+                assert pb == pytest.approx(want_p, abs=1e-12)
+                assert qt.angle_between_rad(qb, want_q) < 1e-9
+        finally:
+            motive.stop()

@@ -82,8 +82,9 @@ import numpy as np
 
 from tiltx_mission.analysis import quaternion as qt
 from tiltx_mission.mocap.config import BodyMap, MocapConfig, VisionSettings
-from tiltx_mission.mocap.frames import body_to_frame
+from tiltx_mission.mocap.frames import q_body_frame
 from tiltx_mission.mocap.natnet_client import MocapFrame, NatNetClient, RigidBodyData
+from tiltx_mission.mocap.rot3 import matrix_of, mul3, quaternion_of
 
 log = logging.getLogger(__name__)
 
@@ -435,6 +436,12 @@ class VisionBridge:
         self.gate = PoseGate(config.vision, body)
         self.r_lm = local_from_mocap(config)
         self.r_u_b = FRD_FROM_FLU if config.u_axes == "flu" else np.eye(3)
+        # the per-frame transform's constants (plain floats: a frame costs microseconds, not the
+        # ~0.5 ms of the batched numpy quaternion helpers on one pose): p_L = R_LM (p_b + R_b o),
+        # R_LB = R_LM R_b (R_bf R_ub), with R_b the body's attitude in {M}
+        self._a = self.r_lm.tolist()
+        self._c = (qt.to_matrix(q_body_frame(config, body)) @ self.r_u_b).tolist()
+        self._offset = tuple(float(v) for v in body.offset_m)
         self._clock_mono = clock_mono
         self._listeners: list[StateListener] = [on_state] if on_state is not None else []
         self._lock = threading.Lock()
@@ -500,10 +507,13 @@ class VisionBridge:
     def estimate(self, rb: RigidBodyData, frame: MocapFrame) -> VisionEstimate:
         """The estimate PX4 gets for an accepted body (frames, covariance, quality, stamp)."""
         s = self.settings
-        pose = body_to_frame(self.config, self.body, 0.0, rb.position_m, rb.q_wxyz, source="natnet")
-        p_l = self.r_lm @ np.asarray(pose.position_m)
-        r_l_b = self.r_lm @ qt.to_matrix(pose.q) @ self.r_u_b
-        q = qt.canonical(qt.from_matrix(r_l_b))
+        r_b = matrix_of(rb.q_wxyz)
+        o = self._offset
+        p = rb.position_m
+        p_f = [p[i] + r_b[i][0] * o[0] + r_b[i][1] * o[1] + r_b[i][2] * o[2] for i in range(3)]
+        a = self._a
+        p_l = [a[i][0] * p_f[0] + a[i][1] * p_f[1] + a[i][2] * p_f[2] for i in range(3)]
+        q = quaternion_of(mul3(mul3(a, r_b), self._c))
         e = rb.mean_error_m
         sp = max(s.position_std_min_m, e)
         sa = max(s.attitude_std_min_rad, e / s.marker_radius_m)

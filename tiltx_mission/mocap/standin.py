@@ -13,7 +13,7 @@ and turns each sample into a NatNet frame of the vehicle's rigid body:
 * position: latitude/longitude/altitude → local NED about ``origin`` (PX4's own projection,
   :mod:`tiltx_mission.vehicle.geo`) → Motive's world {M} (the inverse of the bridge's axes: x of
   NED along ``forward_axis``, down = −``up_axis``) → the rigid body's pivot (the config's axes
-  change and offset, :func:`~tiltx_mission.mocap.frames.frame_to_body`), plus Gaussian noise of
+  change and offset: :meth:`GroundTruthMotive.body_pose`, the inverse of the bridge's), plus Gaussian noise of
   ``noise_m`` per axis;
 * attitude: the true body FRD attitude, turned the same way;
 * timing: each frame leaves ``latency_s`` after its sample arrived, with that latency in the
@@ -42,8 +42,9 @@ from pymavlink.dialects.v20 import common as mav
 from tiltx_mission.analysis import quaternion as qt
 from tiltx_mission.mocap.bridge import FRD_FROM_FLU, local_from_mocap
 from tiltx_mission.mocap.config import MocapConfig
-from tiltx_mission.mocap.frames import frame_to_body
+from tiltx_mission.mocap.frames import q_body_frame
 from tiltx_mission.mocap.natnet_sim import FakeMotiveServer, RigidBodySample
+from tiltx_mission.mocap.rot3 import apply3, matrix_of, mul3, quaternion_of, transpose3
 from tiltx_mission.vehicle.geo import global_to_ned
 
 log = logging.getLogger(__name__)
@@ -86,6 +87,9 @@ class GroundTruthMotive:
         self.rng = np.random.default_rng(seed)
         self.r_ml = local_from_mocap(config).T
         self.r_u_b = FRD_FROM_FLU if config.u_axes == "flu" else np.eye(3)
+        self._at = transpose3(local_from_mocap(config).tolist())
+        self._ct = transpose3((qt.to_matrix(q_body_frame(config, body)) @ self.r_u_b).tolist())
+        self._offset = tuple(float(v) for v in body.offset_m)
         self.body_id = body.id if body.id is not None else 1
         self.server = FakeMotiveServer(
             [RigidBodySample(self.body_id, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), True, body.name or "vehicle")],
@@ -198,6 +202,17 @@ class GroundTruthMotive:
         except OSError as exc:
             log.warning("mocap stand-in: asking for the ground truth's rate failed: %s", exc)
 
+    def body_pose(self, ned: np.ndarray, q_lb: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+        """The vehicle's rigid body in Motive's world {M} (position, q_wxyz) for its true pose in
+        PX4's local frame (NED, body FRD → NED): the bridge's transform inverted, in scalar math
+        (:mod:`tiltx_mission.mocap.rot3`): R_b = Aᵀ R_LB Cᵀ, p_b = Aᵀ p_L − R_b o (A = R_LM,
+        C = R_bf R_ub, o the pivot offset in the body's axes)."""
+        at, ct, o = self._at, self._ct, self._offset
+        r_b = mul3(mul3(at, matrix_of((float(q_lb[0]), float(q_lb[1]), float(q_lb[2]), float(q_lb[3])))), ct)
+        p_m = apply3(at, (float(ned[0]), float(ned[1]), float(ned[2])))
+        ro = apply3(r_b, o)
+        return np.array([p_m[0] - ro[0], p_m[1] - ro[1], p_m[2] - ro[2]]), quaternion_of(r_b)
+
     def _sample(self, m: mav.MAVLink_message) -> None:
         self.truth_received += 1
         lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3
@@ -206,9 +221,7 @@ class GroundTruthMotive:
         q_lb = qt.normalize(m.attitude_quaternion)
         if not (np.all(np.isfinite(ned)) and np.all(np.isfinite(q_lb))):
             return
-        p_m = self.r_ml @ ned
-        r_mu = self.r_ml @ qt.to_matrix(q_lb) @ self.r_u_b.T
-        pb, qb = frame_to_body(self.config, self.body, p_m, qt.from_matrix(r_mu))
+        pb, qb = self.body_pose(ned, q_lb)
         if self.noise_m > 0:
             pb = pb + self.rng.normal(scale=self.noise_m, size=3)
         rb = RigidBodySample(
