@@ -381,6 +381,8 @@ class Px4Sitl:
     lease: InstanceLease
     speed: float = 1.0
     home: tuple[float, float, float] | None = None
+    params: Mapping[str, float] = field(default_factory=dict)
+    """PX4 parameters set at boot (``PX4_PARAM_<name>``, rcS: after the airframe's defaults)."""
     proc: subprocess.Popen[bytes] | None = None
     returncode: int | None = None
     has_px4_params = True  # a stand-in (the harness's own tests) has not got PX4's parameters
@@ -410,7 +412,9 @@ class Px4Sitl:
         return px4_command(self.build, self.ports.instance)
 
     def environment(self) -> dict[str, str]:
-        return px4_env(os.environ, self.speed, self.home)
+        env = px4_env(os.environ, self.speed, self.home)
+        env.update({f"PX4_PARAM_{k}": f"{v:g}" for k, v in self.params.items()})
+        return env
 
     def start(self) -> Px4Sitl:
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -513,12 +517,21 @@ class SitlRig:
 
 @contextlib.contextmanager
 def px4_sitl(
-    build: Path, workdir: Path, *, speed: float | None = None, cls: type[Px4Sitl] = Px4Sitl
+    build: Path,
+    workdir: Path,
+    *,
+    speed: float | None = None,
+    cls: type[Px4Sitl] = Px4Sitl,
+    home: tuple[float, float, float] | None = None,
+    params: Mapping[str, float] | None = None,
 ) -> Iterator[Px4Sitl]:
     """Allocate an instance, start PX4 in ``workdir``, stop it and free the instance afterwards.
-    (``cls``: a stand-in with another ``command()``, for the harness's own tests.)"""
+    (``cls``: a stand-in with another ``command()``, for the harness's own tests; ``home``: SIH's
+    home; ``params``: PX4 parameters set at boot.)"""
     lease = allocate_instance()
-    px4 = cls(build, workdir, lease, speed=speed_factor() if speed is None else speed)
+    px4 = cls(
+        build, workdir, lease, speed=speed_factor() if speed is None else speed, home=home, params=dict(params or {})
+    )
     try:
         px4.start()
         yield px4
