@@ -17,7 +17,8 @@ measured in the same run:
   here);
 * the sustained rate: estimates PX4 received per second over the offered rate (1.0: every frame);
 * CPU of the bridge's process (its own user + system time over the window: client thread, bridge,
-  MAVSDK's threads), as a share of one core, against the budget of 5 % of a core.
+  MAVSDK's threads), as a share of one core, against the budget of 5 % of a core, and the same
+  process connected with no frames coming (the baseline: MAVSDK's and the client's idle cost).
 
 ``--pi-class [PCT]`` runs the bridge's process under ``../shared/tools/pi-class --quota PCT``
 (default 25: one Raspberry Pi 4 core's worth of this machine). The machine may be shared with other
@@ -48,7 +49,15 @@ STEP_M = 1e-4
 """Frame k's pose is at x = (k mod CYCLE) × STEP_M (Motive's x = PX4's x for a y-up Motive)."""
 CYCLE = 5000
 CPU_BUDGET = 0.05
-PI_CLASS = Path(__file__).resolve().parents[2] / "shared" / "tools" / "pi-class"
+PI_CLASS = next(
+    (
+        p / "shared" / "tools" / "pi-class"
+        for p in Path(__file__).resolve().parents
+        if (p / "shared" / "tools" / "pi-class").exists()
+    ),
+    Path("../shared/tools/pi-class"),
+)
+"""The project's Pi-class CPU budget tool (``../shared/tools/pi-class`` from the checkout, or above)."""
 
 
 def free_port() -> int:
@@ -60,7 +69,7 @@ def free_port() -> int:
 # ---------------------------------------------------------------------------- the bridge's process
 
 
-def run_bridge(natnet_port: int, mavlink_port: int, warmup_s: float, seconds: float) -> None:
+def run_bridge(natnet_port: int, mavlink_port: int, warmup_s: float, seconds: float, idle: bool = False) -> None:
     """The bridge as the vehicle's part runs it; prints its CPU over the window as JSON."""
     import asyncio
 
@@ -85,7 +94,7 @@ def run_bridge(natnet_port: int, mavlink_port: int, warmup_s: float, seconds: fl
         bridge.attach(client)
         await asyncio.to_thread(client.start, 10.0)
         try:
-            while bridge.status().sent == 0:
+            while bridge.status().sent == 0 and not idle:
                 await asyncio.sleep(0.01)
             await asyncio.sleep(warmup_s)
             t0, c0, s0 = time.monotonic(), os.times(), bridge.status().sent
@@ -186,7 +195,7 @@ def one_rate(rate_hz: float, seconds: float, pi_quota: float | None) -> dict[str
     cmd = [sys.executable, __file__, "--role", "bridge", "--natnet-port", "0", "--mavlink-port", str(mav_port)]
     with srv:
         cmd[cmd.index("--natnet-port") + 1] = str(srv.command_port)
-        cmd += ["--warmup", str(warmup), "--seconds", str(seconds)]
+        cmd += ["--warmup", str(warmup), "--seconds", str(seconds), *(["--idle"] if rate_hz == 0 else [])]
         if pi_quota is not None:
             cmd = [str(PI_CLASS), "--quota", f"{pi_quota:g}", "--", *cmd]
         peer.start()
@@ -197,7 +206,9 @@ def one_rate(rate_hz: float, seconds: float, pi_quota: float | None) -> dict[str
                 if time.monotonic() > t_end or proc.poll() is not None:
                     raise SystemExit(f"the bridge did not connect: {proc.stderr.read() if proc.stderr else ''}")
                 time.sleep(0.02)
-            period = 1.0 / rate_hz
+            if rate_hz == 0:  # the baseline: connected, no frames
+                proc.wait(timeout=seconds + warmup + 60.0)
+            period = 1.0 / rate_hz if rate_hz else 0.0
             k = 0
             nxt = time.monotonic()
             while proc.poll() is None:
@@ -223,6 +234,12 @@ def one_rate(rate_hz: float, seconds: float, pi_quota: float | None) -> dict[str
     child = json.loads(lines[-1])
     # the window: the arrivals in the last `seconds` before the bridge stopped (its own window)
     arrivals = peer.arrivals
+    if rate_hz == 0:
+        return {
+            "rate_hz": 0.0,
+            "cpu_share": child["cpu_s"] / child["wall_s"],
+            "throttle": err.strip().splitlines()[-1] if pi_quota is not None and err.strip() else "",
+        }
     t_last = arrivals[-1][0]
     window = [(t, x) for t, x in arrivals if t_last - seconds <= t]
     lat = sorted((t - sent_at[round(x / STEP_M) % CYCLE]) * 1e3 for t, x in window)
@@ -246,12 +263,13 @@ def main() -> None:
     ap.add_argument("--natnet-port", type=int, default=0)
     ap.add_argument("--mavlink-port", type=int, default=0)
     ap.add_argument("--warmup", type=float, default=1.5)
+    ap.add_argument("--idle", action="store_true", help="(the bridge's role) measure with no frames coming")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rates", default="100,240,360", help="offered Motive rates, Hz")
     ap.add_argument("--pi-class", type=float, nargs="?", const=25.0, default=None, metavar="PCT")
     a = ap.parse_args()
     if a.role == "bridge":
-        run_bridge(a.natnet_port, a.mavlink_port, a.warmup, a.seconds)
+        run_bridge(a.natnet_port, a.mavlink_port, a.warmup, a.seconds, a.idle)
         return
     if a.pi_class is not None and not (PI_CLASS.exists() and shutil.which("sh")):
         raise SystemExit(f"--pi-class needs {PI_CLASS}")
@@ -264,6 +282,8 @@ def main() -> None:
     print(
         f"{'Motive':>7} {'PX4 got':>8} {'ratio':>6} {'lat p50':>8} {'p99':>7} {'p99/period':>10} {'p50/floor':>9} {'CPU':>7} {'/5 %':>5}"
     )
+    idle = one_rate(0.0, a.seconds, a.pi_class)
+    print(f"{'idle':>7} (MAVSDK and NatNet connected, no frames): CPU {100 * idle['cpu_share']:.2f} % of a core")
     for r in (float(x) for x in a.rates.split(",")):
         f = one_rate(r, a.seconds, a.pi_class)
         period_ms = 1e3 / r
