@@ -203,7 +203,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--mocap-config",
         metavar="YAML",
         help="record OptiTrack Motive poses (NatNet) of the frames U, H, B, T, E into the flight log "
-        "(the file: docs/analysis.md)",
+        "(the file: docs/analysis.md); on a mocap-vision mission the vehicle's body also goes to PX4 as "
+        "external vision (docs/mocap.md; on the simulators a stand-in does it without this)",
     )
     link = p.add_argument_group("operator")
     link.add_argument("--tui", action="store_true", help="show the dashboard in this terminal")
