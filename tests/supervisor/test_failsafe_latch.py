@@ -179,7 +179,7 @@ class FakeLink:
         await self.points.hit("vehicle.wait_update")
         return True
 
-    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
+    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0, **_kw: Any) -> VehicleState:
         await self.points.hit("vehicle.wait_ready")
         return self.state
 

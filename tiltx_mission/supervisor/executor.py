@@ -182,7 +182,11 @@ class Executor:
         await sup.controller.wait_ticks(3)  # a fresh read of every servo (the arm's state known first)
         if m.flies:
             await check_positioning(sup, step)  # (what PX4 fuses: within seconds, naming the parameter)
-            await sup.vehicle.wait_ready(min_battery=m.vehicle.min_battery_percent / 100.0, timeout_s=step.timeout_s)
+            await sup.vehicle.wait_ready(
+                min_battery=m.vehicle.min_battery_percent / 100.0,
+                timeout_s=step.timeout_s,
+                global_from_estimate=m.vehicle.positioning == "mocap-vision",
+            )
         elif not sup.vehicle_state().connected:
             raise StepFailed(step, "no heartbeat from the vehicle (a bench mission still needs PX4 connected)")
         ms = sup.controller.state()

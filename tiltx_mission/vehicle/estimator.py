@@ -16,7 +16,8 @@ prints and sets a full mocap setup):
   without bit 0 EKF2 never fuses the bridge's pose; ``EKF2_HGT_REF`` 3 (vision: the barometer
   drifts indoors and in the propellers' wash); ``EKF2_GPS_CTRL`` bit 0 clear (a GNSS position beside
   an arena frame that is not north-aligned fights the mocap). Then the estimate: ESTIMATOR_STATUS
-  with a relative horizontal position (``POS_HORIZ_REL``) and not in constant-position mode, and,
+  with a relative horizontal position (``POS_HORIZ_REL``; its ``CONST_POS_MODE`` is not judged:
+  PX4 main sets it for a vehicle at rest, ``ekf_helper.cpp``), and,
   when the bridge runs, the bridge tracking the vehicle. ``EKF2_EV_DELAY`` far from the latency the
   bridge measures is a warning, not a refusal.
 * **gps** / **rtk**: ``EKF2_GPS_CTRL`` bit 0; a 3D fix (``rtk``: an RTK float or fixed one);
@@ -44,6 +45,7 @@ HGT_REF_NAMES = {0: "baro", 1: "GNSS", 2: "range", 3: "vision"}
 POS_HORIZ_REL = 8
 POS_HORIZ_ABS = 16
 CONST_POS_MODE = 128
+"""(PX4 main: also set while the vehicle is at rest, with or without EV: not judged.)"""
 
 GPS_3D_FIXES = frozenset({"FIX_3D", "FIX_DGPS", "RTK_FLOAT", "RTK_FIXED"})
 RTK_FIXES = frozenset({"RTK_FLOAT", "RTK_FIXED"})
@@ -156,7 +158,7 @@ def judge_estimate(
             out.append(Finding(f"the motion capture does not track the vehicle ({vision[0]}: {vision[1]})"))
         if flags is None:
             out.append(Finding("PX4 sent no ESTIMATOR_STATUS: cannot check its position estimate"))
-        elif not flags & POS_HORIZ_REL or flags & CONST_POS_MODE:
+        elif not flags & POS_HORIZ_REL:
             out.append(
                 Finding(
                     f"PX4's estimator has no horizontal position (ESTIMATOR_STATUS flags 0x{flags:x}): it does not fuse the vision"

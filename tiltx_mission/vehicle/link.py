@@ -489,14 +489,14 @@ class Vehicle:
                 and vision is not None
                 and vstate is not None
                 and vstate[0] == "tracking"
-                and not (state.health_global_position_ok and state.home_set)
+                and not (state.latitude_deg is not None and state.home_set)
                 and not state.armed
                 and now >= next_origin
             ):
                 vision.send_global_origin(global_origin)
                 next_origin = now + 1.0
             problems = judge_estimate(positioning, self._estimator.flags(), gps_fix=state.gps_fix_type, vision=vstate)
-            if next_origin and not (state.health_global_position_ok and state.home_set):
+            if next_origin and not (state.latitude_deg is not None and state.home_set):
                 problems.append(Finding("PX4 has no global position and home yet after its origin was sent"))
             if not problems:
                 return [f for f in found if not f.refuse]
@@ -504,9 +504,11 @@ class Vehicle:
                 raise PositioningMismatch(problems)
             await asyncio.sleep(0.1)
 
-    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
+    async def wait_ready(
+        self, min_battery: float = 0.3, timeout_s: float = 30.0, *, global_from_estimate: bool = False
+    ) -> VehicleState:
         """:meth:`Telemetry.wait_ready <tiltx_mission.vehicle.telemetry.Telemetry.wait_ready>`."""
-        return await self._telemetry.wait_ready(min_battery, timeout_s)
+        return await self._telemetry.wait_ready(min_battery, timeout_s, global_from_estimate=global_from_estimate)
 
     # ------------------------------------------------------------------ commands (Commands')
 

@@ -276,9 +276,13 @@ class Telemetry:
                 )
             await self.wait_update(min(poll_s, max(0.0, deadline - time.monotonic())))
 
-    async def wait_ready(self, min_battery: float = 0.3, timeout_s: float = 30.0) -> VehicleState:
+    async def wait_ready(
+        self, min_battery: float = 0.3, timeout_s: float = 30.0, *, global_from_estimate: bool = False
+    ) -> VehicleState:
         """Wait until the vehicle can fly the mission: connected, global and local position,
         home, PX4's pre-arm checks passing (armable), battery at least ``min_battery`` (0..1).
+        ``global_from_estimate``: PX4's global position estimate stands for MAVSDK's global
+        position health (a mocap mission: PX4's GPS sensor is off).
         Raises :class:`NotReady` naming everything missing at the deadline, or at once when the
         battery is known to be below the minimum (it will not charge)."""
         deadline = time.monotonic() + timeout_s
@@ -287,7 +291,10 @@ class Telemetry:
             missing: list[str] = []
             if not st.connected:
                 missing.append("link (no heartbeat)")
-            if not st.health_global_position_ok:
+            # (a GPS-less PX4 on external vision reports its GPS sensor unhealthy, which MAVSDK
+            # reads as no global position: with ``global_from_estimate`` PX4's global position
+            # estimate, fresh, counts)
+            if not (st.health_global_position_ok or (global_from_estimate and st.latitude_deg is not None)):
                 missing.append("global position")
             if not st.health_local_position_ok or st.position_ned_m is None:
                 missing.append("local position")
