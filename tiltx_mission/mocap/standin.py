@@ -89,7 +89,7 @@ class GroundTruthMotive:
         self.r_u_b = FRD_FROM_FLU if config.u_axes == "flu" else np.eye(3)
         self._at = transpose3(local_from_mocap(config).tolist())
         self._ct = transpose3((qt.to_matrix(q_body_frame(config, body)) @ self.r_u_b).tolist())
-        self._offset = tuple(float(v) for v in body.offset_m)
+        self._offset = (float(body.offset_m[0]), float(body.offset_m[1]), float(body.offset_m[2]))
         self.body_id = body.id if body.id is not None else 1
         self.server = FakeMotiveServer(
             [RigidBodySample(self.body_id, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), True, body.name or "vehicle")],
