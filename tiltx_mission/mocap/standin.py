@@ -49,6 +49,8 @@ from tiltx_mission.vehicle.geo import global_to_ned
 
 log = logging.getLogger(__name__)
 
+MAX_DATAGRAMS_A_TURN = 1000
+
 
 class GroundTruthMotive:
     """``truth_port``: the UDP port the ground truth is sent to (SIH: 19410 + instance).
@@ -100,6 +102,7 @@ class GroundTruthMotive:
         )
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((truth_host, truth_port))
+        self._sock.setblocking(False)
         self.truth_port: int = self._sock.getsockname()[1]
         self._mav = mav.MAVLink(None, srcSystem=250, srcComponent=mav.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
         self._mav.robust_parsing = True
@@ -165,11 +168,16 @@ class GroundTruthMotive:
                 ready, _, _ = select.select([self._sock], [], [], timeout)
             except (OSError, ValueError):
                 return
-            if ready:
+            # every datagram waiting, each time: SIH's display link also carries HIL_ACTUATOR_CONTROLS
+            # at 200 Hz, and one datagram a turn let a backlog of seconds build up in the socket
+            # (the truth arrived that late, and PX4 held on it: a slow oscillation of 0.2 m)
+            for _ in range(MAX_DATAGRAMS_A_TURN if ready else 0):
                 try:
                     data, addr = self._sock.recvfrom(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
                 except OSError:
-                    continue
+                    break
                 for m in self._mav.parse_buffer(data) or []:
                     kind = m.get_type()
                     if kind in ("HEARTBEAT", "HIL_STATE_QUATERNION") and m.get_srcComponent() == 1:
