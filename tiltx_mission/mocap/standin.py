@@ -169,8 +169,7 @@ class GroundTruthMotive:
             except (OSError, ValueError):
                 return
             # every datagram waiting, each time: SIH's display link also carries HIL_ACTUATOR_CONTROLS
-            # at 200 Hz, and one datagram a turn let a backlog of seconds build up in the socket
-            # (the truth arrived that late, and PX4 held on it: a slow oscillation of 0.2 m)
+            # at 200 Hz, and one datagram a turn can fall behind it
             for _ in range(MAX_DATAGRAMS_A_TURN if ready else 0):
                 try:
                     data, addr = self._sock.recvfrom(65536)
