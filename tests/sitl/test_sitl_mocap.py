@@ -47,7 +47,8 @@ MOCAP_PARAMS = {
     "EKF2_EV_NOISE_MD": 0,
     "EKF2_EVP_NOISE": 0.01,
     "EKF2_EVA_NOISE": 0.05,
-    "EKF2_EV_DELAY": 5,
+    "EKF2_EV_DELAY": 10,  # the stand-in's 4 ms, the truth stream's age (up to its 10 ms period), the bridge
+    "EKF2_BARO_CTRL": 0,  # indoors the barometer drifts in the wash; EV is the height reference
 }
 EXIT_FAILSAFE = 4
 
