@@ -49,6 +49,7 @@ MOCAP_PARAMS = {
     "EKF2_EVA_NOISE": 0.05,
     "EKF2_EV_DELAY": 10,  # the stand-in's 4 ms, the truth stream's age (up to its 10 ms period), the bridge
     "EKF2_BARO_CTRL": 0,  # indoors the barometer drifts in the wash; EV is the height reference
+    "EKF2_RNG_CTRL": 0,  # SIH's range finder fused beside EV height put PX4's height 0.25 m off the truth
 }
 EXIT_FAILSAFE = 4
 
