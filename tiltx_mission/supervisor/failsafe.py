@@ -51,7 +51,7 @@ VEHICLE_COMMANDS = (
 )
 """The vehicle link's methods that command the vehicle (everything else only reads)."""
 
-VEHICLE_PARTS = ("connection", "telemetry", "mode_judge", "commands")
+VEHICLE_PARTS = ("connection", "telemetry", "mode_judge", "commands", "estimator", "vision")
 """The vehicle link's parts (``Vehicle.connection`` ...): each can change the vehicle or the
 link's judgement around the gate (``commands.land()``, ``connection.action``), so the gate does
 not hand them out; the supervisor reads through the Vehicle's own properties."""
