@@ -15,6 +15,14 @@ Example (``mocap.yaml``)::
 
 A body is matched by ``id`` (NatNet streams ids; the CSV has both) or by ``name`` (needs the
 NatNet data descriptions, which the client requests; always in the CSV).
+
+The ``vision:`` block sets the vision bridge (:mod:`tiltx_mission.mocap.bridge`), which sends the
+vehicle's body (frame ``vision.frame``, default U) to PX4 as external vision; every key has a
+default (see :class:`VisionSettings`)::
+
+    vision:
+      max_range_m: 20       # a pose farther than this from Motive's origin is absurd: not sent
+      lost_after_s: 0.1     # no good pose this long: tracking lost (PX4 is sent nothing)
 """
 
 from __future__ import annotations
@@ -50,6 +58,54 @@ class BodyMap(BaseModel):
         return self
 
 
+class VisionSettings(BaseModel):
+    """The vision bridge: which body is the vehicle, what is a pose PX4 may have, the covariance."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    frame: FrameName = Field("U", description="the paper frame whose rigid body is the vehicle (U: the UAV)")
+    lost_after_s: float = Field(
+        0.1, gt=0, le=2, description="no good pose of the vehicle this long (wall seconds): tracking lost"
+    )
+    max_range_m: float = Field(30.0, gt=0, le=1000, description="a position farther from Motive's origin is absurd")
+    max_speed_m_s: float = Field(
+        10.0, gt=0, le=100, description="a jump from the last sent pose faster than this is absurd (not sent)"
+    )
+    max_mean_error_m: float = Field(
+        0.02, gt=0, le=1, description="a pose whose mean marker error is above this is not sent (tracking too poor)"
+    )
+    frozen_after_s: float = Field(
+        1.0, gt=0, le=60, description="a pose bit-for-bit unchanged this long is a frozen stream: not sent"
+    )
+    position_std_min_m: float = Field(0.002, gt=0, le=1, description="position standard deviation floor (1 sigma)")
+    attitude_std_min_rad: float = Field(0.005, gt=0, le=1, description="attitude standard deviation floor")
+    marker_radius_m: float = Field(
+        0.1, gt=0, le=2, description="the markers' distance from the body's centre: attitude sigma = error / this"
+    )
+    error_for_zero_quality_m: float = Field(
+        0.01, gt=0, le=1, description="the mean marker error that gives quality 0 (100 at no error)"
+    )
+    message: Literal["vision_position_estimate", "odometry"] = Field(
+        "vision_position_estimate",
+        description="what goes to PX4: VISION_POSITION_ESTIMATE (a NED frame: EKF2 aligns its heading to it, "
+        "the indoor case) or ODOMETRY in LOCAL_FRD (EKF2 leaves its heading unaligned and publishes no global "
+        "position without another heading source, e.g. GNSS; see tiltx_mission.mocap.bridge)",
+    )
+    px4_global_origin_deg: tuple[float, float, float] | None = Field(
+        (47.397742, 8.545594, 488.0),
+        description="EKF2's global origin (latitude_deg, longitude_deg, altitude_m AMSL) sent to a PX4 with no "
+        "global position at preflight (SET_GPS_GLOBAL_ORIGIN): a GPS-less EKF2 needs one for home and repositions; "
+        "any point will do indoors (the mission's positions are local to it); default PX4 SITL's home; null: none sent",
+    )
+
+    @model_validator(mode="after")
+    def _origin(self) -> VisionSettings:
+        o = self.px4_global_origin_deg
+        if o is not None and not (-90 <= o[0] <= 90 and -180 <= o[1] <= 180 and -500 <= o[2] <= 10_000):
+            raise ValueError("px4_global_origin_deg: latitude -90..90, longitude -180..180, altitude -500..10000 m")
+        return self
+
+
 class MocapConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -71,6 +127,7 @@ class MocapConfig(BaseModel):
             BodyMap(frame="E", name="E"),
         ]
     )
+    vision: VisionSettings = Field(default_factory=VisionSettings)
 
     @model_validator(mode="after")
     def _check(self) -> MocapConfig:
@@ -93,6 +150,13 @@ class MocapConfig(BaseModel):
             for b in self.bodies:
                 if b.name is not None and b.name == name:
                     return b
+        return None
+
+    def body_of(self, frame: str) -> BodyMap | None:
+        """The rigid body mapped to a paper frame."""
+        for b in self.bodies:
+            if b.frame == frame:
+                return b
         return None
 
 

@@ -70,6 +70,35 @@ class ExecutorHost(Protocol):
     def log_sample(self, sample: Any) -> None: ...
 
 
+POSITIONING_WAIT_S = 8.0
+"""Preflight waits this long (wall) for PX4's estimate to show the mission's positioning (a GPS
+fix, the vision fused) before it refuses; a parameter that is wrong is refused at once."""
+
+
+async def check_positioning(sup: Any, step: PlanStep) -> None:
+    """Preflight: PX4 fuses what the mission's ``vehicle.positioning`` needs
+    (:meth:`Vehicle.check_positioning <tiltx_mission.vehicle.link.Vehicle.check_positioning>`);
+    a mismatch fails the step naming the parameter, its value and the value wanted."""
+    from tiltx_mission.vehicle.link import PositioningMismatch
+
+    positioning = sup.plan.mission.vehicle.positioning
+    try:
+        warnings = await sup.vehicle.check_positioning(
+            positioning,
+            timeout_s=min(POSITIONING_WAIT_S, sup.clock.to_wall(step.timeout_s)),
+            global_origin=sup.px4_global_origin,
+        )
+    except PositioningMismatch as exc:
+        raise StepFailed(step, f"the mission's positioning is {positioning} but {exc.reason}") from None
+    for w in warnings:
+        sup.event(
+            "mission", "positioning_warning", w.message, level=EventLevel.warning, data={"parameter": w.parameter}
+        )
+    sup.event(
+        "mission", "positioning_ok", f"PX4 fuses what a {positioning} mission needs", data={"positioning": positioning}
+    )
+
+
 class StepFailed(Exception):
     def __init__(self, step: PlanStep, reason: str) -> None:
         self.step = step
@@ -150,11 +179,16 @@ class Executor:
     async def do_preflight(self, step: PlanStep) -> None:
         sup = self.sup
         m = self.plan.mission
+        await sup.controller.wait_ticks(3)  # a fresh read of every servo (the arm's state known first)
         if m.flies:
-            await sup.vehicle.wait_ready(min_battery=m.vehicle.min_battery_percent / 100.0, timeout_s=step.timeout_s)
+            await check_positioning(sup, step)  # (what PX4 fuses: within seconds, naming the parameter)
+            await sup.vehicle.wait_ready(
+                min_battery=m.vehicle.min_battery_percent / 100.0,
+                timeout_s=step.timeout_s,
+                global_from_estimate=m.vehicle.positioning == "mocap-vision",
+            )
         elif not sup.vehicle_state().connected:
             raise StepFailed(step, "no heartbeat from the vehicle (a bench mission still needs PX4 connected)")
-        await sup.controller.wait_ticks(3)  # a fresh read of every servo
         ms = sup.controller.state()
         bad = [s for s in ms.servos if not s.online or s.hardware_error]
         if bad:
