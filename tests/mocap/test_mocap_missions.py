@@ -24,6 +24,10 @@ WALL_GPS = ROOT / "tests" / "sitl" / "missions" / "wall_inspection_gps.yaml"
 EXIT_FAILSAFE, EXIT_STEP_FAILED = 4, 5
 
 
+# serial: whole missions at --time-scale 10 with the stand-in and the bridge in the run's process; a
+# loaded machine (load 8, other suites beside it) lost the tilt servo's tracking there, as the other
+# scale-10 runs do: it runs alone (tests/run_suite.sh).
+@pytest.mark.serial
 @pytest.mark.parametrize("mission", [WALL, SLICE], ids=["wall_inspection", "slice_cycle_flight"])
 def test_the_shipped_mocap_missions_fly_through_the_bridge(tmp_path: Path, mission: Path) -> None:
     r = run_mission(tmp_path, mission, "--time-scale", "10")
