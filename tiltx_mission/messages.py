@@ -230,6 +230,42 @@ class CommandReply(Msg):
     reason: str = ""
 
 
+class GuidanceCue(StrEnum):
+    """What the guidance tells the pilot now (piloted flight, docs/piloted.md)."""
+
+    take_off = "take_off"  # waiting for the pilot's vehicle: arm, take off in an allowed mode, hover
+    fly_to = "fly_to"  # fly to the hover point by the offsets
+    hold_here = "hold_here"  # within tolerance (position and yaw): hold here
+    hold = "hold"  # hold where you are (no target point)
+    land = "land"  # the arm is stowed (mission end) or a failsafe retracted it: land
+
+
+class PilotGuidance(Msg):
+    """The guidance to the pilot (flight-log channel ``/pilot/guidance``, and the state on the
+    link): the offset from the vehicle to the hover point in the vehicle's own frame (body FRD,
+    yaw only: forward, right, down, m) and the yaw error (rad, positive: turn right, clockwise
+    seen from above), with what to do (``cue``) and the text a display shows large."""
+
+    t_s: float
+    cue: GuidanceCue
+    text: str = Field(description="the line a display shows in large type, e.g. 'HOLD HERE', 'FORWARD 0.42 m'")
+    message: str | None = Field(None, description="a loud message to the pilot (a failsafe: why the arm retracted)")
+    target: str | None = None
+    hover_ned_m: Vec3 | None = None
+    yaw_target_rad: float | None = None
+    forward_m: float | None = None
+    right_m: float | None = None
+    down_m: float | None = None
+    yaw_error_rad: float | None = None
+    distance_m: float | None = None
+    within_tolerance: bool = False
+    tolerance_m: float = 0.0
+    yaw_tolerance_rad: float = 0.0
+    held_s: float = Field(0.0, description="how long the hover has been stable by the hold rule")
+    stable_s: float = Field(0.0, description="how long the hold rule asks for")
+    flight_mode: FlightMode = FlightMode.unknown
+
+
 # --- The envelope used on the live link (and nothing else): one JSON object per message. ---
 
 
@@ -238,6 +274,7 @@ class StateMsg(Msg):
     vehicle: VehicleState | None = None
     manipulator: ManipulatorState | None = None
     mission: MissionProgress | None = None
+    guidance: PilotGuidance | None = None  # piloted flight only
 
 
 class EventMsg(Msg):
@@ -343,5 +380,6 @@ TOPICS: dict[str, type[Msg]] = {
     "/operator/commands": OperatorCommand,
     "/bench/samples": BenchSample,
     "/mocap/poses": MocapPose,
+    "/pilot/guidance": PilotGuidance,
 }
 """Flight-log channels (MCAP, message encoding ``json``, schema encoding ``jsonschema``)."""

@@ -108,6 +108,8 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         rate_hz=args.rate_hz,
         sim_mocap=args.sim_mocap,  # the emulated bench's motion capture (None: automatic)
+        sim_pilot=args.sim_pilot,
+        sim_pilot_seed=args.sim_pilot_seed,
     )
     sup = Supervisor(plan, opts)
     if args.tui:
@@ -194,6 +196,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="emulated motion capture of the simulated physical arm (profile sim_arm; a calibrated profile "
         "is measured against the shipped arm) into /mocap/poses; default: on for bench missions on the simulators",
     )
+    sim.add_argument(
+        "--sim-pilot",
+        action="store_true",
+        help="a piloted mission (vehicle.control: pilot) on the simulated vehicle: a simulated pilot arms, "
+        "takes off and flies it in POSCTL by the guidance, with a human's latency and noise (docs/piloted.md)",
+    )
+    sim.add_argument("--sim-pilot-seed", type=int, default=0, metavar="N", help="the simulated pilot's noise seed")
     log = p.add_argument_group("flight log")
     log.add_argument("--log", metavar="PATH", help="MCAP file to write (default: LOGS_DIR/MISSION-TIMESTAMP.mcap)")
     log.add_argument(

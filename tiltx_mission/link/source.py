@@ -64,6 +64,7 @@ def merge_state(old: StateMsg, new: StateMsg) -> StateMsg:
         vehicle=new.vehicle if new.vehicle is not None else old.vehicle,
         manipulator=new.manipulator if new.manipulator is not None else old.manipulator,
         mission=new.mission if new.mission is not None else old.mission,
+        guidance=new.guidance if new.guidance is not None else old.guidance,
     )
 
 

@@ -134,6 +134,9 @@ DEFAULT_TIMEOUT_S = {
     "return_to_launch": 300.0,
     "confirm": 3600.0,
     "throttle": 30.0,
+    "await_pilot": 600.0,
+    "pilot_hold": 300.0,
+    "await_landing": 600.0,
 }
 
 HORIZONTAL_SPEED_M_S = 2.0  # for estimates; the vehicle's own limit applies in flight
@@ -157,6 +160,8 @@ class _Compiler:
         self.holding = False  # a hold step since the last position change
         self.position = np.zeros(3)
         self.last_hover: HoverPlan | None = None
+        self.piloted = mission.vehicle.control == "pilot"
+        self.confirmed = False  # piloted: a confirm since the last pilot_hold
         self.cal = CalibratedPlanning(self)  # hover plans; the calibrated model's side
 
     # -- reporting
@@ -231,6 +236,12 @@ class _Compiler:
         if not self.m.flies:
             return
         if self.in_air:
+            if self.piloted and not self.confirmed and kind not in ("stow", "retract"):
+                self.problem(
+                    loc,
+                    f"'{kind}' in piloted flight must follow a 'confirm' after the 'pilot_hold' (the arm moves "
+                    "only while the pilot's hover is stable and after the operator's confirm)",
+                )
             if not self.holding:
                 self.problem(
                     loc,
@@ -253,9 +264,12 @@ class _Compiler:
             for p in hp.problems(self.profile):
                 self.problem(("targets", name), f"target '{name}' cannot be reached from a safe distance: {p}")
         self.walk(self.m.steps, ("steps",), ())
+        if self.piloted and not self.m.flies:
+            self.problem(("vehicle", "control"), "a piloted mission (vehicle.control: pilot) must fly (flies: true)")
         if self.m.flies and (self.in_air or self.armed):
             last = ("steps", len(self.m.steps) - 1)
-            self.problem(last, "the mission ends with the vehicle in the air: finish with 'land' or 'return_to_launch'")
+            end = "'await_landing'" if self.piloted else "'land' or 'return_to_launch'"
+            self.problem(last, f"the mission ends with the vehicle in the air: finish with {end}")
         if self.m.flies and not self.arm_is_stowed() and self.steps:
             pass  # landing with the arm out is caught at the land step
         self.check_throttle_confirmations()
@@ -290,6 +304,18 @@ class _Compiler:
 
         if kind in S.VEHICLE_FLIGHT_STEPS and not self.m.flies:
             self.problem(loc, f"'{kind}' needs a flying mission, but this mission has flies: false")
+        if self.piloted and kind in S.VEHICLE_COMMAND_STEPS:
+            self.problem(
+                (*loc, "do"),
+                f"'{kind}' commands the vehicle, but this mission is piloted (vehicle.control: pilot): the pilot "
+                "flies it and the mission sends no vehicle command (use await_pilot, pilot_hold, await_landing)",
+            )
+            return
+        if not self.piloted and kind in S.PILOT_STEPS:
+            self.problem(
+                (*loc, "do"), f"'{kind}' is a step of piloted flight: it needs vehicle.control: pilot in the mission"
+            )
+            return
         if kind == "preflight":
             est = 3.0
         elif kind == "arm":
@@ -489,9 +515,56 @@ class _Compiler:
             est += prev.distance_time_s(self.arm, p)
             extra["samples"] = tuple(pts)
             extra["goal"] = self.arm
+        elif kind == "await_pilot":
+            if self.in_air:
+                self.problem(loc, "'await_pilot' while the pilot already flies (one per flight)")
+            # the pilot takes off and hovers at about the takeoff altitude: the ground checks use it
+            self.position = np.array([0.0, 0.0, -v.takeoff_altitude_m])
+            self.in_air = self.armed = True
+            self.holding = False
+            est = 30.0
+        elif kind == "pilot_hold":
+            if not self.in_air:
+                self.problem(loc, "'pilot_hold' before 'await_pilot'")
+            if step.target is not None:
+                tgt = self.m.targets.get(step.target)
+                if tgt is None:
+                    self.problem(
+                        (*loc, "target"),
+                        f"unknown target '{step.target}' (defined: {sorted(self.m.targets) or 'none'})",
+                    )
+                    return
+                hp = self.cal.hover(step.target, tgt)
+                self.cal.approached(step.target, hp)
+                self.last_hover = hp
+                target = np.array(hp.position_ned_m)
+                if not self.arm_is_stowed() and float(np.linalg.norm(target - self.position)) > 0.5:
+                    self.problem(loc, "'pilot_hold' guides the pilot to a new hover point with the arm out: stow first")
+                if -target[2] < v.min_altitude_m:
+                    self.problem(
+                        (*loc, "target"),
+                        f"the hover point is {-target[2]:.2f} m above home, below vehicle.min_altitude_m ({v.min_altitude_m} m)",
+                    )
+                self.position = target
+                extra.update(hover=hp, target_ned_m=tuple(float(x) for x in target), yaw_rad=hp.yaw_rad)
+                if not self.arm_is_stowed():
+                    self.check_pose_and_retract(loc, "'pilot_hold' with the arm out")
+            else:
+                self.cal.left()
+            self.holding, self.confirmed = True, False
+            est = (step.stable_s if step.stable_s is not None else v.hold_stable_s) + 10.0
+        elif kind == "await_landing":
+            if not self.in_air:
+                self.problem(loc, "'await_landing' while not in the air")
+            if not self.arm_is_stowed():
+                self.problem(loc, "'await_landing' with the arm out: stow or retract it first")
+            est = -self.position[2] / 0.7 + 10.0
+            self.in_air = self.armed = self.holding = False
+            self.position = np.array([self.position[0], self.position[1], 0.0])
         elif kind == "dwell":
             est = step.duration_s
         elif kind == "confirm":
+            self.confirmed = True
             est = 0.0
         elif kind == "land":
             if self.m.flies and not self.in_air:

@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from tiltx_mission.messages import FlightMode
 from tiltx_mission.supervisor.safety import FailsafePolicy
 from tiltx_mission.vehicle.hold import HOLD_ACCURACY_M, PositioningSource
 
@@ -40,6 +41,21 @@ class VehicleSettings(_M):
     min_battery_percent: float = Field(30, ge=0, le=100, description="preflight minimum and failsafe threshold")
     goto_timeout_s: float = Field(60, gt=0)
     min_altitude_m: float = Field(1.0, gt=0, description="lowest hover altitude above home the mission may use")
+    control: Literal["autonomous", "pilot"] = Field(
+        "autonomous",
+        description="'autonomous': the mission flies the vehicle (arm, takeoff, goto, land); 'pilot': a pilot "
+        "flies it with the RC in a mode of pilot_modes, the mission sends no vehicle command at all, guides the "
+        "pilot to the hover point and moves only the arm (docs/piloted.md)",
+    )
+    pilot_modes: list[FlightMode] = Field(
+        default_factory=lambda: [FlightMode.posctl],
+        min_length=1,
+        description="piloted flight: the flight modes the pilot may fly in while the mission runs (leaving them "
+        "is a failsafe: the arm retracts)",
+    )
+    pilot_yaw_tolerance_deg: float = Field(
+        10.0, gt=0, le=90, description="piloted flight: the guidance says HOLD HERE within this yaw error too"
+    )
 
 
 class Target(_M):
@@ -211,6 +227,31 @@ class Throttle(_Step):
     duration_s: float = Field(60, gt=0, le=600, description="motor test duration (PX4 stops after it)")
 
 
+class AwaitPilot(_Step):
+    """Piloted flight: wait for the pilot's vehicle to be ready — armed, in the air above
+    ``vehicle.min_altitude_m``, in one of ``vehicle.pilot_modes``, with a position estimate."""
+
+    do: Literal["await_pilot"]
+
+
+class PilotHold(_Step):
+    """Piloted flight: guide the pilot to the hover point of ``target`` (an approach target; the
+    offset in the vehicle's own frame and the yaw error, HOLD HERE within tolerance), or without a
+    target hold where the pilot is; done when the hover is stable by the hold rule."""
+
+    do: Literal["pilot_hold"]
+    target: str | None = None
+    tolerance_m: float | None = Field(None, gt=0)
+    max_speed_m_s: float | None = Field(None, gt=0)
+    stable_s: float | None = Field(None, ge=0)
+
+
+class AwaitLanding(_Step):
+    """Piloted flight: the arm is stowed; wait for the pilot to land (on the ground, disarmed)."""
+
+    do: Literal["await_landing"]
+
+
 class Repeat(_Step):
     do: Literal["repeat"]
     times: int = Field(ge=1, le=1000)
@@ -237,12 +278,22 @@ Step = Annotated[
     | ReturnToLaunch
     | SampleGrid
     | Throttle
+    | AwaitPilot
+    | PilotHold
+    | AwaitLanding
     | Repeat,
     Field(discriminator="do"),
 ]
 
 MANIPULATOR_STEPS = frozenset({"tilt", "extend", "bend", "tip_target", "insert", "retract", "stow", "sample_grid"})
 VEHICLE_FLIGHT_STEPS = frozenset({"arm", "takeoff", "goto", "approach", "hold", "land", "return_to_launch"})
+VEHICLE_COMMAND_STEPS = frozenset(
+    {"arm", "takeoff", "goto", "approach", "hold", "land", "return_to_launch", "throttle"}
+)
+"""Steps that command the vehicle (or, for hold, expect it to hold a point it was sent to): refused
+in a piloted mission (``vehicle.control: pilot``)."""
+PILOT_STEPS = frozenset({"await_pilot", "pilot_hold", "await_landing"})
+"""Steps of piloted flight only."""
 
 
 class Mission(_M):

@@ -57,6 +57,7 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         # the longest gap between state records (wall s) this run allows without a loop-stall
         # decision: the watchdog's limit plus the publisher's fallback and one period
         state_gap_limit_s=str(sup.state_gap_limit_s),
+        control=m.vehicle.control,  # "pilot": `log audit` checks that no vehicle command went out
     )
     sup.log = FlightLogWriter(sup.log_path, info=info)
     stack.callback(_close_log, sup)
@@ -104,6 +105,12 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
     )
     stack.push_async_callback(sup.vehicle.close)
     sup.failsafe = FailsafeSequence(sup, sup.vehicle.for_failsafe())
+    if sup.pilot is not None:  # piloted flight: the pilot has the vehicle from the start
+        sup.latch.note_pilot_takeover("piloted flight: the pilot flies the vehicle, we send it no command")
+        if o.sim_pilot:
+            _start_sim_pilot(sup)
+    elif o.sim_pilot:
+        raise UserError("--sim-pilot flies a piloted mission (vehicle.control: pilot); this one is autonomous")
 
     # servos
     if o.simulated_servos:
@@ -132,7 +139,10 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
 
     # safety
     sup.monitor = SafetyMonitor(
-        m.failsafe, hold_tolerance_m=m.vehicle.hold_tolerance_m, min_battery_percent=m.vehicle.min_battery_percent
+        m.failsafe,
+        hold_tolerance_m=m.vehicle.hold_tolerance_m,
+        min_battery_percent=m.vehicle.min_battery_percent,
+        piloted=sup.pilot is not None,
     )
     sup.watchdog = LoopWatchdog(timeout_s=m.failsafe.loop_stall_timeout_s, on_stall=sup._on_loop_stall)
     sup.watchdog.start()
@@ -143,6 +153,23 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         await _start_link(sup, stack)
     if o.foxglove is not None:
         await _start_foxglove(sup, stack)
+
+
+def _start_sim_pilot(sup: Supervisor) -> None:
+    """``run --sim-pilot``: a simulated pilot flies the built-in simulated vehicle by the guidance
+    (:mod:`tiltx_mission.vehicle.sim.pilot`); the supervisor runs its task."""
+    from tiltx_mission.vehicle.sim.pilot import SimPilot
+
+    if sup.sim_vehicle is None:
+        raise UserError("--sim-pilot flies the built-in simulated vehicle: not with --vehicle")
+    sup.sim_pilot = SimPilot(
+        sup.sim_vehicle,
+        guidance=lambda: sup.latest_guidance,
+        clock=sup.clock,
+        finished=lambda: sup.finished,
+        seed=sup.opts.sim_pilot_seed,
+    )
+    sup._print("pilot: simulated pilot in POSCTL, flying by the guidance (run --sim-pilot)")
 
 
 def _sim_mocap_wanted(sup: Supervisor) -> bool:

@@ -25,6 +25,7 @@ import numpy as np
 from tiltx_mission.manipulator import MoveLockedOut
 from tiltx_mission.messages import BenchSample, EventLevel, StepStatus, VehicleState
 from tiltx_mission.mission.plan import Plan, PlanStep
+from tiltx_mission.supervisor import piloted
 from tiltx_mission.supervisor.failsafe import EventSink, FailsafeLatch, FailsafeLatched
 
 
@@ -38,6 +39,7 @@ class ExecutorHost(Protocol):
     throttle: float
     hold_target: tuple[float, float, float] | None
     hold_tolerance_m: float
+    pilot: piloted.PilotedFlight | None  # piloted flight (vehicle.control: pilot)
 
     @property
     def clock(self) -> Any: ...
@@ -284,6 +286,11 @@ class Executor:
             f"propeller throttle {thr * 100:.0f} % ({bench.throttle_method})",
             data={"throttle": thr},
         )
+
+    # piloted flight: the pilot flies, these steps wait for and guide them (supervisor/piloted.py)
+    do_await_pilot = piloted.do_await_pilot
+    do_pilot_hold = piloted.do_pilot_hold
+    do_await_landing = piloted.do_await_landing
 
     # ------------------------------------------------------------------ manipulator steps
     async def gate_arm_motion(self, step: PlanStep) -> None:

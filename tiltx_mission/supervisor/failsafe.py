@@ -38,6 +38,9 @@ from tiltx_mission.errors import TiltxError
 from tiltx_mission.messages import Event, EventLevel, SafetyAction, SafetyDecision, VehicleState
 from tiltx_mission.mission.plan import Plan
 
+PILOT_LAND_TIMEOUT_S = 600.0
+"""After a failsafe in piloted flight the run waits this long (mission s) for the pilot to land."""
+
 VEHICLE_COMMANDS = (
     "arm",
     "disarm",
@@ -81,6 +84,7 @@ class FailsafeLatch:
         self.decision: SafetyDecision | None = None
         self.pending: SafetyDecision | None = None  # decided in another thread, not yet carried out
         self.pilot_has_vehicle = False
+        self._pilot_why = ""
         self._closed = asyncio.Event()
         self._on_close: list[Callable[[SafetyDecision], None]] = []
 
@@ -117,9 +121,11 @@ class FailsafeLatch:
             cb(decision)
         return True
 
-    def note_pilot_takeover(self) -> None:
+    def note_pilot_takeover(self, why: str = "a pilot has taken over the vehicle") -> None:
         """A pilot (or another ground station) took the vehicle: no vehicle command of ours from
-        now on, not even the failsafe's."""
+        now on, not even the failsafe's. (Piloted flight: from the start, ``why`` says so.)"""
+        if not self.pilot_has_vehicle:
+            self._pilot_why = why
         self.pilot_has_vehicle = True
 
     async def wait_closed(self) -> None:
@@ -156,7 +162,7 @@ class FailsafeLatch:
 
     def vehicle_refusal(self, command: str, by_failsafe: bool) -> str | None:
         if self.pilot_has_vehicle:
-            return "a pilot has taken over the vehicle"
+            return self._pilot_why
         if by_failsafe:
             return None
         return self.refusal()
@@ -420,6 +426,16 @@ class FailsafeSequence:
         since = now - self.started_s
         if not vs.in_air and not vs.armed:
             return True  # landed (or never flew)
+        if h.plan.mission.vehicle.control == "pilot":  # piloted: the pilot lands; we wait for it
+            if since > PILOT_LAND_TIMEOUT_S:
+                h.event(
+                    "safety",
+                    "failsafe_pilot_land_timeout",
+                    f"failsafe: the pilot has not landed within {PILOT_LAND_TIMEOUT_S:g} s; the arm stays stowed",
+                    level=EventLevel.critical,
+                )
+                return True
+            return False
         if h.rule_active("pilot_takeover"):
             return since > 1.0  # the pilot has the vehicle
         act = self.vehicle_action

@@ -37,6 +37,15 @@ Rules (names as in ``SafetyDecision.rule``; the table with triggers and debounce
     tolerance from it (default: the mission's ``vehicle.hold_tolerance_m``).
 ``battery_low``
     Battery below the minimum (default: the mission's ``vehicle.min_battery_percent``).
+``mode_not_allowed``
+    Piloted flight only (``SafetyInputs.allowed_modes``): the pilot's vehicle, armed, is in a
+    flight mode the mission does not allow (the pilot switched to MANUAL or STABILIZED, or PX4's
+    own failsafe chose LAND, RTL ...) for ``takeover_debounce_s``. Retract only.
+
+**Piloted flight** (``SafetyMonitor(piloted=True)``, the mission's ``vehicle.control: pilot``):
+the pilot has the vehicle from the start, so no rule ever has a vehicle action — every decision
+is the retract alone — and the pilot's own mode changes are not a takeover (``pilot_takeover``
+does not fire; the allowed modes are judged by ``mode_not_allowed``).
 
 Decisions and latching:
 
@@ -121,10 +130,11 @@ class Rule(StrEnum):
     tracking_error = "tracking_error"
     drift = "drift"
     battery_low = "battery_low"
+    mode_not_allowed = "mode_not_allowed"
 
 
 RULE_ORDER: tuple[Rule, ...] = tuple(Rule)
-BLOCKING_RULES = frozenset({Rule.pilot_takeover, Rule.link_loss})
+BLOCKING_RULES = frozenset({Rule.pilot_takeover, Rule.link_loss, Rule.mode_not_allowed})
 """While one of these is latched the vehicle is not commanded."""
 
 RULE_SEVERITY: dict[Rule, EventLevel] = {
@@ -136,6 +146,7 @@ RULE_SEVERITY: dict[Rule, EventLevel] = {
     Rule.tracking_error: EventLevel.error,
     Rule.drift: EventLevel.error,
     Rule.battery_low: EventLevel.critical,
+    Rule.mode_not_allowed: EventLevel.critical,
 }
 
 
@@ -201,6 +212,7 @@ class FailsafePolicy(BaseModel):
             Rule.tracking_error: self.tracking_error_action,
             Rule.drift: self.drift_action,
             Rule.battery_low: self.battery_action,
+            Rule.mode_not_allowed: None,
         }[rule]
 
 
@@ -238,6 +250,9 @@ class SafetyInputs:
     on_bench: bool = False
     """The vehicle is on a bench (never flying, whatever telemetry says)."""
     expected_servos: Sequence[str] = EXPECTED_SERVO_ROLES
+    allowed_modes: frozenset[FlightMode] | None = None
+    """Piloted flight: the modes the pilot may fly in (None: not piloted, or not judged yet —
+    before the pilot's vehicle is ready). An armed vehicle in another mode is ``mode_not_allowed``."""
 
     @property
     def flying(self) -> bool:
@@ -281,8 +296,11 @@ class SafetyMonitor:
         *,
         hold_tolerance_m: float | None = None,
         min_battery_percent: float | None = None,
+        piloted: bool = False,
     ) -> None:
         self.policy = policy or FailsafePolicy()
+        self.piloted = piloted
+        """Piloted flight: no decision ever has a vehicle action (the pilot has the vehicle)."""
         self.drift_tolerance_m = self.policy.drift_tolerance_m or hold_tolerance_m or DEFAULT_DRIFT_TOLERANCE_M
         pct = self.policy.battery_min_percent
         if pct is None:
@@ -411,6 +429,18 @@ class SafetyMonitor:
         if v is not None and v.battery_remaining is not None and v.battery_remaining < self.battery_min_fraction:
             reason = f"battery {v.battery_remaining * 100:.0f} % < {self.battery_min_fraction * 100:g} %"
         out[Rule.battery_low] = (reason, p.battery_debounce_s)
+
+        # piloted flight: the pilot's mode must stay one the mission allows
+        reason = None
+        allowed = i.allowed_modes
+        if allowed is not None and v is not None and i.link_ok and v.armed and not i.on_bench:
+            reason = (
+                None
+                if v.flight_mode in allowed
+                else f"flight mode {v.flight_mode.value}, the mission allows "
+                f"{' or '.join(sorted(m.value for m in allowed))}: the pilot (or PX4) left the piloted mode"
+            )
+        out[Rule.mode_not_allowed] = (reason, p.takeover_debounce_s)
         return out
 
     # ------------------------------------------------------------------ evaluation
@@ -460,7 +490,8 @@ class SafetyMonitor:
 
     def _can_command_vehicle(self, i: SafetyInputs) -> bool:
         return (
-            i.flying
+            not self.piloted
+            and i.flying
             and not self.pilot_has_control
             and not self._rules[Rule.link_loss].latched
             and not self._rules[Rule.pilot_takeover].latched
@@ -504,6 +535,8 @@ class SafetyMonitor:
         return self.vehicle_commanded is not None and SEVERITY[action] <= SEVERITY[self.vehicle_commanded]
 
     def _why_no_vehicle_action(self, action: VehicleAction, i: SafetyInputs) -> str:
+        if self.piloted:
+            return f"no {action.value}: piloted flight, the pilot has the vehicle (the arm retracts, the pilot lands)"
         if self.pilot_has_control:
             return f"no {action.value}: the pilot has the vehicle"
         if self._rules[Rule.link_loss].latched:

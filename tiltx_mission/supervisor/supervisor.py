@@ -59,6 +59,7 @@ from tiltx_mission.messages import (
     ManipulatorState,
     MissionProgress,
     OperatorCommand,
+    PilotGuidance,
     RunState,
     SafetyAction,
     SafetyDecision,
@@ -71,6 +72,7 @@ from tiltx_mission.messages import (
 )
 from tiltx_mission.mission.plan import Plan, PlanStep
 from tiltx_mission.supervisor.failsafe import FailsafeLatch, FailsafeLatched, FailsafeSequence
+from tiltx_mission.supervisor.piloted import PilotedFlight
 
 
 class ExitCode(enum.IntEnum):
@@ -108,6 +110,8 @@ class RunOptions:
     sim_gust_accel_m_s2: float = 0.05  # turbulence of the simulated vehicle, so holds are not perfect
     sim_extra_outputs: list[str] = field(default_factory=list)  # e.g. udpout://127.0.0.1:14550 for QGC
     sim_system_id: int = 1
+    sim_pilot: bool = False  # piloted mission on the simulators: a simulated pilot flies by the guidance
+    sim_pilot_seed: int = 0
 
     @property
     def simulated_vehicle(self) -> bool:
@@ -167,6 +171,11 @@ class Supervisor:
         self.throttle = 0.0
         self.hold_target: tuple[float, float, float] | None = None
         self.hold_tolerance_m = plan.mission.vehicle.hold_tolerance_m
+        self.pilot: PilotedFlight | None = (
+            PilotedFlight(plan.mission) if plan.mission.vehicle.control == "pilot" else None
+        )  # piloted flight: the guidance, the pilot's readiness (supervisor/piloted.py)
+        self.sim_pilot: Any = None  # run --sim-pilot: the simulated pilot (vehicle/sim/pilot.py)
+        self.latest_guidance: PilotGuidance | None = None  # the last guidance published
         self.steps = [
             StepInfo(index=s.index, kind=s.kind, label=s.label, estimate_s=round(s.estimate_s, 1)) for s in plan.steps
         ]
@@ -245,6 +254,8 @@ class Supervisor:
                     tg.create_task(self._cancel_when_finished(events), name="stopper")
                     if self.faults is not None:
                         tg.create_task(self._guard(self.faults.run), name="faults")
+                    if self.sim_pilot is not None:
+                        tg.create_task(self._guard(self.sim_pilot.run), name="sim-pilot")
                     if self.opts.stdin_commands and sys.stdin is not None and sys.stdin.isatty():
                         tg.create_task(self._guard(self._stdin_loop), name="stdin")
             except BaseExceptionGroup as eg:  # a task died of a bug: record it, end the run safely
@@ -604,6 +615,7 @@ class Supervisor:
         # machine running a simulation 10x faster must not look like a dead link.
         age = vs.heartbeat_age_s
         ms_age_wall = max(0.0, now - ms.t_s) / self.clock.scale
+        piloted = self.pilot is not None
         return SafetyInputs(
             now_s=now,
             vehicle=vs,
@@ -612,7 +624,9 @@ class Supervisor:
             manipulator=ms,
             manipulator_rx_s=now - ms_age_wall,
             expected_modes=None,  # the vehicle layer reports modes it did not command itself
-            mode_changed_externally=self.vehicle.takeover_flag,
+            # piloted flight: the pilot's mode changes are expected; the allowed modes are judged
+            mode_changed_externally=self.vehicle.takeover_flag and not piloted,
+            allowed_modes=self.pilot.allowed_modes_now() if self.pilot is not None else None,
             manipulating=bool(vs.in_air and not ms.stowed),
             hold_target_ned_m=self.hold_target,
             loop_stalled=self.watchdog.stalled if self.watchdog is not None else False,
@@ -665,11 +679,12 @@ class Supervisor:
 
     async def _own_failsafe(self, rule: str, reason: str, outcome: ExitCode) -> None:
         """A failsafe the supervisor decides itself (a failed step, a dead task): retract, hold."""
+        vehicle = [] if self.pilot is not None else [SafetyAction.hold]  # piloted: the retract alone
         d = SafetyDecision(
             t_s=self.clock.now(),
             rule=rule,
             reason=reason,
-            actions=[SafetyAction.retract_arm, SafetyAction.hold],
+            actions=[SafetyAction.retract_arm, *vehicle],
             severity=EventLevel.error,
         )
         await self._handle_decision(d, outcome=outcome)
@@ -830,6 +845,9 @@ class Supervisor:
             self.controller.lockout(f"a failsafe is in progress ({decision.rule})")
         self._set_paused(False)
         self.prompt = None
+        if self.pilot is not None:  # the pilot has the vehicle: tell them, loud, to land
+            msg = self.pilot.failsafe(decision)
+            self.event("safety", "pilot_land_now", msg, level=EventLevel.critical, data={"rule": decision.rule})
         ex = self._exec_task
         if ex is not None and not ex.done() and ex is not asyncio.current_task():
             ex.cancel()
@@ -881,6 +899,7 @@ class Supervisor:
         if self._progress_dirty or self._publish_count % PROGRESS_EVERY == 0 or self.outcome is not None:
             prog = self.progress()
             self._progress_dirty = False
+        guidance = self._guidance(now, vs)
         live = self.foxglove if self.foxglove is not None and self.foxglove.due() else None
         scene, to_log = self._scene_record(vs, ms, live)
         records: dict[str, bytes] = {}  # the log's JSON of each record, for the live feed
@@ -892,14 +911,31 @@ class Supervisor:
             self.log.write("/manipulator/state", ms, t_s=now, flush=False)
             records["/manipulator/state"] = self.log.last_data
             servos = ServoStates(t_s=now, servos=ms.servos)
-            self.log.write("/servo/states", servos, t_s=now, flush=prog is None)
+            self.log.write("/servo/states", servos, t_s=now, flush=prog is None and guidance is None)
             records["/servo/states"] = self.log.last_data
+            if guidance is not None:
+                self.log.write("/pilot/guidance", guidance, t_s=now, flush=prog is None)
             if prog is not None:
                 self.log.write("/mission/progress", prog, t_s=now)
                 records["/mission/progress"] = self.log.last_data
         if live is not None:
             live.state(vs, ms, prog, scene if scene is not None and live.wants_scene() else None, encoded=records)
-        self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog))
+        self._emit(StateMsg(vehicle=vs, manipulator=ms, mission=prog, guidance=guidance))
+
+    def _guidance(self, now: float, vs: VehicleState) -> PilotGuidance | None:
+        """Piloted flight: the guidance to the pilot now (supervisor/piloted.py)."""
+        if self.pilot is None:
+            return None
+        mon = self._hold_monitor
+        self.latest_guidance = self.pilot.guidance(
+            now,
+            vs,
+            self.hold_target,
+            self.hold_tolerance_m,
+            mon.held_for_s(now) if mon is not None else 0.0,
+            mon.duration_s if mon is not None else 0.0,
+        )
+        return self.latest_guidance
 
     def _scene_record(self, vs: VehicleState, ms: ManipulatorState, live: Any) -> tuple[Any, bool]:
         """The 3-D scene of this state record, encoded once for the flight log (when its interval

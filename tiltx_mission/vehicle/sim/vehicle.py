@@ -53,6 +53,7 @@ from tiltx_mission.vehicle.sim.dynamics import PointMass, Setpoint, euler_to_qua
 from tiltx_mission.vehicle.sim.faults import VehicleFault
 from tiltx_mission.vehicle.sim.links import UdpLink, parse_link_url
 from tiltx_mission.vehicle.sim.mavlink_extra import MAVLINK_MSG_ID_CURRENT_MODE, MAVLink_current_mode_message
+from tiltx_mission.vehicle.sim.pilot_sticks import CENTRED, STICK_MODES, StickModel, Sticks
 
 log = logging.getLogger(__name__)
 
@@ -279,6 +280,9 @@ class SimVehicle:
         self._obc_lost = False
         self._offboard_sp: tuple[float, float, float, float | None] | None = None
         self._offboard_sp_wall = -math.inf
+        self._sticks = CENTRED  # the pilot's sticks (MANUAL_CONTROL or pilot_sticks), for the manual modes
+        self._sticks_wall = -math.inf
+        self._stick_model = StickModel()
         # under a time scale the streams may run faster too (PX4's rates are of its own time), up to 50 Hz
         if not stream_rate_scale > 0:
             raise ValueError("stream_rate_scale must be positive")
@@ -459,6 +463,33 @@ class SimVehicle:
             self._set_mode(m, "user")
             self._statustext(mav.MAV_SEVERITY_INFO, f"RC: mode {m.value}")
 
+    STICKS_STALE_S = 1.0
+    """Wall seconds after which sticks no longer renewed count as centred."""
+
+    def pilot_sticks(self, sticks: Sticks) -> None:
+        """The pilot's sticks now (as MANUAL_CONTROL from an RC or a joystick would set them):
+        they fly the manual modes (POSCTL, ...; :mod:`.pilot_sticks`)."""
+        with self._lock:
+            self._sticks = sticks
+            self._sticks_wall = time.monotonic()
+
+    def pilot_arm(self, arm: bool = True) -> bool:
+        """The pilot's arm switch on the RC; True when the vehicle is (dis)armed as asked."""
+        with self._lock:
+            if arm:
+                return self._arm()[0] == mav.MAV_RESULT_ACCEPTED
+            if self._armed and not self._in_air:
+                self._disarm("Disarmed by RC")
+            return not self._armed
+
+    @property
+    def sticks(self) -> Sticks:
+        with self._lock:
+            return self._live_sticks()
+
+    def _live_sticks(self) -> Sticks:
+        return self._sticks if time.monotonic() - self._sticks_wall < self.STICKS_STALE_S else CENTRED
+
     def set_ack_delay(self, wall_s: float) -> None:
         with self._lock:
             self._ack_delay_s = max(0.0, wall_s)
@@ -568,7 +599,7 @@ class SimVehicle:
         for _ in range(n):
             self.sim_time_s += h
             self._logic()
-            self.body.step(h, self._setpoint())
+            self.body.step(h, self._setpoint(h))
         if self._armed:
             self._battery = max(0.0, self._battery - self._battery_drain_per_s * dt)
 
@@ -592,6 +623,7 @@ class SimVehicle:
         self._pending_requests.add(MAVLINK_MSG_ID_CURRENT_MODE)
         if mode == self._mode and mode != FlightMode.hold:
             return
+        self._stick_model.reset()
         pos = self.body.position
         if mode in (FlightMode.hold, FlightMode.posctl):
             # Brake and hold where the vehicle stops (PX4 plans a braking distance).
@@ -620,7 +652,10 @@ class SimVehicle:
         speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
         if self._armed:
             if self._in_air:
-                if pos[2] >= -0.02 and speed < 0.3 and self._mode in (FlightMode.land, FlightMode.return_to_launch):
+                landing = self._mode in (FlightMode.land, FlightMode.return_to_launch) or (
+                    self._mode in STICK_MODES and self._stick_model.descending(self._live_sticks())
+                )  # PX4's land detector: on the ground, not moving, and no climb asked for
+                if pos[2] >= -0.02 and speed < 0.3 and landing:
                     self._in_air = False
                     self._touchdown_at = t
                     self._landed_state = mav.MAV_LANDED_STATE_ON_GROUND
@@ -732,10 +767,14 @@ class SimVehicle:
             self._rtl_phase = "descend"  # PX4 ≥ 1.14 reports RETURN_TO_LAUNCH until landed
             self._target = [hx, hy, None]
 
-    def _setpoint(self) -> Setpoint | None:
+    def _setpoint(self, dt: float = MAX_STEP_S) -> Setpoint | None:
         if not self._armed:
             return None
         pos = self.body.position
+        if self._mode in STICK_MODES:  # the pilot's sticks fly it (from the ground too)
+            return self._stick_model.setpoint(
+                self._mode, self._live_sticks(), pos, self.body.velocity, self.body.yaw, dt
+            )
         if not self._in_air and self._mode not in (FlightMode.takeoff, FlightMode.offboard):
             return Setpoint((pos[0], pos[1], 0.0), v_down_max=0.5)
         if self._mode == FlightMode.takeoff:
@@ -776,6 +815,7 @@ class SimVehicle:
         self._touchdown_at = None
         self._set_home_here()  # PX4 sets home at arming (Commander::arm)
         self.body.reset_controller()
+        self._stick_model.reset()
         self._statustext(mav.MAV_SEVERITY_INFO, "Armed by external command")
         return mav.MAV_RESULT_ACCEPTED, None
 
@@ -813,6 +853,10 @@ class SimVehicle:
                 return
             with self._lock:
                 self._handle_param(link, m)
+        elif t == "MANUAL_CONTROL":
+            if m.target not in (0, self.system_id):
+                return
+            self.pilot_sticks(Sticks.from_manual_control(m.x, m.y, m.z, m.r))
         elif t == "HEARTBEAT":
             with self._lock:
                 # PX4 (mavlink_receiver.cpp): a GCS from any system counts for the data-link-loss
