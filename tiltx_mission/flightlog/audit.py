@@ -22,6 +22,7 @@ The rules are ``RULES``, in the order the report lists them (docs/flightlog.md, 
 ``stowed_before_vehicle_action``   :class:`~.audit_failsafe.StowedBeforeVehicleAction`
 ``no_disarm_in_air``               :class:`~.audit_flight.NoDisarmInAir`
 ``no_command_after_takeover``      :class:`~.audit_failsafe.NoCommandAfterTakeover`
+``piloted_no_vehicle_command``     :class:`~.audit_piloted.PilotedNoVehicleCommand`
 ``state_gaps``                     :class:`~.audit_log.StateGaps`
 ``log_complete``                   :class:`~.audit_log.LogComplete`
 ``ground_clearance``               :class:`~.audit_flight.GroundClearance`
@@ -60,6 +61,7 @@ from tiltx_mission.flightlog.audit_failsafe import (
 )
 from tiltx_mission.flightlog.audit_flight import ArmGate, GroundClearance, NoDisarmInAir
 from tiltx_mission.flightlog.audit_log import LogComplete, StateGaps
+from tiltx_mission.flightlog.audit_piloted import PilotedNoVehicleCommand
 from tiltx_mission.flightlog.audit_records import _as_rec
 from tiltx_mission.flightlog.audit_results import AuditReport
 
@@ -70,6 +72,7 @@ RULES: tuple[Rule, ...] = (
     StowedBeforeVehicleAction(),
     NoDisarmInAir(),
     NoCommandAfterTakeover(),
+    PilotedNoVehicleCommand(),
     StateGaps(),
     LogComplete(),
     GroundClearance(),

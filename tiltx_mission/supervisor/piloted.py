@@ -16,7 +16,15 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-from tiltx_mission.messages import EventLevel, FlightMode, GuidanceCue, PilotGuidance, SafetyDecision, VehicleState
+from tiltx_mission.messages import (
+    EventLevel,
+    FlightMode,
+    GuidanceCue,
+    PilotGuidance,
+    SafetyAction,
+    SafetyDecision,
+    VehicleState,
+)
 from tiltx_mission.mission.guidance import guide
 
 if TYPE_CHECKING:
@@ -43,6 +51,7 @@ class PilotedFlight:
         self.yaw_target_rad: float | None = None
         self.message: str | None = None
         self.ready_at_s: float | None = None
+        self.failsafe_retracting = False
 
     # ------------------------------------------------------------------ judgement (pure)
     def ready_problem(self, vs: VehicleState) -> str | None:
@@ -88,8 +97,27 @@ class PilotedFlight:
             self.message = message
 
     def failsafe(self, decision: SafetyDecision) -> str:
-        """The latch closed: the guidance says LAND with why; returns the loud message."""
-        msg = f"FAILSAFE ({decision.rule}): the arm retracts to stow. LAND NOW. {decision.reason}"
+        """The latch closed: the guidance says HOLD while the arm retracts, then LAND
+        (:meth:`note`), with why; returns the loud message."""
+        retracts = SafetyAction.retract_arm in decision.actions
+        if retracts:
+            msg = f"FAILSAFE ({decision.rule}): HOLD, the arm retracts to stow; then LAND. {decision.reason}"
+            self.phase, self.message, self.failsafe_retracting = GuidanceCue.hold, msg, True
+        else:
+            msg = f"FAILSAFE ({decision.rule}): LAND NOW (the arm is stowed). {decision.reason}"
+            self.land(msg)
+        return msg
+
+    def note(self, kind: str) -> str | None:
+        """A mission event of the run: the failsafe's retract ended — now LAND. Returns the loud
+        message when the guidance changed."""
+        if not self.failsafe_retracting or kind not in ("failsafe_retract_done", "failsafe_retract_failed"):
+            return None
+        self.failsafe_retracting = False
+        if kind == "failsafe_retract_done":
+            msg = "FAILSAFE: the arm is stowed. LAND NOW."
+        else:
+            msg = "FAILSAFE: the arm could not retract (it holds its last goal). LAND WITH CARE."
         self.land(msg)
         return msg
 
@@ -124,6 +152,8 @@ class PilotedFlight:
             return g.model_copy(update={"cue": GuidanceCue.take_off, "text": text, "within_tolerance": False})
         if point is None or (self.phase == GuidanceCue.hold and hold_target is None):
             text = "LAND" if self.phase == GuidanceCue.land else "HOLD THE HOVER"
+            if self.failsafe_retracting:
+                text = "HOLD: ARM RETRACTING"
             return PilotGuidance(t_s=now_s, cue=self.phase, text=text, message=self.message, flight_mode=mode)
         g = guide(
             now_s, p, vs.yaw_rad, point, yaw,
@@ -132,6 +162,8 @@ class PilotedFlight:
         )  # fmt: skip
         if self.phase == GuidanceCue.land:
             return g.model_copy(update={"cue": GuidanceCue.land, "text": "LAND"})
+        if self.failsafe_retracting:
+            return g.model_copy(update={"cue": GuidanceCue.hold, "text": "HOLD: ARM RETRACTING"})
         return g
 
 

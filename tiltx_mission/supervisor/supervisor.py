@@ -383,6 +383,10 @@ class Supervisor:
             level in (EventLevel.warning, EventLevel.error, EventLevel.critical) or source == "safety"
         ):
             self._print(f"[{self._t():7.1f} s] {level.value.upper()}: {message}")
+        if self.pilot is not None and source == "safety":
+            land = self.pilot.note(kind)  # the failsafe's retract ended: the pilot lands now
+            if land is not None:
+                self.event("safety", "pilot_land_now", land, level=EventLevel.critical)
         return ev
 
     def step_started(self, step: PlanStep) -> None:
