@@ -110,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         sim_mocap=args.sim_mocap,  # the emulated bench's motion capture (None: automatic)
         sim_pilot=args.sim_pilot,
         sim_pilot_seed=args.sim_pilot_seed,
+        sim_extra_outputs=list(args.sim_output or []),
     )
     sup = Supervisor(plan, opts)
     if args.tui:
@@ -203,6 +204,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "takes off and flies it in POSCTL by the guidance, with a human's latency and noise (docs/piloted.md)",
     )
     sim.add_argument("--sim-pilot-seed", type=int, default=0, metavar="N", help="the simulated pilot's noise seed")
+    sim.add_argument(
+        "--sim-output",
+        action="append",
+        metavar="URL",
+        help="the simulated vehicle also speaks MAVLink on URL (repeatable), as PX4's ground-station link: "
+        "udpout://HOST:PORT (e.g. QGroundControl on 14550) or udpin://HOST:PORT (a client talks to it first, "
+        "e.g. a scripted pilot streaming MANUAL_CONTROL)",
+    )
     log = p.add_argument_group("flight log")
     log.add_argument("--log", metavar="PATH", help="MCAP file to write (default: LOGS_DIR/MISSION-TIMESTAMP.mcap)")
     log.add_argument(

@@ -93,7 +93,7 @@ class PilotController:
         self._noise = [0.0, 0.0, 0.0, 0.0]
         self._last_t: float | None = None
         self._holding = [True, True, True, True]  # per axis (forward, right, down, yaw): let go
-        self.mode_asked = False
+        self.mode_asked_at: float | None = None
         self.arm_asked_at: float | None = None
         self.landed = False
 
@@ -127,9 +127,10 @@ class PilotController:
         switch = None
         arm = False
         if g.cue == GuidanceCue.take_off and not armed:
-            if mode != self.mode and not self.mode_asked:
-                self.mode_asked = True
-                switch = self.mode
+            if mode != self.mode:
+                if self.mode_asked_at is None or now_s - self.mode_asked_at > 2.0:  # again if it did not take
+                    self.mode_asked_at = now_s
+                    switch = self.mode
             elif mode == self.mode and (self.arm_asked_at is None or now_s - self.arm_asked_at > 2.0):
                 self.arm_asked_at = now_s
                 arm = True
