@@ -17,6 +17,7 @@ from sitl_mission import ROOT, MissionRun
 from udp_relay import free_udp_port
 
 from tiltx_mission.flightlog.piloted import PilotedFigures, piloted_figures
+from tiltx_mission.vehicle.sim.pilot import PilotSkill
 
 HERE = Path(__file__).parent
 
@@ -47,13 +48,19 @@ def start_piloted(mission: Path, workdir: Path, *extra: str) -> tuple[MissionRun
 
 
 def fly_piloted(
-    mission: Path, workdir: Path, gcs: MavlinkGcs, *extra: str, speed: float = 1.0, timeout_s: float = 600.0
+    mission: Path,
+    workdir: Path,
+    gcs: MavlinkGcs,
+    *extra: str,
+    speed: float = 1.0,
+    timeout_s: float = 600.0,
+    skill: PilotSkill | None = None,
 ) -> tuple[MissionRun, ScriptedPilot, int]:
     """Start the run and the scripted pilot; wait for the run's end (audited); returns the run,
     the pilot and the exit code."""
     run, link_port = start_piloted(mission, workdir, *extra)
     feed = GuidanceFeed(f"ws://127.0.0.1:{link_port}").start()
-    pilot = ScriptedPilot(gcs, feed, speed=speed).start()
+    pilot = ScriptedPilot(gcs, feed, speed=speed, skill=skill).start()
     try:
         code = run.wait_exit(timeout_s)
     finally:

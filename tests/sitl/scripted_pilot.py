@@ -25,7 +25,15 @@ from mavgcs import MavlinkGcs
 from pymavlink.dialects.v20 import common as mav
 
 from tiltx_mission.messages import FlightMode, PilotGuidance, StateMsg
-from tiltx_mission.vehicle.sim.pilot import PilotController
+from tiltx_mission.vehicle.sim.pilot import PilotController, PilotSkill
+
+GPS_PILOT = PilotSkill(max_speed_m_s=0.4, hold_band=0.4, release_band=0.8, settle_s=8.0)
+"""The scripted pilot on a GPS vehicle (PX4 SITL's SIH). There PX4's position estimate lags the
+vehicle's motion by seconds (in PX4's ULog the local position follows the integral of the velocity
+estimate some 6-8 s late), so a pilot correcting continuously on the guidance overshoots by the
+lag (+-1.5 m was seen, enough for the drift failsafe). This one flies as a pilot does by a lagging
+display: outside 0.8 of the tolerance it flies the offset seen in one steady move, lets go (PX4's
+position lock holds), and waits 8 s for the display to settle before judging again."""
 
 
 class GuidanceFeed:
@@ -89,12 +97,13 @@ class ScriptedPilot:
         speed: float = 1.0,
         mode: FlightMode = FlightMode.posctl,
         seed: int = 0,
+        skill: PilotSkill | None = None,
     ) -> None:
         self.gcs = gcs
         self.guidance = guidance
         self.speed = speed
         self.mode = mode
-        self.controller = PilotController(allowed_mode=mode, seed=seed)
+        self.controller = PilotController(allowed_mode=mode, seed=seed, skill=skill)
         self.flown = Flown()
         self.errors: list[str] = []
         self._stop = threading.Event()

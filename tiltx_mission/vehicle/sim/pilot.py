@@ -57,6 +57,11 @@ class PilotSkill:
     noise: float = 0.03  # std of the hand's unsteadiness (stick units)
     noise_tau_s: float = 0.5
     land_throttle: float = 0.2  # throttle while landing (0.5 centred)
+    settle_s: float | None = None
+    """None: correct continuously. Else correct in moves: beyond the release band, fly the whole
+    offset seen at a steady speed (at most ``max_speed_m_s``, at least 1 s), let go, and wait this
+    long for the display to settle before judging again — how a pilot flies by a position that
+    lags the vehicle (a GPS estimate: PX4 SITL's SIH shows the position seconds behind the motion)."""
 
 
 def _inverse_dz_expo(u: float, dz: float, expo: float) -> float:
@@ -93,6 +98,7 @@ class PilotController:
         self._noise = [0.0, 0.0, 0.0, 0.0]
         self._last_t: float | None = None
         self._holding = [True, True, True, True]  # per axis (forward, right, down, yaw): let go
+        self._move: tuple[float, float, tuple[float, float, float]] | None = None  # until, wait until, velocity
         self.mode_asked_at: float | None = None
         self.arm_asked_at: float | None = None
         self.landed = False
@@ -135,7 +141,7 @@ class PilotController:
                 self.arm_asked_at = now_s
                 arm = True
             return PilotAction(self._noisy(0.0, 0.0, 0.5, 0.0), mode=switch, arm=arm)
-        x, y, z, r = self._fly(g)
+        x, y, z, r = self._fly(g) if self.skill.settle_s is None else self._fly_in_moves(now_s, g)
         return PilotAction(self._noisy(x, y, z, r))
 
     # ------------------------------------------------------------------ the law
@@ -153,28 +159,54 @@ class PilotController:
             return 0.0
         return max(-s.max_speed_m_s, min(s.max_speed_m_s, s.gain_per_s * offset))
 
-    def _fly(self, g: PilotGuidance) -> tuple[float, float, float, float]:
-        s, p = self.skill, self.sp
+    def _fly_in_moves(self, now_s: float, g: PilotGuidance) -> tuple[float, float, float, float]:
+        s = self.skill
+        assert s.settle_s is not None
+        if self._move is not None and now_s < self._move[1]:
+            until, _wait, v = self._move
+            return self._sticks_for(*(v if now_s < until else (0.0, 0.0, 0.0)), self._yaw_rate(g))
         tol = max(g.tolerance_m, 0.05)
-        vf = self._axis(0, g.forward_m, tol)
-        vr = self._axis(1, g.right_m, tol)
-        vd = self._axis(2, g.down_m, tol)
-        yaw_rate = 0.0
-        if g.yaw_error_rad is not None:
-            ytol = max(g.yaw_tolerance_rad, math.radians(2.0))
-            a = abs(g.yaw_error_rad)
-            if self._holding[3] and a > s.release_band * ytol:
-                self._holding[3] = False
-            elif not self._holding[3] and a < s.hold_band * ytol:
-                self._holding[3] = True
-            if not self._holding[3]:
-                yaw_rate = max(-s.max_yaw_rate_rad_s, min(s.max_yaw_rate_rad_s, s.yaw_gain_per_s * g.yaw_error_rad))
+        offs = [o if o is not None else 0.0 for o in (g.forward_m, g.right_m, g.down_m)]
+        far = [abs(o) > s.release_band * tol for o in offs]
+        if not any(far):
+            self._move = None
+            return self._sticks_for(0.0, 0.0, 0.0, self._yaw_rate(g))
+        move = [o if f else 0.0 for o, f in zip(offs, far, strict=True)]
+        duration = max(1.0, max(abs(o) for o in move) / s.max_speed_m_s)
+        v = (move[0] / duration, move[1] / duration, move[2] / duration)
+        self._move = (now_s + duration, now_s + duration + s.settle_s, v)
+        return self._sticks_for(*v, self._yaw_rate(g))
+
+    def _yaw_rate(self, g: PilotGuidance) -> float:
+        s = self.skill
+        if g.yaw_error_rad is None:
+            return 0.0
+        ytol = max(g.yaw_tolerance_rad, math.radians(2.0))
+        a = abs(g.yaw_error_rad)
+        if self._holding[3] and a > s.release_band * ytol:
+            self._holding[3] = False
+        elif not self._holding[3] and a < s.hold_band * ytol:
+            self._holding[3] = True
+        if self._holding[3]:
+            return 0.0
+        return max(-s.max_yaw_rate_rad_s, min(s.max_yaw_rate_rad_s, s.yaw_gain_per_s * g.yaw_error_rad))
+
+    def _sticks_for(self, vf: float, vr: float, vd: float, yaw_rate: float) -> tuple[float, float, float, float]:
+        """The sticks that ask position mode for these velocities (m/s, FRD) and yaw rate."""
+        p = self.sp
         x = _inverse_dz_expo(vf / p.vel_manual_m_s, p.hold_dz, p.xy_expo) if vf else 0.0
         y = _inverse_dz_expo(vr / p.vel_manual_m_s, p.hold_dz, p.xy_expo) if vr else 0.0
         vmax_z = p.z_vel_down_m_s if vd > 0 else p.z_vel_up_m_s
         up = _inverse_dz_expo(-vd / vmax_z, p.hold_dz, p.z_expo) if vd else 0.0
         r = _inverse_dz_expo(yaw_rate / p.yaw_rate_max_rad_s, p.hold_dz, 0.0) if yaw_rate else 0.0
         return x, y, 0.5 + 0.5 * up, r
+
+    def _fly(self, g: PilotGuidance) -> tuple[float, float, float, float]:
+        tol = max(g.tolerance_m, 0.05)
+        vf = self._axis(0, g.forward_m, tol)
+        vr = self._axis(1, g.right_m, tol)
+        vd = self._axis(2, g.down_m, tol)
+        return self._sticks_for(vf, vr, vd, self._yaw_rate(g))
 
     def _step_noise(self, dt: float) -> None:
         s = self.skill
