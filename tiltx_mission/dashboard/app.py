@@ -44,6 +44,7 @@ from textual.timer import Timer
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
+from tiltx_mission.dashboard.guidance import GuidancePanel
 from tiltx_mission.dashboard.model import DashboardModel, ended_text
 from tiltx_mission.dashboard.widgets import (
     RUN_STYLE,
@@ -212,6 +213,7 @@ class DashboardApp(App[None]):
         w: dict[str, Widget] = {
             "topbar": Static(id="topbar"),
             "banner": Static(id="banner"),
+            "guidance": GuidancePanel(id="guidance"),  # piloted flight only (dashboard/guidance.py)
             "vehicle": VehiclePanel(id="vehicle"),
             "arm": ArmPanel(id="arm"),
             "mission": MissionPanel(id="mission"),
@@ -221,6 +223,7 @@ class DashboardApp(App[None]):
         }
         yield w["topbar"]
         yield w["banner"]
+        yield w["guidance"]
         with Vertical(id="body"):
             with Horizontal(id="row1"):
                 yield w["vehicle"]
@@ -311,6 +314,9 @@ class DashboardApp(App[None]):
         log = w["log"]
         assert isinstance(log, EventLog)
         log.show(m)
+        guidance = w["guidance"]
+        assert isinstance(guidance, GuidancePanel)
+        guidance.show(m)
 
     def _topbar(self) -> Text:
         m = self.model

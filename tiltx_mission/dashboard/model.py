@@ -27,6 +27,7 @@ from tiltx_mission.messages import (
     HelloMsg,
     ManipulatorState,
     MissionProgress,
+    PilotGuidance,
     RunEnded,
     SafetyMsg,
     ServoState,
@@ -91,6 +92,7 @@ class DashboardModel:
         self.vehicle: VehicleState | None = None
         self.manipulator: ManipulatorState | None = None
         self.mission: MissionProgress | None = None
+        self.guidance: PilotGuidance | None = None  # piloted flight: what the pilot is told
         self.received_at: dict[str, float | None] = dict.fromkeys(PARTS)
         self.connected = False
         self.ever_connected = False
@@ -120,6 +122,8 @@ class DashboardModel:
                 if value is not None:
                     setattr(self, part, value)
                     self.received_at[part] = now
+            if item.guidance is not None:
+                self.guidance = item.guidance
         elif isinstance(item, EventMsg):
             e = item.event
             if self._first_time(("event", e.t_s, e.source, e.kind, e.message)):
