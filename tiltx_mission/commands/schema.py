@@ -26,6 +26,7 @@ def _models() -> dict[str, Any]:
         "Event",
         "SafetyDecision",
         "OperatorCommand",
+        "PilotGuidance",
     ):
         models[name] = getattr(messages, name)
     return models
