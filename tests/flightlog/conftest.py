@@ -119,6 +119,24 @@ def sample_messages() -> dict[str, m.Msg]:
             tendon_deltas_m=(0.001, -0.0005, -0.0005),
         ),
         "/mocap/poses": m.MocapPose(t_s=13.2, frame="E", position_m=(0.1, 1.2, 0.3), q=(1.0, 0.0, 0.0, 0.0)),
+        "/pilot/guidance": m.PilotGuidance(
+            t_s=13.3,
+            cue=m.GuidanceCue.fly_to,
+            text="FORWARD 0.42 m  LEFT 0.10 m",
+            target="conduit",
+            hover_ned_m=(3.59, 0.0, -2.04),
+            yaw_target_rad=0.0,
+            forward_m=0.42,
+            right_m=-0.1,
+            down_m=0.02,
+            yaw_error_rad=0.05,
+            distance_m=0.43,
+            tolerance_m=0.15,
+            yaw_tolerance_rad=0.17,
+            held_s=0.0,
+            stable_s=3.0,
+            flight_mode=m.FlightMode.posctl,
+        ),
     }
 
 

@@ -107,6 +107,7 @@ def test_export_csv(tmp_path: Path, samples: dict, capsys: pytest.CaptureFixture
             "operator_commands.csv",
             "bench_samples.csv",
             "mocap_poses.csv",
+            "pilot_guidance.csv",
         ]
     )
     with open(out / "vehicle_state.csv", newline="") as f:

@@ -96,10 +96,11 @@ class PilotedFlight:
         if message is not None:
             self.message = message
 
-    def failsafe(self, decision: SafetyDecision) -> str:
+    def failsafe(self, decision: SafetyDecision, arm_stowed: bool) -> str:
         """The latch closed: the guidance says HOLD while the arm retracts, then LAND
-        (:meth:`note`), with why; returns the loud message."""
-        retracts = SafetyAction.retract_arm in decision.actions
+        (:meth:`note`), with why — LAND at once when the arm is stowed already (nothing to
+        retract); returns the loud message."""
+        retracts = SafetyAction.retract_arm in decision.actions and not arm_stowed
         if retracts:
             msg = f"FAILSAFE ({decision.rule}): HOLD, the arm retracts to stow; then LAND. {decision.reason}"
             self.phase, self.message, self.failsafe_retracting = GuidanceCue.hold, msg, True

@@ -850,7 +850,8 @@ class Supervisor:
         self._set_paused(False)
         self.prompt = None
         if self.pilot is not None:  # the pilot has the vehicle: tell them, loud, to land
-            msg = self.pilot.failsafe(decision)
+            stowed = bool(self.controller is not None and self.controller.is_stowed)
+            msg = self.pilot.failsafe(decision, arm_stowed=stowed)
             self.event("safety", "pilot_land_now", msg, level=EventLevel.critical, data={"rule": decision.rule})
         ex = self._exec_task
         if ex is not None and not ex.done() and ex is not asyncio.current_task():

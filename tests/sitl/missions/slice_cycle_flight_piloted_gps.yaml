@@ -1,6 +1,7 @@
 # PX4 SITL copy of missions/slice_cycle_flight_piloted.yaml for a GPS vehicle (SIH): the same
 # piloted flight with the hold and drift tolerances of its positioning source. Only the vehicle and
-# failsafe tolerances differ from the original.
+# failsafe tolerances differ from the original, and the arm steps' timeouts: each arm move waits
+# for the pilot's stable hover again, which on GPS can take a minute.
 # Flight test 1 of the Tilt-X paper as the paper flew it: "The CAAMS was flown in
 # position-control mode, where the operator remotely initiated take-off and maintained hover
 # without intervention." The pilot flies in POSCTL; the mission sends no vehicle command, waits
@@ -34,8 +35,10 @@ steps:
   - do: confirm
     prompt: The pilot holds the hover. Start the slice-1 bending cycle at tilt 90 deg?
   - do: tilt
+    timeout_s: 150
     tilt_deg: 90
   - do: sample_grid
+    timeout_s: 600
     experiment: flight1
     condition: free
     tilt_deg: 90
@@ -43,5 +46,6 @@ steps:
     slices: [1]
     hold_point_s: 3
   - do: stow
+    timeout_s: 150
   - do: await_landing
     label: wait for the pilot to land

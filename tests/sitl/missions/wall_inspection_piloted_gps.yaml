@@ -1,7 +1,8 @@
 # PX4 SITL copy of missions/wall_inspection_piloted.yaml for a GPS vehicle (SIH): the same piloted
 # flight with the hold and drift tolerances of its positioning source (PX4 holds a GPS vehicle
 # within about 0.3-0.5 m, in POSCTL as in its own hold; tiltx_mission/vehicle/hold.py). Only the
-# vehicle and failsafe tolerances differ from the original.
+# vehicle and failsafe tolerances differ from the original, and the arm steps' timeouts: each arm
+# move waits for the pilot's stable hover again, which on GPS can take a minute.
 # Flight test 2 of the Tilt-X paper as the paper flew it: a pilot flies, the mission runs the arm.
 #
 # "The CAAMS was flown in position-control mode toward the conduit and hovered in close proximity
@@ -46,18 +47,23 @@ steps:
   - do: confirm
     prompt: The pilot holds in front of the conduit. Deploy the arm?
   - do: tilt
+    timeout_s: 150
     tilt_deg: 90
   - do: extend
+    timeout_s: 150
     extension_mm: 20
     label: extend to the conduit mouth
   - do: insert
+    timeout_s: 150
     distance_mm: 45
     label: insert the tip through the conduit
   - do: dwell
     duration_s: 5
     label: inspect
   - do: retract
+    timeout_s: 150
     label: pull the tip out of the conduit
   - do: stow
+    timeout_s: 150
   - do: await_landing
     label: wait for the pilot to land
