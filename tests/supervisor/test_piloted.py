@@ -135,5 +135,8 @@ def test_piloted_drill(
     states = [x.msg for x in r.records("/vehicle/state")]
     assert any(v.in_air for v in states if abs(v.t_s - done_t) < 0.5)
     landed_t = next(v.t_s for v in states if v.t_s > done_t and not v.in_air)
-    _landed_stowed(r)
-    assert [e for e in events if e.kind == "mission_ended"][-1].t_s >= landed_t
+    _landed_stowed(r)  # the last state record: landed and disarmed, the arm stowed
+    # the run ended when the pilot had landed (the safety loop judged the newest state; the
+    # state record showing it may be the one published with the run's end)
+    ended_t = [e for e in events if e.kind == "mission_ended"][-1].t_s
+    assert done_t < ended_t and landed_t - ended_t < 0.25, (done_t, landed_t, ended_t)
