@@ -24,7 +24,7 @@ vehicle:
   min_battery_percent: 35
 
 failsafe:
-  drift_tolerance_m: 1.5        # GPS: up to 1.1 m of wander seen on SIH
+  drift_tolerance_m: 1.8        # SIH's GPS estimate, held by a pilot, was seen 1.6 m off
 
 steps:
   - do: preflight

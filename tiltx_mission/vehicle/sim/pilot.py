@@ -57,6 +57,7 @@ class PilotSkill:
     noise: float = 0.03  # std of the hand's unsteadiness (stick units)
     noise_tau_s: float = 0.5
     land_throttle: float = 0.2  # throttle while landing (0.5 centred)
+    climb_speed_m_s: float = 0.8  # the climb after arming, to the hover altitude the guidance asks
     settle_s: float | None = None
     """None: correct continuously. Else correct in moves: beyond the release band, fly the whole
     offset seen at a steady speed (at most ``max_speed_m_s``, at least 1 s), let go, and wait this
@@ -141,6 +142,10 @@ class PilotController:
                 self.arm_asked_at = now_s
                 arm = True
             return PilotAction(self._noisy(0.0, 0.0, 0.5, 0.0), mode=switch, arm=arm)
+        if g.cue == GuidanceCue.take_off:  # armed: climb to the hover altitude, decisively
+            s = self.skill
+            vd = max(-s.climb_speed_m_s, min(s.climb_speed_m_s, s.gain_per_s * (g.down_m or 0.0)))
+            return PilotAction(self._noisy(*self._sticks_for(0.0, 0.0, vd if abs(g.down_m or 0.0) > 0.1 else 0.0, 0.0)))
         x, y, z, r = self._fly(g) if self.skill.settle_s is None else self._fly_in_moves(now_s, g)
         return PilotAction(self._noisy(x, y, z, r))
 
