@@ -109,6 +109,12 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         sup.latch.note_pilot_takeover("piloted flight: the pilot flies the vehicle, we send it no command")
         if o.sim_pilot:
             _start_sim_pilot(sup)
+        elif o.simulated_vehicle and not o.sim_extra_outputs:
+            sup._print(
+                "pilot: this mission is piloted and nobody flies the simulated vehicle: add --sim-pilot "
+                "(or fly it from a second MAVLink client on --sim-output)",
+                err=True,
+            )
     elif o.sim_pilot:
         raise UserError("--sim-pilot flies a piloted mission (vehicle.control: pilot); this one is autonomous")
 
