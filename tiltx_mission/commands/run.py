@@ -108,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         rate_hz=args.rate_hz,
         sim_mocap=args.sim_mocap,  # the emulated bench's motion capture (None: automatic)
+        sim_pilot=args.sim_pilot,
+        sim_pilot_seed=args.sim_pilot_seed,
+        sim_extra_outputs=list(args.sim_output or []),
     )
     sup = Supervisor(plan, opts)
     if args.tui:
@@ -193,6 +196,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="emulated motion capture of the simulated physical arm (profile sim_arm; a calibrated profile "
         "is measured against the shipped arm) into /mocap/poses; default: on for bench missions on the simulators",
+    )
+    sim.add_argument(
+        "--sim-pilot",
+        action="store_true",
+        help="a piloted mission (vehicle.control: pilot) on the simulated vehicle: a simulated pilot arms, "
+        "takes off and flies it in POSCTL by the guidance, with a human's latency and noise (docs/piloted.md)",
+    )
+    sim.add_argument("--sim-pilot-seed", type=int, default=0, metavar="N", help="the simulated pilot's noise seed")
+    sim.add_argument(
+        "--sim-output",
+        action="append",
+        metavar="URL",
+        help="the simulated vehicle also speaks MAVLink on URL (repeatable), as PX4's ground-station link: "
+        "udpout://HOST:PORT (e.g. QGroundControl on 14550) or udpin://HOST:PORT (a client talks to it first, "
+        "e.g. a scripted pilot streaming MANUAL_CONTROL)",
     )
     log = p.add_argument_group("flight log")
     log.add_argument("--log", metavar="PATH", help="MCAP file to write (default: LOGS_DIR/MISSION-TIMESTAMP.mcap)")

@@ -50,6 +50,15 @@ Rules (names as in ``SafetyDecision.rule``; the table with triggers and debounce
     (default ``land``: indoors a return flies to an RTL altitude, and PX4 holds on its estimate,
     which is dead-reckoning). PX4 itself falls back to Descend once its estimate times out:
     that is ``px4_failsafe``, and the land is then not sent.
+``mode_not_allowed``
+    Piloted flight only (``SafetyInputs.allowed_modes``): the pilot's vehicle, armed, is in a
+    flight mode the mission does not allow (the pilot switched to MANUAL or STABILIZED, or PX4's
+    own failsafe chose LAND, RTL ...) for ``takeover_debounce_s``. Retract only.
+
+**Piloted flight** (``SafetyMonitor(piloted=True)``, the mission's ``vehicle.control: pilot``):
+the pilot has the vehicle from the start, so no rule ever has a vehicle action — every decision
+is the retract alone — and the pilot's own mode changes are not a takeover (``pilot_takeover``
+does not fire; the allowed modes are judged by ``mode_not_allowed``).
 
 Decisions and latching:
 
@@ -143,10 +152,11 @@ class Rule(StrEnum):
     battery_low = "battery_low"
     positioning_lost = "positioning_lost"
     px4_failsafe = "px4_failsafe"
+    mode_not_allowed = "mode_not_allowed"
 
 
 RULE_ORDER: tuple[Rule, ...] = tuple(Rule)
-BLOCKING_RULES = frozenset({Rule.pilot_takeover, Rule.px4_failsafe, Rule.link_loss})
+BLOCKING_RULES = frozenset({Rule.pilot_takeover, Rule.px4_failsafe, Rule.link_loss, Rule.mode_not_allowed})
 """While one of these is latched the vehicle is not commanded."""
 
 RULE_SEVERITY: dict[Rule, EventLevel] = {
@@ -160,6 +170,7 @@ RULE_SEVERITY: dict[Rule, EventLevel] = {
     Rule.battery_low: EventLevel.critical,
     Rule.positioning_lost: EventLevel.critical,
     Rule.px4_failsafe: EventLevel.warning,
+    Rule.mode_not_allowed: EventLevel.critical,
 }
 
 
@@ -234,6 +245,7 @@ class FailsafePolicy(BaseModel):
             Rule.battery_low: self.battery_action,
             Rule.positioning_lost: self.positioning_lost_action,
             Rule.px4_failsafe: None,
+            Rule.mode_not_allowed: None,
         }[rule]
 
 
@@ -277,6 +289,9 @@ class SafetyInputs:
     on_bench: bool = False
     """The vehicle is on a bench (never flying, whatever telemetry says)."""
     expected_servos: Sequence[str] = EXPECTED_SERVO_ROLES
+    allowed_modes: frozenset[FlightMode] | None = None
+    """Piloted flight: the modes the pilot may fly in (None: not piloted, or not judged yet —
+    before the pilot's vehicle is ready). An armed vehicle in another mode is ``mode_not_allowed``."""
 
     @property
     def flying(self) -> bool:
@@ -338,8 +353,11 @@ class SafetyMonitor:
         *,
         hold_tolerance_m: float | None = None,
         min_battery_percent: float | None = None,
+        piloted: bool = False,
     ) -> None:
         self.policy = policy or FailsafePolicy()
+        self.piloted = piloted
+        """Piloted flight: no decision ever has a vehicle action (the pilot has the vehicle)."""
         self.drift_tolerance_m = self.policy.drift_tolerance_m or hold_tolerance_m or DEFAULT_DRIFT_TOLERANCE_M
         pct = self.policy.battery_min_percent
         if pct is None:
@@ -492,6 +510,18 @@ class SafetyMonitor:
         if v is not None and v.battery_remaining is not None and v.battery_remaining < self.battery_min_fraction:
             reason = f"battery {v.battery_remaining * 100:.0f} % < {self.battery_min_fraction * 100:g} %"
         out[Rule.battery_low] = (reason, p.battery_debounce_s)
+
+        # piloted flight: the pilot's mode must stay one the mission allows
+        reason = None
+        allowed = i.allowed_modes
+        if allowed is not None and v is not None and i.link_ok and v.armed and not i.on_bench:
+            reason = (
+                None
+                if v.flight_mode in allowed
+                else f"flight mode {v.flight_mode.value}, the mission allows "
+                f"{' or '.join(sorted(m.value for m in allowed))}: the pilot (or PX4) left the piloted mode"
+            )
+        out[Rule.mode_not_allowed] = (reason, p.takeover_debounce_s)
         return out
 
     # ------------------------------------------------------------------ evaluation
@@ -541,7 +571,8 @@ class SafetyMonitor:
 
     def _can_command_vehicle(self, i: SafetyInputs) -> bool:
         return (
-            i.flying
+            not self.piloted
+            and i.flying
             and not self.pilot_has_control
             and not self.px4_has_control
             and not self._rules[Rule.link_loss].latched
@@ -588,6 +619,8 @@ class SafetyMonitor:
         return self.vehicle_commanded is not None and SEVERITY[action] <= SEVERITY[self.vehicle_commanded]
 
     def _why_no_vehicle_action(self, action: VehicleAction, i: SafetyInputs) -> str:
+        if self.piloted:
+            return f"no {action.value}: piloted flight, the pilot has the vehicle (the arm retracts, the pilot lands)"
         if self.pilot_has_control:
             return f"no {action.value}: the pilot has the vehicle"
         if self.px4_has_control:
