@@ -53,7 +53,8 @@ def stow_note(plan: Any) -> str | None:
     g, af = plan.profile.geometry, plan.profile.airframe
     from tiltx_mission.kinematics import ArmModel
 
-    tilt_deg = math.degrees(ArmModel(plan.profile).stowed.tilt_rad)
+    model = getattr(plan, "arm_model", None) or ArmModel(plan.profile)  # the plan's: its stow computed
+    tilt_deg = math.degrees(model.stowed.tilt_rad)
     if abs(tilt_deg - g.tilt_min_deg) < 1e-6:
         return None
     if g.stow_tilt_deg is not None:

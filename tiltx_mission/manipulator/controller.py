@@ -57,9 +57,9 @@ from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import UserError
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveLockedOut
 from tiltx_mission.manipulator.faults import FaultMonitor
-from tiltx_mission.manipulator.insertion import Insertion, Insertions
+from tiltx_mission.manipulator.insertion import Insertion, Insertions, PlannedLine
 from tiltx_mission.manipulator.maps import ArmMaps, arm_config, as_config, log
-from tiltx_mission.manipulator.planning import MovePlan, MovePlanner, Segment
+from tiltx_mission.manipulator.planning import LineSource, MovePlan, MovePlanner, Segment
 from tiltx_mission.manipulator.streaming import Streamer, TickRecord
 from tiltx_mission.manipulator.tracking import TrackingJudge
 from tiltx_mission.manipulator.trajectory import EXT, KAPPA, PHI, TILT, shortest_phi
@@ -153,6 +153,8 @@ class ManipulatorController:
             ik_tolerance_m=self.ik_tolerance_m,
         )
         """Plans and checks moves (pure: it returns them)."""
+        self.lines = LineSource(self.planner)
+        """The calibrated insertion lines: the plan's, or planned in a worker process."""
         self.judge = TrackingJudge(
             self.ids,
             self.tracking_limit_rad,
@@ -205,7 +207,10 @@ class ManipulatorController:
         await self.streamer.deactivate(torque_off)
 
     async def close(self) -> None:
-        await self.streamer.close()
+        try:
+            await self.streamer.close()
+        finally:
+            self.lines.close()
 
     async def __aenter__(self) -> ManipulatorController:
         await self.activate()
@@ -509,14 +514,19 @@ class ManipulatorController:
         return tip, tangent
 
     async def insert(
-        self, distance_m: float, direction_u: Sequence[float] | None = None, speed_factor: float = 1.0
+        self,
+        distance_m: float,
+        direction_u: Sequence[float] | None = None,
+        speed_factor: float = 1.0,
+        planned: PlannedLine | None = None,
     ) -> ArmConfig:
         """Move the tip ``distance_m`` along a straight line (the current tip tangent by default,
         or ``direction_u`` in {U}) at constant tilt; ``retract()`` undoes it along the same line.
 
         On a calibrated profile the line is the calibrated model's (its tip and tangent at the
-        start, its IK at every knot: :mod:`tiltx_mission.kinematics.insertion`, planned in a
-        thread); when that model cannot follow it (reach, a limit, statics) the constant-curvature
+        start, its IK at every knot: :mod:`tiltx_mission.kinematics.insertion`): ``planned``, the
+        mission plan's line, when the arm starts where it was planned from, else planned in a
+        worker process (:class:`~tiltx_mission.manipulator.planning.LineSource`); when that model cannot follow it (reach, a limit, statics) the constant-curvature
         line is used and the reason logged (:attr:`last_insertion_model`). On constant curvature
         each tick is an IK solution (closed form)."""
         start = self.streamer.current()
@@ -531,7 +541,7 @@ class ManipulatorController:
         if self.planner.calibrated_solver is not None:
             if self.streamer.move_name is not None:
                 raise ManipulatorBusy(f"cannot start 'insert': move '{self.streamer.move_name}' is running")
-            line = await asyncio.to_thread(self.planner.calibrated_line, start, distance_m, d)
+            line = await self.lines.line(start, distance_m, d, planned)
             if self._lockout is not None:
                 raise MoveLockedOut(f"cannot start 'insert': {self._lockout}")
             cmd = self.streamer.commanded_q

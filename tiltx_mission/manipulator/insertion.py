@@ -12,7 +12,12 @@ planner (:class:`~tiltx_mission.manipulator.planning.MovePlanner`) builds these 
 :class:`Insertion` each, last one last: ``retract``, ``stow`` and the failsafe's
 ``emergency_retract`` back out of them), the tip frames of the configurations the calibrated
 lines started from (the failsafe's retract looks them up: it must not solve statics), and which
-model the last insertion followed and why."""
+model the last insertion followed and why.
+
+:class:`PlannedLine` is a calibrated line the mission plan computed when it was compiled (at
+``validate`` time: :mod:`tiltx_mission.mission.plan_calibrated`), with the start, distance and
+direction it was planned for; the controller runs it as it is when the arm starts the step there
+(:meth:`PlannedLine.matches`), so no statics are solved at run time."""
 
 from __future__ import annotations
 
@@ -108,6 +113,34 @@ def cartesian_line(
         return q
 
     return SampledPath(f, n=200, f_batch=f_batch)
+
+
+@dataclass(frozen=True, eq=False)
+class PlannedLine:
+    """A calibrated-model insertion line planned ahead (with the mission plan): ``line`` (an
+    :class:`~tiltx_mission.kinematics.insertion.InsertionLine`, followed or with the reason it
+    cannot be) from configuration ``start`` by ``distance_m`` along ``direction_u`` (unit, {U};
+    None: the tip tangent)."""
+
+    start: tuple[float, float, float, float]
+    distance_m: float
+    direction_u: tuple[float, float, float] | None
+    line: Any
+
+    SAME = 1e-12
+    """how close a start, distance and direction must be to the planned ones (the plan's goals
+    reach the controller as the same floats: this only absorbs a last-bit difference)"""
+
+    def matches(self, start: np.ndarray, distance_m: float, direction_u: np.ndarray | None) -> bool:
+        """Whether this is the line of an insertion from ``start`` by ``distance_m`` along
+        ``direction_u`` (unit or None)."""
+        if abs(distance_m - self.distance_m) > self.SAME:
+            return False
+        if (direction_u is None) != (self.direction_u is None):
+            return False
+        if direction_u is not None and not np.allclose(direction_u, self.direction_u, rtol=0.0, atol=self.SAME):
+            return False
+        return bool(np.allclose(np.asarray(start, dtype=float), self.start, rtol=0.0, atol=self.SAME))
 
 
 class Insertions:

@@ -16,14 +16,23 @@ written.
 
 Pure: the planner reads its inputs (configurations, limits, the insertions made, the profile and
 the model) and returns values; it holds no state of the controller and does no I/O (it only
-memoises the calibrated model's solver). So it can run anywhere: the calibrated line
-(:meth:`~MovePlanner.calibrated_line`, seconds of statics on a Pi) runs in a thread today, off
-the event loop. What is done with a plan — streaming it, recording an insertion — is the
-controller's and the streamer's (:mod:`~tiltx_mission.manipulator.streaming`)."""
+memoises the calibrated model's solver). What is done with a plan — streaming it, recording an
+insertion — is the controller's and the streamer's (:mod:`~tiltx_mission.manipulator.streaming`).
+
+Where a calibrated line comes from is :class:`LineSource`'s: the mission plan's line when the arm
+starts the step where the plan said (planned at ``validate`` time, kept with the plan:
+:class:`~tiltx_mission.manipulator.insertion.PlannedLine`), else the planner's
+:meth:`~MovePlanner.calibrated_line` in a worker *process* (seconds of statics on a Pi: in a
+thread it would hold the GIL against the event loop and the state records would stop), at a low
+priority so it only takes the CPU the supervisor leaves."""
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import math
+import multiprocessing
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -31,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from tiltx_mission.errors import LimitError, UserError
-from tiltx_mission.manipulator.insertion import Insertion, cartesian_line, model_line_path
+from tiltx_mission.manipulator.insertion import Insertion, PlannedLine, cartesian_line, model_line_path
 from tiltx_mission.manipulator.maps import ArmMaps, as_config, log
 from tiltx_mission.manipulator.trajectory import (
     EXT,
@@ -281,3 +290,71 @@ class MovePlanner:
                 raise LimitError(f"move '{name}' rejected{where}: {v}")
             out.append(replace(seg, bounds=bounds, duration_est=traj.duration))
         return MovePlan(name, tuple(out))
+
+
+# ---------------------------------------------------------------------- where the lines come from
+
+_CHILD_SOLVER: Any = None
+CHILD_NICE = 19
+"""The worker process's niceness: on the Pi's core it gets only the CPU the supervisor leaves."""
+
+
+def _child_init(profile_json: str) -> None:
+    """In the worker process: lowest priority, and the calibrated model's solver once."""
+    global _CHILD_SOLVER
+    try:
+        os.nice(CHILD_NICE)
+    except OSError:  # pragma: no cover - not allowed here: the worker then runs at the normal priority
+        pass
+    from tiltx_mission.kinematics.tip import TipSolver
+
+    _CHILD_SOLVER = TipSolver(HardwareProfile.model_validate_json(profile_json))
+
+
+def _child_plan(start: np.ndarray, distance_m: float, direction_u: np.ndarray | None) -> Any:
+    from tiltx_mission.kinematics.insertion import plan_insertion
+
+    return plan_insertion(_CHILD_SOLVER, start, distance_m, direction_u)
+
+
+class LineSource:
+    """The calibrated lines of the controller's insertions (see the module docstring): the plan's
+    when it matches, else planned in a worker process (started on the first such line, ended by
+    :meth:`close`). ``source`` of the last line: ``plan`` or ``process``."""
+
+    def __init__(self, planner: MovePlanner) -> None:
+        self._planner = planner
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        self.source: str | None = None
+        self.planned_at_run_time = 0
+        """lines the worker process planned (the plan had none for the start)"""
+
+    async def line(
+        self, start: np.ndarray, distance_m: float, direction_u: np.ndarray | None, planned: PlannedLine | None
+    ) -> Any:
+        """The calibrated line from ``start`` (an
+        :class:`~tiltx_mission.kinematics.insertion.InsertionLine`)."""
+        if planned is not None and planned.matches(start, distance_m, direction_u):
+            self.source = "plan"
+            return planned.line
+        if planned is not None:
+            log.info("insert: the arm is not where the plan's line starts: planning the line in a worker process")
+        if self._pool is None:
+            self._pool = concurrent.futures.ProcessPoolExecutor(
+                max_workers=1,
+                mp_context=multiprocessing.get_context("spawn"),  # (fork: the MAVSDK and bus threads)
+                initializer=_child_init,
+                initargs=(self._planner.profile.model_dump_json(),),
+            )
+        loop = asyncio.get_running_loop()
+        fut = loop.run_in_executor(self._pool, _child_plan, start.copy(), float(distance_m), direction_u)
+        line = await fut
+        self.source = "process"
+        self.planned_at_run_time += 1
+        return line
+
+    def close(self) -> None:
+        """End the worker process (if one was started); idempotent."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)

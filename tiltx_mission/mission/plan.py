@@ -105,6 +105,9 @@ class PlanStep:
     yaw_rad: float | None = None
     insert_distance_m: float | None = None
     insert_direction_u: tuple[float, float, float] | None = None
+    insert_line: Any = field(default=None, compare=False, repr=False)
+    """on a calibrated profile, the insertion's calibrated line planned with the plan (a
+    :class:`~tiltx_mission.manipulator.insertion.PlannedLine`): the controller runs it"""
     samples: tuple[SamplePoint, ...] = ()
     repeat_index: tuple[int, ...] = ()
 
@@ -115,6 +118,9 @@ class Plan:
     profile: HardwareProfile
     source: str
     steps: list[PlanStep] = field(default_factory=list)
+    arm_model: ArmModel | None = field(default=None, compare=False, repr=False)
+    """the compiler's arm model of ``profile``, its stowed configuration computed (on a
+    calibrated profile that is statics: the run's controller takes this model, not a new one)"""
 
     @property
     def estimate_s(self) -> float:
@@ -369,12 +375,14 @@ class _Compiler:
                 new = replace(self.arm, extension_m=step.extension_mm / 1000.0)
                 where = (*loc, "extension_mm")
                 on_line = self.cal.extend_line(where, self.arm, new.extension_m)
+                planned_e = self.cal.take_planned()  # (a line that falls back leaves a plain extend)
                 if on_line is not None:  # along the calibrated approach line (run as an insertion)
                     dist_e, d_line, line_e = on_line
                     new = self.arm if line_e is None else ArmGoal(*(float(x) for x in line_e.goal))
                     if line_e is not None:
                         self.check_ground(where, line_e.configs, "'extend' (the calibrated model's line)")
                         extra["insert_distance_m"], extra["insert_direction_u"] = dist_e, d_line
+                        extra["insert_line"] = planned_e
             elif kind == "bend":
                 new = replace(self.arm, kappa_per_m=step.kappa_per_m, phi_rad=math.radians(step.phi_deg))
                 where = (*loc, "kappa_per_m")
@@ -434,6 +442,7 @@ class _Compiler:
                     self.check_ground(where, line.configs, "'insert' (the calibrated model's line)")
                 self.cal.inserted(dist, line)
                 extra["insert_distance_m"] = dist
+                extra["insert_line"] = self.cal.take_planned()
                 self.before_insert.append(self.arm)
             self.cal.after(new)
             if not self.check_goal(where, new, f"'{kind}'"):
@@ -599,7 +608,7 @@ def compile_mission(mission: S.Mission, raw: Any, source: str, profile: Hardware
     steps = c.run()
     if c.problems:
         raise MissionError(c.problems[0], c.problems)
-    return Plan(mission=mission, profile=profile, source=source, steps=steps)
+    return Plan(mission=mission, profile=profile, source=source, steps=steps, arm_model=c.model)
 
 
 def load_mission(path: str | Path, profile: str | Path | None = None) -> Plan:

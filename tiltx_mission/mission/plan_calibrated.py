@@ -25,7 +25,12 @@ calibrated profile (``kinematics.tip.is_calibrated``), constant curvature the fa
   Any other arm step, a line that falls back, or a ``goto`` leaves the line.
 * **Insertions** (:meth:`CalibratedPlanning.insertion`): the calibrated model's line
   (:func:`~tiltx_mission.kinematics.insertion.plan_insertion`, the controller's planner) or None
-  (the controller then takes the constant-curvature line; the reason is logged).
+  (the controller then takes the constant-curvature line; the reason is logged). The step keeps
+  the line planned (:attr:`PlanStep.insert_line
+  <tiltx_mission.mission.plan.PlanStep.insert_line>`, a
+  :class:`~tiltx_mission.manipulator.insertion.PlannedLine`, followed or not): the controller
+  runs it as it is when the arm starts there, so a run solves no statics for its insertions (on
+  a Pi that is seconds of CPU a line).
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from tiltx_mission.mission.approach import HoverPlan, plan_hover
 if TYPE_CHECKING:
     from tiltx_mission.kinematics.insertion import InsertionLine
     from tiltx_mission.kinematics.tip import TipSolver
+    from tiltx_mission.manipulator.insertion import PlannedLine
     from tiltx_mission.mission.plan import ArmGoal, _Compiler
 
 log = logging.getLogger("tiltx_mission.mission.plan")
@@ -74,6 +80,14 @@ class CalibratedPlanning:
         self.hovers: dict[str, HoverPlan] = {}
         self.aim: _Aim | None = None
         self._stepped = False
+        self.planned: PlannedLine | None = None
+        """the last insertion line planned (followed or not), for the step to keep: the controller
+        runs it at run time instead of solving statics (:meth:`take_planned`)"""
+
+    def take_planned(self) -> PlannedLine | None:
+        """The line :meth:`insertion` planned last, once (None when it planned none since)."""
+        out, self.planned = self.planned, None
+        return out
 
     @property
     def solver(self) -> TipSolver:
@@ -207,7 +221,12 @@ class CalibratedPlanning:
             return None
         from tiltx_mission.kinematics.insertion import plan_insertion
 
-        line = plan_insertion(self.solver, self.c.arm_vec(), dist, direction_u)
+        start = self.c.arm_vec()
+        line = plan_insertion(self.solver, start, dist, direction_u)
+        from tiltx_mission.manipulator.insertion import PlannedLine
+
+        s = tuple(float(x) for x in start)
+        self.planned = PlannedLine((s[0], s[1], s[2], s[3]), float(dist), direction_u, line)
         if line.ok:
             return line
         log.warning(

@@ -120,7 +120,9 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         assert o.servo_port is not None
         bus = DynamixelBus(o.servo_port, prof.servos)
         sup._print(f"servos: {o.servo_port}")
-    sup.controller = ManipulatorController(bus, ArmModel(prof), prof, clock=sup.clock, rate_hz=o.rate_hz)
+    # the plan's model: its stowed configuration is computed (statics on a calibrated profile)
+    model = sup.plan.arm_model if sup.plan.arm_model is not None else ArmModel(prof)
+    sup.controller = ManipulatorController(bus, model, prof, clock=sup.clock, rate_hz=o.rate_hz)
     sup.controller.on_fault = lambda _kind, _reason: sup.poke_safety()
     await sup.controller.configure()
     read = getattr(bus, "read_mode", None)

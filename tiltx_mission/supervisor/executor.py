@@ -347,7 +347,7 @@ class Executor:
         assert step.insert_distance_m is not None
         await self.gate_arm_motion(step)
         c = self.sup.controller
-        await c.insert(step.insert_distance_m, direction_u=step.insert_direction_u)
+        await c.insert(step.insert_distance_m, direction_u=step.insert_direction_u, planned=step.insert_line)
         model, reason = getattr(c, "last_insertion_model", (None, None))
         if model is not None:
             self.sup.event(
@@ -356,7 +356,8 @@ class Executor:
                 f"insertion along the {'calibrated' if model == 'physical' else 'constant-curvature'} model"
                 + (f" (the calibrated model could not follow it: {reason})" if reason else ""),
                 level=EventLevel.info if reason is None else EventLevel.warning,
-                data={"step": step.index, "model": model, "reason": reason},
+                # where its line was planned: with the plan ("plan") or at run time ("process")
+                data={"step": step.index, "model": model, "reason": reason, "line_from": getattr(getattr(c, "lines", None), "source", None)},
             )
 
     async def do_retract(self, step: PlanStep) -> None:
