@@ -16,7 +16,7 @@ DEFAULT_PORT = 8765  # the same as tiltx_mission.link.DEFAULT_PORT (checked by a
 
 def run(args: argparse.Namespace) -> int:
     from tiltx_mission.dashboard import DashboardApp
-    from tiltx_mission.dashboard.app import RENDER_INTERVAL_S
+    from tiltx_mission.dashboard.app import RENDER_INTERVAL_S, TICK_S
     from tiltx_mission.errors import UserError
     from tiltx_mission.link import DEFAULT_URL, LinkClient, client_tls_context
     from tiltx_mission.profile import load_profile
@@ -71,15 +71,85 @@ def run(args: argparse.Namespace) -> int:
         operator=operator,
         stale_after_s=args.stale_after_s,
         render_interval_s=RENDER_INTERVAL_S,
+        tick_s=TICK_S,
     )
-    if server is None:
-        app.run()
-        return 0
-    asyncio.run(_with_foxglove(app, server))
-    return 0
+    life = Lifeline(app)
+    asyncio.run(_with_foxglove(app, server, life) if server is not None else life.run())
+    return 0 if life.gone is None else 1
 
 
-async def _with_foxglove(app: Any, server: Any) -> None:
+class Lifeline:
+    """Ends the dashboard when nobody can see it any more: its terminal hung up (SIGHUP, or the
+    terminal's device answers EIO), or the process that started it is gone (``run --tui``'s
+    supervisor killed: this process is re-parented). Without it a ``monitor`` whose terminal or
+    parent went on running, reconnecting to a link for nobody. SIGTERM ends it too. ``gone``
+    says why it ended (None: the operator quit)."""
+
+    POLL_S = 0.5
+    EXIT_GRACE_S = 3.0
+    """after asking the app to exit: how long it may take (its terminal may be gone: it cannot
+    restore it) before the process ends at once"""
+
+    def __init__(self, app: Any, *, fd: int | None = None) -> None:
+        import os
+        import sys
+
+        self.app = app
+        self.parent = os.getppid()
+        self.fd = sys.__stdout__.fileno() if fd is None and sys.__stdout__ is not None else fd
+        self.gone: str | None = None
+        self.tty = self.fd is not None and os.isatty(self.fd)  # (a gone terminal is no tty any more)
+
+    def check(self) -> str | None:
+        """Why the dashboard should end now, or None."""
+        import os
+        import termios
+
+        if os.getppid() != self.parent:
+            return f"its parent process {self.parent} is gone"
+        if self.tty and self.fd is not None:
+            try:
+                termios.tcgetattr(self.fd)
+            except (termios.error, OSError):
+                return "its terminal is gone (EIO)"
+        return None
+
+    def end(self, why: str) -> None:
+        import os
+
+        if self.gone is not None:
+            return
+        self.gone = why
+        loop = asyncio.get_running_loop()
+        loop.call_later(self.EXIT_GRACE_S, os._exit, 1)  # the app could not exit on a dead terminal
+        self.app.exit()
+
+    async def watch(self) -> None:
+        import signal
+
+        loop = asyncio.get_running_loop()
+        for sig, why in ((signal.SIGHUP, "its terminal hung up (SIGHUP)"), (signal.SIGTERM, "SIGTERM")):
+            loop.add_signal_handler(sig, self.end, why)
+        while self.gone is None:
+            reason = self.check()
+            if reason is not None:
+                self.end(reason)
+                return
+            await asyncio.sleep(self.POLL_S)
+
+    async def run(self) -> None:
+        """The app, watched."""
+        watcher = asyncio.create_task(self.watch())
+        try:
+            await self.app.run_async()
+        except OSError:  # the terminal went while the app wrote to it
+            if self.gone is None:
+                raise
+        finally:
+            watcher.cancel()
+
+
+async def _with_foxglove(app: Any, server: Any, life: Lifeline) -> None:
     """The dashboard with the live Foxglove server in its event loop (``monitor --foxglove``)."""
     from tiltx_mission.errors import UserError
 
@@ -90,7 +160,7 @@ async def _with_foxglove(app: Any, server: Any) -> None:
             f"--foxglove {server.host}:{server.requested_port}: cannot listen there ({exc.strerror or exc})"
         ) from None
     try:
-        await app.run_async()
+        await life.run()
     finally:
         await server.stop()
 

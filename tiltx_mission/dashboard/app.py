@@ -5,11 +5,12 @@
 ``LinkServer.local_source()`` (``tiltx-mission run ... --tui``). The app reads the source in a
 worker, keeps a :class:`~tiltx_mission.dashboard.model.DashboardModel` and redraws the panels
 after every item — states at most every ``render_interval_s`` (``monitor`` and ``run --tui``
-use :data:`RENDER_INTERVAL_S`, 0.2 s: the first state after a quiet spell at once, the rest of a
-burst in one redraw at the end of the interval, so a state published at 50 Hz under
-``--time-scale`` costs 5 redraws a second, not 50; the default 0 redraws on every state, which
-tests rely on) — and on a ``tick_s`` timer (ages, staleness). Events, link changes and the end
-of the run are drawn at once.
+use :data:`RENDER_INTERVAL_S`, 0.5 s: the first state after a quiet spell at once, the rest of a
+burst in one redraw at the end of the interval, so the 10 Hz state stream costs 2 redraws a
+second, and 50 Hz under ``--time-scale`` no more; the default 0 redraws on every state, which
+tests rely on) — and on a ``tick_s`` timer (ages, staleness; :data:`TICK_S` in ``monitor``)
+when no state redrew within it. A redraw repaints only the panels whose content changed.
+Events, link changes and the end of the run are drawn at once.
 
 Keys (in the footer): ``p`` pause, ``r`` resume, ``c`` confirm the waiting step, ``a`` abort
 (asks once more: ``y`` aborts, ``n``/``esc`` keeps going), ``q`` quits the dashboard only —
@@ -60,9 +61,15 @@ from tiltx_mission.link.source import DashboardSource, LinkStatus, LinkUnavailab
 from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunEnded, RunState, StateMsg
 from tiltx_mission.profile import HardwareProfile, default_profile
 
-RENDER_INTERVAL_S = 0.2
+RENDER_INTERVAL_S = 0.5
 """Shortest time between two redraws for states in the operator's dashboards (``monitor``,
-``run --tui``): the in-process dashboard shares the supervisor's event loop and CPU."""
+``run --tui``): 2 Hz, a rate a person reads numbers at, not the state rate (10 Hz at time scale
+1, up to 50 Hz under ``--time-scale``). A redraw repaints only the panels whose content changed
+(:meth:`~tiltx_mission.dashboard.widgets.Panel.show`); the repaint of a panel is most of the
+dashboard's CPU (docs/pi_budget.md)."""
+TICK_S = 1.0
+"""The operator's dashboards' timer (ages, staleness) between states: the panels whose text
+changed are redrawn (a state redraw inside the period makes it a no-op)."""
 OBSERVER_KEYS = {"p": "pause", "r": "resume", "c": "confirm", "a": "abort"}
 TALL_ROWS = 32
 WIDE_COLS = 120
@@ -238,7 +245,12 @@ class DashboardApp(App[None]):
         self.render_all()
         self.run_worker(self._consume(), name="link-reader", exclusive=True, group="link")
         if self.tick_s > 0:
-            self.set_interval(self.tick_s, self.render_all, name="tick")
+            self.set_interval(self.tick_s, self._tick, name="tick")
+
+    def _tick(self) -> None:
+        """The timer: a redraw for the ages and staleness, unless a state redrew within the period."""
+        if time.monotonic() - self._rendered_at >= 0.5 * self.tick_s:
+            self.render_all()
 
     def on_resize(self, event: Resize) -> None:
         self._apply_size(event.size.width, event.size.height)

@@ -73,6 +73,7 @@ STEP_MARK = {
 
 
 STALE_STYLE = "bright_black"
+_NOTHING = object()
 
 
 class Panel(Static):
@@ -84,25 +85,50 @@ class Panel(Static):
     def __init__(self, **kw: object) -> None:
         super().__init__("", classes="panel", **kw)  # type: ignore[arg-type]
         self.border_title = self.TITLE
+        self._shown_key: object = _NOTHING
+        self._shown_content: object = _NOTHING
+        self.updates = 0
+        """how many times the panel's content was replaced (a redraw of the panel)"""
 
     def show(self, model: DashboardModel) -> None:
+        """Redraw the panel from ``model`` — only when what it shows changed: a panel whose
+        :meth:`key` (what it is drawn from) or whose content is the same as last time is left as
+        it is, so the terminal repaints nothing for it (the repaint was most of the dashboard's
+        CPU: a state every 0.1 s changes few of the characters on the screen)."""
         if self.PART is not None:
             stale = model.stale(self.PART)
             self.set_class(stale, "-stale")
             age = model.age(self.PART)
             if age is None:
-                self.border_title = f"{self.TITLE} · no data"
+                title = f"{self.TITLE} · no data"
             elif stale:
-                self.border_title = f"{self.TITLE} stale {fmt_age(age).replace(' ', '')}"
+                title = f"{self.TITLE} stale {fmt_age(age).replace(' ', '')}"
             else:
-                self.border_title = self.TITLE
+                title = self.TITLE
+            if self.border_title != title:
+                self.border_title = title
+        key = self.key(model)
+        if key is not None:
+            key = (key, self.has_class("-stale"), self.content_size)
+            if key == self._shown_key:
+                return
         content = self.build(model)
         if self.has_class("-stale") and isinstance(content, Text):
             # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey.
             content = Text(content.plain, style=STALE_STYLE, no_wrap=True, overflow="ellipsis")
+        self._shown_key = key if key is not None else _NOTHING
+        if isinstance(content, Text) and isinstance(self._shown_content, Text) and content == self._shown_content:
+            return
+        self._shown_content = content
+        self.updates += 1
         # the panels' sizes come from the layout, never from their content: no layout pass (a
         # layout of the whole screen per redraw was most of the dashboard's CPU under --time-scale)
         self.update(content, layout=False)
+
+    def key(self, model: DashboardModel) -> object:
+        """What the panel is drawn from, hashable and comparable, for a panel whose content
+        costs to build (None: build it every time and compare the content)."""
+        return None
 
     def build(self, model: DashboardModel) -> Text | Table:
         return Text("")
@@ -255,6 +281,29 @@ class ServoPanel(Panel):
         super().__init__(**kw)
         self.profile = profile
 
+    def key(self, model: DashboardModel) -> object:
+        m = model.manipulator
+        if m is None or not m.servos:
+            return ()
+        # the values as shown (rounded as the cells are): a new reading that shows the same is no redraw
+        return tuple(
+            (
+                s.role,
+                s.id,
+                s.online,
+                _r(s.position_rad, 0.1),
+                _r(s.goal_position_rad, 0.1),
+                _r(s.velocity_rad_s, 1.0),
+                None if s.current_a is None else round(s.current_a * 1000),
+                None if s.temperature_c is None else round(s.temperature_c),
+                None if s.voltage_v is None else round(s.voltage_v, 1),
+                s.hardware_error,
+                s.alert,
+                s.torque_enabled,
+            )
+            for s in m.servos
+        )
+
     def build(self, model: DashboardModel) -> Text | Table:
         m = model.manipulator
         if m is None or not m.servos:
@@ -322,6 +371,14 @@ class DrawingPanel(Panel):
         super().__init__(**kw)
         self.profile = profile
 
+    def key(self, model: DashboardModel) -> object:
+        # the arm as drawn: a braille dot is ~1/100 of the reach; what moves it less is no redraw
+        m = model.manipulator
+        wall = wall_in_body(model.mission, model.vehicle)
+        if m is None:
+            return (None, wall)
+        return (_cfg_key(m.measured), _cfg_key(m.commanded), _vec_key(m.tip_position_u_m), _vec_key(wall))
+
     def build(self, model: DashboardModel) -> Text:
         size = self.content_size
         cols, rows = max(8, size.width or 36), max(2, size.height or 6)
@@ -336,6 +393,24 @@ class DrawingPanel(Panel):
             tip_u=None if m is None else m.tip_position_u_m,
             wall=wall,
         )
+
+
+def _r(v: float | None, step_deg: float) -> float | None:
+    """An angle (rad) as shown, in steps of ``step_deg`` degrees."""
+    return None if v is None else round(math.degrees(v) / step_deg)
+
+
+def _cfg_key(c: object) -> tuple[float, ...] | None:
+    if c is None:
+        return None
+    t, e, k, p = c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad  # type: ignore[attr-defined]
+    return (round(t, 3), round(e, 4), round(k, 2), round(p, 2) if abs(k) > 1e-3 else 0.0)
+
+
+def _vec_key(v: object) -> object:
+    if v is None or not isinstance(v, tuple | list):
+        return v
+    return tuple(round(x, 3) if isinstance(x, float) else _vec_key(x) for x in v)
 
 
 class EventLog(RichLog):

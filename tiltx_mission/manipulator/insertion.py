@@ -138,7 +138,11 @@ class PlannedLine:
             return False
         if (direction_u is None) != (self.direction_u is None):
             return False
-        if direction_u is not None and not np.allclose(direction_u, self.direction_u, rtol=0.0, atol=self.SAME):
+        if (
+            direction_u is not None
+            and self.direction_u is not None
+            and not np.allclose(direction_u, self.direction_u, rtol=0.0, atol=self.SAME)
+        ):
             return False
         return bool(np.allclose(np.asarray(start, dtype=float), self.start, rtol=0.0, atol=self.SAME))
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import math
 import multiprocessing
 import os
@@ -302,10 +303,8 @@ CHILD_NICE = 19
 def _child_init(profile_json: str) -> None:
     """In the worker process: lowest priority, and the calibrated model's solver once."""
     global _CHILD_SOLVER
-    try:
+    with contextlib.suppress(OSError):  # (not allowed: the worker then runs at the normal priority)
         os.nice(CHILD_NICE)
-    except OSError:  # pragma: no cover - not allowed here: the worker then runs at the normal priority
-        pass
     from tiltx_mission.kinematics.tip import TipSolver
 
     _CHILD_SOLVER = TipSolver(HardwareProfile.model_validate_json(profile_json))

@@ -357,7 +357,12 @@ class Executor:
                 + (f" (the calibrated model could not follow it: {reason})" if reason else ""),
                 level=EventLevel.info if reason is None else EventLevel.warning,
                 # where its line was planned: with the plan ("plan") or at run time ("process")
-                data={"step": step.index, "model": model, "reason": reason, "line_from": getattr(getattr(c, "lines", None), "source", None)},
+                data={
+                    "step": step.index,
+                    "model": model,
+                    "reason": reason,
+                    "line_from": getattr(getattr(c, "lines", None), "source", None),
+                },
             )
 
     async def do_retract(self, step: PlanStep) -> None:
