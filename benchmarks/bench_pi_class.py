@@ -52,7 +52,6 @@ import re
 import resource
 import select
 import shutil
-import signal
 import socket
 import statistics
 import subprocess
@@ -124,7 +123,7 @@ def stand_ins(tmp: Path) -> Any:
         yield f"udpin://127.0.0.1:{port}", str(link)
     finally:
         for p in procs:
-            p.send_signal(signal.SIGINT)
+            p.terminate()  # (SIGINT may be ignored: a background job inherits that)
         for p in procs:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=5)
@@ -272,6 +271,16 @@ def _child(spec: dict[str, Any]) -> dict[str, Any]:
     phases: list[tuple[str, float]] = []
     decision: list[float] = []
     first_retract: list[float] = []
+    actions: dict[str, float] = {}  # the failsafe's events: first wall time of each
+    orig_event = sup.event
+
+    def event(*a: Any, **kw: Any) -> Any:
+        kind = a[1] if len(a) > 1 else kw.get("kind")
+        if decision and isinstance(kind, str) and kind.startswith("failsafe_") and kind not in actions:
+            actions[kind] = time.monotonic()
+        return orig_event(*a, **kw)
+
+    sup.event = event  # type: ignore[method-assign]
     orig_handle = sup._handle_decision
     orig_publish = sup._publish_state
     run_executor = sup._run_executor
@@ -376,6 +385,9 @@ def _child(spec: dict[str, Any]) -> dict[str, Any]:
         res["publishes"] = len(publishes)
     if decision:
         res["decision_rule"] = marks.get("decision_rule")
+        res["actions_ms"] = {k: 1e3 * (v - decision[0]) for k, v in actions.items()}
+        if "failsafe_retract_started" in actions and sup.controller is not None:
+            res["first_action_ticks"] = (actions["failsafe_retract_started"] - decision[0]) * sup.controller.rate_hz
         if first_retract and sup.controller is not None:
             tick = 1.0 / sup.controller.rate_hz
             res["reaction_ms"] = 1e3 * (first_retract[0] - decision[0])
@@ -483,7 +495,14 @@ def bench_drills(
                 print(
                     f"   {label:<16} {budget:<6} {r.get('outcome')} (exit {r.get('exit')}), rule "
                     f"{r.get('decision_rule')}: reaction {_fmt(r.get('reaction_ms'), '.2f')} ms = "
-                    f"{_fmt(r.get('reaction_ticks'), '.2f')} ticks; audit {r.get('audit')}; state gaps max "
+                    f"{_fmt(r.get('reaction_ticks'), '.2f')} ticks (the failsafe's first action, its retract "
+                    f"started: {_fmt(r.get('first_action_ticks'), '.2f')} ticks"
+                    + (
+                        f"; servo rebooted first: {r['actions_ms']['failsafe_servo_rebooted']:.0f} ms"
+                        if "failsafe_servo_rebooted" in r.get("actions_ms", {})
+                        else ""
+                    )
+                    + f"); audit {r.get('audit')}; state gaps max "
                     f"{_fmt(r.get('gap_max_ms'), '.0f')} ms; {r['load']}"
                     + (f"; {r['throttle']}" if r.get("throttle") else ""),
                     flush=True,
@@ -599,7 +618,8 @@ def summary(results: list[dict[str, Any]], quota: int) -> None:
 
         print(f"   {case:<36} {budget:<6} exit 0 in {ok}/{len(rs)}; cpu {_fmt(med('cpu_pct'), '.2f')} %, tick p99 "
               f"{_fmt(med('tick_p99_ms'), '.2f')} ms, overruns {_fmt(med('overruns'), '.0f')}, gap max "
-              f"{_fmt(med('gap_max_ms'), '.0f')} ms, reaction {_fmt(med('reaction_ticks'), '.2f')} ticks, wall "
+              f"{_fmt(med('gap_max_ms'), '.0f')} ms, reaction {_fmt(med('reaction_ticks'), '.2f')} ticks (first action "
+              f"{_fmt(med('first_action_ticks'), '.2f')}), wall "
               f"{_fmt(med('wall_s'), '.0f')} s")  # fmt: skip
 
 

@@ -12,8 +12,9 @@ hold error, which the arm does not correct). Before the approach was planned on 
 model the real tip ended 158 mm below the axis and 42 mm short of the mouth
 (benchmarks/bench_insertion.py).
 
-At ``--time-scale 3``: the controller plans each calibrated line in a thread (~1 s of wall time
-from a bent start), which a time scale multiplies into mission time against the step's time-out."""
+At ``--time-scale 3``. The calibrated lines are planned with the plan (``validate`` time) and the
+run takes them from it: no statics at run time (issue #26; before, the controller planned each
+line in a thread, ~1 s of wall time from a bent start, holding the GIL against the loop)."""
 
 from __future__ import annotations
 
@@ -34,9 +35,9 @@ from tiltx_mission.mission.approach import yaw_rotation
 from tiltx_mission.mocap.align import relative_track
 from tiltx_mission.profile import default_profile
 
-# serial: the calibrated lines are planned in a thread of the run (~1 s of wall time each) while its
-# state must still go out every 0.6 s: beside a busy neighbour a run stalled past that and failed
-# safe ('no manipulator state for 0.6 s'): it runs alone (tests/run_suite.sh).
+# serial: a whole run at --time-scale 3 whose state must go out every 0.6 s (before #26 the lines
+# were planned in a thread of the run and, beside a busy neighbour, it failed safe 'no manipulator
+# state for 0.6 s'): it runs alone (tests/run_suite.sh).
 pytestmark = pytest.mark.serial
 
 WALL = Path(__file__).parents[2] / "missions" / "wall_inspection.yaml"
@@ -107,5 +108,6 @@ def test_the_physical_tip_ends_inside_the_conduit(tmp_path: Path) -> None:
     assert approach.data["model"] == "physical"
     lines = [e.data for e in events if e.kind == "insertion_model"]
     assert [d["model"] for d in lines] == ["physical", "physical"], lines
+    assert [d["line_from"] for d in lines] == ["plan", "plan"], lines  # the plan's lines: no statics at run time
     started = [e.data["kind"] for e in events if e.kind == "manipulator_move_started"]
     assert started == ["tilt", "extend", "insert", "retract", "stow"]

@@ -274,3 +274,72 @@ def load_profile_(path: Path) -> HardwareProfile:
     from tiltx_mission.profile import load_profile
 
     return load_profile(path)
+
+
+def _counting_solves(solver: object) -> list[int]:
+    """Count the calibrated model's statics solves in this process from now on."""
+    count = [0]
+    physical = solver.physical  # type: ignore[attr-defined]
+    real = physical.solve
+
+    def counting(*args: object, **kw: object) -> object:
+        count[0] += 1
+        return real(*args, **kw)
+
+    physical.solve = counting
+    return count
+
+
+async def test_the_plans_line_is_run_as_it_is_no_statics_at_run_time(calibrated: HardwareProfile) -> None:
+    """Issue #26: a line planned with the mission plan (a PlannedLine for the start the arm is at)
+    is the one the controller runs; the run solves no statics for it (on a Pi that was seconds of
+    CPU in a thread, starving the event loop)."""
+    from tiltx_mission.kinematics.insertion import plan_insertion
+    from tiltx_mission.kinematics.tip import TipSolver
+    from tiltx_mission.manipulator.insertion import PlannedLine
+
+    start, dist, direction = CONDUIT
+    line = plan_insertion(TipSolver(calibrated), start, dist, direction)
+    assert line.ok
+    planned = PlannedLine(start, dist, direction, line)
+    rig = await make_rig(streaming_profile(calibrated))
+    ctl = rig.ctl
+    try:
+        await asyncio.wait_for(ctl.move_to(start), TIMEOUT)
+        solves = _counting_solves(ctl.planner.calibrated_solver)
+        final = await asyncio.wait_for(ctl.insert(dist, direction, planned=planned), TIMEOUT)
+        assert solves[0] == 0
+        assert ctl.lines.source == "plan" and ctl.lines.planned_at_run_time == 0
+        assert ctl.last_insertion_model == ("physical", None)
+        np.testing.assert_allclose(as_config(final), line.goal, atol=1e-9)
+    finally:
+        await ctl.close()
+
+
+async def test_a_line_the_plan_has_not_for_this_start_is_planned_in_a_worker_process(
+    calibrated: HardwareProfile,
+) -> None:
+    """The arm is not where the plan's line starts (and with no planned line at all): the line is
+    planned in a worker process (not in a thread of the event loop's process: this process solves
+    no statics), the same line as planned here."""
+    from tiltx_mission.kinematics.insertion import plan_insertion
+    from tiltx_mission.kinematics.tip import TipSolver
+    from tiltx_mission.manipulator.insertion import PlannedLine
+
+    start, dist, direction = CONDUIT
+    other = (start[0], start[1] + 0.005, start[2], start[3])
+    stale = PlannedLine(other, dist, direction, plan_insertion(TipSolver(calibrated), other, dist, direction))
+    assert not stale.matches(np.asarray(start), dist, np.asarray(direction))
+    rig = await make_rig(streaming_profile(calibrated))
+    ctl = rig.ctl
+    try:
+        await asyncio.wait_for(ctl.move_to(start), TIMEOUT)
+        solves = _counting_solves(ctl.planner.calibrated_solver)
+        final = await asyncio.wait_for(ctl.insert(dist, direction, planned=stale), 4 * TIMEOUT)
+        assert solves[0] == 0  # not in this process
+        assert ctl.lines.source == "process" and ctl.lines.planned_at_run_time == 1
+        assert ctl.last_insertion_model == ("physical", None)
+        here = plan_insertion(TipSolver(calibrated), start, dist, direction)
+        np.testing.assert_allclose(as_config(final), here.goal, atol=1e-9)
+    finally:
+        await ctl.close()

@@ -97,6 +97,15 @@ def test_wall_inspection_on_a_calibrated_profile_lands_the_calibrated_tip_in_the
     line2 = plan_insertion(solver, line1.goal, 0.045, (1.0, 0.0, 0.0))
     assert line2.ok
     np.testing.assert_allclose(astuple(ins.goal), line2.goal, atol=1e-12)
+    # the steps keep their lines, for the start they were planned from: the run solves no statics (#26)
+    for step, line, start in ((ext, line1, hp.arm_config), (ins, line2, tuple(line1.goal))):
+        kept = step.insert_line
+        assert kept is not None and kept.line.ok and kept.distance_m == step.insert_distance_m
+        assert kept.direction_u == step.insert_direction_u
+        assert kept.matches(np.asarray(start), step.insert_distance_m, np.asarray(step.insert_direction_u))
+        np.testing.assert_allclose(kept.line.configs, line.configs, atol=1e-12)
+    # and the plan keeps its arm model, the stow computed (statics on a calibrated profile)
+    assert plan.arm_model is not None and plan.arm_model.stowed == ArmModel(prof).stowed
     off, along = off_axis(physical_tip_ned(prof, astuple(ins.goal), hp))
     assert off < 1e-3 and along == pytest.approx(0.045, abs=1e-3), (off, along)
     # the checks are the calibrated hover's: clearance from its point, extension from its line
