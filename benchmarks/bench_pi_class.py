@@ -187,6 +187,34 @@ async def _move_stand_ins_out(stop: asyncio.Event) -> list[str]:
     return moved
 
 
+class _TimedCoro:
+    """A coroutine whose every step (between two awaits) is timed on its thread's CPU clock."""
+
+    def __init__(self, co: Any, cpu: dict[str, float], part: str) -> None:
+        self.co, self.cpu, self.part = co, cpu, part
+
+    def __await__(self) -> Any:
+        co, cpu, part = self.co, self.cpu, self.part
+        value: Any = None
+        exc: BaseException | None = None
+        while True:
+            t = time.thread_time()
+            try:
+                y = co.throw(exc) if exc is not None else co.send(value)
+            except StopIteration as stop:
+                cpu[part] += time.thread_time() - t
+                return stop.value
+            except BaseException:
+                cpu[part] += time.thread_time() - t
+                raise
+            cpu[part] += time.thread_time() - t
+            exc = None
+            try:
+                value = yield y
+            except BaseException as e:  # (a cancellation: pass it in)
+                exc, value = e, None
+
+
 class _Account:
     """CPU (thread time) of the parts, by wrapping their methods (call by call)."""
 
@@ -203,10 +231,7 @@ class _Account:
         if asyncio.iscoroutinefunction(orig):
 
             async def awrapped(*a: Any, **kw: Any) -> Any:
-                t = time.thread_time()
-                co = orig(*a, **kw)
-                cpu[part] += time.thread_time() - t
-                return await co
+                return await _TimedCoro(orig(*a, **kw), cpu, part)
 
             setattr(owner, name, awrapped)
         else:
@@ -360,6 +385,10 @@ def _child(spec: dict[str, Any]) -> dict[str, Any]:
         res["cpu_pct"] = 100 * cpu / dt
         res["threads_pct"] = {k: 100 * (tb.get(k, 0.0) - ta.get(k, 0.0)) / dt for k in tb}
         res["parts_pct"] = {k: 100 * (ab.get(k, 0.0) - aa.get(k, 0.0)) / dt for k in ab}
+        loop_parts = sum(res["parts_pct"].values())
+        res["parts_pct"]["rest of the event loop (executor, vehicle telemetry, ...)"] = max(
+            0.0, res["threads_pct"].get("event loop", 0.0) - loop_parts
+        )
         res["parts_pct"]["servo bus thread"] = res["threads_pct"].get("servo bus thread", 0.0)
         res["parts_pct"]["other threads (MAVSDK, watchdog)"] = res["threads_pct"].get(
             "other threads (MAVSDK, watchdog)", 0.0
@@ -623,6 +652,61 @@ def summary(results: list[dict[str, Any]], quota: int) -> None:
               f"{_fmt(med('wall_s'), '.0f')} s")  # fmt: skip
 
 
+def markdown(results: list[dict[str, Any]], quota: int) -> None:
+    """The figures as the tables of docs/pi_budget.md (from ``--json`` results)."""
+
+    def rng(vals: list[Any], f: str) -> str:
+        v = [x for x in vals if x is not None]
+        if not v:
+            return "—"
+        lo, hi = min(v), max(v)
+        return format(lo, f) if format(lo, f) == format(hi, f) else f"{format(lo, f)}–{format(hi, f)}"
+
+    print(
+        "| case | budget | exit | audit | tick p99 ms (max) | overruns in moves | state gap max ms (> 200 ms) "
+        "| supervisor % of a core | wall s (mission; compile) | failsafe reaction, ticks (first action) | load |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    keys: list[tuple[str, str]] = []
+    for r in results:
+        k = (r["case"], r.get("budget", "none"))
+        if "budget" in r and k not in keys:
+            keys.append(k)
+    for case, budget in keys:
+        rs = [r for r in results if r["case"] == case and r.get("budget") == budget]
+        audits = {r.get("audit") for r in rs}
+        print(
+            f"| {case} | {budget} | {', '.join(str(r.get('exit')) for r in rs)} | "
+            f"{'clean' if audits == {'clean'} else '; '.join(map(str, audits))} | "
+            f"{rng([r.get('tick_p99_ms') for r in rs], '.1f')} ({rng([r.get('tick_max_ms') for r in rs], '.0f')}) | "
+            f"{rng([r.get('overruns') for r in rs], 'd')} | {rng([r.get('gap_max_ms') for r in rs], '.0f')} "
+            f"({rng([r.get('gaps_over_limit') for r in rs], 'd')}) | {rng([r.get('cpu_pct') for r in rs], '.1f')} | "
+            f"{rng([r.get('wall_s') for r in rs], '.0f')} ({rng([r.get('mission_wall_s') for r in rs], '.0f')}; "
+            f"{rng([r.get('compile_wall_s') for r in rs], '.1f')}) | "
+            f"{rng([r.get('reaction_ticks') for r in rs], '.2f')} ({rng([r.get('first_action_ticks') for r in rs], '.2f')}) | "
+            f"{', '.join(r['load'].split()[-1] for r in rs)} |"
+        )
+    tui = [r for r in results if r["case"] == "run --tui"]
+    if tui:
+        print()
+        print("| run --tui, time scale 1 | dashboard % of a core | supervisor % of a core | exit | audit | load |")
+        print("|---|---|---|---|---|---|")
+        for r in tui:
+            print(f"| wall_inspection | {_fmt(r.get('dashboard_pct'), '.2f')} | {_fmt(r.get('supervisor_pct'), '.2f')} | "
+                  f"{r.get('exit')} | {r.get('audit')} | {r['load'].split()[-1]} |")  # fmt: skip
+    parts = [r for r in results if "parts_pct" in r and r.get("budget") != "none"]
+    if parts:
+        print()
+        print(f"| part | % of a core | share of the {quota} % budget |")
+        print("|---|---|---|")
+        cal = [r for r in parts if "calibrated" in r["case"] and not r["case"].startswith("drill")] or parts
+        for k in cal[0]["parts_pct"]:
+            v = statistics.median(r["parts_pct"][k] for r in cal)
+            print(f"| {k} | {v:.2f} | {100 * v / quota:.0f} % |")
+        tot = statistics.median(r["cpu_pct"] for r in cal)
+        print(f"| the whole supervisor | {tot:.2f} | {100 * tot / quota:.0f} % |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quota", type=int, default=25, help="the Pi budget, %% of a core (pi-class --quota)")
@@ -631,12 +715,16 @@ def main() -> None:
     ap.add_argument("--json", help="write every result here")
     ap.add_argument("--only", help="comma-separated words: only the cases (missions, drills) whose name has one")
     ap.add_argument("--budgets", default="both", choices=("both", "quota", "none"), help=argparse.SUPPRESS)
+    ap.add_argument("--markdown", metavar="JSON", help="print the tables of docs/pi_budget.md from --json results")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--child-out", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         res = _child(json.loads(args.child))
         Path(args.child_out).write_text(json.dumps(res))
+        return
+    if args.markdown:
+        markdown(json.loads(Path(args.markdown).read_text()), args.quota)
         return
     if not PI_CLASS.exists():
         raise SystemExit(f"no {PI_CLASS}")

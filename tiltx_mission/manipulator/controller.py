@@ -19,7 +19,7 @@ calibrated profile), ``retract`` backs out of the insertions made.
 ``pause()`` brakes to a stop on the path and holds; ``resume()`` continues; ``cancel()`` brakes
 and ends the move with :class:`MoveCancelled`.
 
-**Who owns what.** :class:`ManipulatorController` assembles five parts, each the one owner of its
+**Who owns what.** :class:`ManipulatorController` assembles six parts, each the one owner of its
 state, and orchestrates them; none of them knows the controller, and none writes another's state
 (docs/architecture.md, "Manipulator controller", draws them):
 
@@ -34,7 +34,10 @@ state, and orchestrates them; none of them knows the controller, and none writes
 - ``judge`` — :class:`~tiltx_mission.manipulator.tracking.TrackingJudge`: the tracking
   judgement and what it remembers (the follower under ``--time-scale``, the goals that went out);
 - ``faults`` — :class:`~tiltx_mission.manipulator.faults.FaultMonitor`: the fault reason and
-  kind, the run of failed bus transactions.
+  kind, the run of failed bus transactions;
+- ``lines`` — :class:`~tiltx_mission.manipulator.planning.LineSource`: the calibrated insertion
+  lines, the mission plan's (planned at ``validate`` time) or planned in a worker process, never
+  on the event loop's thread nor in a thread beside it.
 
 The controller itself holds the insertions made
 (:class:`~tiltx_mission.manipulator.insertion.Insertions`), the failsafe lockout and the state
