@@ -260,7 +260,7 @@ class FakeController:
     async def move_to(self, goal: Any, speed_factor: float = 1.0) -> ArmConfig:
         return await self._move("move_to")
 
-    async def insert(self, distance_m: float, direction_u: Any = None) -> ArmConfig:
+    async def insert(self, distance_m: float, direction_u: Any = None, planned: Any = None) -> ArmConfig:
         self.insertions += 1
         self.insert_directions.append(direction_u)
         return await self._move("insert")
