@@ -191,13 +191,13 @@ class FakeMotiveServer:
             if mid == NAT_CONNECT:
                 self.client = addr
                 port = 1511 if self.multicast is None else self.multicast[1]
+                self.connected.set()  # before the reply: a client that has it finds the server connected
                 self._sock.sendto(
                     server_info_packet(self.version, data_port=port, multicast=self.multicast is not None), addr
                 )
-                self.connected.set()
             elif mid == NAT_REQUEST_MODELDEF:
-                self._sock.sendto(modeldef_packet(self.bodies, self.version), addr)
                 self.modeldef_requested.set()
+                self._sock.sendto(modeldef_packet(self.bodies, self.version), addr)
 
     def send_frame(
         self,
