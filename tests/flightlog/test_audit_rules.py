@@ -116,7 +116,7 @@ def test_every_rule_sees_the_same_context_and_owns_its_result() -> None:
 
 def test_the_rules_have_one_interface_and_distinct_names() -> None:
     names = [r.name for r in RULES]
-    assert len(set(names)) == len(names) == 10
+    assert len(set(names)) == len(names) == 11  # with positioning_lost (#24) and piloted_no_vehicle_command (#25)
     ctx = Log().ctx()
     for rule in RULES:
         assert rule.summary and rule.summary == rule.summary.strip()
