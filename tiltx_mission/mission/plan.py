@@ -281,6 +281,19 @@ class _Compiler:
         self.check_throttle_confirmations()
         return self.steps
 
+    def hover_point(self, loc: tuple[int | str, ...], name: str) -> HoverPlan | None:
+        """The hover point in front of target ``name`` (an ``approach``, a piloted ``pilot_hold``),
+        noted as approached and as the last hover; None, and a problem at ``loc``, for an unknown
+        target."""
+        tgt = self.m.targets.get(name)
+        if tgt is None:
+            self.problem((*loc, "target"), f"unknown target '{name}' (defined: {sorted(self.m.targets) or 'none'})")
+            return None
+        hp = self.cal.hover(name, tgt)
+        self.cal.approached(name, hp)
+        self.last_hover = hp
+        return hp
+
     def arm_is_stowed(self) -> bool:
         st = self.model.stowed
         return (
@@ -353,16 +366,9 @@ class _Compiler:
                         f"{-step.down_m:.2f} m above home is below vehicle.min_altitude_m ({v.min_altitude_m} m)",
                     )
             else:
-                tgt = self.m.targets.get(step.target)
-                if tgt is None:
-                    self.problem(
-                        (*loc, "target"),
-                        f"unknown target '{step.target}' (defined: {sorted(self.m.targets) or 'none'})",
-                    )
+                hp = self.hover_point(loc, step.target)
+                if hp is None:
                     return
-                hp = self.cal.hover(step.target, tgt)
-                self.cal.approached(step.target, hp)
-                self.last_hover = hp
                 extra["hover"] = hp
                 target = np.array(hp.position_ned_m)
                 yaw = hp.yaw_rad
@@ -536,16 +542,9 @@ class _Compiler:
             if not self.in_air:
                 self.problem(loc, "'pilot_hold' before 'await_pilot'")
             if step.target is not None:
-                tgt = self.m.targets.get(step.target)
-                if tgt is None:
-                    self.problem(
-                        (*loc, "target"),
-                        f"unknown target '{step.target}' (defined: {sorted(self.m.targets) or 'none'})",
-                    )
+                hp = self.hover_point(loc, step.target)
+                if hp is None:
                     return
-                hp = self.cal.hover(step.target, tgt)
-                self.cal.approached(step.target, hp)
-                self.last_hover = hp
                 target = np.array(hp.position_ned_m)
                 if not self.arm_is_stowed() and float(np.linalg.norm(target - self.position)) > 0.5:
                     self.problem(loc, "'pilot_hold' guides the pilot to a new hover point with the arm out: stow first")
