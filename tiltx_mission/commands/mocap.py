@@ -282,7 +282,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "bridge",
         help="run the vision bridge on its own: Motive's vehicle pose to PX4 (a pilot flying by hand)",
         description="Send the vehicle's rigid body (the config's vision.frame, default U) from Motive to PX4 as "
-        "external vision (MAVSDK Mocap: ODOMETRY), printing rate, latency and tracking every second. "
+        "external vision (MAVSDK Mocap: VISION_POSITION_ESTIMATE by default, ODOMETRY with the config's "
+        "vision.message), printing rate, latency and tracking every second. "
         "See docs/mocap.md.",
     )
     b.add_argument("--config", metavar="YAML", help="mocap config (addresses, bodies, axes, vision)")
