@@ -124,6 +124,49 @@ def test_simulated_pilot_flies_to_the_hover_point_and_holds() -> None:
     assert abs(((body.yaw - math.radians(30.0)) + math.pi) % (2 * math.pi) - math.pi) < math.radians(10)
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_the_pilots_stable_hover_stays_inside_the_hold_tolerance(seed: int) -> None:
+    """Once the hover is stable by the wall mission's hold rule the pilot keeps it inside the hold
+    tolerance (0.15 m) for a minute and a half of turbulence, at every seed (the piloted missions
+    assert HOLD HERE throughout the arm's moves). The law before — hand noise on let-go sticks,
+    corrections in the deadzone, the offset judged where the vehicle is — left it at 0.18-0.24 m
+    at some of these seeds."""
+    from tiltx_mission.vehicle import HoldMonitor
+
+    hover = (3.6, 1.0, -2.1)
+    body = PointMass(position=[0.0, 0.0, -2.0], gust_accel_m_s2=0.05, seed=seed)
+    pilot = PilotController(seed=seed + 100)
+    sticks_model = StickModel()
+    mon = HoldMonitor(0.15, 0.15, 3.0)
+    stable_at = None
+    dists = []
+    t = 0.0
+    while t < 120.0:  # the pilot at 20 Hz on a 10 Hz guidance, as `run --sim-pilot` flies it
+        if round(t / 0.05) % 2 == 0:
+            pilot.see(t, guide(t, body.position, body.yaw, hover, 0.0, tolerance_m=0.15,
+                               yaw_tolerance_rad=math.radians(10)))  # fmt: skip
+        sticks = pilot.update(t, armed=True, in_air=True, mode=FlightMode.posctl).sticks
+        for _ in range(5):
+            body.step(DT, sticks_model.setpoint(FlightMode.posctl, sticks, body.position, body.velocity, body.yaw, DT))
+        t += 0.05
+        if stable_at is None:
+            stable_at = t if mon.update(t, body.position, body.velocity, hover) else None
+        else:
+            dists.append(math.dist(body.position, hover))
+    assert stable_at is not None and stable_at < 30.0, stable_at
+    assert max(dists) < 0.15, max(dists)
+
+
+def test_a_let_go_stick_is_centred_and_a_pushed_one_stays_past_the_deadzone() -> None:
+    p = PilotController(skill=PilotSkill(noise=0.5, latency_s=0.0), seed=4)  # a very shaky hand
+    p.update(0.0, armed=True, in_air=True, mode=FlightMode.posctl)
+    for k in range(1, 50):
+        p.update(k * 0.05, armed=True, in_air=True, mode=FlightMode.posctl)  # steps the hand's noise
+        s = p._noisy(0.0, 0.12, 0.5, -0.15)
+        assert s.x == 0.0 and s.z == 0.5  # let go: centred
+        assert s.y > p.sp.hold_dz and s.r < -p.sp.hold_dz  # pushed: never back inside MPC_HOLD_DZ
+
+
 def test_the_pilot_reacts_after_the_latency() -> None:
     body = PointMass(position=[0.0, 0.0, -2.0])
     trace = _fly(PilotController(skill=PilotSkill(latency_s=0.5, noise=0.0)), body, (2.0, 0.0, -2.0), 0.0, 0.45)

@@ -8,13 +8,18 @@ returns the pilot's :class:`PilotAction` — the sticks (MANUAL_CONTROL, normali
 needed, the mode switch and the arm switch. Its law, per axis of the vehicle's own frame:
 
 * what the pilot acts on is the guidance ``latency_s`` old (a human's reaction time);
-* a velocity asked of position mode proportional to the offset (``gain_per_s``), at most
-  ``max_speed_m_s``, turned into the stick deflection PX4's position mode maps to that velocity
-  (its deadzone and expo inverted, :mod:`.pilot_sticks`);
+* the pilot judges the offset where the vehicle is going: the offset ``anticipation_s`` ahead,
+  from how it moved over the readings taken in (a pilot sees the vehicle drift and brakes early);
+* a velocity asked of position mode proportional to that offset (``gain_per_s``), at least
+  ``min_speed_m_s`` (a deliberate push) and at most ``max_speed_m_s``, turned into the stick
+  deflection PX4's position mode maps to that velocity (its deadzone and expo inverted,
+  :mod:`.pilot_sticks`);
 * within ``hold_band`` of the tolerance the pilot lets go of that stick (position mode then holds
-  where the vehicle is) and takes it again beyond ``release_band`` (a pilot does not chase
-  centimetres);
-* the hand is unsteady: a smoothed random deflection (``noise``) on every stick, seeded.
+  where the vehicle is) and takes it again beyond ``release_band`` — of the axis, or of the whole
+  distance while the axis is beyond ``hold_band`` (a pilot does not chase centimetres);
+* the hand is unsteady, as human motor noise is signal-dependent: a push past the deadzone is off
+  by a smoothed random fraction of itself (``noise``, seeded); a stick let go is centred by its
+  spring and adds none.
 
 The cues: ``take_off`` — switch to the first allowed mode, arm, climb by the offset to the hover
 altitude; ``fly_to`` / ``hold_here`` / ``hold`` — fly by the offsets (or hold); ``land`` — let
@@ -50,11 +55,13 @@ class PilotSkill:
     latency_s: float = 0.35  # reaction time: the guidance the pilot acts on is this old
     gain_per_s: float = 0.6  # velocity asked per metre of offset
     max_speed_m_s: float = 0.8  # the pilot flies no faster than this near the wall
+    min_speed_m_s: float = 0.1  # a correction is a deliberate push past the deadzone: at least this
     yaw_gain_per_s: float = 1.0
     max_yaw_rate_rad_s: float = math.radians(30.0)
     hold_band: float = 0.35  # lets go of an axis within this fraction of the tolerance ...
     release_band: float = 0.6  # ... and takes it again beyond this fraction
-    noise: float = 0.03  # std of the hand's unsteadiness (stick units)
+    anticipation_s: float = 0.6  # judges the offset where the vehicle will be this much later
+    noise: float = 0.3  # the hand's unsteadiness: std of a push's relative error
     noise_tau_s: float = 0.5
     land_throttle: float = 0.2  # throttle while landing (0.5 centred)
     climb_speed_m_s: float = 0.8  # the climb after arming, to the hover altitude the guidance asks
@@ -150,19 +157,23 @@ class PilotController:
         return PilotAction(self._noisy(x, y, z, r))
 
     # ------------------------------------------------------------------ the law
-    def _axis(self, i: int, offset: float | None, tol: float) -> float:
-        """The velocity asked along one axis (m/s), with the pilot's let-go band."""
+    def _axis(self, i: int, offset: float | None, tol: float, distance: float) -> float:
+        """The velocity asked along one axis (m/s), with the pilot's let-go band: the pilot takes
+        the stick when the axis is beyond the release band, or when the whole distance is and the
+        axis is beyond the hold band (three axes each inside the band can add up to more)."""
         if offset is None:
             return 0.0
         s = self.skill
         a = abs(offset)
-        if self._holding[i] and a > s.release_band * tol:
+        far = a > s.release_band * tol or (distance > s.release_band * tol and a > s.hold_band * tol)
+        if self._holding[i] and far:
             self._holding[i] = False
         elif not self._holding[i] and a < s.hold_band * tol:
             self._holding[i] = True
         if self._holding[i]:
             return 0.0
-        return max(-s.max_speed_m_s, min(s.max_speed_m_s, s.gain_per_s * offset))
+        v = max(s.min_speed_m_s, min(s.max_speed_m_s, s.gain_per_s * a))
+        return math.copysign(v, offset)
 
     def _fly_in_moves(self, now_s: float, g: PilotGuidance) -> tuple[float, float, float, float]:
         s = self.skill
@@ -208,10 +219,31 @@ class PilotController:
 
     def _fly(self, g: PilotGuidance) -> tuple[float, float, float, float]:
         tol = max(g.tolerance_m, 0.05)
-        vf = self._axis(0, g.forward_m, tol)
-        vr = self._axis(1, g.right_m, tol)
-        vd = self._axis(2, g.down_m, tol)
+        ahead = self._ahead(g)
+        dist = math.sqrt(sum(o * o for o in ahead if o is not None))
+        vf = self._axis(0, ahead[0], tol, dist)
+        vr = self._axis(1, ahead[1], tol, dist)
+        vd = self._axis(2, ahead[2], tol, dist)
         return self._sticks_for(vf, vr, vd, self._yaw_rate(g))
+
+    def _ahead(self, g: PilotGuidance) -> tuple[float | None, float | None, float | None]:
+        """The offsets ``anticipation_s`` ahead, from how they moved over the last readings the
+        pilot has taken in (at least 0.3 s apart): where the vehicle will stop, not where it is."""
+        now = (g.forward_m, g.right_m, g.down_m)
+        prev = None
+        for _t, seen in self._seen:
+            if seen.t_s <= g.t_s - 0.3:
+                prev = seen
+            else:
+                break
+        if prev is None or self.skill.anticipation_s <= 0:
+            return now
+        dt = g.t_s - prev.t_s
+        then = (prev.forward_m, prev.right_m, prev.down_m)
+        return tuple(  # type: ignore[return-value]
+            o if o is None or p is None else o + (o - p) / dt * self.skill.anticipation_s
+            for o, p in zip(now, then, strict=True)
+        )
 
     def _step_noise(self, dt: float) -> None:
         s = self.skill
@@ -222,12 +254,22 @@ class PilotController:
         self._noise = [a * n + b * self._rng.gauss(0.0, 1.0) for n in self._noise]
 
     def _noisy(self, x: float, y: float, z: float, r: float) -> Sticks:
+        """The sticks as the hand holds them. The hand's error is signal-dependent, as human motor
+        noise is: the push past PX4's deadzone is off by a smoothed random fraction of itself
+        (``noise``), so a small correction stays small and never falls back into the deadzone,
+        and a stick let go is centred by its spring (the throttle held at its centre is let go
+        too) and stays in the position lock."""
         n = self._noise
+        dz = self.sp.hold_dz
 
-        def c(v: float, lo: float = -1.0, hi: float = 1.0) -> float:
-            return max(lo, min(hi, v))
+        def held(v: float, noise: float) -> float:
+            # v: the deflection from the centre (-1..1, PX4's stick range)
+            if abs(v) <= dz:
+                return v
+            push = (abs(v) - dz) * max(0.1, 1.0 + noise)
+            return math.copysign(min(1.0, dz + push), v)
 
-        return Sticks(c(x + n[0]), c(y + n[1]), c(z + 0.5 * n[2], 0.0, 1.0), c(r + n[3]))
+        return Sticks(held(x, n[0]), held(y, n[1]), 0.5 + 0.5 * held(2.0 * (z - 0.5), n[2]), held(r, n[3]))
 
 
 class SimPilot:
