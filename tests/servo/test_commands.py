@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import dynamixel_sdk as sdk
@@ -194,7 +195,14 @@ def test_emulate_prints_its_port_takes_faults_and_stops_on_ctrl_c(tmp_path: Path
         port = sdk.PortHandler(str(link))
         assert port.openPort()
         ph = sdk.PacketHandler(2.0)
-        assert ph.ping(port, 2)[:2] == (1200, sdk.COMM_SUCCESS)
+        # the emulator has just started: on a loaded machine its first reply can miss the SDK's
+        # ~36 ms ping timeout, as a servo still booting would; the bus code retries too
+        first = []
+        while len(first) < 5 and (1200, sdk.COMM_SUCCESS) not in first:
+            first.append(ph.ping(port, 2)[:2])
+        assert (1200, sdk.COMM_SUCCESS) in first, first
+        time.sleep(0.2)
+        port.clearPort()  # late replies to the pings that timed out
         proc.stdin.write("unplug:2\n")
         proc.stdin.flush()
         assert proc.stdout.readline().strip() == "ok unplug:2"

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from supervisor_helpers import ROOT, audit_log
@@ -20,12 +21,23 @@ from tiltx_mission.messages import CommandKind, RunState
 WALL = ROOT / "missions" / "wall_inspection.yaml"
 
 
-async def _until(cond, what: str, timeout: float = 120.0) -> None:  # type: ignore[no-untyped-def]
+async def _until(cond: Callable[[], bool], what: str, timeout: float = 120.0, app: DashboardApp | None = None) -> None:
     end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > end:
-            raise AssertionError(f"timed out waiting for {what}")
+            raise AssertionError(f"timed out waiting for {what}" + (f": {_seen(app)}" if app is not None else ""))
         await asyncio.sleep(0.05)
+
+
+def _seen(app: DashboardApp) -> str:
+    """What the dashboard had when a wait timed out (for the failure's message)."""
+    m = app.model
+    mission = m.mission
+    return (
+        f"items seen {app.items_seen}, connected {m.connected}, last received {m.last_rx_at}, "
+        f"state {mission.state if mission else None}, step {_current_kind(m)}, screen {type(app.screen).__name__}, "
+        f"consumer done {app.consumer_done.is_set()}, workers {[(w.name, w.state.name) for w in app.workers]}"
+    )
 
 
 async def test_dashboard_drives_a_real_supervisor(tmp_path: Path) -> None:
@@ -47,16 +59,20 @@ async def test_dashboard_drives_a_real_supervisor(tmp_path: Path) -> None:
             def state() -> RunState | None:
                 return model.mission.state if model.mission is not None else None
 
-            await _until(lambda: model.connected and state() == RunState.waiting_confirm, "the confirmation prompt")
+            await _until(
+                lambda: model.connected and state() == RunState.waiting_confirm, "the confirmation prompt", app=app
+            )
             assert model.mission is not None and model.mission.prompt and "conduit" in model.mission.prompt
             await pilot.press("c")
-            await _until(lambda: state() == RunState.running and _current_kind(model) in ("tilt", "extend"), "the tilt")
+            await _until(
+                lambda: state() == RunState.running and _current_kind(model) in ("tilt", "extend"), "the tilt", app=app
+            )
             await pilot.press("p")
-            await _until(lambda: state() == RunState.paused, "paused")
+            await _until(lambda: state() == RunState.paused, "paused", app=app)
             await pilot.press("r")
-            await _until(lambda: state() == RunState.running, "resumed")
+            await _until(lambda: state() == RunState.running, "resumed", app=app)
             await pilot.press("a")
-            await _until(lambda: isinstance(app.screen, ConfirmAbort), "the abort question")
+            await _until(lambda: isinstance(app.screen, ConfirmAbort), "the abort question", app=app)
             await pilot.press("y")
             await _until(lambda: proc.poll() is not None, "the supervisor to end", timeout=180)
         await client.close()

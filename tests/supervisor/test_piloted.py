@@ -87,8 +87,11 @@ def test_piloted_paper_flight_completes(runs: RunPool, name: str) -> None:
     assert all(g.text == "HOLD HERE" for g in during)
     _no_vehicle_command(r)
     _landed_stowed(r)
-    # the pilot's POSCTL throughout the flight (the pilot's own switch to it is not a failsafe)
-    flying = [x.msg for x in r.records("/vehicle/state") if x.msg.in_air]
+    # the pilot's POSCTL throughout the flight (the pilot's own switch to it is not a failsafe).
+    # Flying: armed and in the air. MAVSDK's streams update apart (the armed state and the mode
+    # ride on the heartbeat, the landed state on EXTENDED_SYS_STATE), so on a loaded machine a
+    # record can have seen the take-off before the arming and the switch: not yet the flight.
+    flying = [x.msg for x in r.records("/vehicle/state") if x.msg.in_air and x.msg.armed]
     assert flying and {v.flight_mode.value for v in flying} == {"POSCTL"}
 
 
