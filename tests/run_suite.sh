@@ -9,7 +9,8 @@
 #            high time scale), alone, after the bulk.
 # `pytest` alone still runs every test, one at a time. Extra arguments go to every pass (e.g.
 # `-x`, `-k NAME`, `--durations=15`; not `-m`). PYTHON is the interpreter (default
-# .venv/bin/python), TILTX_TEST_JOBS the workers per parallel pass (default 2).
+# .venv/bin/python), TILTX_TEST_JOBS the workers per parallel pass (default 2), TILTX_SUITE_XML_DIR
+# a folder to keep the passes' JUnit XML in (each test's duration: where the suite's time goes).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 py=${PYTHON:-.venv/bin/python}
@@ -25,6 +26,9 @@ fi
 tmp=$(mktemp -d)
 compute_pid=
 cleanup() {
+    if [ -n "${TILTX_SUITE_XML_DIR:-}" ]; then
+        mkdir -p "$TILTX_SUITE_XML_DIR" && cp "$tmp"/*.xml "$TILTX_SUITE_XML_DIR"/ 2>/dev/null
+    fi
     if [ -n "$compute_pid" ] && kill -0 "$compute_pid" 2>/dev/null; then
         kill -- "$compute_pid" 2>/dev/null
     fi
