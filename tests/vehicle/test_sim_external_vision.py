@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
-from test_sim_vehicle_mavlink import Client
+from test_sim_vehicle_mavlink import Client, sim_with_client
 from vehicle_rig import next_system_id
 
 from tiltx_mission.messages import FlightMode
@@ -60,19 +60,8 @@ class Feed:
 
 @pytest.fixture
 def ev_pair() -> Iterator[tuple[SimVehicle, Client]]:
-    client = Client()
-    sim = SimVehicle(
-        [f"udpout://127.0.0.1:{client.port}"], system_id=next_system_id(), time_scale=4.0, params=EV_PARAMS,
-        gust_accel_m_s2=0.0,
-    )  # fmt: skip
-    client.target = sim.system_id
-    sim.start()
-    try:
-        client.wait("HEARTBEAT")
-        yield sim, client
-    finally:
-        sim.stop()
-        client.close()
+    with sim_with_client(4.0, params=EV_PARAMS, gust_accel_m_s2=0.0) as p:
+        yield p
 
 
 def read_param(c: Client, name: str) -> float:

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
-from test_sim_vehicle_mavlink import Client, _take_off, set_mode
+from test_sim_vehicle_mavlink import Client, _take_off, set_mode, sim_with_client
 from vehicle_rig import Rig, make_sim_rig, next_system_id
 from vehicle_testlib import EventLog, land_and_disarm, take_off, wait_held
 
@@ -24,21 +24,8 @@ from tiltx_mission.vehicle.sim.vehicle import DEFAULT_HOME_ALT_CORRECTIONS
 
 @pytest.fixture
 def pair() -> Iterator[tuple[SimVehicle, Client]]:
-    client = Client()
-    sim = SimVehicle(
-        [f"udpout://127.0.0.1:{client.port}"],
-        system_id=next_system_id(),
-        time_scale=8.0,
-        params={"COM_DISARM_PRFLT": 60.0},
-    )
-    client.target = sim.system_id
-    sim.start()
-    try:
-        client.wait("HEARTBEAT")
-        yield sim, client
-    finally:
-        sim.stop()
-        client.close()
+    with sim_with_client(params={"COM_DISARM_PRFLT": 60.0}) as p:
+        yield p
 
 
 # ---------------------------------------------------------------------- 1. home moves after takeoff

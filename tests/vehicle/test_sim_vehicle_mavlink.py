@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import time
@@ -124,15 +125,12 @@ class Client:
         self.sock.close()
 
 
-@pytest.fixture
-def pair() -> Iterator[tuple[SimVehicle, Client]]:
+@contextlib.contextmanager
+def sim_with_client(time_scale: float = 8.0, **sim_kw: Any) -> Iterator[tuple[SimVehicle, Client]]:
+    """A started simulated vehicle sending to a raw MAVLink client (the client's first heartbeat
+    seen), stopped and closed after. ``sim_kw`` goes to :class:`SimVehicle` (params, ...)."""
     client = Client()
-    sim = SimVehicle(
-        [f"udpout://127.0.0.1:{client.port}"],
-        system_id=next_system_id(),
-        time_scale=8.0,
-        params={"COM_DISARM_PRFLT": 60.0},
-    )
+    sim = SimVehicle([f"udpout://127.0.0.1:{client.port}"], system_id=next_system_id(), time_scale=time_scale, **sim_kw)
     client.target = sim.system_id
     sim.start()
     try:
@@ -141,6 +139,12 @@ def pair() -> Iterator[tuple[SimVehicle, Client]]:
     finally:
         sim.stop()
         client.close()
+
+
+@pytest.fixture
+def pair() -> Iterator[tuple[SimVehicle, Client]]:
+    with sim_with_client(params={"COM_DISARM_PRFLT": 60.0}) as p:
+        yield p
 
 
 def set_mode(c: Client, mode: FlightMode) -> int:
