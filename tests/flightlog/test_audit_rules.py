@@ -52,8 +52,11 @@ class Log:
     def decision(self, rule: str, *actions: str) -> None:
         self.add("/safety/decisions", {"rule": rule, "reason": "test", "actions": list(actions)})
 
-    def vehicle(self, in_air: bool = True, armed: bool = True, d: float = -2.0, wall: float = 0.001) -> None:
-        self.add("/vehicle/state", {"armed": armed, "in_air": in_air, "position_ned_m": [0.0, 0.0, d]}, wall)
+    def vehicle(
+        self, in_air: bool = True, armed: bool = True, d: float = -2.0, wall: float = 0.001, hb_age: float | None = None
+    ) -> None:
+        data = {"armed": armed, "in_air": in_air, "position_ned_m": [0.0, 0.0, d], "heartbeat_age_s": hb_age}
+        self.add("/vehicle/state", data, wall)
 
     def arm(self, stowed: bool, move: str | None = None, tip_d: float | None = None) -> None:
         data: dict[str, Any] = {"move": move, "stowed": stowed, "commanded": STOW if stowed else TILTED}
@@ -183,6 +186,35 @@ def test_no_disarm_in_air_alone() -> None:
     (v,) = NoDisarmInAir().check(log.ctx()).violations
     assert v.message == "vehicle command 'kill' sent in the air"
     assert NoDisarmInAir().check(Log().ctx()).status == "cannot_check"
+
+
+@pytest.mark.parametrize("fresh_in_air", [False, True])
+def test_no_disarm_in_air_judges_a_disarm_seen_on_a_stale_link_by_the_next_fresh_state(fresh_in_air: bool) -> None:
+    """After a link loss MAVSDK's armed state (the first heartbeat) can come before the landed
+    state of the landing during the loss: the disarm is judged at the first fresh state."""
+    log = Log()
+    log.vehicle(in_air=True, armed=True, hb_age=0.1)
+    log.vehicle(in_air=True, armed=False, d=0.0, hb_age=6.2)  # the heartbeat's age: the link was down
+    log.vehicle(in_air=fresh_in_air, armed=False, d=0.0, hb_age=0.1)
+    res = NoDisarmInAir().check(log.ctx())
+    if fresh_in_air:
+        (v,) = res.violations
+        assert v.message == "the vehicle was disarmed in the air (seen after the link came back)"
+    else:
+        assert res.status == "pass" and not res.violations
+        assert any("on the ground once fresh" in n for n in res.notes), res.notes
+    # on a fresh link the same change is a disarm in the air at once
+    log = Log()
+    log.vehicle(in_air=True, armed=True, hb_age=0.1)
+    log.vehicle(in_air=True, armed=False, hb_age=0.2)
+    (v,) = NoDisarmInAir().check(log.ctx()).violations
+    assert v.message == "the vehicle was disarmed in the air"
+    # and a stale one with no fresh state after it is judged on what there is
+    log = Log()
+    log.vehicle(in_air=True, armed=True, hb_age=0.1)
+    log.vehicle(in_air=True, armed=False, hb_age=4.0)
+    (v,) = NoDisarmInAir().check(log.ctx()).violations
+    assert "no fresh state after it" in v.message
 
 
 def test_no_command_after_takeover_alone() -> None:

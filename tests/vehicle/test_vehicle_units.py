@@ -120,3 +120,39 @@ def test_vehicle_urls() -> None:
     assert check_url(" udpin://0.0.0.0:14540 ") == "udpin://0.0.0.0:14540"
     assert check_url("serial:///dev/ttyAMA0:921600").startswith("serial://")
     assert check_url("tcpout://10.0.0.2:5760")
+
+
+@pytest.mark.parametrize("order", ["landed_state_first", "in_air_first"])
+def test_the_in_air_flag_follows_the_landed_state_whichever_stream_comes_first(order: str) -> None:
+    """MAVSDK gives the landed state and the in-air flag (both from EXTENDED_SYS_STATE) on two
+    streams; after a link loss they come back in any order. The state never has them disagree
+    (a log once showed in_air True beside landed_state ON_GROUND, and `log audit` read the disarm
+    after the landing as one in the air)."""
+    import asyncio
+    from types import SimpleNamespace
+
+    from tiltx_mission.clock import FakeClock
+    from tiltx_mission.vehicle.connection import VehicleEvents
+    from tiltx_mission.vehicle.telemetry import Telemetry
+
+    clock = FakeClock()
+    t = Telemetry(clock, VehicleEvents(clock, 100, asyncio.new_event_loop()))
+    t.on_armed(True)
+    t.on_in_air(True)
+    t.on_landed_state(SimpleNamespace(name="IN_AIR"))
+    assert t.state.in_air is True
+    if order == "landed_state_first":
+        t.on_landed_state(SimpleNamespace(name="ON_GROUND"))
+        assert t.state.in_air is False and t.state.landed_state == "ON_GROUND"
+        t.on_armed(False)
+        t.on_in_air(False)
+    else:
+        t.on_in_air(False)
+        t.on_armed(False)
+        t.on_landed_state(SimpleNamespace(name="ON_GROUND"))
+    s = t.state
+    assert (s.armed, s.in_air, s.landed_state) == (False, False, "ON_GROUND")
+    t.on_landed_state(SimpleNamespace(name="TAKING_OFF"))
+    assert t.state.in_air is True
+    t.on_landed_state(SimpleNamespace(name="UNKNOWN"))  # says nothing of the air
+    assert t.state.in_air is True

@@ -98,10 +98,17 @@ class ArmGate:
 
 class NoDisarmInAir:
     """No ``disarm`` (nor ``kill``/``terminate``) command while the latest vehicle state is in
-    the air, and no vehicle state that goes from armed to disarmed while in the air."""
+    the air, and no vehicle state that goes from armed to disarmed while in the air.
+
+    A state seen when the heartbeat is stale (``heartbeat_age_s`` over ``FRESH_HEARTBEAT_S``: the
+    link was down) is judged at the next state with a fresh heartbeat: after a link loss MAVSDK's
+    streams come back in any order, and the armed state of the first heartbeat can come before
+    the landed state of the landing during the loss. The disarm was in the air if that fresh
+    state is still disarmed in the air."""
 
     name = "no_disarm_in_air"
     summary = "we never disarm in the air"
+    FRESH_HEARTBEAT_S = 1.5
 
     def check(self, ctx: AuditContext) -> RuleResult:
         res = RuleResult(self.name, "pass")
@@ -109,23 +116,39 @@ class NoDisarmInAir:
             res.conclude("cannot_check", "no vehicle states")
             return res
         vehicle: _Rec | None = None
+        pending: _Rec | None = None  # the armed, flying state before a disarm seen on a stale link
         for r in ctx.recs:
             if r.topic == "/vehicle/state":
                 prev = vehicle
                 vehicle = r
                 res.checked += 1
-                if (
+                age = r.data.get("heartbeat_age_s")
+                fresh = not (isinstance(age, (int, float)) and age > self.FRESH_HEARTBEAT_S)
+                disarmed_in_air = r.data.get("armed") is False and r.data.get("in_air") is True
+                if pending is not None and fresh:
+                    if disarmed_in_air:
+                        res.violate(
+                            r.t_s, "the vehicle was disarmed in the air (seen after the link came back)", pending, r
+                        )
+                    else:
+                        res.note(f"t={r.t_s:.2f} s: a disarm seen on a stale link was on the ground once fresh")
+                    pending = None
+                elif (
                     prev is not None
                     and prev.data.get("armed") is True
                     and prev.data.get("in_air") is True
-                    and r.data.get("armed") is False
-                    and r.data.get("in_air") is True
+                    and disarmed_in_air
                 ):
-                    res.violate(r.t_s, "the vehicle was disarmed in the air", prev, r)
+                    if fresh:
+                        res.violate(r.t_s, "the vehicle was disarmed in the air", prev, r)
+                    else:
+                        pending = prev
             elif r.topic == "/mission/events" and r.kind == "vehicle_command" and not r.did_not_happen():
                 cmd = ctx.command(r)
                 if cmd in DISARM_COMMANDS and vehicle is not None and vehicle.data.get("in_air") is not False:
                     res.violate(r.t_s, f"vehicle command '{cmd}' sent in the air", vehicle, r)
+        if pending is not None:
+            res.violate(pending.t_s, "the vehicle was disarmed in the air (no fresh state after it)", pending)
         return res
 
 

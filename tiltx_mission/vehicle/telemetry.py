@@ -71,6 +71,8 @@ CURRENT_MODE_HZ = 5.0
 """PX4's CURRENT_MODE (streamed at 0.5 Hz): asked for at this rate, to tell PX4's failsafe modes
 from a pilot's switch soon after the heartbeat shows the change."""
 
+LANDED_IN_AIR = frozenset(("IN_AIR", "TAKING_OFF", "LANDING"))
+"""MAVSDK's landed states that are in the air (as MAVSDK derives its in-air flag)."""
 GROUND_STILL_M_S = 0.2  # a disarmed vehicle slower than this on each axis stands where it will arm
 
 
@@ -351,7 +353,14 @@ class Telemetry:
             self._events.emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
 
     def on_landed_state(self, ls: Any) -> None:
+        """MAVSDK's landed state, from the same EXTENDED_SYS_STATE as its in-air flag but on a
+        stream of its own: the in-air flag follows it, so a state never has the two disagree
+        (after a link loss the streams come back in any order)."""
         self._s["landed_state"] = ls.name
+        if ls.name in LANDED_IN_AIR:
+            self.on_in_air(True)
+        elif ls.name == "ON_GROUND":
+            self.on_in_air(False)
 
     def on_position(self, p: Any) -> None:
         if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg):
