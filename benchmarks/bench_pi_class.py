@@ -64,6 +64,11 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 WALL = ROOT / "missions" / "wall_inspection.yaml"
+WALL_GPS = ROOT / "tests" / "sitl" / "missions" / "wall_inspection_gps.yaml"
+"""wall_inspection for a GPS vehicle (only its positioning and hold tolerances differ): what runs
+against ``sim-vehicle`` in its own process, a GPS vehicle (the shipped mission is ``mocap-vision``,
+whose preflight wants PX4 on external vision, which that stand-in is not without a motion-capture
+stand-in and ``--mocap-config``)"""
 BENCH = ROOT / "tests" / "mocap" / "missions" / "bench_exp1_short.yaml"
 PI_CLASS = Path(os.environ.get("TILTX_PI_CLASS", ROOT.parent / "shared" / "tools" / "pi-class"))
 """the budget's tool (``../shared/tools/pi-class`` beside the checkout; ``TILTX_PI_CLASS`` elsewhere)"""
@@ -481,8 +486,8 @@ def bench_missions(
 ) -> None:
     print(f"1. whole missions at time scale 1, pi-class --quota {quota} against no budget (same run)")
     cases = [
-        ("wall_inspection, default profile", {"mission": str(WALL)}, True),
-        ("wall_inspection, calibrated profile", {"mission": str(WALL), "profile": str(cal)}, True),
+        ("wall_inspection, default profile", {"mission": str(WALL_GPS)}, True),
+        ("wall_inspection, calibrated profile", {"mission": str(WALL_GPS), "profile": str(cal)}, True),
         ("bench_exp1_short, emulated mocap", {"mission": str(BENCH), "sim_mocap": True}, False),
     ]
     for rep in range(repeats):
@@ -576,7 +581,7 @@ def bench_tui(tmp: Path, results: list[dict[str, Any]], cols: int = 100, rows: i
         load = _load()
         t0 = time.monotonic()
         proc = subprocess.Popen(
-            [_exe(), "run", str(WALL), "--tui", "--auto-confirm", "--log", str(log), "--link-port", "0",
+            [_exe(), "run", str(WALL_GPS), "--tui", "--auto-confirm", "--log", str(log), "--link-port", "0",
              "--vehicle", url, "--servos", port, "--confirm-real-hardware"],
             stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True, start_new_session=True,
         )  # fmt: skip

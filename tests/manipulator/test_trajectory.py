@@ -190,3 +190,55 @@ def test_shortest_phi() -> None:
     assert math.isclose(shortest_phi(0.1, 2 * math.pi - 0.1), -0.1)
     assert math.isclose(shortest_phi(3.0, -3.0), 2 * math.pi - 3.0)
     assert shortest_phi(1.0, 1.5) == 1.5
+
+
+def _ik_line() -> SampledPath:
+    from tiltx_mission.kinematics.model import ArmModel
+    from tiltx_mission.manipulator.insertion import cartesian_line
+
+    model = ArmModel(default_profile())
+    start = np.array([math.radians(30), 0.02, 2.0, 0.3])
+    tip = np.asarray(model.tip_position_u(*start), dtype=float)
+    return cartesian_line(model, 1e-4, start, tip, tip + 0.01 * np.array([0.6, 0.0, -0.8]), float(start[0]))
+
+
+def test_a_prefetched_ik_line_gives_each_point_its_own_solution() -> None:
+    # A batch of ticks on an IK path is solved in one f_batch call (Path.prefetch): each point
+    # the ticks then ask for is exactly what the point-by-point solve gives, served once.
+    path = _ik_line()
+    calls: list[int] = []
+    f_batch = path._f_batch
+    assert f_batch is not None
+
+    def counted(ss: np.ndarray) -> np.ndarray:
+        calls.append(len(ss))
+        return f_batch(ss)
+
+    path._f_batch = counted
+    ss = [0.1, 0.2, 0.3, 0.4, 0.5]
+    path.prefetch(ss)
+    assert calls == [5]
+    for s in ss:
+        assert np.array_equal(path.at(s), path.f(s))
+    assert not path._ahead  # each served once
+    path.prefetch([0.6, 1.0, 0.0])  # the ends are start and goal, not solved; one point is no batch
+    assert calls == [5] and not path._ahead
+    assert np.array_equal(path.at(0.65), path.f(0.65))  # not prefetched: solved on the spot
+
+
+def test_a_prefetch_that_fails_keeps_nothing() -> None:
+    # A batch that fails (a point beyond the reach) keeps nothing: the ticks solve point by
+    # point, so the failure comes at the tick it belongs to.
+    from tiltx_mission.errors import LimitError
+
+    path = _ik_line()
+
+    def failing(ss: np.ndarray) -> np.ndarray:
+        raise LimitError("the straight line leaves the reachable workspace")
+
+    path.prefetch([0.1, 0.2])
+    assert len(path._ahead) == 2
+    path._f_batch = failing
+    path.prefetch([0.1, 0.2, 0.3])
+    assert not path._ahead
+    assert np.array_equal(path.at(0.1), path.f(0.1))

@@ -95,3 +95,31 @@ def test_parser_reassembles_chunks_and_skips_garbage(chunk: int) -> None:
     assert [(q.id, q.instruction) for q in got] == [(1, p.INST_STATUS), (2, p.INST_READ)]
     assert got[0].error == 0 and got[0].params[1:] == b"\x01\x02"
     assert parser.crc_errors == 1
+
+
+def test_the_fast_packet_handler_puts_the_sdks_bytes_on_the_line() -> None:
+    # FastPacketHandler replaces the SDK's CRC and stuffing loops: the same CRC, and the same
+    # packet after stuffing (untouched without FF FF FD, the SDK's own stuffing with it).
+    import copy
+    import random
+
+    from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
+
+    from tiltx_mission.servo.packets import FastPacketHandler
+
+    sdk_h, fast = Protocol2PacketHandler(), FastPacketHandler()
+    rnd = random.Random(26)
+    stuffed = 0
+    for _ in range(3000):
+        data = [rnd.choice([0xFF, 0xFD, 0x00, rnd.randrange(256)]) for _ in range(rnd.randrange(1, 80))]
+        crc0 = rnd.randrange(65536)
+        n = rnd.randrange(len(data) + 1)
+        assert fast.updateCRC(crc0, data, n) == sdk_h.updateCRC(crc0, data, n)
+        params = [rnd.choice([0xFF, 0xFD, 0x00, rnd.randrange(256)]) for _ in range(rnd.randrange(0, 40))]
+        length = len(params) + 3
+        pkt = [0xFF, 0xFF, 0xFD, 0x00, rnd.choice([1, 0xFE]), length & 0xFF, length >> 8, 0x83, *params, 0, 0]
+        a, b = copy.copy(pkt), copy.copy(pkt)
+        assert fast.addStuffing(a) == sdk_h.addStuffing(b)
+        assert a == b
+        stuffed += bytes([0xFF, 0xFF, 0xFD]) in bytes(pkt[5:-2])
+    assert stuffed > 50  # both branches were exercised

@@ -733,6 +733,24 @@ class Streamer:
         """Time on the trajectory time base at the last tick that went out."""
         return self._move_t if self._last_now is not None else self.clock.now()
 
+    def _batch_move_times(self, t0: float, n_max: int, period: float) -> list[float]:
+        """The move times of the ticks :meth:`_plan_batch` will sample from ``t0`` (the same
+        steps as its loop, up to the running segment's end), for the path's prefetch."""
+        last_now, move_t = self._last_now, self._move_t
+        out: list[float] = []
+        t = t0
+        for k in range(n_max):
+            if k:
+                t += period
+            seg_end = self._segment_end_clock(last_now, move_t) if last_now is not None else None
+            if seg_end is not None and t > seg_end:
+                t = seg_end
+            last_now, move_t = self._step_time_base(last_now, move_t, t)
+            out.append(move_t)
+            if seg_end is not None and t >= seg_end:
+                break
+        return out
+
     def _plan_batch(self, t0: float) -> list[_Tick]:
         """The next ticks from clock time ``t0``: up to ``batch_wall_s`` of wall time of them
         (``idle_batch_wall_s`` between moves), sampled and mapped to goals in one go. A batch
@@ -744,6 +762,10 @@ class Streamer:
         wall = self.batch_wall_s if self._move is not None else self.idle_batch_wall_s
         n_max = max(1, round(wall * self._scale / period))
         last_now, move_t = self._last_now, self._move_t
+        if move is not None:
+            traj = move.trajectory
+            if traj is not None and traj.paused == move.paused:  # (a pause starting now changes the law)
+                traj.prefetch(self._batch_move_times(t0, n_max, period))
         ticks: list[_Tick] = []
         qs: list[np.ndarray] = []
         t = t0

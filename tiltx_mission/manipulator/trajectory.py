@@ -220,6 +220,10 @@ class Path(ABC):
     def derivative(self, s: float) -> np.ndarray:
         """q'(s)."""
 
+    def prefetch(self, ss: Sequence[float]) -> None:  # noqa: B027 - a hook; most paths need none
+        """The points ``ss`` will be asked for next (a batch of ticks): a path whose points cost
+        a solve each may compute them in one call. Nothing to do here."""
+
 
 class LinePath(Path):
     """A straight line in configuration space from ``start`` to ``goal``."""
@@ -262,6 +266,8 @@ class SampledPath(Path):
         f_batch: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.f = f
+        self._f_batch = f_batch
+        self._ahead: dict[float, np.ndarray] = {}
         grid = np.linspace(0.0, 1.0, n + 1)
         if f_batch is not None:
             qs = np.asarray(f_batch(grid), dtype=float)
@@ -283,7 +289,27 @@ class SampledPath(Path):
             return self.goal.copy()
         if s <= 0.0:
             return self.start.copy()
+        ahead = self._ahead.pop(s, None)
+        if ahead is not None:
+            return ahead
         return np.asarray(self.f(s), dtype=float)
+
+    def prefetch(self, ss: Sequence[float]) -> None:
+        """Solve the points ``ss`` (strictly inside the path) in one ``f_batch`` call and keep
+        them until :meth:`at` asks for exactly those ``s``: a batch of five servo ticks on an
+        IK path is one vectorised solve instead of five (the event loop's largest cost on an
+        insertion, docs/pi_budget.md). Each is still ``f_batch``'s exact solution of its point.
+        A batch that fails (a point beyond the reach) keeps nothing: :meth:`at` then solves
+        point by point and the failure comes at the tick it belongs to."""
+        self._ahead = {}
+        inner = [float(s) for s in ss if 0.0 < s < 1.0]
+        if self._f_batch is None or len(inner) < 2:
+            return
+        try:
+            qs = np.asarray(self._f_batch(np.array(inner)), dtype=float)
+        except Exception:  # the tick that meets it reports it
+            return
+        self._ahead = {s: qs[k].copy() for k, s in enumerate(inner)}
 
     def derivative(self, s: float, h: float = 1e-4) -> np.ndarray:
         lo, hi = max(0.0, s - h), min(1.0, s + h)
@@ -371,6 +397,11 @@ class Trajectory:
     @property
     def t_end(self) -> float:
         return self.law.t_end
+
+    def prefetch(self, ts: Sequence[float]) -> None:
+        """The times the next ticks will :meth:`sample` (their path points solved in one go when
+        the path can: :meth:`Path.prefetch`)."""
+        self.path.prefetch([min(max(self.law.sample(t)[0], 0.0), 1.0) for t in ts if t < self.law.t_end])
 
     def sample(self, t: float) -> Sample:
         s, sd, _ = self.law.sample(t)

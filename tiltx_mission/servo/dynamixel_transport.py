@@ -47,6 +47,7 @@ from tiltx_mission.servo import control_table as ct
 from tiltx_mission.servo import protocol as proto
 from tiltx_mission.servo.bus import BusCorrupt, BusError, BusTimeout, ServoInfo, ServoMissing
 from tiltx_mission.servo.owner import _Owner
+from tiltx_mission.servo.packets import FastPacketHandler
 from tiltx_mission.servo.port import SelectPortHandler, read_latency_timer_ms
 
 log = logging.getLogger("tiltx_mission.servo.dynamixel")
@@ -83,7 +84,7 @@ class Transport:
         self.stats: dict[str, int] = {"transactions": 0, "retries": 0, "timeouts": 0, "corrupt": 0, "watchdog_rearm": 0}
         self._worker: _Owner | None = None
         self._port: Any = None  # SelectPortHandler (or the stock PortHandler for comparison)
-        self._packets = sdk.PacketHandler(2.0)
+        self._packets = FastPacketHandler()  # the SDK's Protocol 2.0 handler, its CRC and stuffing loops cut
         self._last_tx = 0.0
         self._writes = 0
         self._ping_corrupt = False
