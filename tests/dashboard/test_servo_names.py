@@ -33,8 +33,10 @@ async def test_servo_table_names_the_servos_by_their_roles(size):
         await pilot.pause()
         panel = app.query_one("#servos", ServoPanel)
         table = panel.build(app.model)
-        assert isinstance(table, Table)
-        names = [str(c).split("#")[0] for c in table.columns[0]._cells]
+        if isinstance(table, Table):  # (a table too wide for the panel is still a rich Table)
+            names = [str(c).split("#")[0] for c in table.columns[0]._cells]
+        else:  # laid out as one Text: a header line, then a line per servo, its name first
+            names = [line.split()[0].split("#")[0] for line in table.plain.splitlines()[1:]]
         assert names == list(SERVO_ROLES)
 
 
@@ -62,3 +64,49 @@ def test_parser_takes_the_profiles_roles_and_no_abbreviation():
     # custom ids are listed as the profile has them
     with pytest.raises(UserError, match=r"servos: 11 tendon1, 12 tilt$"):
         parse_fault("stall:arm", {"tilt": 12, "tendon1": 11})
+
+
+def test_the_servo_panel_text_draws_what_the_rich_table_drew() -> None:
+    # The servo panel is laid out as one Text (dashboard/widgets.py servo_table): cell for cell
+    # and style for style what the borderless rich Table it replaces draws, at every width the
+    # Text is used for (a wider table, or a stale one, is still the Table).
+    import random
+
+    from rich.console import Console
+    from rich.segment import Segment
+    from rich.style import Style
+    from rich.table import Table
+    from rich.text import Text
+
+    from tiltx_mission.dashboard.widgets import servo_table
+
+    def render(r: object, width: int) -> list[list[Segment]]:
+        c = Console(width=width, color_system="truecolor", force_terminal=True)
+        lines = c.render_lines(r, c.options.update(width=width), pad=True)  # type: ignore[arg-type]
+        return [list(Segment.simplify([Segment(x.text, x.style or Style()) for x in line])) for line in lines]
+
+    rnd = random.Random(26)
+    compared = 0
+    for _ in range(200):
+        wide = rnd.random() < 0.5
+        cols = [("servo", False), ("pos°", True)]
+        cols += [("goal°", True), ("vel°/s", True)] if wide else []
+        cols += [("mA", True), ("°C", True), ("V", True), ("err", False)] + ([("torque", False)] if wide else [])
+        texts = ["tendon1#1", "tilt", "—", "12.3", "-120.5", "ok", "overload,voltage", "on", "450", "tendon3 off"]
+        styles = ["", "", "bold white on red", "black on yellow"]
+        rows = [[Text(rnd.choice(texts), rnd.choice(styles)) for _ in cols] for _ in range(5)]
+        width = rnd.choice([50, 60, 80, 100, 120])
+        table = Table(
+            box=None, pad_edge=False, padding=(0, 1, 0, 0), show_edge=False, expand=False, header_style="bold"
+        )
+        for h, right in cols:
+            table.add_column(h, justify="right" if right else "left", no_wrap=True)
+        for r in rows:
+            table.add_row(*[x.copy() for x in r])
+        mine = servo_table(cols, [[x.copy() for x in r] for r in rows], width, "", "bold")
+        if isinstance(mine, Table):
+            continue
+        compared += 1
+        assert render(mine, width) == render(table, width)
+    assert compared > 50
+    assert isinstance(servo_table([("servo", False)], [[Text("tilt")]], 36, "bright_black", "bright_black"), Table)

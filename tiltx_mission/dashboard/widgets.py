@@ -44,6 +44,45 @@ def _num(v: float | None, fmt: str, unit: str = "") -> str:
     return "—" if v is None else f"{v:{fmt}}{unit}"
 
 
+def servo_table(
+    columns: list[tuple[str, bool]], rows: list[list[Text]], width: int, style: str, header_style: str
+) -> Text | Table:
+    """The servo panel's table: a header and one line per servo, each column as wide as its
+    widest cell and one space after it (the last one none), right-justified where asked. Laid out
+    as one :class:`~rich.text.Text` — what a borderless rich ``Table`` draws, cell for cell and
+    style for style (``tests/dashboard/test_servo_names.py`` compares the two), without the
+    table's render through a console on every repaint (most of the dashboard's CPU while the
+    servos move: they change on every redraw). A table wider than ``width`` is the rich
+    ``Table`` itself, which shrinks its columns; so is a stale one (``style`` set: the table
+    draws its cells without it, where the panel would grey a ``Text`` all over)."""
+    widths = [max([len(h)] + [r[k].cell_len for r in rows]) for k, (h, _) in enumerate(columns)]
+    if style or sum(widths) + len(widths) - 1 > width:
+        table = Table(box=None, pad_edge=False, padding=(0, 1, 0, 0), show_edge=False, expand=False,
+                      header_style=header_style, style=style)  # fmt: skip
+        for h, right in columns:
+            table.add_column(h, justify="right" if right else "left", no_wrap=True)
+        for r in rows:
+            table.add_row(*r)
+        return table
+    out = Text(no_wrap=True, overflow="ellipsis", end="")
+    last = len(columns) - 1
+    # the header line is one span of the header style, the spaces between its cells too
+    out.append(" ".join(h.rjust(widths[k]) if right else h.ljust(widths[k]) for k, (h, right) in enumerate(columns)),
+               header_style)  # fmt: skip
+    for r in rows:
+        out.append("\n")
+        for k, (_, right) in enumerate(columns):
+            c = r[k].copy()  # padded within its own style, as a table cell is
+            if right:
+                c.pad_left(widths[k] - c.cell_len)
+            else:
+                c.pad_right(widths[k] - c.cell_len)
+            out.append_text(c)
+            if k < last:
+                out.append(" ")
+    return out
+
+
 LEVEL_STYLE = {
     EventLevel.debug: "dim",
     EventLevel.info: "",
@@ -316,28 +355,17 @@ class ServoPanel(Panel):
         m = model.manipulator
         if m is None or not m.servos:
             return Text("no servo data", "dim")
-        wide = (self.content_size.width or 36) >= 60
+        width = self.content_size.width or 36
+        wide = width >= 60
         stale = self.has_class("-stale")
-        table = Table(
-            box=None,
-            pad_edge=False,
-            padding=(0, 1, 0, 0),
-            show_edge=False,
-            expand=False,
-            header_style=STALE_STYLE if stale else "bold",
-            style=STALE_STYLE if stale else "",
-        )
-        table.add_column("servo", no_wrap=True)
-        table.add_column("pos°", justify="right", no_wrap=True)
+        # (header, right-justified) of each column
+        columns: list[tuple[str, bool]] = [("servo", False), ("pos°", True)]
         if wide:
-            table.add_column("goal°", justify="right", no_wrap=True)
-            table.add_column("vel°/s", justify="right", no_wrap=True)
-        table.add_column("mA", justify="right", no_wrap=True)
-        table.add_column("°C", justify="right", no_wrap=True)
-        table.add_column("V", justify="right", no_wrap=True)
-        table.add_column("err", no_wrap=True)
+            columns += [("goal°", True), ("vel°/s", True)]
+        columns += [("mA", True), ("°C", True), ("V", True), ("err", False)]
         if wide:
-            table.add_column("torque", no_wrap=True)
+            columns.append(("torque", False))
+        rows: list[list[Text]] = []
         order = {r: i for i, r in enumerate(SERVO_ROLES)}
         for s in sorted(m.servos, key=lambda s: order.get(s.role, 99)):
             limit = None
@@ -367,8 +395,8 @@ class ServoPanel(Panel):
             row.append(cell(",".join(errs) if errs else "ok", "error"))
             if wide:
                 row.append(Text({True: "on", False: "off", None: "—"}[s.torque_enabled]))
-            table.add_row(*row)
-        return table
+            rows.append(row)
+        return servo_table(columns, rows, width, STALE_STYLE if stale else "", STALE_STYLE if stale else "bold")
 
 
 class DrawingPanel(Panel):
