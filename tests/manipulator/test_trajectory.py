@@ -204,26 +204,26 @@ def _ik_line() -> SampledPath:
 
 def test_a_prefetched_ik_line_gives_each_point_its_own_solution() -> None:
     # A batch of ticks on an IK path is solved in one f_batch call (Path.prefetch): each point
-    # the ticks then ask for is exactly what the point-by-point solve gives, served once.
+    # the ticks then ask for is exactly what the point-by-point solve gives, served once from
+    # the batch (the point-by-point solve is not called for it).
     path = _ik_line()
-    calls: list[int] = []
-    f_batch = path._f_batch
-    assert f_batch is not None
-
-    def counted(ss: np.ndarray) -> np.ndarray:
-        calls.append(len(ss))
-        return f_batch(ss)
-
-    path._f_batch = counted
     ss = [0.1, 0.2, 0.3, 0.4, 0.5]
+    expected = {s: path.f(s) for s in ss}
     path.prefetch(ss)
-    assert calls == [5]
+    solve = path.f
+
+    def no_solve(s: float) -> np.ndarray:
+        raise AssertionError(f"solved {s} point by point")
+
+    path.f = no_solve
     for s in ss:
-        assert np.array_equal(path.at(s), path.f(s))
-    assert not path._ahead  # each served once
-    path.prefetch([0.6, 1.0, 0.0])  # the ends are start and goal, not solved; one point is no batch
-    assert calls == [5] and not path._ahead
-    assert np.array_equal(path.at(0.65), path.f(0.65))  # not prefetched: solved on the spot
+        assert np.array_equal(path.at(s), expected[s])
+    with pytest.raises(AssertionError, match="point by point"):
+        path.at(0.1)  # served once
+    path.f = solve
+    path.prefetch([0.6, 1.0, 0.0])  # the ends are start and goal; one point is no batch
+    assert np.array_equal(path.at(0.6), solve(0.6))
+    assert np.array_equal(path.at(1.0), path.goal)
 
 
 def test_a_prefetch_that_fails_keeps_nothing() -> None:
@@ -231,14 +231,21 @@ def test_a_prefetch_that_fails_keeps_nothing() -> None:
     # point, so the failure comes at the tick it belongs to.
     from tiltx_mission.errors import LimitError
 
-    path = _ik_line()
+    line = _ik_line()
+    armed = [False]
+    solved: list[float] = []
 
-    def failing(ss: np.ndarray) -> np.ndarray:
-        raise LimitError("the straight line leaves the reachable workspace")
+    def f(s: float) -> np.ndarray:
+        solved.append(s)
+        return line.f(s)
 
-    path.prefetch([0.1, 0.2])
-    assert len(path._ahead) == 2
-    path._f_batch = failing
+    def f_batch(ss: np.ndarray) -> np.ndarray:
+        if armed[0]:
+            raise LimitError("the straight line leaves the reachable workspace")
+        return np.array([line.f(float(s)) if s > 0 else line.start for s in ss])
+
+    path = SampledPath(f, n=20, f_batch=f_batch)
+    armed[0] = True
     path.prefetch([0.1, 0.2, 0.3])
-    assert not path._ahead
-    assert np.array_equal(path.at(0.1), path.f(0.1))
+    assert np.array_equal(path.at(0.2), line.f(0.2))
+    assert solved == [0.2]  # solved on the spot: nothing was kept from the failed batch
