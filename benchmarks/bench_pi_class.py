@@ -12,7 +12,8 @@ run outside it, as PX4 and the servos do on the vehicle:
 * the bench mission ``tests/mocap/missions/bench_exp1_short.yaml`` with the emulated motion
   capture (``--sim-mocap``): that emulation reads the controller's measured configuration, so it
   runs on the built-in simulators in the supervisor's process; their threads (``sim-vehicle-*``,
-  ``dxl-emulator``, ``emulated-motive``) are moved out of the budget's cgroup (cgroup v1 takes
+  ``dxl-emulator``, ``emulated-motive``, and ``mocap-standin``: the motion-capture stand-in a
+  ``mocap-vision`` mission gets on the built-in vehicle) are moved out of the budget's cgroup (cgroup v1 takes
   thread ids), so the budget holds the supervisor only — they still share its GIL, which makes
   the figure a pessimistic one;
 * ``drills`` — link loss, servo overload and a pilot takeover, each 1 s into the insertion of
@@ -73,7 +74,7 @@ BENCH = ROOT / "tests" / "mocap" / "missions" / "bench_exp1_short.yaml"
 PI_CLASS = Path(os.environ.get("TILTX_PI_CLASS", ROOT.parent / "shared" / "tools" / "pi-class"))
 """the budget's tool (``../shared/tools/pi-class`` beside the checkout; ``TILTX_PI_CLASS`` elsewhere)"""
 GAP_LIMIT_S = 0.2
-STAND_IN_THREADS = ("sim-vehicle-", "dxl-emulator", "emulated-motive")
+STAND_IN_THREADS = ("sim-vehicle-", "dxl-emulator", "emulated-motive", "mocap-standin")
 MOVING = frozenset(("tilt", "extend", "bend", "tip_target", "insert", "retract", "stow", "sample_grid"))
 DRILLS = {
     "link loss": "link-drop:5@step=insert+1",
