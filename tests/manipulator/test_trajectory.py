@@ -190,3 +190,62 @@ def test_shortest_phi() -> None:
     assert math.isclose(shortest_phi(0.1, 2 * math.pi - 0.1), -0.1)
     assert math.isclose(shortest_phi(3.0, -3.0), 2 * math.pi - 3.0)
     assert shortest_phi(1.0, 1.5) == 1.5
+
+
+def _ik_line() -> SampledPath:
+    from tiltx_mission.kinematics.model import ArmModel
+    from tiltx_mission.manipulator.insertion import cartesian_line
+
+    model = ArmModel(default_profile())
+    start = np.array([math.radians(30), 0.02, 2.0, 0.3])
+    tip = np.asarray(model.tip_position_u(*start), dtype=float)
+    return cartesian_line(model, 1e-4, start, tip, tip + 0.01 * np.array([0.6, 0.0, -0.8]), float(start[0]))
+
+
+def test_a_prefetched_ik_line_gives_each_point_its_own_solution() -> None:
+    # A batch of ticks on an IK path is solved in one f_batch call (Path.prefetch): each point
+    # the ticks then ask for is exactly what the point-by-point solve gives, served once from
+    # the batch (the point-by-point solve is not called for it).
+    path = _ik_line()
+    ss = [0.1, 0.2, 0.3, 0.4, 0.5]
+    expected = {s: path.f(s) for s in ss}
+    path.prefetch(ss)
+    solve = path.f
+
+    def no_solve(s: float) -> np.ndarray:
+        raise AssertionError(f"solved {s} point by point")
+
+    path.f = no_solve
+    for s in ss:
+        assert np.array_equal(path.at(s), expected[s])
+    with pytest.raises(AssertionError, match="point by point"):
+        path.at(0.1)  # served once
+    path.f = solve
+    path.prefetch([0.6, 1.0, 0.0])  # the ends are start and goal; one point is no batch
+    assert np.array_equal(path.at(0.6), solve(0.6))
+    assert np.array_equal(path.at(1.0), path.goal)
+
+
+def test_a_prefetch_that_fails_keeps_nothing() -> None:
+    # A batch that fails (a point beyond the reach) keeps nothing: the ticks solve point by
+    # point, so the failure comes at the tick it belongs to.
+    from tiltx_mission.errors import LimitError
+
+    line = _ik_line()
+    armed = [False]
+    solved: list[float] = []
+
+    def f(s: float) -> np.ndarray:
+        solved.append(s)
+        return line.f(s)
+
+    def f_batch(ss: np.ndarray) -> np.ndarray:
+        if armed[0]:
+            raise LimitError("the straight line leaves the reachable workspace")
+        return np.array([line.f(float(s)) if s > 0 else line.start for s in ss])
+
+    path = SampledPath(f, n=20, f_batch=f_batch)
+    armed[0] = True
+    path.prefetch([0.1, 0.2, 0.3])
+    assert np.array_equal(path.at(0.2), line.f(0.2))
+    assert solved == [0.2]  # solved on the spot: nothing was kept from the failed batch
