@@ -119,6 +119,8 @@ class Origin:
         # second late: by then our takeoff may have lifted the vehicle.)
         self._ground_local: Vec3 | None = None
         self._latched_this_arming = False  # by arm()'s ack, before the armed state came
+        self._armed = False
+        self._px4_home_local_unset = False  # the last HOME_POSITION's x, y, z were 0 (see on_home)
 
     @property
     def home(self) -> Vec3 | None:
@@ -139,6 +141,7 @@ class Origin:
     def on_local(self, raw: Vec3, velocity: Vec3, armed: bool) -> Vec3:
         """PX4's local position (its EKF frame) and velocity: the position relative to the origin."""
         self._raw_local = raw
+        self._armed = armed
         if (
             not armed
             and not self._latched_this_arming
@@ -149,7 +152,19 @@ class Origin:
         return (raw[0] - h[0], raw[1] - h[1], raw[2] - h[2])
 
     def on_home(self, home: Vec3, local: Vec3) -> HomeMove | None:
-        """PX4's HOME_POSITION (global, and in its local frame); the move if it moved."""
+        """PX4's HOME_POSITION (global, and in its local frame); the move if it moved.
+
+        PX4 may set its home's global position before its local one (commander
+        ``HomePosition``: ``valid_lpos`` false while its local position is not yet valid); the
+        message then carries x, y, z = 0 beside the vehicle's latitude/longitude. On the ground
+        that home is where the vehicle stands, so until our origin is first latched its local
+        coordinates are the vehicle's (seen on PX4 SITL on external vision, the vehicle 0.13 m
+        from the EKF origin: taken as 0, every goto landed 0.13 m off; indoors the vehicle may
+        stand metres from the arena's origin). Once latched, PX4's home has had a valid local
+        position, and x, y, z = 0 are taken as they come."""
+        self._px4_home_local_unset = local == (0.0, 0.0, 0.0) and not self._latched
+        if self._px4_home_local_unset and not self._armed and self._ground_local is not None:
+            local, self._px4_home_local_unset = self._ground_local, False
         old, old_local = self._px4_home, self._px4_home_local
         self._px4_home, self._px4_home_local = home, local
         if not self._latched:
@@ -182,7 +197,7 @@ class Origin:
         self._latched = True
         raw, home = self._ground_local or self._raw_local, self._px4_home
         if raw is not None and home is not None:
-            hl = self._px4_home_local
+            hl = raw if self._px4_home_local_unset else self._px4_home_local
             self._home = ned_to_global(*home, raw[0] - hl[0], raw[1] - hl[1], raw[2] - hl[2])
             self._home_local = raw
         elif home is not None:
