@@ -38,7 +38,8 @@ pytestmark = pytest.mark.sitl
 WALL = ROOT / "missions" / "wall_inspection.yaml"
 SLICE = ROOT / "missions" / "slice_cycle_flight.yaml"
 HOME = (47.397742, 8.545594, 488.0)
-"""SIH's home (PX4_HOME_*), the stand-in's origin and the EKF2 origin the bridge sends."""
+"""SIH's home (PX4_HOME_*) and the stand-in's origin; the bridge sends EKF2 its default origin, this
+latitude/longitude at altitude 0 (``VisionSettings.px4_global_origin_deg``: PX4's EV height reset)."""
 MOCAP_PARAMS = {
     "EKF2_EV_CTRL": 11,
     "EKF2_HGT_REF": 3,
@@ -50,6 +51,10 @@ MOCAP_PARAMS = {
     "EKF2_EV_DELAY": 10,  # the stand-in's 4 ms, the truth stream's age (up to its 10 ms period), the bridge
     "EKF2_BARO_CTRL": 0,  # indoors the barometer drifts in the wash; EV is the height reference
     "EKF2_RNG_CTRL": 0,  # SIH's range finder fused beside EV height put PX4's height 0.25 m off the truth
+    "EKF2_ACC_NOISE": 0.6,
+    "EKF2_GYR_NOISE": 0.05,
+    "IMU_INTEG_RATE": 1000,
+    "IMU_GYRO_RATEMAX": 1000,
 }
 EXIT_FAILSAFE = 4
 
@@ -118,6 +123,13 @@ def test_tracking_loss_during_the_insertion(px4_build: Path, tmp_path: Path) -> 
             time.sleep(1.0 / px4.speed)
             t_occluded = time.monotonic()
             motive.occlude()
+            run.wait_event("failsafe_retract_done", 60.0 / px4.speed)
+            # PX4's own reaction comes EKF2_NOAID_TOUT (5 s) after the loss: a blind descent. With no
+            # height source left (EV was the only one: baro and range finder off) it reaches the
+            # ground but never detects the landing (run on main: armed on the ground for 300 s), so
+            # the tracking comes back once PX4 has reacted, and PX4 lands, detects it and disarms.
+            time.sleep(max(0.0, t_occluded + 10.0 / px4.speed - time.monotonic()))
+            motive.occlude(False)
             code = run.wait_exit(300.0 / px4.speed)
         finally:
             run.stop()
@@ -132,7 +144,7 @@ def test_tracking_loss_during_the_insertion(px4_build: Path, tmp_path: Path) -> 
         assert all(c.t_s >= retracted.t_s for c in commands), commands
         assert "pilot_takeover" not in [d.rule for d in decisions]
         # PX4's own reaction, for docs/sitl.md
-        print(f"tracking lost {time.monotonic() - t_occluded:.1f} s before the run ended; after the decision:")
+        print(f"tracking lost for 10 s, {time.monotonic() - t_occluded:.1f} s before the run ended; after the decision:")
         for e in after:
             if e.kind in ("mode_changed", "mode_changed_by_vehicle", "mode_changed_externally", "vehicle_command",
                           "failsafe_retract_done", "position_lost", "status_text", "landed", "disarmed"):  # fmt: skip

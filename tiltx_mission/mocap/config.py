@@ -92,10 +92,14 @@ class VisionSettings(BaseModel):
         "position without another heading source, e.g. GNSS; see tiltx_mission.mocap.bridge)",
     )
     px4_global_origin_deg: tuple[float, float, float] | None = Field(
-        (47.397742, 8.545594, 488.0),
+        (47.397742, 8.545594, 0.0),
         description="EKF2's global origin (latitude_deg, longitude_deg, altitude_m AMSL) sent to a PX4 with no "
         "global position at preflight (SET_GPS_GLOBAL_ORIGIN): a GPS-less EKF2 needs one for home and repositions; "
-        "any point will do indoors (the mission's positions are local to it); default PX4 SITL's home; null: none sent",
+        "any point will do indoors (the mission's positions are local to it); default PX4 SITL's home at altitude 0: "
+        "PX4's EKF2 (main and v1.16) resets its height to EV as if the EV height were AMSL "
+        "(ev_height_control.cpp resetAltitudeTo(-measurement)), so with an origin altitude A every EV height reset "
+        "(the bridge's reset counter after a tracking loss) puts PX4's local height A metres off and the vehicle "
+        "climbs away (seen on SITL main with A = 488: a climb at 3 m/s); null: none sent",
     )
 
     @model_validator(mode="after")
