@@ -51,10 +51,16 @@ MOCAP_PARAMS = {
     "EKF2_EV_DELAY": 10,  # the stand-in's 4 ms, the truth stream's age (up to its 10 ms period), the bridge
     "EKF2_BARO_CTRL": 0,  # indoors the barometer drifts in the wash; EV is the height reference
     "EKF2_RNG_CTRL": 0,  # SIH's range finder fused beside EV height put PX4's height 0.25 m off the truth
-    "EKF2_ACC_NOISE": 0.6,
-    "EKF2_GYR_NOISE": 0.05,
+    # SIH's IMU, not advice for a vehicle (docs/sitl.md, "Why the holds wandered east"): SIH adds white
+    # noise per sample, armed accel 0.5/1.7/1.4 m/s2 and gyro 0.14/0.07/0.03 rad/s on body x/y/z
+    # (sih.cpp). At SIH's 250 Hz, EKF2's defaults model body y and the roll gyro 3-6x too quiet: PX4's
+    # east estimate lagged SIH's truth 0.28 s and the holds wandered east. SIH runs at
+    # min(IMU_GYRO_RATEMAX, IMU_INTEG_RATE): at 1 kHz the same noise per sample is half the density,
+    # and EKF2 is told the noise it has (both at their maxima).
     "IMU_INTEG_RATE": 1000,
     "IMU_GYRO_RATEMAX": 1000,
+    "EKF2_ACC_NOISE": 1.0,
+    "EKF2_GYR_NOISE": 0.1,
 }
 EXIT_FAILSAFE = 4
 
@@ -144,7 +150,9 @@ def test_tracking_loss_during_the_insertion(px4_build: Path, tmp_path: Path) -> 
         assert all(c.t_s >= retracted.t_s for c in commands), commands
         assert "pilot_takeover" not in [d.rule for d in decisions]
         # PX4's own reaction, for docs/sitl.md
-        print(f"tracking lost for 10 s, {time.monotonic() - t_occluded:.1f} s before the run ended; after the decision:")
+        print(
+            f"tracking lost for 10 s, {time.monotonic() - t_occluded:.1f} s before the run ended; after the decision:"
+        )
         for e in after:
             if e.kind in ("mode_changed", "mode_changed_by_vehicle", "mode_changed_externally", "vehicle_command",
                           "failsafe_retract_done", "position_lost", "status_text", "landed", "disarmed"):  # fmt: skip

@@ -62,11 +62,14 @@ async def start_vision(
     # the simulation runs time_scale times faster than the wall clock, and so do its poses
     settings = base.vision.model_copy(update={"max_speed_m_s": base.vision.max_speed_m_s * max(1.0, sup.clock.scale)})
     cfg = base.model_copy(update={"vision": settings})
+    from tiltx_mission.vehicle.sim.vehicle import DEFAULT_HOME
+
+    # the stand-in's world is about the simulated vehicle's home (its truth's origin); EKF2's origin
+    # is the config's (altitude 0 by default: PX4's EV height reset, mocap/config.py)
     origin = cfg.vision.px4_global_origin_deg
-    assert origin is not None
     truth_port = _free_udp_port()
     motive = GroundTruthMotive(
-        cfg, origin, truth_port=truth_port, rate_hz=STANDIN_RATE_HZ, noise_m=STANDIN_NOISE_M,
+        cfg, DEFAULT_HOME, truth_port=truth_port, rate_hz=STANDIN_RATE_HZ, noise_m=STANDIN_NOISE_M,
         latency_s=STANDIN_LATENCY_S,
     )  # fmt: skip
     motive.start()
