@@ -6,7 +6,7 @@ stand-in (:class:`~tiltx_mission.mocap.standin.GroundTruthMotive`) on SIH's disp
 (UDP 19410+N): SIH's ground truth (HIL_STATE_QUATERNION, asked for at 100 Hz) served as NatNet
 on 127.0.0.1 with 0.5 mm noise and 4 ms latency. The run is the user's command with
 ``--mocap-config`` naming the stand-in and the vehicle's rigid body: the bridge inside the
-supervisor sends PX4 the pose (MAVSDK Mocap, ODOMETRY), preflight checks that PX4 fuses it and
+supervisor sends PX4 the pose (MAVSDK Mocap, VISION_POSITION_ESTIMATE), preflight checks that PX4 fuses it and
 gives the GPS-less EKF2 its origin.
 
 * ``missions/wall_inspection.yaml`` and ``missions/slice_cycle_flight.yaml`` complete (exit 0);
