@@ -64,12 +64,13 @@ async def start_vision(
     cfg = base.model_copy(update={"vision": settings})
     from tiltx_mission.vehicle.sim.vehicle import DEFAULT_HOME
 
-    # the stand-in's world is about the simulated vehicle's home (its truth's origin); EKF2's origin
-    # is the config's (altitude 0 by default: PX4's EV height reset, mocap/config.py)
-    origin = cfg.vision.px4_global_origin_deg
+    # the stand-in's world and the origin sent are the simulated vehicle's home (it anchors its
+    # frame to the origin it is sent); PX4's EV height reset, which made the config's default
+    # altitude 0 (mocap/config.py), is not the simulator's
+    origin = DEFAULT_HOME
     truth_port = _free_udp_port()
     motive = GroundTruthMotive(
-        cfg, DEFAULT_HOME, truth_port=truth_port, rate_hz=STANDIN_RATE_HZ, noise_m=STANDIN_NOISE_M,
+        cfg, origin, truth_port=truth_port, rate_hz=STANDIN_RATE_HZ, noise_m=STANDIN_NOISE_M,
         latency_s=STANDIN_LATENCY_S,
     )  # fmt: skip
     motive.start()
