@@ -6,7 +6,7 @@ stand-in (:class:`~tiltx_mission.mocap.standin.GroundTruthMotive`) on SIH's disp
 (UDP 19410+N): SIH's ground truth (HIL_STATE_QUATERNION, asked for at 100 Hz) served as NatNet
 on 127.0.0.1 with 0.5 mm noise and 4 ms latency. The run is the user's command with
 ``--mocap-config`` naming the stand-in and the vehicle's rigid body: the bridge inside the
-supervisor sends PX4 the pose (MAVSDK Mocap, ODOMETRY), preflight checks that PX4 fuses it and
+supervisor sends PX4 the pose (MAVSDK Mocap, VISION_POSITION_ESTIMATE), preflight checks that PX4 fuses it and
 gives the GPS-less EKF2 its origin.
 
 * ``missions/wall_inspection.yaml`` and ``missions/slice_cycle_flight.yaml`` complete (exit 0);
@@ -38,7 +38,8 @@ pytestmark = pytest.mark.sitl
 WALL = ROOT / "missions" / "wall_inspection.yaml"
 SLICE = ROOT / "missions" / "slice_cycle_flight.yaml"
 HOME = (47.397742, 8.545594, 488.0)
-"""SIH's home (PX4_HOME_*), the stand-in's origin and the EKF2 origin the bridge sends."""
+"""SIH's home (PX4_HOME_*) and the stand-in's origin; the bridge sends EKF2 its default origin, this
+latitude/longitude at altitude 0 (``VisionSettings.px4_global_origin_deg``: PX4's EV height reset)."""
 MOCAP_PARAMS = {
     "EKF2_EV_CTRL": 11,
     "EKF2_HGT_REF": 3,
@@ -50,6 +51,16 @@ MOCAP_PARAMS = {
     "EKF2_EV_DELAY": 10,  # the stand-in's 4 ms, the truth stream's age (up to its 10 ms period), the bridge
     "EKF2_BARO_CTRL": 0,  # indoors the barometer drifts in the wash; EV is the height reference
     "EKF2_RNG_CTRL": 0,  # SIH's range finder fused beside EV height put PX4's height 0.25 m off the truth
+    # SIH's IMU, not advice for a vehicle (docs/sitl.md, "Why the holds wandered east"): SIH adds white
+    # noise per sample, armed accel 0.5/1.7/1.4 m/s2 and gyro 0.14/0.07/0.03 rad/s on body x/y/z
+    # (sih.cpp). At SIH's 250 Hz, EKF2's defaults model body y and the roll gyro 3-6x too quiet: PX4's
+    # east estimate lagged SIH's truth 0.28 s and the holds wandered east. SIH runs at
+    # min(IMU_GYRO_RATEMAX, IMU_INTEG_RATE): at 1 kHz the same noise per sample is half the density,
+    # and EKF2 is told the noise it has (both at their maxima).
+    "IMU_INTEG_RATE": 1000,
+    "IMU_GYRO_RATEMAX": 1000,
+    "EKF2_ACC_NOISE": 1.0,
+    "EKF2_GYR_NOISE": 0.1,
 }
 EXIT_FAILSAFE = 4
 
@@ -118,6 +129,13 @@ def test_tracking_loss_during_the_insertion(px4_build: Path, tmp_path: Path) -> 
             time.sleep(1.0 / px4.speed)
             t_occluded = time.monotonic()
             motive.occlude()
+            run.wait_event("failsafe_retract_done", 60.0 / px4.speed)
+            # PX4's own reaction comes EKF2_NOAID_TOUT (5 s) after the loss: a blind descent. With no
+            # height source left (EV was the only one: baro and range finder off) it reaches the
+            # ground but never detects the landing (run on main: armed on the ground for 300 s), so
+            # the tracking comes back once PX4 has reacted, and PX4 lands, detects it and disarms.
+            time.sleep(max(0.0, t_occluded + 10.0 / px4.speed - time.monotonic()))
+            motive.occlude(False)
             code = run.wait_exit(300.0 / px4.speed)
         finally:
             run.stop()
@@ -132,7 +150,9 @@ def test_tracking_loss_during_the_insertion(px4_build: Path, tmp_path: Path) -> 
         assert all(c.t_s >= retracted.t_s for c in commands), commands
         assert "pilot_takeover" not in [d.rule for d in decisions]
         # PX4's own reaction, for docs/sitl.md
-        print(f"tracking lost {time.monotonic() - t_occluded:.1f} s before the run ended; after the decision:")
+        print(
+            f"tracking lost for 10 s, {time.monotonic() - t_occluded:.1f} s before the run ended; after the decision:"
+        )
         for e in after:
             if e.kind in ("mode_changed", "mode_changed_by_vehicle", "mode_changed_externally", "vehicle_command",
                           "failsafe_retract_done", "position_lost", "status_text", "landed", "disarmed"):  # fmt: skip

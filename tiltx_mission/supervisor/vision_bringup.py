@@ -62,8 +62,12 @@ async def start_vision(
     # the simulation runs time_scale times faster than the wall clock, and so do its poses
     settings = base.vision.model_copy(update={"max_speed_m_s": base.vision.max_speed_m_s * max(1.0, sup.clock.scale)})
     cfg = base.model_copy(update={"vision": settings})
-    origin = cfg.vision.px4_global_origin_deg
-    assert origin is not None
+    from tiltx_mission.vehicle.sim.vehicle import DEFAULT_HOME
+
+    # the stand-in's world and the origin sent are the simulated vehicle's home (it anchors its
+    # frame to the origin it is sent); PX4's EV height reset, which made the config's default
+    # altitude 0 (mocap/config.py), is not the simulator's
+    origin = DEFAULT_HOME
     truth_port = _free_udp_port()
     motive = GroundTruthMotive(
         cfg, origin, truth_port=truth_port, rate_hz=STANDIN_RATE_HZ, noise_m=STANDIN_NOISE_M,
