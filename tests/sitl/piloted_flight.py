@@ -6,6 +6,7 @@ simulated vehicle (test_scripted_pilot.py)."""
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
@@ -94,6 +95,22 @@ def check_piloted_completed(run: MissionRun) -> PilotedFigures:
     assert not last.armed and not last.in_air, last
     assert run.records("/manipulator/state")[-1].msg.stowed
     return piloted_figures(run.records())
+
+
+def held_while_the_arm_was_out(run: MissionRun) -> float:
+    """The vehicle's largest distance (3-D, PX4's estimate as logged in ``/vehicle/state``) from
+    the pilot's hold target from the first arm move to the arm stowed: what the drift rule
+    judged."""
+    events = run.events()
+    stable = next(e for e in events if e.kind == "pilot_hover_stable")
+    target = stable.data["hold_target_ned_m"]
+    start = next(e.t_s for e in events if e.kind == "manipulator_move_started")
+    end = next(e.t_s for e in events if e.kind == "step_done" and e.data["kind"] == "stow")
+    return max(
+        math.dist(s.position_ned_m, target)
+        for s in run.vehicle_states()
+        if start <= s.t_s <= end and s.position_ned_m is not None
+    )
 
 
 def sim_gcs(port: int) -> MavlinkGcs:

@@ -27,16 +27,6 @@ from pymavlink.dialects.v20 import common as mav
 from tiltx_mission.messages import FlightMode, PilotGuidance, StateMsg
 from tiltx_mission.vehicle.sim.pilot import PilotController, PilotSkill
 
-GPS_PILOT = PilotSkill(max_speed_m_s=0.4, hold_band=0.3, release_band=0.8, settle_s=6.0)
-"""The scripted pilot on a GPS vehicle (PX4 SITL's SIH). There PX4's position estimate lags the
-vehicle's motion by seconds (in PX4's ULog the local position follows the integral of the velocity
-estimate some 6-8 s late), so a pilot correcting continuously on the guidance overshoots by the
-lag (+-1.5 m was seen, enough for the drift failsafe), and PX4's position lock engages where the
-estimate says the vehicle stopped, off by the lag times the speed. This one flies as a pilot does
-by a lagging display: beyond 0.8 of the tolerance it flies the offset seen in one move
-(at most 0.4 m/s), lets go (PX4's position lock holds), and waits 6 s for the display to settle before
-judging again."""
-
 
 class GuidanceFeed:
     """The latest guidance on the run's link ``url`` (ws://HOST:PORT), kept by a thread."""

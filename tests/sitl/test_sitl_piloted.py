@@ -11,10 +11,9 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from piloted_flight import HERE, check_piloted_completed, fly_piloted
+from piloted_flight import HERE, check_piloted_completed, fly_piloted, held_while_the_arm_was_out
 from px4faults import allow_mavlink_sticks
 from px4sitl import Px4Sitl
-from scripted_pilot import GPS_PILOT
 from sitl_mission import gcs_client
 from ulog_truth import estimate_vs_truth
 
@@ -55,7 +54,7 @@ def test_sitl_piloted_flight_completes(px4: Px4Sitl, tmp_path: Path, name: str) 
         if px4.speed != 1.0:
             extra += ["--sitl-speed-factor", f"{px4.speed:g}"]
         run, pilot, code = fly_piloted(
-            MISSIONS[name], tmp_path / "run", gcs, *extra, speed=px4.speed, timeout_s=900.0 / px4.speed, skill=GPS_PILOT
+            MISSIONS[name], tmp_path / "run", gcs, *extra, speed=px4.speed, timeout_s=900.0 / px4.speed
         )
         assert code == 0, run.output() + f"\npilot errors: {pilot.errors}"
         figures = check_piloted_completed(run)
@@ -63,12 +62,13 @@ def test_sitl_piloted_flight_completes(px4: Px4Sitl, tmp_path: Path, name: str) 
         flying = [s for s in run.vehicle_states() if s.in_air]
         assert flying and {s.flight_mode.value for s in flying} == {"POSCTL"}
         assert pilot.flown.armed_at is not None
-        print(f"\n{name} on PX4 SITL: {figures}")
+        held = held_while_the_arm_was_out(run)
+        print(f"\n{name} on PX4 SITL: {figures}; from the hold target while the arm was out: at most {held:.2f} m")
         for ulg in px4.ulogs():
             print(f"{ulg.name}: {estimate_vs_truth(ulg)}")
         if name == "wall":
             assert figures.insertion_samples > 10 and figures.insertion_max_m is not None
-            assert figures.insertion_max_m <= 1.5  # within the drift tolerance: no failsafe
+            assert figures.insertion_max_m <= 0.5  # the pilot held HOLD HERE (0.5 m) through the insertion
         assert px4.running()
     finally:
         gcs.release_sticks()

@@ -90,6 +90,10 @@ def test_piloted_paper_flight_completes(runs: RunPool, name: str) -> None:
     # the pilot's POSCTL throughout the flight (the pilot's own switch to it is not a failsafe)
     flying = [x.msg for x in r.records("/vehicle/state") if x.msg.in_air]
     assert flying and {v.flight_mode.value for v in flying} == {"POSCTL"}
+    # the pilot's switch into POSCTL is expected (the vehicle link knows the pilot's modes): info
+    switches = [e for e in events if e.kind == "mode_changed_externally"]
+    assert switches and all(e.data["to"] == "POSCTL" and e.data.get("pilot_mode") for e in switches), switches
+    assert all(e.level.value == "info" for e in switches), [(e.level, e.message) for e in switches]
 
 
 def test_piloted_wall_guidance_led_to_the_hover_point(runs: RunPool) -> None:
@@ -114,6 +118,9 @@ def test_piloted_drill(
     check_states_continue([x.msg.t_s for x in r.records("/manipulator/state")], events, first.t_s, rule)
     assert first.actions == [first.actions[0]] and first.actions[0].value == "retract_arm"
     _no_vehicle_command(r)
+    if name == "mode_not_allowed":  # out of the pilot's modes: the vehicle link's warning as ever
+        [out] = [e for e in events if e.kind == "mode_changed_externally" and e.data["to"] == "STABILIZED"]
+        assert out.level.value == "warning" and not out.data.get("pilot_mode"), out
     # the pilot was told, loud: hold while the arm retracts, then land once it is stowed
     kinds = [e.kind for e in events]
     loud = [e for e in events if e.kind == "pilot_land_now"]

@@ -395,6 +395,54 @@ def test_the_level_of_a_pilots_change_is_the_vehicles_state_when_it_is_judged() 
     assert v.level == EventLevel.warning and not v.armed  # the data: as at the change
 
 
+def piloted(modes: tuple[FlightMode, ...] = (M.posctl,)) -> Link:
+    """A link whose judge knows the piloted mission's modes (on the ground, disarmed, HOLD)."""
+    link = Link()
+    link.judge = ModeJudge(pilot_modes=modes)
+    link.armed(False)
+    link.in_air(False)
+    link.mode(M.hold)
+    return link
+
+
+def test_in_piloted_flight_a_pilots_switch_into_a_pilot_mode_is_expected_not_a_warning() -> None:
+    link = piloted()
+    link.mode(M.posctl)  # the pilot's switch before arming
+    [v] = link.after(0.6)
+    assert v.kind == "mode_changed_externally" and v.level == EventLevel.info and v.pilot_mode
+    link.armed(True)
+    link.in_air(True)
+    link.mode(M.stabilized)  # out of the pilot's modes, flying: the warning as ever
+    [w] = link.after(0.6)
+    assert w.kind == "mode_changed_externally" and w.level == EventLevel.warning and not w.pilot_mode
+    assert w.message == "flight mode POSCTL → STABILIZED without our command (safety pilot RC or a ground station)"
+    assert w.data == {"from": "POSCTL", "to": "STABILIZED", "armed": True, "in_air": True}
+    link.mode(M.posctl)  # back into POSCTL in the air: expected, settled at once by CURRENT_MODE too
+    [x] = link.current(M.posctl, M.posctl)
+    assert x.kind == "mode_changed_externally" and x.level == EventLevel.info and x.pilot_mode
+    assert x.message == "flight mode STABILIZED → POSCTL by the pilot (piloted flight: a mode the pilot flies in)"
+    assert x.data == {"from": "STABILIZED", "to": "POSCTL", "armed": True, "in_air": True, "pilot_mode": True}
+
+
+def test_in_piloted_flight_px4s_own_change_into_a_pilot_mode_is_still_px4s() -> None:
+    link = piloted((M.posctl, M.hold))
+    link.armed(True)
+    link.in_air(True)
+    link.mode(M.posctl)
+    link.after(0.6)
+    link.text("Failsafe activated: no RC")
+    [v] = link.mode(M.hold)
+    assert (v.kind, v.reason, v.level) == ("mode_changed_by_vehicle", "failsafe", EventLevel.warning)
+
+
+def test_without_pilot_modes_the_same_switch_in_the_air_is_a_warning() -> None:
+    link = flying()
+    link.mode(M.posctl)
+    [v] = link.after(0.6)
+    assert v.level == EventLevel.warning and not v.pilot_mode and "pilot_mode" not in v.data
+    assert ModeJudge().pilot_modes == frozenset()
+
+
 def test_expiring_a_change_already_judged_does_nothing() -> None:
     link = flying()
     j = link.judge.on_flight_mode(M.posctl, link.now)

@@ -110,7 +110,14 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
     # our MAVLink system id is the vehicle's (a companion computer is part of its system)
     system_id = o.sim_system_id if o.simulated_vehicle else o.system_id
     sup.vehicle = GatedVehicle(
-        await Vehicle.connect(url, timeout_s=15.0, clock=sup.clock, system_id=system_id, vision=vision),
+        await Vehicle.connect(
+            url,
+            timeout_s=15.0,
+            clock=sup.clock,
+            system_id=system_id,
+            vision=vision,
+            pilot_modes=sup.pilot.allowed_modes if sup.pilot is not None else (),
+        ),
         sup.latch,
         sup.event,
     )

@@ -93,7 +93,7 @@ import asyncio
 import contextlib
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from tiltx_mission.clock import Clock, ScaledClock
@@ -173,15 +173,17 @@ class Vehicle:
         event_queue_size: int = 1000,
         stale_after_s: float = 1.5,
         vision: VisionSource | None = None,
+        pilot_modes: Iterable[FlightMode] = (),
     ) -> None:
         """The parts over an open ``connection``; :meth:`connect` makes one and starts it.
         ``vision``: (the NatNet client, the mocap config naming the vehicle's rigid body) for the
-        external-vision part (:mod:`.vision`), None for none."""
+        external-vision part (:mod:`.vision`), None for none. ``pilot_modes``: piloted flight's
+        modes, for the mode judgement (a pilot's switch into one is expected)."""
         self.clock = clock
         self._connection = connection
         self._events = VehicleEvents(clock, event_queue_size, connection.loop)
         self._telemetry = Telemetry(clock, self._events, stale_after_s=stale_after_s)
-        self._judge = ModeJudge(mode_window_s=mode_window_s)
+        self._judge = ModeJudge(mode_window_s=mode_window_s, pilot_modes=pilot_modes)
         self._commands = Commands(connection, self._telemetry, self._telemetry.origin, self._judge, self._events, clock)
         self._estimator = Estimator(connection)
         self._vision: ExternalVision | None = None
@@ -204,6 +206,7 @@ class Vehicle:
         stale_after_s: float = 1.5,
         system_id: int = 1,
         vision: VisionSource | None = None,
+        pilot_modes: Iterable[FlightMode] = (),
     ) -> Vehicle:
         """Listen/connect on ``url`` (MAVSDK syntax: ``udpin://0.0.0.0:14540``,
         ``udpout://host:port``, ``tcpout://host:port``, ``serial:///dev/ttyAMA0:921600``) and
@@ -211,7 +214,8 @@ class Vehicle:
         (its ``MAV_SYS_ID``; PX4 SITL instance N is N+1): PX4 counts an onboard controller's
         heartbeats only from its own system; a mismatch is reported as a ``system_id_mismatch``
         warning. ``vision``: (NatNet client, mocap config) to feed PX4 the vehicle's rigid body as
-        external vision (:mod:`.vision`; the client is its owner's to start and stop). Raises
+        external vision (:mod:`.vision`; the client is its owner's to start and stop).
+        ``pilot_modes``: piloted flight's modes (:class:`ModeJudge`). Raises
         :class:`UserError` for a malformed URL or system id,
         :class:`VehicleLinkError` if the link cannot be opened, :class:`VehicleTimeout` if no
         autopilot is heard within ``timeout_s``."""
@@ -226,6 +230,7 @@ class Vehicle:
                 event_queue_size=event_queue_size,
                 stale_after_s=stale_after_s,
                 vision=vision,
+                pilot_modes=pilot_modes,
             )
             await self._start()
         except BaseException:

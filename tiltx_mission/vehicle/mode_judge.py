@@ -27,15 +27,21 @@ change?"):
 It also answers whether a mode command took (:meth:`ModeJudge.shows`, :meth:`ModeJudge.refusal`:
 PX4 main acks DO_SET_MODE twice, and the second ack may refuse).
 
-A new policy of the judgement (e.g. piloted flight, where the pilot's mode changes are
-expected) belongs here, as an input or a constructor argument, with its fake-clock test in
-``tests/vehicle/test_mode_judge.py``.
+Piloted flight (``pilot_modes``, the mission's ``vehicle.pilot_modes``): the pilot flies, so a
+pilot's change *into* one of those modes is expected — still ``mode_changed_externally`` (it is the
+pilot's, and every reader of that kind stays as it was) but at level info with ``data``
+``pilot_mode: true``, not a warning. A pilot's change into any other mode is judged as before (a
+warning; the supervisor's piloted policy decides what it means).
+
+A new policy of the judgement belongs here, as an input or a constructor argument, with its
+fake-clock test in ``tests/vehicle/test_mode_judge.py``.
 """
 
 from __future__ import annotations
 
 import collections
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -87,6 +93,8 @@ class ModeVerdict:
     """PX4's own: why."""
     intended: FlightMode | None = None
     """PX4's own: the user's intended mode in PX4's CURRENT_MODE for the new mode, if any."""
+    pilot_mode: bool = False
+    """Someone else's, in piloted flight, into a mode the pilot flies in: expected."""
 
     @property
     def message(self) -> str:
@@ -95,6 +103,8 @@ class ModeVerdict:
             return f"{change} ({self.command})"
         if self.kind == "mode_changed_by_vehicle":
             return f"{change} by PX4 ({(self.reason or '').replace('_', ' ')})"
+        if self.pilot_mode:
+            return f"{change} by the pilot (piloted flight: a mode the pilot flies in)"
         return f"{change} without our command (safety pilot RC or a ground station)"
 
     @property
@@ -106,7 +116,7 @@ class ModeVerdict:
         if self.kind == "mode_changed_by_vehicle":
             intended = self.intended.value if self.intended is not None else None
             return {"reason": self.reason, "intended": intended, **change}
-        return change
+        return {**change, "pilot_mode": True} if self.pilot_mode else change
 
 
 @dataclass(frozen=True)
@@ -136,7 +146,14 @@ class ModeJudge:
     """A late ack stamped this much before the first ack's return still counts (the two are
     stamped in different threads)."""
 
-    def __init__(self, *, mode_window_s: float = 5.0, classify_s: float = 0.6, history: int = 64) -> None:
+    def __init__(
+        self,
+        *,
+        mode_window_s: float = 5.0,
+        classify_s: float = 0.6,
+        history: int = 64,
+        pilot_modes: Iterable[FlightMode] = (),
+    ) -> None:
         if not (math.isfinite(mode_window_s) and mode_window_s >= 0):
             raise ValueError(f"mode_window_s must be a non-negative number of seconds, got {mode_window_s!r}")
         if not (math.isfinite(classify_s) and classify_s >= 0):
@@ -145,6 +162,8 @@ class ModeJudge:
         self.classify_s = float(classify_s)
         """How long a mode change we did not command waits for PX4's word on it (CURRENT_MODE,
         a failsafe STATUSTEXT) before it counts as the pilot's or a ground station's."""
+        self.pilot_modes = frozenset(FlightMode(m) for m in pilot_modes)
+        """Piloted flight: the modes the pilot flies in (a pilot's change into one is expected)."""
         self._mode: FlightMode | None = None
         self._armed: bool | None = None
         self._in_air: bool | None = None
@@ -332,5 +351,6 @@ class ModeJudge:
                 )
             ]
         self._expect = None
-        level = EventLevel.warning if self._in_air or self._armed else EventLevel.info
-        return [ModeVerdict("mode_changed_externally", p.old, p.new, p.armed, p.in_air, level)]
+        expected = p.new in self.pilot_modes
+        level = EventLevel.warning if (self._in_air or self._armed) and not expected else EventLevel.info
+        return [ModeVerdict("mode_changed_externally", p.old, p.new, p.armed, p.in_air, level, pilot_mode=expected)]
