@@ -58,14 +58,18 @@ def test_sitl_piloted_flight_completes(px4: Px4Sitl, tmp_path: Path, name: str) 
         )
         assert code == 0, run.output() + f"\npilot errors: {pilot.errors}"
         figures = check_piloted_completed(run)
-        # PX4 flew it in POSCTL throughout (the pilot's), armed by the pilot from the ground station
-        flying = [s for s in run.vehicle_states() if s.in_air]
-        assert flying and {s.flight_mode.value for s in flying} == {"POSCTL"}
-        assert pilot.flown.armed_at is not None
         held = held_while_the_arm_was_out(run)
         print(f"\n{name} on PX4 SITL: {figures}; from the hold target while the arm was out: at most {held:.2f} m")
         for ulg in px4.ulogs():
             print(f"{ulg.name}: {estimate_vs_truth(ulg)}")
+        # PX4 flew it in POSCTL throughout (the pilot's), armed by the pilot from the ground station
+        flying = [s for s in run.vehicle_states() if s.in_air]
+        assert flying and {s.flight_mode.value for s in flying} == {"POSCTL"}
+        assert pilot.flown.armed_at is not None
+        # a pilot's switch to POSCTL is expected by the vehicle link (info, pilot_mode), no warning
+        # (PX4 SITL boots in POSCTL: the pilot may not need to switch at all)
+        switches = [e for e in run.events() if e.kind == "mode_changed_externally"]
+        assert all(e.data.get("pilot_mode") and e.level.value == "info" for e in switches), switches
         if name == "wall":
             assert figures.insertion_samples > 10 and figures.insertion_max_m is not None
             assert figures.insertion_max_m <= 0.5  # the pilot held HOLD HERE (0.5 m) through the insertion
