@@ -69,7 +69,8 @@ class PilotSkill:
     """None: correct continuously. Else correct in moves: beyond the release band, fly the whole
     offset seen at a steady speed (at most ``max_speed_m_s``, at least 1 s), let go, and wait this
     long for the display to settle before judging again — how a pilot flies by a position that
-    lags the vehicle (a GPS estimate: PX4 SITL's SIH shows the position seconds behind the motion)."""
+    lags the vehicle. (Nothing uses it now: on PX4 SITL the lag seen was EKF2's velocity estimate
+    with PX4's default IMU noise on SIH's noisy IMU, and the SITL test now tunes EKF2 instead.)"""
 
 
 def _inverse_dz_expo(u: float, dz: float, expo: float) -> float:
