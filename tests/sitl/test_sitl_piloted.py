@@ -63,7 +63,7 @@ def test_sitl_piloted_flight_completes(px4: Px4Sitl, tmp_path: Path, name: str) 
         for ulg in px4.ulogs():
             print(f"{ulg.name}: {estimate_vs_truth(ulg)}")
         # PX4 flew it in POSCTL throughout (the pilot's), armed by the pilot from the ground station
-        flying = [s for s in run.vehicle_states() if s.in_air]
+        flying = [s for s in run.vehicle_states() if s.in_air and s.armed]  # (MAVSDK's streams update apart)
         assert flying and {s.flight_mode.value for s in flying} == {"POSCTL"}
         assert pilot.flown.armed_at is not None
         # a pilot's switch to POSCTL is expected by the vehicle link (info, pilot_mode), no warning
