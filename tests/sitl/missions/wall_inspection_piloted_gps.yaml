@@ -28,7 +28,7 @@ vehicle:
   min_battery_percent: 35
 
 failsafe:
-  drift_tolerance_m: 1.5        # the arm retracts beyond 1.5 m (GPS): the scripted pilot held within 0.3-0.5 m on SITL
+  drift_tolerance_m: 1.5        # the arm retracts beyond 1.5 m (GPS); on SITL the pilot held within 0.7 m of it with the arm out
 
 targets:
   conduit:
