@@ -49,6 +49,15 @@ PX4_DOCS = "https://docs.px4.io/main/en/dev_setup/building_px4.html"
 SIH_DOCS = "https://docs.px4.io/main/en/sim_sih/"
 SIH_MODEL = "sihsim_quadx"  # airframe 10040
 MAX_INSTANCE = 9  # above 9 PX4 sends every API link to 14549
+SIH_IMU_NOISE = {"EKF2_ACC_NOISE": 1.0, "EKF2_GYR_NOISE": 0.1}
+"""EKF2's IMU process noise for SIH's IMU (PX4's own per-airframe tuning step, "ECL/EKF Overview &
+Tuning"; not advice for a real vehicle, whose IMU is far quieter). SIH adds white noise to every IMU
+sample when armed, accel 0.5/1.7/1.4 m/s^2 and gyro 0.14/0.07/0.03 rad/s on body x/y/z (sih.cpp);
+PX4's defaults (0.35 m/s^2, 0.015 rad/s) model body y and the roll gyro 3-6x too quiet. With them
+PX4's ULog against SIH's truth showed the velocity estimate off by up to 0.8-1.1 m/s on GPS and
+the east estimate 0.28 s behind the truth on vision, and the position controller closing on that
+estimate moved the vehicle (tests/sitl/ulog_truth.py; docs/sitl.md). Both values are at their
+maxima; the mocap flights also run SIH at 1 kHz (halving the noise density)."""
 
 SKIP_MESSAGE = (
     f"PX4 SITL tests need a PX4 SITL build: build PX4-Autopilot per PX4's docs ({PX4_DOCS}) with "

@@ -26,7 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from px4sitl import Px4Sitl, px4_sitl
+from px4sitl import SIH_IMU_NOISE, Px4Sitl, px4_sitl
 from sitl_mission import ROOT, start_mission
 
 from tiltx_mission.mocap.config import BodyMap, MocapConfig
@@ -59,8 +59,7 @@ MOCAP_PARAMS = {
     # and EKF2 is told the noise it has (both at their maxima).
     "IMU_INTEG_RATE": 1000,
     "IMU_GYRO_RATEMAX": 1000,
-    "EKF2_ACC_NOISE": 1.0,
-    "EKF2_GYR_NOISE": 0.1,
+    **SIH_IMU_NOISE,
 }
 EXIT_FAILSAFE = 4
 

@@ -13,23 +13,11 @@ from pathlib import Path
 import pytest
 from piloted_flight import HERE, check_piloted_completed, fly_piloted, held_while_the_arm_was_out
 from px4faults import allow_mavlink_sticks
-from px4sitl import Px4Sitl
+from px4sitl import SIH_IMU_NOISE, Px4Sitl
 from sitl_mission import gcs_client
 from ulog_truth import estimate_vs_truth
 
 pytestmark = pytest.mark.sitl
-
-EKF_IMU_NOISE = {"EKF2_ACC_NOISE": 1.0, "EKF2_GYR_NOISE": 0.09}
-"""EKF2's IMU process noise for SIH's IMU. SIH's IMU in the air is noisy (accelerometer white
-noise of 0.5/1.7/1.4 m/s^2 and gyro 0.14/0.07/0.03 rad/s per axis at 250 Hz, src/modules/simulation/
-simulator_sih/sih.cpp: its vibration model); at EKF2's 100 Hz prediction that is about
-1.1 m/s^2 and 0.09 rad/s, where PX4's defaults (0.35 m/s^2, 0.015 rad/s) assume a quiet IMU. With
-the defaults EKF2 trusts its IMU integration over GNSS: PX4's ULog against SIH's truth showed the
-velocity estimate off by up to 0.8-1.1 m/s for seconds (tilt up to 5 deg off, yaw up to 16 deg),
-and the position controller, closing on that velocity, moved the real vehicle up to 1.3-1.7 m from
-its position lock with the sticks centred (tests/sitl/ulog_truth.py). Setting EKF2's IMU noise to
-the IMU's measured noise (vibration included) is PX4's own tuning step for every airframe (PX4
-user guide, "ECL/EKF Overview & Tuning"): what a GPS set-up flown by a pilot in POSCTL would use."""
 
 MISSIONS = {
     "wall": HERE / "missions" / "wall_inspection_piloted_gps.yaml",
@@ -47,8 +35,8 @@ def test_sitl_piloted_flight_completes(px4: Px4Sitl, tmp_path: Path, name: str) 
         # variant (sticks map to velocity, as the simulated vehicle's stick model); PX4's default
         # (4, sticks map to acceleration with a virtual brake) lags the pilot's corrections
         assert gcs.param_set("MPC_POS_MODE", 0) == 0
-        # EKF2's IMU process noise set to SIH's IMU noise (see EKF_IMU_NOISE)
-        for param, value in EKF_IMU_NOISE.items():
+        # EKF2's IMU process noise set to SIH's IMU noise (px4sitl.SIH_IMU_NOISE)
+        for param, value in SIH_IMU_NOISE.items():
             assert gcs.param_set(param, value) == pytest.approx(value)
         extra = ["--vehicle", px4.api_url, "--confirm-real-hardware", "--system-id", str(px4.ports.system_id)]
         if px4.speed != 1.0:

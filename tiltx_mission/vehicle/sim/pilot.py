@@ -65,12 +65,6 @@ class PilotSkill:
     noise_tau_s: float = 0.5
     land_throttle: float = 0.2  # throttle while landing (0.5 centred)
     climb_speed_m_s: float = 0.8  # the climb after arming, to the hover altitude the guidance asks
-    settle_s: float | None = None
-    """None: correct continuously. Else correct in moves: beyond the release band, fly the whole
-    offset seen at a steady speed (at most ``max_speed_m_s``, at least 1 s), let go, and wait this
-    long for the display to settle before judging again — how a pilot flies by a position that
-    lags the vehicle. (Nothing uses it now: on PX4 SITL the lag seen was EKF2's velocity estimate
-    with PX4's default IMU noise on SIH's noisy IMU, and the SITL test now tunes EKF2 instead.)"""
 
 
 def _inverse_dz_expo(u: float, dz: float, expo: float) -> float:
@@ -107,7 +101,6 @@ class PilotController:
         self._noise = [0.0, 0.0, 0.0, 0.0]
         self._last_t: float | None = None
         self._holding = [True, True, True, True]  # per axis (forward, right, down, yaw): let go
-        self._move: tuple[float, float, tuple[float, float, float]] | None = None  # until, wait until, velocity
         self.mode_asked_at: float | None = None
         self.arm_asked_at: float | None = None
         self.landed = False
@@ -154,7 +147,7 @@ class PilotController:
             s = self.skill
             vd = max(-s.climb_speed_m_s, min(s.climb_speed_m_s, s.gain_per_s * (g.down_m or 0.0)))
             return PilotAction(self._noisy(*self._sticks_for(0.0, 0.0, vd if abs(g.down_m or 0.0) > 0.1 else 0.0, 0.0)))
-        x, y, z, r = self._fly(g) if self.skill.settle_s is None else self._fly_in_moves(now_s, g)
+        x, y, z, r = self._fly(g)
         return PilotAction(self._noisy(x, y, z, r))
 
     # ------------------------------------------------------------------ the law
@@ -175,24 +168,6 @@ class PilotController:
             return 0.0
         v = max(s.min_speed_m_s, min(s.max_speed_m_s, s.gain_per_s * a))
         return math.copysign(v, offset)
-
-    def _fly_in_moves(self, now_s: float, g: PilotGuidance) -> tuple[float, float, float, float]:
-        s = self.skill
-        assert s.settle_s is not None
-        if self._move is not None and now_s < self._move[1]:
-            until, _wait, v = self._move
-            return self._sticks_for(*(v if now_s < until else (0.0, 0.0, 0.0)), self._yaw_rate(g))
-        tol = max(g.tolerance_m, 0.05)
-        offs = [o if o is not None else 0.0 for o in (g.forward_m, g.right_m, g.down_m)]
-        far = [abs(o) > s.release_band * tol for o in offs]
-        if not any(far):
-            self._move = None
-            return self._sticks_for(0.0, 0.0, 0.0, self._yaw_rate(g))
-        move = [o if f else 0.0 for o, f in zip(offs, far, strict=True)]
-        duration = max(1.0, max(abs(o) for o in move) / s.max_speed_m_s)
-        v = (move[0] / duration, move[1] / duration, move[2] / duration)
-        self._move = (now_s + duration, now_s + duration + s.settle_s, v)
-        return self._sticks_for(*v, self._yaw_rate(g))
 
     def _yaw_rate(self, g: PilotGuidance) -> float:
         s = self.skill
