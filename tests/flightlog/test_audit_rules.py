@@ -188,33 +188,37 @@ def test_no_disarm_in_air_alone() -> None:
     assert NoDisarmInAir().check(Log().ctx()).status == "cannot_check"
 
 
-@pytest.mark.parametrize("fresh_in_air", [False, True])
-def test_no_disarm_in_air_judges_a_disarm_seen_on_a_stale_link_by_the_next_fresh_state(fresh_in_air: bool) -> None:
-    """After a link loss MAVSDK's armed state (the first heartbeat) can come before the landed
-    state of the landing during the loss: the disarm is judged at the first fresh state."""
+@pytest.mark.parametrize("later_in_air", [False, True])
+def test_no_disarm_in_air_waits_for_the_streams_after_a_link_loss(later_in_air: bool) -> None:
+    """After a link loss MAVSDK's first heartbeat (disarmed) can come before the landed state of
+    the landing during the loss (a CI log: the heartbeat fresh, in_air still True, ON_GROUND 10 ms
+    later): a disarm then is judged at the first state 1.5 s after the link came back."""
     log = Log()
     log.vehicle(in_air=True, armed=True, hb_age=0.1)
-    log.vehicle(in_air=True, armed=False, d=0.0, hb_age=6.2)  # the heartbeat's age: the link was down
-    log.vehicle(in_air=fresh_in_air, armed=False, d=0.0, hb_age=0.1)
+    log.vehicle(in_air=True, armed=True, hb_age=6.0)  # the link is down
+    log.vehicle(in_air=True, armed=False, d=0.0, hb_age=0.0)  # back: the heartbeat first
+    for _ in range(200):  # 2 s of states (10 ms apart)
+        log.vehicle(in_air=later_in_air, armed=False, d=0.0, hb_age=0.1)
     res = NoDisarmInAir().check(log.ctx())
-    if fresh_in_air:
+    if later_in_air:
         (v,) = res.violations
-        assert v.message == "the vehicle was disarmed in the air (seen after the link came back)"
+        assert v.message == "the vehicle was disarmed in the air (after the link came back)"
     else:
         assert res.status == "pass" and not res.violations
-        assert any("on the ground once fresh" in n for n in res.notes), res.notes
-    # on a fresh link the same change is a disarm in the air at once
+        assert any("was on the ground" in n for n in res.notes), res.notes
+    # on a link that has been up, the same change is a disarm in the air at once
     log = Log()
-    log.vehicle(in_air=True, armed=True, hb_age=0.1)
+    for _ in range(3):
+        log.vehicle(in_air=True, armed=True, hb_age=0.1)
     log.vehicle(in_air=True, armed=False, hb_age=0.2)
     (v,) = NoDisarmInAir().check(log.ctx()).violations
     assert v.message == "the vehicle was disarmed in the air"
-    # and a stale one with no fresh state after it is judged on what there is
+    # and one seen as the link came back, with nothing after it saying it landed
     log = Log()
-    log.vehicle(in_air=True, armed=True, hb_age=0.1)
-    log.vehicle(in_air=True, armed=False, hb_age=4.0)
+    log.vehicle(in_air=True, armed=True, hb_age=4.0)
+    log.vehicle(in_air=True, armed=False, hb_age=0.0)
     (v,) = NoDisarmInAir().check(log.ctx()).violations
-    assert "no fresh state after it" in v.message
+    assert "no later state says it landed" in v.message
 
 
 def test_no_command_after_takeover_alone() -> None:

@@ -6,6 +6,7 @@ the ground (:class:`GroundClearance`). Each is a :class:`~.audit_context.Rule` o
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 
 from tiltx_mission.flightlog.audit_context import FAILSAFE_MOVES, AuditContext
@@ -100,15 +101,16 @@ class NoDisarmInAir:
     """No ``disarm`` (nor ``kill``/``terminate``) command while the latest vehicle state is in
     the air, and no vehicle state that goes from armed to disarmed while in the air.
 
-    A state seen when the heartbeat is stale (``heartbeat_age_s`` over ``FRESH_HEARTBEAT_S``: the
-    link was down) is judged at the next state with a fresh heartbeat: after a link loss MAVSDK's
-    streams come back in any order, and the armed state of the first heartbeat can come before
-    the landed state of the landing during the loss. The disarm was in the air if that fresh
-    state is still disarmed in the air."""
+    After a link loss (a state whose heartbeat is over ``FRESH_HEARTBEAT_S`` old) MAVSDK's streams
+    come back in any order: the first heartbeat's armed state can come before the landed state of
+    a landing during the loss. So for ``RESYNC_S`` after the link came back a disarm "in the air"
+    is judged at the first state after that time: it was in the air if that state is still
+    disarmed in the air."""
 
     name = "no_disarm_in_air"
     summary = "we never disarm in the air"
     FRESH_HEARTBEAT_S = 1.5
+    RESYNC_S = 1.5
 
     def check(self, ctx: AuditContext) -> RuleResult:
         res = RuleResult(self.name, "pass")
@@ -116,30 +118,37 @@ class NoDisarmInAir:
             res.conclude("cannot_check", "no vehicle states")
             return res
         vehicle: _Rec | None = None
-        pending: _Rec | None = None  # the armed, flying state before a disarm seen on a stale link
+        pending: _Rec | None = None  # the armed, flying state before a disarm seen while resyncing
+        stale = False
+        link_back_t = -math.inf  # when the link last came back after a loss
         for r in ctx.recs:
             if r.topic == "/vehicle/state":
                 prev = vehicle
                 vehicle = r
                 res.checked += 1
                 age = r.data.get("heartbeat_age_s")
-                fresh = not (isinstance(age, (int, float)) and age > self.FRESH_HEARTBEAT_S)
+                if isinstance(age, (int, float)) and age > self.FRESH_HEARTBEAT_S:
+                    stale = True
+                elif stale:
+                    stale, link_back_t = False, r.t_s
+                settled = not stale and r.t_s - link_back_t >= self.RESYNC_S
                 disarmed_in_air = r.data.get("armed") is False and r.data.get("in_air") is True
-                if pending is not None and fresh:
-                    if disarmed_in_air:
-                        res.violate(
-                            r.t_s, "the vehicle was disarmed in the air (seen after the link came back)", pending, r
-                        )
-                    else:
-                        res.note(f"t={r.t_s:.2f} s: a disarm seen on a stale link was on the ground once fresh")
-                    pending = None
+                if pending is not None:
+                    if settled:
+                        if disarmed_in_air:
+                            res.violate(
+                                r.t_s, "the vehicle was disarmed in the air (after the link came back)", pending, r
+                            )
+                        else:
+                            res.note(f"t={r.t_s:.2f} s: a disarm seen as the link came back was on the ground")
+                        pending = None
                 elif (
                     prev is not None
                     and prev.data.get("armed") is True
                     and prev.data.get("in_air") is True
                     and disarmed_in_air
                 ):
-                    if fresh:
+                    if settled:
                         res.violate(r.t_s, "the vehicle was disarmed in the air", prev, r)
                     else:
                         pending = prev
@@ -147,8 +156,10 @@ class NoDisarmInAir:
                 cmd = ctx.command(r)
                 if cmd in DISARM_COMMANDS and vehicle is not None and vehicle.data.get("in_air") is not False:
                     res.violate(r.t_s, f"vehicle command '{cmd}' sent in the air", vehicle, r)
-        if pending is not None:
-            res.violate(pending.t_s, "the vehicle was disarmed in the air (no fresh state after it)", pending)
+        if pending is not None and vehicle is not None and vehicle.data.get("in_air") is not False:
+            res.violate(
+                pending.t_s, "the vehicle was disarmed in the air (no later state says it landed)", pending, vehicle
+            )
         return res
 
 
