@@ -130,8 +130,9 @@ class NoDisarmInAir:
                 if isinstance(age, (int, float)) and age > self.FRESH_HEARTBEAT_S:
                     stale = True
                 elif stale:
-                    stale, link_back_t = False, r.t_s
-                settled = not stale and r.t_s - link_back_t >= self.RESYNC_S
+                    stale, link_back_t = False, r.t_s if r.t_s is not None else -math.inf
+                # (a record without a mission time is judged by the heartbeat alone)
+                settled = not stale and (r.t_s is None or r.t_s - link_back_t >= self.RESYNC_S)
                 disarmed_in_air = r.data.get("armed") is False and r.data.get("in_air") is True
                 if pending is not None:
                     if settled:
