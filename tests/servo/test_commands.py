@@ -201,8 +201,9 @@ def test_emulate_prints_its_port_takes_faults_and_stops_on_ctrl_c(tmp_path: Path
         while len(first) < 5 and (1200, sdk.COMM_SUCCESS) not in first:
             first.append(ph.ping(port, 2)[:2])
         assert (1200, sdk.COMM_SUCCESS) in first, first
-        time.sleep(0.2)
-        port.clearPort()  # late replies to the pings that timed out
+        if len(first) > 1:  # late replies to the pings that timed out may still come: drop them
+            time.sleep(0.2)
+            port.clearPort()
         proc.stdin.write("unplug:2\n")
         proc.stdin.flush()
         assert proc.stdout.readline().strip() == "ok unplug:2"

@@ -138,7 +138,8 @@ def test_the_in_air_flag_follows_the_landed_state_whichever_stream_comes_first(o
     clock = FakeClock()
     t = Telemetry(clock, VehicleEvents(clock, 100, asyncio.new_event_loop()))
     t.on_armed(True)
-    t.on_in_air(True)
+    t.on_in_air(True)  # no landed state yet (a vehicle without EXTENDED_SYS_STATE): taken
+    assert t.state.in_air is True
     t.on_landed_state(SimpleNamespace(name="IN_AIR"))
     assert t.state.in_air is True
     if order == "landed_state_first":
@@ -152,6 +153,8 @@ def test_the_in_air_flag_follows_the_landed_state_whichever_stream_comes_first(o
         t.on_landed_state(SimpleNamespace(name="ON_GROUND"))
     s = t.state
     assert (s.armed, s.in_air, s.landed_state) == (False, False, "ON_GROUND")
+    t.on_in_air(True)  # the other stream's older value, late: it does not flip the flag back
+    assert t.state.in_air is False
     t.on_landed_state(SimpleNamespace(name="TAKING_OFF"))
     assert t.state.in_air is True
     t.on_landed_state(SimpleNamespace(name="UNKNOWN"))  # says nothing of the air

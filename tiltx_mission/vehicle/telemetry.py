@@ -71,8 +71,9 @@ CURRENT_MODE_HZ = 5.0
 """PX4's CURRENT_MODE (streamed at 0.5 Hz): asked for at this rate, to tell PX4's failsafe modes
 from a pilot's switch soon after the heartbeat shows the change."""
 
-LANDED_IN_AIR = frozenset(("IN_AIR", "TAKING_OFF", "LANDING"))
-"""MAVSDK's landed states that are in the air (as MAVSDK derives its in-air flag)."""
+LANDED_KNOWN = frozenset(("ON_GROUND", "IN_AIR", "TAKING_OFF", "LANDING"))
+"""MAVSDK's landed states that say whether the vehicle is in the air (all but ON_GROUND are, as
+MAVSDK derives its in-air flag); UNKNOWN says nothing."""
 GROUND_STILL_M_S = 0.2  # a disarmed vehicle slower than this on each axis stands where it will arm
 
 
@@ -362,20 +363,26 @@ class Telemetry:
             self._events.emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
 
     def on_in_air(self, in_air: bool) -> None:
-        old = self._s.get("in_air")
-        self._s["in_air"] = bool(in_air)
-        if old is not None and old != in_air:
-            self._events.emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
+        """MAVSDK's in-air flag: taken only while no landed state is known (a vehicle without
+        EXTENDED_SYS_STATE); otherwise the landed state, the same message's, decides alone."""
+        if self._s.get("landed_state") in LANDED_KNOWN:
+            return
+        self._set_in_air(bool(in_air))
 
     def on_landed_state(self, ls: Any) -> None:
         """MAVSDK's landed state, from the same EXTENDED_SYS_STATE as its in-air flag but on a
         stream of its own: the in-air flag follows it, so a state never has the two disagree
-        (after a link loss the streams come back in any order)."""
+        (after a link loss the streams come back in any order, and the other stream's older
+        value cannot flip the flag back)."""
         self._s["landed_state"] = ls.name
-        if ls.name in LANDED_IN_AIR:
-            self.on_in_air(True)
-        elif ls.name == "ON_GROUND":
-            self.on_in_air(False)
+        if ls.name in LANDED_KNOWN:
+            self._set_in_air(ls.name != "ON_GROUND")
+
+    def _set_in_air(self, in_air: bool) -> None:
+        old = self._s.get("in_air")
+        self._s["in_air"] = in_air
+        if old is not None and old != in_air:
+            self._events.emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
 
     def on_position(self, p: Any) -> None:
         if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg):
