@@ -100,3 +100,43 @@ def test_abort_during_a_confirm(runs: RunPool) -> None:
     confirm_end = [e for e in events if e.kind.startswith("step_") and e.data.get("kind") == "confirm"]
     assert [e.kind for e in confirm_end] == ["step_started", "step_aborted"]
     assert "manipulator_move_started" not in [e.kind for e in events]
+
+
+async def test_the_retract_starts_before_anything_else_runs_after_the_decision(tmp_path: Path) -> None:
+    """The failsafe's emergency retract runs in the decision's own turn of the loop: called in
+    the failsafe's task, not in a new one (Python 3.11's ``wait_for`` makes one, which runs a
+    turn later — after whatever is ready then, such as the executor's cancellation, while the
+    retract's first goal waits)."""
+    import asyncio
+
+    from test_failsafe_latch import CONFIRM_ONLY, _harness, _plan, _until
+
+    from tiltx_mission.messages import EventLevel, SafetyAction, SafetyDecision
+
+    sup, _, _ = _harness(_plan(tmp_path, CONFIRM_ONLY.format(timeout=60)))
+    order: list[str] = []
+    step_ended = sup.step_ended
+
+    def ended(step: object, status: object) -> None:
+        if getattr(status, "value", None) == "aborted":
+            order.append("step aborted")
+        step_ended(step, status)  # type: ignore[arg-type]
+
+    sup.step_ended = ended  # type: ignore[method-assign]
+    sup.controller.is_stowed = False
+    sup.controller.active = True
+
+    async def emergency_retract() -> None:
+        order.append("retract")
+        await asyncio.sleep(0)
+
+    sup.controller.emergency_retract = emergency_retract  # type: ignore[attr-defined]
+    task = asyncio.ensure_future(sup._run_executor())
+    sup._exec_task = task
+    await _until(lambda: sup.prompt is not None, "the confirm's prompt")
+    d = SafetyDecision(
+        t_s=0.0, rule="battery_low", reason="r", actions=[SafetyAction.retract_arm], severity=EventLevel.error
+    )
+    await sup._handle_decision(d)  # (the latch cancels the executor: it is ready before the retract runs)
+    await asyncio.wait_for(task, 10.0)
+    assert order == ["retract", "step aborted"], order

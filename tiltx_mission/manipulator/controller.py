@@ -592,7 +592,16 @@ class ManipulatorController:
         """The failsafe: cancel the current move (braking on its path), back out of any insertion,
         and stow — all at ``limits.retract_speed_factor`` × the normal limits, with the tendons
         compensated every tick as always. Refused (ManipulatorFault) while a servo is missing or
-        in hardware error; allowed after a tracking-error or limit fault, which it clears."""
+        in hardware error; allowed after a tracking-error or limit fault, which it clears.
+
+        Its first goals go out on the next bus batch: the brake, from the goals that really went
+        out (the batch under way is ended first), on the path of the move under way, which was
+        checked when that move was planned. The way back and the stow are planned and checked
+        while it brakes (:meth:`Streamer.preempt`'s ``rest``, once the first brake goal is on the
+        bus): until then the move holds where the brake ends; if they fail their check, nothing
+        of them is sent, the move ends at rest there and the controller faults (``limit``: the
+        awaitable raises ManipulatorFault). With no move under way there is nothing to brake:
+        the retract is planned and checked before its first goal."""
         if not self.streamer.active:
             raise ManipulatorBusy("emergency retract: the controller is not active")
         joined = self._retract_under_way()
@@ -620,29 +629,37 @@ class ManipulatorController:
         running = self._running_insert()
         # brake harder only where the servos can follow (no finite Profile Acceleration)
         braking = self.streamer.brake(t, factor if bool(np.all(np.isinf(self.maps.motor_amax_rad_s2))) else 1.0)
-        first: list[Segment] = []
-        if braking is not None:
-            first.append(
-                Segment(
-                    braking.path,
-                    braking.limits,
-                    finish_on_stop=True,
-                    bounds=braking.extra,
-                    duration_est=max(0.0, braking.t_end - t),
-                )
-            )
-            start = braking.sample(braking.t_end).q
-            if running is not None:
-                # braking inside an insertion: it counts as one to back out of
-                p0, _ = self.tip_frame(braking.path.start)
-                q0 = braking.path.start
-                self._insertions.add(Insertion(p0, p0, float(q0[TILT]), q0.copy()))
-        back, q = self.planner.back_out(start, limits, self._insertions.made, running)
-        # check the new part only (the braking segment stays on the already checked path)
-        plan = self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
-        if first:
-            plan = MovePlan(plan.name, (*first, *plan.segments))
-        return await self.streamer.preempt(plan, self._insertions.forget, braking, "preempted by emergency_retract")
+        if braking is None:
+            back, q = self.planner.back_out(start, limits, self._insertions.made, running)
+            plan = self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
+            return await self.streamer.preempt(plan, self._insertions.forget, None, "preempted by emergency_retract")
+        brake = Segment(
+            braking.path,
+            braking.limits,
+            finish_on_stop=True,
+            bounds=braking.extra,
+            duration_est=max(0.0, braking.t_end - t),
+        )
+        start = braking.sample(braking.t_end).q
+        if running is not None:
+            # braking inside an insertion: it counts as one to back out of
+            p0, _ = self.tip_frame(braking.path.start)
+            q0 = braking.path.start
+            self._insertions.add(Insertion(p0, p0, float(q0[TILT]), q0.copy()))
+        made = self._insertions.made
+
+        def way_back() -> tuple[Segment, ...]:
+            # checks the new part only (the braking segment stays on the already checked path)
+            back, q = self.planner.back_out(start, limits, made, running)
+            return self.planner.plan("emergency_retract", back + self.planner.stow(q, limits)).segments
+
+        return await self.streamer.preempt(
+            MovePlan("emergency_retract", (brake,)),
+            self._insertions.forget,
+            braking,
+            "preempted by emergency_retract",
+            rest=way_back,
+        )
 
     def _retract_under_way(self) -> asyncio.Future[ArmConfig] | None:
         fut = self.streamer.move_future

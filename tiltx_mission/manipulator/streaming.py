@@ -41,7 +41,8 @@ ticks back to back would make the goals run ahead of the servos; the next batch 
 then, the move time advancing by at most ``max_step_periods``), and when the
 streamer is told something new (``_interrupt``: a move starts, ``pause``/``resume``/``cancel``,
 ``preempt``; the controller's ``emergency_retract`` first waits for the batch under way to end,
-``end_batch``, so that it brakes from the goals that really went out). A batch also ends with the tick at its segment's end, so a
+``end_batch``, so that it brakes from the goals that really went out; its way back is the move's
+``rest``, planned once the brake's first goal is on the bus: ``preempt``). A batch also ends with the tick at its segment's end, so a
 move ends — and the next segment starts — on time. Then each tick that went out is finished in
 order, as if it had been streamed alone. Each tick, in this order:
 
@@ -85,13 +86,14 @@ import contextlib
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from tiltx_mission.clock import Clock
+from tiltx_mission.errors import LimitError
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveCancelled
 from tiltx_mission.manipulator.faults import FaultMonitor, hardware_reason, reading_fault, servo_problem
 from tiltx_mission.manipulator.maps import ArmMaps, arm_config, log
@@ -180,9 +182,17 @@ class ActiveMove:
         future: asyncio.Future[ArmConfig],
         on_complete: Callable[[], None] | None = None,
         first: Trajectory | None = None,
+        rest: Callable[[], Sequence[Segment]] | None = None,
     ) -> None:
         self.name = plan.name
         self.segments = plan.segments
+        self.rest = rest
+        """The move's further segments, still to be planned (see :meth:`Streamer.preempt`):
+        meanwhile the move holds at the end of ``segments`` and does not end there."""
+        self.holding = False
+        """A tick was sampled holding for the rest."""
+        self.fault_at_stop: str | None = None
+        """The rest failed its check: the move faults (this reason) once it has come to rest."""
         self.future = future
         self.on_complete = on_complete
         self.trajs: list[Trajectory | None] = [None] * len(plan.segments)
@@ -224,12 +234,22 @@ class ActiveMove:
             if not seg_done or self.paused:
                 return smp.q, False, False, bool(self.paused and smp.stopped), progress
             if self.index + 1 >= len(self.segments):
+                if self.rest is not None:  # the rest is being planned: hold where this segment ended
+                    self.holding = True
+                    return smp.q, False, False, False, progress
                 return smp.q, True, False, False, 1.0
             # next segment starts from here, now
             self.index += 1
             nxt = self.trajs[self.index] = self.segments[self.index].trajectory(t)
             if self.paused:
                 nxt.pause(t)
+
+    def extend(self, segments: Sequence[Segment]) -> None:
+        """The rest of the move (checked): run after the segments it has."""
+        self.rest = None
+        self.segments = (*self.segments, *segments)
+        self.trajs.extend([None] * len(segments))
+        self._total = sum(s.duration_est for s in self.segments) or 1.0
 
     def checkpoint(self) -> tuple[int, Trajectory | None]:
         """What sampling a tick may change: (segment index, the next segment's trajectory)."""
@@ -534,10 +554,17 @@ class Streamer:
         on_complete: Callable[[], None] | None,
         first: Trajectory | None,
         reason: str,
+        rest: Callable[[], Sequence[Segment]] | None = None,
     ) -> asyncio.Future[ArmConfig]:
         """End the active move (if any) with MoveCancelled(``reason``) and run ``plan`` from the
-        next tick, its first segment on ``first`` when given (the running one, braking)."""
-        move = ActiveMove(plan, asyncio.get_running_loop().create_future(), on_complete, first)
+        next tick, its first segment on ``first`` when given (the running one, braking).
+
+        ``rest``: the move's further segments, planned and checked only once its first goal is on
+        the bus (called then, on the event loop: the emergency retract's brake on the path
+        already checked goes out at once, the way back is planned while it brakes). Until they
+        come the move holds where ``plan`` ends. If ``rest`` raises, nothing of it is sent: the
+        move brakes to its end on ``plan``'s path and then faults (kind ``limit``)."""
+        move = ActiveMove(plan, asyncio.get_running_loop().create_future(), on_complete, first, rest)
         if self._move is not None:
             self._end_move(self._move, MoveCancelled(reason))
         return self._begin(move)
@@ -546,6 +573,44 @@ class Streamer:
         """Brake the active move on its path from trajectory time ``t``
         (:meth:`ActiveMove.brake`); None when nothing has started moving."""
         return self._move.brake(t, decel_factor) if self._move is not None else None
+
+    def _plan_rest(self, move: ActiveMove) -> None:
+        """Plan the rest of ``move`` (see :meth:`preempt`), once its first goal has gone out."""
+        rest = move.rest
+        if rest is None or move is not self._move or move.cancelling:
+            return
+        try:
+            segments = rest()
+        except Exception as e:  # (a LimitError: the way back leaves the limits)
+            if not isinstance(e, LimitError):
+                log.exception("move %s: planning its rest failed", move.name)
+            move.rest = None
+            move.fault_at_stop = f"move '{move.name}' stopped where it came to rest, its rest was rejected: {e}"
+            move.cancel(move.fault_at_stop, self.move_time())  # brake on (a brake stays as it is)
+            self._interrupt()
+            return
+        held = move.holding
+        move.extend(segments)
+        if held:  # the batch under way holds: the rest from now, not at its end
+            self._interrupt()
+
+    def _rest_after_first_goal(
+        self, stop_after: Callable[[int, dict[int, ServoReading]], bool]
+    ) -> Callable[[int, dict[int, ServoReading]], bool]:
+        """``stop_after`` for a batch of a move whose rest is to be planned: the rest is planned
+        on the loop as soon as the batch's first cycle is done (its goals on the bus: the bus
+        thread asks ``stop_after`` about its readings), not before (the planning would hold the
+        GIL against the bus thread's first write)."""
+        move, loop = self._move, asyncio.get_running_loop()
+        assert move is not None
+
+        def after(k: int, readings: dict[int, ServoReading]) -> bool:
+            if k == 0:
+                with contextlib.suppress(RuntimeError):  # (the loop closed: nothing to plan for)
+                    loop.call_soon_threadsafe(self._plan_rest, move)
+            return stop_after(k, readings)
+
+        return after
 
     @property
     def batch_running(self) -> bool:
@@ -831,9 +896,12 @@ class Streamer:
         ]
         self._stop_batch.clear()
         late_s = 0.5 * (self.period_s if self._move is not None else self.idle_period_s) / self._scale
-        self._batch = self.bus.start_stream(
-            cycles, due, self._stop_batch, self.judge.stop_check(refs, refs2, replies), late_s
-        )
+        stop_after = self.judge.stop_check(refs, refs2, replies)
+        move = self._move
+        resting = move is not None and move.rest is not None and any(tk.cmd is not None for tk in ticks)
+        if resting:
+            stop_after = self._rest_after_first_goal(stop_after)
+        self._batch = self.bus.start_stream(cycles, due, self._stop_batch, stop_after, late_s)
         try:
             results = await self._batch
         finally:
@@ -841,6 +909,8 @@ class Streamer:
         for k, (tk, (written, res)) in enumerate(zip(ticks, results, strict=False)):
             before = self._last_reply_m if k == 0 else (replies[k - 1] if k - 1 < len(replies) else None)
             self._finish_tick(tk, written, res, replies[k] if k < len(replies) else None, before)
+        if resting and results and move is not None:
+            self._plan_rest(move)  # (the first cycle's readings did not come, but its goals went out)
         if replies:
             self._last_reply_m = replies[-1]
         if len(results) < len(ticks):
@@ -927,6 +997,8 @@ class Streamer:
         # end of move bookkeeping
         move = self._move
         if move is not None:
+            if tk.stopped_for_end and move.fault_at_stop is not None:
+                self.faults.enter("limit", move.fault_at_stop)  # at rest where the brake ended
             if self.status == MoveStatus.fault:
                 self._end_move(move, ManipulatorFault(self.faults.reason or "fault"))
             elif tk.done:

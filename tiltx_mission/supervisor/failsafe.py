@@ -360,7 +360,11 @@ class FailsafeSequence:
 
         for attempt in (1, 2):
             try:
-                await asyncio.wait_for(c.emergency_retract(), h.clock.to_wall(120.0))
+                # asyncio.timeout, not wait_for: the retract runs in this task, at once (Python
+                # 3.11's wait_for runs it in a new task, a loop turn later: after whatever else
+                # is ready, such as the executor's cancellation, while its first goal waits)
+                async with asyncio.timeout(h.clock.to_wall(120.0)):
+                    await c.emergency_retract()
             except ManipulatorFault as exc:
                 if attempt == 1 and "hardware error" in str(exc):
                     h.event(

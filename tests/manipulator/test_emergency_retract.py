@@ -1,0 +1,188 @@
+"""The failsafe's emergency retract: its first goal is the very next bus batch after the call —
+the brake on the path of the move under way, already checked — and the way back is planned and
+checked only after that goal is on the bus; a way back that fails its check is never sent (the
+arm brakes to rest on the checked path, holds there, and the controller faults).
+
+Counted, not timed: the order of the bus batches and the planner's calls around the retract."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tiltx_mission.errors import LimitError
+from tiltx_mission.manipulator import ManipulatorFault
+from tiltx_mission.manipulator.planning import MovePlan, Segment
+from tiltx_mission.manipulator.streaming import ActiveMove
+from tiltx_mission.manipulator.trajectory import AxisLimits, LinePath
+from tiltx_mission.messages import MoveStatus
+from tiltx_mission.profile import default_profile
+
+TIMEOUT = 30.0
+INSERT_M = 0.03
+
+
+async def _wait_for(cond: Any, timeout: float = TIMEOUT) -> None:
+    async def poll() -> None:
+        while not cond():
+            await asyncio.sleep(0.002)
+
+    await asyncio.wait_for(poll(), timeout)
+
+
+def _tip(rig: Any, cfg: Any) -> np.ndarray:
+    return np.asarray(rig.model.fk(*cfg), dtype=float)[:3, 3]
+
+
+def _dist_to_line(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    d = (b - a) / np.linalg.norm(b - a)
+    v = p - a
+    return float(np.linalg.norm(v - np.dot(v, d) * d))
+
+
+class _Order:
+    """What happened, in order: the bus batches (their first cycle's goals) and the planner's
+    calls, and the retract's call."""
+
+    def __init__(self, rig: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.ops: list[tuple[str, Any]] = []
+        bus, planner = rig.bus, rig.ctl.planner
+        real_stream = bus.start_stream
+
+        def start_stream(cycles: Any, *a: Any) -> Any:
+            self.ops.append(("batch", tuple(cycles[0].values()) if cycles else ()))
+            return real_stream(cycles, *a)
+
+        monkeypatch.setattr(bus, "start_stream", start_stream)
+        for name in ("plan", "back_out", "stow"):
+            real = getattr(planner, name)
+
+            def called(*a: Any, _real: Any = real, _name: str = name, **kw: Any) -> Any:
+                self.ops.append((_name, a[0] if _name == "plan" else None))
+                return _real(*a, **kw)
+
+            monkeypatch.setattr(planner, name, called)
+
+    def mark(self, what: str) -> None:
+        self.ops.append((what, None))
+
+
+async def _insert_under_way(rig: Any) -> tuple[asyncio.Task[Any], np.ndarray, np.ndarray]:
+    """An insertion on its way (more than ten of its ticks out): its task and its line."""
+    ctl = rig.ctl
+    await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
+    p0, tangent = ctl.tip_frame()
+    start = len(rig.rec.records)
+    task = asyncio.create_task(ctl.insert(INSERT_M))
+    await _wait_for(lambda: sum(r.move == "insert" for r in rig.rec.records[start:]) > 10)
+    return task, p0, p0 + INSERT_M * tangent
+
+
+async def test_the_first_retract_goal_is_the_next_batch_and_nothing_is_planned_before_it(rig, monkeypatch) -> None:
+    ctl = rig.ctl
+    insert, p0, p1 = await _insert_under_way(rig)
+    order = _Order(rig, monkeypatch)
+    start = len(rig.rec.records)
+    order.mark("call")
+    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    with pytest.raises(Exception):  # noqa: B017 (the insert was preempted)
+        await insert
+    recs = rig.rec.records[start:]
+    retract = [r for r in recs if r.move == "emergency_retract"]
+    ops = order.ops
+    batches = [k for k, op in enumerate(ops) if op[0] == "batch"]
+    # the batch under way at the call was ended; the very next one carries the first retract goal
+    assert batches, ops
+    assert ops[batches[0]][1] == pytest.approx(retract[0].goals_rad, abs=0.0), ops[: batches[0] + 1]
+    # ... and nothing was planned between the call and it: the way back is planned once, after
+    plans = [k for k, op in enumerate(ops) if op[0] in ("plan", "back_out", "stow")]
+    assert plans and min(plans) > batches[0], ops
+    assert [op[1] for op in ops if op[0] == "plan"] == ["emergency_retract"]
+    # the brake starts from the last goal that went out, forward along the insertion's line
+    last_insert = [r for r in rig.rec.records[:start] if r.move == "insert"][-1]
+
+    def along(r: Any) -> float:  # the tip's progress along the line, 0 at its start, 1 at its end
+        return float(np.dot(_tip(rig, r.commanded) - p0, p1 - p0)) / INSERT_M**2
+
+    assert 0.0 <= along(retract[0]) - along(last_insert) < 0.1  # (a tick at the insertion's speed)
+    # every retract goal within the limits; back along the line to its start, then the stow
+    _, ok = ctl.maps.motors_within_limits(np.array([r.commanded for r in retract]))
+    assert bool(np.all(ok))
+    on_line = [_dist_to_line(_tip(rig, r.commanded), p0, p1) < 1e-4 for r in retract]
+    k_off = on_line.index(False)
+    assert k_off > 5 and all(on_line[:k_off])
+    assert along(retract[k_off - 1]) == pytest.approx(0.0, abs=1e-3)
+    assert ctl.is_stowed
+
+
+async def test_a_way_back_that_fails_its_check_is_never_sent(rig, monkeypatch) -> None:
+    # The brake's goals go out before the way back is checked: when the check fails, the arm
+    # brakes to rest on the insertion's (checked) path, holds there, and the controller faults.
+    ctl = rig.ctl
+    insert, p0, p1 = await _insert_under_way(rig)
+    real_plan = ctl.planner.plan
+
+    def plan(name: str, segments: Any) -> MovePlan:
+        if name == "emergency_retract":
+            raise LimitError(f"move '{name}' rejected: the test's limit")
+        return real_plan(name, segments)
+
+    monkeypatch.setattr(ctl.planner, "plan", plan)
+    start = len(rig.rec.records)
+    with pytest.raises(ManipulatorFault) as exc:
+        await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    assert "the test's limit" in exc.value.reason
+    assert ctl.status == MoveStatus.fault and ctl.faults.kind == "limit"
+    n = len(rig.rec.records)
+    await ctl.wait_ticks(5)
+    recs = rig.rec.records[start:]
+    retract = [r for r in recs if r.move == "emergency_retract"]
+    assert len(retract) >= 2
+    for r in retract:
+        assert _dist_to_line(_tip(rig, r.commanded), p0, p1) < 1e-4  # on the insertion's line
+    along = [float(np.dot(_tip(rig, r.commanded) - p0, p1 - p0)) for r in retract]
+    assert np.all(np.diff(along) >= -1e-12)  # braking forward, never back
+    held = retract[-1].goals_rad
+    for r in rig.rec.records[n:]:  # holding where the brake ended
+        assert r.move is None and r.goals_rad == held
+    with pytest.raises(Exception):  # noqa: B017 (the insert was preempted)
+        await insert
+
+
+def _line(a: list[float], b: list[float]) -> Segment:
+    limits = AxisLimits.from_profile(default_profile())
+    seg = Segment(LinePath(np.array(a), np.array(b)), limits)
+    traj = seg.trajectory(0.0)
+    return Segment(seg.path, limits, duration_est=traj.duration)
+
+
+async def test_a_move_holds_at_its_end_until_its_rest_comes() -> None:
+    # The move's rest not yet planned: it holds where its segments end (not done), and runs the
+    # rest from there once it comes.
+    a, b, c = [0.0, 0.0, 0.0, 0.0], [0.0, 0.01, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]
+    seg = _line(a, b)
+    fut = asyncio.get_running_loop().create_future()
+    move = ActiveMove(MovePlan("m", (seg,)), fut, rest=lambda: ())
+    t_end = seg.duration_est
+    for t in (0.0, 0.5 * t_end, t_end, t_end + 1.0, t_end + 2.0):  # (its trajectory from t = 0)
+        q, done, stopped, paused, _ = move.sample(t)
+        assert not done and not stopped and not paused
+    np.testing.assert_array_equal(q, b)
+    assert move.holding
+    tail = _line(b, c)
+    move.extend((tail,))
+    assert move.rest is None
+    q, done, _, _, _ = move.sample(t_end + 2.0)  # the rest starts from where the move held, then
+    np.testing.assert_array_equal(q, b)
+    assert not done and move.index == 1
+    q, done, _, _, progress = move.sample(t_end + 2.0 + tail.duration_est)
+    assert done and progress == 1.0
+    np.testing.assert_array_equal(q, c)
+    # without a rest to come, the same move ends with its segments
+    plain = ActiveMove(MovePlan("m", (seg,)), asyncio.get_running_loop().create_future())
+    assert not plain.sample(0.0)[1]
+    assert plain.sample(t_end + 1.0)[1]
