@@ -12,7 +12,9 @@ nothing is written. Speeds: the profile's axis limits × ``speed_factor`` (≤ 1
 faster than ``motor_speed_margin`` × its profile velocity. Only one move runs at a time
 (:class:`ManipulatorBusy` otherwise), except :meth:`~ManipulatorController.emergency_retract`,
 which preempts: it brakes the move under way on its path (from the goals that really went out),
-backs out of the insertions and stows, at the retract speed. ``lockout()`` refuses every move but
+backs out of the insertions and stows, at the retract speed. Its brake is on the path of the move
+under way, checked with that move, and goes out first; the way back is checked while it brakes,
+before any of it is written. ``lockout()`` refuses every move but
 that one from then on. ``insert`` moves the tip along a straight line (the calibrated model's on a
 calibrated profile), ``retract`` backs out of the insertions made.
 
