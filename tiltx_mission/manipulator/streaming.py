@@ -251,6 +251,13 @@ class ActiveMove:
         self.trajs.extend([None] * len(segments))
         self._total = sum(s.duration_est for s in self.segments) or 1.0
 
+    def reject_rest(self, reason: str, t: float) -> None:
+        """The rest failed its check: none of it runs; the move brakes to rest on its path (a
+        brake under way stays as it is) and then faults (``reason``)."""
+        self.rest = None
+        self.fault_at_stop = reason
+        self.cancel(reason, t)
+
     def checkpoint(self) -> tuple[int, Trajectory | None]:
         """What sampling a tick may change: (segment index, the next segment's trajectory)."""
         i = self.index
@@ -584,9 +591,9 @@ class Streamer:
         except Exception as e:  # (a LimitError: the way back leaves the limits)
             if not isinstance(e, LimitError):
                 log.exception("move %s: planning its rest failed", move.name)
-            move.rest = None
-            move.fault_at_stop = f"move '{move.name}' stopped where it came to rest, its rest was rejected: {e}"
-            move.cancel(move.fault_at_stop, self.move_time())  # brake on (a brake stays as it is)
+            move.reject_rest(
+                f"move '{move.name}' stopped where it came to rest, its rest was rejected: {e}", self.move_time()
+            )
             self._interrupt()
             return
         held = move.holding
