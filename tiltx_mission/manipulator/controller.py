@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from tiltx_mission.clock import Clock, ScaledClock
-from tiltx_mission.errors import UserError
+from tiltx_mission.errors import LimitError, UserError
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveLockedOut
 from tiltx_mission.manipulator.faults import FaultMonitor
 from tiltx_mission.manipulator.insertion import Insertion, Insertions, PlannedLine
@@ -186,6 +186,10 @@ class ManipulatorController:
         """The bus I/O, the loop, the status and the active move."""
         self._insertions = Insertions()  # the insertions made, the calibrated tip frames remembered
         self._lockout: str | None = None  # set once by a failsafe: only emergency_retract moves
+        self._rest_retract: tuple[np.ndarray, tuple[Insertion, ...], MovePlan] | None = None
+        """The emergency retract from where the last move came to rest (its start, the insertions
+        it backs out of, its checked plan): planned when the move ended, so a failsafe while the
+        arm rests out of stow plans nothing before its first goal."""
         self._state_cache: tuple[tuple[Any, ...], ManipulatorState] | None = None
         self._meas_cache: (
             tuple[bytes, ArmConfig, tuple[float, float, float], tuple[float, float, float, float]] | None
@@ -588,7 +592,28 @@ class ManipulatorController:
             raise MoveLockedOut(f"cannot start '{name}': {self._lockout}")
         self.streamer.check_start(name)
         plan = self.planner.plan(name, segments)
-        return await self.streamer.start(plan, on_complete)
+        self._rest_retract = None
+        final = await self.streamer.start(plan, on_complete)
+        self._plan_retract_at_rest()
+        return final
+
+    def _plan_retract_at_rest(self) -> None:
+        """Plan and check the emergency retract from where the arm now rests (a move ended), for
+        a failsafe that comes before the next move (see ``_rest_retract``)."""
+        start = self.streamer.commanded_q
+        if start is None or self.streamer.move_name is not None or self._lockout is not None or self.is_stowed:
+            return
+        limits = self.planner.limits(self.profile.limits.retract_speed_factor, allow_faster=True)
+        made = self._insertions.made
+        try:
+            back, q = self.planner.back_out(start, limits, made, None)
+            plan = self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
+        except LimitError:
+            return  # (planned again when it is needed: refused then, with the reason)
+        except Exception:  # (the move itself succeeded: never fail it for this)
+            log.exception("planning the emergency retract from rest failed")
+            return
+        self._rest_retract = (start.copy(), made, plan)
 
     async def emergency_retract(self) -> ArmConfig:
         """The failsafe: cancel the current move (braking on its path), back out of any insertion,
@@ -603,7 +628,8 @@ class ManipulatorController:
         bus): until then the move holds where the brake ends; if they fail their check, nothing
         of them is sent, the move ends at rest there and the controller faults (``limit``: the
         awaitable raises ManipulatorFault). With no move under way there is nothing to brake:
-        the retract is planned and checked before its first goal."""
+        the retract is planned and checked before its first goal — unless the arm rests where the
+        last move left it: its retract was planned and checked when that move ended."""
         if not self.streamer.active:
             raise ManipulatorBusy("emergency retract: the controller is not active")
         joined = self._retract_under_way()
@@ -632,8 +658,17 @@ class ManipulatorController:
         # brake harder only where the servos can follow (no finite Profile Acceleration)
         braking = self.streamer.brake(t, factor if bool(np.all(np.isinf(self.maps.motor_amax_rad_s2))) else 1.0)
         if braking is None:
-            back, q = self.planner.back_out(start, limits, self._insertions.made, running)
-            plan = self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
+            ready = self._rest_retract
+            if (
+                ready is not None
+                and running is None
+                and np.array_equal(ready[0], start)
+                and ready[1] == self._insertions.made  # (the same Insertion objects)
+            ):
+                plan = ready[2]  # planned and checked when the arm came to rest here
+            else:
+                back, q = self.planner.back_out(start, limits, self._insertions.made, running)
+                plan = self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
             return await self.streamer.preempt(plan, self._insertions.forget, None, "preempted by emergency_retract")
         brake = Segment(
             braking.path,
