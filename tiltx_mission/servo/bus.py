@@ -28,6 +28,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from tiltx_mission.errors import HardwareError
 
@@ -39,9 +40,10 @@ class ServoInfo:
     firmware: int
 
 
-@dataclass(frozen=True)
-class ServoReading:
-    """One servo's state from one read transaction."""
+class ServoReading(NamedTuple):
+    """One servo's state from one read transaction. (A named tuple, immutable like the frozen
+    dataclass it was, and built four times faster: five are built every servo tick, on the bus
+    thread; docs/pi_budget.md.)"""
 
     id: int
     position_rad: float

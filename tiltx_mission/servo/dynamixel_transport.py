@@ -88,6 +88,7 @@ class Transport:
         self._last_tx = 0.0
         self._writes = 0
         self._ping_corrupt = False
+        self._read_requests: dict[tuple[tuple[int, ...], bool, int, int], bytes] = {}  # the state reads' packets
 
     # ---- what the other parts may ask -------------------------------------------------------
     @property
@@ -381,17 +382,33 @@ class Transport:
         return ServoInfo(id=dxl_id, model_number=model, firmware=rx[11])
 
     # ---- group transactions ------------------------------------------------------------------------
-    def sync_write(self, address: int, size: int, param: list[int], what: str) -> float:
+    def _send(self, port: Any, packet: bytes, what: str) -> None:
+        """One instruction packet as the SDK's ``txPacket`` sends it (the port's input cleared —
+        once for packets sent back to back, as a cycle's goals and read request are — and the
+        whole packet written), built by :mod:`~tiltx_mission.servo.protocol` (the same bytes:
+        ``tests/servo/test_protocol.py`` compares them with the SDK's). The stream's two packets
+        of each cycle go out this way: the SDK builds each packet as a list, byte by byte,
+        which was most of a cycle's Python work (docs/pi_budget.md)."""
+        self.stats["transactions"] += 1
+        if not getattr(port, "cleared", False):  # (two packets in a row, nothing read between: cleared once)
+            port.clearPort()
+        sent = port.writePort(packet)
+        self._last_tx = time.monotonic()
+        if sent != len(packet):
+            raise BusError(f"{self._port_name}: {what} failed: {self._packets.getTxRxResult(sdk.COMM_TX_FAIL)}")
+
+    def sync_write(self, address: int, size: int, param: bytes | list[int], what: str) -> float:
         """One sync write (no reply): ``param`` is each servo's id and its ``size`` bytes. The
         ``time.monotonic()`` it went out."""
         port = self.port_handler
         self._release(port)
-        # the SDK's sync write (what GroupSyncWrite.txPacket sends), without rebuilding its dict
-        result = self._packets.syncWriteTxOnly(port, address, size, param, len(param))
-        self.stats["transactions"] += 1
-        self._last_tx = time.monotonic()
-        if result != sdk.COMM_SUCCESS:
-            raise BusError(f"{self._port_name}: {what} failed: {self._packets.getTxRxResult(result)}")
+        # what the SDK's syncWriteTxOnly sends (dynamixel-sdk stuffs no instruction packet)
+        head = bytes((address & 0xFF, address >> 8, size & 0xFF, size >> 8))
+        self._send(
+            port,
+            proto.build_packet(proto.BROADCAST_ID, proto.INST_SYNC_WRITE, head + bytes(param), stuffing=False),
+            what,
+        )
         return self._last_tx
 
     def group_read(
@@ -405,15 +422,20 @@ class Transport:
     def group_read_request(
         self, ids: list[int], fast: bool, addr: int = ct.STATE_BLOCK_ADDRESS, n: int = ct.STATE_BLOCK_SIZE
     ) -> None:
-        """Send a (fast) sync read's instruction packet; its packet timeout runs from now."""
+        """Send a (fast) sync read's instruction packet; its packet timeout runs from now. The
+        packet is the SDK's ``syncReadTx``'s, built once for each set of ids and kept."""
         port = self.port_handler
         self._release(port)
-        result = self._packets.syncReadTx(port, addr, n, ids, len(ids), fast)
-        self.stats["transactions"] += 1
-        self._last_tx = time.monotonic()
-        if result != sdk.COMM_SUCCESS:
-            self._release(port)
-            raise BusError(f"{self._port_name}: sync read request failed: {self._packets.getTxRxResult(result)}")
+        key = (tuple(ids), fast, addr, n)
+        packet = self._read_requests.get(key)
+        if packet is None:
+            inst = proto.INST_FAST_SYNC_READ if fast else proto.INST_SYNC_READ
+            head = bytes((addr & 0xFF, addr >> 8, n & 0xFF, n >> 8))
+            packet = self._read_requests[key] = proto.build_packet(
+                proto.BROADCAST_ID, inst, head + bytes(ids), stuffing=False
+            )
+        self._send(port, packet, "sync read request")
+        port.setPacketTimeout((11 + n) * len(ids))  # the SDK's syncReadTx's
 
     def group_read_reply(
         self, ids: list[int], fast: bool, n: int = ct.STATE_BLOCK_SIZE
@@ -434,13 +456,33 @@ class Transport:
             self._release(port)
 
     def _fast_reply(self, port: Any, ids: list[int], n: int) -> dict[int, tuple[bytes, int]]:
+        """The fast sync read's one status packet: each servo's error byte, id, ``n`` bytes and
+        a CRC. A reply that is there whole by its deadline with the header and length it must
+        have is taken in one piece (:meth:`SelectPortHandler.peek`); anything else — late,
+        short (a broken chain), stray bytes before it — is left to the SDK's ``rxPacket``, as
+        before (counted: ``stats["fast_replies_by_sdk"]``). Either way each segment's CRC is
+        checked."""
+        expect = 8 + len(ids) * (n + 4)  # header 4, id, length 2, 0x55; per servo: error, id, data, CRC 2
+        length = expect - 7
+        if isinstance(port, SelectPortHandler):
+            raw = port.peek(expect)
+            if (
+                len(raw) == expect
+                and raw.startswith(proto.HEADER)
+                and raw[4:8] == bytes((proto.BROADCAST_ID, length & 0xFF, length >> 8, proto.INST_STATUS))
+            ):
+                port.consume(expect)
+                return self._fast_segments(raw, ids, n)
+            self.stats["fast_replies_by_sdk"] = self.stats.get("fast_replies_by_sdk", 0) + 1
         rx, result = self._packets.rxPacket(port, True)
         self._raise_comm(ids[0], result, "fast sync read")
+        return self._fast_segments(bytes(rx), ids, n)
+
+    def _fast_segments(self, raw: bytes, ids: list[int], n: int) -> dict[int, tuple[bytes, int]]:
         # Each servo's segment ends in a CRC over the packet so far. The SDK checks the last
         # one only, which a garbled byte on the line need not break (the servos after it
         # compute theirs over what they heard): check each, as one running CRC.
         out: dict[int, tuple[bytes, int]] = {}
-        raw = bytes(rx)
         view = memoryview(raw)
         idx, crc, done = 8, 0, 0
         for i in ids:

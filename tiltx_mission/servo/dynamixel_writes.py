@@ -19,6 +19,7 @@ See "Bus watchdog" in the module docstring of :mod:`tiltx_mission.servo.dynamixe
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Mapping
 
@@ -32,6 +33,7 @@ from tiltx_mission.servo.dynamixel_transport import Transport, log
 GOAL_RESEND_S = 0.2  # goals equal to the last ones written go out again at least this often
 
 EXTENDED_RANGE_TICKS = 1_048_575
+_GOAL_PARAM = struct.Struct("<Bi")  # a sync write's id and its 4-byte Goal Position (signed: ±256 turns fit)
 
 
 class Watchdog:
@@ -164,10 +166,7 @@ class GoalWriter:
             t.count("goal_writes_skipped")
             self._last_write_s = now
             return
-        param: list[int] = []
-        for i, raw in ticks.items():
-            param.append(i)
-            param += ct.to_unsigned(raw, 4).to_bytes(4, "little")
+        param = b"".join([_GOAL_PARAM.pack(i, raw) for i, raw in ticks.items()])
         try:
             sent = t.sync_write(ct.ADDR_GOAL_POSITION, 4, param, "goal sync write")
         except BusError:

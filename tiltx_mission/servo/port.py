@@ -49,6 +49,7 @@ class SelectPortHandler(sdk.PortHandler):
         self.low_latency = False
         self.waits = 0
         self._rx = bytearray()  # read from the OS, not yet asked for by the SDK
+        self.cleared = False  # cleared (clearPort) and nothing read since: a packet after it needs no clearing
 
     def setupPort(self, cflag_baud: int) -> bool:
         ok = bool(super().setupPort(cflag_baud))
@@ -69,12 +70,14 @@ class SelectPortHandler(sdk.PortHandler):
     def clearPort(self) -> None:
         self._rx.clear()
         super().clearPort()
+        self.cleared = True
 
     def readPort(self, length: int) -> bytes:
         """At most ``length`` bytes. What the OS has is read in one go and kept: the status
         packets of a sync read come back to back, and the SDK asks for each in two or more
         pieces (header, then the rest) — one ``read()`` serves several of those asks."""
         buf = self._rx
+        self.cleared = False
         if len(buf) < length:
             self._fill()
             if not buf:
@@ -87,6 +90,28 @@ class SelectPortHandler(sdk.PortHandler):
         out = bytes(buf[:length])
         del buf[:length]
         return out
+
+    def peek(self, length: int) -> bytes:
+        """The first ``length`` bytes that came in, waiting in ``select()`` until they are all
+        there or the packet deadline (``setPacketTimeout``) has passed — fewer then. They stay
+        in the buffer: :meth:`consume` takes them, or the SDK's ``rxPacket`` reads them as
+        usual (a reply the stream's own parse does not take: late, garbled, stuffed)."""
+        buf = self._rx
+        self.cleared = False
+        while len(buf) < length:
+            self._fill()
+            if len(buf) >= length:
+                break
+            remaining_ms = self.packet_timeout - (self.getCurrentTime() - self.packet_start_time)
+            if remaining_ms <= 0:
+                break
+            self.waits += 1
+            select.select([self.ser.fd], [], [], remaining_ms / 1000.0 + 0.0002)
+        return bytes(buf[:length])
+
+    def consume(self, length: int) -> None:
+        """Drop the first ``length`` bytes of what :meth:`peek` returned."""
+        del self._rx[:length]
 
     def _fill(self) -> None:
         with contextlib.suppress(BlockingIOError):
