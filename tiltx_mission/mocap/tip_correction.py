@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from tiltx_mission.kinematics.solver_process import SolverProcess, needs_process
 from tiltx_mission.kinematics.tip import TipCorrector, TipSolver
 from tiltx_mission.messages import ArmConfig, EventLevel
 
@@ -54,6 +55,24 @@ async def measure_tip(ex: Any, tap: Any) -> np.ndarray | None:
         await asyncio.sleep(0.02)
 
 
+def _predict(solver: TipSolver, config: np.ndarray) -> np.ndarray:
+    """In the worker process: the tip the model predicts for ``config``."""
+    return np.asarray(solver.predict_u(config), dtype=float)
+
+
+def _update(
+    solver: TipSolver, corr: TipCorrector, measured: np.ndarray, current: tuple[float, float, float, float]
+) -> tuple[tuple[float, float, float, float] | None, TipCorrector]:
+    """In the worker process: one correction; the corrector comes and goes without its solver
+    (the worker's own, whose warm start carries over)."""
+    corr.solver = solver
+    try:
+        nxt = corr.update(measured, current)
+    finally:
+        corr.solver = None  # type: ignore[assignment]
+    return nxt, corr
+
+
 async def correct_tip(ex: Any, step: Any) -> TipCorrector | None:
     """Correct the tip of a finished ``tip_target`` step (see the module doc)."""
     sup = ex.sup
@@ -67,13 +86,30 @@ async def correct_tip(ex: Any, step: Any) -> TipCorrector | None:
         )
         return None
     goal = step.goal
-    solver = TipSolver(ex.plan.profile)
+    profile = ex.plan.profile
+    # the calibrated model's statics in a worker process, never in the supervisor's (a thread
+    # holds the GIL against the loop: the servo ticks, the state records); constant curvature's
+    # closed form is cheap enough to call here
+    proc = SolverProcess(profile) if needs_process(profile) else None
+    try:
+        return await _correct(ex, step, goal, proc, None if proc is not None else TipSolver(profile))
+    finally:
+        if proc is not None:
+            proc.close()
+
+
+async def _correct(ex: Any, step: Any, goal: Any, proc: SolverProcess | None, solver: TipSolver | None) -> TipCorrector:
+    sup = ex.sup
+    tap = sup.mocap_tip
     c0 = (goal.tilt_rad, goal.extension_m, goal.kappa_per_m, goal.phi_rad)
     if step.step.point_u_mm is not None:
         target = np.asarray(step.step.point_u_mm, dtype=float) / 1000.0
+    elif proc is not None:
+        target = await proc.call(_predict, np.array(c0))
     else:
-        target = await asyncio.to_thread(solver.predict_u, np.array(c0))
-    corr = TipCorrector(solver, target, goal.tilt_rad, tolerance_m=TOLERANCE_M, max_iterations=MAX_ITERATIONS)
+        assert solver is not None
+        target = solver.predict_u(np.array(c0))
+    corr = TipCorrector(solver, target, goal.tilt_rad, tolerance_m=TOLERANCE_M, max_iterations=MAX_ITERATIONS)  # type: ignore[arg-type]
     best: tuple[float, tuple[float, float, float, float]] = (math.inf, c0)
     current = c0
     while True:
@@ -87,7 +123,10 @@ async def correct_tip(ex: Any, step: Any) -> TipCorrector | None:
                 level=EventLevel.warning,
             )
             return corr
-        nxt = await asyncio.to_thread(corr.update, measured, current)
+        if proc is not None:
+            nxt, corr = await proc.call(_update, corr, measured, current)
+        else:
+            nxt = corr.update(measured, current)
         err = corr.errors_m[-1]
         if err < best[0]:
             best = (err, current)

@@ -1,0 +1,83 @@
+"""The calibrated model's solver in a worker process, for work the supervisor does during a run.
+
+The physical (Cosserat) model's statics cost hundreds of milliseconds of CPU here, seconds on the
+Pi's core. Run in a thread they hold the GIL against the event loop (the servo ticks' planning,
+the state records); run on the loop they stop it. :class:`SolverProcess` runs them in one worker
+process instead (``spawn``: the supervisor has MAVSDK's and the bus's threads; niceness
+``CHILD_NICE``: on the Pi it gets only the CPU the supervisor leaves), started at the first call
+and ended by :meth:`SolverProcess.close`. The child builds one
+:class:`~tiltx_mission.kinematics.tip.TipSolver` of the profile; a call sends a module-level
+function and its arguments, which the child runs as ``fn(solver, *args)`` — so the solver's warm
+start carries over from one call to the next, as it did in the supervisor's process.
+
+Used by the closed-loop tip correction (:mod:`tiltx_mission.mocap.tip_correction`). An
+uncalibrated profile needs no process: its solver is constant curvature's closed form, cheap
+enough to call on the loop (:func:`needs_process`)."""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import contextlib
+import multiprocessing
+import os
+from collections.abc import Callable
+from typing import Any
+
+from tiltx_mission.profile import HardwareProfile
+
+CHILD_NICE = 19
+"""The worker process's niceness."""
+
+_SOLVER: Any = None  # in the child: the profile's TipSolver
+
+
+def needs_process(profile: HardwareProfile) -> bool:
+    """Whether the profile's tip solver runs the physical model's statics (a calibrated profile)."""
+    from tiltx_mission.kinematics.tip import is_calibrated
+
+    return bool(is_calibrated(profile))
+
+
+def _init(profile_json: str) -> None:
+    global _SOLVER
+    with contextlib.suppress(OSError):  # (not allowed: the worker then runs at the normal priority)
+        os.nice(CHILD_NICE)
+    from tiltx_mission.kinematics.tip import TipSolver
+
+    _SOLVER = TipSolver(HardwareProfile.model_validate_json(profile_json))
+
+
+def _run(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
+    return fn(_SOLVER, *args)
+
+
+class SolverProcess:
+    """One worker process with the profile's tip solver (see the module docstring)."""
+
+    def __init__(self, profile: HardwareProfile) -> None:
+        self._profile_json = profile.model_dump_json()
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        self.calls = 0
+
+    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(solver, *args)`` in the worker process (``fn`` a module-level function; its
+        arguments and result pickled)."""
+        if self._pool is None:
+            self._pool = concurrent.futures.ProcessPoolExecutor(
+                max_workers=1,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init,
+                initargs=(self._profile_json,),
+            )
+        self.calls += 1
+        return await asyncio.get_running_loop().run_in_executor(self._pool, _run, fn, args)
+
+    def close(self) -> None:
+        """End the worker process (if one was started); idempotent."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+__all__ = ["CHILD_NICE", "SolverProcess", "needs_process"]
