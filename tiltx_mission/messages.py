@@ -128,6 +128,11 @@ class ManipulatorState(Msg):
     move_progress: float | None = Field(None, description="0..1")
     commanded: ArmConfig | None = None
     measured: ArmConfig | None = None
+    measured_t_s: float | None = Field(
+        None,
+        description="clock time at which the servos were read for measured, the tip and servos: the last servo "
+        "tick whose reply came in (the ticks go to the bus in batches of up to 0.1 s, so up to that before t_s)",
+    )
     tip_position_u_m: Vec3 | None = Field(None, description="tip {E} in {U} from FK of measured angles")
     tip_q_u: Quat | None = None
     tip_position_ned_m: Vec3 | None = None

@@ -24,7 +24,7 @@ async def test_a_correction_in_the_worker_process_is_the_one_made_here() -> None
     proc = SolverProcess(cal)
     try:
         there = await proc.call(_predict, np.array(c0))
-        assert proc._pool is not None and all(pid != os.getpid() for pid in proc._pool._processes)
+        assert await proc.pid() != os.getpid()
         np.testing.assert_allclose(there, target, atol=1e-6)
         measured = target + np.array([4e-3, -2e-3, 1e-3])  # the arm missed by 4.6 mm
         a = TipCorrector(here, target, c0[0])
@@ -34,6 +34,7 @@ async def test_a_correction_in_the_worker_process_is_the_one_made_here() -> None
         assert nxt_a is not None and nxt_b is not None
         np.testing.assert_allclose(nxt_b, nxt_a, atol=1e-5)
         assert b.errors_m == a.errors_m and b.corrections == 1 and b.solver is None
+        assert proc.calls == 3  # (pid, predict, update): each in the worker
         np.testing.assert_allclose(b.aim_u, a.aim_u)
         # the second correction learns from the first (Broyden), in the worker as here
         m2 = measured - np.array([3e-3, -1e-3, 0.5e-3])

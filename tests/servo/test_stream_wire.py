@@ -87,7 +87,7 @@ def test_peek_leaves_what_it_saw_for_the_sdk() -> None:
         os.close(slave)
 
 
-async def test_a_whole_fast_reply_is_taken_in_one_piece_and_stray_bytes_go_to_the_sdk(
+async def test_a_whole_fast_reply_is_taken_in_one_piece_and_any_other_is_left_to_the_sdk(
     profile: HardwareProfile,
 ) -> None:
     b = EmulatedBus(profile, wire_model=False, read_mode="fast", retries=0)
@@ -95,16 +95,20 @@ async def test_a_whole_fast_reply_is_taken_in_one_piece_and_stray_bytes_go_to_th
         ids = list(profile.servos.ids)
         first = b.call_sync(b.reader.read_blocks, ids)
         assert b.stats.get("fast_replies_by_sdk", 0) == 0  # the emulator's reply, whole, taken as it is
-        emu = b.emulator
-        real_send = emu._send
-        strays = [b"\x00\x13\xff"]
+        port = b.transport.port_handler
+        real_peek = port.peek
+        glitches = [1]
 
-        def send(raw: bytes, *a, **kw):  # type: ignore[no-untyped-def]
-            # a line glitch before the reply: the SDK's parse skips to the header, as before
-            return real_send((strays.pop() if strays else b"") + raw, *a, **kw)
+        def peek(n: int) -> bytes:
+            # what the stream's parse sees does not start with the header it must have (a line
+            # glitch): it leaves the bytes where they are, and the SDK's rxPacket reads them
+            raw = real_peek(n)
+            return (b"\x00" + raw[1:]) if glitches and glitches.pop() else raw
 
-        emu._send = send  # type: ignore[method-assign]
+        port.peek = peek
         again = b.call_sync(b.reader.read_blocks, ids)
-        assert not strays and b.stats["fast_replies_by_sdk"] == 1
+        assert not glitches and b.stats["fast_replies_by_sdk"] == 1
         pos = slice(ct.OFS_POSITION, ct.OFS_POSITION + 4)  # the servos stand still: the same positions
         assert {i: again[i][0][pos] for i in ids} == {i: first[i][0][pos] for i in ids}
+        b.call_sync(b.reader.read_blocks, ids)
+        assert b.stats["fast_replies_by_sdk"] == 1  # and the next reply is taken whole again

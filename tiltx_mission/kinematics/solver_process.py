@@ -48,6 +48,10 @@ def _init(profile_json: str) -> None:
     _SOLVER = TipSolver(HardwareProfile.model_validate_json(profile_json))
 
 
+def _worker_pid(_solver: Any) -> int:
+    return os.getpid()
+
+
 def _run(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
     return fn(_SOLVER, *args)
 
@@ -72,6 +76,10 @@ class SolverProcess:
             )
         self.calls += 1
         return await asyncio.get_running_loop().run_in_executor(self._pool, _run, fn, args)
+
+    async def pid(self) -> int:
+        """The worker's process id (it is started if it was not), for logs and tests."""
+        return int(await self.call(_worker_pid))
 
     def close(self) -> None:
         """End the worker process (if one was started); idempotent."""

@@ -388,6 +388,7 @@ class ManipulatorController:
             move_progress=s.move_progress,
             commanded=self.commanded,
             measured=meas_cfg,
+            measured_t_s=s.readings_time if meas_cfg is not None else None,
             tip_position_u_m=tip_p,
             tip_q_u=tip_q,
             tracking_error_rad=s.tracking_error,

@@ -26,7 +26,7 @@ could be (``tracking.Follower``), and after a bus watchdog trip (the host held u
 watchdog) against where it could have stopped. On hardware X = 1 and nothing changes. Between moves the
 loop ticks at ``idle_rate_hz`` (25 Hz: it still feeds the bus watchdog and watches the servos).
 
-**Batches.** The ticks go to the bus a batch at a time (``batch_wall_s``, 50 ms: five ticks at
+**Batches.** The ticks go to the bus a batch at a time (``batch_wall_s``, 100 ms: ten ticks at
 100 Hz; ``idle_batch_wall_s`` between moves): the loop samples the batch's configurations, maps
 and checks them in one vectorised call, and hands the batch to the bus as one job
 (``ServoBus.start_stream``). The bus's owner thread waits for each tick's time itself and writes
@@ -305,10 +305,13 @@ class Streamer:
         self.period_s = float(period_s)
         self.idle_period_s = float(idle_period_s)
         self.configuration_tolerance_rad = float(configuration_tolerance_rad)
-        self.batch_wall_s = 0.05
-        """Ticks per bus job while a move streams, in wall seconds (5 ticks at 100 Hz): the bus thread
+        self.batch_wall_s = 0.1
+        """Ticks per bus job while a move streams, in wall seconds (10 ticks at 100 Hz): the bus thread
         paces the cycles of a batch itself, so the event loop wakes once per batch, not twice per
-        tick. A new move, a pause, a preemption stops a batch before its next cycle."""
+        tick. A new move, a pause, a preemption stops a batch before its next cycle; readings that
+        show a fault end it after their cycle. 100 ms rather than 50: the supervisor's whole CPU
+        about a fifth less (docs/pi_budget.md); the state's measured part is then up to 0.1 s old
+        when a record is taken, and says when it was read (``readings_time``)."""
         self.idle_batch_wall_s = 0.12
         """The same between moves (3 ticks at 25 Hz)."""
         self.max_step_periods = 2.0
@@ -329,6 +332,7 @@ class Streamer:
         self._prev_goals: np.ndarray | None = None  # the bus goals written before ``_goals``
         self._meas_motors: np.ndarray | None = None
         self._readings: dict[int, ServoReading] = {}
+        self._readings_t: float | None = None  # clock time at which those were read
         self._online: dict[int, bool] = {i: False for i in self.ids}
         self._tracking_max: float | None = None  # the largest |goal − measured| of the last read (rad)
         # the trajectory time base and the write times
@@ -389,6 +393,7 @@ class Streamer:
         await self.bus.set_torque(True)
         self._meas_motors = meas
         self._readings = readings
+        self._readings_t = self.clock.now()
         self._online = {i: i in readings for i in self.ids}  # the state shows them online from now on
         self.faults.clear()
         self._motion = MoveStatus.idle
@@ -493,6 +498,12 @@ class Streamer:
     def readings(self) -> dict[int, ServoReading]:
         """The last reading of each servo (by id); not to be changed."""
         return self._readings
+
+    @property
+    def readings_time(self) -> float | None:
+        """Clock time at which :attr:`readings` were read (the state read's request, when the
+        servos sampled them), or None before the first."""
+        return self._readings_t
 
     def online(self, sid: int) -> bool:
         """Whether servo ``sid`` answered the last read."""
@@ -904,6 +915,7 @@ class Streamer:
         if readings is not None:
             self.faults.bus_ok()
             self._readings = readings
+            self._readings_t = self._reading_clock_time(readings, tk.t_clock)
             for i in self.ids:
                 self._online[i] = i in readings
             tripped = self.judge.tripped(readings)  # the servos stopped at the trip: follow from what is read
@@ -945,6 +957,14 @@ class Streamer:
                 else:
                     keep.append((target, fut))
             self._tick_waiters = keep
+
+    def _reading_clock_time(self, readings: dict[int, ServoReading], fallback: float) -> float:
+        """The clock time of a cycle's readings (their ``t_s`` is ``time.monotonic()``)."""
+        at_monotonic = getattr(self.clock, "at_monotonic", None)
+        first = next(iter(readings.values()), None)
+        if at_monotonic is None or first is None:
+            return fallback
+        return float(at_monotonic(first.t_s))
 
     def _tell_listeners(self, tk: _Tick, t_written: float, goals: np.ndarray) -> None:
         assert self._cmd is not None and self._cmd_motors is not None
