@@ -12,7 +12,10 @@ does beside a run.
 
 Printed: the bus thread's CPU per cycle (thread CPU time around each stream job), for goals that
 move every cycle and for an arm at rest (the same goals: only the read), and the ratio
-new / SDK. A loaded machine raises both; the ratio is the figure.
+new / SDK. A loaded machine raises both; the ratio is the figure. A last row is the floor: the
+same 100 Hz read with nothing but its system calls and the reply's CRC (one prebuilt request
+written, the reply read in ``select()``, one CRC over it) — what any Python loop at this rate pays
+here, whatever its packet code.
 
     nice -n 5 .venv/bin/python benchmarks/bench_bus_cycle.py [--seconds 20]
 """
@@ -23,6 +26,7 @@ import argparse
 import asyncio
 import math
 import os
+import select
 import threading
 import time
 from typing import Any
@@ -32,6 +36,7 @@ import dynamixel_sdk as sdk
 from tiltx_mission.profile import default_profile
 from tiltx_mission.servo import control_table as ct
 from tiltx_mission.servo import dynamixel_transport as dt
+from tiltx_mission.servo import protocol as proto
 from tiltx_mission.servo.dynamixel import DynamixelBus
 from tiltx_mission.servo.emulator import EmulatorProcess
 
@@ -113,6 +118,39 @@ async def run(seconds: float, moving: bool) -> dict[str, float]:
     return {m: 1e3 * c / n for m, (c, n) in acc.items()} | {"cycles": float(acc["ours"][1] + acc["sdk"][1])}
 
 
+async def floor(seconds: float) -> float:
+    """ms of CPU per cycle of the bare read loop (see the module docstring)."""
+    servos = default_profile().servos.model_copy(update={"return_delay_us": 0})
+    argv = ["--ids", ",".join(map(str, servos.ids)), "--baud", "1000000", "--latency-ms", "0"]
+    with EmulatorProcess(argv) as ep:
+        bus = DynamixelBus(ep.port, servos, latency_timer_ms=1, read_mode="fast")
+        async with bus:
+            await bus.configure()
+            ids = list(servos.ids)
+            params = bytes((ct.STATE_BLOCK_ADDRESS & 0xFF, ct.STATE_BLOCK_ADDRESS >> 8, ct.STATE_BLOCK_SIZE, 0))
+            request = proto.build_packet(
+                proto.BROADCAST_ID, proto.INST_FAST_SYNC_READ, params + bytes(ids), stuffing=False
+            )
+            expect = 8 + len(ids) * (ct.STATE_BLOCK_SIZE + 4)
+
+            def loop() -> float:
+                fd = bus.transport.port_handler.ser.fd
+                wake = threading.Event()
+                n = max(100, round(100 * seconds))
+                c0, nxt = time.thread_time(), time.monotonic()
+                for _ in range(n):
+                    nxt += 0.01
+                    wake.wait(max(0.0, nxt - time.monotonic()))
+                    os.write(fd, request)
+                    buf = b""
+                    while len(buf) < expect and select.select([fd], [], [], 0.05)[0]:
+                        buf += os.read(fd, 4096)
+                    proto.crc16(buf[:-2])
+                return 1e3 * (time.thread_time() - c0) / n
+
+            return float(await bus.transport.call(loop))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
@@ -127,6 +165,12 @@ def main() -> None:
         r = asyncio.run(run(args.seconds, moving))
         label = "goals moving every cycle" if moving else "arm at rest (the read only)"
         print(f"| {label} | {r['sdk']:.3f} | {r['ours']:.3f} | {r['ours'] / r['sdk']:.2f} |", flush=True)
+        if not moving:
+            rest = r["ours"]
+    f = asyncio.run(floor(args.seconds / 2))
+    print(
+        f"| floor: the bare 100 Hz read (syscalls + CRC only) | — | {f:.3f} | the stream at rest / floor {rest / f:.2f} |"
+    )
 
 
 if __name__ == "__main__":
