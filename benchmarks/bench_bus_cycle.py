@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import math
 import os
 import select
 import threading
 import time
+from collections.abc import AsyncIterator
 from typing import Any
 
 import dynamixel_sdk as sdk
@@ -73,82 +75,84 @@ OURS = {k: getattr(dt.Transport, k) for k in ("sync_write", "group_read_request"
 SDK = {"sync_write": _sdk_sync_write, "group_read_request": _sdk_request, "_fast_reply": _sdk_fast_reply}
 
 
-async def run(seconds: float, moving: bool) -> dict[str, float]:
+@contextlib.asynccontextmanager
+async def _configured_bus() -> AsyncIterator[DynamixelBus]:
+    """The real bus against ``servo emulate``'s emulator in its own process, configured."""
     servos = default_profile().servos.model_copy(update={"return_delay_us": 0})
     argv = ["--ids", ",".join(map(str, servos.ids)), "--baud", "1000000", "--latency-ms", "0"]
     with EmulatorProcess(argv) as ep:
         bus = DynamixelBus(ep.port, servos, latency_timer_ms=1, read_mode="fast")
         async with bus:
             await bus.configure()
-            base = {i: r.position_rad for i, r in (await bus.read_states()).items()}
-            await bus.set_torque(True)
-            acc = {"sdk": [0.0, 0], "ours": [0.0, 0]}
-            job_cpu: list[float] = []
-            inner = bus._stream_cycles
+            yield bus
 
-            def timed(*a: Any) -> Any:
-                c = time.thread_time()
-                try:
-                    return inner(*a)
-                finally:
-                    job_cpu.append(time.thread_time() - c)
 
-            bus._stream_cycles = timed  # type: ignore[method-assign]
-            k, period = 0, 0.01
+async def run(seconds: float, moving: bool) -> dict[str, float]:
+    async with _configured_bus() as bus:
+        servos = bus.servos
+        base = {i: r.position_rad for i, r in (await bus.read_states()).items()}
+        await bus.set_torque(True)
+        acc = {"sdk": [0.0, 0], "ours": [0.0, 0]}
+        job_cpu: list[float] = []
+        inner = bus._stream_cycles
+
+        def timed(*a: Any) -> Any:
+            c = time.thread_time()
             try:
-                for r in range(max(2, round(seconds))):
-                    for mode in ("sdk", "ours") if r % 2 == 0 else ("ours", "sdk"):
-                        for name, f in (SDK if mode == "sdk" else OURS).items():
-                            setattr(dt.Transport, name, f)
-                        nxt = time.monotonic() + 0.02
-                        for _ in range(20):  # one second of cycles
-                            cycles, due = [], []
-                            for _ in range(5):
-                                a = 0.2 * math.sin(2 * math.pi * 0.2 * k * period) if moving else 0.0
-                                cycles.append({i: base[i] + a for i in servos.ids})
-                                due.append(nxt)
-                                nxt += period
-                                k += 1
-                            res = await bus.start_stream(cycles, due, threading.Event(), None, 0.005)
-                            acc[mode][0] += job_cpu.pop()
-                            acc[mode][1] += len(res)
+                return inner(*a)
             finally:
-                for name, f in OURS.items():
-                    setattr(dt.Transport, name, f)
+                job_cpu.append(time.thread_time() - c)
+
+        bus._stream_cycles = timed  # type: ignore[method-assign]
+        k, period = 0, 0.01
+        try:
+            for r in range(max(2, round(seconds))):
+                for mode in ("sdk", "ours") if r % 2 == 0 else ("ours", "sdk"):
+                    for name, f in (SDK if mode == "sdk" else OURS).items():
+                        setattr(dt.Transport, name, f)
+                    nxt = time.monotonic() + 0.02
+                    for _ in range(20):  # one second of cycles
+                        cycles, due = [], []
+                        for _ in range(5):
+                            a = 0.2 * math.sin(2 * math.pi * 0.2 * k * period) if moving else 0.0
+                            cycles.append({i: base[i] + a for i in servos.ids})
+                            due.append(nxt)
+                            nxt += period
+                            k += 1
+                        res = await bus.start_stream(cycles, due, threading.Event(), None, 0.005)
+                        acc[mode][0] += job_cpu.pop()
+                        acc[mode][1] += len(res)
+        finally:
+            for name, f in OURS.items():
+                setattr(dt.Transport, name, f)
     return {m: 1e3 * c / n for m, (c, n) in acc.items()} | {"cycles": float(acc["ours"][1] + acc["sdk"][1])}
 
 
 async def floor(seconds: float) -> float:
     """ms of CPU per cycle of the bare read loop (see the module docstring)."""
-    servos = default_profile().servos.model_copy(update={"return_delay_us": 0})
-    argv = ["--ids", ",".join(map(str, servos.ids)), "--baud", "1000000", "--latency-ms", "0"]
-    with EmulatorProcess(argv) as ep:
-        bus = DynamixelBus(ep.port, servos, latency_timer_ms=1, read_mode="fast")
-        async with bus:
-            await bus.configure()
-            ids = list(servos.ids)
-            params = bytes((ct.STATE_BLOCK_ADDRESS & 0xFF, ct.STATE_BLOCK_ADDRESS >> 8, ct.STATE_BLOCK_SIZE, 0))
-            request = proto.build_packet(
-                proto.BROADCAST_ID, proto.INST_FAST_SYNC_READ, params + bytes(ids), stuffing=False
-            )
-            expect = 8 + len(ids) * (ct.STATE_BLOCK_SIZE + 4)
+    async with _configured_bus() as bus:
+        servos = bus.servos
+        ids = list(servos.ids)
+        params = bytes((ct.STATE_BLOCK_ADDRESS & 0xFF, ct.STATE_BLOCK_ADDRESS >> 8, ct.STATE_BLOCK_SIZE, 0))
+        request = proto.build_packet(proto.BROADCAST_ID, proto.INST_FAST_SYNC_READ, params + bytes(ids), stuffing=False)
+        expect = 8 + len(ids) * (ct.STATE_BLOCK_SIZE + 4)
 
-            def loop() -> float:
-                fd = bus.transport.port_handler.ser.fd
-                wake = threading.Event()
-                n = max(100, round(100 * seconds))
-                c0, nxt = time.thread_time(), time.monotonic()
-                for _ in range(n):
-                    nxt += 0.01
-                    wake.wait(max(0.0, nxt - time.monotonic()))
-                    os.write(fd, request)
-                    buf = b""
-                    while len(buf) < expect and select.select([fd], [], [], 0.05)[0]:
-                        buf += os.read(fd, 4096)
-                    proto.crc16(buf[:-2])
-                return 1e3 * (time.thread_time() - c0) / n
+        def loop() -> float:
+            fd = bus.transport.port_handler.ser.fd
+            wake = threading.Event()
+            n = max(100, round(100 * seconds))
+            c0, nxt = time.thread_time(), time.monotonic()
+            for _ in range(n):
+                nxt += 0.01
+                wake.wait(max(0.0, nxt - time.monotonic()))
+                os.write(fd, request)
+                buf = b""
+                while len(buf) < expect and select.select([fd], [], [], 0.05)[0]:
+                    buf += os.read(fd, 4096)
+                proto.crc16(buf[:-2])
+            return 1e3 * (time.thread_time() - c0) / n
 
-            return float(await bus.transport.call(loop))
+        return float(await bus.transport.call(loop))
 
 
 def main() -> None:
