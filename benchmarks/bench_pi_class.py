@@ -344,8 +344,18 @@ def _child(spec: dict[str, Any]) -> dict[str, Any]:
         try:
             await run_executor()
         finally:
-            marks["end"] = (time.monotonic(), resource.getrusage(resource.RUSAGE_SELF), _thread_cpu(),
-                            dict(acct.cpu))  # fmt: skip
+
+            def end_mark() -> None:
+                marks["end"] = (time.monotonic(), resource.getrusage(resource.RUSAGE_SELF), _thread_cpu(),
+                                dict(acct.cpu))  # fmt: skip
+
+            if decision and not first_retract:
+                # a drill: the executor ends at the decision, and this mark (every thread's CPU from
+                # /proc: 1-4 ms here) would sit between the decision and the first retract goal
+                # the drill measures; taken 50 ms later
+                asyncio.get_running_loop().call_later(0.05, end_mark)
+            else:
+                end_mark()
 
     sup._handle_decision = handle  # type: ignore[method-assign]
     sup._publish_state = publish  # type: ignore[method-assign]
