@@ -7,10 +7,9 @@ import pytest
 from dash_helpers import MutableClock, full_state, log_items, screen_text, vehicle_state
 from link_helpers import FakeSupervisor, wait_for
 from rich.text import Text
-from textual.widgets import Static
 
 from tiltx_mission.dashboard import ConfirmAbort, DashboardApp
-from tiltx_mission.dashboard.widgets import STALE_STYLE
+from tiltx_mission.dashboard.widgets import STALE_STYLE, Panel
 from tiltx_mission.link import LinkClient, LinkServer, write_token_file
 from tiltx_mission.messages import CommandKind, RunState
 
@@ -151,14 +150,14 @@ async def test_stale_parts_are_greyed_with_their_age_and_recover(link):
         for pid in ("#vehicle", "#arm", "#mission", "#servos", "#drawing"):
             assert app.query_one(pid).has_class("-stale"), pid
         assert "vehicle stale 3.2s" in screen_text(app)
-        content = app.query_one("#vehicle", Static).content
+        content = app.query_one("#vehicle", Panel).content
         assert isinstance(content, Text) and content.spans == [] and content.style == STALE_STYLE  # all grey
         seen = app.items_seen
         server.publish(vehicle_state(11.0))  # only the vehicle is refreshed
         await wait_for(lambda: app.items_seen > seen)
         await pilot.pause()
         assert not app.query_one("#vehicle").has_class("-stale")
-        assert app.query_one("#vehicle", Static).content.spans  # colours are back
+        assert app.query_one("#vehicle", Panel).content.spans  # colours are back
         assert app.query_one("#mission").has_class("-stale")
 
 

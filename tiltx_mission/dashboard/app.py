@@ -314,11 +314,15 @@ class DashboardApp(App[None]):
         if not topbar.is_attached:
             return
         assert isinstance(topbar, Static) and isinstance(banner, Static)
-        topbar.update(self._topbar(), layout=False)  # one line, fixed height: no layout pass
+        bar = self._topbar()
+        if bar != topbar.content:  # (an update repaints it, changed or not)
+            topbar.update(bar, layout=False)  # one line, fixed height: no layout pass
         lost = not m.connected
         banner.set_class(lost or m.ended, "-shown")
         if lost or m.ended:
-            banner.update(self._banner(), layout=False)
+            text = self._banner()
+            if text != banner.content:
+                banner.update(text, layout=False)
         for name in ("vehicle", "arm", "mission", "drawing", "servos"):
             panel = w[name]
             assert isinstance(panel, Panel)

@@ -8,7 +8,12 @@ import math
 
 from rich.table import Table
 from rich.text import Text
-from textual.widgets import RichLog, Static
+from textual.content import Content
+from textual.geometry import Region
+from textual.strip import Strip
+from textual.visual import Visual, visualize
+from textual.widget import Widget
+from textual.widgets import RichLog
 
 from tiltx_mission.dashboard.drawing import draw_views, wall_in_body
 from tiltx_mission.dashboard.model import (
@@ -115,25 +120,51 @@ STALE_STYLE = "bright_black"
 _NOTHING = object()
 
 
-class Panel(Static):
-    """A bordered panel whose title carries the staleness ("stale 3.2 s")."""
+class Panel(Widget):
+    """A bordered panel whose title carries the staleness ("stale 3.2 s").
+
+    Drawn line by line (textual's line API, :meth:`render_line`): a redraw whose content changed
+    repaints only the lines that changed, each converted to its strip once. A ``Static`` re-renders
+    its whole content, borders and title included, on every update — that was most of the
+    dashboard's CPU, while a state every 0.5 s changes two or three of a panel's lines (the ages,
+    a position). A line is drawn exactly as a ``Static`` draws it (the same textual conversion, one
+    line at a time: ``tests/dashboard/test_panel_lines.py`` compares the two); content that is not
+    a :class:`~rich.text.Text` (the servos' rich ``Table``) is drawn whole."""
 
     PART: str | None = None
     TITLE = ""
+    LINE_CACHE = 256
+    """strips kept per panel (a line shown again, an age going back and forth, is not converted again)"""
 
     def __init__(self, **kw: object) -> None:
-        super().__init__("", classes="panel", **kw)  # type: ignore[arg-type]
+        super().__init__(classes="panel", **kw)  # type: ignore[arg-type]
         self.border_title = self.TITLE
         self._shown_key: object = _NOTHING
-        self._shown_content: object = _NOTHING
+        self._content: Text | Table = Text("")
+        self._lines: list[Text] | None = []  # the content's lines (None: drawn whole)
+        self._line_keys: list[object] = []
+        self._strips: dict[object, Strip] = {}  # line key → strip, for _strips_for
+        self._strips_for: tuple[int, object] | None = None  # (width, visual style) of the strips
+        self._whole: list[Strip] | None = None  # a content drawn whole: its strips
         self.updates = 0
         """how many times the panel's content was replaced (a redraw of the panel)"""
+        self.lines_drawn = 0
+        """how many content lines were converted to strips (tests and the load measurement)"""
+
+    @property
+    def content(self) -> Text | Table:
+        """What the panel shows now."""
+        return self._content
+
+    def render(self) -> Text | Table:
+        return self._content  # (textual's own uses: selection, sizes; the panel draws in render_line)
 
     def show(self, model: DashboardModel) -> None:
         """Redraw the panel from ``model`` — only when what it shows changed: a panel whose
         :meth:`key` (what it is drawn from) or whose content is the same as last time is left as
-        it is, so the terminal repaints nothing for it (the repaint was most of the dashboard's
-        CPU: a state every 0.1 s changes few of the characters on the screen)."""
+        it is, so the terminal repaints nothing for it, and of a changed content only the lines
+        that changed are repainted (the repaint was most of the dashboard's CPU: a state every
+        0.1 s changes few of the characters on the screen)."""
         if self.PART is not None:
             stale = model.stale(self.PART)
             self.set_class(stale, "-stale")
@@ -156,13 +187,58 @@ class Panel(Static):
             # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey.
             content = Text(content.plain, style=STALE_STYLE, no_wrap=True, overflow="ellipsis")
         self._shown_key = key if key is not None else _NOTHING
-        if isinstance(content, Text) and isinstance(self._shown_content, Text) and content == self._shown_content:
+        if isinstance(content, Text) and isinstance(self._content, Text) and content == self._content:
             return
-        self._shown_content = content
         self.updates += 1
-        # the panels' sizes come from the layout, never from their content: no layout pass (a
-        # layout of the whole screen per redraw was most of the dashboard's CPU under --time-scale)
-        self.update(content, layout=False)
+        self._set_content(content)
+
+    def _set_content(self, content: Text | Table) -> None:
+        """Show ``content``; repaint the lines that differ from what is shown (no layout pass: the
+        panels' sizes come from the layout, never from their content)."""
+        self._content = content
+        self._whole = None
+        width, height = self.size
+        if not isinstance(content, Text):
+            self._lines, self._line_keys = None, []
+            self.refresh()
+            return
+        lines = content.split("\n", allow_blank=True)
+        keys: list[object] = [(line.plain, tuple(line.spans), str(line.style)) for line in lines]
+        old = self._line_keys if self._lines is not None else None
+        self._lines, self._line_keys = lines, keys
+        if old is None or not width or not height:
+            self.refresh()
+            return
+        n = min(height, max(len(old), len(keys)))
+        changed = [y for y in range(n) if y >= len(old) or y >= len(keys) or old[y] != keys[y]]
+        if changed:
+            self.refresh(*(Region(0, y, width, 1) for y in changed))
+
+    def render_line(self, y: int) -> Strip:
+        width, height = self.size
+        style = self.visual_style
+        if self._strips_for != (width, style):
+            self._strips_for = (width, style)
+            self._strips.clear()
+            self._whole = None
+        if self._lines is None:  # not a Text: drawn whole, as a Static draws it
+            if self._whole is None:
+                self._whole = Visual.to_strips(self, visualize(self, self._content), width, height, style)
+            strips = self._whole
+            return strips[y] if y < len(strips) else Strip.blank(width, style.rich_style)
+        if y >= len(self._lines):
+            return Strip.blank(width, style.rich_style)
+        key = self._line_keys[y]
+        strip = self._strips.get(key)
+        if strip is None:
+            line = Content.from_rich_text(self._lines[y], console=self.app.console)
+            drawn = Visual.to_strips(self, line, width, 1, style)
+            strip = drawn[0] if drawn else Strip.blank(width, style.rich_style)
+            if len(self._strips) >= self.LINE_CACHE:
+                self._strips.clear()
+            self._strips[key] = strip
+            self.lines_drawn += 1
+        return strip
 
     def key(self, model: DashboardModel) -> object:
         """What the panel is drawn from, hashable and comparable, for a panel whose content
