@@ -11,6 +11,7 @@ The backbone comes from the forward kinematics of the *measured* configuration
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import math
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rich.style import Style
-from rich.text import Text
+from rich.text import Span, Text
 
 from tiltx_mission.messages import ArmConfig, MissionProgress, VehicleState
 from tiltx_mission.profile import HardwareProfile
@@ -55,10 +56,25 @@ class BrailleCanvas:
                 self._style[r][c] = style
 
     def line(self, x0: float, y0: float, x1: float, y1: float, style: str = "") -> None:
+        # dot() inlined (the drawing's hot loop): the same points, the same dots
         n = max(1, int(max(abs(x1 - x0), abs(y1 - y0)) * 1.5))
+        dx, dy = x1 - x0, y1 - y0
+        width, height, bits, styles, floor = self.width, self.height, self._bits, self._style, math.floor
         for i in range(n + 1):
             t = i / n
-            self.dot(x0 + (x1 - x0) * t, y0 + (y1 - y0) * t, style)
+            ix, iy = floor(x0 + dx * t), floor(y0 + dy * t)
+            if 0 <= ix < width and 0 <= iy < height:
+                c, r = ix // 2, iy // 4
+                bits[r][c] |= _DOT_BITS[ix % 2][iy % 4]
+                if style:
+                    styles[r][c] = style
+
+    def copy(self) -> BrailleCanvas:
+        out = BrailleCanvas(self.cols, self.rows)
+        out._bits = [row[:] for row in self._bits]
+        out._style = [row[:] for row in self._style]
+        out._chars = dict(self._chars)
+        return out
 
     def polyline(self, pts: Sequence[tuple[float, float]], style: str = "") -> None:
         for (xa, ya), (xb, yb) in itertools.pairwise(pts):
@@ -94,19 +110,47 @@ class BrailleCanvas:
             out.append("".join(row))
         return out
 
+    def row_cells(self, r: int) -> tuple[str, list[tuple[int, int, str]]]:
+        """Row ``r`` as its characters and its runs of one style: ``(start, end, style)`` cell
+        ranges, styled cells only."""
+        chars = self._chars
+        bits, styles = self._bits[r], self._style[r]
+        out: list[str] = []
+        runs: list[tuple[int, int, str]] = []
+        run_style, run_start = "", 0
+        for c in range(self.cols):
+            hit = chars.get((r, c)) if chars else None
+            if hit is not None:
+                ch, style = hit
+            else:
+                b = bits[c]
+                ch, style = (chr(_BRAILLE_BASE + b), styles[c]) if b else (" ", "")
+            out.append(ch)
+            if style != run_style:
+                if run_style:
+                    runs.append((run_start, c, run_style))
+                run_style, run_start = style, c
+        if run_style:
+            runs.append((run_start, self.cols, run_style))
+        return "".join(out), runs
+
+    def row_text(self, r: int) -> Text:
+        """Row ``r`` as a :class:`~rich.text.Text`, one span per run of one style."""
+        plain, runs = self.row_cells(r)
+        return Text(plain, spans=[Span(a, b, _style(st)) for a, b, st in runs])
+
     def to_text(self) -> Text:
         text = Text()
         for r in range(self.rows):
-            for c in range(self.cols):
-                if (r, c) in self._chars:
-                    ch, style = self._chars[(r, c)]
-                else:
-                    b = self._bits[r][c]
-                    ch, style = (chr(_BRAILLE_BASE + b), self._style[r][c]) if b else (" ", "")
-                text.append(ch, Style.parse(style) if style else None)
+            text.append_text(self.row_text(r))
             if r < self.rows - 1:
                 text.append("\n")
         return text
+
+
+@functools.lru_cache(maxsize=64)
+def _style(name: str) -> Style:
+    return Style.parse(name)
 
 
 # ---------------------------------------------------------------------------- kinematics
@@ -257,25 +301,10 @@ def draw_views(
 ) -> Text:
     """Side and top view next to each other in ``cols``×``rows`` cells (labels on the first row)."""
     gap = 1
-    wv = max(4, (cols - gap) // 2)
-    side = BrailleCanvas(wv, rows)
-    top = BrailleCanvas(max(4, cols - gap - wv), rows)
-    side_box, top_box = view_boxes(profile)
-    if wall is not None and side_box.a1 < wall.point_u[0] + 0.05 <= side_box.a1 + WALL_VIEW_MAX_M:
-        a1 = wall.point_u[0] + 0.05
-        side_box = ViewBox(side_box.a0, a1, side_box.b0, side_box.b1)
-        top_box = ViewBox(top_box.a0, a1, top_box.b0, top_box.b1)
-    scale = min(_fit(side_box, side), _fit(top_box, top))
+    side, top, side_box, top_box, scale = _layout(profile, cols, rows, wall)
     ps, pt = _Projector(side_box, side, scale), _Projector(top_box, top, scale)
-    rp = profile.airframe.propeller_radius_mm / 1000.0
-    rotors = _rotor_centres(profile)
-    # body and propellers
-    for x, y in rotors:
-        side.line(*ps(x - rp, 0.03), *ps(x + rp, 0.03), STYLE_PROP)
-        top.circle(*pt(x, y), rp * pt.scale, STYLE_PROP)
-        top.line(*pt(0.0, 0.0), *pt(x, y), STYLE_BODY)
-    xs = [x for x, _ in rotors]
-    side.line(*ps(min(xs), 0.0), *ps(max(xs), 0.0), STYLE_BODY)
+    # body and propellers: the same for every drawing of this layout, drawn once
+    side, top = (c.copy() for c in _body(profile, side, top, side_box, top_box, scale))
     # wall / target
     if wall is not None:
         _draw_wall(side, ps, top, pt, wall)
@@ -296,18 +325,100 @@ def draw_views(
     top.text(0, 0, "top", "dim")
     if measured is None:
         side.text(0, rows - 1, "no arm data", "dim italic")
-    text = Text()
-    for r, (a, b) in enumerate(zip(_rows(side), _rows(top), strict=True)):
-        text.append_text(a)
-        text.append(" " * gap)
-        text.append_text(b)
-        if r < rows - 1:
-            text.append("\n")
-    return text
+    lines, spans, at = [], [], 0
+    for r in range(rows):  # the two views' rows side by side, one Text, one span per run of a style
+        a, a_runs = side.row_cells(r)
+        b, b_runs = top.row_cells(r)
+        spans += [Span(at + x, at + y, _style(st)) for x, y, st in a_runs]
+        off = at + len(a) + gap
+        spans += [Span(off + x, off + y, _style(st)) for x, y, st in b_runs]
+        lines.append(a + " " * gap + b)
+        at = off + len(b) + 1
+    return Text("\n".join(lines), spans=spans)
 
 
-def _rows(canvas: BrailleCanvas) -> list[Text]:
-    return list(canvas.to_text().split("\n", allow_blank=True))
+_BODIES: dict[tuple[object, ...], tuple[HardwareProfile, BrailleCanvas, BrailleCanvas]] = {}
+
+
+def _body(
+    profile: HardwareProfile, side: BrailleCanvas, top: BrailleCanvas, side_box: ViewBox, top_box: ViewBox, scale: float
+) -> tuple[BrailleCanvas, BrailleCanvas]:
+    """The empty canvases with the vehicle's body and propellers drawn (kept per layout)."""
+    key = (id(profile), side.cols, top.cols, side.rows, side_box, top_box, scale)
+    hit = _BODIES.get(key)
+    if hit is not None and hit[0] is profile:
+        return hit[1], hit[2]
+    ps, pt = _Projector(side_box, side, scale), _Projector(top_box, top, scale)
+    rp = profile.airframe.propeller_radius_mm / 1000.0
+    rotors = _rotor_centres(profile)
+    for x, y in rotors:
+        side.line(*ps(x - rp, 0.03), *ps(x + rp, 0.03), STYLE_PROP)
+        top.circle(*pt(x, y), rp * pt.scale, STYLE_PROP)
+        top.line(*pt(0.0, 0.0), *pt(x, y), STYLE_BODY)
+    xs = [x for x, _ in rotors]
+    side.line(*ps(min(xs), 0.0), *ps(max(xs), 0.0), STYLE_BODY)
+    if len(_BODIES) >= 16:
+        _BODIES.clear()
+    _BODIES[key] = (profile, side, top)
+    return side, top
+
+
+def _layout(
+    profile: HardwareProfile, cols: int, rows: int, wall: WallInBody | None
+) -> tuple[BrailleCanvas, BrailleCanvas, ViewBox, ViewBox, float]:
+    """The two views' canvases for ``cols``×``rows`` cells, their world boxes and the common
+    scale (dots per metre)."""
+    gap = 1
+    wv = max(4, (cols - gap) // 2)
+    side = BrailleCanvas(wv, rows)
+    top = BrailleCanvas(max(4, cols - gap - wv), rows)
+    side_box, top_box = view_boxes(profile)
+    if wall is not None and side_box.a1 < wall.point_u[0] + 0.05 <= side_box.a1 + WALL_VIEW_MAX_M:
+        a1 = wall.point_u[0] + 0.05
+        side_box = ViewBox(side_box.a0, a1, side_box.b0, side_box.b1)
+        top_box = ViewBox(top_box.a0, a1, top_box.b0, top_box.b1)
+    scale = min(_fit(side_box, side), _fit(top_box, top))
+    return side, top, side_box, top_box, scale
+
+
+def drawing_key(
+    profile: HardwareProfile,
+    cols: int,
+    rows: int,
+    measured: ArmConfig | None,
+    *,
+    commanded: ArmConfig | None = None,
+    tip_u: Point3 | None = None,
+    wall: WallInBody | None = None,
+) -> tuple[object, ...]:
+    """What :func:`draw_views` draws, to the drawing's resolution: the configurations, the tip
+    and the wall quantised to half a braille dot of these views (a move that shifts no dot by
+    half a dot or more gives the same key, so it is no redraw). A dot is ≈ 1/50 of the views'
+    width at 100 columns: the raw readings (0.1 mm, 0.06°) change on every state while the arm
+    holds, the picture does not."""
+    _s, _t, _sb, _tb, scale = _layout(profile, cols, rows, wall)
+    h = 0.5 / scale  # half a dot, m
+    g = profile.geometry
+    length = g.section_length_m
+    reach = g.s_m + g.extension_range_m[1] + length
+
+    def cfg(c: ArmConfig | None) -> tuple[int, ...] | None:
+        if c is None:
+            return None
+        bend = 0.5 * length * length * abs(c.kappa_per_m)  # the section tip's offset from straight, m
+        return (
+            round(c.tilt_rad * reach / h),
+            round(c.extension_m / h),
+            round(c.kappa_per_m * 0.5 * length * length / h),
+            round(c.phi_rad * bend / h) if bend > h else 0,
+        )
+
+    def vec(v: Sequence[float] | None, step: float) -> tuple[int, ...] | None:
+        return None if v is None else tuple(round(x / step) for x in v)
+
+    w = None if wall is None else (vec(wall.point_u, h), vec(wall.direction_u, h), wall.is_wall)
+    differs = commanded is not None and commanded != measured
+    return (cols, rows, cfg(measured), cfg(commanded) if differs else None, differs, vec(tip_u, h), w)
 
 
 def _draw_arm(canvas: BrailleCanvas, pts: list[tuple[float, float]], style_tel: str, style_arm: str) -> None:

@@ -15,7 +15,7 @@ from textual.visual import Visual, visualize
 from textual.widget import Widget
 from textual.widgets import RichLog
 
-from tiltx_mission.dashboard.drawing import draw_views, wall_in_body
+from tiltx_mission.dashboard.drawing import draw_views, drawing_key, wall_in_body
 from tiltx_mission.dashboard.model import (
     BATTERY_BAD,
     BATTERY_WARN,
@@ -484,16 +484,25 @@ class DrawingPanel(Panel):
         self.profile = profile
 
     def key(self, model: DashboardModel) -> object:
-        # the arm as drawn: a braille dot is ~1/100 of the reach; what moves it less is no redraw
+        # the arm as drawn: what moves no braille dot by half a dot is no redraw
         m = model.manipulator
-        wall = wall_in_body(model.mission, model.vehicle)
-        if m is None:
-            return (None, wall)
-        return (_cfg_key(m.measured), _cfg_key(m.commanded), _vec_key(m.tip_position_u_m), _vec_key(wall))
+        cols, rows = self._cells()
+        return drawing_key(
+            self.profile,
+            cols,
+            rows,
+            None if m is None else m.measured,
+            commanded=None if m is None else m.commanded,
+            tip_u=None if m is None else m.tip_position_u_m,
+            wall=wall_in_body(model.mission, model.vehicle),
+        )
+
+    def _cells(self) -> tuple[int, int]:
+        size = self.content_size
+        return max(8, size.width or 36), max(2, size.height or 6)
 
     def build(self, model: DashboardModel) -> Text:
-        size = self.content_size
-        cols, rows = max(8, size.width or 36), max(2, size.height or 6)
+        cols, rows = self._cells()
         m = model.manipulator
         wall = wall_in_body(model.mission, model.vehicle)
         return draw_views(
@@ -510,19 +519,6 @@ class DrawingPanel(Panel):
 def _r(v: float | None, step_deg: float) -> float | None:
     """An angle (rad) as shown, in steps of ``step_deg`` degrees."""
     return None if v is None else round(math.degrees(v) / step_deg)
-
-
-def _cfg_key(c: object) -> tuple[float, ...] | None:
-    if c is None:
-        return None
-    t, e, k, p = c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad  # type: ignore[attr-defined]
-    return (round(t, 3), round(e, 4), round(k, 2), round(p, 2) if abs(k) > 1e-3 else 0.0)
-
-
-def _vec_key(v: object) -> object:
-    if v is None or not isinstance(v, tuple | list):
-        return v
-    return tuple(round(x, 3) if isinstance(x, float) else _vec_key(x) for x in v)
 
 
 class EventLog(RichLog):
