@@ -9,7 +9,7 @@ from link_helpers import FakeSupervisor, wait_for
 from rich.text import Text
 
 from tiltx_mission.dashboard import ConfirmAbort, DashboardApp
-from tiltx_mission.dashboard.widgets import STALE_STYLE, Panel
+from tiltx_mission.dashboard.widgets import Panel
 from tiltx_mission.link import LinkClient, LinkServer, write_token_file
 from tiltx_mission.messages import CommandKind, RunState
 
@@ -151,7 +151,8 @@ async def test_stale_parts_are_greyed_with_their_age_and_recover(link):
             assert app.query_one(pid).has_class("-stale"), pid
         assert "vehicle stale 3.2s" in screen_text(app)
         content = app.query_one("#vehicle", Panel).content
-        assert isinstance(content, Text) and content.spans == [] and content.style == STALE_STYLE  # all grey
+        # all grey: no colour of its own, the panel's -stale style (dashboard.tcss) greys it
+        assert isinstance(content, Text) and content.spans == [] and not content.style
         seen = app.items_seen
         server.publish(vehicle_state(11.0))  # only the vehicle is refreshed
         await wait_for(lambda: app.items_seen > seen)

@@ -117,6 +117,7 @@ STEP_MARK = {
 
 
 STALE_STYLE = "bright_black"
+"""A stale servo table's style (a rich ``Table``, drawn by rich); stale text is the panel's -stale style."""
 _NOTHING = object()
 
 
@@ -184,8 +185,11 @@ class Panel(Widget):
                 return
         content = self.build(model)
         if self.has_class("-stale") and isinstance(content, Text):
-            # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey.
-            content = Text(content.plain, style=STALE_STYLE, no_wrap=True, overflow="ellipsis")
+            # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey, in
+            # the panel's -stale style (dashboard.tcss). (A Text style "bright_black" has no effect
+            # in textual, which does not know that colour name — it tried to parse it, failing,
+            # on every repaint.)
+            content = Text(content.plain, no_wrap=True, overflow="ellipsis")
         self._shown_key = key if key is not None else _NOTHING
         if isinstance(content, Text) and isinstance(self._content, Text) and content == self._content:
             return
