@@ -206,7 +206,7 @@ class Panel(Widget):
             self._lines, self._line_keys = None, []
             self.refresh()
             return
-        lines = content.split("\n", allow_blank=True)
+        lines = list(content.split("\n", allow_blank=True))
         keys: list[object] = [(line.plain, tuple(line.spans), str(line.style)) for line in lines]
         old = self._line_keys if self._lines is not None else None
         self._lines, self._line_keys = lines, keys
@@ -232,12 +232,14 @@ class Panel(Widget):
             return strips[y] if y < len(strips) else Strip.blank(width, style.rich_style)
         if y >= len(self._lines):
             return Strip.blank(width, style.rich_style)
-        key = self._line_keys[y]
+        key = (y, self._line_keys[y])
         strip = self._strips.get(key)
         if strip is None:
             line = Content.from_rich_text(self._lines[y], console=self.app.console)
             drawn = Visual.to_strips(self, line, width, 1, style)
             strip = drawn[0] if drawn else Strip.blank(width, style.rich_style)
+            if y and drawn:
+                strip = strip.apply_offsets(0, y)  # the cells' (x, y) for text selection, as in a whole render
             if len(self._strips) >= self.LINE_CACHE:
                 self._strips.clear()
             self._strips[key] = strip
