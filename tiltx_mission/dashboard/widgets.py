@@ -140,6 +140,8 @@ class Panel(Widget):
     def __init__(self, **kw: object) -> None:
         super().__init__(classes="panel", **kw)  # type: ignore[arg-type]
         self.border_title = self.TITLE
+        # no links in a panel: textual would copy every strip drawn to style them (Strip._apply_link_style)
+        self.set_reactive(Widget.auto_links, False)
         self._shown_key: object = _NOTHING
         self._content: Text | Table = Text("")
         self._lines: list[Text] | None = []  # the content's lines (None: drawn whole)
