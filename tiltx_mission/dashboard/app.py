@@ -9,8 +9,9 @@ use :data:`RENDER_INTERVAL_S`, 0.5 s: the first state after a quiet spell at onc
 burst in one redraw at the end of the interval, so the 10 Hz state stream costs 2 redraws a
 second, and 50 Hz under ``--time-scale`` no more; the default 0 redraws on every state, which
 tests rely on) — and on a ``tick_s`` timer (ages, staleness; :data:`TICK_S` in ``monitor``)
-when no state redrew within it. A redraw repaints only the panels whose content changed.
-Events, link changes and the end of the run are drawn at once.
+when no state redrew within it. A redraw repaints only the lines of the panels whose content
+changed. Events and safety decisions are drawn in the log at once (they change no panel: the
+panels keep the states' rate); link changes and the end of the run redraw everything at once.
 
 Keys (in the footer): ``p`` pause, ``r`` resume, ``c`` confirm the waiting step, ``a`` abort
 (asks once more: ``y`` aborts, ``n``/``esc`` keeps going), ``q`` quits the dashboard only —
@@ -59,7 +60,16 @@ from tiltx_mission.dashboard.widgets import (
     fmt_age,
 )
 from tiltx_mission.link.source import DashboardSource, LinkStatus, LinkUnavailable
-from tiltx_mission.messages import CommandKind, EventLevel, OperatorCommand, RunEnded, RunState, StateMsg
+from tiltx_mission.messages import (
+    CommandKind,
+    EventLevel,
+    EventMsg,
+    OperatorCommand,
+    RunEnded,
+    RunState,
+    SafetyMsg,
+    StateMsg,
+)
 from tiltx_mission.profile import HardwareProfile, default_profile
 
 RENDER_INTERVAL_S = 0.5
@@ -272,6 +282,8 @@ class DashboardApp(App[None]):
                 self.items_seen += 1
                 if isinstance(item, StateMsg):
                     self._render_soon()
+                elif isinstance(item, EventMsg | SafetyMsg):
+                    self._render_log()  # at once; an event changes no panel (they keep the states' rate)
                 else:
                     self.render_all()
                 if self.model.run_ended is not None and not self._ended_shown:
@@ -297,6 +309,12 @@ class DashboardApp(App[None]):
     def _render_due(self) -> None:
         self._render_timer = None
         self.render_all()
+
+    def _render_log(self) -> None:
+        """Draw the log's new lines (an event or a safety decision), nothing else."""
+        log = self._widgets.get("log")
+        if isinstance(log, EventLog) and self.is_running and log.is_attached:
+            log.show(self.model)
 
     def render_all(self) -> None:
         """Redraw every panel from the model (called per item, at most every
