@@ -8,9 +8,14 @@ import math
 
 from rich.table import Table
 from rich.text import Text
-from textual.widgets import RichLog, Static
+from textual.content import Content
+from textual.geometry import Region
+from textual.strip import Strip
+from textual.visual import Visual, visualize
+from textual.widget import Widget
+from textual.widgets import RichLog
 
-from tiltx_mission.dashboard.drawing import draw_views, wall_in_body
+from tiltx_mission.dashboard.drawing import draw_views, drawing_key, wall_in_body
 from tiltx_mission.dashboard.model import (
     BATTERY_BAD,
     BATTERY_WARN,
@@ -112,28 +117,57 @@ STEP_MARK = {
 
 
 STALE_STYLE = "bright_black"
+"""A stale servo table's style (a rich ``Table``, drawn by rich); stale text is the panel's -stale style."""
 _NOTHING = object()
 
 
-class Panel(Static):
-    """A bordered panel whose title carries the staleness ("stale 3.2 s")."""
+class Panel(Widget):
+    """A bordered panel whose title carries the staleness ("stale 3.2 s").
+
+    Drawn line by line (textual's line API, :meth:`render_line`): a redraw whose content changed
+    repaints only the lines that changed, each converted to its strip once. A ``Static`` re-renders
+    its whole content, borders and title included, on every update — that was most of the
+    dashboard's CPU, while a state every 0.5 s changes two or three of a panel's lines (the ages,
+    a position). A line is drawn exactly as a ``Static`` draws it (the same textual conversion, one
+    line at a time: ``tests/dashboard/test_panel_lines.py`` compares the two); content that is not
+    a :class:`~rich.text.Text` (the servos' rich ``Table``) is drawn whole."""
 
     PART: str | None = None
     TITLE = ""
+    LINE_CACHE = 256
+    """strips kept per panel (a line shown again, an age going back and forth, is not converted again)"""
 
     def __init__(self, **kw: object) -> None:
-        super().__init__("", classes="panel", **kw)  # type: ignore[arg-type]
+        super().__init__(classes="panel", **kw)  # type: ignore[arg-type]
         self.border_title = self.TITLE
+        # no links in a panel: textual would copy every strip drawn to style them (Strip._apply_link_style)
+        self.set_reactive(Widget.auto_links, False)
         self._shown_key: object = _NOTHING
-        self._shown_content: object = _NOTHING
+        self._content: Text | Table = Text("")
+        self._lines: list[Text] | None = []  # the content's lines (None: drawn whole)
+        self._line_keys: list[object] = []
+        self._strips: dict[object, Strip] = {}  # line key → strip, for _strips_for
+        self._strips_for: tuple[int, object] | None = None  # (width, visual style) of the strips
+        self._whole: list[Strip] | None = None  # a content drawn whole: its strips
         self.updates = 0
         """how many times the panel's content was replaced (a redraw of the panel)"""
+        self.lines_drawn = 0
+        """how many content lines were converted to strips (tests and the load measurement)"""
+
+    @property
+    def content(self) -> Text | Table:
+        """What the panel shows now."""
+        return self._content
+
+    def render(self) -> Text | Table:
+        return self._content  # (textual's own uses: selection, sizes; the panel draws in render_line)
 
     def show(self, model: DashboardModel) -> None:
         """Redraw the panel from ``model`` — only when what it shows changed: a panel whose
         :meth:`key` (what it is drawn from) or whose content is the same as last time is left as
-        it is, so the terminal repaints nothing for it (the repaint was most of the dashboard's
-        CPU: a state every 0.1 s changes few of the characters on the screen)."""
+        it is, so the terminal repaints nothing for it, and of a changed content only the lines
+        that changed are repainted (the repaint was most of the dashboard's CPU: a state every
+        0.1 s changes few of the characters on the screen)."""
         if self.PART is not None:
             stale = model.stale(self.PART)
             self.set_class(stale, "-stale")
@@ -153,16 +187,66 @@ class Panel(Static):
                 return
         content = self.build(model)
         if self.has_class("-stale") and isinstance(content, Text):
-            # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey.
-            content = Text(content.plain, style=STALE_STYLE, no_wrap=True, overflow="ellipsis")
+            # Stale data loses its colours (a red "ARMED" from 10 s ago is not news): all grey, in
+            # the panel's -stale style (dashboard.tcss). (A Text style "bright_black" has no effect
+            # in textual, which does not know that colour name — it tried to parse it, failing,
+            # on every repaint.)
+            content = Text(content.plain, no_wrap=True, overflow="ellipsis")
         self._shown_key = key if key is not None else _NOTHING
-        if isinstance(content, Text) and isinstance(self._shown_content, Text) and content == self._shown_content:
+        if isinstance(content, Text) and isinstance(self._content, Text) and content == self._content:
             return
-        self._shown_content = content
         self.updates += 1
-        # the panels' sizes come from the layout, never from their content: no layout pass (a
-        # layout of the whole screen per redraw was most of the dashboard's CPU under --time-scale)
-        self.update(content, layout=False)
+        self._set_content(content)
+
+    def _set_content(self, content: Text | Table) -> None:
+        """Show ``content``; repaint the lines that differ from what is shown (no layout pass: the
+        panels' sizes come from the layout, never from their content)."""
+        self._content = content
+        self._whole = None
+        width, height = self.size
+        if not isinstance(content, Text):
+            self._lines, self._line_keys = None, []
+            self.refresh()
+            return
+        lines = list(content.split("\n", allow_blank=True))
+        keys: list[object] = [(line.plain, tuple(line.spans), str(line.style)) for line in lines]
+        old = self._line_keys if self._lines is not None else None
+        self._lines, self._line_keys = lines, keys
+        if old is None or not width or not height:
+            self.refresh()
+            return
+        n = min(height, max(len(old), len(keys)))
+        changed = [y for y in range(n) if y >= len(old) or y >= len(keys) or old[y] != keys[y]]
+        if changed:
+            self.refresh(*(Region(0, y, width, 1) for y in changed))
+
+    def render_line(self, y: int) -> Strip:
+        width, height = self.size
+        style = self.visual_style
+        if self._strips_for != (width, style):
+            self._strips_for = (width, style)
+            self._strips.clear()
+            self._whole = None
+        if self._lines is None:  # not a Text: drawn whole, as a Static draws it
+            if self._whole is None:
+                self._whole = Visual.to_strips(self, visualize(self, self._content), width, height, style)
+            strips = self._whole
+            return strips[y] if y < len(strips) else Strip.blank(width, style.rich_style)
+        if y >= len(self._lines):
+            return Strip.blank(width, style.rich_style)
+        key = (y, self._line_keys[y])
+        strip = self._strips.get(key)
+        if strip is None:
+            line = Content.from_rich_text(self._lines[y], console=self.app.console)
+            drawn = Visual.to_strips(self, line, width, 1, style)
+            strip = drawn[0] if drawn else Strip.blank(width, style.rich_style)
+            if y and drawn:
+                strip = strip.apply_offsets(0, y)  # the cells' (x, y) for text selection, as in a whole render
+            if len(self._strips) >= self.LINE_CACHE:
+                self._strips.clear()
+            self._strips[key] = strip
+            self.lines_drawn += 1
+        return strip
 
     def key(self, model: DashboardModel) -> object:
         """What the panel is drawn from, hashable and comparable, for a panel whose content
@@ -408,16 +492,25 @@ class DrawingPanel(Panel):
         self.profile = profile
 
     def key(self, model: DashboardModel) -> object:
-        # the arm as drawn: a braille dot is ~1/100 of the reach; what moves it less is no redraw
+        # the arm as drawn: what moves no braille dot by half a dot is no redraw
         m = model.manipulator
-        wall = wall_in_body(model.mission, model.vehicle)
-        if m is None:
-            return (None, wall)
-        return (_cfg_key(m.measured), _cfg_key(m.commanded), _vec_key(m.tip_position_u_m), _vec_key(wall))
+        cols, rows = self._cells()
+        return drawing_key(
+            self.profile,
+            cols,
+            rows,
+            None if m is None else m.measured,
+            commanded=None if m is None else m.commanded,
+            tip_u=None if m is None else m.tip_position_u_m,
+            wall=wall_in_body(model.mission, model.vehicle),
+        )
+
+    def _cells(self) -> tuple[int, int]:
+        size = self.content_size
+        return max(8, size.width or 36), max(2, size.height or 6)
 
     def build(self, model: DashboardModel) -> Text:
-        size = self.content_size
-        cols, rows = max(8, size.width or 36), max(2, size.height or 6)
+        cols, rows = self._cells()
         m = model.manipulator
         wall = wall_in_body(model.mission, model.vehicle)
         return draw_views(
@@ -434,19 +527,6 @@ class DrawingPanel(Panel):
 def _r(v: float | None, step_deg: float) -> float | None:
     """An angle (rad) as shown, in steps of ``step_deg`` degrees."""
     return None if v is None else round(math.degrees(v) / step_deg)
-
-
-def _cfg_key(c: object) -> tuple[float, ...] | None:
-    if c is None:
-        return None
-    t, e, k, p = c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad  # type: ignore[attr-defined]
-    return (round(t, 3), round(e, 4), round(k, 2), round(p, 2) if abs(k) > 1e-3 else 0.0)
-
-
-def _vec_key(v: object) -> object:
-    if v is None or not isinstance(v, tuple | list):
-        return v
-    return tuple(round(x, 3) if isinstance(x, float) else _vec_key(x) for x in v)
 
 
 class EventLog(RichLog):
