@@ -570,3 +570,49 @@ def test_positioning_lost_policy() -> None:
     got = s.run(2.0)
     assert [(d.rule, d.actions) for _, d in got] == [("positioning_lost", [R, HOLD])]
     assert got[0][0] >= t0 + 0.5
+
+
+# a servo offline or missing is judged by how long it has been so (the condition's own age, like
+# the data ages above), not by a debounce: its decision comes at the first evaluation after 0.5 s
+DEBOUNCED = [r for r in RULES if r[0] not in ("servo-offline", "servo-missing")]
+
+
+@pytest.mark.parametrize(
+    ("case", "rule", "below", "above", "debounce", "actions"), DEBOUNCED, ids=[r[0] for r in DEBOUNCED]
+)
+def test_the_monitor_says_when_a_pending_debounce_ends(
+    case: str, rule: str, below: Setter, above: Setter, debounce: float, actions: list[SafetyAction]
+) -> None:
+    """An evaluation at the time ``next_due_s`` gives fires the rule there, not a period later
+    (the supervisor's loop wakes for it: a positioning loss was decided 16–65 ms after its 0.2 s
+    debounce had ended, at the next 10 Hz evaluation)."""
+    s = Sim()
+    s.run(1.0)
+    assert s.monitor.next_due_s() is None  # nothing pending
+    above(s)
+    s.clock.advance(0.013)
+    t_seen = s.clock.now()
+    first = s.tick()
+    if debounce == 0.0:
+        assert [d.rule for d in first] == [rule] and s.monitor.next_due_s() is None
+        return
+    assert first == []
+    due = s.monitor.next_due_s()
+    assert due is not None and due == pytest.approx(t_seen + debounce)
+    s.clock.advance(due - s.clock.now() - 1e-6)
+    assert s.tick() == []  # a moment before: still pending
+    s.clock.advance(1e-6)
+    assert [d.rule for d in s.tick()] == [rule]  # at that time: decided
+    assert s.monitor.next_due_s() is None  # latched: nothing pending
+
+
+def test_the_safety_loop_sleeps_until_a_debounce_ends_at_most() -> None:
+    from tiltx_mission.supervisor.supervisor import PUBLISH_MIN_WALL_S, SAFETY_PERIOD_S, safety_sleep_wall_s
+
+    assert safety_sleep_wall_s(1.0, None, 10.0, 1.0) == SAFETY_PERIOD_S
+    assert safety_sleep_wall_s(0.05, None, 10.0, 1.0) == 0.05  # the next record first
+    assert safety_sleep_wall_s(-1.0, None, 10.0, 1.0) == 0.5 * PUBLISH_MIN_WALL_S  # a late record: no spin
+    assert safety_sleep_wall_s(1.0, 10.037, 10.0, 1.0) == pytest.approx(0.037)  # the debounce's end
+    assert safety_sleep_wall_s(1.0, 10.2, 10.0, 4.0) == pytest.approx(0.05)  # clock seconds at --time-scale 4
+    assert safety_sleep_wall_s(1.0, 9.0, 10.0, 1.0) == 0.001  # already due: evaluated at once, no spin
+    assert safety_sleep_wall_s(1.0, 11.0, 10.0, 1.0) == SAFETY_PERIOD_S

@@ -320,6 +320,7 @@ def vision_inputs(status: TrackingStatus | None) -> tuple[bool, str]:
 @dataclass
 class _RuleState:
     pending_since_s: float | None = None
+    debounce_s: float = 0.0  # of the condition pending (the rule's debounce for its reason)
     clear_since_s: float | None = None
     latched: bool = False
     fired_at_s: float | None = None
@@ -541,8 +542,11 @@ class SafetyMonitor:
                 st.clear_since_s = None
                 if st.pending_since_s is None:
                     st.pending_since_s = now
+                st.debounce_s = debounce
                 st.reason = reason
-                if not st.latched and now - st.pending_since_s >= debounce:
+                if (
+                    not st.latched and now - st.pending_since_s >= debounce - 1e-9
+                ):  # (at next_due_s, whatever the rounding)
                     firing.append(rule)
             else:
                 st.pending_since_s = None
@@ -568,6 +572,18 @@ class SafetyMonitor:
             # not let a later, milder rule turn an RTL into a hold).
             self.arm_commanded = False
         return decisions
+
+    def next_due_s(self) -> float | None:
+        """The clock time at which a pending condition's debounce ends (the earliest, of the rules
+        not latched), or None: evaluating then, not at the next period, decides it on time (the
+        supervisor's loop wakes for it)."""
+        with self._lock:
+            due = [
+                st.pending_since_s + st.debounce_s
+                for st in self._rules.values()
+                if st.pending_since_s is not None and not st.latched
+            ]
+        return min(due) if due else None
 
     def _can_command_vehicle(self, i: SafetyInputs) -> bool:
         return (

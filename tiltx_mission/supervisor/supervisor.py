@@ -138,6 +138,19 @@ SAFETY_PERIOD_S = 0.1  # wall seconds between safety evaluations (10 Hz, the rat
 # stops a move on a servo fault by itself, within its tick.
 
 
+def safety_sleep_wall_s(to_publish_wall_s: float, due_s: float | None, now_s: float, scale: float) -> float:
+    """How long the safety loop sleeps (wall seconds): until the next period, the next state
+    record, or the end of a pending condition's debounce (``due_s``, clock time:
+    :meth:`SafetyMonitor.next_due_s`), whichever comes first. Never less than half the shortest
+    publish period for the record (a record that could not be written must not make the loop
+    spin), nor less than 1 ms for a debounce (one whose end has passed fires at that evaluation
+    and latches)."""
+    sleep = max(0.5 * PUBLISH_MIN_WALL_S, min(SAFETY_PERIOD_S, to_publish_wall_s))
+    if due_s is not None:
+        sleep = min(sleep, max(0.001, (due_s - now_s) / scale))
+    return sleep
+
+
 class Supervisor:
     def __init__(self, plan: Plan, options: RunOptions) -> None:
         self.plan = plan
@@ -662,10 +675,11 @@ class Supervisor:
             if self.failsafe_active and self._failsafe_done():
                 self._finished.set()
                 return
-            to_publish = self._publish_due - time.monotonic()
-            # (not less than half the shortest publish period: a record that could not be written
-            # must not make this loop spin)
-            await self._safety_wake.sleep(max(0.5 * PUBLISH_MIN_WALL_S, min(SAFETY_PERIOD_S, to_publish)))
+            await self._safety_wake.sleep(
+                safety_sleep_wall_s(
+                    self._publish_due - time.monotonic(), self.monitor.next_due_s(), self.clock.now(), self.clock.scale
+                )
+            )
 
     async def _handle_decisions(self, queue: collections.deque[SafetyDecision], logged: bool = False) -> None:
         """Handle the decisions in ``queue`` in order; meanwhile the publisher loop publishes."""
