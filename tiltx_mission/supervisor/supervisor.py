@@ -132,6 +132,9 @@ GIL_SWITCH_INTERVAL_S = 0.001
 bench's motion-capture solver, the MAVSDK callbacks) hands it over to the event loop within this
 (``sys.setswitchinterval``). Python's default, 5 ms, is half a servo tick at 100 Hz: a loop that
 gave the GIL up for a file write could wait that long to carry a failsafe decision on."""
+SAFETY_LATE_S = 0.05
+"""A safety-loop wake-up this late (wall seconds) follows a block of the event loop: what was
+queued meanwhile runs before the rules are evaluated (``Supervisor._safety_loop``)."""
 SAFETY_PERIOD_S = 0.1  # wall seconds between safety evaluations (10 Hz, the rate of the vehicle's
 # position telemetry); a manipulator fault, an operator abort, a vehicle event (link lost, pilot
 # takeover) or a loop stall wakes the monitor at once (Supervisor.poke_safety). The controller
@@ -675,11 +678,17 @@ class Supervisor:
             if self.failsafe_active and self._failsafe_done():
                 self._finished.set()
                 return
-            await self._safety_wake.sleep(
-                safety_sleep_wall_s(
-                    self._publish_due - time.monotonic(), self.monitor.next_due_s(), self.clock.now(), self.clock.scale
-                )
+            sleep_s = safety_sleep_wall_s(
+                self._publish_due - time.monotonic(), self.monitor.next_due_s(), self.clock.now(), self.clock.scale
             )
+            wake_at = time.monotonic() + sleep_s
+            await self._safety_wake.sleep(sleep_s)
+            if time.monotonic() - wake_at > SAFETY_LATE_S:
+                # The loop was blocked (below the loop-stall limit, which the watchdog thread
+                # judges): what came in meanwhile — the servo batch that ended, vehicle events — is
+                # taken first, so the rules do not read the loop's own block as a silent
+                # manipulator or vehicle (the order of the callbacks queued meanwhile decided it).
+                await asyncio.sleep(0.005)
 
     async def _handle_decisions(self, queue: collections.deque[SafetyDecision], logged: bool = False) -> None:
         """Handle the decisions in ``queue`` in order; meanwhile the publisher loop publishes."""
