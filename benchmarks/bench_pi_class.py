@@ -34,7 +34,7 @@ bus thread, MAVSDK's threads) as a share of the Pi budget. Every log goes throug
 ``tiltx-mission log audit``.
 
     nice -n 5 .venv/bin/python benchmarks/bench_pi_class.py [--quota 25] [--repeats 1]
-        [--parts missions,drills,tui] [--json OUT]
+        [--parts missions,drills,tui] [--tui-rates 100,50] [--json OUT]
 
 Numbers under a CPU quota depend on the machine's load: the load average is printed with every
 row (run it quiet, and repeat).
@@ -574,10 +574,12 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def bench_tui(tmp: Path, results: list[dict[str, Any]], cols: int = 100, rows: int = 30) -> None:
+def bench_tui(
+    tmp: Path, results: list[dict[str, Any]], cols: int = 100, rows: int = 30, rate_hz: float = 100.0
+) -> None:
     print(f"3. run --tui at time scale 1 ({cols}x{rows} pseudo-terminal; simulators in their own processes; "
-          "no budget): CPU of the dashboard process and of the supervisor, % of a core here "
-          "(targets <= 5 % and <= 2.5 %)")  # fmt: skip
+          f"no budget; servo streaming at {rate_hz:g} Hz): CPU of the dashboard process and of the supervisor, "
+          "% of a core here (targets <= 5 % and <= 2.5 %)")  # fmt: skip
     log = tmp / f"tui-{len(results)}.mcap"
     with stand_ins(tmp) as (url, port):
         master, slave = pty.openpty()
@@ -593,7 +595,7 @@ def bench_tui(tmp: Path, results: list[dict[str, Any]], cols: int = 100, rows: i
         t0 = time.monotonic()
         proc = subprocess.Popen(
             [_exe(), "run", str(WALL_GPS), "--tui", "--auto-confirm", "--log", str(log), "--link-port", "0",
-             "--vehicle", url, "--servos", port, "--confirm-real-hardware"],
+             "--vehicle", url, "--servos", port, "--confirm-real-hardware", "--rate-hz", f"{rate_hz:g}"],
             stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True, start_new_session=True,
         )  # fmt: skip
         os.close(slave)
@@ -628,7 +630,7 @@ def bench_tui(tmp: Path, results: list[dict[str, Any]], cols: int = 100, rows: i
             os.close(master)
     # the window: from 10 s after the dashboard came up (its imports and first screen) to the end
     ok = [s for s in samples if s[2] is not None]
-    res: dict[str, Any] = {"case": "run --tui", "exit": code, "load": load, "audit": _audit(log)}
+    res: dict[str, Any] = {"case": "run --tui", "rate_hz": rate_hz, "exit": code, "load": load, "audit": _audit(log)}
     if ok and ended_at is not None:
         start = ok[0][0] + 10.0
         win = [s for s in ok if start <= s[0] <= ended_at]
@@ -638,9 +640,15 @@ def bench_tui(tmp: Path, results: list[dict[str, Any]], cols: int = 100, rows: i
             res["supervisor_pct"] = 100 * (sb - sa) / (wb - wa)  # type: ignore[operator]
             res["window_s"] = wb - wa
     results.append(res)
+    # beside the same round's run at the default rate (the rates take turns in each repeat)
+    ref = [r for r in results[:-1] if r["case"] == "run --tui" and r.get("rate_hz") == 100.0]
+    ratio = ""
+    if rate_hz != 100.0 and ref and ref[-1].get("supervisor_pct") and res.get("supervisor_pct") is not None:
+        res["supervisor_vs_100hz"] = res["supervisor_pct"] / ref[-1]["supervisor_pct"]
+        ratio = f" ({res['supervisor_vs_100hz']:.2f} of the 100 Hz run before it)"
     print(f"   exit {code}, audit {res['audit']}: dashboard {_fmt(res.get('dashboard_pct'), '.2f')} % of a core, "
-          f"supervisor {_fmt(res.get('supervisor_pct'), '.2f')} % over {_fmt(res.get('window_s'), '.0f')} s of the "
-          f"mission; {load}", flush=True)  # fmt: skip
+          f"supervisor {_fmt(res.get('supervisor_pct'), '.2f')} %{ratio} over {_fmt(res.get('window_s'), '.0f')} s "
+          f"of the mission; {load}", flush=True)  # fmt: skip
 
 
 def _cmdline(pid: int) -> str:
@@ -705,11 +713,13 @@ def markdown(results: list[dict[str, Any]], quota: int) -> None:
     tui = [r for r in results if r["case"] == "run --tui"]
     if tui:
         print()
-        print("| run --tui, time scale 1 | dashboard % of a core | supervisor % of a core | exit | audit | load |")
-        print("|---|---|---|---|---|---|")
+        print("| run --tui, time scale 1 | servo rate Hz | dashboard % of a core | supervisor % of a core | exit | audit "
+              "| load |")  # fmt: skip
+        print("|---|---|---|---|---|---|---|")
         for r in tui:
-            print(f"| wall_inspection | {_fmt(r.get('dashboard_pct'), '.2f')} | {_fmt(r.get('supervisor_pct'), '.2f')} | "
-                  f"{r.get('exit')} | {r.get('audit')} | {r['load'].split()[-1]} |")  # fmt: skip
+            print(f"| wall_inspection | {r.get('rate_hz', 100.0):g} | {_fmt(r.get('dashboard_pct'), '.2f')} | "
+                  f"{_fmt(r.get('supervisor_pct'), '.2f')} | {r.get('exit')} | {r.get('audit')} | "
+                  f"{r['load'].split()[-1]} |")  # fmt: skip
     parts = [r for r in results if "parts_pct" in r and r.get("budget") != "none"]
     if parts:
         print()
@@ -729,6 +739,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--parts", default="missions,drills,tui")
     ap.add_argument("--json", help="write every result here")
+    ap.add_argument(
+        "--tui-rates", default="100", metavar="HZ,...",
+        help="servo streaming rates (run --rate-hz) of the tui part, taking turns in each repeat; a rate other "
+        "than 100 is printed beside the 100 Hz run before it (e.g. 100,50: what a lower rate would save)",
+    )  # fmt: skip
     ap.add_argument("--only", help="comma-separated words: only the cases (missions, drills) whose name has one")
     ap.add_argument("--budgets", default="both", choices=("both", "quota", "none"), help=argparse.SUPPRESS)
     ap.add_argument("--markdown", metavar="JSON", help="print the tables of docs/pi_budget.md from --json results")
@@ -756,8 +771,12 @@ def main() -> None:
             if "drills" in parts:
                 bench_drills(args.quota, args.repeats, tmp, cal, results, args.only)
             if "tui" in parts:
+                rates = [float(x) for x in args.tui_rates.split(",") if x.strip()]
+                if any(not r > 0 for r in rates):
+                    raise SystemExit("--tui-rates: each rate must be positive, in Hz")
                 for _ in range(args.repeats):
-                    bench_tui(tmp, results)
+                    for rate in rates:
+                        bench_tui(tmp, results, rate_hz=rate)
         finally:
             summary(results, args.quota)
             if args.json:
