@@ -14,6 +14,11 @@ from hypothesis import settings
 sys.path.insert(0, str(Path(__file__).resolve().parent / "supervisor"))
 from supervisor_helpers import WALL, WALL_RUN_SCALE, RunResult, run_mission
 
+# No plan cache unless a test asks for one (tests/mission/test_plan_cache.py): every run and
+# validate of the suite, and of the commands it starts, compiles its plan, and nothing is written
+# to the user's ~/.cache.
+os.environ["TILTX_PLAN_CACHE"] = "off"
+
 # No wall-clock deadline on hypothesis examples (its default is 200 ms): the unit tests assert no
 # wall-clock times, and an example held up by a loaded machine (other work, or the idle-priority
 # `compute` pass of tests/run_suite.sh) would fail the test as "flaky" for no fault of the code.

@@ -172,6 +172,12 @@ def parse_yaml(text: str, source: str) -> Any:
 
 def read_yaml(path: str | Path) -> Any:
     """Read and parse the YAML file ``path`` (at most :data:`MAX_YAML_BYTES` bytes are read)."""
+    return parse_yaml(read_yaml_text(path), str(path))
+
+
+def read_yaml_text(path: str | Path) -> str:
+    """The text of the YAML file ``path``, as :func:`read_yaml` parses it (at most
+    :data:`MAX_YAML_BYTES` bytes, UTF-8, universal newlines); ConfigError naming the file."""
     p = Path(path)
     try:
         with p.open("rb") as f:
@@ -195,7 +201,7 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(f"{p}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror})") from None
-    return parse_yaml(text, str(p))
+    return text
 
 
 def position_of(data: Any, loc: Sequence[int | str]) -> tuple[int, int] | None:

@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tiltx_mission.errors import UserError
     from tiltx_mission.manipulator.streaming import MAX_TIME_SCALE, TIME_SCALE_LIMIT_REASON
-    from tiltx_mission.mission.plan import load_mission
+    from tiltx_mission.mission.plan_cache import load_plan, print_warning
     from tiltx_mission.supervisor.supervisor import RunOptions, Supervisor
 
     if not args.time_scale > 0:
@@ -86,7 +86,11 @@ def run(args: argparse.Namespace) -> int:
         check_bind(foxglove[0], Path(args.token_file) if args.token_file else None)
         if args.token_file:
             read_token_file(args.token_file, what="operator token file")
-    plan = load_mission(args.mission, profile=args.profile)
+    loaded = load_plan(args.mission, profile=args.profile, cache=not args.no_plan_cache)
+    print_warning(loaded, "run")
+    plan = loaded.plan
+    if not args.quiet and (loaded.from_cache or (loaded.compile_s or 0.0) >= 1.0):
+        print(loaded.describe(), flush=True)
     opts = RunOptions(
         vehicle_url=args.vehicle,
         system_id=args.system_id,
@@ -107,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
         auto_confirm=args.auto_confirm,
         progress=not args.quiet,
         rate_hz=args.rate_hz,
+        plan_origin=loaded.origin(),
         sim_mocap=args.sim_mocap,  # the emulated bench's motion capture (None: automatic)
         sim_pilot=args.sim_pilot,
         sim_pilot_seed=args.sim_pilot_seed,
@@ -250,5 +255,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="answer every operator confirmation at once (simulator drills, tests)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no step progress on stdout")
+    p.add_argument(
+        "--no-plan-cache", action="store_true",
+        help="compile the plan even when `validate` or an earlier run kept it (docs/mission.md, the plan cache)",
+    )  # fmt: skip
     p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ", help="servo streaming rate (default 100)")
     p.set_defaults(func=run)

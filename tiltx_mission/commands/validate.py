@@ -69,12 +69,12 @@ def stow_note(plan: Any) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     from tiltx_mission.errors import ConfigError
-    from tiltx_mission.mission.plan import load_mission
+    from tiltx_mission.mission.plan_cache import load_plan, print_warning
 
     bad = 0
     for path in args.files:
         try:
-            plan = load_mission(path, profile=args.profile)
+            loaded = load_plan(path, profile=args.profile, cache=not args.no_plan_cache)
         except ConfigError as exc:
             bad += 1
             problems = exc.problems
@@ -82,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
             for line in problems:
                 print(f"  {line}", file=sys.stderr)
             continue
+        print_warning(loaded, "validate")
+        plan = loaded.plan
         m = plan.mission
         for warning in tolerance_warnings(m):
             print(f"{path}: warning: {warning}", file=sys.stderr)
@@ -92,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
             f"{path}: OK  mission '{m.mission}', profile '{plan.profile.name}', {'flies' if m.flies else 'ground/bench'}"
         )
         print(f"  {len(plan.steps)} steps, estimated {_duration(plan.estimate_s)} (operator confirmations not counted)")
+        if not args.quiet and (loaded.from_cache or loaded.path is not None):
+            print(f"  {loaded.describe()}")
         stow_line = stow_note(plan)
         if stow_line:
             print(f"  {stow_line}")
@@ -137,4 +141,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("files", nargs="+", metavar="FILE", help="mission YAML files")
     p.add_argument("--profile", metavar="FILE", help="hardware profile to check against (default: the mission's)")
     p.add_argument("-q", "--quiet", action="store_true", help="only the one-line verdict per file")
+    p.add_argument(
+        "--no-plan-cache", action="store_true",
+        help="compile without the plan cache (by default a plan compiled here is kept for the `run` after it)",
+    )  # fmt: skip
     p.set_defaults(func=run)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from tiltx_mission.mission.approach import HoverPlan, plan_hover, yaw_rotation
 from tiltx_mission.mission.ground import lowest, sweep
 from tiltx_mission.mission.plan_calibrated import CalibratedPlanning
 from tiltx_mission.profile import HardwareProfile, load_profile
-from tiltx_mission.yamlio import format_loc, position_of, read_yaml, validate_data
+from tiltx_mission.yamlio import format_loc, parse_yaml, position_of, read_yaml_text, validate_data
 
 
 class MissionError(ConfigError):
@@ -675,6 +675,17 @@ def resolve_profile(
         raise MissionError(f"{where}: profile: cannot load hardware profile: {exc}") from None
 
 
+class MissionSource(NamedTuple):
+    """A mission file read and validated, its profile loaded: what :func:`compile_mission` takes
+    (the first four) and the file's ``text`` as it was parsed (the plan cache's key)."""
+
+    mission: S.Mission
+    raw: Any
+    source: str
+    profile: HardwareProfile
+    text: str = ""
+
+
 def compile_mission(mission: S.Mission, raw: Any, source: str, profile: HardwareProfile) -> Plan:
     c = _Compiler(mission, raw, source, profile)
     steps = c.run()
@@ -685,8 +696,17 @@ def compile_mission(mission: S.Mission, raw: Any, source: str, profile: Hardware
 
 def load_mission(path: str | Path, profile: str | Path | None = None) -> Plan:
     """Read, validate and compile a mission file. Raises :class:`MissionError` (all problems)."""
+    src = read_mission(path, profile)
+    return compile_mission(src.mission, src.raw, src.source, src.profile)
+
+
+def read_mission(path: str | Path, profile: str | Path | None = None) -> MissionSource:
+    """Read and validate a mission file and load its hardware profile, without compiling it
+    (:func:`compile_mission` takes the result as its arguments; the plan cache keys on it).
+    Raises :class:`MissionError`."""
     p = Path(path)
-    raw = read_yaml(p)
+    text = read_yaml_text(p)
+    raw = parse_yaml(text, str(p))
     if raw is None:
         raise MissionError(f"{p}: the file is empty")
     if not isinstance(raw, dict):
@@ -700,4 +720,4 @@ def load_mission(path: str | Path, profile: str | Path | None = None) -> Plan:
     except ConfigError as exc:
         raise MissionError(str(exc), exc.problems) from None
     prof = resolve_profile(mission, p, raw, str(p), profile)
-    return compile_mission(mission, raw, str(p), prof)
+    return MissionSource(mission, raw, str(p), prof, text)

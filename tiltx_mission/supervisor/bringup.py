@@ -53,6 +53,7 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         servos=o.servo_port or "emulated",
         time_scale=str(o.time_scale),
         mission_file=sup.plan.source,
+        plan=o.plan_origin,
         gear_height_m=str(prof.airframe.gear_height_m),  # the ground below home, for `log audit`
         # the longest gap between state records (wall s) this run allows without a loop-stall
         # decision: the watchdog's limit plus the publisher's fallback and one period

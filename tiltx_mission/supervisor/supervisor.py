@@ -105,6 +105,7 @@ class RunOptions:
     progress: bool = True  # print step progress on stdout
     stdin_commands: bool = True  # read Enter/p/r/a from a terminal (off under --tui: Textual owns it)
     rate_hz: float = 100.0
+    plan_origin: str = "compiled"  # or "plan cache FILE (compiled at ...)": the flight log's run metadata
     mocap_config: Path | None = None  # OptiTrack Motive over NatNet: poses into the flight log
     sim_mocap: bool | None = None  # the emulated bench's motion capture; None: on for a bench mission on the simulators
     sim_gust_accel_m_s2: float = 0.05  # turbulence of the simulated vehicle, so holds are not perfect
