@@ -257,7 +257,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no step progress on stdout")
     p.add_argument(
         "--no-plan-cache", action="store_true",
-        help="compile the plan even when `validate` or an earlier run kept it (docs/mission.md, the plan cache)",
+        help="compile the plan even when `validate` or an earlier run kept it (README: The plan cache)",
     )  # fmt: skip
     p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ", help="servo streaming rate (default 100)")
     p.set_defaults(func=run)
