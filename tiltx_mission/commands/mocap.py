@@ -216,15 +216,14 @@ def _standin(args: argparse.Namespace) -> int:
         if not (v >= 0 and (name != "rate_hz" or v > 0)):
             raise UserError(f"--{name.replace('_', '-')} must be {'positive' if name == 'rate_hz' else '0 or more'}")
     config = load_mocap_config(args.config)
-    try:
-        motive = GroundTruthMotive(
-            config, _origin(args.origin), truth_port=args.truth_port, rate_hz=args.rate_hz,
-            noise_m=args.noise_mm * 1e-3, latency_s=args.latency_ms * 1e-3, command_port=args.natnet_port,
-        )  # fmt: skip
-    except OSError as exc:
-        raise UserError(
-            f"cannot open the stand-in's sockets (port {args.truth_port} or {args.natnet_port}): {exc}"
-        ) from None
+    for name in ("truth_port", "natnet_port"):
+        if not 0 <= getattr(args, name) <= 65535:
+            raise UserError(f"--{name.replace('_', '-')} {getattr(args, name)}: a UDP port is 0..65535")
+    # a port another program holds (a second stand-in on 1510) is a UserError naming it and its holder
+    motive = GroundTruthMotive(
+        config, _origin(args.origin), truth_port=args.truth_port, rate_hz=args.rate_hz,
+        noise_m=args.noise_mm * 1e-3, latency_s=args.latency_ms * 1e-3, command_port=args.natnet_port,
+    )  # fmt: skip
     with motive:
         print(
             f"mocap stand-in: ground truth (HIL_STATE_QUATERNION) on UDP {motive.truth_port} → NatNet on "
@@ -310,7 +309,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     si.add_argument(
         "--truth-port", type=int, default=19410, metavar="PORT", help="UDP port of the ground truth (19410+N)"
     )
-    si.add_argument("--natnet-port", type=int, default=1510, metavar="PORT", help="NatNet command port (default 1510)")
+    si.add_argument(
+        "--natnet-port",
+        type=int,
+        default=1510,
+        metavar="PORT",
+        help="NatNet command port (default 1510, Motive's; 0: any free port)",
+    )
     si.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ", help="ground-truth rate asked for (100)")
     si.add_argument("--noise-mm", type=float, default=0.5, metavar="MM", help="position noise, 1 sigma (0.5)")
     si.add_argument("--latency-ms", type=float, default=4.0, metavar="MS", help="Motive's latency (4)")

@@ -574,6 +574,18 @@ class VisionBridge:
                 log.exception("vision bridge state listener failed")
 
     # -- output
+    def _reason(self) -> str:
+        """The gate's reason; while waiting with no frame at all yet, which server answered and
+        for how long it has sent nothing (a stand-in that no simulator feeds, on the port the
+        config names, is then named with its pid and truth port)."""
+        client = self._client
+        if self.gate.state != TrackingState.waiting or self.gate.refused or client is None:
+            return self.gate.state_reason
+        since = client.connected_mono
+        if since is None or client.stats.frames:
+            return self.gate.state_reason
+        return f"no frame from {client.server_name()} in the {self._clock_mono() - since:.1f} s since it answered"
+
     def status(self) -> BridgeStatus:
         with self._lock:
             self._trim(self._clock_mono())
@@ -582,7 +594,7 @@ class VisionBridge:
             sp = None if e is None else max(self.settings.position_std_min_m, e)
             return BridgeStatus(
                 state=self.gate.state,
-                reason=self.gate.state_reason,
+                reason=self._reason(),
                 sent=self._sent,
                 refused=dict(self.gate.refused),
                 sink_errors=self._sink_errors,

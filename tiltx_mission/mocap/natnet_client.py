@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 
 from tiltx_mission.errors import UserError
 from tiltx_mission.mocap.config import MocapConfig
+from tiltx_mission.mocap.ports import bind_udp
 
 log = logging.getLogger(__name__)
 
@@ -446,6 +447,8 @@ class NatNetClient:
         self._last_modeldef_request = -math.inf
         self._modeldef_answered = False
         self._foreign_seen: set[str] = set()
+        self.connected_mono: float | None = None
+        """``time.monotonic`` when the server answered (None before)."""
 
     # ------------------------------------------------------------------ listeners and queries
     def add_listener(self, on_frame: FrameListener | None = None, on_idle: IdleListener | None = None) -> None:
@@ -472,6 +475,13 @@ class NatNetClient:
         s = self.server
         return None if s is None else f"{s.natnet_version[0]}.{s.natnet_version[1]}"
 
+    def server_name(self) -> str:
+        """Who answered, for a message: ``'Motive' at 192.168.1.10:1510`` (a stand-in names itself
+        with its pid and truth port)."""
+        s = self.server
+        app = "no server" if s is None else repr(s.application)
+        return f"{app} at {self._server_ip or self.config.server_address}:{self.config.command_port}"
+
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
@@ -486,19 +496,36 @@ class NatNetClient:
             self._server_ip = socket.gethostbyname(c.server_address)
         except OSError as exc:
             raise UserError(f"mocap server_address {c.server_address!r}: {exc}") from None
-        try:
-            self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._cmd.bind(("" if c.use_multicast else c.local_address, 0))
-            if c.use_multicast:
-                d = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                d.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                d.bind(("", c.data_port))
+        cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        bind_udp(
+            cmd, "" if c.use_multicast else c.local_address, 0, what="the NatNet client's command socket",
+            advice="the mocap config's local_address must be this machine's address on Motive's network",
+        )  # fmt: skip
+        self._cmd = cmd
+        if c.use_multicast:
+            # shared (SO_REUSEADDR): other NatNet clients on this machine join the same group on the
+            # same port and each gets every frame; a program holding the port unshared refuses the bind
+            d = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                bind_udp(
+                    d, "", c.data_port, shared=True,
+                    what=f"the NatNet client's data port (mocap config data_port, multicast {c.multicast_address})",
+                    advice="stop the program that holds it, or set data_port to the one Motive streams to (its "
+                    "streaming pane); a unicast client (use_multicast: false) binds no data port",
+                )  # fmt: skip
                 mreq = socket.inet_aton(c.multicast_address) + socket.inet_aton(c.local_address)
                 d.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
-                self._data = d
-        except OSError as exc:
-            self._close_sockets()
-            raise UserError(f"cannot open the NatNet sockets on {c.local_address}: {exc}") from None
+            except OSError as exc:
+                d.close()
+                self._close_sockets()
+                raise UserError(
+                    f"cannot join the NatNet multicast group {c.multicast_address} on {c.local_address} (mocap config "
+                    f"multicast_address, local_address): {exc.strerror or exc}"
+                ) from None
+            except UserError:
+                self._close_sockets()
+                raise
+            self._data = d
         deadline = time.monotonic() + timeout_s
         next_ping = 0.0
         while self.server is None:
@@ -521,6 +548,7 @@ class NatNetClient:
                 "later (Motive 2.0+): set a newer protocol in Motive's streaming pane"
             )
         log.info("connected to %s (NatNet %s)", s.application, self.protocol_version)
+        self.connected_mono = time.monotonic()
         self._request_modeldef(time.monotonic())
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)

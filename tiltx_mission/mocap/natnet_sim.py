@@ -35,6 +35,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from tiltx_mission.mocap.ports import bind_udp
+
 NAT_CONNECT = 0
 NAT_SERVERINFO = 1
 NAT_REQUEST_MODELDEF = 4
@@ -61,8 +63,10 @@ def _ge(version: tuple[int, int], major: int, minor: int) -> bool:
     return version >= (major, minor)
 
 
-def server_info_packet(version: tuple[int, int], *, data_port: int = 1511, multicast: bool = False) -> bytes:
-    name = b"Motive".ljust(256, b"\0")
+def server_info_packet(
+    version: tuple[int, int], *, data_port: int = 1511, multicast: bool = False, application: str = "Motive"
+) -> bytes:
+    name = application.encode()[:255].ljust(256, b"\0")
     payload = name + bytes([3, 1, 0, 0]) + bytes([version[0], version[1], 0, 0])
     if _ge(version, 3, 0):
         payload += struct.pack("<QHB", 10_000_000, data_port, 1 if multicast else 0) + bytes([239, 255, 42, 99])
@@ -138,7 +142,10 @@ def frame_packet(
 class FakeMotiveServer:
     """Answers NAT_CONNECT and NAT_REQUEST_MODELDEF on ``command_port`` and sends frames of data
     to the client that connected (unicast, as Motive does to a unicast client's command socket),
-    or to ``multicast = (group, data_port)`` from the interface ``host``."""
+    or to ``multicast = (group, data_port)`` from the interface ``host``. ``application``: the
+    name in its server info (what a client sees it as). A ``command_port`` already taken is a
+    :class:`~tiltx_mission.errors.UserError` naming it, its holder and ``port_advice``
+    (:func:`~tiltx_mission.mocap.ports.bind_udp`)."""
 
     def __init__(
         self,
@@ -148,12 +155,16 @@ class FakeMotiveServer:
         command_port: int = 0,
         version: tuple[int, int] = (4, 1),
         multicast: tuple[str, int] | None = None,
+        application: str = "Motive",
+        port_what: str = "the NatNet server's command port",
+        port_advice: str = "give it another command port, or stop the program that holds this one",
     ) -> None:
         self.bodies = list(bodies)
         self.version = version
         self.multicast = multicast
+        self.application = application
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((host, command_port))
+        bind_udp(self._sock, host, command_port, what=port_what, advice=port_advice)
         if multicast is not None:
             self._sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(host))
             self._sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
@@ -193,7 +204,10 @@ class FakeMotiveServer:
                 port = 1511 if self.multicast is None else self.multicast[1]
                 self.connected.set()  # before the reply: a client that has it finds the server connected
                 self._sock.sendto(
-                    server_info_packet(self.version, data_port=port, multicast=self.multicast is not None), addr
+                    server_info_packet(
+                        self.version, data_port=port, multicast=self.multicast is not None, application=self.application
+                    ),
+                    addr,
                 )
             elif mid == NAT_REQUEST_MODELDEF:
                 self.modeldef_requested.set()

@@ -31,6 +31,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import os
 import select
 import socket
 import threading
@@ -44,12 +45,25 @@ from tiltx_mission.mocap.bridge import FRD_FROM_FLU, local_from_mocap
 from tiltx_mission.mocap.config import MocapConfig
 from tiltx_mission.mocap.frames import q_body_frame
 from tiltx_mission.mocap.natnet_sim import FakeMotiveServer, RigidBodySample
+from tiltx_mission.mocap.ports import bind_udp
 from tiltx_mission.mocap.rot3 import apply3, matrix_of, mul3, quaternion_of, transpose3
 from tiltx_mission.vehicle.geo import global_to_ned
 
 log = logging.getLogger(__name__)
 
 MAX_DATAGRAMS_A_TURN = 1000
+STANDIN_APPLICATION = "Motive stand-in (tiltx-mission)"
+"""How the stand-in names itself in its NatNet server info (with its pid and truth port): a
+client that reaches a stand-in no simulator feeds can say which one it reached."""
+NATNET_ADVICE = (
+    "another motion-capture stand-in (or a NatNet server) is running on this machine? Stop it, or give this one "
+    "another port: `mocap standin --natnet-port PORT` (0: any free port, printed at start), and the same "
+    "`command_port` in the mocap config of the run or bridge that reads it"
+)
+TRUTH_ADVICE = (
+    "another stand-in already listens to this simulator's ground truth? Stop it, or use `mocap standin "
+    "--truth-port PORT` (PX4 SIH instance N sends its ground truth to 19410+N)"
+)
 
 
 class GroundTruthMotive:
@@ -93,17 +107,24 @@ class GroundTruthMotive:
         self._ct = transpose3((qt.to_matrix(q_body_frame(config, body)) @ self.r_u_b).tolist())
         self._offset = (float(body.offset_m[0]), float(body.offset_m[1]), float(body.offset_m[2]))
         self.body_id = body.id if body.id is not None else 1
-        self.server = FakeMotiveServer(
-            [RigidBodySample(self.body_id, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), True, body.name or "vehicle")],
-            host=natnet_host,
-            command_port=command_port,
-            version=version,
-            multicast=multicast,
-        )
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((truth_host, truth_port))
+        bind_udp(self._sock, truth_host, truth_port, what="the mocap stand-in's ground-truth port", advice=TRUTH_ADVICE)
         self._sock.setblocking(False)
         self.truth_port: int = self._sock.getsockname()[1]
+        try:
+            self.server = FakeMotiveServer(
+                [RigidBodySample(self.body_id, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), True, body.name or "vehicle")],
+                host=natnet_host,
+                command_port=command_port,
+                version=version,
+                multicast=multicast,
+                application=f"{STANDIN_APPLICATION} (pid {os.getpid()}, ground truth on UDP {self.truth_port})",
+                port_what="the mocap stand-in's NatNet command port",
+                port_advice=NATNET_ADVICE,
+            )
+        except BaseException:
+            self._sock.close()
+            raise
         self._mav = mav.MAVLink(None, srcSystem=250, srcComponent=mav.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
         self._mav.robust_parsing = True
         self._stop = threading.Event()

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -68,11 +67,14 @@ async def start_vision(
     # frame to the origin it is sent); PX4's EV height reset, which made the config's default
     # altitude 0 (mocap/config.py), is not the simulator's
     origin = DEFAULT_HOME
-    truth_port = _free_udp_port()
+    # both its ports are any free ones, bound at once (not looked up and bound later: two runs on one
+    # machine never share a port, and nothing else can take one meanwhile); the simulated vehicle is
+    # told the truth port, the client the NatNet port
     motive = GroundTruthMotive(
-        cfg, origin, truth_port=truth_port, rate_hz=STANDIN_RATE_HZ, noise_m=STANDIN_NOISE_M,
-        latency_s=STANDIN_LATENCY_S,
+        cfg, origin, truth_port=0, rate_hz=STANDIN_RATE_HZ, noise_m=STANDIN_NOISE_M,
+        latency_s=STANDIN_LATENCY_S, command_port=0,
     )  # fmt: skip
+    truth_port = motive.truth_port
     motive.start()
     stack.callback(motive.stop)
     cfg = cfg.model_copy(update={"command_port": motive.command_port})
@@ -91,9 +93,3 @@ async def start_vision(
 def _body(cfg: Any) -> str:
     b = cfg.body_of(cfg.vision.frame)
     return f"rigid body {b.name if b.name is not None else f'id {b.id}'}"
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
