@@ -40,6 +40,7 @@ def test_the_holder_of_a_port_is_found_in_proc() -> None:
         port = s.getsockname()[1]
         holders = udp_port_holders(port)
     assert len(holders) == 1 and holders[0].startswith(f"pid {os.getpid()} ("), holders
+    assert "\n" not in holders[0]
     assert "pytest" in holders[0] or "python" in holders[0], holders
     assert udp_port_holders(port) == []  # closed: nobody
 
@@ -183,3 +184,48 @@ def test_cli_record_with_its_data_port_taken(udp_port: int, tmp_path, capsys: py
         f"data port (mocap config data_port, multicast 239.255.42.99): UDP 0.0.0.0:{udp_port} is already in use" in err
     )
     assert "Traceback" not in err and not (tmp_path / "x.mcap").exists()
+
+
+def test_the_holder_of_another_user_is_named_by_uid(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A socket whose process cannot be read (another user's): its uid, from /proc/net/udp."""
+    (tmp_path / "net").mkdir()
+    head = "  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode ref pointer drops\n"
+    line = " 1: 0100007F:05E6 00000000:0000 07 00000000:00000000 00:00000000 00000000  1001        0 424242 2 0 0\n"
+    (tmp_path / "net" / "udp").write_text(head + line)
+    (tmp_path / "net" / "udp6").write_text(head)
+    (tmp_path / "77").mkdir()  # a process whose fds are not readable: no fd folder
+    assert udp_port_holders(1510, proc=tmp_path) == ["a process of user 1001"]
+    assert udp_port_holders(1511, proc=tmp_path) == []
+    # readable: its pid and its command line, on one line
+    (tmp_path / "net" / "udp").write_text(head + line.replace("05E6", "05E7"))
+    (tmp_path / "78" / "fd").mkdir(parents=True)
+    os.symlink("socket:[424242]", tmp_path / "78" / "fd" / "5")
+    (tmp_path / "78" / "cmdline").write_bytes(b"/usr/bin/python3\0-c\0import socket\nsocket.socket()\0")
+    assert udp_port_holders(1511, proc=tmp_path) == ["pid 78 (python3 -c import socket socket.socket())"]
+
+
+def test_run_with_the_data_port_taken_stops_before_the_vehicle(udp_port: int, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`run --mocap-config` whose multicast data port another program holds unshared: exit 2 (a setup
+    error), the message, no traceback; the NatNet client starts before the vehicle link, so no
+    vehicle or servo was touched (nothing in the log but the run's start)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    cfg = tmp_path / "mocap.yaml"
+    cfg.write_text(f"server_address: 127.0.0.1\nlocal_address: 127.0.0.1\nuse_multicast: true\ndata_port: {udp_port}\n")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", udp_port))
+        r = subprocess.run(
+            [sys.executable, "-m", "tiltx_mission", "run", str(root / "missions" / "wall_inspection.yaml"),
+             "--auto-confirm", "--no-link", "--mocap-config", str(cfg), "--logs-dir", str(tmp_path / "logs")],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
+    assert f"UDP 0.0.0.0:{udp_port} is already in use (held by pid {os.getpid()} (" in r.stderr
+    assert "step 1/" not in r.stdout and "vehicle:" not in r.stdout  # no step ran, no vehicle link
+    assert "\n" not in r.stderr.strip()  # one line
+    from tiltx_mission.flightlog.audit import audit_file
+
+    (log,) = (tmp_path / "logs").glob("*.mcap")
+    assert not audit_file(log).violations

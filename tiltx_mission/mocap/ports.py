@@ -72,6 +72,7 @@ def _command_line(pid_dir: Path) -> str:
         return "?"
     words = [w.decode(errors="replace") for w in raw.split(b"\0") if w]
     text = " ".join(Path(words[0]).name if i == 0 else w for i, w in enumerate(words)) if words else "?"
+    text = " ".join(text.split())  # one line (a `python -c` script has newlines)
     return text if len(text) <= 120 else text[:117] + "..."
 
 
