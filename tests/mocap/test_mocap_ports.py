@@ -25,15 +25,6 @@ BODY = [BodyMap(frame="U", name="TiltX_UAV", id=1)]
 CFG = MocapConfig(server_address="127.0.0.1", local_address="127.0.0.1", use_multicast=False, bodies=BODY)
 
 
-def _bindable(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-        return True
-
-
 def test_the_holder_of_a_port_is_found_in_proc() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -58,7 +49,8 @@ def test_a_second_standin_on_the_same_natnet_port_fails_at_once(udp_port: int) -
         assert f"held by pid {os.getpid()} (" in msg  # this process holds it (the first stand-in)
         assert "--natnet-port PORT" in msg and "command_port" in msg
         assert ei.value.exit_code == 2
-        assert _bindable(truth), "the failed stand-in kept its ground-truth port"
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", truth))  # free again: the failed stand-in kept no socket (else EADDRINUSE)
         # the first one is untouched: it still answers a client
         client = NatNetClient(CFG.model_copy(update={"command_port": port}))
         client.start(timeout_s=5.0)
@@ -115,7 +107,8 @@ def test_a_data_port_held_unshared_fails_the_multicast_client_at_once(udp_port: 
     )
     assert f"held by pid {os.getpid()}" in msg and "which does not share it" in msg
     assert not client.running
-    assert _bindable(udp_port), "the failed client kept a socket"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("0.0.0.0", udp_port))  # free again: the failed client kept no socket (else EADDRINUSE)
 
 
 class _Sink:
