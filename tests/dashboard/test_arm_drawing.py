@@ -6,14 +6,18 @@ import itertools
 import math
 
 import pytest
+from dash_helpers import MutableClock, arm_state, mission_state, vehicle_state
 
+from tiltx_mission.dashboard import widgets
 from tiltx_mission.dashboard.drawing import (
     BrailleCanvas,
     backbone_points_u,
     draw_views,
+    drawing_key,
     view_boxes,
     wall_in_body,
 )
+from tiltx_mission.dashboard.model import DashboardModel
 from tiltx_mission.messages import ArmConfig, MissionProgress, RunState, VehicleState
 from tiltx_mission.profile import default_profile
 
@@ -135,3 +139,39 @@ def test_wall_is_drawn_in_both_views():
     m = MissionProgress(t_s=0, mission="m", state=RunState.running, wall=wall)
     plain = draw_views(P, 60, 12, cfg(90, 75), wall=wall_in_body(m, None)).plain
     assert plain.count("×") == 2
+
+
+def test_drawing_panel_makes_its_arguments_once_per_redraw_and_anew_for_a_new_part(monkeypatch):
+    """The panel's key and its drawing come from one set of arguments (the wall in {U} is worked
+    out once for both); a part the model replaces (the vehicle moved, the arm moved) is drawn anew."""
+    calls = []
+
+    def counted(mission, vehicle):
+        calls.append((mission, vehicle))
+        return wall_in_body(mission, vehicle)
+
+    monkeypatch.setattr(widgets, "wall_in_body", counted)
+    panel = widgets.DrawingPanel(P)
+    model = DashboardModel(MutableClock())
+    model.mission, model.vehicle, model.manipulator = mission_state(), vehicle_state(), arm_state()
+
+    def expected() -> tuple[object, object]:
+        m = model.manipulator
+        assert m is not None
+        args = dict(commanded=m.commanded, tip_u=m.tip_position_u_m, wall=wall_in_body(model.mission, model.vehicle))
+        return drawing_key(P, 36, 6, m.measured, **args), draw_views(P, 36, 6, m.measured, **args)
+
+    key, drawn = panel.key(model), panel.build(model)
+    assert (key, drawn) == expected()
+    assert len(calls) == 1
+    # the vehicle 0.1 m nearer the wall: the wall moves in {U}
+    model.vehicle = vehicle_state(position_ned_m=(5.08, 0.03, -2.01))
+    key2, drawn2 = panel.key(model), panel.build(model)
+    assert (key2, drawn2) == expected()
+    assert key2 != key and drawn2 != drawn
+    assert len(calls) == 2
+    # the arm retracted
+    model.manipulator = arm_state(measured=cfg(90, 0), commanded=cfg(90, 0))
+    key3, drawn3 = panel.key(model), panel.build(model)
+    assert (key3, drawn3) == expected()
+    assert key3 != key2 and drawn3 != drawn2

@@ -5,6 +5,7 @@ important ones. Human units at this edge: degrees, millimetres, percent."""
 from __future__ import annotations
 
 import math
+from typing import TypedDict
 
 from rich.table import Table
 from rich.text import Text
@@ -15,7 +16,7 @@ from textual.visual import Visual, visualize
 from textual.widget import Widget
 from textual.widgets import RichLog
 
-from tiltx_mission.dashboard.drawing import draw_views, drawing_key, wall_in_body
+from tiltx_mission.dashboard.drawing import Point3, WallInBody, draw_views, drawing_key, wall_in_body
 from tiltx_mission.dashboard.model import (
     BATTERY_BAD,
     BATTERY_WARN,
@@ -24,7 +25,7 @@ from tiltx_mission.dashboard.model import (
     hardware_error_names,
     servo_problems,
 )
-from tiltx_mission.messages import EventLevel, FlightMode, MoveStatus, RunState, StepStatus
+from tiltx_mission.messages import ArmConfig, EventLevel, FlightMode, MoveStatus, RunState, StepStatus
 from tiltx_mission.profile import SERVO_ROLES, HardwareProfile
 
 
@@ -483,6 +484,18 @@ class ServoPanel(Panel):
         return servo_table(columns, rows, width, STALE_STYLE if stale else "", STALE_STYLE if stale else "bold")
 
 
+class DrawingArgs(TypedDict):
+    """:func:`draw_views`'s and :func:`drawing_key`'s arguments after the profile: the key is
+    made from exactly what the drawing is drawn from."""
+
+    cols: int
+    rows: int
+    measured: ArmConfig | None
+    commanded: ArmConfig | None
+    tip_u: Point3 | None
+    wall: WallInBody | None
+
+
 class DrawingPanel(Panel):
     PART = "manipulator"
     TITLE = "arm (side · top)"
@@ -490,38 +503,42 @@ class DrawingPanel(Panel):
     def __init__(self, profile: HardwareProfile, **kw: object) -> None:
         super().__init__(**kw)
         self.profile = profile
+        self._args_from: tuple[object, ...] = ()  # the model's parts self._args were made from
+        self._args: DrawingArgs | None = None
 
     def key(self, model: DashboardModel) -> object:
         # the arm as drawn: what moves no braille dot by half a dot is no redraw
-        m = model.manipulator
+        return drawing_key(self.profile, **self._drawing_args(model))
+
+    def build(self, model: DashboardModel) -> Text:
+        return draw_views(self.profile, **self._drawing_args(model))
+
+    def _drawing_args(self, model: DashboardModel) -> DrawingArgs:
+        """What the arm is drawn from, made once for :meth:`key` and :meth:`build` of a redraw
+        (and kept while the panel's size and the parts stay: the model replaces a part whole when
+        a state brings it, so the same part objects are the same arguments)."""
         cols, rows = self._cells()
-        return drawing_key(
-            self.profile,
-            cols,
-            rows,
-            None if m is None else m.measured,
-            commanded=None if m is None else m.commanded,
-            tip_u=None if m is None else m.tip_position_u_m,
-            wall=wall_in_body(model.mission, model.vehicle),
-        )
+        m, mission, vehicle = parts = (model.manipulator, model.mission, model.vehicle)
+        args = self._args
+        if (
+            args is None
+            or (args["cols"], args["rows"]) != (cols, rows)
+            or any(a is not b for a, b in zip(parts, self._args_from, strict=True))
+        ):
+            args = self._args = DrawingArgs(
+                cols=cols,
+                rows=rows,
+                measured=None if m is None else m.measured,
+                commanded=None if m is None else m.commanded,
+                tip_u=None if m is None else m.tip_position_u_m,
+                wall=wall_in_body(mission, vehicle),
+            )
+            self._args_from = parts
+        return args
 
     def _cells(self) -> tuple[int, int]:
         size = self.content_size
         return max(8, size.width or 36), max(2, size.height or 6)
-
-    def build(self, model: DashboardModel) -> Text:
-        cols, rows = self._cells()
-        m = model.manipulator
-        wall = wall_in_body(model.mission, model.vehicle)
-        return draw_views(
-            self.profile,
-            cols,
-            rows,
-            None if m is None else m.measured,
-            commanded=None if m is None else m.commanded,
-            tip_u=None if m is None else m.tip_position_u_m,
-            wall=wall,
-        )
 
 
 def _r(v: float | None, step_deg: float) -> float | None:
