@@ -188,16 +188,21 @@ async def test_a_move_holds_at_its_end_until_its_rest_comes() -> None:
     assert plain.sample(t_end + 1.0)[1]
 
 
-async def test_at_rest_after_an_insertion_the_retract_was_planned_when_the_arm_stopped(rig, monkeypatch) -> None:
-    # The arm rests at the end of an insertion (a dwell): nothing to brake, and the retract from
-    # there was planned and checked when the insertion ended, so nothing is planned between the
-    # call and its first goal; it is the same retract (back along the line, then the stow).
+async def _retract_at_rest_after_insert(
+    rig: Any, monkeypatch: pytest.MonkeyPatch, *, adopt_measured: bool = False
+) -> tuple[list[Any], list[tuple[str, Any]], int, tuple[np.ndarray, np.ndarray]]:
+    """Insert, rest three ticks at the end of the insertion (after adopting the measured
+    configuration as the commanded one, with ``adopt_measured``), then the emergency retract with
+    the bus batches and the planner's calls recorded from the call on: the retract's records, what
+    happened in order, the index in it of the retract's first batch, and the commanded
+    configuration at rest and at the call."""
     ctl = rig.ctl
-    await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
-    p0, tangent = ctl.tip_frame()
     await ctl.insert(INSERT_M)
-    p1 = p0 + INSERT_M * tangent
     await ctl.wait_ticks(3)
+    at_rest = ctl.streamer.current()
+    if adopt_measured:
+        ctl.streamer.adopt_measured()
+    at_call = ctl.streamer.current()
     order = _Order(rig, monkeypatch)
     start = len(rig.rec.records)
     order.mark("call")
@@ -205,6 +210,18 @@ async def test_at_rest_after_an_insertion_the_retract_was_planned_when_the_arm_s
     retract = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
     ops = order.ops
     first = next(k for k, op in enumerate(ops) if op[0] == "batch" and op[1] == retract[0].goals_rad)
+    return retract, ops, first, (at_rest, at_call)
+
+
+async def test_at_rest_after_an_insertion_the_retract_was_planned_when_the_arm_stopped(rig, monkeypatch) -> None:
+    # The arm rests at the end of an insertion (a dwell): nothing to brake, and the retract from
+    # there was planned and checked when the insertion ended, so nothing is planned between the
+    # call and its first goal; it is the same retract (back along the line, then the stow).
+    ctl = rig.ctl
+    await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
+    p0, tangent = ctl.tip_frame()
+    p1 = p0 + INSERT_M * tangent
+    retract, ops, first, _ = await _retract_at_rest_after_insert(rig, monkeypatch)
     assert not [op for op in ops[:first] if op[0] in ("plan", "back_out", "stow")], ops[: first + 1]
     on_line = [_dist_to_line(_tip(rig, r.commanded), p0, p1) < 1e-4 for r in retract]
     k_off = on_line.index(False)
@@ -217,19 +234,8 @@ async def test_a_retract_planned_at_rest_is_not_used_once_the_arm_is_elsewhere(r
     # where it was read): the retract is planned again from there before its first goal.
     ctl = rig.ctl
     await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
-    await ctl.insert(INSERT_M)
-    await ctl.wait_ticks(3)
-    before = ctl.streamer.current()
-    ctl.streamer.adopt_measured()
-    now = ctl.streamer.current()
+    retract, ops, first, (before, now) = await _retract_at_rest_after_insert(rig, monkeypatch, adopt_measured=True)
     assert not np.array_equal(before, now)
-    order = _Order(rig, monkeypatch)
-    start = len(rig.rec.records)
-    order.mark("call")
-    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
-    retract = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
-    ops = order.ops
-    first = next(k for k, op in enumerate(ops) if op[0] == "batch" and op[1] == retract[0].goals_rad)
     assert [op[0] for op in ops[:first] if op[0] in ("plan", "back_out")] == ["back_out", "plan"], ops[: first + 1]
     # from where the arm is now: the first goal is within a tick's motion of it
     step = np.abs(np.asarray(retract[0].commanded) - now)
