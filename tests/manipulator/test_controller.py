@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import math
+import time
 
 import numpy as np
 import pytest
@@ -174,10 +175,8 @@ async def test_missing_servo_stops_the_move(rig) -> None:
     assert not next(s for s in st.servos if s.id == 2).online
 
 
-# serial: the retract after the fault starts while the released servo is still catching up, 25° of
-# margin: beside a busy neighbour (load 5) the retract itself tripped at 25.1°: it runs alone
-# (tests/run_suite.sh).
-@pytest.mark.serial
+# The retract after the fault starts while the released servo still heads for its held goal: how
+# far it gets before the retract's first goal is load (the next two tests pin that case down).
 async def test_stalled_servo_trips_tracking_error(rig) -> None:
     ctl = rig.ctl
     rig.emulator.inject(5, "stall")
@@ -198,6 +197,63 @@ async def test_stalled_servo_trips_tracking_error(rig) -> None:
     # a tracking fault allows the failsafe once the servo moves again
     await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
     await wait_for(lambda: ctl.is_stowed)
+
+
+async def test_a_servo_freed_after_a_tracking_fault_is_judged_by_where_it_could_have_run(rig, monkeypatch) -> None:
+    # After a tracking fault the servos still have the goals held at the fault: a stalled servo
+    # that frees itself heads for them until the retract's first goal comes. The retract starts
+    # from where the arm was last read; the time until its first goal is load (here an injected
+    # 40 ms of wall time in its planning, 160 ms at this rig's time scale 4: the telescope runs
+    # its 30°+ to the held goal). That run is what a healthy servo does: no fault (it was one,
+    # "tracking error of servo telescope is 35°", while the judge started afresh from the retract's
+    # first reading, and while the batch holding the goals was taken in after the arm was adopted).
+    ctl = rig.ctl
+    rig.emulator.inject(5, "stall")
+    with pytest.raises(ManipulatorFault, match="tracking error of servo telescope"):
+        await asyncio.wait_for(ctl.extend(0.05), TIMEOUT)
+    held = ctl.state().servos[4].goal_position_rad
+    real_back_out = ctl.planner.back_out
+    freed = []
+
+    def back_out(*a, **kw):
+        rig.emulator.inject(5, "clear")
+        freed.append(ctl.streamer.measured_motors)
+        time.sleep(0.04)  # the injected delay: the planning held up (a loaded machine)
+        return real_back_out(*a, **kw)
+
+    monkeypatch.setattr(ctl.planner, "back_out", back_out)
+    start = len(rig.rec.records)
+    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    assert ctl.is_stowed and ctl.status != MoveStatus.fault
+    retract = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
+    # the case under test happened: the freed telescope was read farther than the limit from the
+    # retract's first goal (where the arm was read when the retract was called), on its way to
+    # the held goal
+    assert freed and retract
+    first = retract[0]
+    limit = math.radians(rig.profile.limits.tracking_error_deg)
+    assert first.motors_measured is not None
+    assert abs(first.motors_measured[4] - first.motors_commanded[4]) > limit
+    assert abs(first.motors_commanded[4] - freed[0][4]) < 1e-9
+    # ... read by the last tick that went out before it (the batch holding the goals at the call
+    # was ended first: its ticks are not taken in after the arm was adopted where it was read)
+    before = rig.rec.records[: rig.rec.records.index(first)]
+    assert before and before[-1].motors_measured == tuple(freed[0].tolist())
+    assert held is not None and first.goals_rad[4] != pytest.approx(held)
+
+
+async def test_a_servo_still_jammed_when_the_retract_comes_is_a_tracking_error_again(rig) -> None:
+    # the other side of the test above: where the servos could have run after the fault is no
+    # licence for one that does not move — the retract pulls the jammed telescope back, and it
+    # does not follow
+    ctl = rig.ctl
+    await asyncio.wait_for(ctl.extend(0.02), TIMEOUT)
+    rig.emulator.inject(5, "stall")
+    with pytest.raises(ManipulatorFault, match="tracking error of servo telescope"):
+        await asyncio.wait_for(ctl.extend(0.05), TIMEOUT)
+    with pytest.raises(ManipulatorFault, match="tracking error of servo telescope"):
+        await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    assert not ctl.is_stowed
 
 
 def _tip(rig, cfg) -> np.ndarray:

@@ -636,8 +636,11 @@ class ManipulatorController:
         joined = self._retract_under_way()
         if joined is not None:
             return await joined  # already retracting: join it
-        if self.streamer.move_name is not None and self.streamer.batch_running:
+        adopting = self.status == MoveStatus.fault and self.faults.kind == "tracking"
+        if (self.streamer.move_name is not None or adopting) and self.streamer.batch_running:
             # plan from the ticks that went out: stop the batch under way and wait for its end
+            # (after a tracking fault: the held goals went out until now, the arm is where the
+            # last of those ticks read it)
             await self.streamer.end_batch()
             joined = self._retract_under_way()
             if joined is not None:

@@ -673,9 +673,13 @@ class Streamer:
         it was read, not where it was told to be)."""
         if self._meas_motors is None:
             return
+        held = self._cmd_motors
         self._cmd = self.maps.motors_to_config(self._meas_motors)
         self._cmd_motors = self.maps.config_to_motors(self._cmd)
-        self.judge.restart()  # the held goals were never reached: not a reference
+        # the held goals were never reached: not a reference; but the servos head for them until
+        # the next goals go out
+        heading = None if held is None or self._readings_t is None else (self._readings_t, self._meas_motors, held)
+        self.judge.restart(heading)
         self._goals = self.maps.to_bus(self._cmd_motors)
         self._tracking_max = None
 

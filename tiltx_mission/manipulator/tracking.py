@@ -173,11 +173,24 @@ class TrackingJudge:
         self._history: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=4)
         """(clock time written, motor goals) of the last ticks, for the tracking reference."""
 
-    def restart(self) -> None:
+    def restart(self, heading: tuple[float, np.ndarray, np.ndarray] | None = None) -> None:
         """Forget the goals that went out and follow from the next reading (at activation; when
-        the commanded state is reset to the measured one)."""
+        the commanded state is reset to the measured one).
+
+        ``heading``: (clock time of a reading, the motor angles read, the goals the servos had
+        then). The commanded state is reset to a reading while the goals last written were not
+        reached (after a tracking fault): until the next goals go out, a servo that moves again
+        heads for those. Under a time scale the follower starts from that reading, heading there,
+        so a servo freed after the fault is judged by how far it could have run toward its old
+        goal before the new one came (the time between the reading and the next write is load —
+        X times more motion under ``--time-scale X``), not against the new goal alone."""
         self._history.clear()
-        self._stale = True
+        if heading is not None and self.scaled:
+            t, motors, goals = heading
+            self._follower.reset(t, motors, goals)
+            self._stale = False
+        else:
+            self._stale = True
 
     def stop_check(
         self, refs: list[np.ndarray], refs2: list[np.ndarray], replies: list[float]
