@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -114,43 +117,81 @@ def test_time_scale_runs_faster_than_real_time(wall_run: RunResult) -> None:
     assert mission_s / wall_s < 6.5
 
 
-def _wait_for_event(log: Path, kind: str, step_kind: str | None, proc: subprocess.Popen[str], timeout: float) -> None:
-    """Poll the growing log for an event (raw records, one topic: cheap, so the test does not
-    starve the supervisor of CPU on a 2-core machine)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        assert proc.poll() is None, proc.communicate()
-        if log.exists():
-            try:
-                for rec in read_log(log, topics={"/mission/events"}):
-                    d = rec.data
-                    if d.get("kind") == kind and (step_kind is None or d.get("data", {}).get("kind") == step_kind):
-                        return
-            except Exception:
-                pass
-        time.sleep(0.25)
-    raise AssertionError(f"no {kind} {step_kind} within {timeout} s")
+class _Run:
+    """``run`` of the short mission in a subprocess, its output read as it comes (one thread per
+    stream): a test waits for the line the run prints when something happens (the event itself,
+    not a poll of the growing log)."""
+
+    def __init__(self, log: Path, *extra: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tiltx_mission", "run", str(SHORT), "--log", str(log), "--no-link",
+             "--auto-confirm", "--time-scale", "4", *extra],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )  # fmt: skip
+        self._out: list[str] = []
+        self._err: list[str] = []
+        self._closed = 0  # streams at their end
+        self._cond = threading.Condition()
+        self._readers = [
+            threading.Thread(target=self._read, args=(stream, lines), daemon=True)
+            for stream, lines in ((self.proc.stdout, self._out), (self.proc.stderr, self._err))
+        ]
+        for t in self._readers:
+            t.start()
+
+    def _read(self, stream: Any, lines: list[str]) -> None:
+        for line in stream:
+            with self._cond:
+                lines.append(line)
+                self._cond.notify_all()
+        with self._cond:
+            self._closed += 1
+            self._cond.notify_all()
+
+    def wait_for_line(self, pattern: str, timeout: float) -> None:
+        """Until the run prints a line matching ``pattern`` (a regular expression); fails if it
+        ends, or prints none within ``timeout`` s."""
+        seen, found = 0, False
+
+        def printed() -> bool:
+            nonlocal seen, found
+            found = found or any(re.search(pattern, line) for line in self._out[seen:])
+            seen = len(self._out)
+            return found or self._closed == 2
+
+        with self._cond:
+            self._cond.wait_for(printed, timeout)
+            if not found:
+                raise AssertionError(f"no line /{pattern}/ within {timeout} s: {''.join(self._out + self._err)}")
+
+    def finish(self, timeout: float) -> tuple[str, str]:
+        """Wait for the end of the run: what it printed (stdout, stderr)."""
+        self.proc.wait(timeout)
+        for t in self._readers:
+            t.join(timeout)
+        return "".join(self._out), "".join(self._err)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.finish(30)
 
 
-def _start(log: Path, *extra: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "tiltx_mission", "run", str(SHORT), "--log", str(log), "--no-link", "--auto-confirm",
-         "--time-scale", "4", *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1"),
-    )  # fmt: skip
+STEP_DWELL = r"step \d+/\d+ dwell \.\.\.$"  # what the run prints when its dwell step starts
+RETRACT_STARTED = "failsafe: retracting the arm to stow"  # ... and when the failsafe's retract starts
 
 
 def test_sigint_is_an_operator_abort(tmp_path: Path) -> None:
     log = tmp_path / "run.mcap"
-    proc = _start(log)
+    run = _Run(log)
     try:
-        _wait_for_event(log, "step_started", "dwell", proc, 120)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=120)
+        run.wait_for_line(STEP_DWELL, 120)
+        run.proc.send_signal(signal.SIGINT)
+        out, err = run.finish(timeout=120)
     finally:
-        proc.kill()
-    assert proc.returncode == 3, out + err
+        run.kill()
+    assert run.proc.returncode == 3, out + err
     decisions = [r.msg for r in read_typed(log) if r.topic == "/safety/decisions"]
     assert decisions[0].rule == "operator_abort"
     kinds = [r.msg.kind for r in read_typed(log) if r.topic == "/mission/events"]
@@ -162,14 +203,14 @@ def test_ctrl_c_during_the_failsafe_retract_lets_it_finish(tmp_path: Path) -> No
     """Ctrl-C while the failsafe retracts: refused (logged, printed), the retract and the
     vehicle action go on, the run ends as the failsafe (exit 4), not as an abort."""
     log = tmp_path / "run.mcap"
-    proc = _start(log, "--fault", "battery:0.2@step=dwell+1")
+    run = _Run(log, "--fault", "battery:0.2@step=dwell+1")
     try:
-        _wait_for_event(log, "failsafe_retract_started", None, proc, 120)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=120)
+        run.wait_for_line(RETRACT_STARTED, 120)
+        run.proc.send_signal(signal.SIGINT)
+        out, err = run.finish(timeout=120)
     finally:
-        proc.kill()
-    assert proc.returncode == 4, out + err
+        run.kill()
+    assert run.proc.returncode == 4, out + err
     assert "the failsafe is under way and goes on" in out
     events = [r.msg for r in read_typed(log) if r.topic == "/mission/events"]
     kinds = [e.kind for e in events]
@@ -182,14 +223,14 @@ def test_ctrl_c_during_the_failsafe_retract_lets_it_finish(tmp_path: Path) -> No
 
 def test_sigkill_loses_at_most_200_ms(tmp_path: Path) -> None:
     log = tmp_path / "run.mcap"
-    proc = _start(log)
+    run = _Run(log)
     try:
-        _wait_for_event(log, "step_started", "dwell", proc, 120)
+        run.wait_for_line(STEP_DWELL, 120)
         kill_ns = time.time_ns()
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
+        run.proc.send_signal(signal.SIGKILL)
+        run.finish(timeout=30)
     finally:
-        proc.kill()
+        run.kill()
     recs = list(read_log(log))  # the torn file reads up to its last complete record
     assert recs
     last = max(r.log_time_ns for r in recs)
