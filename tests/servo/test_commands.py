@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import dynamixel_sdk as sdk
@@ -201,9 +200,12 @@ def test_emulate_prints_its_port_takes_faults_and_stops_on_ctrl_c(tmp_path: Path
         while len(first) < 5 and (1200, sdk.COMM_SUCCESS) not in first:
             first.append(ph.ping(port, 2)[:2])
         assert (1200, sdk.COMM_SUCCESS) in first, first
-        if len(first) > 1:  # late replies to the pings that timed out may still come: drop them
-            time.sleep(0.2)
-            port.clearPort()
+        # late replies to the pings that timed out may still come: a reply from servo 1 comes after
+        # them (the emulator answers in order; the SDK drops the replies of another id it reads)
+        barrier = []
+        while len(barrier) < 5 and sdk.COMM_SUCCESS not in barrier:
+            barrier.append(ph.ping(port, 1)[1])
+        assert sdk.COMM_SUCCESS in barrier, barrier
         proc.stdin.write("unplug:2\n")
         proc.stdin.flush()
         assert proc.stdout.readline().strip() == "ok unplug:2"
