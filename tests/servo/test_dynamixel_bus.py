@@ -332,6 +332,11 @@ async def test_write_and_read_is_one_cycle(bus: EmulatedBus) -> None:
     assert all(bus.emulator.servo(i).get("goal_position") == round(0.1 / ct.RAD_PER_TICK) for i in bus.ids)
 
 
+async def _until(cond) -> None:  # type: ignore[no-untyped-def]
+    while not cond():
+        await asyncio.sleep(0.001)
+
+
 # serial: a stop within 25 ms of wall time, cycles 20 ms apart: it runs alone (tests/run_suite.sh).
 @pytest.mark.serial
 async def test_a_stream_paces_its_cycles_and_stops_when_told(bus: EmulatedBus) -> None:
@@ -355,9 +360,10 @@ async def test_a_stream_paces_its_cycles_and_stops_when_told(bus: EmulatedBus) -
     assert [w for w, _ in out] == sorted(w for w, _ in out)
     assert bus.emulator.servo(1).get("goal_position") == round(0.04 / ct.RAD_PER_TICK)
 
-    t0 = time.monotonic()
+    t0, reads = time.monotonic(), stats["group_reads"]
     fut = bus.start_stream(cycles, [t0 + 0.05 * k for k in range(5)], stop)
-    await asyncio.sleep(0.075)  # after the second cycle, during the wait for the third
+    # after the second cycle (its state read answered), during the wait for the third
+    await asyncio.wait_for(_until(lambda: stats["group_reads"] - reads >= 2), 10.0)
     stop.set()
     out = await fut
     assert len(out) == 2 and time.monotonic() - t0 < 0.1  # ended at once, not at the third's time
