@@ -630,7 +630,9 @@ class ManipulatorController:
         of them is sent, the move ends at rest there and the controller faults (``limit``: the
         awaitable raises ManipulatorFault). With no move under way there is nothing to brake:
         the retract is planned and checked before its first goal — unless the arm rests where the
-        last move left it: its retract was planned and checked when that move ended."""
+        last move left it: its retract was planned and checked when that move ended. After a
+        tracking fault the retract starts where the arm was last read: the batch holding the
+        goals is ended first (its ticks taken in), then the commanded state becomes that reading."""
         if not self.streamer.active:
             raise ManipulatorBusy("emergency retract: the controller is not active")
         joined = self._retract_under_way()
