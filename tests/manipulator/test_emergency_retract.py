@@ -82,6 +82,41 @@ async def _insert_under_way(rig: Any) -> tuple[asyncio.Task[Any], np.ndarray, np
     return task, p0, p0 + INSERT_M * tangent
 
 
+async def test_the_brake_on_an_insertion_is_solved_a_batch_at_a_time(rig, monkeypatch) -> None:
+    # The brake on the insertion's IK line (constant curvature, the shipped profile) is sampled
+    # a batch at a time in one vectorised solve, as the insertion itself, and its point of rest
+    # once: never point by point (before, every brake tick solved its point alone — ten solves
+    # before the first goal of the batch, 8-12 ms of CPU here: the first retract goal came
+    # 1.5-2.4 ticks after the call, docs/manipulator.md).
+    ctl = rig.ctl
+    insert, _, _ = await _insert_under_way(rig)
+    move = ctl.streamer._move
+    assert move is not None and move.name == "insert"
+    path = move.trajs[move.index].path
+    assert getattr(path, "_f_batch", None) is not None, "the insertion is an IK line"
+    solve = path.f
+    order = _Order(rig, monkeypatch)
+
+    def counted(s: float) -> np.ndarray:
+        order.mark("solved")
+        return solve(s)
+
+    monkeypatch.setattr(path, "f", counted)
+    start = len(rig.rec.records)
+    order.mark("call")
+    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    with pytest.raises(Exception):  # noqa: B017 (the insert was preempted)
+        await insert
+    braking = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
+    assert len(braking) > 10 and ctl.is_stowed
+    ops = [op[0] for op in order.ops]
+    first = ops.index("batch")  # the first retract batch (the one under way was ended)
+    assert "solved" not in ops[:first], ops[: first + 1]
+    # after it, the way back's start (where the brake comes to rest) at most once, when the
+    # brake's batches did not reach it; no brake tick solved alone
+    assert ops.count("solved") <= 1, ops
+
+
 async def test_the_first_retract_goal_is_the_next_batch_and_nothing_is_planned_before_it(rig, monkeypatch) -> None:
     ctl = rig.ctl
     insert, p0, p1 = await _insert_under_way(rig)

@@ -226,6 +226,34 @@ def test_a_prefetched_ik_line_gives_each_point_its_own_solution() -> None:
     assert np.array_equal(path.at(1.0), path.goal)
 
 
+def test_a_braking_trajectory_on_an_ik_line_is_served_from_its_batch() -> None:
+    # A trajectory braking to rest on an IK path (an operator pause, the emergency retract's
+    # brake) prefetches its ticks as a moving one does, its point of rest included; at rest the
+    # same point is asked every tick and solved once.
+    path = _ik_line()
+    traj = Trajectory(path, LIMITS, 0.0)
+    t_brake = 0.4 * traj.duration
+    traj.pause(t_brake)
+    ts = [t_brake + k * 0.02 for k in range(1, 40)]
+    assert ts[-1] > traj.t_end, "the batch reaches the brake's end"
+    expected = [path.f(min(max(traj.law.sample(min(t, traj.t_end))[0], 0.0), 1.0)) for t in ts]
+    traj.prefetch(ts)
+    solve = path.f
+    solved: list[float] = []
+
+    def counted(s: float) -> np.ndarray:
+        solved.append(s)
+        return solve(s)
+
+    path.f = counted
+    got = [traj.sample(t).q for t in ts]
+    assert solved == []
+    np.testing.assert_allclose(got, expected, rtol=0.0, atol=1e-9)  # (the batch's solve, to its last bits)
+    for k in range(5):  # resting: the same point again, not solved again
+        assert np.array_equal(traj.sample(traj.t_end + 0.01 * k).q, got[-1])
+    assert solved == []
+
+
 def test_a_prefetch_that_fails_keeps_nothing() -> None:
     # A batch that fails (a point beyond the reach) keeps nothing: the ticks solve point by
     # point, so the failure comes at the tick it belongs to.

@@ -683,7 +683,6 @@ class ManipulatorController:
             bounds=braking.extra,
             duration_est=max(0.0, braking.t_end - t),
         )
-        start = braking.sample(braking.t_end).q
         if running is not None:
             # braking inside an insertion: it counts as one to back out of
             p0, _ = self.tip_frame(braking.path.start)
@@ -692,8 +691,9 @@ class ManipulatorController:
         made = self._insertions.made
 
         def way_back() -> tuple[Segment, ...]:
+            # from where the brake comes to rest (on an IK line a solve: after the first goal);
             # checks the new part only (the braking segment stays on the already checked path)
-            back, q = self.planner.back_out(start, limits, made, running)
+            back, q = self.planner.back_out(braking.sample(braking.t_end).q, limits, made, running)
             return self.planner.plan("emergency_retract", back + self.planner.stow(q, limits)).segments
 
         return await self.streamer.preempt(

@@ -851,7 +851,9 @@ class Streamer:
         last_now, move_t = self._last_now, self._move_t
         if move is not None:
             traj = move.trajectory
-            if traj is not None and traj.paused == move.paused:  # (a pause starting now changes the law)
+            # (a pause starting now changes the law at its first sample; a trajectory already
+            # braking — paused, or the emergency retract's brake — keeps it)
+            if traj is not None and not (move.paused and not traj.paused):
                 traj.prefetch(self._batch_move_times(t0, n_max, period))
         ticks: list[_Tick] = []
         qs: list[np.ndarray] = []

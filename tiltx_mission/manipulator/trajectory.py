@@ -268,6 +268,9 @@ class SampledPath(Path):
         self.f = f
         self._f_batch = f_batch
         self._ahead: dict[float, np.ndarray] = {}
+        self._last: tuple[float, np.ndarray] | None = None
+        """the last point solved and its solution: a move at rest on the path (braked, paused,
+        holding for its rest) asks for the same point every tick"""
         grid = np.linspace(0.0, 1.0, n + 1)
         if f_batch is not None:
             qs = np.asarray(f_batch(grid), dtype=float)
@@ -289,10 +292,13 @@ class SampledPath(Path):
             return self.goal.copy()
         if s <= 0.0:
             return self.start.copy()
-        ahead = self._ahead.pop(s, None)
-        if ahead is not None:
-            return ahead
-        return np.asarray(self.f(s), dtype=float)
+        if self._last is not None and self._last[0] == s:
+            return self._last[1].copy()
+        q = self._ahead.pop(s, None)
+        if q is None:
+            q = np.asarray(self.f(s), dtype=float)
+        self._last = (s, q.copy())
+        return q
 
     def prefetch(self, ss: Sequence[float]) -> None:
         """Solve the points ``ss`` (strictly inside the path) in one ``f_batch`` call and keep
@@ -400,8 +406,9 @@ class Trajectory:
 
     def prefetch(self, ts: Sequence[float]) -> None:
         """The times the next ticks will :meth:`sample` (their path points solved in one go when
-        the path can: :meth:`Path.prefetch`)."""
-        self.path.prefetch([min(max(self.law.sample(t)[0], 0.0), 1.0) for t in ts if t < self.law.t_end])
+        the path can: :meth:`Path.prefetch`); a time past the law's end is its point of rest."""
+        ss = dict.fromkeys(min(max(self.law.sample(min(t, self.law.t_end))[0], 0.0), 1.0) for t in ts)
+        self.path.prefetch(list(ss))
 
     def sample(self, t: float) -> Sample:
         s, sd, _ = self.law.sample(t)
