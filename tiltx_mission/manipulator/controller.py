@@ -39,7 +39,9 @@ state, and orchestrates them; none of them knows the controller, and none writes
   kind, the run of failed bus transactions;
 - ``lines`` — :class:`~tiltx_mission.manipulator.planning.LineSource`: the calibrated insertion
   lines, the mission plan's (planned at ``validate`` time) or planned in a worker process, never
-  on the event loop's thread nor in a thread beside it.
+  on the event loop's thread nor in a thread beside it (the run's
+  :class:`~tiltx_mission.kinematics.solver_process.SolverProcess` when the constructor is given
+  one, ``solver_process``: the supervisor's, whose worker the closed-loop tip correction shares).
 
 The controller itself holds the insertions made
 (:class:`~tiltx_mission.manipulator.insertion.Insertions`), the failsafe lockout and the state
@@ -60,6 +62,7 @@ import numpy as np
 
 from tiltx_mission.clock import Clock, ScaledClock
 from tiltx_mission.errors import LimitError, UserError
+from tiltx_mission.kinematics.solver_process import SolverProcess
 from tiltx_mission.manipulator.errors import ManipulatorBusy, ManipulatorFault, MoveLockedOut
 from tiltx_mission.manipulator.faults import FaultMonitor
 from tiltx_mission.manipulator.insertion import Insertion, Insertions, PlannedLine
@@ -111,6 +114,7 @@ class ManipulatorController:
         motor_speed_margin: float = 0.9,
         ik_tolerance_m: float = 1e-3,
         stow_tolerance: tuple[float, float, float] = (math.radians(1.0), 1e-3, 0.05),
+        solver_process: SolverProcess | None = None,
     ) -> None:
         if not rate_hz > 0:
             raise ValueError("rate_hz must be positive")
@@ -158,8 +162,10 @@ class ManipulatorController:
             ik_tolerance_m=self.ik_tolerance_m,
         )
         """Plans and checks moves (pure: it returns them)."""
-        self.lines = LineSource(self.planner)
-        """The calibrated insertion lines: the plan's, or planned in a worker process."""
+        self.lines = LineSource(self.planner, solver_process)
+        """The calibrated insertion lines: the plan's, or planned in a worker process
+        (``solver_process``'s, the run's, when given: its owner closes it; else the controller's
+        own, ended by :meth:`close`)."""
         self.judge = TrackingJudge(
             self.ids,
             self.tracking_limit_rad,

@@ -22,18 +22,15 @@ insertion — is the controller's and the streamer's (:mod:`~tiltx_mission.manip
 Where a calibrated line comes from is :class:`LineSource`'s: the mission plan's line when the arm
 starts the step where the plan said (planned at ``validate`` time, kept with the plan:
 :class:`~tiltx_mission.manipulator.insertion.PlannedLine`), else the planner's
-:meth:`~MovePlanner.calibrated_line` in a worker *process* (seconds of statics on a Pi: in a
-thread it would hold the GIL against the event loop and the state records would stop), at a low
-priority so it only takes the CPU the supervisor leaves."""
+:meth:`~MovePlanner.calibrated_line`'s statics in a worker *process* (seconds of statics on a Pi:
+in a thread they would hold the GIL against the event loop and the state records would stop), at
+a low priority so it only takes the CPU the supervisor leaves: the run's
+:class:`~tiltx_mission.kinematics.solver_process.SolverProcess`, whose worker the closed-loop tip
+correction shares."""
 
 from __future__ import annotations
 
-import asyncio
-import concurrent.futures
-import contextlib
 import math
-import multiprocessing
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -41,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from tiltx_mission.errors import LimitError, UserError
+from tiltx_mission.kinematics.solver_process import SolverProcess
 from tiltx_mission.manipulator.insertion import Insertion, PlannedLine, cartesian_line, model_line_path
 from tiltx_mission.manipulator.maps import ArmMaps, as_config, log
 from tiltx_mission.manipulator.trajectory import (
@@ -295,35 +293,27 @@ class MovePlanner:
 
 # ---------------------------------------------------------------------- where the lines come from
 
-_CHILD_SOLVER: Any = None
-CHILD_NICE = 19
-"""The worker process's niceness: on the Pi's core it gets only the CPU the supervisor leaves."""
 
-
-def _child_init(profile_json: str) -> None:
-    """In the worker process: lowest priority, and the calibrated model's solver once."""
-    global _CHILD_SOLVER
-    with contextlib.suppress(OSError):  # (not allowed: the worker then runs at the normal priority)
-        os.nice(CHILD_NICE)
-    from tiltx_mission.kinematics.tip import TipSolver
-
-    _CHILD_SOLVER = TipSolver(HardwareProfile.model_validate_json(profile_json))
-
-
-def _child_plan(start: np.ndarray, distance_m: float, direction_u: np.ndarray | None) -> Any:
+def _plan_line(solver: Any, start: np.ndarray, distance_m: float, direction_u: np.ndarray | None) -> Any:
+    """In the worker process: the calibrated line from ``start`` on the worker's solver."""
     from tiltx_mission.kinematics.insertion import plan_insertion
 
-    return plan_insertion(_CHILD_SOLVER, start, distance_m, direction_u)
+    return plan_insertion(solver, start, distance_m, direction_u)
 
 
 class LineSource:
     """The calibrated lines of the controller's insertions (see the module docstring): the plan's
-    when it matches, else planned in a worker process (started on the first such line, ended by
-    :meth:`close`). ``source`` of the last line: ``plan`` or ``process``."""
+    when it matches, else planned in the worker process of ``process`` (a
+    :class:`~tiltx_mission.kinematics.solver_process.SolverProcess`, the run's, shared with the
+    closed-loop tip correction; its owner closes it) or, without one, of its own (made here,
+    started on the first such line, ended by :meth:`close`). ``source`` of the last line:
+    ``plan`` or ``process``."""
 
-    def __init__(self, planner: MovePlanner) -> None:
+    def __init__(self, planner: MovePlanner, process: SolverProcess | None = None) -> None:
         self._planner = planner
-        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        self._owns_process = process is None
+        self.process = process if process is not None else SolverProcess(planner.profile)
+        """the worker process the lines the plan has not are planned in"""
         self.source: str | None = None
         self.planned_at_run_time = 0
         """lines the worker process planned (the plan had none for the start)"""
@@ -338,22 +328,13 @@ class LineSource:
             return planned.line
         if planned is not None:
             log.info("insert: the arm is not where the plan's line starts: planning the line in a worker process")
-        if self._pool is None:
-            self._pool = concurrent.futures.ProcessPoolExecutor(
-                max_workers=1,
-                mp_context=multiprocessing.get_context("spawn"),  # (fork: the MAVSDK and bus threads)
-                initializer=_child_init,
-                initargs=(self._planner.profile.model_dump_json(),),
-            )
-        loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(self._pool, _child_plan, start.copy(), float(distance_m), direction_u)
-        line = await fut
+        line = await self.process.call(_plan_line, start.copy(), float(distance_m), direction_u)
         self.source = "process"
         self.planned_at_run_time += 1
         return line
 
     def close(self) -> None:
-        """End the worker process (if one was started); idempotent."""
-        pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+        """End the worker process if it is this source's own (a shared one is its owner's to
+        close); idempotent."""
+        if self._owns_process:
+            self.process.close()

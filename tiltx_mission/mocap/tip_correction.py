@@ -11,6 +11,14 @@ not fail on a miss: the arm stays at the best configuration measured.
 
 The target: the step's ``point_u_mm``, or for a named target the tip the plan's model predicts for
 the step's goal (the point it aimed at).
+
+On a calibrated profile the model's statics run in the run's worker process
+(``Supervisor.solver_process``, :class:`~tiltx_mission.kinematics.solver_process.SolverProcess`,
+shared with the controller's insertion lines), never in the supervisor's: a thread holds the GIL
+against the loop (the servo ticks, the state records). The bring-up starts that worker before
+the mission when :func:`corrects_on_worker` says a step will need it, so the first correction
+does not wait for a process to start; a constant-curvature profile's closed form is cheap enough
+to call on the loop (and no process is started).
 """
 
 from __future__ import annotations
@@ -18,13 +26,16 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tiltx_mission.kinematics.solver_process import SolverProcess, needs_process
 from tiltx_mission.kinematics.tip import TipCorrector, TipSolver
 from tiltx_mission.messages import ArmConfig, EventLevel
+
+if TYPE_CHECKING:
+    from tiltx_mission.mission.plan import Plan
 
 SETTLE_S = 0.3
 """mission seconds after a move before the tip is measured"""
@@ -34,6 +45,17 @@ WAIT_WALL_S = 3.0
 """wall seconds to wait for the frames of a window (the emulated bench delivers in batches)"""
 TOLERANCE_M = 2e-3
 MAX_ITERATIONS = 5
+
+
+def corrects_on_worker(plan: Plan, mocap_tip: Any) -> bool:
+    """Whether a run of ``plan`` will correct a tip in the worker process: a ``tip_target`` with
+    ``closed_loop: true`` on a calibrated profile, with live motion capture (``mocap_tip``, the
+    run's tip track; without it the step stays open loop)."""
+    return (
+        mocap_tip is not None
+        and needs_process(plan.profile)
+        and any(s.kind == "tip_target" and getattr(s.step, "closed_loop", False) for s in plan.steps)
+    )
 
 
 async def measure_tip(ex: Any, tap: Any) -> np.ndarray | None:
@@ -85,17 +107,13 @@ async def correct_tip(ex: Any, step: Any) -> TipCorrector | None:
             level=EventLevel.warning,
         )
         return None
-    goal = step.goal
     profile = ex.plan.profile
-    # the calibrated model's statics in a worker process, never in the supervisor's (a thread
-    # holds the GIL against the loop: the servo ticks, the state records); constant curvature's
-    # closed form is cheap enough to call here
-    proc = SolverProcess(profile) if needs_process(profile) else None
-    try:
-        return await _correct(ex, step, goal, proc, None if proc is not None else TipSolver(profile))
-    finally:
-        if proc is not None:
-            proc.close()
+    # the calibrated model's statics in the run's worker process (see the module doc); constant
+    # curvature's closed form is cheap enough to call here
+    if needs_process(profile):
+        assert sup.solver_process is not None, "the run's worker process is made at bring-up"
+        return await _correct(ex, step, step.goal, sup.solver_process, None)
+    return await _correct(ex, step, step.goal, None, TipSolver(profile))
 
 
 async def _correct(ex: Any, step: Any, goal: Any, proc: SolverProcess | None, solver: TipSolver | None) -> TipCorrector:
@@ -163,4 +181,4 @@ async def _correct(ex: Any, step: Any, goal: Any, proc: SolverProcess | None, so
     return corr
 
 
-__all__ = ["MAX_ITERATIONS", "TOLERANCE_M", "correct_tip", "measure_tip"]
+__all__ = ["MAX_ITERATIONS", "TOLERANCE_M", "correct_tip", "corrects_on_worker", "measure_tip"]

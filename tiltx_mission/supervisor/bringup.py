@@ -1,7 +1,8 @@
 """How a run brings its parts up, in order, each undone by the run's exit stack: the flight log
 (and its ``run`` metadata), motion capture (NatNet, or the emulated bench's), the vehicle link
 (the built-in simulated PX4 vehicle unless ``--vehicle``), the servo bus and the manipulator
-controller (the built-in emulator unless ``--servos``), the safety monitor and the loop watchdog,
+controller (the built-in emulator unless ``--servos``) with the run's worker process for the
+calibrated model's statics (started then when a closed-loop tip target will need it), the safety monitor and the loop watchdog,
 then the dashboard link. A bad ``--fault`` or a real vehicle without ``--confirm-real-hardware``
 is refused before anything starts (UserError). What the run does with them is
 :mod:`tiltx_mission.supervisor.supervisor`'s."""
@@ -25,7 +26,9 @@ if TYPE_CHECKING:
 async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
     from tiltx_mission.flightlog import FlightLogWriter, run_info
     from tiltx_mission.kinematics import ArmModel
+    from tiltx_mission.kinematics.solver_process import SolverProcess
     from tiltx_mission.manipulator import ManipulatorController
+    from tiltx_mission.mocap.tip_correction import corrects_on_worker
     from tiltx_mission.supervisor.faults import FaultInjector
     from tiltx_mission.supervisor.safety import SafetyMonitor
     from tiltx_mission.supervisor.watchdog import LoopWatchdog
@@ -151,9 +154,16 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         assert o.servo_port is not None
         bus = DynamixelBus(o.servo_port, prof.servos)
         sup._print(f"servos: {o.servo_port}")
+    # the run's worker process for the calibrated model's statics, shared by the controller's lines
+    # and the closed-loop tip correction; closed after the controller (no process runs before its
+    # first call or start())
+    sup.solver_process = SolverProcess(prof)
+    stack.callback(sup.solver_process.close)
     # the plan's model: its stowed configuration is computed (statics on a calibrated profile)
     model = sup.plan.arm_model if sup.plan.arm_model is not None else ArmModel(prof)
-    sup.controller = ManipulatorController(bus, model, prof, clock=sup.clock, rate_hz=o.rate_hz)
+    sup.controller = ManipulatorController(
+        bus, model, prof, clock=sup.clock, rate_hz=o.rate_hz, solver_process=sup.solver_process
+    )
     sup.controller.on_fault = lambda _kind, _reason: sup.poke_safety()
     await sup.controller.configure()
     read = getattr(bus, "read_mode", None)
@@ -179,6 +189,10 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         await _start_link(sup, stack)
     if o.foxglove is not None:
         await _start_foxglove(sup, stack)
+    if corrects_on_worker(sup.plan, sup.mocap_tip):
+        # a closed-loop tip target on the calibrated model: its worker is made while the mission
+        # starts (at niceness 19), not at the step (≈ 1.5 s here before the first correction)
+        sup.solver_process.start()
 
 
 def _start_sim_pilot(sup: Supervisor) -> None:

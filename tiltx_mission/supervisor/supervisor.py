@@ -211,6 +211,10 @@ class Supervisor:
         self._live_deferred: list[Any] = []  # live records held back while a decision is written
         self.vehicle: Any = None
         self.controller: Any = None
+        self.solver_process: Any = None
+        """the run's worker process for the calibrated model's statics (a
+        :class:`~tiltx_mission.kinematics.solver_process.SolverProcess`, made at bring-up): the
+        controller's lines the plan has not and the closed-loop tip correction share it"""
         self.sim_vehicle: Any = None
         self.emulated_bus: Any = None
         self.faults: Any = None
