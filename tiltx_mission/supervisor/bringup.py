@@ -2,8 +2,9 @@
 (and its ``run`` metadata), motion capture (NatNet, or the emulated bench's), the vehicle link
 (the built-in simulated PX4 vehicle unless ``--vehicle``), the servo bus and the manipulator
 controller (the built-in emulator unless ``--servos``) with the run's worker process for the
-calibrated model's statics (started then when a closed-loop tip target will need it), the safety monitor and the loop watchdog,
-then the dashboard link. A bad ``--fault`` or a real vehicle without ``--confirm-real-hardware``
+calibrated model's statics (a :class:`~tiltx_mission.kinematics.solver_process.SolverProcess`,
+started at the end of the bring-up only when a closed-loop tip target will need it), the safety
+monitor and the loop watchdog, then the dashboard link. A bad ``--fault`` or a real vehicle without ``--confirm-real-hardware``
 is refused before anything starts (UserError). What the run does with them is
 :mod:`tiltx_mission.supervisor.supervisor`'s."""
 
@@ -191,7 +192,8 @@ async def bring_up(sup: Supervisor, stack: contextlib.AsyncExitStack) -> None:
         await _start_foxglove(sup, stack)
     if corrects_on_worker(sup.plan, sup.mocap_tip):
         # a closed-loop tip target on the calibrated model: its worker is made while the mission
-        # starts (at niceness 19), not at the step (≈ 1.5 s here before the first correction)
+        # starts (niceness 19 from its initializer on), not at the step (≈ 1 s here before the
+        # first correction: docs/pi_budget.md, fourth pass)
         sup.solver_process.start()
 
 
