@@ -1,16 +1,18 @@
 """The closed-loop tip correction on a calibrated profile runs the physical model in a worker
 process (never in a thread of the supervisor's: it held the GIL against the event loop), and a
-correction there is the one the supervisor's process would have made."""
+correction there is the one the supervisor's process would have made; the bring-up starts that
+worker early only for a plan whose correction will use it."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
 from tiltx_mission.kinematics.solver_process import SolverProcess, needs_process
 from tiltx_mission.kinematics.tip import TipCorrector, TipSolver
-from tiltx_mission.mocap.tip_correction import _predict, _update
+from tiltx_mission.mocap.tip_correction import _predict, _update, corrects_on_worker
 from tiltx_mission.profile import default_profile
 
 
@@ -46,3 +48,24 @@ async def test_a_correction_in_the_worker_process_is_the_one_made_here() -> None
             np.testing.assert_allclose(nxt_b2, nxt_a2, atol=1e-5)
     finally:
         proc.close()
+
+
+def test_the_bring_up_starts_the_worker_only_for_a_closed_loop_target_on_a_calibrated_profile(
+    tmp_path: Path,
+) -> None:
+    """``corrects_on_worker``: the plan has a closed-loop ``tip_target``, the profile is calibrated
+    and motion capture runs (else the correction never calls the worker: no process is started)."""
+    from tiltx_mission.analysis.calibration import write_profile
+    from tiltx_mission.mission.plan import load_mission
+
+    missions = Path(__file__).parents[1] / "calibration" / "missions"
+    p = default_profile()
+    cal = write_profile(p.model_copy(update={"name": "shipped-arm-model", "calibrated": True}), tmp_path / "cal.yaml")
+    closed = load_mission(missions / "bench_tip_closed_loop.yaml", profile=cal)
+    tap = object()  # (the run's tip track: only whether there is one counts)
+    assert corrects_on_worker(closed, tap)
+    assert not corrects_on_worker(closed, None)  # no motion capture: the step stays open loop
+    assert not corrects_on_worker(load_mission(missions / "bench_tip_closed_loop.yaml"), tap)  # default profile
+    text = (missions / "bench_tip_closed_loop.yaml").read_text().replace("closed_loop: true", "closed_loop: false")
+    (tmp_path / "open.yaml").write_text(text)
+    assert not corrects_on_worker(load_mission(tmp_path / "open.yaml", profile=cal), tap)
