@@ -636,14 +636,19 @@ class ManipulatorController:
         of them is sent, the move ends at rest there and the controller faults (``limit``: the
         awaitable raises ManipulatorFault). With no move under way there is nothing to brake:
         the retract is planned and checked before its first goal — unless the arm rests where the
-        last move left it: its retract was planned and checked when that move ended."""
+        last move left it: its retract was planned and checked when that move ended. After a
+        tracking fault the retract starts where the arm was last read: the batch holding the
+        goals is ended first (its ticks taken in), then the commanded state becomes that reading."""
         if not self.streamer.active:
             raise ManipulatorBusy("emergency retract: the controller is not active")
         joined = self._retract_under_way()
         if joined is not None:
             return await joined  # already retracting: join it
-        if self.streamer.move_name is not None and self.streamer.batch_running:
+        adopting = self.status == MoveStatus.fault and self.faults.kind == "tracking"
+        if (self.streamer.move_name is not None or adopting) and self.streamer.batch_running:
             # plan from the ticks that went out: stop the batch under way and wait for its end
+            # (after a tracking fault: the held goals went out until now, the arm is where the
+            # last of those ticks read it)
             await self.streamer.end_batch()
             joined = self._retract_under_way()
             if joined is not None:
