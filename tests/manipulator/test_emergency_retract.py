@@ -89,11 +89,17 @@ async def test_the_brake_on_an_insertion_is_solved_a_batch_at_a_time(rig, monkey
     # before the first goal of the batch, 8-12 ms of CPU here: the first retract goal came
     # 1.5-2.4 ticks after the call, docs/manipulator.md).
     ctl = rig.ctl
+    lines: list[Any] = []  # the IK lines the planner makes (the insertion's first)
+    real_line = ctl.planner.cartesian_line
+
+    def cartesian_line(*a: Any, **kw: Any) -> Any:
+        lines.append(real_line(*a, **kw))
+        return lines[-1]
+
+    monkeypatch.setattr(ctl.planner, "cartesian_line", cartesian_line)
     insert, _, _ = await _insert_under_way(rig)
-    move = ctl.streamer._move
-    assert move is not None and move.name == "insert"
-    path = move.trajs[move.index].path
-    assert getattr(path, "_f_batch", None) is not None, "the insertion is an IK line"
+    assert ctl.streamer.move_name == "insert" and len(lines) == 1, "the insertion is an IK line"
+    path = lines[0]
     solve = path.f
     order = _Order(rig, monkeypatch)
 
