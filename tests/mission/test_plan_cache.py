@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_approach_calibrated import calibrated
 
 from tiltx_mission.analysis.calibration import write_profile
 from tiltx_mission.flightlog.reader import read_log
@@ -41,17 +42,9 @@ def mission(tmp_path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def cal_profile(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The shipped arm's model marked calibrated (as tests/mission/test_approach_calibrated.py)."""
-    p = default_profile()
-    prof = p.model_copy(
-        update={
-            "name": "shipped-arm-model",
-            "calibrated": True,
-            "airframe": p.airframe.model_copy(update={"min_wall_clearance_mm": 50.0}),
-        }
-    )
+    """The shipped arm's model marked calibrated (tests/mission/test_approach_calibrated.py's)."""
     path = tmp_path_factory.mktemp("cal") / "cal.yaml"
-    write_profile(prof, path)
+    write_profile(calibrated(), path)
     return path
 
 
