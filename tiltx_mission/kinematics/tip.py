@@ -134,15 +134,19 @@ class TipSolver:
             return TipSolution(cc, "constant_curvature", cc_err, cc, reason="the profile has no calibrated model",
                                tip_u=cc_t)  # fmt: skip
         cfg, err, its, miss, tip, why = self._solve_aim(p, cc, start)
-        if why is None:
-            bad = self.model.limit_violations(*cfg)
-            if bad:
-                why = "the physical model's solution is outside the limits: " + "; ".join(bad)
+        tip_t = (float(tip[0]), float(tip[1]), float(tip[2]))
+        bad = self.model.limit_violations(*cfg)
+        if bad:
+            why = "the physical model's solution is outside the limits: " + "; ".join(bad)
         if why is not None:
+            if nearest and not bad and err < miss:
+                # the nearest the physical model brings the tip, nearer than constant curvature's
+                # solution lands on it (which can be centimetres off the sagging arm's tip)
+                return TipSolution(cfg, "physical", err, cc, miss, its, why, tip_t)
             if not nearest and cc_err > IK_TOLERANCE_M:
                 self.cc_solve(p, tilt_rad)  # raises Unreachable: neither model reaches it
             return TipSolution(cc, "constant_curvature", cc_err, cc, miss, its, why, cc_t)
-        return TipSolution(cfg, "physical", err, cc, miss, its, None, (float(tip[0]), float(tip[1]), float(tip[2])))
+        return TipSolution(cfg, "physical", err, cc, miss, its, None, tip_t)
 
     def _solve_aim(
         self, p: F64, cc: Config, start: Config | None = None
@@ -188,9 +192,11 @@ class TipSolver:
                                                                           cc[2] * math.sin(cc[3])])))))  # fmt: skip
         out = self._lm(p, x0, cfg, project, scale, eps, lo_e, hi_e)
         its = out[2]
-        if out[1] > self.tolerance_m and start is None:
+        if out[1] > self.tolerance_m:
             # restart from the best of a coarse grid: bends on polar rings at the constant-curvature
-            # extension and at a quarter, half and three quarters of the range (one batch)
+            # extension and at a quarter, half and three quarters of the range (one batch) — also
+            # after a search from a given start (the last correction's), which can stall a few
+            # millimetres off where the grid's start gets there
             ks = np.array([1 / 3, 2 / 3, 1.0]) * kmax
             ph = np.radians(np.arange(0, 360, 45))
             bends = np.stack([np.outer(ks, np.cos(ph)).ravel(), np.outer(ks, np.sin(ph)).ravel()], axis=-1)

@@ -56,6 +56,38 @@ def test_physically_unreachable_target_falls_back_with_the_reason() -> None:
     assert sol.config == sol.cc_config
 
 
+def test_the_nearest_is_the_physical_models_when_it_lands_nearer() -> None:
+    # Asked for the nearest configuration to a point the sagging arm cannot reach (the closed-loop
+    # correction's aim past the target), the solver gives the physical model's nearest, not
+    # constant curvature's solution — which lands centimetres off on that arm (before, it did,
+    # and the correction's learned gain went wrong from there).
+    target = np.asarray(ArmModel().tip_position_u(math.radians(90), 0.075, 0.0, 0.0), dtype=float)
+    sol = TipSolver(CAL, max_iterations=6).solve(target, nearest=True)
+    assert sol.model == "physical" and sol.reason is not None and "physical arm's reach" in sol.reason
+    assert sol.cc_physical_error_m is not None and sol.error_m < sol.cc_physical_error_m
+    assert not ArmModel().limit_violations(*sol.config)
+
+
+def test_corrector_converges_on_an_arm_softer_than_its_model() -> None:
+    # The calibrated model's backbone 2000 N mm², the arm's 1700: the correction's aims past the
+    # target are a few millimetres beyond what a search from the last configuration finds; the
+    # solver restarts from its grid and keeps the physical model's nearest. Before, it fell back
+    # to constant curvature's solution (about 20 mm off on the arm) and the errors went 5 -> 37 mm.
+    base = default_profile()
+    soft = base.model_copy(update={"sim_arm": base.sim_arm.model_copy(update={"backbone_ei_n_mm2": 1700.0})})
+    model, arm = ArmModel(), PhysicalArm(soft)
+    tilt = math.radians(45)
+    target = PhysicalArm(base).solve(model.config_to_motors(tilt, 0.05, 2.0, 3.0)[None]).tip_u[0]
+    s = TipSolver(CAL)
+    cfg = s.solve(target, tilt_rad=tilt).config
+    corr = TipCorrector(s, target, tilt)
+    while (nxt := corr.update(arm.solve(model.config_to_motors(*cfg)[None]).tip_u[0], cfg)) is not None:
+        cfg = nxt
+    assert corr.errors_m[0] > 4e-3  # the softer arm misses the model's solution
+    assert corr.done, [round(e * 1e3, 1) for e in corr.errors_m]
+    assert max(corr.errors_m) <= corr.errors_m[0] + 1e-3, "no correction made it worse"
+
+
 class _Plant:
     """A fake arm: constant curvature with a gain on the bend and an offset (what the real tip does)."""
 
