@@ -34,7 +34,7 @@ bus thread, MAVSDK's threads) as a share of the Pi budget. Every log goes throug
 ``tiltx-mission log audit``.
 
     nice -n 5 .venv/bin/python benchmarks/bench_pi_class.py [--quota 25] [--repeats 1]
-        [--parts missions,drills,tui] [--tui-rates 100,50] [--json OUT]
+        [--parts missions,drills,tui] [--drill-profile calibrated|default|both] [--tui-rates 100,50] [--json OUT]
 
 Numbers under a CPU quota depend on the machine's load: the load average is printed with every
 row (run it quiet, and repeat).
@@ -522,20 +522,28 @@ def bench_missions(
 
 
 def bench_drills(
-    quota: int, repeats: int, tmp: Path, cal: Path, results: list[dict[str, Any]], only: str | None = None
+    quota: int,
+    repeats: int,
+    tmp: Path,
+    cal: Path,
+    results: list[dict[str, Any]],
+    only: str | None = None,
+    profiles: tuple[str, ...] = ("calibrated",),
 ) -> None:
-    print(f"2. failsafe drills 1 s into the insertion (calibrated wall_inspection), pi-class --quota {quota} "
-          "against no budget: decision -> first retract goal on the bus (target <= 1 servo tick)")  # fmt: skip
+    print(f"2. failsafe drills 1 s into the insertion (wall_inspection on the {' and the '.join(profiles)} profile), "
+          f"pi-class --quota {quota} against no budget: decision -> first retract goal on the bus "
+          "(target <= 1 servo tick)")  # fmt: skip
     for rep in range(repeats):
-        for label, fault in DRILLS.items():
+        for (label, fault), prof in itertools.product(DRILLS.items(), profiles):
             if only and not any(o in label for o in only.split(",")):
                 continue
             for quota_k in (None, quota):
-                spec = {"mission": str(WALL), "profile": str(cal), "faults": [fault],
+                spec = {"mission": str(WALL), "profile": str(cal) if prof == "calibrated" else None, "faults": [fault],
                         "log": str(tmp / f"d-{len(results)}.mcap")}  # fmt: skip
                 r = run_one(spec, quota_k, tmp)
                 budget = "none" if quota_k is None else f"{quota_k} %"
-                r.update(case=f"drill: {label}", budget=budget, repeat=rep + 1)
+                case = f"drill: {label}" if prof == "calibrated" else f"drill: {label} (default profile)"
+                r.update(case=case, budget=budget, repeat=rep + 1)
                 results.append(r)
                 print(
                     f"   {label:<16} {budget:<6} {r.get('outcome')} (exit {r.get('exit')}), rule "
@@ -740,6 +748,11 @@ def main() -> None:
     ap.add_argument("--parts", default="missions,drills,tui")
     ap.add_argument("--json", help="write every result here")
     ap.add_argument(
+        "--drill-profile", default="calibrated", choices=("calibrated", "default", "both"),
+        help="the drills' wall_inspection on the calibrated profile (its insertion on the plan's line), the "
+        "shipped one (its insertion an IK line), or both",
+    )  # fmt: skip
+    ap.add_argument(
         "--tui-rates", default="100", metavar="HZ,...",
         help="servo streaming rates (run --rate-hz) of the tui part, taking turns in each repeat; a rate other "
         "than 100 is printed beside the 100 Hz run before it (e.g. 100,50: what a lower rate would save)",
@@ -769,7 +782,8 @@ def main() -> None:
             if "missions" in parts:
                 bench_missions(args.quota, args.repeats, tmp, cal, results, args.only)
             if "drills" in parts:
-                bench_drills(args.quota, args.repeats, tmp, cal, results, args.only)
+                profiles = ("calibrated", "default") if args.drill_profile == "both" else (args.drill_profile,)
+                bench_drills(args.quota, args.repeats, tmp, cal, results, args.only, profiles)
             if "tui" in parts:
                 rates = [float(x) for x in args.tui_rates.split(",") if x.strip()]
                 if any(not r > 0 for r in rates):
