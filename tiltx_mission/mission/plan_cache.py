@@ -22,6 +22,7 @@ kept; the least recently used go first. Nothing of a run depends on the cache be
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import pickle
@@ -56,7 +57,12 @@ def default_directory() -> Path | None:
     if env:
         return Path(env).expanduser()
     base = os.environ.get("XDG_CACHE_HOME", "").strip()
-    return (Path(base) if base else Path.home() / ".cache") / "tiltx-mission" / "plans"
+    if not base:
+        try:
+            base = str(Path.home() / ".cache")
+        except RuntimeError:  # no home directory to be found: no cache
+            return None
+    return Path(base) / "tiltx-mission" / "plans"
 
 
 def code_hash() -> str:
@@ -160,7 +166,8 @@ def _read(path: Path, key: str) -> tuple[Plan, float] | str:
         or not isinstance(entry.get("plan"), Plan)
     ):
         return f"{path} is not a plan of this mission"
-    os.utime(path)  # least recently used goes first
+    with contextlib.suppress(OSError):  # (a read-only cache is still read)
+        os.utime(path)  # least recently used goes first
     return entry["plan"], float(entry.get("compiled_at", 0.0))
 
 
