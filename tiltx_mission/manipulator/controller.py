@@ -610,17 +610,23 @@ class ManipulatorController:
         start = self.streamer.commanded_q
         if start is None or self.streamer.move_name is not None or self._lockout is not None or self.is_stowed:
             return
-        limits = self.planner.limits(self.profile.limits.retract_speed_factor, allow_faster=True)
         made = self._insertions.made
         try:
-            back, q = self.planner.back_out(start, limits, made, None)
-            plan = self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
+            plan = self._retract_plan(start, made, None)
         except LimitError:
             return  # (planned again when it is needed: refused then, with the reason)
         except Exception:  # (the move itself succeeded: never fail it for this)
             log.exception("planning the emergency retract from rest failed")
             return
         self._rest_retract = (start.copy(), made, plan)
+
+    def _retract_plan(self, start: np.ndarray, made: tuple[Insertion, ...], running: Segment | None) -> MovePlan:
+        """The emergency retract's way back from ``start``: out of the insertions ``made`` (the
+        ``running`` one first) and to the stow, at the retract speed; planned and checked
+        (LimitError)."""
+        limits = self.planner.limits(self.profile.limits.retract_speed_factor, allow_faster=True)
+        back, q = self.planner.back_out(start, limits, made, running)
+        return self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
 
     async def emergency_retract(self) -> ArmConfig:
         """The failsafe: cancel the current move (braking on its path), back out of any insertion,
@@ -663,7 +669,6 @@ class ManipulatorController:
                 self.streamer.adopt_measured()  # the arm is where it was read, not where it was told to be
             self.streamer.clear_fault()
         factor = self.profile.limits.retract_speed_factor
-        limits = self.planner.limits(factor, allow_faster=True)
         t = self.streamer.move_time()
         start = self.streamer.current()
         running = self._running_insert()
@@ -679,8 +684,7 @@ class ManipulatorController:
             ):
                 plan = ready[2]  # planned and checked when the arm came to rest here
             else:
-                back, q = self.planner.back_out(start, limits, self._insertions.made, running)
-                plan = self.planner.plan("emergency_retract", back + self.planner.stow(q, limits))
+                plan = self._retract_plan(start, self._insertions.made, running)
             return await self.streamer.preempt(plan, self._insertions.forget, None, "preempted by emergency_retract")
         brake = Segment(
             braking.path,
@@ -699,8 +703,7 @@ class ManipulatorController:
         def way_back() -> tuple[Segment, ...]:
             # from where the brake comes to rest (on an IK line a solve: after the first goal);
             # checks the new part only (the braking segment stays on the already checked path)
-            back, q = self.planner.back_out(braking.sample(braking.t_end).q, limits, made, running)
-            return self.planner.plan("emergency_retract", back + self.planner.stow(q, limits)).segments
+            return self._retract_plan(braking.sample(braking.t_end).q, made, running).segments
 
         return await self.streamer.preempt(
             MovePlan("emergency_retract", (brake,)),
