@@ -331,6 +331,40 @@ async def test_reset_faults_reboots_the_servo_and_moves_again(rig) -> None:
     assert ctl.commanded.tilt_rad == pytest.approx(math.radians(10))
 
 
+async def test_reset_faults_holds_the_stream_for_the_reboot_and_waits_for_no_tick(rig) -> None:
+    """The recovery is the reboot, the torque and one fresh read: the batch under way ends before
+    its next cycle, no goals go out while the servo reboots, no tick is waited for after it, and
+    the stream goes on at once."""
+    ctl = rig.ctl
+    rig.emulator.inject(4, "overload")
+    await wait_for(lambda: ctl.status == MoveStatus.fault)
+    window: list[float] = []
+    reboot, read = rig.bus.reboot, rig.bus.read_states
+
+    async def timed_reboot(*a, **kw):
+        window.append(ctl.clock.now())
+        return await reboot(*a, **kw)
+
+    async def timed_read():
+        out = await read()
+        window.append(ctl.clock.now())
+        return out
+
+    rig.bus.reboot, rig.bus.read_states = timed_reboot, timed_read
+    await ctl.wait_ticks(1)  # (from the start of an idle batch: three ticks of 40 ms to run)
+    n0, k0 = ctl.tick_count, len(rig.rec.records)
+    rebooted = await ctl.reset_faults()
+    assert rebooted == [4] and ctl.status == MoveStatus.idle
+    assert ctl.tick_count - n0 <= 1  # at most the cycle that was under way when it began
+    start, end = window
+    assert not [r for r in rig.rec.records[k0:] if start <= r.t_s <= end]  # nothing written meanwhile
+    servo = next(s for s in ctl.state().servos if s.id == 4)
+    assert servo.online and not servo.hardware_error  # the fresh read, after the reboot
+    assert ctl.state().measured_t_s >= start
+    await ctl.wait_ticks(3)  # the stream goes on
+    assert ctl.status == MoveStatus.idle
+
+
 async def test_corrupt_packets_that_persist_fault_the_move(rig) -> None:
     ctl = rig.ctl
     task = asyncio.create_task(ctl.extend(0.05))

@@ -423,8 +423,8 @@ class ManipulatorController:
         holding the last safe goal. Returns the rebooted ids. Raises ManipulatorFault if a servo
         is still missing or still in error afterwards."""
         rebooted = await self.streamer.reboot_faulted() if reboot else []
-        if self.streamer.active:
-            await self.streamer.wait_ticks(2)  # fresh readings after the reboot
+        if self.streamer.active and not rebooted:
+            await self.streamer.wait_ticks(2)  # fresh readings (a reboot reads them itself, at once)
         if self.streamer.status == MoveStatus.fault:
             self.streamer.clear_fault()
         return rebooted

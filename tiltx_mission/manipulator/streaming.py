@@ -376,6 +376,7 @@ class Streamer:
         self._batch: asyncio.Future[Any] | None = None  # the bus job of the batch under way
         self._preempt_pending = False  # the next batch starts now (see _interrupt)
         self._boundary_waiters: list[asyncio.Future[None]] = []  # wait for the batch under way to end
+        self._free: asyncio.Event | None = None  # set: no batch until it is (_hold_stream)
         # ticks: listeners and waiters
         self._listeners: list[Callable[[TickRecord], None]] = []
         self._tick_index = 0
@@ -696,16 +697,46 @@ class Streamer:
 
     async def reboot_faulted(self) -> list[int]:
         """Reboot every servo whose last reading shows a hardware error or its alert bit (the bus
-        restores its multi-turn position) and turn its torque back on; returns their ids."""
-        rebooted: list[int] = []
-        for i in self.ids:
-            r = self._readings.get(i)
-            if r is not None and (r.hardware_error or r.alert):
+        restores its multi-turn position), turn its torque back on and read every servo once
+        more: the readings the fault's clearing judges (:meth:`servo_problem`). Returns their ids.
+
+        The stream holds meanwhile (:meth:`_hold_stream`): the batch under way ends before its
+        next cycle instead of running to its end (up to ``idle_batch_wall_s``), no batch starts
+        until the fresh read is in, and the next one starts at once after it — the failsafe's
+        retract after an overload waits for the reboot, not for the stream's ticks (which went on
+        writing the held goals to a servo that takes none until it is rebooted)."""
+        faulted = [i for i in self.ids if (r := self._readings.get(i)) is not None and (r.hardware_error or r.alert)]
+        if not faulted:
+            return []
+        async with self._hold_stream():
+            for i in faulted:
                 await self.bus.reboot(i, restore_multiturn=True)
-                rebooted.append(i)
-        if rebooted:
-            await self.bus.set_torque(True, rebooted)
-        return rebooted
+            await self.bus.set_torque(True, faulted)
+            self._take_readings(await self.bus.read_states())
+        return faulted
+
+    @contextlib.asynccontextmanager
+    async def _hold_stream(self) -> Any:
+        """No batch runs inside: the one under way is ended first (before its next cycle), the
+        loop plans none until the block is left, then the next one at once."""
+        free = self._free = asyncio.Event()
+        try:
+            if self.batch_running:
+                await self.end_batch()
+            yield
+        finally:
+            self._free = None
+            free.set()  # (the loop plans its next batch from now)
+
+    def _take_readings(self, readings: dict[int, ServoReading]) -> None:
+        """A read outside the stream (:meth:`reboot_faulted`): the last readings, who is online
+        and, when they show no fault, the measured motor angles."""
+        self._readings = readings
+        self._readings_t = self._reading_clock_time(readings, self.clock.now())
+        for i in self.ids:
+            self._online[i] = i in readings
+        if reading_fault(self.maps, readings, torque_expected=self._active) is None:
+            self._meas_motors = self.maps.motors_of(readings)
 
     # ------------------------------------------------------------------ pause / resume / cancel
 
@@ -765,6 +796,10 @@ class Streamer:
     async def _run(self) -> None:
         next_t = self.clock.now()
         while not self._stop:
+            if self._free is not None:  # the bus is another's for a moment (_hold_stream)
+                await self._free.wait()
+                next_t = self.clock.now()
+                continue
             stopped_early = False
             try:
                 stopped_early = await self.update(next_t)
