@@ -22,7 +22,10 @@ run outside it, as PX4 and the servos do on the vehicle:
   monitor's decision to the first retract goal on the bus, in servo ticks;
 * ``tui`` — ``run --tui`` (the dashboard: a ``monitor`` child process on the run's link) in a
   pseudo-terminal at time scale 1 with the simulators in their own processes, not under the
-  budget: the dashboard's and the supervisor's CPU as a share of one core here.
+  budget: the dashboard's and the supervisor's CPU as a share of one core here; then the same run
+  without ``--tui`` (no dashboard, nobody on the link), so that what the dashboard costs the
+  supervisor (the link's encoding and sending of every state) is the difference (``--no-plain``
+  skips it).
 
 Each mission run gives: outcome and exit, the tick period p99 (goals on the bus, while the arm
 moves) and the overruns (a tick's goals out more than a period late), the state publish gaps
@@ -34,7 +37,7 @@ bus thread, MAVSDK's threads) as a share of the Pi budget. Every log goes throug
 ``tiltx-mission log audit``.
 
     nice -n 5 .venv/bin/python benchmarks/bench_pi_class.py [--quota 25] [--repeats 1]
-        [--parts missions,drills,tui] [--drill-profile calibrated|default|both] [--tui-rates 100,50] [--json OUT]
+        [--parts missions,drills,tui] [--drill-profile calibrated|default|both] [--tui-rates 100,50] [--no-plain] [--json OUT]
 
 Numbers under a CPU quota depend on the machine's load: the load average is printed with every
 row (run it quiet, and repeat).
@@ -47,6 +50,7 @@ import asyncio
 import contextlib
 import itertools
 import json
+import math
 import os
 import pty
 import re
@@ -583,11 +587,22 @@ def _children(pid: int) -> list[int]:
 
 
 def bench_tui(
-    tmp: Path, results: list[dict[str, Any]], cols: int = 100, rows: int = 30, rate_hz: float = 100.0
+    tmp: Path,
+    results: list[dict[str, Any]],
+    cols: int = 100,
+    rows: int = 30,
+    rate_hz: float = 100.0,
+    tui: bool = True,
 ) -> None:
-    print(f"3. run --tui at time scale 1 ({cols}x{rows} pseudo-terminal; simulators in their own processes; "
-          f"no budget; servo streaming at {rate_hz:g} Hz): CPU of the dashboard process and of the supervisor, "
-          "% of a core here (targets <= 5 % and <= 2.5 %)")  # fmt: skip
+    """``run --tui`` (``tui``), or the same ``run`` without the dashboard, in the same pseudo-terminal:
+    beside each other they give what the dashboard costs the supervisor."""
+    if tui:
+        print(f"3. run --tui at time scale 1 ({cols}x{rows} pseudo-terminal; simulators in their own processes; "
+              f"no budget; servo streaming at {rate_hz:g} Hz): CPU of the dashboard process and of the supervisor, "
+              "% of a core here (targets <= 5 % and <= 2.5 %)")  # fmt: skip
+    else:
+        print(f"3. the same run without --tui (no dashboard; servo streaming at {rate_hz:g} Hz): the supervisor's "
+              "CPU, % of a core here")  # fmt: skip
     log = tmp / f"tui-{len(results)}.mcap"
     with stand_ins(tmp) as (url, port):
         master, slave = pty.openpty()
@@ -602,8 +617,9 @@ def bench_tui(
         load = _load()
         t0 = time.monotonic()
         proc = subprocess.Popen(
-            [_exe(), "run", str(WALL_GPS), "--tui", "--auto-confirm", "--log", str(log), "--link-port", "0",
-             "--vehicle", url, "--servos", port, "--confirm-real-hardware", "--rate-hz", f"{rate_hz:g}"],
+            [_exe(), "run", str(WALL_GPS), *(["--tui"] if tui else []), "--auto-confirm", "--log", str(log),
+             "--link-port", "0", "--vehicle", url, "--servos", port, "--confirm-real-hardware",
+             "--rate-hz", f"{rate_hz:g}"],
             stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True, start_new_session=True,
         )  # fmt: skip
         os.close(slave)
@@ -620,7 +636,7 @@ def bench_tui(
                     except OSError:
                         break
                     seen = (seen + chunk)[-20000:]
-                if dash is None:
+                if dash is None and tui:
                     kids = [k for k in _children(proc.pid) if "monitor" in _cmdline(k)]
                     dash = kids[0] if kids else None
                 samples.append((time.monotonic(), _proc_cpu(proc.pid), _proc_cpu(dash) if dash else None))
@@ -636,18 +652,34 @@ def bench_tui(
             if proc.poll() is None:
                 proc.kill()
             os.close(master)
-    # the window: from 10 s after the dashboard came up (its imports and first screen) to the end
-    ok = [s for s in samples if s[2] is not None]
-    res: dict[str, Any] = {"case": "run --tui", "rate_hz": rate_hz, "exit": code, "load": load, "audit": _audit(log)}
-    if ok and ended_at is not None:
-        start = ok[0][0] + 10.0
-        win = [s for s in ok if start <= s[0] <= ended_at]
-        if len(win) >= 2:
-            (wa, sa, da), (wb, sb, db) = win[0], win[-1]
+    # the window: from 10 s after the dashboard came up (its imports and first screen) to the end;
+    # without the dashboard from 12 s after the start (where the dashboard comes up + 10 s)
+    case = "run --tui" if tui else "run (no dashboard)"
+    res: dict[str, Any] = {"case": case, "rate_hz": rate_hz, "exit": code, "load": load, "audit": _audit(log)}
+    if tui:
+        ok = [s for s in samples if s[2] is not None]
+        start = ok[0][0] + 10.0 if ok else math.inf
+        end = ended_at if ended_at is not None else -math.inf
+    else:
+        ok = [s for s in samples if s[1] is not None]
+        start, end = t0 + 12.0, ended_at if ended_at is not None else (ok[-1][0] if ok else -math.inf)
+    win = [s for s in ok if start <= s[0] <= end]
+    if len(win) >= 2:
+        (wa, sa, da), (wb, sb, db) = win[0], win[-1]
+        if tui:
             res["dashboard_pct"] = 100 * (db - da) / (wb - wa)  # type: ignore[operator]
-            res["supervisor_pct"] = 100 * (sb - sa) / (wb - wa)  # type: ignore[operator]
-            res["window_s"] = wb - wa
+        res["supervisor_pct"] = 100 * (sb - sa) / (wb - wa)  # type: ignore[operator]
+        res["window_s"] = wb - wa
     results.append(res)
+    if not tui:
+        ref = [r for r in results[:-1] if r["case"] == "run --tui" and r.get("rate_hz") == rate_hz]
+        extra = ""
+        if ref and ref[-1].get("supervisor_pct") is not None and res.get("supervisor_pct") is not None:
+            res["dashboard_cost_pct"] = ref[-1]["supervisor_pct"] - res["supervisor_pct"]
+            extra = f"; the run --tui before it: {ref[-1]['supervisor_pct']:.2f} %, so the dashboard costs the supervisor {res['dashboard_cost_pct']:.2f} %"
+        print(f"   exit {code}, audit {res['audit']}: supervisor {_fmt(res.get('supervisor_pct'), '.2f')} % of a core "
+              f"over {_fmt(res.get('window_s'), '.0f')} s of the mission{extra}; {load}", flush=True)  # fmt: skip
+        return
     # beside the same round's run at the default rate (the rates take turns in each repeat)
     ref = [r for r in results[:-1] if r["case"] == "run --tui" and r.get("rate_hz") == 100.0]
     ratio = ""
@@ -718,14 +750,14 @@ def markdown(results: list[dict[str, Any]], quota: int) -> None:
             f"{rng([r.get('reaction_ticks') for r in rs], '.2f')} ({rng([r.get('first_action_ticks') for r in rs], '.2f')}) | "
             f"{', '.join(r['load'].split()[-1] for r in rs)} |"
         )
-    tui = [r for r in results if r["case"] == "run --tui"]
+    tui = [r for r in results if r["case"] in ("run --tui", "run (no dashboard)")]
     if tui:
         print()
         print("| run --tui, time scale 1 | servo rate Hz | dashboard % of a core | supervisor % of a core | exit | audit "
               "| load |")  # fmt: skip
         print("|---|---|---|---|---|---|---|")
         for r in tui:
-            print(f"| wall_inspection | {r.get('rate_hz', 100.0):g} | {_fmt(r.get('dashboard_pct'), '.2f')} | "
+            print(f"| wall_inspection{'' if r['case'] == 'run --tui' else ', no dashboard'} | {r.get('rate_hz', 100.0):g} | {_fmt(r.get('dashboard_pct'), '.2f')} | "
                   f"{_fmt(r.get('supervisor_pct'), '.2f')} | {r.get('exit')} | {r.get('audit')} | "
                   f"{r['load'].split()[-1]} |")  # fmt: skip
     parts = [r for r in results if "parts_pct" in r and r.get("budget") != "none"]
@@ -756,6 +788,10 @@ def main() -> None:
         "--tui-rates", default="100", metavar="HZ,...",
         help="servo streaming rates (run --rate-hz) of the tui part, taking turns in each repeat; a rate other "
         "than 100 is printed beside the 100 Hz run before it (e.g. 100,50: what a lower rate would save)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--no-plain", action="store_true",
+        help="skip the run without --tui after each run --tui (what the dashboard costs the supervisor)",
     )  # fmt: skip
     ap.add_argument("--only", help="comma-separated words: only the cases (missions, drills) whose name has one")
     ap.add_argument("--budgets", default="both", choices=("both", "quota", "none"), help=argparse.SUPPRESS)
@@ -791,6 +827,8 @@ def main() -> None:
                 for _ in range(args.repeats):
                     for rate in rates:
                         bench_tui(tmp, results, rate_hz=rate)
+                        if not args.no_plain:
+                            bench_tui(tmp, results, rate_hz=rate, tui=False)
         finally:
             summary(results, args.quota)
             if args.json:
