@@ -365,6 +365,22 @@ async def test_reset_faults_holds_the_stream_for_the_reboot_and_waits_for_no_tic
     assert ctl.status == MoveStatus.idle
 
 
+async def test_a_held_tick_records_the_goals_its_cycle_wrote(rig) -> None:
+    """A listener sees each tick's goals as its cycle wrote them: a holding tick of a batch under
+    way when the commanded state is reset (``adopt_measured``) wrote the goals held before."""
+    ctl = rig.ctl
+    await ctl.tilt(math.radians(20))
+    await ctl.wait_ticks(1)
+    held = ctl.streamer.goals.copy()
+    k0, w0 = len(rig.rec.records), rig.bus.last_goal_write_s
+    await wait_for(lambda: rig.bus.last_goal_write_s != w0)  # the next batch's first cycle went out
+    ctl.streamer.adopt_measured()  # the goals become the measured angles': not what the batch writes
+    assert not np.array_equal(ctl.streamer.goals, held)
+    await ctl.streamer.end_batch()
+    batch = rig.rec.records[k0:]
+    assert batch and all(np.array_equal(r.goals_rad, held) for r in batch)
+
+
 async def test_corrupt_packets_that_persist_fault_the_move(rig) -> None:
     ctl = rig.ctl
     task = asyncio.create_task(ctl.extend(0.05))

@@ -24,6 +24,7 @@ import asyncio
 import concurrent.futures
 import contextlib
 import multiprocessing
+import multiprocessing.context
 import os
 from collections.abc import Callable
 from typing import Any
@@ -43,10 +44,27 @@ def needs_process(profile: HardwareProfile) -> bool:
     return bool(is_calibrated(profile))
 
 
+class _NiceProcess(multiprocessing.context.SpawnProcess):
+    """A ``spawn`` process that gets ``CHILD_NICE`` from the parent as soon as it exists: the
+    child's interpreter start and imports (≈ 0.4 s of CPU here, seconds on the Pi's core, at the
+    supervisor's bring-up) then run at it too, not only what follows the pool's initializer."""
+
+    def start(self) -> None:
+        super().start()
+        with contextlib.suppress(OSError):  # (not allowed, or it ended: the initializer tries again)
+            os.setpriority(os.PRIO_PROCESS, self.pid, max(CHILD_NICE, os.getpriority(os.PRIO_PROCESS, 0)))
+
+
+class NiceSpawnContext(multiprocessing.context.SpawnContext):
+    """The worker's ``spawn`` context: its processes run at ``CHILD_NICE`` from their start."""
+
+    Process = _NiceProcess
+
+
 def _init(profile_json: str) -> None:
     global _SOLVER
     with contextlib.suppress(OSError):  # (not allowed: the worker then runs at the normal priority)
-        os.nice(CHILD_NICE)
+        os.nice(max(0, CHILD_NICE - os.nice(0)))  # (the parent set it already, as a rule)
     from tiltx_mission.kinematics.tip import TipSolver
 
     _SOLVER = TipSolver(HardwareProfile.model_validate_json(profile_json))
@@ -84,7 +102,7 @@ class SolverProcess:
         if self._pool is None:
             self._pool = concurrent.futures.ProcessPoolExecutor(
                 max_workers=1,
-                mp_context=multiprocessing.get_context("spawn"),  # (fork: the MAVSDK and bus threads)
+                mp_context=NiceSpawnContext(),  # spawn (fork: the MAVSDK and bus threads), niced from its start
                 initializer=_init,
                 initargs=(self._profile_json,),
             )
@@ -117,4 +135,4 @@ class SolverProcess:
             pool.shutdown(wait=False, cancel_futures=True)
 
 
-__all__ = ["CHILD_NICE", "SolverProcess", "needs_process"]
+__all__ = ["CHILD_NICE", "NiceSpawnContext", "SolverProcess", "needs_process"]

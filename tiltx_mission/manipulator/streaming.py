@@ -169,6 +169,7 @@ class _Tick:
     progress: float | None = None
     violation: str | None = None  # the goal would leave the limits: hold, and fault
     undo: tuple[int, Trajectory | None] | None = None  # (segment index, next segment's trajectory) before
+    out: np.ndarray | None = None  # the bus goals its cycle writes (``cmd``'s, or the ones it holds)
 
 
 class ActiveMove:
@@ -941,7 +942,7 @@ class Streamer:
         prev = self._goals
         prev2 = self._prev_goals if self._prev_goals is not None else prev
         for tk in ticks:
-            g = tk.cmd[2] if tk.cmd is not None else prev  # a tick without new goals holds the last ones
+            g = tk.out = tk.cmd[2] if tk.cmd is not None else prev  # a tick without new goals holds the last ones
             cycles.append(dict(zip(self.ids, g.tolist(), strict=True)))
             refs.append(prev)
             refs2.append(prev2)
@@ -1007,7 +1008,7 @@ class Streamer:
             if tk.paused_at_rest and self._motion == MoveStatus.moving:
                 self._motion = MoveStatus.paused
         assert self._cmd is not None and self._goals is not None and self._cmd_motors is not None
-        goals = self._goals
+        goals = tk.out if tk.out is not None else self._goals  # (the listeners see what its cycle wrote)
         t_written = tk.t_clock
         readings: dict[int, ServoReading] | None = None
         if isinstance(res, ServoMissing):

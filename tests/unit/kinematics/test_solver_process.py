@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from tiltx_mission.kinematics import ArmModel
-from tiltx_mission.kinematics.solver_process import CHILD_NICE, SolverProcess
+from tiltx_mission.kinematics.solver_process import CHILD_NICE, NiceSpawnContext, SolverProcess
 from tiltx_mission.manipulator.maps import ArmMaps
 from tiltx_mission.manipulator.planning import LineSource, MovePlanner
 from tiltx_mission.profile import default_profile
@@ -46,6 +46,18 @@ async def test_start_makes_the_one_worker_early_at_low_priority_and_close_ends_i
     proc.close()  # idempotent
     assert not proc.running
     assert _gone(pid), "the worker process outlived close()"
+
+
+def test_the_worker_runs_at_low_priority_from_its_start() -> None:
+    """Its interpreter start and imports too, not only what follows the pool's initializer: the
+    process is at ``CHILD_NICE`` as soon as ``start()`` returns, with no initializer to run."""
+    p = NiceSpawnContext().Process(target=time.sleep, args=(0.5,))
+    p.start()
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, p.pid) == CHILD_NICE
+    finally:
+        p.join(10.0)
+    assert p.exitcode == 0
 
 
 def _planner() -> MovePlanner:
