@@ -51,8 +51,10 @@ class _NiceProcess(multiprocessing.context.SpawnProcess):
 
     def start(self) -> None:
         super().start()
+        pid = self.pid
         with contextlib.suppress(OSError):  # (not allowed, or it ended: the initializer tries again)
-            os.setpriority(os.PRIO_PROCESS, self.pid, max(CHILD_NICE, os.getpriority(os.PRIO_PROCESS, 0)))
+            if pid is not None:
+                os.setpriority(os.PRIO_PROCESS, pid, max(CHILD_NICE, os.getpriority(os.PRIO_PROCESS, 0)))
 
 
 class NiceSpawnContext(multiprocessing.context.SpawnContext):
