@@ -412,6 +412,43 @@ async def test_emergency_retract_backs_out_of_an_insertion_first(rig) -> None:
     await wait_for(lambda: ctl.is_stowed)
 
 
+@pytest.mark.parametrize("fault", ["overload", "tracking"])
+async def test_a_fault_inside_an_insertion_is_backed_out_of_first(rig, fault) -> None:
+    """A fault that ends the insertion part-way (an overloaded servo, a jammed one: the tip is in
+    the conduit) leaves it to back out of: the failsafe's retract — after the servo's reboot —
+    goes back along the insertion's line to its entry before it stows."""
+    ctl = rig.ctl
+    await ctl.move_to((math.radians(90), 0.0, 1.5, 0.0))
+    p0, tangent = ctl.tip_frame()
+    k_ins = len(rig.rec.records)
+    task = asyncio.create_task(ctl.insert(0.03))
+    await wait_for(lambda: sum(r.move == "insert" for r in rig.rec.records[k_ins:]) > 10)
+    if fault == "overload":
+        rig.emulator.inject(2, "overload")
+    else:
+        rig.emulator.inject(2, "stall")  # the servo stops: the tracking error grows past the limit
+    with pytest.raises(ManipulatorFault):
+        await asyncio.wait_for(task, TIMEOUT)
+    if fault == "overload":
+        assert await ctl.reset_faults() == [2]
+    else:
+        rig.emulator.inject(2, "clear")  # freed: the retract starts where the arm was read
+    c = ctl.commanded
+    p_fault = _tip(rig, (c.tilt_rad, c.extension_m, c.kappa_per_m, c.phi_rad))
+    assert float(np.dot(p_fault - p0, tangent)) > 0.001  # part-way in
+    start = len(rig.rec.records)
+    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    recs = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
+    tips = [_tip(rig, r.commanded) for r in recs]
+    k_tilt = next(i for i, r in enumerate(recs) if abs(r.commanded[0] - math.radians(90)) > 1e-9)
+    # before the tilt moves (the stow), the tip is brought back to the insertion's entry
+    assert k_tilt > 3 and min(float(np.linalg.norm(p - p0)) for p in tips[:k_tilt]) < 1e-3
+    if fault == "overload":  # from the goals held on the line: back along it, to the entry
+        k_in = next(i for i, p in enumerate(tips) if float(np.linalg.norm(p - p0)) < 1e-3)
+        assert all(_dist_to_line(p, p0, p0 + 0.03 * tangent) < 1e-4 for p in tips[: k_in + 1])
+    await wait_for(lambda: ctl.is_stowed)
+
+
 async def test_emergency_retract_is_idempotent(rig) -> None:
     ctl = rig.ctl
     await ctl.extend(0.02)

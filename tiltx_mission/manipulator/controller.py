@@ -569,11 +569,15 @@ class ManipulatorController:
                 seg, ins = self.planner.along_line(start, line, limits)
                 self._insertions.remember(seg.path.start, line.start_point_u, line.start_tangent_u)
                 self._insertions.followed("physical", None)
-                return await self._run_move("insert", [seg], on_complete=self._insertions.adder(ins))
+                return await self._run_move(
+                    "insert", [seg], on_complete=self._insertions.adder(ins), on_abort=self._insertions.part_adder(ins)
+                )
             self._insertions.followed("constant_curvature", line.reason)
             log.warning("insert: the constant-curvature line is used (the fallback): %s", line.reason)
         seg, ins = self.planner.cc_insertion(start, distance_m, d, limits)
-        return await self._run_move("insert", [seg], on_complete=self._insertions.adder(ins))
+        return await self._run_move(
+            "insert", [seg], on_complete=self._insertions.adder(ins), on_abort=self._insertions.part_adder(ins)
+        )
 
     async def retract(self, speed_factor: float = 1.0) -> ArmConfig:
         """Undo the insertion(s): back along the line(s), then bending to 0 (tilt, extension kept)."""
@@ -592,7 +596,12 @@ class ManipulatorController:
     # ------------------------------------------------------------------ running a move
 
     async def _run_move(
-        self, name: str, segments: list[Segment], *, on_complete: Callable[[], None] | None = None
+        self,
+        name: str,
+        segments: list[Segment],
+        *,
+        on_complete: Callable[[], None] | None = None,
+        on_abort: Callable[[], None] | None = None,
     ) -> ArmConfig:
         """Check the move may start, check its plan (nothing is written when either fails), stream it."""
         if self._lockout is not None:
@@ -600,7 +609,7 @@ class ManipulatorController:
         self.streamer.check_start(name)
         plan = self.planner.plan(name, segments)
         self._rest_retract = None
-        final = await self.streamer.start(plan, on_complete)
+        final = await self.streamer.start(plan, on_complete, on_abort)
         self._plan_retract_at_rest()
         return final
 

@@ -175,6 +175,18 @@ class Insertions:
         """A callback that records ``ins`` (for the move that makes it, when it completes)."""
         return lambda: self._made.append(ins)
 
+    def part_adder(self, ins: Insertion) -> Callable[[], None]:
+        """A callback that records ``ins`` for the move that makes it when that move ends part-way
+        (a fault, a cancel): the tip may be inside, so there is still something to back out of. An
+        insertion from the same start already recorded (the emergency retract's brake inside it
+        records its own first) is not recorded twice."""
+
+        def add() -> None:
+            if not any(np.array_equal(m.start_config, ins.start_config) for m in self._made):
+                self._made.append(ins)
+
+        return add
+
     def forget(self) -> None:
         """Nothing to back out of any more (the arm left the insertions by another path)."""
         self._made.clear()

@@ -184,6 +184,7 @@ class ActiveMove:
         on_complete: Callable[[], None] | None = None,
         first: Trajectory | None = None,
         rest: Callable[[], Sequence[Segment]] | None = None,
+        on_abort: Callable[[], None] | None = None,
     ) -> None:
         self.name = plan.name
         self.segments = plan.segments
@@ -196,6 +197,8 @@ class ActiveMove:
         """The rest failed its check: the move faults (this reason) once it has come to rest."""
         self.future = future
         self.on_complete = on_complete
+        self.on_abort = on_abort
+        """Called when the move ends any other way (a fault, a cancel, a preemption), at once."""
         self.trajs: list[Trajectory | None] = [None] * len(plan.segments)
         """Each segment's trajectory once it has started (``first``: the first one's, already
         running: the braking of a preempted move)."""
@@ -562,11 +565,20 @@ class Streamer:
         if self._move is not None:
             raise ManipulatorBusy(f"cannot start '{name}': move '{self._move.name}' is running")
 
-    def start(self, plan: MovePlan, on_complete: Callable[[], None] | None = None) -> asyncio.Future[ArmConfig]:
+    def start(
+        self,
+        plan: MovePlan,
+        on_complete: Callable[[], None] | None = None,
+        on_abort: Callable[[], None] | None = None,
+    ) -> asyncio.Future[ArmConfig]:
         """Run ``plan`` from the next tick (:meth:`check_start` must pass); returns its awaitable
-        (the final commanded configuration, or the exception that ended the move)."""
+        (the final commanded configuration, or the exception that ended the move).
+        ``on_complete`` is called when it completes, ``on_abort`` when it ends any other way (a
+        fault, a cancel, a preemption), in the tick or the call that ends it — before anything
+        else runs on the loop (a failsafe decided on that tick sees what it left)."""
         self.check_start(plan.name)
-        return self._begin(ActiveMove(plan, asyncio.get_running_loop().create_future(), on_complete))
+        loop = asyncio.get_running_loop()
+        return self._begin(ActiveMove(plan, loop.create_future(), on_complete, on_abort=on_abort))
 
     def preempt(
         self,
@@ -659,6 +671,8 @@ class Streamer:
             self._motion = MoveStatus.idle
         if exc is None and move.on_complete is not None:
             move.on_complete()
+        elif exc is not None and move.on_abort is not None:
+            move.on_abort()
         if not move.future.done():
             if exc is None:
                 assert self._cmd is not None
