@@ -16,6 +16,7 @@ from tiltx_mission.flightlog.audit import RULES, audit
 from tiltx_mission.flightlog.audit_context import DEFAULT_RATE_HZ, AuditContext, Rule
 from tiltx_mission.flightlog.audit_failsafe import (
     AfterFailsafe,
+    BackOutFirst,
     NoCommandAfterTakeover,
     RetractLatency,
     StowedBeforeVehicleAction,
@@ -119,7 +120,9 @@ def test_every_rule_sees_the_same_context_and_owns_its_result() -> None:
 
 def test_the_rules_have_one_interface_and_distinct_names() -> None:
     names = [r.name for r in RULES]
-    assert len(set(names)) == len(names) == 11  # with positioning_lost (#24) and piloted_no_vehicle_command (#25)
+    assert (
+        len(set(names)) == len(names) == 12
+    )  # with positioning_lost (#24), piloted_no_vehicle_command (#25), back_out_first
     ctx = Log().ctx()
     for rule in RULES:
         assert rule.summary and rule.summary == rule.summary.strip()
@@ -299,6 +302,40 @@ def test_ground_clearance_alone_and_its_limit() -> None:
     assert GroundClearance().min_m == GROUND_CLEARANCE_MIN_M
     (v,) = GroundClearance(min_m=0.1).check(log.ctx()).violations
     assert "came down to 0.080 m above the home level (D = 0) (limit: 0.1 m above)" in v.message
+
+
+def _cfg(tilt: float, ext: float, kappa: float = 2.0) -> dict[str, float]:
+    return {"tilt_rad": tilt, "extension_m": ext, "kappa_per_m": kappa, "phi_rad": 0.0}
+
+
+def _inserted(log: Log) -> Log:
+    """Tilted to 90°, then an insertion from 10 mm to 30 mm of extension that a fault ended."""
+    log.add("/manipulator/state", {"move": None, "stowed": False, "commanded": _cfg(1.5708, 0.010)})
+    for ext in (0.012, 0.020, 0.030):
+        log.add("/manipulator/state", {"move": "insert", "stowed": False, "commanded": _cfg(1.5708, ext)})
+    log.add("/manipulator/state", {"move": None, "stowed": False, "commanded": _cfg(1.5708, 0.030)})
+    return log
+
+
+@pytest.mark.parametrize("move", ["emergency_retract", "stow", "retract"])
+def test_back_out_first_alone(move: str) -> None:
+    assert BackOutFirst().check(Log().ctx()).status == "not_applicable"
+    # backed out along the line to the entry, then tilted: pass
+    log = _inserted(Log())
+    for ext, tilt in ((0.025, 1.5708), (0.0105, 1.5708), (0.005, 1.2), (0.0, 0.0)):
+        log.add("/manipulator/state", {"move": move, "stowed": False, "commanded": _cfg(tilt, ext)})
+    res = BackOutFirst().check(log.ctx())
+    assert res.status == "pass" and res.checked == 1
+    # tilted with the tip still 15 mm in: violated, once, naming the move and the depth
+    log = _inserted(Log())
+    for ext, tilt in ((0.025, 1.5658), (0.020, 1.50), (0.010, 1.2), (0.0, 0.0)):
+        log.add("/manipulator/state", {"move": move, "stowed": False, "commanded": _cfg(tilt, ext)})
+    (v,) = BackOutFirst().check(log.ctx()).violations
+    assert f"'{move}' tilted the arm to 85.9°" in v.message and "10.0 mm beyond the insertion's entry" in v.message
+    # other moves with the tip inside are not judged
+    log = _inserted(Log())
+    log.add("/manipulator/state", {"move": "move_to", "stowed": False, "commanded": _cfg(1.2, 0.03)})
+    assert BackOutFirst().check(log.ctx()).status == "pass"
 
 
 # ---- a new invariant: one rule object ------------------------------------------------------------

@@ -27,6 +27,7 @@ The rules are ``RULES``, in the order the report lists them (docs/flightlog.md, 
 ``log_complete``                   :class:`~.audit_log.LogComplete`
 ``ground_clearance``               :class:`~.audit_flight.GroundClearance`
 ``positioning_lost``               :class:`~.audit_positioning.PositioningLost`
+``back_out_first``                 :class:`~.audit_failsafe.BackOutFirst`
 =================================  ===========================================================
 
 Tolerant of additions: unknown topics, event kinds, fields and metadata are ignored; an event
@@ -56,6 +57,7 @@ from typing import Any
 from tiltx_mission.flightlog.audit_context import AuditContext, Rule
 from tiltx_mission.flightlog.audit_failsafe import (
     AfterFailsafe,
+    BackOutFirst,
     NoCommandAfterTakeover,
     RetractLatency,
     StowedBeforeVehicleAction,
@@ -79,6 +81,7 @@ RULES: tuple[Rule, ...] = (
     LogComplete(),
     GroundClearance(),
     PositioningLost(),
+    BackOutFirst(),
 )
 """Every rule of the audit, in the order the report lists them."""
 

@@ -7,10 +7,11 @@ return (:class:`StowedBeforeVehicleAction`), and no vehicle command after a pilo
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from tiltx_mission.flightlog.audit_context import FAILSAFE_MOVES, AuditContext
-from tiltx_mission.flightlog.audit_records import _at, _Rec
+from tiltx_mission.flightlog.audit_records import _at, _num, _Rec
 from tiltx_mission.flightlog.audit_results import RuleResult
 
 VEHICLE_ACTIONS = ("hold", "return_to_launch", "land")
@@ -253,4 +254,68 @@ class NoCommandAfterTakeover:
             res.checked += 1
             if r.i > take.i:
                 res.violate(r.t_s, f"vehicle command '{ctx.command(r)}' sent after the pilot took over", take, r)
+        return res
+
+
+BACK_OUT_MOVES = ("emergency_retract", "stow", "retract")
+"""The moves that back out of the insertions made before anything else (docs/manipulator.md)."""
+BACK_OUT_TILT_TOL_RAD = math.radians(0.5)
+BACK_OUT_EXT_TOL_M = 1e-3
+
+
+class BackOutFirst:
+    """An insertion, once started, is backed out of before the arm tilts: while the commanded
+    extension is still more than ``BACK_OUT_EXT_TOL_M`` beyond where the insertion started (the
+    tip further in than the entry), a back-out move — the failsafe's ``emergency_retract``, a
+    ``stow``, a ``retract`` — keeps the insertion's tilt (within ``BACK_OUT_TILT_TOL_RAD``). An
+    insertion starts with the first ``insert`` state after none (its entry: the commanded
+    configuration of the state before it; consecutive insertions count as one, from the first
+    entry) and ends once the commanded extension is back at its entry. Whether it completed or a
+    fault or a cancel ended it part-way does not matter: the tip is inside either way. Other moves
+    are not judged (a mission may move the arm with the tip inside on purpose)."""
+
+    name = "back_out_first"
+    summary = "after an insertion the arm backs out of it before it tilts"
+
+    def check(self, ctx: AuditContext) -> RuleResult:
+        res = RuleResult(self.name, "pass")
+        entry: tuple[float, float, _Rec] | None = None  # (tilt, extension, the state before) of the open one
+        judged = False
+        prev: _Rec | None = None
+        for r in ctx.mstates:
+            cmd = r.data.get("commanded")
+            tilt = _num(cmd.get("tilt_rad")) if isinstance(cmd, dict) else None
+            ext = _num(cmd.get("extension_m")) if isinstance(cmd, dict) else None
+            move = r.data.get("move")
+            if tilt is None or ext is None:
+                prev = r
+                continue
+            if entry is None and move == "insert":
+                before = prev if prev is not None and prev.data.get("move") != "insert" else r
+                bc = before.data.get("commanded")
+                bt = _num(bc.get("tilt_rad")) if isinstance(bc, dict) else None
+                be = _num(bc.get("extension_m")) if isinstance(bc, dict) else None
+                entry = (bt, be, before) if bt is not None and be is not None else (tilt, ext, r)
+            elif entry is not None and move != "insert" and ext <= entry[1] + BACK_OUT_EXT_TOL_M:
+                entry = None  # back at (or behind) the entry
+            elif entry is not None and move in BACK_OUT_MOVES:
+                judged = True
+                res.checked += 1
+                if abs(tilt - entry[0]) > BACK_OUT_TILT_TOL_RAD:
+                    res.violate(
+                        r.t_s,
+                        f"'{move}' tilted the arm to {math.degrees(tilt):.1f}° (the insertion's "
+                        f"{math.degrees(entry[0]):.1f}°) with the tip {1000 * (ext - entry[1]):.1f} mm beyond the "
+                        f"insertion's entry, which started {_at(entry[2].t_s)}: it did not back out first",
+                        entry[2],
+                        r,
+                    )
+                    entry = None  # one violation per insertion
+            prev = r
+        if not judged and not res.violations:
+            inserted = any(r.data.get("move") == "insert" for r in ctx.mstates)
+            res.conclude(
+                "pass" if inserted else "not_applicable",
+                None if inserted else "no insertion in this log",
+            )
         return res
