@@ -15,7 +15,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -24,9 +23,11 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "supervisor"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sitl"))
 
 from cdp import Browser, chromium_path
 from supervisor_helpers import audit_log
+from udp_relay import wait_until
 
 from tiltx_mission.flightlog import read_typed
 from tiltx_mission.link import write_token_file
@@ -112,11 +113,13 @@ def test_the_web_dashboard_in_chromium_shows_the_live_mission_and_refuses_the_ob
             r"web dashboard: http://",
         )
         base = f"http://127.0.0.1:{web_port}"
-        for _ in range(100):  # the line is printed as the server starts, a moment before it listens
+
+        def listening() -> bool:
             with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", web_port)) == 0:
-                    break
-            time.sleep(0.1)
+                return s.connect_ex(("127.0.0.1", web_port)) == 0
+
+        # the line is printed as the server starts, a moment before it listens
+        wait_until(listening, 30.0, f"the web dashboard to listen on port {web_port}")
         # the web server's own rules, over plain HTTP
         assert http_status(f"{base}/?token=wrong")[0] == 401
         status, headers = http_status(f"{base}/?token={op_token}")
@@ -154,7 +157,7 @@ async def browse(base: str, op_token: str, tmp_path: Path) -> bytes:
         # the observer presses c: refused in the view, the mission still waits
         await observer.press("c")
         text = await observer.wait_screen("confirm refused: this is an observer view", timeout_s=15)
-        await asyncio.sleep(1.5)
+        await asyncio.sleep(1.5)  # wall clock on purpose: nothing confirms the step meanwhile
         assert "WAITING CONFIRM" in await observer.screen()
         # the operator (the link's operator token) confirms from a second tab
         operator = await browser.open(f"{base}/?token={op_token}")
@@ -166,7 +169,8 @@ async def browse(base: str, op_token: str, tmp_path: Path) -> bytes:
         # the observer's view follows the live mission: the arm tilts
         text = await observer.wait_screen("▶", "tilt", timeout_s=30)
         assert "WAITING CONFIRM" not in text.splitlines()[0]
-        await asyncio.sleep(3.0)  # into the arm's move
+        # the screenshot with the arm out at the conduit (docs/web_dashboard.png)
+        await observer.wait_screen("✓ 10 insert the tip", timeout_s=60)
         shot = await observer.screenshot(tmp_path / "observer.png")
         await observer.wait_screen("MISSION ENDED", "COMPLETED", timeout_s=180)
         return shot

@@ -173,8 +173,14 @@ async def test_a_client_that_subscribes_to_everything_gets_each_channel_once() -
         # the same channels again under new ids, a repeated id, more subscriptions than channels
         subs += [{"id": 100 + i, "channelId": cid} for i, cid in enumerate(ids)] + [{"id": 0, "channelId": ids[0]}]
         await c.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-        await until(lambda: (srv.watched and c.statuses != []) or len(srv.clients[0].subscriptions) == len(ids))
-        await asyncio.sleep(0.2)
+        # the server answers the message's problems once it has applied all of it
+        async with asyncio.timeout(10):
+            while not c.statuses:
+                raw = await c.ws.recv()
+                assert isinstance(raw, str), "a message frame before the subscribe was answered"
+                if (msg := json.loads(raw))["op"] == "status":
+                    c.statuses.append(msg)
+        assert "already subscribed" in c.statuses[0]["message"], c.statuses  # (this message's answer)
         client = srv.clients[0]
         assert sorted(client.subscriptions.values()) == sorted(ids)
         for cid in ids:

@@ -24,13 +24,17 @@ from tiltx_mission.messages import (
 
 
 async def wait_for(cond: Callable[[], Any], timeout_s: float = 10.0, what: str = "condition") -> Any:
-    """Poll ``cond`` until it is truthy (generous timeout; no fixed sleeps)."""
-    async with asyncio.timeout(timeout_s):
-        while True:
-            value = cond()
-            if value:
-                return value
-            await asyncio.sleep(0.01)
+    """Poll ``cond`` until it is truthy (generous timeout; no fixed sleeps); an AssertionError
+    naming ``what`` if it is not within ``timeout_s``."""
+    try:
+        async with asyncio.timeout(timeout_s):
+            while True:
+                value = cond()
+                if value:
+                    return value
+                await asyncio.sleep(0.01)
+    except TimeoutError:
+        raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}") from None
 
 
 async def next_of(it: Any, kind: type, timeout_s: float = 10.0) -> Any:

@@ -20,12 +20,15 @@ from tiltx_mission.profile import SERVO_ROLES
 TIMEOUT = 30.0
 
 
-async def wait_for(cond, timeout: float = TIMEOUT) -> None:
+async def wait_for(cond, timeout: float = TIMEOUT, what: str = "the condition") -> None:
     async def poll() -> None:
         while not cond():
             await asyncio.sleep(0.005)
 
-    await asyncio.wait_for(poll(), timeout)
+    try:
+        await asyncio.wait_for(poll(), timeout)
+    except TimeoutError:
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}") from None
 
 
 def _expected_bus_goals(rig, cfg) -> np.ndarray:
@@ -629,8 +632,8 @@ async def test_a_tick_that_fails_faults_the_move_and_the_loop_goes_on(rig, monke
         await asyncio.wait_for(task, TIMEOUT)
     assert ctl.status == MoveStatus.fault and ctl.fault_kind == "internal" and calls["n"] == 1
     n = ctl.tick_count
-    await asyncio.sleep(0.2)  # the loop keeps streaming (holding) and the event loop is not starved
-    assert ctl.tick_count > n
+    # the loop keeps streaming (holding) and the event loop is not starved (the poll runs)
+    await wait_for(lambda: ctl.tick_count > n + 5, what="the loop to tick on after the failed tick")
 
 
 async def test_a_servo_losing_torque_stops_the_move(rig) -> None:

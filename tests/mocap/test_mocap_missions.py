@@ -6,7 +6,6 @@ parameter. A tracking loss during the insertion is the positioning_lost failsafe
 
 from __future__ import annotations
 
-import asyncio
 import time
 from pathlib import Path
 
@@ -123,7 +122,6 @@ async def test_check_positioning_names_each_parameter_its_value_and_the_wanted_o
                 assert [(f.parameter, f.value, f.wanted) for f in exc.value.findings] == wanted
             finally:
                 await v.close()
-        await asyncio.sleep(0.2)
     with SimVehicle([f"udpout://127.0.0.1:{udp_port}"], system_id=34, params=ev):
         v = await Vehicle.connect(f"udpin://127.0.0.1:{udp_port}", system_id=34)
         try:

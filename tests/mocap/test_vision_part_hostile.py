@@ -39,6 +39,11 @@ class Rig:
     def received(self) -> int:
         return self.sim.positioning.ev_received
 
+    def sent(self) -> int:
+        st = self.vehicle.vision_status()
+        assert st is not None
+        return st.sent
+
     async def stream(self, seconds: float, bodies: Callable[[int], list[RigidBodySample]] | None = None) -> None:
         """Frames at 100 Hz for ``seconds`` (``bodies(k)``: the frame's bodies; default a good,
         slowly moving vehicle)."""
@@ -47,7 +52,7 @@ class Rig:
             self.k += 1
             b = bodies(self.k) if bodies else [_moved(self.k)]
             self.srv.send_frame(b, timestamp_s=self.k * 0.01)
-            await asyncio.sleep(0.01)
+            await asyncio.sleep(0.01)  # wall clock on purpose: Motive's pace
 
     async def good_again(self) -> None:
         n = self.received()
@@ -66,10 +71,10 @@ def _moved(k: int) -> RigidBodySample:
     return RigidBodySample(1, (x, 0.0, 0.20), (1.0, 0.0, 0.0, 0.0), True, "TiltX_UAV", 0.0004)
 
 
-async def _until(cond: Callable[[], bool], timeout: float = 5.0) -> None:
+async def _until(cond: Callable[[], bool], timeout: float = 5.0, what: str = "the condition") -> None:
     end = time.monotonic() + timeout
     while not cond():
-        assert time.monotonic() < end, "timed out"
+        assert time.monotonic() < end, f"timed out after {timeout:g} s waiting for {what}"
         await asyncio.sleep(0.02)
 
 
@@ -96,10 +101,10 @@ async def rig(udp_port: int) -> AsyncIterator[Rig]:
 
 async def _nothing_reaches_px4(rig: Rig, hostile: Callable[[], Awaitable[object]]) -> None:
     """While ``hostile()`` runs PX4 receives no EV message (after the one in flight)."""
-    await asyncio.sleep(0.05)
+    await _until(lambda: rig.received() >= rig.sent(), what="PX4 to receive every estimate sent before")
     n = rig.received()
     await hostile()
-    await asyncio.sleep(0.2)
+    await asyncio.sleep(0.2)  # wall clock on purpose: the time a late message would take to come
     assert rig.received() <= n + 1, (n, rig.received())
     ev = rig.sim.positioning.ev
     assert ev is not None and all(math.isfinite(c) for c in ev.position_m) and math.dist(ev.position_m, NEAR_PX4) < 0.2
@@ -112,7 +117,7 @@ async def test_malformed_and_truncated_packets(rig: Rig) -> None:
         for _ in range(20):
             for h in (good[:20], struct.pack("<HH", 7, 10) + b"\xff" * 10, b"\x00", good[:-3]):
                 rig.srv.send_raw(h)
-            time.sleep(0.02)
+            time.sleep(0.02)  # wall clock on purpose: the hostile stream's pace
 
     await _nothing_reaches_px4(rig, lambda: asyncio.to_thread(hostile))
     client_stats = rig.vehicle.vision_status()
@@ -168,7 +173,7 @@ async def test_a_second_motive_server(rig: Rig) -> None:
         def hostile() -> None:
             for n in range(200_000, 200_060):
                 rogue.sendto(frame_packet(n, far, (4, 1)), rig.srv.client)  # type: ignore[arg-type]
-                time.sleep(0.01)
+                time.sleep(0.01)  # wall clock on purpose: the rogue's pace
 
         await _nothing_reaches_px4(rig, lambda: asyncio.to_thread(hostile))
     finally:

@@ -4,9 +4,14 @@ and Executor (no hardware: the supervisor is not set up, only its timing machine
 from __future__ import annotations
 
 import asyncio
+import sys
 import threading
+from pathlib import Path
 
 from supervisor_helpers import SHORT
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "link"))
+from link_helpers import wait_for
 
 from tiltx_mission.messages import CommandKind, OperatorCommand
 from tiltx_mission.mission.plan import load_mission
@@ -25,10 +30,10 @@ async def test_a_dwell_does_not_count_the_time_paused() -> None:
     dwell_s = 0.6
     t0 = clock.now()
     task = asyncio.create_task(Executor(sup).pausable_sleep(dwell_s))
-    await asyncio.sleep(0.2)
+    await asyncio.sleep(0.2)  # wall clock on purpose: a part of the dwell runs before the pause
     assert (await sup.handle_command(OperatorCommand(command=CommandKind.pause))).accepted
     t_pause = clock.now()
-    await asyncio.sleep(0.5)  # longer than what was left of the dwell
+    await asyncio.sleep(0.5)  # wall clock on purpose: longer than what was left of the dwell
     assert not task.done(), "the dwell ran on while paused"
     t_resume = clock.now()
     assert (await sup.handle_command(OperatorCommand(command=CommandKind.resume))).accepted
@@ -41,7 +46,7 @@ async def test_a_dwell_does_not_count_the_time_paused() -> None:
 async def test_sleep_unless_paused_returns_at_the_pause() -> None:
     sup = _supervisor()
     task = asyncio.create_task(sup.sleep_unless_paused(30.0))
-    await asyncio.sleep(0.05)
+    await wait_for(lambda: sup._pause_wake.sleepers, what="the 30 s sleep to begin")
     assert not task.done()
     await sup.handle_command(OperatorCommand(command=CommandKind.pause))
     await asyncio.wait_for(task, 1.0)  # cut short, not 30 s
@@ -54,15 +59,15 @@ async def test_a_poke_wakes_the_safety_loop_at_once_from_the_loop_or_a_thread() 
     sup._loop = asyncio.get_running_loop()
     for poke in (sup.poke_safety, lambda: threading.Thread(target=sup.poke_safety_threadsafe).start()):
         task = asyncio.create_task(sup._safety_wake.sleep(30.0))
-        await asyncio.sleep(0.05)
+        await wait_for(lambda: sup._safety_wake.sleepers, what="the safety loop's 30 s sleep to begin")
         assert not task.done()
         poke()
-        await asyncio.wait_for(task, 1.0)  # not 30 s
+        assert await asyncio.wait_for(task, 1.0) is True  # woken, not timed out (not 30 s)
     # a poke while the loop is not sleeping (it is evaluating the rules) is not lost: the next
     # sleep returns at once, so the rules run again now rather than at the next period
     sup.poke_safety()
     assert await asyncio.wait_for(sup._safety_wake.sleep(30.0), 1.0) is True
-    task = asyncio.create_task(sup._safety_wake.sleep(30.0))  # and it was used up
-    await asyncio.sleep(0.05)
+    task = asyncio.create_task(sup._safety_wake.sleep(30.0))  # and it was used up: this one sleeps
+    await wait_for(lambda: sup._safety_wake.sleepers, what="a sleep after the used-up poke to begin")
     assert not task.done()
     task.cancel()

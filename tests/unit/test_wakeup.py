@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import sys
+from pathlib import Path
 
 from tiltx_mission.clock import Wakeup
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "link"))
+from link_helpers import wait_for
 
 
 async def test_a_sleep_times_out_or_is_woken() -> None:
     w = Wakeup()
     assert await w.sleep(0.01) is False
     sleepers = [asyncio.create_task(w.sleep(30.0)) for _ in range(2)]
-    await asyncio.sleep(0.01)
+    await wait_for(lambda: len(w.sleepers) == 2, what="both 30 s sleeps to begin")
     w.wake()
     assert await asyncio.wait_for(asyncio.gather(*sleepers), 1.0) == [True, True]
     assert not w.sleepers
