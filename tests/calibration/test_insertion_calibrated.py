@@ -32,6 +32,8 @@ from tiltx_mission.manipulator.maps import as_config
 from tiltx_mission.profile import HardwareProfile, default_profile
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "manipulator"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "link"))
+from link_helpers import wait_for
 from manip_rig import Rig, make_rig, streaming_profile
 
 SHIPPED = default_profile()
@@ -150,8 +152,11 @@ async def test_the_failsafe_backs_out_of_a_calibrated_insertion_without_solving_
         solver = ctl.planner.calibrated_solver
         task = asyncio.create_task(ctl.insert(dist, direction))
         n = len(rig.rec.records)
-        while not any(r.move == "insert" for r in rig.rec.records[n:]) or ctl.commanded.extension_m < 0.035:
-            await asyncio.sleep(0.005)
+        await wait_for(
+            lambda: any(r.move == "insert" for r in rig.rec.records[n:]) and ctl.commanded.extension_m >= 0.035,
+            TIMEOUT,
+            "the insertion to pass 35 mm of extension",
+        )
         solves = 0
         real_solve = solver.physical.solve
 

@@ -593,7 +593,7 @@ async def test_a_stalled_bus_thread_does_not_burst_the_late_ticks(rig, monkeypat
     def slow(ticks):  # type: ignore[no-untyped-def]  # the bus thread's goal write of each cycle
         calls["n"] += 1
         if calls["n"] == 15:
-            time.sleep(20 * ctl.period_s / ctl.clock.scale)
+            time.sleep(20 * ctl.period_s / ctl.clock.scale)  # wall clock on purpose: the stall under test
         return real(ticks)
 
     monkeypatch.setattr(bus.goals, "write", slow)

@@ -113,7 +113,7 @@ def test_frames_reach_px4_as_messages_that_ekf2_fuses(mavsdk_system: tuple[objec
             srv.send_frame(latency_s=0.003)
             srv.send_frame(frame_number=3)  # the same number again: frozen, not sent twice
             wait_for(lambda: len(peer.of(name)) >= 2)
-            time.sleep(0.2)
+            time.sleep(0.2)  # wall clock on purpose: the frames PX4 must not get would come meanwhile
         finally:
             client.stop()
     other = "ODOMETRY" if name == "VISION_POSITION_ESTIMATE" else "VISION_POSITION_ESTIMATE"

@@ -127,9 +127,8 @@ def test_a_server_that_sends_no_frames_is_named_in_the_bridges_reason() -> None:
         client = NatNetClient(cfg)
         bridge = VisionBridge(cfg, _Sink())
         bridge.attach(client)
-        client.start(timeout_s=5.0)
+        client.start(timeout_s=5.0)  # returns once the stand-in has answered: it is named from then on
         try:
-            time.sleep(0.3)
             st = bridge.status()
             assert st.state == TrackingState.waiting
             assert st.reason.startswith(

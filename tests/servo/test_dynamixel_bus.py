@@ -390,7 +390,7 @@ async def test_a_reply_that_comes_in_after_the_next_cycles_time_ends_the_stream(
     def slow_take(fast, t_request):  # type: ignore[no-untyped-def]
         held["n"] += 1
         if held["n"] == 1:
-            time.sleep(0.2)
+            time.sleep(0.2)  # wall clock on purpose: the held-up reply under test
         return real(fast, t_request)
 
     monkeypatch.setattr(bus.reader, "take", slow_take)

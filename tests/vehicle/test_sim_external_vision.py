@@ -213,7 +213,7 @@ async def test_the_bridge_sink_feeds_it_through_mavsdk() -> None:
                     VisionEstimate(int(time.time() * 1e6), (p[0] + 0.1, p[1], p[2]), (1.0, 0.0, 0.0, 0.0),
                                    (1e-5,) * 3, (1e-4,) * 3, 95, 0, 1)
                 )  # fmt: skip
-                time.sleep(0.02)
+                time.sleep(0.02)  # wall clock on purpose: the estimates' pace (50 Hz)
             assert sim.positioning.ev_fused > 10 and sim.position_valid
             assert sim.estimated_position_ned_m[0] - sim.position_ned_m[0] == pytest.approx(0.1, abs=0.01)
         finally:

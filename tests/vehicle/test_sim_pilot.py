@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -197,6 +196,7 @@ def test_the_pilot_arms_after_switching_to_the_mode_and_lands_on_the_cue() -> No
 def test_manual_control_over_mavlink_sets_the_sticks() -> None:
     sys.path.insert(0, str(Path(__file__).parents[1] / "sitl"))
     from mavgcs import MavlinkGcs
+    from udp_relay import wait_until
     from vehicle_rig import free_port
 
     from tiltx_mission.vehicle.sim import SimVehicle
@@ -207,13 +207,10 @@ def test_manual_control_over_mavlink_sets_the_sticks() -> None:
     try:
         gcs.wait_heartbeat(10.0)
         gcs.sticks(x=400, y=-200, z=750, r=100)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and sim.sticks == CENTRED:
-            time.sleep(0.05)
+        wait_until(lambda: sim.sticks != CENTRED, 10.0, "the sticks to reach the simulator")
         assert sim.sticks == Sticks(0.4, -0.2, 0.75, 0.1)
         gcs.release_sticks()  # no more MANUAL_CONTROL: centred after STICKS_STALE_S
-        time.sleep(SimVehicle.STICKS_STALE_S + 0.3)
-        assert sim.sticks == CENTRED
+        wait_until(lambda: sim.sticks == CENTRED, 10 * SimVehicle.STICKS_STALE_S, "stale sticks to be centred")
     finally:
         gcs.close()
         sim.stop()

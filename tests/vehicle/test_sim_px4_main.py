@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import asyncio
 import math
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +22,9 @@ from tiltx_mission.vehicle import VehicleCommandDenied
 from tiltx_mission.vehicle.px4_modes import MODE_TO_PX4, decode_custom_mode
 from tiltx_mission.vehicle.sim import SimVehicle
 from tiltx_mission.vehicle.sim.vehicle import DEFAULT_HOME_ALT_CORRECTIONS
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "link"))
+from link_helpers import wait_for
 
 
 @pytest.fixture
@@ -447,7 +452,11 @@ async def test_px4_counts_our_heartbeats_only_with_its_own_system_id(ours: int) 
     try:
         v = await Vehicle.connect(f"udpin://127.0.0.1:{port}", timeout_s=15.0, clock=ScaledClock(8.0), system_id=ours)
         try:
-            await asyncio.sleep(1.5)  # MAVSDK heartbeats at 1 Hz (wall)
+            # MAVSDK heartbeats at 1 Hz (wall)
+            if ours == 3:
+                await wait_for(lambda: sim._obc_heartbeat_wall is not None, 10.0, "PX4 to count our heartbeat")
+            else:
+                await asyncio.sleep(1.5)  # wall clock on purpose: a heartbeat comes meanwhile, and must not count
             with sim._lock:
                 counted = sim._obc_heartbeat_wall is not None
             assert v.system_id == 3

@@ -9,6 +9,8 @@ from __future__ import annotations
 import asyncio
 import math
 import re
+import sys
+from pathlib import Path
 
 import pytest
 from vehicle_rig import Rig, free_port
@@ -17,6 +19,9 @@ from vehicle_testlib import EventLog, land_and_disarm, take_off, wait_held
 from tiltx_mission.errors import UserError
 from tiltx_mission.messages import EventLevel, FlightMode
 from tiltx_mission.vehicle import NotReady, Vehicle, VehicleCommandDenied, VehicleTimeout
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "link"))
+from link_helpers import wait_for
 
 
 async def test_connect_and_ready_state(rig: Rig) -> None:
@@ -321,10 +326,14 @@ async def test_value_streams_are_handled_off_the_loop_and_stop_at_close(rig: Rig
     await v.wait_ready(timeout_s=20.0)
     loop_thread = threading.get_ident()
     before = v.connection.stream_stats
-    await asyncio.sleep(1.5)  # flight mode comes with each heartbeat (1 Hz)
+    streams = ("position_velocity_ned", "attitude_quaternion", "flight_mode")
+    # flight mode comes with each heartbeat (1 Hz)
+    await wait_for(
+        lambda: all(v.connection.stream_stats[n].items > before[n].items for n in streams),
+        10.0,
+        f"a new item on each of {streams}",
+    )
     after = v.connection.stream_stats
-    for name in ("position_velocity_ned", "attitude_quaternion", "flight_mode"):
-        assert after[name].items > before[name].items, name
     assert (
         after["position_velocity_ned"].where == "thread"
         and loop_thread not in after["position_velocity_ned"].thread_ids
