@@ -54,7 +54,7 @@ async def test_ground_truth_to_px4_and_back(udp_port: int, up: str, fwd: str) ->
         try:
             await asyncio.to_thread(client.start, 5.0)
             await wait_for(lambda: sim.position_valid and sim.positioning.ev_fused > 20)
-            await asyncio.sleep(1.0)
+            await asyncio.sleep(1.0)  # wall clock on purpose: the bridge's rate is over its last second (a full window)
             st = bridge.status()
             assert st.state == TrackingState.tracking and st.rate_hz > 20, st
             est, truth = sim.estimated_position_ned_m, sim.position_ned_m

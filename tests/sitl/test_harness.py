@@ -417,7 +417,7 @@ def test_gcs_client_against_the_simulated_vehicle() -> None:
         # refuses (offboard without setpoints): the heartbeat keeps the mode
         t_off = time.monotonic()
         assert pilot.set_mode(FlightMode.offboard) == mav.MAV_RESULT_ACCEPTED
-        time.sleep(0.5)
+        time.sleep(0.5)  # wall clock on purpose: heartbeats come meanwhile, and none may show offboard
         assert FlightMode.offboard not in pilot.modes_since(t_off) and pilot.mode == FlightMode.hold
         assert pilot_switch(pilot, FlightMode.offboard, timeout_s=1.5) != mav.MAV_RESULT_ACCEPTED
         t0 = time.monotonic()

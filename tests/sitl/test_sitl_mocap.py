@@ -125,7 +125,7 @@ def test_tracking_loss_during_the_insertion(px4_build: Path, tmp_path: Path) -> 
         run = start_mission(WALL, px4, tmp_path, "--mocap-config", str(cfg))
         try:
             run.wait_event("step_started", 600.0 / px4.speed, kind="insert")
-            time.sleep(1.0 / px4.speed)
+            time.sleep(1.0 / px4.speed)  # wall clock on purpose: occluded a second (PX4 time) into the insert
             t_occluded = time.monotonic()
             motive.occlude()
             run.wait_event("failsafe_retract_done", 60.0 / px4.speed)
