@@ -282,3 +282,32 @@ async def test_a_retract_planned_at_rest_is_not_used_once_the_arm_is_elsewhere(r
     step = np.abs(np.asarray(retract[0].commanded) - now)
     assert float(step.max()) < 1e-3
     assert ctl.is_stowed
+
+
+async def test_after_an_overload_the_retract_is_planned_while_the_servo_reboots(rig, monkeypatch) -> None:
+    # An overload ends the insertion part-way; the failsafe's retract is refused until the servo
+    # is rebooted. The retract from where the arm holds is planned during the reboot, so nothing
+    # is planned between the retract's call and its first goal, and it backs out of the
+    # insertion first.
+    ctl = rig.ctl
+    insert, p0, p1 = await _insert_under_way(rig)
+    rig.emulator.inject(2, "overload")
+    with pytest.raises(ManipulatorFault):
+        await asyncio.wait_for(insert, TIMEOUT)
+    with pytest.raises(ManipulatorFault, match="hardware error"):
+        await ctl.emergency_retract()
+    order = _Order(rig, monkeypatch)
+    assert await ctl.reset_faults() == [2]
+    planned = [op for op in order.ops if op[0] in ("plan", "back_out", "stow")]
+    assert [op[1] for op in planned if op[0] == "plan"] == ["emergency_retract"], order.ops
+    start = len(rig.rec.records)
+    order.mark("call")
+    await asyncio.wait_for(ctl.emergency_retract(), TIMEOUT)
+    ops = order.ops[order.ops.index(("call", None)) :]
+    first = next(k for k, op in enumerate(ops) if op[0] == "batch")
+    assert not [op for op in ops[:first] if op[0] in ("plan", "back_out", "stow")], ops[: first + 1]
+    retract = [r for r in rig.rec.records[start:] if r.move == "emergency_retract"]
+    on_line = [_dist_to_line(_tip(rig, r.commanded), p0, p1) < 1e-4 for r in retract]
+    k_off = on_line.index(False)
+    assert k_off > 5 and all(on_line[:k_off])
+    assert ctl.is_stowed

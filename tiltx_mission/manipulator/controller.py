@@ -422,7 +422,8 @@ class ManipulatorController:
         restores its multi-turn position), turn its torque back on, and leave the fault state
         holding the last safe goal. Returns the rebooted ids. Raises ManipulatorFault if a servo
         is still missing or still in error afterwards."""
-        rebooted = await self.streamer.reboot_faulted() if reboot else []
+        # while the servo reboots, the failsafe's retract from where the arm holds is planned
+        rebooted = await self.streamer.reboot_faulted(self._plan_retract_at_rest) if reboot else []
         if self.streamer.active and not rebooted:
             await self.streamer.wait_ticks(2)  # fresh readings (a reboot reads them itself, at once)
         if self.streamer.status == MoveStatus.fault:
@@ -614,10 +615,11 @@ class ManipulatorController:
         return final
 
     def _plan_retract_at_rest(self) -> None:
-        """Plan and check the emergency retract from where the arm now rests (a move ended), for
-        a failsafe that comes before the next move (see ``_rest_retract``)."""
+        """Plan and check the emergency retract from where the arm now rests (a move ended; a
+        faulted servo reboots), for a failsafe that comes before the next move, or retracts after
+        the reboot (see ``_rest_retract``)."""
         start = self.streamer.commanded_q
-        if start is None or self.streamer.move_name is not None or self._lockout is not None or self.is_stowed:
+        if start is None or self.streamer.move_name is not None or self.is_stowed:
             return
         made = self._insertions.made
         try:

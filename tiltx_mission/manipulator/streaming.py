@@ -710,7 +710,7 @@ class Streamer:
         self.faults.clear()
         self._motion = MoveStatus.idle
 
-    async def reboot_faulted(self) -> list[int]:
+    async def reboot_faulted(self, meanwhile: Callable[[], None] | None = None) -> list[int]:
         """Reboot every servo whose last reading shows a hardware error or its alert bit (the bus
         restores its multi-turn position), turn its torque back on and read every servo once
         more: the readings the fault's clearing judges (:meth:`servo_problem`). Returns their ids.
@@ -719,12 +719,20 @@ class Streamer:
         next cycle instead of running to its end (up to ``idle_batch_wall_s``), no batch starts
         until the fresh read is in, and the next one starts at once after it — the failsafe's
         retract after an overload waits for the reboot, not for the stream's ticks (which went on
-        writing the held goals to a servo that takes none until it is rebooted)."""
+        writing the held goals to a servo that takes none until it is rebooted).
+
+        ``meanwhile``: called on the loop once the first reboot is on its way (its bus job runs on
+        the bus's thread, mostly waiting for the servo): work that would otherwise wait for it."""
         faulted = [i for i in self.ids if (r := self._readings.get(i)) is not None and (r.hardware_error or r.alert)]
         if not faulted:
             return []
         async with self._hold_stream():
-            for i in faulted:
+            first = asyncio.ensure_future(self.bus.reboot(faulted[0], restore_multiturn=True))
+            if meanwhile is not None:
+                await asyncio.sleep(0)  # (the reboot's job is handed to the bus's thread)
+                meanwhile()
+            await first
+            for i in faulted[1:]:
                 await self.bus.reboot(i, restore_multiturn=True)
             await self.bus.set_torque(True, faulted)
             self._take_readings(await self.bus.read_states())
