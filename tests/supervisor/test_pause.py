@@ -27,13 +27,14 @@ def _supervisor() -> Supervisor:
 async def test_a_dwell_does_not_count_the_time_paused() -> None:
     sup = _supervisor()
     clock = sup.clock
-    dwell_s = 0.6
+    dwell_s = 1.5
     t0 = clock.now()
     task = asyncio.create_task(Executor(sup).pausable_sleep(dwell_s))
     await asyncio.sleep(0.2)  # wall clock on purpose: a part of the dwell runs before the pause
+    assert not task.done(), "the dwell ended before the pause came (the loop was held up 1.3 s)"
     assert (await sup.handle_command(OperatorCommand(command=CommandKind.pause))).accepted
     t_pause = clock.now()
-    await asyncio.sleep(0.5)  # wall clock on purpose: longer than what was left of the dwell
+    await asyncio.sleep(1.4)  # wall clock on purpose: longer than what was left of the dwell
     assert not task.done(), "the dwell ran on while paused"
     t_resume = clock.now()
     assert (await sup.handle_command(OperatorCommand(command=CommandKind.resume))).accepted
