@@ -542,3 +542,112 @@ def test_every_mode_change_gets_exactly_one_verdict_in_order(steps: list[tuple[o
     for v in link.verdicts:
         assert (v.command is not None) == (v.kind == "mode_changed")
         assert (v.reason is not None) == (v.kind == "mode_changed_by_vehicle")
+
+
+# ---------------------------------------------------------------------- repeats kept in MAVSDK's thread
+
+
+class GatedLink(Link):
+    """Feeds the judge as the link does since repeats stay in MAVSDK's thread: a heartbeat or a
+    CURRENT_MODE reaches ``on_*`` only when ``note_*`` says the loop must hear it."""
+
+    def mode(self, m: FlightMode) -> list[ModeVerdict]:
+        if self.judge.note_flight_mode(m, self.now):
+            return super().mode(m)
+        return []
+
+    def current(self, m: FlightMode, intended: FlightMode) -> list[ModeVerdict]:
+        if self.judge.note_current_mode(m, intended, self.now):
+            return super().current(m, intended)
+        return []
+
+
+few_modes = st.sampled_from([M.hold, M.takeoff, M.land, M.posctl])
+gated_step = st.one_of(
+    st.tuples(st.just("mode"), few_modes),
+    st.tuples(st.just("mode_again")),
+    st.tuples(st.just("current"), few_modes, st.sampled_from([M.hold, M.posctl, M.unknown])),
+    st.tuples(st.just("current_again")),
+    st.tuples(st.just("armed"), st.booleans()),
+    st.tuples(st.just("in_air"), st.booleans()),
+    st.tuples(st.just("text"), st.sampled_from(["Failsafe activated", "Takeoff detected"])),
+    st.tuples(st.just("command"), st.sampled_from(sorted(CHAINS))),
+    st.tuples(st.just("after"), st.sampled_from([0.0, 0.1, 0.2, 0.5, 0.7, 1.1, 3.5])),
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(gated_step, max_size=50))
+def test_repeats_kept_in_the_thread_give_the_same_verdicts_at_the_same_times(steps: list[tuple[object, ...]]) -> None:
+    """A judge that hears a heartbeat or CURRENT_MODE only when ``note_*`` says so reaches every
+    verdict at the same moment as one that hears every message, and shows the same modes — so no
+    mode change, takeover or PX4 failsafe is lost or comes later for the repeats it was spared."""
+    every, gated = Link(), GatedLink()
+    last_mode: FlightMode | None = None
+    last_current: tuple[FlightMode, FlightMode] | None = None
+    t_commands: list[float] = []
+    for s in steps:
+        kind, *args = s
+        before = (len(every.verdicts), len(gated.verdicts))
+        for link in (every, gated):
+            if kind == "mode_again" and last_mode is not None:
+                link.mode(last_mode)
+            elif kind == "current_again" and last_current is not None:
+                link.current(*last_current)
+            elif kind == "mode":
+                link.mode(args[0])  # type: ignore[arg-type]
+            elif kind == "current":
+                link.current(args[0], args[1])  # type: ignore[arg-type]
+            elif kind == "armed":
+                link.armed(bool(args[0]))
+            elif kind == "in_air":
+                link.in_air(bool(args[0]))
+            elif kind == "text":
+                link.text(str(args[0]))
+            elif kind == "command":
+                link.command(str(args[0]), CHAINS[str(args[0])])
+            elif kind == "after":
+                link.after(float(args[0]))  # type: ignore[arg-type]
+        if kind == "mode":
+            last_mode = args[0]  # type: ignore[assignment]
+        elif kind == "current":
+            last_current = (args[0], args[1])  # type: ignore[assignment]
+        elif kind == "command":
+            t_commands.append(every.now)
+        # the same verdicts, reached at this same step (not at a later message)
+        assert every.verdicts[before[0] :] == gated.verdicts[before[1] :], s
+        assert every.waiting == gated.waiting
+        for since in [every.now - 0.5, *t_commands[-2:]]:
+            for chain in CHAINS.values():
+                assert every.judge.shows(chain, since) == gated.judge.shows(chain, since), (s, chain, since)
+    every.after(10.0)
+    gated.after(10.0)
+    assert every.verdicts == gated.verdicts
+
+
+def test_a_repeated_current_mode_is_heard_while_a_change_waits_and_kept_as_the_latest() -> None:
+    """The cases the property above finds rarely: a pilot's switch judged at once by a repeated
+    CURRENT_MODE that comes while the change waits, and PX4's failsafe judged on a CURRENT_MODE
+    whose last copy the loop never heard (it came 1.5 s after the first, 0.4 s before the
+    heartbeat: only the repeat is fresh enough)."""
+    link = GatedLink()
+    link.armed(True)
+    link.in_air(True)
+    link.mode(M.hold)
+    link.current(M.hold, M.hold)
+    link.after(0.2)
+    assert link.mode(M.posctl) == [] and link.waiting  # a change nothing explains yet
+    assert link.judge.note_current_mode(M.hold, M.hold, link.now)  # a repeat, but a change waits
+    link.after(0.1)
+    assert kinds(link.current(M.posctl, M.posctl)) == ["mode_changed_externally"]
+
+    link = GatedLink()
+    link.armed(True)
+    link.in_air(True)
+    link.mode(M.posctl)
+    link.current(M.land, M.posctl)  # PX4's failsafe chose LAND; the heartbeat is late
+    link.after(1.5)
+    assert not link.judge.note_current_mode(M.land, M.posctl, link.now)  # kept in the thread
+    link.after(0.4)
+    v = link.mode(M.land)
+    assert kinds(v) == ["mode_changed_by_vehicle"] and v[0].reason == "failsafe"

@@ -313,8 +313,9 @@ async def test_wait_update_wakes_on_telemetry_and_times_out_without_it(rig: Rig)
 
 
 async def test_value_streams_are_handled_off_the_loop_and_stop_at_close(rig: Rig) -> None:
-    """The streams that only store values run in MAVSDK's callback thread (no loop wake-up per
-    message); those that emit events run on the loop; close() unsubscribes them all."""
+    """Every stream but the link state and STATUSTEXT runs in MAVSDK's callback thread (no loop
+    wake-up per message); of the flight mode, armed, in-air and health streams the loop hears
+    only the changes — none while the vehicle stands still; close() unsubscribes them all."""
     import threading
 
     v = rig.vehicle
@@ -323,14 +324,17 @@ async def test_value_streams_are_handled_off_the_loop_and_stop_at_close(rig: Rig
     before = v.connection.stream_stats
     await asyncio.sleep(1.5)  # flight mode comes with each heartbeat (1 Hz)
     after = v.connection.stream_stats
-    for name in ("position_velocity_ned", "attitude_quaternion", "flight_mode"):
+    for name in ("position_velocity_ned", "attitude_quaternion", "flight_mode", "armed", "health"):
         assert after[name].items > before[name].items, name
-    assert (
-        after["position_velocity_ned"].where == "thread"
-        and loop_thread not in after["position_velocity_ned"].thread_ids
-    )
-    assert after["attitude_quaternion"].where == "thread" and loop_thread not in after["attitude_quaternion"].thread_ids
-    assert after["flight_mode"].where == "loop" and after["flight_mode"].thread_ids == {loop_thread}
+        assert after[name].where == "thread" and loop_thread not in after[name].thread_ids, name
+    for name in ("flight_mode", "armed", "in_air", "health", "landed_state"):
+        assert after[name].to_loop == before[name].to_loop, name  # nothing changed: nothing for the loop
+        assert 1 <= after[name].to_loop <= after[name].items, name  # (the first one did go)
+    # every heartbeat still counts for its age (the link-loss rule's input), in the thread: no
+    # flight mode went to the loop for 1.5 s, yet the last heartbeat is less than that old
+    age = v.state.heartbeat_age_s
+    assert age is not None and age < 1.5, age
+    assert {n for n, s in after.items() if s.where == "loop"} == {"connection", "status_text"}
     await v.close()
     n = {name: s.items for name, s in v.connection.stream_stats.items()}
     await asyncio.sleep(0.5)  # 5 position messages at 10 Hz, had anything stayed subscribed

@@ -128,15 +128,26 @@ class Executor:
             await self.sup.sleep_unless_paused(remaining)  # returns early at a pause
             remaining -= self.clock.now() - t0
 
-    async def wait_until(self, cond: Any, what: str, timeout_s: float, poll_s: float = 0.05) -> None:
+    async def wait_until(
+        self, cond: Any, what: str, timeout_s: float, poll_s: float = 0.05, *, flight_state: bool = False
+    ) -> None:
         """Check ``cond()`` at every vehicle state update (at least every ``poll_s`` wall
-        seconds) until true; StepFailed after ``timeout_s`` of mission time."""
+        seconds) until true; StepFailed after ``timeout_s`` of mission time.
+
+        ``flight_state``: ``cond`` reads nothing but the vehicle's armed and in-air state (a
+        touchdown, the disarm after it): it is checked when those change
+        (:meth:`Vehicle.wait_flight_update <tiltx_mission.vehicle.link.Vehicle.wait_flight_update>`)
+        and at the timeout, not at every position or on a timer — nothing else can make it true."""
         t_end = self.clock.now() + timeout_s
         while not cond():
-            if self.clock.now() > t_end:
+            now = self.clock.now()
+            if now > t_end:
                 assert self.current is not None
                 raise StepFailed(self.current, f"timed out after {timeout_s:.0f} s waiting for {what}")
-            await self.sup.vehicle.wait_update(poll_s)
+            if flight_state:  # (1 ms past the deadline: the check after it sees it passed)
+                await self.sup.vehicle.wait_flight_update(self.clock.to_wall(t_end - now) + 0.001)
+            else:
+                await self.sup.vehicle.wait_update(poll_s)
 
     def vehicle_speed(self) -> float | None:
         v = self.sup.vehicle_state().velocity_ned_m_s
@@ -282,15 +293,21 @@ class Executor:
     async def do_land(self, step: PlanStep) -> None:
         sup = self.sup
         await sup.vehicle.land()
-        await self.wait_until(lambda: not sup.vehicle_state().in_air, "touchdown", step.timeout_s)
-        await self.wait_until(lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0)
+        await self.wait_until(lambda: not sup.vehicle_state().in_air, "touchdown", step.timeout_s, flight_state=True)
+        await self.wait_until(
+            lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0, flight_state=True
+        )
         sup.set_hold_target(None)
 
     async def do_return_to_launch(self, step: PlanStep) -> None:
         sup = self.sup
         await sup.vehicle.return_to_launch()
-        await self.wait_until(lambda: not sup.vehicle_state().in_air, "touchdown at home", step.timeout_s)
-        await self.wait_until(lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0)
+        await self.wait_until(
+            lambda: not sup.vehicle_state().in_air, "touchdown at home", step.timeout_s, flight_state=True
+        )
+        await self.wait_until(
+            lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0, flight_state=True
+        )
         sup.set_hold_target(None)
 
     async def do_dwell(self, step: PlanStep) -> None:

@@ -84,24 +84,51 @@ class VehicleEvents:
             loop.call_soon_threadsafe(lambda: self.emit(kind, message, level, **data))
 
 
-Handler = Callable[[Any], None]
+Handler = Callable[[Any], Any]
 
 
 @dataclass(frozen=True)
 class StreamStats:
     """How a stream is handled: ``where`` (``"thread"``: MAVSDK's callback thread, ``"loop"``:
-    an asyncio task), how many items its handlers were given, and the threads that ran them."""
+    an asyncio task), how many items its handlers were given, the threads that ran them, and how
+    many items a thread stream handed over to the event loop (``to_loop``)."""
 
     where: Literal["thread", "loop"]
     items: int
     thread_ids: frozenset[int]
+    to_loop: int = 0
 
 
 class _Stream:
     def __init__(self, where: Literal["thread", "loop"]) -> None:
         self.where = where
         self.items = 0
+        self.to_loop = 0
         self.thread_ids: set[int] = set()
+
+
+class _ThreadWake:
+    """Wakes ``wake``'s sleepers from MAVSDK's thread with at most one ``call_soon_threadsafe``
+    outstanding: messages that come before the loop ran the last one add nothing (the sleepers,
+    once woken, read the state with all of them)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, wake: Wakeup) -> None:
+        self._loop = loop
+        self._wake = wake
+        self._posted = False
+
+    def __call__(self) -> None:  # MAVSDK's thread
+        if self._posted or not self._wake.sleepers:  # (a sleeper that came just now: the next one)
+            return
+        self._posted = True
+        try:
+            self._loop.call_soon_threadsafe(self._run)
+        except RuntimeError:  # the loop is closing
+            self._posted = False
+
+    def _run(self) -> None:
+        self._posted = False  # (before the wake: a message from now on posts again)
+        self._wake.wake()
 
 
 class Connection:
@@ -193,62 +220,100 @@ class Connection:
     @property
     def stream_stats(self) -> Mapping[str, StreamStats]:
         """Each subscribed stream, how it is handled (a copy)."""
-        return {k: StreamStats(v.where, v.items, frozenset(v.thread_ids)) for k, v in self._streams.items()}
+        return {k: StreamStats(v.where, v.items, frozenset(v.thread_ids), v.to_loop) for k, v in self._streams.items()}
 
     # ------------------------------------------------------------------ streams
 
-    def subscribe(self, name: str, *handlers: Handler, in_thread: bool, wake: Wakeup | None = None) -> None:
+    def subscribe(
+        self,
+        name: str,
+        *handlers: Handler,
+        in_thread: bool,
+        wakes: tuple[Wakeup, ...] = (),
+        on_loop: tuple[Handler, ...] = (),
+    ) -> None:
         """Give each item of MAVSDK's stream ``name`` (``connection``: the link state; else a
-        telemetry stream, e.g. ``position``) to ``handlers`` in order, then wake ``wake``.
-        ``in_thread``: in MAVSDK's callback thread (handlers that only store values; the loop is
-        woken only when someone sleeps on ``wake``), else in the event loop."""
+        telemetry stream, e.g. ``position``) to ``handlers`` in order, then wake ``wakes``.
+
+        ``in_thread``: in MAVSDK's callback thread (handlers that only store values). Without
+        ``on_loop`` the loop is woken only when someone sleeps on a wake-up, at most once for the
+        messages that come before it ran. With ``on_loop`` an item goes to the loop only when a
+        handler returns True (it says something new: a change): there the ``on_loop`` handlers
+        take it in order, then ``wakes`` are woken; the other items wake nothing.
+        Else (``in_thread`` false) in the event loop, by an asyncio task."""
         stream = self._streams[name] = _Stream("thread" if in_thread else "loop")
         seen = stream.thread_ids
 
-        def handle(item: Any) -> None:
-            stream.items += 1
-            seen.add(threading.get_ident())
-            for h in handlers:
+        def run(hs: tuple[Handler, ...], item: Any) -> bool:
+            news = False
+            for h in hs:
                 try:
-                    h(item)
+                    news = bool(h(item)) or news
                 except Exception:
                     log.exception("vehicle: handling %s update failed", name)
+            return news
 
-        if in_thread:
-            self._subscribe_in_thread(name, handle, wake)
-        else:
+        def handle(item: Any) -> bool:
+            stream.items += 1
+            seen.add(threading.get_ident())
+            return run(handlers, item)
+
+        if not in_thread:
+            assert not on_loop, "on_loop is for a stream in the thread"
             source = (
                 self.system.is_connected_state if name == "connection" else getattr(self.telemetry, f"subscribe_{name}")
             )
             self._stream_tasks.append(
-                asyncio.create_task(self._run_stream(name, source, handle, wake), name=f"vehicle-{name}")
+                asyncio.create_task(self._run_stream(name, source, handle, wakes), name=f"vehicle-{name}")
             )
-
-    def _subscribe_in_thread(self, name: str, handle: Handler, wake: Wakeup | None) -> None:
-        """On the synchronous plugin under MAVSDK's asyncio wrapper: in MAVSDK's callback thread."""
-        plugin = self.telemetry._plugin  # the wrapper's own plugin: a second one would parse every message twice
+            return
         loop = self.loop
+        if not on_loop:
+            thread_wakes = tuple(_ThreadWake(loop, w) for w in wakes)
 
-        def callback(item: Any, _user_data: Any) -> None:
+            def in_thread_only(item: Any) -> None:
+                handle(item)
+                for w in thread_wakes:
+                    w()
+
+            self._subscribe_in_thread(name, in_thread_only)
+            return
+
+        def on_the_loop(item: Any) -> None:
             if self._closed:
                 return
-            handle(item)
-            if wake is not None and wake.sleepers:  # (a sleeper that came just now: the next one)
-                with contextlib.suppress(RuntimeError):  # the loop is closing
-                    loop.call_soon_threadsafe(wake.wake)
+            run(on_loop, item)
+            for w in wakes:
+                w.wake()
 
-        h = getattr(plugin, f"subscribe_{name}")(callback)
+        def to_loop(item: Any) -> None:
+            if handle(item):
+                stream.to_loop += 1
+                with contextlib.suppress(RuntimeError):  # the loop is closing
+                    loop.call_soon_threadsafe(on_the_loop, item)
+
+        self._subscribe_in_thread(name, to_loop)
+
+    def _subscribe_in_thread(self, name: str, callback: Callable[[Any], None]) -> None:
+        """On the synchronous plugin under MAVSDK's asyncio wrapper: in MAVSDK's callback thread."""
+        plugin = self.telemetry._plugin  # the wrapper's own plugin: a second one would parse every message twice
+
+        def on_item(item: Any, _user_data: Any) -> None:
+            if not self._closed:
+                callback(item)
+
+        h = getattr(plugin, f"subscribe_{name}")(on_item)
         self._thread_subscriptions.append((getattr(plugin, f"unsubscribe_{name}"), h))
 
     async def _run_stream(
-        self, name: str, subscribe: Callable[[], AsyncIterator[Any]], handle: Handler, wake: Wakeup | None
+        self, name: str, subscribe: Callable[[], AsyncIterator[Any]], handle: Handler, wakes: tuple[Wakeup, ...]
     ) -> None:
         while not self._closed:
             try:
                 async for item in subscribe():
                     handle(item)
-                    if wake is not None:
-                        wake.wake()
+                    for w in wakes:
+                        w.wake()
                 await asyncio.sleep(0.5)  # the stream ended (it should not): subscribe again
             except asyncio.CancelledError:
                 raise

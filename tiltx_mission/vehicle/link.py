@@ -56,10 +56,13 @@ Conventions
 * **Timeouts.** Each call waits at most ``timeout_s`` (wall clock) for PX4's acknowledgement
   via MAVSDK's callback API, so no executor thread is held; MAVSDK itself gives up after its
   retries (~2 s without an ack) with TIMEOUT. Both become :class:`VehicleTimeout`.
-* **Telemetry.** MAVSDK's streams keep the state current (those that only store values in
-  MAVSDK's callback thread, the others by one asyncio task each). MAVSDK reports
+* **Telemetry.** MAVSDK's streams keep the state current, in MAVSDK's callback thread (all but
+  the link state and STATUSTEXT, which an asyncio task each handles): a message goes to the loop
+  only when it says something new there (a change of the flight mode, armed, in air, landed
+  state, health; CURRENT_MODE's change, or any while a mode change is judged: docs/vehicle.md,
+  "What wakes the event loop"). MAVSDK reports
   the flight mode on every HEARTBEAT, so ``heartbeat_age_s`` is the wall-clock time since the
-  last flight-mode report. Positions and velocities not refreshed for ``stale_after_s``
+  last flight-mode report (taken in MAVSDK's thread, as it comes). Positions and velocities not refreshed for ``stale_after_s``
   (1.5 s wall) read as None — an old position must never look like a good hold. ``t_s`` of the
   state and of events is the ``clock`` given to :meth:`Vehicle.connect` (the supervisor's;
   scaled in simulation).
@@ -107,10 +110,14 @@ from tiltx_mission.vehicle.mode_judge import Judgement, ModeJudge
 from tiltx_mission.vehicle.px4_modes import decode_custom_mode
 from tiltx_mission.vehicle.telemetry import (
     CURRENT_MODE_HZ,
+    FLIGHT_STREAMS,
     TELEMETRY_RATES_HZ,
     THREAD_STREAMS,
     WAKING_STREAMS,
     Telemetry,
+    changes,
+    flight_mode_of,
+    health_key,
 )
 
 if TYPE_CHECKING:
@@ -270,28 +277,38 @@ class Vehicle:
         self._subscribe()
 
     def _subscribe(self) -> None:
-        """The stream table: which part hears each MAVSDK stream, in order. The telemetry stores
-        a value before the mode judge hears of it (a listener of the judge's event sees the new
-        state), except STATUSTEXT, whose "Failsafe" is judged before the text's own event."""
+        """The stream table: which part hears each MAVSDK stream, in order — in MAVSDK's thread,
+        and for a stream whose news the loop must hear, in the loop (the items a thread handler
+        finds new: a change). The telemetry stores a value before the mode judge hears of it (a
+        listener of the judge's event sees the new state), except STATUSTEXT, whose "Failsafe"
+        is judged before the text's own event."""
         t = self._telemetry
-        streams: list[tuple[str, tuple[Callable[[Any], None], ...]]] = [
-            ("connection", (t.on_connected,)),
-            ("flight_mode", (self._judge_flight_mode,)),  # (the telemetry's first, inside)
-            ("armed", (t.on_armed, self._judge_armed)),
-            ("in_air", (t.on_in_air, self._judge_in_air)),
-            ("landed_state", (t.on_landed_state,)),
-            ("position", (t.on_position,)),
-            ("position_velocity_ned", (t.on_position_velocity_ned,)),
-            ("attitude_quaternion", (t.on_attitude_quaternion,)),
-            ("home", (t.on_home,)),
-            ("battery", (t.on_battery,)),
-            ("gps_info", (t.on_gps_info,)),
-            ("health", (t.on_health,)),
-            ("status_text", (self._judge_status_text, t.on_status_text)),
+        Row = tuple[str, tuple[Callable[[Any], Any], ...], tuple[Callable[[Any], None], ...]]
+        streams: list[Row] = [
+            ("connection", (t.on_connected,), ()),
+            # every heartbeat: its time, and the mode as seen; a new mode to the judge
+            ("flight_mode", (t.on_heartbeat, self._note_flight_mode), (self._judge_flight_mode,)),
+            ("armed", (changes(bool),), (t.on_armed, self._judge_armed)),
+            # (the in-air flag counts only while no landed state is known: a change of that too)
+            ("in_air", (changes(lambda a: (bool(a), t.landed_state_known)),), (t.on_in_air, self._judge_in_air)),
+            ("landed_state", (t.on_landed_state,), (t.on_landed_change,)),
+            ("position", (t.on_position,), ()),
+            ("position_velocity_ned", (t.on_position_velocity_ned,), ()),
+            ("attitude_quaternion", (t.on_attitude_quaternion,), ()),
+            ("home", (t.on_home,), ()),
+            ("battery", (t.on_battery,), ()),
+            ("gps_info", (t.on_gps_info,), ()),
+            ("health", (changes(health_key),), (t.on_health,)),
+            ("status_text", (self._judge_status_text, t.on_status_text), ()),
         ]
-        for name, handlers in streams:
+        for name, handlers, on_loop in streams:
+            wakes = (t.updates, t.flight_updates) if name in FLIGHT_STREAMS else (t.updates,)
             self._connection.subscribe(
-                name, *handlers, in_thread=name in THREAD_STREAMS, wake=t.updates if name in WAKING_STREAMS else None
+                name,
+                *handlers,
+                in_thread=name in THREAD_STREAMS,
+                wakes=wakes if name in WAKING_STREAMS else (),
+                on_loop=on_loop,
             )
 
     async def close(self) -> None:
@@ -343,6 +360,9 @@ class Vehicle:
 
     # ------------------------------------------------------------------ the mode judgement
 
+    def _note_flight_mode(self, mode: Any) -> bool:  # MAVSDK's thread
+        return self._judge.note_flight_mode(flight_mode_of(mode), time.monotonic())
+
     def _judge_flight_mode(self, mode: Any) -> None:
         self._report(self._judge.on_flight_mode(self._telemetry.on_flight_mode(mode), time.monotonic()))
 
@@ -356,18 +376,21 @@ class Vehicle:
         self._report(self._judge.on_status_text(st.text, time.monotonic()))
 
     def _on_current_mode_message(self, msg: Any) -> None:  # MAVSDK's thread
-        """PX4's CURRENT_MODE (MAVLink 436): the mode and the user's intended mode, judged in the loop."""
+        """PX4's CURRENT_MODE (MAVLink 436): the mode and the user's intended mode, judged in the
+        loop when the judge must hear it (:meth:`ModeJudge.note_current_mode`: a change, or
+        while a change is being judged); a repeat is kept in MAVSDK's thread."""
         try:
             f = json.loads(msg.fields_json)
             custom, intended = int(f.get("custom_mode", 0)), int(f.get("intended_custom_mode", 0))
         except (ValueError, TypeError, AttributeError):
             return
-        with contextlib.suppress(RuntimeError):  # the loop is closing
-            self._connection.loop.call_soon_threadsafe(self._judge_current_mode, custom, intended)
+        mode = decode_custom_mode(custom)
+        intended_mode = decode_custom_mode(intended) if intended else FlightMode.unknown
+        if self._judge.note_current_mode(mode, intended_mode, time.monotonic()):
+            with contextlib.suppress(RuntimeError):  # the loop is closing
+                self._connection.loop.call_soon_threadsafe(self._judge_current_mode, mode, intended_mode)
 
-    def _judge_current_mode(self, custom_mode: int, intended_custom_mode: int) -> None:
-        mode = decode_custom_mode(custom_mode)
-        intended = decode_custom_mode(intended_custom_mode) if intended_custom_mode else FlightMode.unknown
+    def _judge_current_mode(self, mode: FlightMode, intended: FlightMode) -> None:
         self._report(self._judge.on_current_mode(mode, intended, time.monotonic()))
 
     def _on_ack_message(self, msg: Any) -> None:  # MAVSDK's thread
@@ -447,6 +470,10 @@ class Vehicle:
     async def wait_update(self, timeout_s: float) -> bool:
         """:meth:`Telemetry.wait_update <tiltx_mission.vehicle.telemetry.Telemetry.wait_update>`."""
         return await self._telemetry.wait_update(timeout_s)
+
+    async def wait_flight_update(self, timeout_s: float) -> bool:
+        """:meth:`Telemetry.wait_flight_update <tiltx_mission.vehicle.telemetry.Telemetry.wait_flight_update>`."""
+        return await self._telemetry.wait_flight_update(timeout_s)
 
     async def wait_for(
         self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05

@@ -24,6 +24,15 @@ change?"):
   (``mode_changed_externally``, which clears the chain). A CURRENT_MODE showing that the user
   intended the new mode settles it at once.
 
+Two inputs come from MAVSDK's thread, so that a message that says nothing new does not wake the
+event loop (docs/vehicle.md, "What wakes the event loop"): :meth:`ModeJudge.note_flight_mode`
+(a heartbeat's mode) and :meth:`ModeJudge.note_current_mode` (PX4's CURRENT_MODE) keep what a
+repeat adds — the mode counts as seen (:meth:`ModeJudge.shows`), a repeated CURRENT_MODE is PX4's
+latest — and say whether the loop must hear the message (the matching ``on_*`` input): a
+heartbeat with another mode than the one before, a CURRENT_MODE with another mode or intended
+mode, or any CURRENT_MODE while a change is being judged. A judge fed this way reaches the same
+verdicts at the same times as one fed every message (``tests/vehicle/test_mode_judge.py``).
+
 It also answers whether a mode command took (:meth:`ModeJudge.shows`, :meth:`ModeJudge.refusal`:
 PX4 main acks DO_SET_MODE twice, and the second ack may refuse).
 
@@ -174,6 +183,11 @@ class ModeJudge:
         self._acks: collections.deque[tuple[float, int, int]] = collections.deque(maxlen=history)  # t, cmd, result
         self._disarmed_s = -math.inf
         self._failsafe_text_s = -math.inf
+        # written in MAVSDK's thread only (note_*): the last heartbeat mode and CURRENT_MODE
+        # noted, and the last repeat of a CURRENT_MODE (t, mode, intended)
+        self._noted_mode: FlightMode | None = None
+        self._noted_current: tuple[FlightMode, FlightMode] | None = None
+        self._current_repeat: tuple[float, FlightMode, FlightMode] | None = None
 
     # ------------------------------------------------------------------ queries
 
@@ -279,8 +293,42 @@ class ModeJudge:
 
     def on_command_ack(self, command: int, result: int, now_s: float) -> None:
         """A COMMAND_ACK PX4 sent (every one: PX4 main's second ack of DO_SET_MODE may refuse).
-        The one input that may come from another thread (MAVSDK's): it only appends."""
+        May come from MAVSDK's thread: it only appends."""
         self._acks.append((now_s, int(command), int(result)))
+
+    # ------------------------------------------------------------------ from MAVSDK's thread
+
+    def note_flight_mode(self, mode: FlightMode, now_s: float) -> bool:
+        """A heartbeat's mode, in MAVSDK's thread, before the loop hears of it: True when the
+        loop must hear it (:meth:`on_flight_mode`) — the first heartbeat, or another mode than
+        the heartbeat before. A repeat changes nothing but what PX4 has shown (:meth:`shows`),
+        kept here (an append)."""
+        if mode == self._noted_mode:
+            self._seen.append((now_s, mode))
+            return False
+        self._noted_mode = mode
+        return True
+
+    def note_current_mode(self, mode: FlightMode, intended: FlightMode, now_s: float) -> bool:
+        """PX4's CURRENT_MODE, in MAVSDK's thread, before the loop hears of it: True when the
+        loop must hear it (:meth:`on_current_mode`) — another mode or intended mode than the
+        CURRENT_MODE before, or any while a change is being judged (a fresh CURRENT_MODE may
+        settle it). A repeat is kept here (PX4's latest CURRENT_MODE, and the mode as seen)
+        before the judge is asked, so a change that comes meanwhile is judged on it."""
+        key = (mode, intended)
+        if key != self._noted_current:
+            self._noted_current = key
+            return True
+        self._current_repeat = (now_s, mode, intended)
+        self._seen.append((now_s, mode))
+        return self._pending is not None
+
+    def _current(self) -> tuple[float, FlightMode, FlightMode] | None:
+        """PX4's latest CURRENT_MODE: the last one the loop heard, or a later repeat of it."""
+        cm, rep = self._current_mode, self._current_repeat
+        if cm is not None and rep is not None and rep[0] > cm[0] and rep[1:] == cm[1:]:
+            return rep
+        return cm
 
     def expire(self, change: PendingChange, now_s: float) -> Judgement:
         """``classify_s`` after ``change`` came: judge it on what we know, if it is still pending."""
@@ -309,7 +357,7 @@ class ModeJudge:
             return "takeoff_complete"
         if old in self.AFTER_DISARM_FROM and (not self._armed or now_s - self._disarmed_s < self.RECENT_S):
             return "after_disarm"
-        cm = self._current_mode
+        cm = self._current()
         if (
             cm is not None
             and cm[1] == new
@@ -323,7 +371,7 @@ class ModeJudge:
 
     def _user_intended(self, p: PendingChange) -> bool:
         """PX4's CURRENT_MODE says the user (a pilot, a ground station) asked for the new mode."""
-        cm = self._current_mode
+        cm = self._current()
         return cm is not None and cm[1] == p.new and cm[2] == p.new and cm[0] >= p.t_s - self.CURRENT_MODE_MATCH_S
 
     def _resolve(self, now_s: float, *, final: bool) -> list[ModeVerdict]:
@@ -337,7 +385,7 @@ class ModeJudge:
             return []
         self._pending = None
         if reason is not None:
-            cm = self._current_mode
+            cm = self._current()
             return [
                 ModeVerdict(
                     "mode_changed_by_vehicle",

@@ -39,18 +39,41 @@ from tiltx_mission.vehicle.geo import ned_to_global
 
 Vec3 = tuple[float, float, float]
 
-WAKING_STREAMS = frozenset(("position", "position_velocity_ned", "armed", "in_air", "landed_state"))
-"""The telemetry streams whose messages wake :meth:`Telemetry.wait_update`."""
+FLIGHT_STREAMS = frozenset(("armed", "in_air", "landed_state"))
+"""The streams whose changes wake :meth:`Telemetry.wait_flight_update` (and
+:meth:`Telemetry.wait_update`): the vehicle's armed and in-air state."""
+
+WAKING_STREAMS = frozenset(("position_velocity_ned", *FLIGHT_STREAMS))
+"""The streams whose messages wake :meth:`Telemetry.wait_update`: the local position and
+velocity (each message) and the flight state (its changes)."""
+
+LOOP_STREAMS = frozenset(("connection", "status_text"))
+"""The streams handled in the event loop (an asyncio task each): the link state (it comes only
+when it changes) and PX4's STATUSTEXT (each text is an event)."""
 
 THREAD_STREAMS = frozenset(
-    ("position", "position_velocity_ned", "attitude_quaternion", "home", "battery", "gps_info", "landed_state")
+    (
+        "position",
+        "position_velocity_ned",
+        "attitude_quaternion",
+        "home",
+        "battery",
+        "gps_info",
+        "landed_state",
+        "flight_mode",
+        "armed",
+        "in_air",
+        "health",
+    )
 )
-"""The telemetry streams whose handlers only store values. They run in MAVSDK's callback thread
-and do not wake the event loop, unless something waits in :meth:`Telemetry.wait_update` (and the
-stream is one that wakes it). These are most of the messages: 25 a second that would otherwise
-each wake the loop. :attr:`Telemetry.state` copies the values in one step (``dict(...)``). The
-streams that emit events (connection, flight mode, armed, in air, health, status text) are
-handled in the event loop."""
+"""The streams handled in MAVSDK's callback thread: every one but :data:`LOOP_STREAMS`. Their
+handlers there store values; a message that says something new for the loop (a change of the
+flight mode, the armed or in-air state, the landed state or PX4's health) is handed to the
+loop, where its events are emitted and the mode judge hears it (:mod:`tiltx_mission.vehicle.link`'s
+stream table); the others do not wake the loop, unless something waits in
+:meth:`Telemetry.wait_update` for the local position. That is every message but a few a minute:
+about 35 a second that would otherwise each wake the loop. :attr:`Telemetry.state` copies the
+values in one step (``dict(...)``)."""
 
 TELEMETRY_RATES_HZ: dict[str, float] = {
     "set_rate_position": 2.0,
@@ -91,6 +114,39 @@ _STATUS_LEVEL = {
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def flight_mode_of(mode: Any) -> FlightMode:
+    """MAVSDK's flight mode as ours (``unknown`` for one we do not name)."""
+    try:
+        return FlightMode(mode.name)
+    except ValueError:
+        return FlightMode.unknown
+
+
+def changes(key: Callable[[Any], Any]) -> Callable[[Any], bool]:
+    """A stream handler for MAVSDK's thread: True for an item whose ``key`` differs from the
+    item's before (the first included) — an item the loop must hear — else False."""
+    last: list[Any] = [object()]
+
+    def changed(item: Any) -> bool:
+        k = key(item)
+        if k == last[0]:
+            return False
+        last[0] = k
+        return True
+
+    return changed
+
+
+def health_key(h: Any) -> tuple[bool, bool, bool, bool]:
+    """What :meth:`Telemetry.on_health` reads of MAVSDK's health (a repeat of it changes nothing)."""
+    return (
+        bool(h.is_global_position_ok),
+        bool(h.is_local_position_ok),
+        bool(h.is_home_position_ok),
+        bool(h.is_armable),
+    )
 
 
 @dataclass(frozen=True)
@@ -217,6 +273,8 @@ class Telemetry:
         self.origin = Origin()
         self.updates = Wakeup()
         """Woken by the link after each message of :data:`WAKING_STREAMS` (see :meth:`wait_update`)."""
+        self.flight_updates = Wakeup()
+        """Woken by the link after each change of :data:`FLIGHT_STREAMS` (see :meth:`wait_flight_update`)."""
         self._events = events
         self._s: dict[str, Any] = {}
         self._pos_wall = -math.inf  # when the last local / global position arrived
@@ -224,6 +282,8 @@ class Telemetry:
         self._last_mode_wall: float | None = None
         self._last_status: tuple[float, str] | None = None
         self._position_lost = False
+        self._in_air_said: bool | None = None  # the in-air state as last reported (loop only)
+        self._landed_name: str | None = None  # the last landed state (MAVSDK's thread only)
 
     # ------------------------------------------------------------------ queries
 
@@ -277,6 +337,12 @@ class Telemetry:
         vehicle state: it re-checks when the state changed, not on a timer of its own (under
         ``--time-scale`` a wall-clock poll would see the simulated vehicle late)."""
         return await self.updates.sleep(timeout_s)
+
+    async def wait_flight_update(self, timeout_s: float) -> bool:
+        """Wait until the armed or in-air state (or the landed state) changes, or ``timeout_s``
+        wall seconds; True when it did. For a condition of those alone (a touchdown, the
+        disarm after it): the positions that come meanwhile do not wake it."""
+        return await self.flight_updates.sleep(timeout_s)
 
     async def wait_for(
         self, predicate: Callable[[VehicleState], bool], timeout_s: float, what: str, poll_s: float = 0.05
@@ -345,13 +411,14 @@ class Telemetry:
         elif connected and not was:
             self._events.emit("link_restored", "heartbeats from the vehicle again", EventLevel.warning)
 
-    def on_flight_mode(self, mode: Any) -> FlightMode:
-        """MAVSDK's flight mode (with every HEARTBEAT): stored, and returned as ours."""
+    def on_heartbeat(self, _mode: Any) -> None:  # MAVSDK's thread
+        """MAVSDK's flight mode comes with every HEARTBEAT: the heartbeat's time, when it came."""
         self._last_mode_wall = time.monotonic()
-        try:
-            new = FlightMode(mode.name)
-        except ValueError:
-            new = FlightMode.unknown
+
+    def on_flight_mode(self, mode: Any) -> FlightMode:
+        """MAVSDK's flight mode (a change of it; the loop): stored, and returned as ours."""
+        self._last_mode_wall = time.monotonic()
+        new = flight_mode_of(mode)
         self._s["flight_mode"] = new
         return new
 
@@ -362,25 +429,40 @@ class Telemetry:
             self.origin.on_armed_changed(bool(armed))
             self._events.emit("armed" if armed else "disarmed", "vehicle armed" if armed else "vehicle disarmed")
 
-    def on_in_air(self, in_air: bool) -> None:
-        """MAVSDK's in-air flag: taken only while no landed state is known (a vehicle without
-        EXTENDED_SYS_STATE); otherwise the landed state, the same message's, decides alone."""
-        if self._s.get("landed_state") in LANDED_KNOWN:
-            return
-        self._set_in_air(bool(in_air))
+    @property
+    def landed_state_known(self) -> bool:
+        """The landed state says whether the vehicle is in the air (then it alone decides)."""
+        return self._s.get("landed_state") in LANDED_KNOWN
 
-    def on_landed_state(self, ls: Any) -> None:
+    def on_in_air(self, in_air: bool) -> None:
+        """MAVSDK's in-air flag (a change of it, or of :attr:`landed_state_known`; the loop):
+        taken only while no landed state is known (a vehicle without EXTENDED_SYS_STATE);
+        otherwise the landed state, the same message's, decides alone."""
+        if self.landed_state_known:
+            return
+        self._s["in_air"] = bool(in_air)
+        self._say_in_air(bool(in_air))
+
+    def on_landed_state(self, ls: Any) -> bool:  # MAVSDK's thread
         """MAVSDK's landed state, from the same EXTENDED_SYS_STATE as its in-air flag but on a
         stream of its own: the in-air flag follows it, so a state never has the two disagree
         (after a link loss the streams come back in any order, and the other stream's older
-        value cannot flip the flag back)."""
-        self._s["landed_state"] = ls.name
-        if ls.name in LANDED_KNOWN:
-            self._set_in_air(ls.name != "ON_GROUND")
+        value cannot flip the flag back). Stored at once; True when it changed (the loop then
+        reports it: :meth:`on_landed_change`)."""
+        name = ls.name
+        self._s["landed_state"] = name
+        if name in LANDED_KNOWN:
+            self._s["in_air"] = name != "ON_GROUND"
+        changed, self._landed_name = name != self._landed_name, name
+        return changed
 
-    def _set_in_air(self, in_air: bool) -> None:
-        old = self._s.get("in_air")
-        self._s["in_air"] = in_air
+    def on_landed_change(self, ls: Any) -> None:
+        """A change of the landed state, in the loop: the in-air state's event if it changed."""
+        if ls.name in LANDED_KNOWN:
+            self._say_in_air(ls.name != "ON_GROUND")
+
+    def _say_in_air(self, in_air: bool) -> None:
+        old, self._in_air_said = self._in_air_said, in_air
         if old is not None and old != in_air:
             self._events.emit("in_air" if in_air else "landed", "vehicle in the air" if in_air else "vehicle landed")
 
