@@ -113,7 +113,7 @@ class _ThreadWake:
     once woken, read the state with all of them)."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop, wake: Wakeup) -> None:
-        self._loop = loop
+        self._waking_loop = loop
         self._wake = wake
         self._posted = False
 
@@ -122,7 +122,7 @@ class _ThreadWake:
             return
         self._posted = True
         try:
-            self._loop.call_soon_threadsafe(self._run)
+            self._waking_loop.call_soon_threadsafe(self._run)
         except RuntimeError:  # the loop is closing
             self._posted = False
 
