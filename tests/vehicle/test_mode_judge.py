@@ -89,6 +89,23 @@ class Link:
     def waiting(self) -> bool:
         return self.judge.pending is not None
 
+    def feed(self, kind: object, *args: object) -> None:
+        """One step of a generated sequence (see ``step`` below)."""
+        if kind == "mode":
+            self.mode(args[0])  # type: ignore[arg-type]
+        elif kind == "current":
+            self.current(args[0], args[1])  # type: ignore[arg-type]
+        elif kind == "armed":
+            self.armed(bool(args[0]))
+        elif kind == "in_air":
+            self.in_air(bool(args[0]))
+        elif kind == "text":
+            self.text(str(args[0]))
+        elif kind == "command":
+            self.command(str(args[0]), CHAINS[str(args[0])])
+        elif kind == "after":
+            self.after(float(args[0]))  # type: ignore[arg-type]
+
 
 def flying(**kwargs: float) -> Link:
     link = Link(**kwargs)
@@ -523,19 +540,7 @@ def test_every_mode_change_gets_exactly_one_verdict_in_order(steps: list[tuple[o
             if last is not None and m != last:
                 changes.append((last, m))
             last = m
-            link.mode(m)
-        elif kind == "current":
-            link.current(args[0], args[1])  # type: ignore[arg-type]
-        elif kind == "armed":
-            link.armed(bool(args[0]))
-        elif kind == "in_air":
-            link.in_air(bool(args[0]))
-        elif kind == "text":
-            link.text(str(args[0]))
-        elif kind == "command":
-            link.command(str(args[0]), CHAINS[str(args[0])])
-        else:
-            link.after(float(args[0]))  # type: ignore[arg-type]
+        link.feed(kind, *args)
     link.after(10.0)
     assert [(v.old, v.new) for v in link.verdicts] == changes
     assert not link.waiting
@@ -594,20 +599,8 @@ def test_repeats_kept_in_the_thread_give_the_same_verdicts_at_the_same_times(ste
                 link.mode(last_mode)
             elif kind == "current_again" and last_current is not None:
                 link.current(*last_current)
-            elif kind == "mode":
-                link.mode(args[0])  # type: ignore[arg-type]
-            elif kind == "current":
-                link.current(args[0], args[1])  # type: ignore[arg-type]
-            elif kind == "armed":
-                link.armed(bool(args[0]))
-            elif kind == "in_air":
-                link.in_air(bool(args[0]))
-            elif kind == "text":
-                link.text(str(args[0]))
-            elif kind == "command":
-                link.command(str(args[0]), CHAINS[str(args[0])])
-            elif kind == "after":
-                link.after(float(args[0]))  # type: ignore[arg-type]
+            else:
+                link.feed(kind, *args)
         if kind == "mode":
             last_mode = args[0]  # type: ignore[assignment]
         elif kind == "current":
