@@ -272,7 +272,8 @@ class Telemetry:
         """Positions and velocities older than this (wall seconds) read as None."""
         self.origin = Origin()
         self.updates = Wakeup()
-        """Woken by the link after each message of :data:`WAKING_STREAMS` (see :meth:`wait_update`)."""
+        """Woken by the link after each local position message and each change of
+        :data:`FLIGHT_STREAMS` (:data:`WAKING_STREAMS`; see :meth:`wait_update`)."""
         self.flight_updates = Wakeup()
         """Woken by the link after each change of :data:`FLIGHT_STREAMS` (see :meth:`wait_flight_update`)."""
         self._events = events
@@ -332,10 +333,11 @@ class Telemetry:
             await asyncio.sleep(0.02)
 
     async def wait_update(self, timeout_s: float) -> bool:
-        """Wait until the next position, velocity, armed, in-air or landed-state message, or
-        ``timeout_s`` wall seconds; True when one came. For code that waits on a condition of the
-        vehicle state: it re-checks when the state changed, not on a timer of its own (under
-        ``--time-scale`` a wall-clock poll would see the simulated vehicle late)."""
+        """Wait until the next local position and velocity message or change of the armed,
+        in-air or landed state, or ``timeout_s`` wall seconds; True when one came. For code that
+        waits on a condition of the vehicle state: it re-checks when the state changed, not on a
+        timer of its own (under ``--time-scale`` a wall-clock poll would see the simulated
+        vehicle late)."""
         return await self.updates.sleep(timeout_s)
 
     async def wait_flight_update(self, timeout_s: float) -> bool:
