@@ -49,9 +49,13 @@ PATHS = _paths(BASE_DATA)[1:]
 
 
 def _set(data: Any, path: tuple[Any, ...], value: Any, mode: str) -> None:
+    """One mutation at ``path``; TypeError/KeyError/IndexError when an earlier one took the path
+    away (its parent replaced by a scalar or None, deleted, shortened): the mutation is skipped."""
     node = data
     for p in path[:-1]:
         node = node[p]
+    if not isinstance(node, dict | list):
+        raise TypeError(f"{path[:-1]} is no longer a mapping or a list")
     last = path[-1]
     if mode == "delete":
         del node[last]
