@@ -331,7 +331,7 @@ def test_back_out_first_alone(move: str) -> None:
     for ext, tilt in ((0.025, 1.5658), (0.020, 1.50), (0.010, 1.2), (0.0, 0.0)):
         log.add("/manipulator/state", {"move": move, "stowed": False, "commanded": _cfg(tilt, ext)})
     (v,) = BackOutFirst().check(log.ctx()).violations
-    assert f"'{move}' tilted the arm to 85.9°" in v.message and "10.0 mm beyond the insertion's entry" in v.message
+    assert f"'{move}' tilted the arm to 85.9°" in v.message and "8.0 mm beyond the insertion's entry" in v.message
     # other moves with the tip inside are not judged
     log = _inserted(Log())
     log.add("/manipulator/state", {"move": "move_to", "stowed": False, "commanded": _cfg(1.2, 0.03)})

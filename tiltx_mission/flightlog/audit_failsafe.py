@@ -268,9 +268,9 @@ class BackOutFirst:
     extension is still more than ``BACK_OUT_EXT_TOL_M`` beyond where the insertion started (the
     tip further in than the entry), a back-out move — the failsafe's ``emergency_retract``, a
     ``stow``, a ``retract`` — keeps the insertion's tilt (within ``BACK_OUT_TILT_TOL_RAD``). An
-    insertion starts with the first ``insert`` state after none (its entry: the commanded
-    configuration of the state before it; consecutive insertions count as one, from the first
-    entry) and ends once the commanded extension is back at its entry. Whether it completed or a
+    insertion starts with the first ``insert`` state after none (its entry: that state's
+    commanded tilt and extension, at most one record of the insertion beyond where it began;
+    consecutive insertions count as one, from the first entry) and ends once the commanded extension is back at its entry. Whether it completed or a
     fault or a cancel ended it part-way does not matter: the tip is inside either way. Other moves
     are not judged (a mission may move the arm with the tip inside on purpose)."""
 
@@ -281,21 +281,17 @@ class BackOutFirst:
         res = RuleResult(self.name, "pass")
         entry: tuple[float, float, _Rec] | None = None  # (tilt, extension, the state before) of the open one
         judged = False
-        prev: _Rec | None = None
         for r in ctx.mstates:
             cmd = r.data.get("commanded")
             tilt = _num(cmd.get("tilt_rad")) if isinstance(cmd, dict) else None
             ext = _num(cmd.get("extension_m")) if isinstance(cmd, dict) else None
             move = r.data.get("move")
             if tilt is None or ext is None:
-                prev = r
                 continue
             if entry is None and move == "insert":
-                before = prev if prev is not None and prev.data.get("move") != "insert" else r
-                bc = before.data.get("commanded")
-                bt = _num(bc.get("tilt_rad")) if isinstance(bc, dict) else None
-                be = _num(bc.get("extension_m")) if isinstance(bc, dict) else None
-                entry = (bt, be, before) if bt is not None and be is not None else (tilt, ext, r)
+                # the first insert state: the insertion's tilt, and at most one record of its
+                # motion beyond its entry (the state before may be of the move before, mid-way)
+                entry = (tilt, ext, r)
             elif entry is not None and move != "insert" and ext <= entry[1] + BACK_OUT_EXT_TOL_M:
                 entry = None  # back at (or behind) the entry
             elif entry is not None and move in BACK_OUT_MOVES:
@@ -311,7 +307,6 @@ class BackOutFirst:
                         r,
                     )
                     entry = None  # one violation per insertion
-            prev = r
         if not judged and not res.violations:
             inserted = any(r.data.get("move") == "insert" for r in ctx.mstates)
             res.conclude(
