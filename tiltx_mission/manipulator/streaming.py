@@ -735,7 +735,7 @@ class Streamer:
             for i in faulted[1:]:
                 await self.bus.reboot(i, restore_multiturn=True)
             await self.bus.set_torque(True, faulted)
-            self._take_readings(await self.bus.read_states())
+            self._take_readings(await self.bus.read_states(), self.clock.now())
         return faulted
 
     @contextlib.asynccontextmanager
@@ -751,15 +751,18 @@ class Streamer:
             self._free = None
             free.set()  # (the loop plans its next batch from now)
 
-    def _take_readings(self, readings: dict[int, ServoReading]) -> None:
-        """A read outside the stream (:meth:`reboot_faulted`): the last readings, who is online
-        and, when they show no fault, the measured motor angles."""
+    def _take_readings(self, readings: dict[int, ServoReading], fallback_t: float) -> tuple[str, str] | None:
+        """A read's servos (a tick's, or :meth:`reboot_faulted`'s own): the last readings, when
+        they were read (``fallback_t`` when the clock cannot tell), who is online and, when they
+        show no fault, the measured motor angles. Returns the fault they show (kind, reason), if any."""
         self._readings = readings
-        self._readings_t = self._reading_clock_time(readings, self.clock.now())
+        self._readings_t = self._reading_clock_time(readings, fallback_t)
         for i in self.ids:
             self._online[i] = i in readings
-        if reading_fault(self.maps, readings, torque_expected=self._active) is None:
+        problem = reading_fault(self.maps, readings, torque_expected=self._active)
+        if problem is None:
             self._meas_motors = self.maps.motors_of(readings)
+        return problem
 
     # ------------------------------------------------------------------ pause / resume / cancel
 
@@ -1055,14 +1058,10 @@ class Streamer:
         went_out = readings is not None or fresh_write
         if readings is not None:
             self.faults.bus_ok()
-            self._readings = readings
-            self._readings_t = self._reading_clock_time(readings, tk.t_clock)
-            for i in self.ids:
-                self._online[i] = i in readings
+            problem = self._take_readings(readings, tk.t_clock)
             tripped = self.judge.tripped(readings)  # the servos stopped at the trip: follow from what is read
-            problem = reading_fault(self.maps, readings, torque_expected=self._active)
             if problem is None:
-                self._meas_motors = self.maps.motors_of(readings)
+                assert self._meas_motors is not None
                 abs_err = self.judge.error(readings, self._meas_motors, self._cmd_motors, t_written, replied, tripped)
                 worst = int(np.argmax(abs_err))
                 err = self._tracking_max = float(abs_err[worst])
