@@ -270,22 +270,24 @@ class BackOutFirst:
     ``stow``, a ``retract`` — keeps the insertion's tilt (within ``BACK_OUT_TILT_TOL_RAD``). An
     insertion starts with the first ``insert`` state after none (its entry: that state's
     commanded tilt and extension, at most one record of the insertion beyond where it began;
-    consecutive insertions count as one, from the first entry) and ends once the commanded extension is back at its entry. Whether it completed or a
-    fault or a cancel ended it part-way does not matter: the tip is inside either way. Other moves
-    are not judged (a mission may move the arm with the tip inside on purpose)."""
+    consecutive insertions count as one, from the first entry) and ends once the commanded
+    extension is back at its entry. Whether it completed or a fault or a cancel ended it part-way
+    does not matter: the tip is inside either way. Other moves are not judged (a mission may move
+    the arm with the tip inside on purpose)."""
 
     name = "back_out_first"
     summary = "after an insertion the arm backs out of it before it tilts"
 
     def check(self, ctx: AuditContext) -> RuleResult:
         res = RuleResult(self.name, "pass")
-        entry: tuple[float, float, _Rec] | None = None  # (tilt, extension, the state before) of the open one
-        judged = False
+        entry: tuple[float, float, _Rec] | None = None  # (tilt, extension, first insert state) of the open one
+        inserted = False
         for r in ctx.mstates:
             cmd = r.data.get("commanded")
             tilt = _num(cmd.get("tilt_rad")) if isinstance(cmd, dict) else None
             ext = _num(cmd.get("extension_m")) if isinstance(cmd, dict) else None
             move = r.data.get("move")
+            inserted = inserted or move == "insert"
             if tilt is None or ext is None:
                 continue
             if entry is None and move == "insert":
@@ -295,7 +297,6 @@ class BackOutFirst:
             elif entry is not None and move != "insert" and ext <= entry[1] + BACK_OUT_EXT_TOL_M:
                 entry = None  # back at (or behind) the entry
             elif entry is not None and move in BACK_OUT_MOVES:
-                judged = True
                 res.checked += 1
                 if abs(tilt - entry[0]) > BACK_OUT_TILT_TOL_RAD:
                     res.violate(
@@ -307,10 +308,6 @@ class BackOutFirst:
                         r,
                     )
                     entry = None  # one violation per insertion
-        if not judged and not res.violations:
-            inserted = any(r.data.get("move") == "insert" for r in ctx.mstates)
-            res.conclude(
-                "pass" if inserted else "not_applicable",
-                None if inserted else "no insertion in this log",
-            )
+        if not inserted:
+            res.conclude("not_applicable", "no insertion in this log")
         return res
