@@ -291,20 +291,17 @@ class Executor:
         )
 
     async def do_land(self, step: PlanStep) -> None:
-        sup = self.sup
-        await sup.vehicle.land()
-        await self.wait_until(lambda: not sup.vehicle_state().in_air, "touchdown", step.timeout_s, flight_state=True)
-        await self.wait_until(
-            lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0, flight_state=True
-        )
-        sup.set_hold_target(None)
+        await self.sup.vehicle.land()
+        await self._touchdown_and_disarm(step, "touchdown")
 
     async def do_return_to_launch(self, step: PlanStep) -> None:
+        await self.sup.vehicle.return_to_launch()
+        await self._touchdown_and_disarm(step, "touchdown at home")
+
+    async def _touchdown_and_disarm(self, step: PlanStep, touchdown: str) -> None:
+        """After a land or a return: wait for the touchdown, then PX4's auto-disarm; no hold after."""
         sup = self.sup
-        await sup.vehicle.return_to_launch()
-        await self.wait_until(
-            lambda: not sup.vehicle_state().in_air, "touchdown at home", step.timeout_s, flight_state=True
-        )
+        await self.wait_until(lambda: not sup.vehicle_state().in_air, touchdown, step.timeout_s, flight_state=True)
         await self.wait_until(
             lambda: not sup.vehicle_state().armed, "auto-disarm after landing", 30.0, flight_state=True
         )
